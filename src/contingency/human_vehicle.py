@@ -1,0 +1,107 @@
+"""A highway-env car that moves exactly by a discrete-time Dubins model (the human that ``reach`` analyses).
+
+Frame: highway-env intersection frame (x right, y down, heading from +x towards +y); m, s, rad.
+The car is told one action index per model step (``command``); the world then calls ``step(sim_dt)``
+``n_substeps`` times. At the end of the model step the state is set to ``step_fn(x, u)`` exactly (no
+accumulation of rounding); in between, the car drives straight along the heading it held before the turn,
+which is exactly the model's own convention (position moves first, then the heading turns).
+Right-of-way rules, IDM and the bicycle kinematics never act on it; collisions are flagged (``crashed``)
+but do not push it: its motion is scripted.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+from highway_env.vehicle.kinematics import Vehicle
+
+__all__ = ["DubinsHumanVehicle", "StepFn"]
+
+StepFn = Callable[[np.ndarray, int], np.ndarray]
+"""Exact model step: state (3,) [x m, y m, phi rad] and action index -> next state (3,)."""
+
+
+class DubinsHumanVehicle(Vehicle):
+    """Scripted human car; state (x, y, phi) advanced by ``step_fn`` once per model step of ``model_dt`` s."""
+
+    def __init__(
+        self,
+        road,
+        state: np.ndarray,
+        speed: float,
+        step_fn: StepFn,
+        model_dt: float,
+        n_substeps: int = 1,
+    ) -> None:
+        state = np.asarray(state, dtype=float)
+        if state.shape != (3,) or not np.all(np.isfinite(state)):
+            raise ValueError(f"state must be a finite (x, y, phi), got {state!r}")
+        if not (np.isfinite(speed) and speed >= 0):
+            raise ValueError(f"speed must be a finite value >= 0 m/s, got {speed}")
+        if not (np.isfinite(model_dt) and model_dt > 0):
+            raise ValueError(f"model_dt must be > 0 s, got {model_dt}")
+        if int(n_substeps) != n_substeps or n_substeps < 1:
+            raise ValueError(f"n_substeps must be an integer >= 1, got {n_substeps}")
+        super().__init__(road, state[:2].copy(), heading=float(state[2]), speed=float(speed))
+        self.step_fn = step_fn
+        self.model_dt = float(model_dt)
+        self.n_substeps = int(n_substeps)
+        self.sim_dt = self.model_dt / self.n_substeps
+        self._state = state.copy()  # exact model state at the last completed model step
+        self._start = state.copy()
+        self._u: int | None = None
+        self._k = 0
+        self.color = (200, 50, 50)
+
+    @property
+    def state(self) -> np.ndarray:
+        """Exact model state (3,) at the last completed model step (copy)."""
+        return self._state.copy()
+
+    @property
+    def pending_action(self) -> int | None:
+        """Action index of the model step in progress, None between model steps."""
+        return self._u
+
+    def command(self, u: int) -> None:
+        """Start a model step with action index ``u``; allowed only between model steps."""
+        if self._u is not None:
+            raise RuntimeError("command() called before the previous model step was completed")
+        self._u = int(u)
+        self._start = self._state.copy()
+        self._k = 0
+
+    def act(self, action: dict | str | None = None) -> None:
+        """Ignore highway-env's action interface: the human follows only ``command``."""
+
+    def predict_trajectory_constant_speed(self, times: np.ndarray) -> tuple[list[np.ndarray], list[float]]:
+        """Straight-line prediction at the current heading (used by highway-env's right-of-way checks)."""
+        d = self.speed * np.asarray(times, dtype=float)
+        direction = np.array([np.cos(self.heading), np.sin(self.heading)])
+        return [self.position + t * direction for t in d], [self.heading] * len(d)
+
+    def step(self, dt: float) -> None:
+        """Advance one simulator frame of ``dt`` s (must equal ``model_dt / n_substeps``)."""
+        if self._u is None:
+            raise RuntimeError("step() called without a command() for this model step")
+        if abs(dt - self.sim_dt) > 1e-9 * max(1.0, self.sim_dt):
+            raise ValueError(f"dt must equal model_dt / n_substeps = {self.sim_dt} s, got {dt}")
+        self._k += 1
+        if self._k == self.n_substeps:
+            nxt = np.asarray(self.step_fn(self._start.copy(), self._u), dtype=float)
+            if nxt.shape != (3,):
+                raise ValueError(f"step_fn must return a (3,) state, got shape {nxt.shape}")
+            self._state = nxt
+            self.position = nxt[:2].copy()
+            self.heading = float(nxt[2])
+            self._u = None
+        else:
+            phi = self._start[2]
+            d = self.speed * self._k * self.sim_dt
+            self.position = self._start[:2] + d * np.array([np.cos(phi), np.sin(phi)])
+            self.heading = float(phi)
+        if self.impact is not None:  # scripted: flag the crash, do not push the car
+            self.crashed = True
+            self.impact = None
+        self.on_state_update()

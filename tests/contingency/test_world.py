@@ -1,0 +1,137 @@
+"""The highway-env world: geometry = intersection-v0, scripted human, ego kinematics, no class mutation."""
+
+import inspect
+
+import numpy as np
+import pytest
+
+from contingency.world import IntersectionWorld, WorldConfig, make_intersection_network
+
+TURN = 2.0  # rad/s
+DT = 0.1
+SPEED = 6.0
+
+
+def dubins_step(x: np.ndarray, u: int) -> np.ndarray:
+    """A stand-in with reach's convention: move along the held heading, then turn."""
+    w = (-TURN, 0.0, TURN)[u]
+    return np.array([x[0] + SPEED * DT * np.cos(x[2]), x[1] + SPEED * DT * np.sin(x[2]), x[2] + w * DT])
+
+
+def _class_attributes() -> dict:
+    import highway_env.road.lane as lane
+    import highway_env.road.regulation as regulation
+    import highway_env.road.road as road
+    import highway_env.vehicle.behavior as behavior
+    import highway_env.vehicle.controller as controller
+    import highway_env.vehicle.kinematics as kinematics
+    import highway_env.vehicle.objects as objects
+
+    snap = {}
+    for mod in (behavior, controller, kinematics, objects, road, regulation, lane):
+        for cname, cls in inspect.getmembers(mod, inspect.isclass):
+            if cls.__module__.startswith("highway_env"):
+                for k, v in vars(cls).items():
+                    if not k.startswith("__") and not callable(v) and not isinstance(v, (property, classmethod, staticmethod)):
+                        snap[(cname, k)] = repr(v)
+    return snap
+
+
+def test_network_equals_intersection_v0():
+    from highway_env.envs.intersection_env import IntersectionEnv
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    saved = {k: getattr(IDMVehicle, k) for k in ("DISTANCE_WANTED", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN")}
+    try:
+        env = IntersectionEnv(config={"initial_vehicle_count": 0, "spawn_probability": 0.0})
+        ref = env.unwrapped.road.network
+    finally:  # intersection-v0's reset rewrites IDMVehicle's class attributes; undo it
+        for k, v in saved.items():
+            setattr(IDMVehicle, k, v)
+    ours = make_intersection_network()
+    ref_ids = {(a, b, i) for a in ref.graph for b in ref.graph[a] for i in range(len(ref.graph[a][b]))}
+    our_ids = {(a, b, i) for a in ours.graph for b in ours.graph[a] for i in range(len(ours.graph[a][b]))}
+    assert ref_ids == our_ids and len(our_ids) == 20
+    for idx in our_ids:
+        la, lb = ours.get_lane(idx), ref.get_lane(idx)
+        assert la.length == pytest.approx(lb.length)
+        assert la.priority == lb.priority and list(la.line_types) == list(lb.line_types)
+        for s in np.linspace(0, la.length, 7):
+            np.testing.assert_allclose(la.position(s, 0.5), lb.position(s, 0.5), atol=1e-9)
+            assert la.heading_at(s) == pytest.approx(lb.heading_at(s))
+
+
+def test_world_does_not_change_highway_env_class_attributes():
+    before = _class_attributes()
+    world = IntersectionWorld(WorldConfig(background_cars=3), dubins_step, SPEED)
+    for seed in (0, 1):
+        world.reset(seed)
+        for k in range(20):
+            world.advance(0.5, 0.05, k % 3)
+    assert _class_attributes() == before
+
+
+def test_human_moves_exactly_by_step_function_and_substeps_are_straight():
+    cfg = WorldConfig(n_substeps=4)
+    world = IntersectionWorld(cfg, dubins_step, SPEED)
+    world.reset(0)
+    x = np.array(cfg.human_start)
+    actions = [1, 0, 2, 2, 1, 0]
+    for u in actions:
+        start = world.human.state
+        world.human.command(u)
+        for k in range(1, cfg.n_substeps + 1):
+            world.road.act()
+            world.road.step(cfg.sim_dt)
+            if k < cfg.n_substeps:  # along the held heading
+                d = SPEED * k * cfg.sim_dt
+                np.testing.assert_allclose(world.human.position, start[:2] + d * np.array([np.cos(start[2]), np.sin(start[2])]))
+        x = dubins_step(x, u)
+        assert np.array_equal(world.human_state, x)  # bit-exact
+        assert np.array_equal(world.human.position, x[:2]) and world.human.heading == x[2]
+
+
+def test_ego_follows_highway_env_bicycle_and_robot_model():
+    from contingency.robot import rollout
+
+    cfg = WorldConfig(n_substeps=2)
+    world = IntersectionWorld(cfg, dubins_step, SPEED)
+    world.reset(0)
+    controls = np.array([[1.0, 0.0], [0.5, -0.2], [-1.0, -0.3], [0.0, 0.1]])
+    states = [world.robot_state]
+    for a, d in controls:
+        step = world.advance(a, d, 1)
+        states.append(step.robot_state)
+        assert step.time_s == pytest.approx((len(states) - 1) * DT)
+    want = rollout(states[0], controls, cfg.model_dt, substeps=cfg.n_substeps)
+    np.testing.assert_allclose(np.array(states), want, atol=1e-12)
+    assert world.time_s == pytest.approx(0.4)
+
+
+def test_collision_flag_and_signed_distance():
+    # human placed right in front of the ego, driving at it
+    cfg = WorldConfig(robot_start=(2.0, 10.0, -np.pi / 2), human_start=(2.0, -1.0, np.pi / 2))
+    world = IntersectionWorld(cfg, dubins_step, SPEED)
+    world.reset(0)
+    assert world.distance() == pytest.approx(6.0)
+    crashed = False
+    for _ in range(10):
+        crashed = world.advance(0.0, 0.0, 1).crashed
+        if crashed:
+            break
+    assert crashed and world.ego.crashed and world.human.crashed
+
+
+def test_bad_config_rejected():
+    with pytest.raises(ValueError, match="n_substeps"):
+        WorldConfig(n_substeps=0)
+    with pytest.raises(ValueError, match="robot_start"):
+        WorldConfig(robot_start=(0.0, np.nan, 0.0))
+    with pytest.raises(ValueError, match="steering_range"):
+        WorldConfig(steering_range=(0.1, 0.2))
+    world = IntersectionWorld(WorldConfig(), dubins_step, SPEED)
+    with pytest.raises(RuntimeError, match="reset"):
+        world.advance(0, 0, 1)
+    world.reset(0)
+    with pytest.raises(ValueError, match="finite"):
+        world.advance(np.nan, 0, 1)
