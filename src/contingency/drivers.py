@@ -1,0 +1,179 @@
+"""Simulated human drivers for the oncoming Dubins car, chosen by name.
+
+A driver picks the human's turn-rate *index* (into ``model.turn_rates``) once per model step from the
+human's exact state ``x_h = (x m, y m, phi rad)`` (intersection frame), the robot's current belief
+``b`` (K,) (ordered as ``model.goal_names``) and the step index ``k`` (time ``k * model.dt`` s).
+
+Built in:
+- ``noisily-rational``: samples ``u ~ P(u | x_h, g_true)`` (the model's Boltzmann likelihood) with its own
+  ``numpy.random.Generator`` seeded from the context seed;
+- ``rational``: the most likely action ``argmax_u P(u | x_h, g_true)`` (lowest index on ties);
+- ``adversarial``: adversarial-but-legal: inside ``U^t = {u : P(u | x_h, g_true) >= threshold}``, the action
+  that delays the robot's learning most, read from the ``reach`` TTL oracle (``oracle.best_action``), i.e.
+  the worst case the time-to-learn bounds. Where the oracle has no answer (``None``: past its horizon or off
+  its grid) the driver acts rationally and counts it in ``fallback_steps``.
+
+Add your own with ``register_driver("name", factory)``; a factory takes a :class:`DriverContext` and
+returns a :class:`Driver`.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+__all__ = [
+    "Driver",
+    "DriverContext",
+    "NoisilyRationalDriver",
+    "RationalDriver",
+    "AdversarialDriver",
+    "register_driver",
+    "make_driver",
+    "available_drivers",
+]
+
+
+@dataclass(frozen=True)
+class DriverContext:
+    """What a driver may use: the ``reach`` human model, the true goal name, a seed, and the TTL oracle.
+
+    ``oracle`` is either an oracle object or a zero-argument callable building one (built on first use,
+    since a backward solve can be expensive and most drivers never need it).
+    """
+
+    model: Any
+    goal: str
+    seed: int = 0
+    oracle: Any = None
+
+    def __post_init__(self) -> None:
+        names = tuple(getattr(self.model, "goal_names", ()))
+        if self.goal not in names:
+            raise ValueError(f"goal must be one of {names}, got {self.goal!r}")
+        if int(self.seed) != self.seed or self.seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+
+    @property
+    def goal_index(self) -> int:
+        """Index of the true goal in ``model.goal_names``."""
+        return tuple(self.model.goal_names).index(self.goal)
+
+
+class Driver(ABC):
+    """A simulated human: ``act(x_h, b, k) -> action index``; ``reset()`` restarts its randomness."""
+
+    name: str = "driver"
+
+    def __init__(self, ctx: DriverContext) -> None:
+        self.ctx = ctx
+        self.model = ctx.model
+        self.goal_index = ctx.goal_index
+        self.n_actions = len(ctx.model.turn_rates)
+        self.reset()
+
+    def reset(self) -> None:
+        """Restart the driver's own random stream from the context seed."""
+        self.rng = np.random.default_rng(self.ctx.seed)
+        self.fallback_steps = 0
+
+    def probabilities(self, x_h: np.ndarray) -> np.ndarray:
+        """``P(u | x_h, g_true)`` over the model's actions, shape (n_u,)."""
+        x = np.asarray(x_h, dtype=float).reshape(1, 3)
+        p = np.asarray(self.model.likelihood(x), dtype=float)[0, :, self.goal_index]
+        return p
+
+    @abstractmethod
+    def act(self, x_h: np.ndarray, belief: np.ndarray, step: int) -> int:
+        """Action index for the human at state ``x_h`` (3,), robot belief ``belief`` (K,), step ``step``."""
+
+
+class NoisilyRationalDriver(Driver):
+    """Samples from the Boltzmann likelihood of the true goal (the model the robot assumes)."""
+
+    name = "noisily-rational"
+
+    def act(self, x_h: np.ndarray, belief: np.ndarray, step: int) -> int:
+        p = self.probabilities(x_h)
+        total = p.sum()
+        if not (np.all(np.isfinite(p)) and total > 0):
+            raise ValueError(f"likelihood at x_h={np.asarray(x_h).tolist()} is not a distribution: {p.tolist()}")
+        return int(self.rng.choice(self.n_actions, p=p / total))
+
+
+class RationalDriver(Driver):
+    """Always the most likely action under the true goal."""
+
+    name = "rational"
+
+    def act(self, x_h: np.ndarray, belief: np.ndarray, step: int) -> int:
+        return int(np.argmax(self.probabilities(x_h)))
+
+
+class AdversarialDriver(Driver):
+    """Adversarial-but-legal: the action of ``U^t`` that delays learning most, from the TTL oracle."""
+
+    name = "adversarial"
+
+    def __init__(self, ctx: DriverContext) -> None:
+        if ctx.oracle is None:
+            raise ValueError("the adversarial driver needs DriverContext.oracle (a reach TTL oracle or a factory)")
+        self._oracle = None
+        super().__init__(ctx)
+
+    @property
+    def oracle(self) -> Any:
+        """The TTL oracle (built on first use when the context holds a factory)."""
+        if self._oracle is None:
+            o = self.ctx.oracle
+            self._oracle = o() if callable(o) and not hasattr(o, "best_action") else o
+        return self._oracle
+
+    def act(self, x_h: np.ndarray, belief: np.ndarray, step: int) -> int:
+        x = np.asarray(x_h, dtype=float)
+        b = np.asarray(belief, dtype=float)
+        u = self.oracle.best_action(self.ctx.goal, x, b, int(step))
+        if u is None:
+            self.fallback_steps += 1
+            return int(np.argmax(self.probabilities(x)))
+        u = int(u)
+        if not 0 <= u < self.n_actions:
+            raise ValueError(f"oracle.best_action returned {u}, outside [0, {self.n_actions})")
+        return u
+
+
+DriverFactory = Callable[[DriverContext], Driver]
+_REGISTRY: dict[str, DriverFactory] = {}
+
+
+def register_driver(name: str, factory: DriverFactory, *, overwrite: bool = False) -> None:
+    """Make ``factory(ctx) -> Driver`` available as ``name`` (to ``make_driver``, the CLI and sweeps)."""
+    if not isinstance(name, str) or not name.strip():
+        raise ValueError(f"driver name must be a non-empty string, got {name!r}")
+    if not callable(factory):
+        raise ValueError(f"driver factory for {name!r} must be callable")
+    if name in _REGISTRY and not overwrite:
+        raise ValueError(f"driver {name!r} is already registered (pass overwrite=True to replace it)")
+    _REGISTRY[name] = factory
+
+
+def available_drivers() -> list[str]:
+    """Registered driver names, sorted."""
+    return sorted(_REGISTRY)
+
+
+def make_driver(name: str, ctx: DriverContext) -> Driver:
+    """Build the driver registered as ``name``; unknown names raise ValueError listing the valid ones."""
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown driver {name!r}; valid drivers: {', '.join(available_drivers())}")
+    driver = _REGISTRY[name](ctx)
+    if not callable(getattr(driver, "act", None)):
+        raise ValueError(f"driver factory {name!r} returned {type(driver).__name__}, which has no act() method")
+    return driver
+
+
+for _cls in (NoisilyRationalDriver, RationalDriver, AdversarialDriver):
+    register_driver(_cls.name, _cls)
