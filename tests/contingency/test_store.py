@@ -1,0 +1,67 @@
+"""Tests of the embedded episode store (sqlite3)."""
+import math
+import sqlite3
+
+import pytest
+
+from contingency.store import STATUS_FAILED, STATUS_OK, EpisodeStore, canonical_json, config_hash
+
+
+def test_config_hash_is_order_independent_and_sensitive():
+    a = {"planner": "max-ttl", "seed": 1, "prior": 0.8}
+    b = {"prior": 0.8, "seed": 1, "planner": "max-ttl"}
+    assert config_hash(a) == config_hash(b)
+    assert config_hash(a) != config_hash({**a, "prior": 0.2})
+    assert config_hash(a) != config_hash(a, salt="other-episode-fn")
+    assert canonical_json(a) == canonical_json(b)
+
+
+def test_put_get_roundtrip_and_persistence(tmp_path):
+    path = tmp_path / "sub" / "eps.sqlite"
+    rec = {"collision": False, "min_distance_m": 1.25, "goal_distance_m": 3.0, "branch_time_s": math.inf,
+           "confidence_reached_s": None}
+    with EpisodeStore(path) as st:
+        st.put("h1", {"planner": "p", "seed": 0}, {"planner": "p", "seed": 0}, STATUS_OK, rec, elapsed_s=0.5)
+        st.put("h2", {"planner": "q", "seed": 0}, {"planner": "q", "seed": 0}, STATUS_FAILED,
+               error="RuntimeError: solver failed")
+        assert len(st) == 2
+    with EpisodeStore(path) as st:  # reopened: everything committed
+        assert st.hashes() == {"h1", "h2"}
+        assert st.hashes(STATUS_OK) == {"h1"}
+        assert st.hashes(STATUS_FAILED) == {"h2"}
+        e1 = st.get("h1")
+        assert e1.ok and e1.record == rec and e1.key == {"planner": "p", "seed": 0} and e1.elapsed_s == 0.5
+        assert math.isinf(e1.record["branch_time_s"])
+        e2 = st.get("h2")
+        assert not e2.ok and e2.record is None and "solver failed" in e2.error
+        assert st.get("nope") is None
+        assert [e.config_hash for e in st.episodes()] == ["h1", "h2"]
+        assert [e.config_hash for e in st.episodes(["h2", "zz"])] == ["h2"]
+
+
+def test_put_replaces_and_delete(tmp_path):
+    with EpisodeStore(tmp_path / "s.sqlite") as st:
+        st.put("h", {}, {}, STATUS_FAILED, error="boom")
+        st.put("h", {}, {}, STATUS_OK, {"x": 1})
+        assert len(st) == 1 and st.get("h").ok
+        assert st.delete(["h"]) == 1
+        assert len(st) == 0
+
+
+def test_bad_input_is_rejected(tmp_path):
+    with EpisodeStore(tmp_path / "s.sqlite") as st:
+        with pytest.raises(ValueError, match="status"):
+            st.put("h", {}, {}, "done", {"x": 1})
+        with pytest.raises(ValueError, match="record is required"):
+            st.put("h", {}, {}, STATUS_OK, None)
+
+
+def test_schema_mismatch_is_a_clear_error(tmp_path):
+    path = tmp_path / "s.sqlite"
+    EpisodeStore(path).close()
+    con = sqlite3.connect(path)
+    with con:
+        con.execute("UPDATE meta SET value='999' WHERE name='schema'")
+    con.close()
+    with pytest.raises(ValueError, match="schema version"):
+        EpisodeStore(path)
