@@ -16,7 +16,7 @@ from typing import Callable
 import numpy as np
 from highway_env.vehicle.kinematics import Vehicle
 
-__all__ = ["DubinsHumanVehicle", "StepFn"]
+__all__ = ["DubinsHumanVehicle", "StepFn", "observed_action"]
 
 StepFn = Callable[[np.ndarray, int], np.ndarray]
 """Exact model step: state (3,) [x m, y m, phi rad] and action index -> next state (3,)."""
@@ -105,3 +105,22 @@ class DubinsHumanVehicle(Vehicle):
             self.crashed = True
             self.impact = None
         self.on_state_update()
+
+
+def observed_action(model, x_prev: np.ndarray, x_next: np.ndarray, atol: float = 1e-6) -> int:
+    """The action index the human took between two observed model states (3,) (robot's observation).
+
+    The turn-rate set is finite, so the action is identified by the heading change; it is checked by
+    re-simulating ``model.step`` (an observation no action explains raises ValueError).
+    """
+    x0 = np.asarray(x_prev, dtype=float).reshape(1, 3)
+    x1 = np.asarray(x_next, dtype=float).reshape(3)
+    n_u = len(model.turn_rates)
+    cand = np.asarray(model.step(np.repeat(x0, n_u, axis=0), np.arange(n_u)), dtype=float)
+    dpos = np.linalg.norm(cand[:, :2] - x1[None, :2], axis=1)
+    dphi = np.abs((cand[:, 2] - x1[2] + np.pi) % (2 * np.pi) - np.pi)
+    err = dpos + dphi
+    u = int(np.argmin(err))
+    if err[u] > atol:
+        raise ValueError(f"no action of the model explains the observed step {x0[0].tolist()} -> {x1.tolist()}")
+    return u

@@ -17,13 +17,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import gymnasium as gym
 import numpy as np
+from gymnasium import spaces
 from highway_env.road.lane import AbstractLane, CircularLane, LineType, StraightLane
 from highway_env.road.regulation import RegulatedRoad
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
+from contingency.geometry import IntersectionGeometry
 from contingency.geometry import (
     ACCESS_LENGTH as ACCESS_LENGTH_M,
     LANE_WIDTH as LANE_WIDTH_M,
@@ -40,6 +43,9 @@ __all__ = [
     "WorldStep",
     "IntersectionWorld",
     "make_intersection_network",
+    "load_human_model",
+    "model_step_fn",
+    "IntersectionEnv",
     "ENV_ID",
 ]
 
@@ -101,6 +107,7 @@ class WorldConfig:
     acceleration_range: tuple[float, float] = (-6.0, 3.0)
     steering_range: tuple[float, float] = (-np.pi / 4, np.pi / 4)
     background_cars: int = 0
+    goal_exit_distance: float = 10.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "robot_start", _check_pose("robot_start", self.robot_start))
@@ -117,6 +124,8 @@ class WorldConfig:
                 raise ValueError(f"{name} must be finite (lo, hi) with lo < 0 < hi, got {(lo, hi)}")
         if int(self.background_cars) != self.background_cars or not 0 <= self.background_cars <= 20:
             raise ValueError(f"background_cars must be an integer in [0, 20], got {self.background_cars}")
+        if not (np.isfinite(self.goal_exit_distance) and 0 <= self.goal_exit_distance <= ACCESS_LENGTH_M):
+            raise ValueError(f"goal_exit_distance must be in [0, {ACCESS_LENGTH_M}] m, got {self.goal_exit_distance}")
 
     @property
     def sim_dt(self) -> float:
@@ -154,6 +163,10 @@ class IntersectionWorld:
         self.human_step = human_step
         self.human_speed = float(human_speed)
         self.network = make_intersection_network()
+        self.route = IntersectionGeometry().robot_route()
+        exit_start = float(self.route.offsets[-1])
+        self.goal_s = exit_start + config.goal_exit_distance
+        self.goal = self.route.pose_at(self.goal_s)[:2].copy()
         self.road: Road | None = None
         self.ego: Vehicle | None = None
         self.human: DubinsHumanVehicle | None = None
@@ -207,6 +220,20 @@ class IntersectionWorld:
         """Human (x m, y m, phi rad): the exact model state at the last model step."""
         return self.human.state
 
+    def progress(self) -> tuple[float, float]:
+        """Ego Frenet coordinates on its left-turn route: arc length s (m) and lateral offset e (m)."""
+        s, e = self.route.frenet(self.ego.position[0], self.ego.position[1])
+        return float(s), float(e)
+
+    def goal_distance(self) -> float:
+        """Euclidean distance (m) from the ego's centre to its goal point on the west exit lane."""
+        return float(np.linalg.norm(self.ego.position - self.goal))
+
+    def reached_goal(self) -> bool:
+        """True once the ego has passed its goal point along its route within its lane (|e| <= 2 m)."""
+        s, e = self.progress()
+        return s >= self.goal_s and abs(e) <= LANE_WIDTH_M / 2
+
     def distance(self) -> float:
         """Signed distance (m) between the ego and human footprints now (negative = overlap)."""
         e, h = self.ego, self.human
@@ -236,3 +263,150 @@ class IntersectionWorld:
             crashed = crashed or bool(self.ego.crashed)
         self.steps += 1
         return WorldStep(self.time_s, self.robot_state, self.human_state, float(dmin), crashed, (a, d))
+
+
+# ---- the human model -------------------------------------------------------------------------------------
+_MODELS: dict = {}
+
+
+def load_human_model(human_speed: float | None = None, preset: str = "highway"):
+    """The ``reach`` intersection model for ``preset`` (cached per process; speed in m/s, None = preset's)."""
+    key = (preset, None if human_speed is None else float(human_speed))
+    if key not in _MODELS:
+        from reach.scenarios.intersection import build_model
+
+        kw = {} if human_speed is None else {"human_speed": float(human_speed)}
+        _MODELS[key] = build_model(preset=preset, **kw)
+    return _MODELS[key]
+
+
+def model_step_fn(model) -> StepFn:
+    """Wrap the vectorised ``model.step((N,3), (N,))`` as a single-state step function."""
+
+    def step(x: np.ndarray, u: int) -> np.ndarray:
+        return np.asarray(model.step(np.asarray(x, float).reshape(1, 3), np.array([int(u)])), dtype=float)[0]
+
+    return step
+
+
+# ---- gymnasium -------------------------------------------------------------------------------------------
+class IntersectionEnv(gym.Env):
+    """Gymnasium view of the world: the agent drives the ego, a simulated human drives the other car.
+
+    Action: Box[-1, 1]^2 mapped linearly to (acceleration in ``acceleration_range`` m/s^2, steering in
+    ``steering_range`` rad), held for one model step (``model.dt`` s).
+    Observation (float32, 12): ego x, y, cos h, sin h, speed; human x, y, cos phi, sin phi, speed;
+    the robot's online belief b("straight") (Bayes update with ``model.learner``); time (s).
+    Reward: route progress of the ego this step / 10 m, minus 5 on a collision.
+    Terminated on a collision or when the ego passes its goal; truncated at ``duration_s``.
+    ``goal=None`` draws the human's true goal from ``np_random`` at each reset.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        goal: str | None = None,
+        prior: float = 0.5,
+        driver: str = "noisily-rational",
+        robot_speed: float = 6.0,
+        human_speed: float | None = None,
+        duration_s: float = 8.0,
+        model=None,
+        oracle=None,
+        world_config: WorldConfig | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        from contingency.drivers import available_drivers
+
+        self.model = model if model is not None else load_human_model(human_speed)
+        names = tuple(self.model.goal_names)
+        if goal is not None and goal not in names:
+            raise ValueError(f"goal must be one of {names} or None, got {goal!r}")
+        if not (np.isfinite(prior) and 0 < prior < 1):
+            raise ValueError(f"prior must be in the open interval (0, 1), got {prior}")
+        if driver not in available_drivers():
+            raise ValueError(f"unknown driver {driver!r}; valid drivers: {', '.join(available_drivers())}")
+        if not (np.isfinite(duration_s) and 0 < duration_s <= 120):
+            raise ValueError(f"duration_s must be in (0, 120] s, got {duration_s}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        base = world_config or WorldConfig(robot_speed=robot_speed)
+        if abs(base.model_dt - float(self.model.dt)) > 1e-12:
+            from dataclasses import replace
+
+            base = replace(base, model_dt=float(self.model.dt))
+        self.world = IntersectionWorld(base, model_step_fn(self.model), float(self.model.speed))
+        self.goal, self.prior, self.driver_name, self.duration_s = goal, float(prior), driver, float(duration_s)
+        self.oracle = oracle
+        self.render_mode = render_mode
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        hi = np.array([200, 200, 1, 1, 40, 200, 200, 1, 1, 40, 1, 1e4], dtype=np.float32)
+        lo = -hi
+        lo[[4, 9, 10, 11]] = (-40, 0, 0, 0)
+        self.observation_space = spaces.Box(lo, hi, dtype=np.float32)
+        self._driver = None
+
+    def _obs(self) -> np.ndarray:
+        r = self.world.robot_state
+        h = self.world.human_state
+        b = self.model.learner.to_belief(self._e)[0]
+        o = np.array([r[0], r[1], np.cos(r[2]), np.sin(r[2]), r[3], h[0], h[1], np.cos(h[2]), np.sin(h[2]),
+                      self.world.human_speed, b[0], self.world.time_s], dtype=np.float64)
+        return np.clip(o, self.observation_space.low, self.observation_space.high).astype(np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Draw the true goal (if not fixed), seed the driver and the world from ``np_random``."""
+        from contingency.drivers import DriverContext, make_driver
+
+        super().reset(seed=seed)
+        names = tuple(self.model.goal_names)
+        self.true_goal = self.goal or names[int(self.np_random.integers(len(names)))]
+        oracle = self.oracle
+        if oracle is None and self.driver_name == "adversarial":
+            from reach.scenarios.intersection import ttl_oracle
+
+            oracle = self.oracle = ttl_oracle(self.model)
+        ctx = DriverContext(self.model, self.true_goal, int(self.np_random.integers(2**31 - 1)), oracle)
+        self._driver = make_driver(self.driver_name, ctx)
+        self.world.reset(int(self.np_random.integers(2**31 - 1)))
+        self._e = self.model.learner.from_belief(np.array([self.prior, 1.0 - self.prior]))
+        self._s = self.world.progress()[0]
+        return self._obs(), {"true_goal": self.true_goal}
+
+    def step(self, action):
+        from contingency.human_vehicle import observed_action
+
+        if self._driver is None:
+            raise RuntimeError("reset() must be called before step()")
+        act = np.clip(np.asarray(action, dtype=float).reshape(2), -1.0, 1.0)
+        (alo, ahi), (slo, shi) = self.world.config.acceleration_range, self.world.config.steering_range
+        a = alo + (act[0] + 1.0) / 2.0 * (ahi - alo)
+        d = slo + (act[1] + 1.0) / 2.0 * (shi - slo)
+        x_h = self.world.human_state
+        b = self.model.learner.to_belief(self._e)[0]
+        u = self._driver.act(x_h, b, self.world.steps)
+        out = self.world.advance(a, d, u)
+        u_seen = observed_action(self.model, x_h, out.human_state)
+        self._e = self.model.learner.update(self._e, x_h[None], np.array([u_seen]))
+        s = self.world.progress()[0]
+        reward = (s - self._s) / 10.0 - 5.0 * float(out.crashed)
+        self._s = s
+        terminated = bool(out.crashed or self.world.reached_goal())
+        truncated = bool(self.world.time_s >= self.duration_s - 1e-9)
+        info = {"true_goal": self.true_goal, "human_action": u, "crashed": out.crashed,
+                "min_distance_m": out.min_distance_m}
+        return self._obs(), float(reward), terminated, truncated, info
+
+    def render(self):
+        """An RGB frame (H, W, 3) of the scene, drawn with matplotlib (``render_mode="rgb_array"``)."""
+        if self.render_mode != "rgb_array":
+            return None
+        from contingency.animation import render_scene
+
+        b = self.model.learner.to_belief(self._e)[0]
+        return render_scene(self.world, belief=b)
+
+
+if ENV_ID not in gym.registry:
+    gym.register(id=ENV_ID, entry_point="contingency.world:IntersectionEnv")

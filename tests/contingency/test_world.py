@@ -135,3 +135,58 @@ def test_bad_config_rejected():
     world.reset(0)
     with pytest.raises(ValueError, match="finite"):
         world.advance(np.nan, 0, 1)
+
+
+class StandInModel:
+    """reach-interface stand-in: Dubins step above, a Boltzmann likelihood, reach's own BayesLearner."""
+
+    dt = DT
+    speed = SPEED
+    turn_rates = np.array([-TURN, 0.0, TURN])
+    goal_names = ("straight", "left")
+
+    def __init__(self):
+        from reach.learners import BayesLearner
+
+        self.learner = BayesLearner(self.likelihood, n_hypotheses=2)
+
+    def step(self, x, u):
+        x = np.atleast_2d(x)
+        u = np.broadcast_to(np.asarray(u), (x.shape[0],))
+        return np.stack([dubins_step(xi, int(ui)) for xi, ui in zip(x, u)])
+
+    def likelihood(self, x):
+        x = np.atleast_2d(x)
+        # straight prefers no turn, left prefers turning left (negative rate in y-down) once past y = -12
+        q_straight = -np.abs(self.turn_rates)[None, :] * np.ones((x.shape[0], 1))
+        want_left = (x[:, 1] > -12)[:, None]
+        q_left = np.where(want_left, -np.abs(self.turn_rates + TURN)[None, :], q_straight)
+        q = np.stack([q_straight, q_left], axis=2)
+        p = np.exp(q)
+        return p / p.sum(axis=1, keepdims=True)
+
+
+def test_gymnasium_env_passes_check_env_and_is_registered():
+    import gymnasium
+    from gymnasium.utils.env_checker import check_env
+
+    from contingency.world import ENV_ID, IntersectionEnv
+
+    env = IntersectionEnv(goal="left", model=StandInModel(), duration_s=3.0)
+    check_env(env, skip_render_check=True)
+    env2 = gymnasium.make(ENV_ID, model=StandInModel(), duration_s=2.0)
+    obs, info = env2.reset(seed=5)
+    assert env2.observation_space.contains(obs) and info["true_goal"] in ("straight", "left")
+    total = 0
+    for _ in range(20):
+        obs, r, term, trunc, info = env2.step(np.array([0.0, 0.0], dtype=np.float32))
+        total += 1
+        if term or trunc:
+            break
+    assert trunc and total == 20  # 2 s at 0.1 s per step
+    # the belief in the observation moved from the prior
+    assert obs[10] != pytest.approx(0.5)
+    with pytest.raises(ValueError, match="valid drivers"):
+        IntersectionEnv(model=StandInModel(), driver="nobody")
+    with pytest.raises(ValueError, match="prior"):
+        IntersectionEnv(model=StandInModel(), prior=1.0)
