@@ -1,0 +1,21 @@
+"""reach: time-to-learn analysis of robot models of humans that adapt online.
+
+Discrete-time Hamilton-Jacobi reachability on a grid over the joint state z = [x_H, estimate]:
+what can a robot that learns online learn about a human, and how fast (best/worst-case TTL)?
+This package knows nothing of driving simulators or optimisers.
+"""
+from .forward import ForwardReach, forward_reachable
+from .grid import Axis, Grid
+from .learners import BayesLearner, FunctionLearner, Learner
+from .query import (AllControls, BallTarget, BeliefTarget, ControlSet, FunctionTarget, LikelyControls,
+                    MaskControls, Query, Target)
+from .solve import Solution, SolveStats, Trajectory, Transitions, build_transitions, conservative_ttl, solve
+from .system import JointSystem
+
+__all__ = [
+    "Axis", "Grid", "BayesLearner", "FunctionLearner", "Learner", "JointSystem",
+    "Target", "BeliefTarget", "BallTarget", "FunctionTarget", "ControlSet", "AllControls", "LikelyControls",
+    "MaskControls", "Query", "solve", "Solution", "SolveStats", "Trajectory", "Transitions",
+    "build_transitions", "conservative_ttl", "forward_reachable", "ForwardReach",
+]
+__version__ = "0.1.0"

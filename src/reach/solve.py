@@ -1,0 +1,307 @@
+"""Backward solve of the discrete-time reach recurrence and the result object.
+
+    V^T(z) = l(z),   V^t(z) = min{ l(z), opt_{u in U^t(x)} V^{t+1}(f(z, u)) },   opt = min | max
+
+Values are stored by *steps to go*: ``values[k] = V^{T-k}`` (so ``values[0] = l``), and
+``TTL(z0) = dt * min{k : V^{T-k}(z0) <= tol}`` (``inf`` when not within the horizon).
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from . import kernels
+from .grid import Grid, _check_mode
+from .query import Query
+from .system import JointSystem
+
+OUT_OF_GRID = ("clip", "exclude")
+_CHUNK = 1 << 20
+
+
+@dataclass
+class Transitions:
+    """Precomputed next-state stencils of a system on a grid (reused by all backups and queries)."""
+
+    pidx: np.ndarray  # (n_x, n_u, n_c) int32 physical corner cells
+    pw: np.ndarray  # (n_x, n_u, n_c) float32 weights
+    eidx: np.ndarray  # (n_x, n_u, n_e) int32 base estimate node
+    ew: np.ndarray  # (n_x, n_u, n_e, n_k) float32 weights
+    eoff: np.ndarray  # (n_k,) int32 offsets of estimate corners
+    physical_outside: np.ndarray  # (n_x, n_u) bool: next physical state left a bounded axis
+    estimate_outside: int  # count of (node, control) pairs whose next estimate was clamped
+
+
+def build_transitions(system: JointSystem, grid: Grid, mode: str = "linear") -> Transitions:
+    """Next-state stencils of every (node, control): physical part per cell, estimate part per node."""
+    _check_mode(mode)
+    if system.state_dim != grid.state_dim or system.estimate_dim != grid.estimate_dim:
+        raise ValueError(
+            f"grid has state_dim={grid.state_dim}, estimate_dim={grid.estimate_dim} but the system has "
+            f"state_dim={system.state_dim}, estimate_dim={system.estimate_dim}"
+        )
+    if any(a.periodic for a in grid.estimate_axes):
+        raise ValueError("estimate axes must be bounded (periodic estimate axes are not supported)")
+    X = grid.physical_grid_points()
+    E = grid.estimate_grid_points()
+    n_x, n_e, n_u = X.shape[0], E.shape[0], system.n_controls
+    d = grid.state_dim
+    n_c = 1 if mode == "nearest" else 1 << d
+    n_k = 1 if mode == "nearest" else 1 << grid.estimate_dim
+    pidx = np.empty((n_x, n_u, n_c), dtype=np.int32)
+    pw = np.empty((n_x, n_u, n_c), dtype=np.float32)
+    pout = np.empty((n_x, n_u), dtype=bool)
+    for u in range(n_u):
+        xn = system.next_states(X, u)
+        idx, w, outside = grid.stencil(xn, mode, axes=slice(0, d))
+        pidx[:, u, :], pw[:, u, :], pout[:, u] = idx, w, outside
+    eidx = np.empty((n_x, n_u, n_e), dtype=np.int32)
+    ew = np.empty((n_x, n_u, n_e, n_k), dtype=np.float32)
+    e_shape = grid.shape[d:]
+    strides = [int(np.prod(e_shape[k + 1 :])) for k in range(len(e_shape))]
+    de = grid.estimate_dim
+    eoff = np.array(
+        [sum(strides[k] for k in range(de) if (c >> (de - 1 - k)) & 1) for c in range(n_k)], dtype=np.int32
+    )
+    e_out = 0
+    cells_per_chunk = max(1, _CHUNK // n_e)
+    for start in range(0, n_x, cells_per_chunk):
+        stop = min(n_x, start + cells_per_chunk)
+        xs = np.repeat(X[start:stop], n_e, axis=0)
+        es = np.tile(E, (stop - start, 1))
+        for u in range(n_u):
+            en = system.learner.update(es, xs, u)
+            if not np.all(np.isfinite(en)):
+                raise ValueError(f"learner update returned NaN or infinite estimates (control {u})")
+            idx, w, outside = grid.stencil(en, mode, axes=slice(d, None))
+            e_out += int(outside.sum())
+            eidx[start:stop, u, :] = idx[:, 0].reshape(stop - start, n_e)
+            ew[start:stop, u, :, :] = w.reshape(stop - start, n_e, n_k)
+    return Transitions(pidx, pw, eidx, ew, eoff, pout, e_out)
+
+
+@dataclass
+class SolveStats:
+    solve_s: float
+    precompute_s: float
+    backups: int
+    physical_out_of_grid: int
+    estimate_out_of_grid: int
+    excluded_controls: int
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass
+class Trajectory:
+    """An optimal rollout with the exact (non-grid) dynamics and learner."""
+
+    states: np.ndarray  # (n+1, ndim) joint states
+    controls: np.ndarray  # (n,) control indices
+    values: np.ndarray  # (n+1,) interpolated value with the steps to go at each step
+    reached_step: Optional[int]  # first step with l(z) <= 0 along the rollout (None: never)
+    dt: float
+
+    @property
+    def times_s(self) -> np.ndarray:
+        return self.dt * np.arange(len(self.states))
+
+
+@dataclass
+class Solution:
+    """A solved value function with everything later queries need.
+
+    ``values[k]`` is ``V^{T-k}`` on the grid nodes, float32, shape ``(steps+1, states)``.
+    ``system`` and ``query`` are needed for actions and trajectories; a loaded solution without them
+    still answers TTL queries.
+    """
+
+    grid: Grid
+    values: np.ndarray
+    dt: float
+    mode: str
+    strategy: str
+    tol: float
+    stats: SolveStats
+    config: dict
+    system: Optional[JointSystem] = None
+    query: Optional[Query] = None
+    _adm_cache: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def steps(self) -> int:
+        return self.values.shape[0] - 1
+
+    # ---- TTL -----------------------------------------------------------------------------------
+    def values_at(self, z0: np.ndarray) -> np.ndarray:
+        """Interpolated ``V^{T-k}(z0)`` for every ``k``: shape ``(steps+1, N)``."""
+        z0 = _rows(z0, self.grid.ndim, "z0")
+        idx, w, _ = self.grid.stencil(z0, self.mode)
+        return np.einsum("tnc,nc->tn", self.values[:, idx], w)
+
+    def ttl_steps(self, z0: np.ndarray) -> np.ndarray:
+        """Steps to learn from each row of ``z0``; ``-1`` where not within the horizon."""
+        return kernels.first_hit(np.ascontiguousarray(self.values_at(z0)), self.tol)
+
+    def ttl(self, z0: np.ndarray) -> np.ndarray:
+        """Time to learn (s) from each row of ``z0``; ``inf`` where not within the horizon (never 0)."""
+        k = self.ttl_steps(z0)
+        return np.where(k >= 0, k * self.dt, np.inf)
+
+    def ttl_map(self) -> np.ndarray:
+        """TTL (s) at every grid node, shaped like the grid; ``inf`` where not within the horizon."""
+        k = kernels.first_hit(self.values, self.tol)
+        return np.where(k >= 0, k * self.dt, np.inf).reshape(self.grid.shape)
+
+    # ---- actions and trajectories ---------------------------------------------------------------------
+    def _require_model(self) -> tuple[JointSystem, Query]:
+        if self.system is None or self.query is None:
+            raise ValueError("this solution has no system/query attached (loaded from disk?): pass system= and query= to load()")
+        return self.system, self.query
+
+    def action_values(self, z: np.ndarray, steps_to_go: int) -> tuple[np.ndarray, np.ndarray]:
+        """For each control: steps to learn from ``f(z, u)`` and the value ``V^{T-k+1}(f(z, u))``.
+
+        ``k = steps_to_go``. Returns ``(ttl_next (N, n_u), value_next (N, n_u))``; the next TTL is
+        ``inf`` where not within ``k - 1`` steps, and both are NaN where ``u`` is not admissible.
+        """
+        system, query = self._require_model()
+        if not 1 <= steps_to_go <= self.steps:
+            raise ValueError(f"steps_to_go must be in [1, {self.steps}], got {steps_to_go}")
+        z = _rows(z, self.grid.ndim, "z")
+        adm = query.admissible(z[:, : system.state_dim], system)
+        ttl = np.full((z.shape[0], system.n_controls), np.nan)
+        val = np.full((z.shape[0], system.n_controls), np.nan)
+        for u in range(system.n_controls):
+            zn = system.step(z, u)
+            va = self.values_at(zn)
+            k = kernels.first_hit(np.ascontiguousarray(va[:steps_to_go]), self.tol).astype(float)
+            k[k < 0] = np.inf
+            ttl[:, u] = np.where(adm[:, u], k, np.nan)
+            val[:, u] = np.where(adm[:, u], va[steps_to_go - 1], np.nan)
+        return ttl, val
+
+    def optimal_action(self, z: np.ndarray, steps_to_go: int) -> np.ndarray:
+        """Time-optimal control per row with ``steps_to_go`` steps left: the cooperative human
+        (``min``) picks the control whose next state learns soonest, the adversarial one (``max``)
+        the latest (escaping the horizon if it can); ties are broken by the value
+        ``V^{T-k+1}(f(z,u))`` (deeper in / farther from the target), then by the lowest index."""
+        ttl, val = self.action_values(z, steps_to_go)
+        sign = 1.0 if self.strategy == "min" else -1.0
+        bad = np.isnan(ttl)
+        key_t = np.where(bad, np.inf, sign * ttl)
+        key_v = np.where(bad, np.inf, sign * val)
+        out = np.empty(ttl.shape[0], dtype=np.int64)
+        for i in range(ttl.shape[0]):
+            out[i] = np.lexsort((np.arange(ttl.shape[1]), key_v[i], key_t[i]))[0]
+        return out
+
+    def trajectory(self, z0: np.ndarray, steps: Optional[int] = None, stop_at_target: bool = True) -> Trajectory:
+        """Roll out the optimal policy from one joint state with the exact dynamics and learner."""
+        system, query = self._require_model()
+        z = _rows(z0, self.grid.ndim, "z0")
+        if z.shape[0] != 1:
+            raise ValueError("trajectory takes one initial state")
+        n = self.steps if steps is None else int(steps)
+        if not 1 <= n <= self.steps:
+            raise ValueError(f"steps must be in [1, {self.steps}], got {steps}")
+        states, controls, vals = [z[0].copy()], [], []
+        reached = None
+        for j in range(n):
+            if query.target(z, system)[0] <= self.tol:
+                reached = j
+                if stop_at_target:
+                    break
+            k = n - j
+            vals.append(float(self.values_at(z)[k][0]))
+            u = int(self.optimal_action(z, k)[0])
+            controls.append(u)
+            z = system.step(z, u)
+            states.append(z[0].copy())
+        if reached is None and query.target(z, system)[0] <= self.tol:
+            reached = len(states) - 1
+        vals.append(float(self.values_at(z)[max(0, n - len(controls))][0]))
+        return Trajectory(np.array(states), np.array(controls, dtype=np.int64), np.array(vals), reached, self.dt)
+
+    # ---- storage ------------------------------------------------------------------------------------
+    def save(self, path) -> None:
+        """Save values, grid and full configuration (``.npz``)."""
+        meta = {"grid": self.grid.to_dict(), "dt": self.dt, "mode": self.mode, "strategy": self.strategy,
+                "tol": self.tol, "stats": self.stats.to_dict(), "config": self.config}
+        with open(path, "wb") as fh:
+            np.savez(fh, values=self.values, meta=np.array(json.dumps(meta)))
+
+    @classmethod
+    def load(cls, path, system: Optional[JointSystem] = None, query: Optional[Query] = None) -> "Solution":
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(str(data["meta"]))
+            values = data["values"]
+        return cls(Grid.from_dict(meta["grid"]), values, float(meta["dt"]), meta["mode"], meta["strategy"],
+                   float(meta["tol"]), SolveStats(**meta["stats"]), meta["config"], system, query)
+
+
+def _rows(z: np.ndarray, d: int, name: str) -> np.ndarray:
+    z = np.atleast_2d(np.asarray(z, dtype=np.float64))
+    if z.ndim != 2 or z.shape[1] != d:
+        raise ValueError(f"{name} must have shape (N, {d}) or ({d},), got {np.shape(z)}")
+    if not np.all(np.isfinite(z)):
+        raise ValueError(f"{name} contains NaN or infinite entries")
+    return z
+
+
+def solve(system: JointSystem, grid: Grid, query: Query, steps: int, *, mode: str = "linear",
+          out_of_grid: str = "clip", tol: float = 0.0, transitions: Optional[Transitions] = None,
+          config: Optional[dict] = None) -> Solution:
+    """Solve the recurrence for ``steps`` steps of ``system.dt`` seconds.
+
+    mode: ``"linear"`` (multilinear interpolation) or ``"nearest"`` (snap next states to nodes).
+    out_of_grid: a next physical state beyond a bounded axis is ``"clip"``-ped onto the boundary
+      (default) or the control is ``"exclude"``-d at that node. Estimates are always clamped onto
+      their axes. Both counts are in ``solution.stats``.
+    tol: TTL counts ``V <= tol`` as reached.
+    """
+    _check_mode(mode)
+    if int(steps) != steps or steps <= 0:
+        raise ValueError(f"horizon steps must be a positive integer, got {steps}")
+    if out_of_grid not in OUT_OF_GRID:
+        raise ValueError(f"out_of_grid must be one of {OUT_OF_GRID}, got {out_of_grid!r}")
+    if not np.isfinite(tol):
+        raise ValueError("tol must be finite")
+    t0 = time.perf_counter()
+    tr = transitions if transitions is not None else build_transitions(system, grid, mode)
+    X = grid.physical_grid_points()
+    adm = query.admissible(X, system)
+    excluded = 0
+    if out_of_grid == "exclude":
+        excluded = int((adm & tr.physical_outside).sum())
+        adm = adm & ~tr.physical_outside
+    l = np.asarray(query.target(grid.points(), system), dtype=np.float64).astype(np.float32)
+    t1 = time.perf_counter()
+    values = np.empty((steps + 1, grid.states), dtype=np.float32)
+    values[0] = l
+    maximize = query.strategy == "max"
+    for k in range(1, steps + 1):
+        kernels.backup(values[k - 1], l, values[k], tr.pidx, tr.pw, tr.eidx, tr.ew, tr.eoff, adm, maximize)
+    t2 = time.perf_counter()
+    stats = SolveStats(solve_s=t2 - t1, precompute_s=t1 - t0,
+                       backups=int(steps) * int(adm.sum()) * grid.n_estimate,
+                       physical_out_of_grid=int((adm & tr.physical_outside).sum()) * grid.n_estimate
+                       if out_of_grid == "clip" else 0,
+                       estimate_out_of_grid=int(tr.estimate_outside), excluded_controls=excluded)
+    cfg = {"system": system.describe(), "query": query.describe(), "steps": int(steps), "mode": mode,
+           "out_of_grid": out_of_grid}
+    if config:
+        cfg["user"] = config
+    return Solution(grid, values, float(system.dt), mode, query.strategy, float(tol), stats, cfg, system, query)
+
+
+def conservative_ttl(solutions: list[Solution], z0: np.ndarray) -> np.ndarray:
+    """``max over theta*`` of the TTLs of per-hypothesis solutions (s); ``inf`` if any is unreached."""
+    if not solutions:
+        raise ValueError("conservative_ttl needs at least one solution")
+    return np.max(np.stack([s.ttl(z0) for s in solutions]), axis=0)

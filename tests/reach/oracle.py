@@ -1,0 +1,41 @@
+"""Exact TTL by enumerating every admissible control sequence with the exact (non-grid) dynamics.
+
+``hit_k(z)``: the target is (for ``min``: can be; for ``max``: must be) reached within ``k`` steps:
+    hit_0(z) = l(z) <= 0,   hit_k(z) = hit_0(z) or  any/all_{u in U(x)} hit_{k-1}(f(z, u)).
+A state with no admissible control does not move. TTL = min{k : hit_k(z0)}.
+"""
+import numpy as np
+
+
+def exact_ttl_steps(system, query, z0, horizon, tol=0.0):
+    z0 = np.atleast_2d(np.asarray(z0, dtype=float))
+    return np.array([_one(system, query, z[None, :], horizon, tol) for z in z0])
+
+
+def _one(system, query, z, horizon, tol):
+    for k in range(horizon + 1):
+        if _hit(system, query, z, k, tol)[0]:
+            return k
+    return -1
+
+
+def _hit(system, query, z, k, tol):
+    """Vectorised over rows of z."""
+    inside = query.target(z, system) <= tol
+    if k == 0:
+        return inside
+    adm = query.admissible(z[:, : system.state_dim], system)
+    maximize = query.strategy == "max"
+    res = np.full(z.shape[0], maximize)
+    any_adm = adm.any(axis=1)
+    for u in range(system.n_controls):
+        rows = adm[:, u]
+        if not rows.any():
+            continue
+        h = _hit(system, query, system.step(z[rows], u), k - 1, tol)
+        if maximize:
+            res[rows] &= h
+        else:
+            res[rows] |= h
+    res[~any_adm] = False  # cannot move: only what is already inside counts
+    return inside | res
