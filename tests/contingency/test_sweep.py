@@ -1,0 +1,300 @@
+"""Tests of the sweep machinery: spec validation, expansion, backends, resume after a kill, failures.
+
+The episode function here is a small real one of our own: a deterministic pure function of the
+episode parameters (seeded by them) that raises for planner "boom" and kills its own worker process
+for planner "crash". Workers import it by module name (this directory is on sys.path under pytest,
+and spawn workers inherit sys.path).
+"""
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from contingency.store import STATUS_FAILED, EpisodeStore
+from contingency.sweep import (
+    NA_PRIOR,
+    SweepSpec,
+    apply_overrides,
+    expand,
+    load_spec,
+    main,
+    run_sweep,
+)
+
+HERE = Path(__file__).resolve().parent
+PLANNERS = ("safeguard-all", "heuristic", "max-ttl", "adaptive-ttl", "boom", "crash")
+DRIVERS = ("noisily-rational", "rational")
+
+
+def fake_episode(params: dict) -> dict:
+    """Deterministic in the parameters; 'boom' raises, 'crash' kills the worker process."""
+    time.sleep(float(params.get("delay_s", 0.0)))
+    if params["planner"] == "boom":
+        raise RuntimeError("planner boom raised on purpose")
+    if params["planner"] == "crash":
+        os._exit(3)
+    rng = random.Random(json.dumps(params, sort_keys=True))
+    return {
+        "collision": rng.random() < 0.25,
+        "min_distance_m": rng.gauss(0.8, 0.6),
+        "goal_distance_m": rng.uniform(0.0, 8.0),
+        "confidence_reached_s": None if rng.random() < 0.3 else rng.uniform(0.2, 2.0),
+        "branch_time_s": rng.uniform(0.0, 1.5),
+        "fallbacks": rng.randrange(3),
+        "prior_seen": params["prior"],
+    }
+
+
+def _raw(**kw) -> dict:
+    raw = {
+        "name": "t",
+        "planners": ["safeguard-all", "heuristic", "max-ttl"],
+        "drivers": ["noisily-rational"],
+        "goals": ["straight", "left"],
+        "priors": {"correct": 0.8, "incorrect": 0.2, "uniform": 0.5},
+        "levels": {"robot_speed": {"stopped": 0.0, "fast": 5.0}, "human_speed": {"slow": 4.0}},
+        "seeds": 2,
+    }
+    raw.update(kw)
+    return raw
+
+
+def _spec(**kw) -> SweepSpec:
+    return SweepSpec.from_dict(_raw(**kw))
+
+
+def _snapshot(store: EpisodeStore) -> list[tuple]:
+    """Everything stored except wall-clock timing."""
+    return [(e.config_hash, e.key, e.params, e.status, e.record, (e.error or "").splitlines()[:1])
+            for e in store.episodes()]
+
+
+def _run(spec, path, **kw):
+    kw.setdefault("episode_fn", fake_episode)
+    kw.setdefault("progress", False)
+    kw.setdefault("known_planners", PLANNERS)
+    kw.setdefault("known_drivers", DRIVERS)
+    with EpisodeStore(path) as st:
+        report = run_sweep(spec, st, **kw)
+        return report, _snapshot(st)
+
+
+# ------------------------------------------------------------------------------ spec + expansion
+def test_expand_counts_priors_and_order():
+    spec = _spec()
+    eps = expand(spec)
+    # per seed, per speed combo, per goal: safeguard once + 2 planners x 3 priors
+    assert len(eps) == 2 * 2 * 2 * (1 + 2 * 3)
+    assert len({e.config_hash for e in eps}) == len(eps)
+    assert [e.key["seed"] for e in eps[: len(eps) // 2]] == [0] * (len(eps) // 2)  # seed outermost
+    sg = [e for e in eps if e.key["planner"] == "safeguard-all"]
+    assert {e.key["prior"] for e in sg} == {NA_PRIOR} and {e.params["prior"] for e in sg} == {0.5}
+    by = {(e.key["planner"], e.key["prior"], e.key["goal"]): e.params["prior"] for e in eps}
+    assert by[("max-ttl", "correct", "straight")] == 0.8
+    assert by[("max-ttl", "correct", "left")] == pytest.approx(0.2)  # b(straight) = 1 - 0.8
+    assert by[("max-ttl", "incorrect", "left")] == pytest.approx(0.8)
+    assert by[("heuristic", "uniform", "left")] == 0.5
+    e = eps[0]
+    assert e.params["robot_speed"] in (0.0, 5.0) and e.key["robot_speed"] in ("stopped", "fast")
+    assert expand(spec) == eps  # deterministic
+
+
+def test_seed_list_seed_base_and_episode_fields():
+    spec = _spec(seeds=[3, 7], episode={"delay_s": 0.0})
+    assert spec.seeds == (3, 7)
+    assert _spec(seeds=2, seed_base=10).seeds == (10, 11)
+    assert all(e.params["delay_s"] == 0.0 for e in expand(spec))
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        ({"bogus": 1}, "unknown key"),
+        ({"planners": []}, "planners must not be empty"),
+        ({"planners": ["a", "a"]}, "duplicates"),
+        ({"drivers": 3}, "drivers must be a list"),
+        ({"goals": ["right"]}, "goals"),
+        ({"priors": {"correct": 1.5}}, r"priors.correct = 1.5 outside the allowed range \(0.0, 1.0\)"),
+        ({"priors": {"correct": 0.0}}, "priors.correct"),
+        ({"priors": {"n/a": 0.5}}, "reserved"),
+        ({"levels": {"robot_speed": {"fast": "quick"}}}, "levels.robot_speed.fast must be a finite number"),
+        ({"levels": {"robot_speed": {}}}, "levels.robot_speed must be a non-empty table"),
+        ({"levels": {"seed": {"a": 1.0}}}, "sweep axis"),
+        ({"seeds": 0}, "seeds = 0"),
+        ({"seeds": [1, 1]}, "duplicates"),
+        ({"seeds": 2.5}, "seeds must be"),
+        ({"seed_base": -1}, "seed_base"),
+        ({"episode": {"robot_speed": 1.0}}, "sweep axes"),
+        ({"name": 3}, "name must be a string"),
+    ],
+)
+def test_malformed_spec_is_a_clear_error(change, match):
+    with pytest.raises(ValueError, match=match):
+        SweepSpec.from_dict(_raw(**change), source="cfg.toml")
+
+
+def test_load_spec_file_errors_and_overrides(tmp_path):
+    with pytest.raises(ValueError, match="does not exist"):
+        load_spec(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("planners = [\n")
+    with pytest.raises(ValueError, match="not valid TOML"):
+        load_spec(bad)
+    good = tmp_path / "good.toml"
+    good.write_text(textwrap.dedent("""
+        name = "g"
+        planners = ["max-ttl"]
+        drivers = ["rational"]
+        seeds = 1
+        [levels.robot_speed]
+        slow = 2.0
+    """))
+    spec = load_spec(good, ["seeds=3", "priors.correct=0.9", "levels.robot_speed.fast=5",
+                            'planners=["heuristic", "max-ttl"]', "name=renamed"])
+    assert spec.seeds == (0, 1, 2) and spec.priors["correct"] == 0.9
+    assert spec.levels["robot_speed"] == {"slow": 2.0, "fast": 5.0}
+    assert spec.planners == ("heuristic", "max-ttl") and spec.name == "renamed"
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        apply_overrides({}, ["seeds"])
+    with pytest.raises(ValueError, match="seeds = -2"):
+        load_spec(good, ["seeds=-2"])
+
+
+def test_changed_config_gives_new_hashes():
+    a = {e.config_hash for e in expand(_spec())}
+    b = {e.config_hash for e in expand(_spec(priors={"correct": 0.9, "incorrect": 0.2, "uniform": 0.5}))}
+    c = {e.config_hash for e in expand(_spec(salt="v2"))}
+    assert a != b and len(a & b) > 0  # only the episodes using priors.correct changed
+    assert not (a & c)
+
+
+# ------------------------------------------------------------------------------ running
+def test_unknown_names_fail_before_anything_runs(tmp_path):
+    calls = tmp_path / "calls"
+
+    def never(params):  # pragma: no cover - must not be called
+        calls.write_text("ran")
+        return {}
+
+    for kw, match in [({"planners": ["max-ttl", "nope"]}, r"unknown planner\(s\) \['nope'\]"),
+                      ({"drivers": ["reckless"]}, r"unknown driver\(s\) \['reckless'\]")]:
+        with EpisodeStore(tmp_path / "s.sqlite") as st:
+            with pytest.raises(ValueError, match=match):
+                run_sweep(_spec(**kw), st, episode_fn=never, workers=0, progress=False,
+                          known_planners=PLANNERS, known_drivers=DRIVERS)
+            assert len(st) == 0
+    with EpisodeStore(tmp_path / "s.sqlite") as st:
+        with pytest.raises(ValueError, match="not EpisodeConfig fields"):
+            run_sweep(_spec(), st, episode_fn=never, workers=0, progress=False, known_fields={"planner"})
+        with pytest.raises(ValueError, match="workers"):
+            run_sweep(_spec(), st, episode_fn=never, workers=-1)
+        with pytest.raises(ValueError, match="module:function|cannot import"):
+            run_sweep(_spec(), st, episode_fn="no_such_module_xyz:f", workers=0)
+    assert not calls.exists()
+
+
+def test_failures_are_recorded_and_the_sweep_goes_on(tmp_path):
+    spec = _spec(planners=["boom", "max-ttl"], seeds=1)
+    report, snap = _run(spec, tmp_path / "s.sqlite", workers=0)
+    assert report.total == report.ran == len(snap) == 2 * 2 * 2 * 3  # speeds x goals x planners x priors
+    failed = [s for s in snap if s[3] == STATUS_FAILED]
+    assert len(failed) == report.failed == len(snap) // 2
+    assert all(s[1]["planner"] == "boom" and "planner boom raised" in s[5][0] for s in failed)
+    assert all(s[4] is not None for s in snap if s[1]["planner"] == "max-ttl")
+
+
+def test_process_pool_equals_inline_and_resume_skips_done(tmp_path, capsys):
+    spec = _spec(planners=["safeguard-all", "max-ttl", "boom"])
+    r0, inline = _run(spec, tmp_path / "a.sqlite", workers=0)
+    r1, pooled = _run(spec, tmp_path / "b.sqlite", workers=2, progress=True)
+    assert pooled == inline and r1.ran == r0.total
+    err = capsys.readouterr().err
+    assert f"{r0.total}/{r0.total}" in err and "ep/s" in err  # tqdm: done/total and rate
+    r2, again = _run(spec, tmp_path / "b.sqlite", workers=2)
+    assert r2.ran == 0 and r2.skipped == r0.total and again == pooled
+    # more seeds: only the new ones run
+    r3, more = _run(_spec(planners=["safeguard-all", "max-ttl", "boom"], seeds=3), tmp_path / "b.sqlite", workers=0)
+    assert r3.skipped == r0.total and r3.ran == r0.total // 2
+
+
+def test_retry_failed_reruns_only_failures(tmp_path):
+    spec = _spec(planners=["boom", "max-ttl"], seeds=1)
+    path = tmp_path / "s.sqlite"
+    _run(spec, path, workers=0)
+    report, _ = _run(spec, path, workers=0, retry_failed=True)
+    assert report.ran == report.failed == 12 and report.skipped == 12
+
+
+def test_worker_crash_is_recorded_and_the_pool_recovers(tmp_path):
+    spec = _spec(planners=["crash", "max-ttl"], goals=["straight"], seeds=1,
+                 levels={"robot_speed": {"slow": 2.0}})
+    report, snap = _run(spec, tmp_path / "s.sqlite", workers=2)
+    assert len(snap) == report.total == 6
+    by_planner = {}
+    for s in snap:
+        by_planner.setdefault(s[1]["planner"], []).append(s)
+    assert all(s[3] == STATUS_FAILED and "worker process died" in s[5][0] for s in by_planner["crash"])
+    assert all(s[3] == "ok" for s in by_planner["max-ttl"])
+
+
+def test_killed_sweep_resumes_to_the_same_records(tmp_path):
+    cfg = tmp_path / "k.toml"
+    cfg.write_text(textwrap.dedent("""
+        name = "kill"
+        planners = ["safeguard-all", "max-ttl", "boom"]
+        drivers = ["noisily-rational"]
+        seeds = 2
+        [levels.robot_speed]
+        slow = 2.0
+        [episode]
+        delay_s = 0.15
+    """))
+    ref_path, run_path = tmp_path / "ref.sqlite", tmp_path / "run.sqlite"
+    common = ["--config", str(cfg), "--episode-fn", "test_sweep:fake_episode", "--no-progress"]
+    assert main(common + ["--store", str(ref_path), "--workers", "0"]) == 0
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")])}
+    cmd = [sys.executable, "-m", "contingency.sweep", *common, "--store", str(run_path), "--workers", "2"]
+    proc = subprocess.Popen(cmd, env=env, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 60
+        n = 0
+        while time.time() < deadline and proc.poll() is None:
+            if run_path.exists():
+                with EpisodeStore(run_path) as st:
+                    n = len(st)
+                if n >= 3:
+                    break
+            time.sleep(0.05)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its own worker processes
+        proc.wait()
+    with EpisodeStore(ref_path) as st:
+        ref = _snapshot(st)
+    with EpisodeStore(run_path) as st:
+        partial = _snapshot(st)
+    assert 3 <= len(partial) < len(ref), "the kill must land part-way"
+    assert all(p in ref for p in partial)  # what was stored before the kill is complete and correct
+    assert main(common + ["--store", str(run_path), "--workers", "2"]) == 0
+    with EpisodeStore(run_path) as st:
+        assert _snapshot(st) == ref
+
+
+def test_dask_local_cluster_equals_process_pool(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    spec = _spec(planners=["safeguard-all", "heuristic", "boom"], seeds=1)
+    _, pooled = _run(spec, tmp_path / "pool.sqlite", workers=2)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None, silence_logs=40) as cluster:
+        report, on_dask = _run(spec, tmp_path / "dask.sqlite", scheduler=cluster.scheduler_address)
+    assert report.ran == len(pooled) and on_dask == pooled
