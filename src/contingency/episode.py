@@ -1,0 +1,344 @@
+"""One closed-loop episode: planner vs simulated human in the highway-env world, belief learnt online.
+
+Per model step (``model.dt`` s, 0.1 s for the ``highway`` preset), in this order:
+1. the planner gets the robot state, the observed human history and the current belief, and returns
+   the controls to hold for this step (an exception or a non-finite control is caught, recorded in
+   ``planner_failures`` and replaced by the brake fallback: steering 0, the strongest braking that does
+   not reverse);
+2. the driver picks the human's action from the true goal (it may read the belief: the adversary does);
+3. the world advances (``n_substeps`` highway-env frames); collisions are highway-env's ``crashed`` flag;
+4. the robot observes the human's new state, infers the action it took (``observed_action``) and
+   updates its belief with ``model.learner.update``: the very learner object ``reach`` analyses.
+
+The episode ends at a collision, when the robot passes its goal (``stop_at_goal``), or at ``duration_s``.
+Frame: highway-env intersection frame (x right, y down); m, s, rad.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+
+from contingency.drivers import DriverContext, available_drivers, make_driver
+from contingency.human_vehicle import observed_action
+from contingency.world import IntersectionWorld, WorldConfig, load_human_model, model_step_fn
+
+__all__ = ["EpisodeConfig", "EpisodeRecord", "run_episode", "get_oracle", "TIMING_FIELDS"]
+
+GOALS = ("straight", "left")
+TIMING_FIELDS = ("solve_ms_median", "solve_ms_p95", "solve_ms_max", "wall_ms_median", "elapsed_s")
+"""Record fields that measure wall time (they differ between otherwise identical runs)."""
+
+
+def _check_range(name: str, value: float, lo: float, hi: float, open_lo: bool = False) -> float:
+    v = float(value)
+    ok = np.isfinite(v) and (v > lo if open_lo else v >= lo) and v <= hi
+    if not ok:
+        br = "(" if open_lo else "["
+        raise ValueError(f"{name} must be in {br}{lo}, {hi}], got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class EpisodeConfig:
+    """One episode. Speeds in m/s, times in s; ``prior`` = b("straight") at t = 0 (open interval (0, 1)).
+
+    ``goal``: the human's true goal. ``human_speed=None``: the model preset's speed.
+    ``confidence``: belief level in the true goal whose first crossing is recorded.
+    ``planner_options``: keyword arguments for ``make_planner`` (stored sorted, as pairs).
+    """
+
+    planner: str = "max-ttl"
+    goal: str = "straight"
+    prior: float = 0.5
+    driver: str = "noisily-rational"
+    seed: int = 0
+    robot_speed: float = 6.0
+    human_speed: float | None = None
+    duration_s: float = 8.0
+    confidence: float = 0.9
+    n_substeps: int = 2
+    background_cars: int = 0
+    stop_at_goal: bool = True
+    planner_options: tuple = ()
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.planner, str) or not self.planner:
+            raise ValueError(f"planner must be a non-empty name, got {self.planner!r}")
+        if self.goal not in GOALS:
+            raise ValueError(f"goal must be one of {GOALS}, got {self.goal!r}")
+        object.__setattr__(self, "prior", _check_range("prior", self.prior, 0.0, 1.0, open_lo=True))
+        if not self.prior < 1.0:
+            raise ValueError(f"prior must be in the open interval (0, 1), got {self.prior!r}")
+        if self.driver not in available_drivers():
+            raise ValueError(f"unknown driver {self.driver!r}; valid drivers: {', '.join(available_drivers())}")
+        if isinstance(self.seed, bool) or int(self.seed) != self.seed or not 0 <= self.seed < 2**63:
+            raise ValueError(f"seed must be an integer in [0, 2**63), got {self.seed!r}")
+        object.__setattr__(self, "seed", int(self.seed))
+        object.__setattr__(self, "robot_speed", _check_range("robot_speed", self.robot_speed, 0.0, 20.0))
+        if self.human_speed is not None:
+            object.__setattr__(self, "human_speed", _check_range("human_speed", self.human_speed, 0.0, 20.0, True))
+        object.__setattr__(self, "duration_s", _check_range("duration_s", self.duration_s, 0.0, 120.0, True))
+        object.__setattr__(self, "confidence", _check_range("confidence", self.confidence, 0.5, 1.0, True))
+        if not self.confidence < 1.0:
+            raise ValueError(f"confidence must be in (0.5, 1), got {self.confidence!r}")
+        if int(self.n_substeps) != self.n_substeps or not 1 <= self.n_substeps <= 100:
+            raise ValueError(f"n_substeps must be an integer in [1, 100], got {self.n_substeps!r}")
+        if int(self.background_cars) != self.background_cars or not 0 <= self.background_cars <= 20:
+            raise ValueError(f"background_cars must be an integer in [0, 20], got {self.background_cars!r}")
+        opts = self.planner_options
+        if isinstance(opts, Mapping):
+            opts = tuple(sorted(opts.items()))
+        try:
+            opts = tuple((str(k), v) for k, v in opts)
+        except (TypeError, ValueError):
+            raise ValueError("planner_options must be a mapping or (name, value) pairs") from None
+        object.__setattr__(self, "planner_options", opts)
+
+    def to_dict(self) -> dict:
+        """JSON-able dict of the configuration (``planner_options`` as a dict)."""
+        d = asdict(self)
+        d["planner_options"] = dict(self.planner_options)
+        return d
+
+
+def _json_time(t: float | None) -> float | None:
+    return None if t is None or not math.isfinite(t) else float(t)
+
+
+@dataclass
+class EpisodeRecord:
+    """What one episode measured. Distances in m (signed: negative = footprints overlap), times in s.
+
+    ``branch_times_s`` holds the planner's branch time at every step (``None`` = infinite: never
+    branch); ``branch_time_s`` is the one used at the first step. ``belief`` is b("straight") at
+    ``times_s``. Trajectories are ``robot_states`` (x, y, heading, speed) and ``human_states``
+    (x, y, phi) at ``times_s``; ``human_actions`` and ``observed_actions`` per step.
+    """
+
+    config: dict
+    collision: bool
+    collision_time_s: float | None
+    min_distance_m: float
+    goal_distance_m: float
+    reached_goal: bool
+    time_to_goal_s: float | None
+    confidence_reached_s: float | None
+    branch_time_s: float | None
+    branch_times_s: list
+    solve_ms_median: float | None
+    solve_ms_p95: float | None
+    solve_ms_max: float | None
+    wall_ms_median: float | None
+    solver_successes: int
+    fallbacks: int
+    fallback_kinds: dict
+    planner_failures: list
+    driver_fallback_steps: int
+    steps: int
+    duration_s: float
+    times_s: list
+    belief: list
+    human_actions: list
+    observed_actions: list
+    robot_states: list
+    human_states: list
+    elapsed_s: float
+    frames: list = field(default_factory=list, repr=False)
+
+    def to_dict(self, traces: bool = True) -> dict:
+        """JSON-able dict (no NaN/inf: an infinite or missing time is ``None``); ``traces=False`` drops
+        the per-step lists except the belief."""
+        d = {k: v for k, v in self.__dict__.items() if k != "frames"}
+        if not traces:
+            for k in ("robot_states", "human_states", "human_actions", "observed_actions", "branch_times_s"):
+                d.pop(k)
+        return d
+
+
+# ---- the TTL oracle (built once per model and settings, per process) -------------------------------------
+_ORACLES: dict = {}
+
+
+def get_oracle(model, **kw: Any):
+    """``reach``'s TTL oracle for ``model`` (cached per process by model identity and keyword arguments)."""
+    key = (id(model), tuple(sorted(kw.items())))
+    if key not in _ORACLES:
+        from reach.scenarios.intersection import ttl_oracle
+
+        _ORACLES[key] = (model, ttl_oracle(model, **kw))
+    return _ORACLES[key][1]
+
+
+def _build_planner(cfg: EpisodeConfig, model, oracle_factory):
+    """``make_planner(cfg.planner, **options)``, adding ``oracle``/``model`` if the factory takes them."""
+    from contingency.planners.registry import _REGISTRY, available_planners, make_planner
+
+    if cfg.planner not in available_planners():
+        raise ValueError(f"unknown planner {cfg.planner!r}; valid planners: {', '.join(available_planners())}")
+    kw = dict(cfg.planner_options)
+    try:
+        params = inspect.signature(_REGISTRY[cfg.planner]).parameters
+    except (TypeError, ValueError):
+        params = {}
+    takes_kwargs = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    if "oracle" in params and "oracle" not in kw:
+        kw["oracle"] = oracle_factory()
+    if "model" in params and "model" not in kw and not takes_kwargs:
+        kw["model"] = model
+    return make_planner(cfg.planner, **kw)
+
+
+def _brake(state: np.ndarray, dt: float, a_min: float) -> tuple[float, float]:
+    """Steering 0 and the strongest deceleration (>= a_min) that stops without reversing within dt."""
+    return max(a_min, -max(state[3], 0.0) / dt), 0.0
+
+
+def _percentile(xs: list, q: float) -> float | None:
+    return float(np.percentile(xs, q)) if xs else None
+
+
+def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, oracle=None) -> EpisodeRecord:
+    """Run one closed-loop episode and return its record; ``video`` = path of a GIF to write.
+
+    ``model``/``oracle`` override the ``reach`` human model (default ``build_model("highway")`` at
+    ``cfg.human_speed``) and the TTL oracle (default ``ttl_oracle(model)``, built only if needed).
+    """
+    from contingency.planners.base import PlannerInput
+
+    if not isinstance(cfg, EpisodeConfig):
+        raise ValueError(f"cfg must be an EpisodeConfig, got {type(cfg).__name__}")
+    t_start = time.perf_counter()
+    model = model if model is not None else load_human_model(cfg.human_speed)
+    dt = float(model.dt)
+    goal_index = tuple(model.goal_names).index(cfg.goal)
+    oracle_box: list = [oracle]
+
+    def oracle_factory():
+        if oracle_box[0] is None:
+            oracle_box[0] = get_oracle(model)
+        return oracle_box[0]
+
+    human_start = getattr(model, "human_start", None)
+    wkw = {} if human_start is None else {"human_start": tuple(np.asarray(human_start, float))}
+    wcfg = WorldConfig(robot_speed=cfg.robot_speed, model_dt=dt, n_substeps=cfg.n_substeps,
+                       background_cars=cfg.background_cars, **wkw)
+    world = IntersectionWorld(wcfg, model_step_fn(model), float(model.speed))
+    world.reset(cfg.seed)
+    driver = make_driver(cfg.driver, DriverContext(model, cfg.goal, cfg.seed, oracle_factory))
+    planner = _build_planner(cfg, model, oracle_factory)
+    planner.reset()
+
+    learner = model.learner
+    e = learner.from_belief(np.array([cfg.prior, 1.0 - cfg.prior]))
+    x_h = world.human_state
+    history = [x_h]
+    times, beliefs = [0.0], [float(cfg.prior)]
+    robot_states, human_states = [world.robot_state.tolist()], [x_h.tolist()]
+    human_actions, seen_actions, branch_times = [], [], []
+    solve_ms, wall_ms, failures, frames = [], [], [], []
+    fallback_kinds: dict[str, int] = {}
+    successes = 0
+    min_dist = world.distance()
+    collision, collision_t, time_to_goal = False, None, None
+    conf_t = 0.0 if (cfg.prior, 1.0 - cfg.prior)[goal_index] >= cfg.confidence else None
+    n_steps = int(round(cfg.duration_s / dt))
+    a_min = wcfg.acceleration_range[0]
+
+    for k in range(n_steps):
+        b = learner.to_belief(e)[0]
+        rs = world.robot_state
+        plan = None
+        try:
+            inp = PlannerInput(time_s=world.time_s, robot_state=np.concatenate([rs[:3], [max(rs[3], 0.0)]]),
+                               human_history=np.array(history), belief=b)
+            out = planner.plan(inp)
+            a, d = float(out.acceleration), float(out.steering)
+            if not (math.isfinite(a) and math.isfinite(d)):
+                raise ValueError(f"planner returned a non-finite control ({a}, {d})")
+            diag = out.diagnostics
+            plan = out.plan
+            solve_ms.append(float(diag.solve_ms))
+            wall_ms.append(float(diag.wall_ms))
+            successes += bool(diag.success)
+            branch_times.append(_json_time(diag.branch_time_s))
+            if diag.fallback:
+                fallback_kinds[diag.fallback] = fallback_kinds.get(diag.fallback, 0) + 1
+        except Exception as exc:  # noqa: BLE001 - any planner failure: record it, brake, go on
+            failures.append({"time_s": world.time_s, "error": f"{type(exc).__name__}: {exc}"})
+            fallback_kinds["brake"] = fallback_kinds.get("brake", 0) + 1
+            branch_times.append(None)
+            a, d = _brake(rs, dt, a_min)
+        a = max(a, -max(rs[3], 0.0) / dt)  # never reverse: the planners' model keeps speed >= 0
+        if video is not None:
+            frames.append({"time_s": world.time_s, "robot": rs.copy(), "human": x_h.copy(),
+                           "plan": plan, "belief": b.copy()})
+
+        u = driver.act(x_h, b, k)
+        step = world.advance(a, d, u)
+        u_seen = observed_action(model, x_h, step.human_state)
+        e = learner.update(e, x_h[None], np.array([u_seen]))
+        x_h = step.human_state
+        history.append(x_h)
+        b_new = learner.to_belief(e)[0]
+
+        times.append(step.time_s)
+        beliefs.append(float(b_new[0]))
+        robot_states.append(step.robot_state.tolist())
+        human_states.append(x_h.tolist())
+        human_actions.append(int(u))
+        seen_actions.append(int(u_seen))
+        min_dist = min(min_dist, step.min_distance_m)
+        if conf_t is None and b_new[goal_index] >= cfg.confidence:
+            conf_t = step.time_s
+        if step.crashed:
+            collision, collision_t = True, step.time_s
+            break
+        if time_to_goal is None and world.reached_goal():
+            time_to_goal = step.time_s
+            if cfg.stop_at_goal:
+                break
+
+    if video is not None:
+        from contingency.animation import write_gif
+
+        frames.append({"time_s": world.time_s, "robot": world.robot_state, "human": x_h.copy(), "plan": None,
+                       "belief": learner.to_belief(e)[0]})
+        write_gif(video, frames, world, beliefs=(times, beliefs), goal=cfg.goal)
+
+    return EpisodeRecord(
+        config=cfg.to_dict(),
+        collision=collision,
+        collision_time_s=collision_t,
+        min_distance_m=float(min_dist),
+        goal_distance_m=world.goal_distance(),
+        reached_goal=time_to_goal is not None,
+        time_to_goal_s=time_to_goal,
+        confidence_reached_s=conf_t,
+        branch_time_s=branch_times[0] if branch_times else None,
+        branch_times_s=branch_times,
+        solve_ms_median=_percentile(solve_ms, 50),
+        solve_ms_p95=_percentile(solve_ms, 95),
+        solve_ms_max=max(solve_ms) if solve_ms else None,
+        wall_ms_median=_percentile(wall_ms, 50),
+        solver_successes=successes,
+        fallbacks=sum(fallback_kinds.values()),
+        fallback_kinds=fallback_kinds,
+        planner_failures=failures,
+        driver_fallback_steps=int(getattr(driver, "fallback_steps", 0)),
+        steps=len(human_actions),
+        duration_s=world.time_s,
+        times_s=times,
+        belief=beliefs,
+        human_actions=human_actions,
+        observed_actions=seen_actions,
+        robot_states=robot_states,
+        human_states=human_states,
+        elapsed_s=time.perf_counter() - t_start,
+        frames=frames,
+    )

@@ -1,0 +1,152 @@
+"""Closed loop: online belief = reach's learner, fallbacks on planner failure, determinism."""
+
+import math
+
+import numpy as np
+import pytest
+
+from contingency.episode import TIMING_FIELDS, EpisodeConfig, run_episode
+from contingency.planners.base import Planner, PlannerDiagnostics, PlannerOutput
+from contingency.planners.registry import available_planners, register_planner
+
+TURN, DT, SPEED = 2.0, 0.1, 6.0
+
+
+class StandInModel:
+    """reach-interface stand-in (Dubins step, Boltzmann likelihood, reach's own BayesLearner)."""
+
+    dt = DT
+    speed = SPEED
+    turn_rates = np.array([-TURN, 0.0, TURN])
+    goal_names = ("straight", "left")
+
+    def __init__(self):
+        from reach.learners import BayesLearner
+
+        self.learner = BayesLearner(self.likelihood, n_hypotheses=2)
+
+    def step(self, x, u):
+        x = np.atleast_2d(np.asarray(x, float))
+        u = np.broadcast_to(np.asarray(u), (x.shape[0],))
+        w = self.turn_rates[u.astype(int)]
+        return np.stack([x[:, 0] + SPEED * DT * np.cos(x[:, 2]), x[:, 1] + SPEED * DT * np.sin(x[:, 2]),
+                         x[:, 2] + w * DT], axis=1)
+
+    def likelihood(self, x):
+        x = np.atleast_2d(x)
+        q_s = np.broadcast_to(-np.abs(self.turn_rates)[None, :], (x.shape[0], 3))
+        want_left = (x[:, 1] > -12)[:, None]  # the left-turner starts turning once past y = -12 m
+        q_l = np.where(want_left, -np.abs(self.turn_rates + TURN)[None, :], q_s)
+        p = np.exp(np.stack([q_s, q_l], axis=2))
+        return p / p.sum(axis=1, keepdims=True)
+
+
+class Creep(Planner):
+    """Drives straight at constant speed; raises at the configured step times."""
+
+    def __init__(self, fail_at=(), fallback_at=()):
+        self.fail_at, self.fallback_at = set(fail_at), set(fallback_at)
+        self.k = 0
+
+    def name(self):
+        return "test-creep"
+
+    def reset(self):
+        self.k = 0
+
+    def compute_plan(self, inp):
+        k, self.k = self.k, self.k + 1
+        if k in self.fail_at:
+            raise RuntimeError("solver exploded")
+        fb = "shared-segment" if k in self.fallback_at else None
+        return PlannerOutput(0.0, 0.0, None, PlannerDiagnostics(solve_ms=1.0, fallback=fb, branch_time_s=0.3))
+
+
+if "test-creep" not in available_planners():
+    register_planner("test-creep", Creep)
+
+
+def _cfg(**kw):
+    base = dict(planner="test-creep", goal="left", prior=0.5, driver="noisily-rational", seed=1, duration_s=2.0)
+    base.update(kw)
+    return EpisodeConfig(**base)
+
+
+def test_in_loop_belief_equals_reach_learner_on_same_observations():
+    model = StandInModel()
+    rec = run_episode(_cfg(), model=model)
+    assert rec.steps == 20 and rec.observed_actions == rec.human_actions
+    e = model.learner.from_belief(np.array([0.5, 0.5]))
+    xs = np.array(rec.human_states)
+    want = [0.5]
+    for k, u in enumerate(rec.observed_actions):
+        np.testing.assert_allclose(model.step(xs[k][None], np.array([u]))[0], xs[k + 1], atol=0)
+        e = model.learner.update(e, xs[k][None], np.array([u]))
+        want.append(model.learner.to_belief(e)[0, 0])
+    assert rec.belief == want  # bit-identical: the same learner, the same observations
+    assert rec.belief[-1] < 0.5  # a left-turning human lowers b(straight)
+
+
+def test_planner_failure_is_caught_recorded_and_brakes():
+    model = StandInModel()
+    rec = run_episode(_cfg(planner_options={"fail_at": (3, 4), "fallback_at": (7,)}), model=model)
+    assert rec.steps == 20
+    assert [f["time_s"] for f in rec.planner_failures] == pytest.approx([0.3, 0.4])
+    assert "solver exploded" in rec.planner_failures[0]["error"]
+    assert rec.fallbacks == 3 and rec.fallback_kinds == {"brake": 2, "shared-segment": 1}
+    v = [s[3] for s in rec.robot_states]
+    assert v[3] == pytest.approx(6.0) and v[5] < v[3]  # braked during the two failed steps
+    assert min(v) >= 0.0
+    assert rec.branch_times_s[3] is None and rec.branch_time_s == pytest.approx(0.3)
+
+
+def test_same_seed_same_record_and_seed_matters():
+    model = StandInModel()
+    a = run_episode(_cfg(seed=7), model=model).to_dict()
+    b = run_episode(_cfg(seed=7), model=model).to_dict()
+    c = run_episode(_cfg(seed=8), model=model).to_dict()
+    for rec in (a, b, c):
+        for f in TIMING_FIELDS:
+            rec.pop(f)
+    assert a == b
+    assert a["human_actions"] != c["human_actions"]
+
+
+def test_record_fields_and_json():
+    import json
+
+    model = StandInModel()
+    rec = run_episode(_cfg(duration_s=1.0), model=model)
+    d = json.loads(json.dumps(rec.to_dict(), allow_nan=False))
+    for key in ("collision", "min_distance_m", "goal_distance_m", "confidence_reached_s", "branch_time_s",
+                "solve_ms_median", "fallbacks", "time_to_goal_s", "belief", "planner_failures"):
+        assert key in d
+    assert d["solve_ms_median"] == pytest.approx(1.0)
+    # min distance is the true footprint distance along the recorded trajectories (sampled at least as finely)
+    from contingency.metrics import signed_distance
+
+    sampled = min(signed_distance(np.array(r[:3]), np.array(h)) for r, h in zip(rec.robot_states, rec.human_states))
+    assert rec.min_distance_m <= sampled + 1e-12
+    assert math.isfinite(rec.goal_distance_m) and not rec.collision
+
+
+def test_collision_ends_episode():
+    class HeadOn(StandInModel):
+        human_start = (2.0, -2.0, np.pi / 2)
+
+    rec = run_episode(_cfg(goal="straight", driver="rational", duration_s=3.0), model=HeadOn())
+    assert rec.collision and rec.collision_time_s is not None and rec.steps < 30
+    assert rec.min_distance_m < 1.0
+
+
+def test_bad_config_rejected():
+    with pytest.raises(ValueError, match="prior"):
+        EpisodeConfig(prior=1.0)
+    with pytest.raises(ValueError, match="goal must be one of"):
+        EpisodeConfig(goal="right")
+    with pytest.raises(ValueError, match="valid drivers"):
+        EpisodeConfig(driver="ghost")
+    with pytest.raises(ValueError, match="seed"):
+        EpisodeConfig(seed=-3)
+    with pytest.raises(ValueError, match="valid planners"):
+        run_episode(EpisodeConfig(planner="no-such-planner"), model=StandInModel())
