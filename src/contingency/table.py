@@ -1,0 +1,354 @@
+"""The driving results table (the paper's Table I layout) from stored sweep episodes.
+
+Rows are (planner, prior kind); efficiency = the robot's final distance to its goal
+(``goal_distance_m``, lower is better), safety = the minimum signed distance between the two
+footprints (``min_distance_m``, negative = overlap). Means and sample standard deviations
+(ddof = 1, as MATLAB's ``std`` used by the reference; 0 for a single episode) are over every
+successful episode of the row: initial speeds, true goals, drivers and seeds. Failed episodes are
+counted per row and left out of the statistics. Outputs: Markdown, CSV, JSON and a plot of
+efficiency vs safety per planner, each with the paper's values beside ours.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from contingency.paper_values import PAPER_PLANNER_LABELS, paper_row
+from contingency.store import EpisodeStore, StoredEpisode
+
+__all__ = [
+    "ROW_KEYS",
+    "PRIOR_ORDER",
+    "aggregate",
+    "shape_checks",
+    "build_table",
+    "to_markdown",
+    "to_csv",
+    "plot_efficiency_vs_safety",
+    "write_outputs",
+    "add_table_arguments",
+    "table_command",
+]
+
+#: Keys every row has, in CSV column order (the first eight are the published JSON contract).
+ROW_KEYS = (
+    "planner", "prior", "episodes", "efficiency_mean_m", "efficiency_std_m", "safety_mean_m",
+    "safety_std_m", "collision_rate", "failures", "collisions", "confidence_reached_rate",
+    "branch_time_mean_s", "fallbacks_mean",
+    "paper_efficiency_mean_m", "paper_efficiency_std_m", "paper_safety_mean_m", "paper_safety_std_m",
+)
+PRIOR_ORDER = ("n/a", "correct", "incorrect", "uniform")
+_PLANNER_ORDER = ("safeguard-all", "heuristic", "max-ttl", "adaptive-ttl")
+
+
+def _stats(values: Sequence[float]) -> tuple[float | None, float | None]:
+    if not values:
+        return None, None
+    arr = np.asarray(values, dtype=float)
+    std = float(np.std(arr, ddof=1)) if arr.size > 1 else 0.0
+    return float(np.mean(arr)), std
+
+
+def _finite(v: Any) -> float | None:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    return float(v) if math.isfinite(v) else None
+
+
+def _branch_time(v: Any) -> float | None:
+    """A record's branch time: a number, or the mean of the finite ones in a per-step list."""
+    if isinstance(v, (list, tuple)):
+        vals = [f for f in (_finite(x) for x in v) if f is not None]
+        return float(np.mean(vals)) if vals else None
+    return _finite(v)
+
+
+def _order(values: Iterable[str], preferred: Sequence[str]) -> list[str]:
+    values = set(values)
+    first = [v for v in preferred if v in values]
+    return first + sorted(values - set(first))
+
+
+def aggregate(
+    episodes: Iterable[StoredEpisode],
+    planner_order: Sequence[str] = _PLANNER_ORDER,
+    by: Sequence[str] = (),
+) -> list[dict[str, Any]]:
+    """One row per (planner, prior[, *by]) with our statistics and the paper's values.
+
+    ``by`` adds key fields (e.g. ``("goal",)``) to the grouping for breakdown tables. The row
+    order is fixed by the planner and prior orders, never by the order of the episodes.
+    """
+    groups: dict[tuple, list[StoredEpisode]] = {}
+    for ep in episodes:
+        gk = (ep.key["planner"], ep.key["prior"], *(str(ep.key.get(b)) for b in by))
+        groups.setdefault(gk, []).append(ep)
+    planners = _order({g[0] for g in groups}, planner_order)
+    priors = _order({g[1] for g in groups}, PRIOR_ORDER)
+    rows: list[dict[str, Any]] = []
+    for gk in sorted(groups, key=lambda g: (planners.index(g[0]), priors.index(g[1]), *g[2:])):
+        eps = groups[gk]
+        ok = [e.record for e in eps if e.ok and e.record is not None]
+        bad = sum(1 for e in eps if not e.ok)
+        eff = [float(r["goal_distance_m"]) for r in ok]
+        saf = [float(r["min_distance_m"]) for r in ok]
+        col = [bool(r["collision"]) for r in ok]
+        conf = [r.get("confidence_reached_s") for r in ok if "confidence_reached_s" in r]
+        bts = [b for b in (_branch_time(r.get("branch_time_s")) for r in ok) if b is not None]
+        fbs = [float(r["fallbacks"]) for r in ok if _finite(r.get("fallbacks")) is not None]
+        e_mean, e_std = _stats(eff)
+        s_mean, s_std = _stats(saf)
+        paper = paper_row(gk[0], gk[1])
+        row: dict[str, Any] = {
+            "planner": gk[0], "prior": gk[1], "episodes": len(ok),
+            "efficiency_mean_m": e_mean, "efficiency_std_m": e_std,
+            "safety_mean_m": s_mean, "safety_std_m": s_std,
+            "collision_rate": (sum(col) / len(col)) if col else None,
+            "failures": bad, "collisions": sum(col),
+            "confidence_reached_rate": (sum(c is not None for c in conf) / len(conf)) if conf else None,
+            "branch_time_mean_s": float(np.mean(bts)) if bts else None,
+            "fallbacks_mean": float(np.mean(fbs)) if fbs else None,
+            "paper_efficiency_mean_m": paper.efficiency_mean_m if paper else None,
+            "paper_efficiency_std_m": paper.efficiency_std_m if paper else None,
+            "paper_safety_mean_m": paper.safety_mean_m if paper else None,
+            "paper_safety_std_m": paper.safety_std_m if paper else None,
+        }
+        for name, value in zip(by, gk[2:]):
+            row[name] = value
+        rows.append(row)
+    return rows
+
+
+def _find(rows: Sequence[Mapping[str, Any]], planner: str, prior: str | None = None) -> list[Mapping[str, Any]]:
+    return [r for r in rows if r["planner"] == planner and (prior is None or r["prior"] == prior)
+            and r["episodes"] > 0]
+
+
+def shape_checks(rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
+    """The paper's qualitative claims evaluated on our rows: ``{name: {"holds", "evidence"}}``.
+
+    ``holds`` is ``None`` when the rows needed are missing.
+    """
+    out: dict[str, dict[str, Any]] = {}
+    mt = _find(rows, "max-ttl")
+    out["max_ttl_never_collides"] = {
+        "holds": (all(r["collision_rate"] == 0 for r in mt)) if mt else None,
+        "evidence": {r["prior"]: r["collision_rate"] for r in mt},
+    }
+    sg = _find(rows, "safeguard-all")
+    if mt and sg:
+        ref = sg[0]["efficiency_mean_m"]
+        out["max_ttl_more_efficient_than_safeguard_all"] = {
+            "holds": all(r["efficiency_mean_m"] < ref for r in mt),
+            "evidence": {"safeguard-all": ref, **{f"max-ttl/{r['prior']}": r["efficiency_mean_m"] for r in mt}},
+        }
+    else:
+        out["max_ttl_more_efficient_than_safeguard_all"] = {"holds": None, "evidence": {}}
+    hw = _find(rows, "heuristic", "incorrect") + _find(rows, "heuristic", "uniform")
+    out["heuristic_collides_with_wrong_or_uniform_prior"] = {
+        "holds": all(r["collision_rate"] > 0 for r in hw) if len(hw) == 2 else None,
+        "evidence": {r["prior"]: r["collision_rate"] for r in hw},
+    }
+    comp = {}
+    for r in _find(rows, "adaptive-ttl"):
+        m = _find(rows, "max-ttl", r["prior"])
+        if m:
+            comp[r["prior"]] = {
+                "efficiency_gain_m": m[0]["efficiency_mean_m"] - r["efficiency_mean_m"],
+                "collision_rate_adaptive": r["collision_rate"], "collision_rate_max": m[0]["collision_rate"],
+                "safety_diff_m": r["safety_mean_m"] - m[0]["safety_mean_m"],
+            }
+    out["adaptive_ttl_vs_max_ttl"] = {
+        "holds": (all(c["efficiency_gain_m"] >= 0 and c["collision_rate_adaptive"] <= c["collision_rate_max"]
+                      for c in comp.values())) if comp else None,
+        "evidence": comp,
+    }
+    return out
+
+
+def build_table(episodes: Sequence[StoredEpisode], planner_order: Sequence[str] = _PLANNER_ORDER,
+                missing: int = 0, name: str = "") -> dict[str, Any]:
+    """The full table object: rows, per-goal rows, shape checks, timing and bookkeeping."""
+    rows = aggregate(episodes, planner_order)
+    timing = []
+    for planner in _order({e.key["planner"] for e in episodes}, planner_order):
+        ms = [float(e.record["solve_ms_median"]) for e in episodes
+              if e.ok and e.key["planner"] == planner and _finite((e.record or {}).get("solve_ms_median")) is not None]
+        timing.append({"planner": planner, "solve_ms_median": float(np.median(ms)) if ms else None})
+    errors: dict[str, int] = {}
+    for e in episodes:
+        if not e.ok:
+            head = (e.error or "unknown error").splitlines()[0][:160]
+            errors[head] = errors.get(head, 0) + 1
+    return {
+        "sweep": name,
+        "rows": rows,
+        "rows_by_goal": aggregate(episodes, planner_order, by=("goal",)),
+        "shape": shape_checks(rows),
+        "episodes_total": len(episodes),
+        "failures": sum(1 for e in episodes if not e.ok),
+        "missing": missing,
+        "failure_messages": dict(sorted(errors.items(), key=lambda kv: -kv[1])[:10]),
+        "timing": timing,
+    }
+
+
+def _ms(mean: float | None, std: float | None) -> str:
+    return "-" if mean is None else f"{mean:.2f} m ({std:.2f})"
+
+
+def _rate(v: float | None) -> str:
+    return "-" if v is None else f"{100 * v:.0f}%"
+
+
+def _label(planner: str) -> str:
+    return f"{planner} ({PAPER_PLANNER_LABELS[planner]})" if planner in PAPER_PLANNER_LABELS else planner
+
+
+def to_markdown(table: Mapping[str, Any]) -> str:
+    """The table in the paper's layout, ours beside the paper's, plus collision rate and failures."""
+    lines = [
+        "| planner | prior | episodes | efficiency (ours) | efficiency (paper) | safety (ours) "
+        "| safety (paper) | collision rate | failures |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in table["rows"]:
+        lines.append(
+            f"| {_label(r['planner'])} | {r['prior']} | {r['episodes']} "
+            f"| {_ms(r['efficiency_mean_m'], r['efficiency_std_m'])} "
+            f"| {_ms(r['paper_efficiency_mean_m'], r['paper_efficiency_std_m'])} "
+            f"| {_ms(r['safety_mean_m'], r['safety_std_m'])} "
+            f"| {_ms(r['paper_safety_mean_m'], r['paper_safety_std_m'])} "
+            f"| {_rate(r['collision_rate'])} | {r['failures']} |"
+        )
+    lines.append("")
+    lines.append("Efficiency: final distance from the robot to its goal (lower is better). Safety: minimum "
+                 "signed distance between the footprints (negative = overlap). Mean (sample std).")
+    shape = table.get("shape", {})
+    if shape:
+        lines.append("")
+        lines.append("| paper's claim | holds here |")
+        lines.append("|---|---|")
+        for name, c in shape.items():
+            verdict = {True: "yes", False: "**no**", None: "n/a (rows missing)"}[c["holds"]]
+            lines.append(f"| {name.replace('_', ' ')} | {verdict} |")
+    if table.get("failures") or table.get("missing"):
+        lines.append("")
+        lines.append(f"{table.get('failures', 0)} failed episode(s), {table.get('missing', 0)} not run yet.")
+        for msg, n in table.get("failure_messages", {}).items():
+            lines.append(f"- {n} x `{msg}`")
+    return "\n".join(lines) + "\n"
+
+
+def to_csv(table: Mapping[str, Any]) -> str:
+    """The rows as CSV (columns ``ROW_KEYS``; empty cell = no value)."""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(ROW_KEYS), extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in table["rows"]:
+        w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in ROW_KEYS})
+    return buf.getvalue()
+
+
+def plot_efficiency_vs_safety(table: Mapping[str, Any], path: str | Path) -> Path:
+    """Efficiency (x) vs safety (y) per planner and prior, ours filled, the paper's hollow."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    markers = {"n/a": "s", "correct": "o", "incorrect": "v", "uniform": "D"}
+    planners = list(dict.fromkeys(r["planner"] for r in table["rows"]))
+    colors = {p: f"C{i}" for i, p in enumerate(planners)}
+    fig, ax = plt.subplots(figsize=(7, 5))
+    for r in table["rows"]:
+        c, m = colors[r["planner"]], markers.get(r["prior"], "P")
+        if r["efficiency_mean_m"] is not None:
+            ax.errorbar(r["efficiency_mean_m"], r["safety_mean_m"], xerr=r["efficiency_std_m"],
+                        yerr=r["safety_std_m"], fmt=m, color=c, ms=8, capsize=3, alpha=0.9,
+                        label=f"{r['planner']} / {r['prior']}")
+        if r["paper_efficiency_mean_m"] is not None:
+            ax.plot(r["paper_efficiency_mean_m"], r["paper_safety_mean_m"], m, mfc="none", mec=c, ms=10, mew=1.5)
+    ax.axhline(0.0, color="k", lw=0.8, ls="--")
+    ax.text(ax.get_xlim()[0], 0.0, " collision below", va="top", fontsize=8)
+    ax.set_xlabel("efficiency: final distance to the robot's goal [m] (lower is better)")
+    ax.set_ylabel("safety: min signed distance between cars [m]")
+    ax.set_title("ours (filled, mean ± std) vs paper Table I (hollow)")
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def write_outputs(table: Mapping[str, Any], out: str | Path) -> dict[str, Path]:
+    """Write table.md, table.csv, table.json and efficiency_vs_safety.png into ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"markdown": out / "table.md", "csv": out / "table.csv", "json": out / "table.json",
+             "plot": out / "efficiency_vs_safety.png"}
+    paths["markdown"].write_text(to_markdown(table))
+    paths["csv"].write_text(to_csv(table))
+    paths["json"].write_text(json.dumps(table, indent=1) + "\n")
+    plot_efficiency_vs_safety(table, paths["plot"])
+    return paths
+
+
+# ------------------------------------------------------------------------------------------ CLI
+def add_table_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``contingency table`` (the sweep's own plus output options)."""
+    from contingency.sweep import add_sweep_arguments
+
+    add_sweep_arguments(parser)
+    g = parser.add_argument_group("table")
+    g.add_argument("--json", action="store_true", help="print the table as one JSON object")
+    g.add_argument("--from-store", action="store_true", help="do not run anything: rebuild from the store")
+    g.add_argument("--out", type=Path, default=None,
+                   help="output folder (default results/driving_table or results/driving_table_quick)")
+
+
+def table_command(args: argparse.Namespace) -> int:
+    """Run or resume the sweep (unless ``--from-store``), then print and write the table."""
+    from contingency.sweep import expand, resolve_episode_fn, spec_from_args, sweep_command
+
+    out = args.out or Path("results") / ("driving_table_quick" if args.quick else "driving_table")
+    args.out = out
+    try:
+        if args.from_store:
+            spec = spec_from_args(args)
+            store_path = args.store or Path(out) / "episodes.sqlite"
+            if not Path(store_path).exists():
+                raise ValueError(f"--from-store: no store at {store_path} (run without --from-store first)")
+        else:
+            spec, store_path, report = sweep_command(args, default_out=out)
+            print(f"sweep {spec.name}: {report.ran} run, {report.skipped} already stored, "
+                  f"{report.failed} failed, {report.elapsed_s:.1f} s", file=sys.stderr)
+        _fn, identity = resolve_episode_fn(args.episode_fn)
+        hashes = [e.config_hash for e in expand(spec, salt=identity)]
+        with EpisodeStore(store_path) as store:
+            episodes = store.episodes(hashes)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if not episodes:
+        print(f"error: the store {store_path} holds no episode of sweep {spec.name!r}", file=sys.stderr)
+        return 1
+    table = build_table(episodes, spec.planners, missing=len(hashes) - len(episodes), name=spec.name)
+    table["store"] = str(store_path)
+    paths = write_outputs(table, out)
+    if args.json:
+        print(json.dumps(table))
+    else:
+        print(to_markdown(table))
+        print("written: " + ", ".join(str(p) for p in paths.values()), file=sys.stderr)
+    return 0
