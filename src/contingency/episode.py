@@ -51,6 +51,8 @@ class EpisodeConfig:
     ``goal``: the human's true goal. ``human_speed=None``: the model preset's speed.
     ``confidence``: belief level in the true goal whose first crossing is recorded.
     ``planner_options``: keyword arguments for ``make_planner`` (stored sorted, as pairs).
+    ``n_substeps``: simulator frames per model step; None = chosen so that the planner's Euler frames
+    are whole numbers of simulator frames (see ``_timing``).
     """
 
     planner: str = "max-ttl"
@@ -62,7 +64,7 @@ class EpisodeConfig:
     human_speed: float | None = None
     duration_s: float = 8.0
     confidence: float = 0.9
-    n_substeps: int = 2
+    n_substeps: int | None = None
     background_cars: int = 0
     stop_at_goal: bool = True
     planner_options: tuple = ()
@@ -87,8 +89,9 @@ class EpisodeConfig:
         object.__setattr__(self, "confidence", _check_range("confidence", self.confidence, 0.5, 1.0, True))
         if not self.confidence < 1.0:
             raise ValueError(f"confidence must be in (0.5, 1), got {self.confidence!r}")
-        if int(self.n_substeps) != self.n_substeps or not 1 <= self.n_substeps <= 100:
-            raise ValueError(f"n_substeps must be an integer in [1, 100], got {self.n_substeps!r}")
+        if self.n_substeps is not None and (int(self.n_substeps) != self.n_substeps
+                                            or not 1 <= self.n_substeps <= 100):
+            raise ValueError(f"n_substeps must be None (auto) or an integer in [1, 100], got {self.n_substeps!r}")
         if int(self.background_cars) != self.background_cars or not 0 <= self.background_cars <= 20:
             raise ValueError(f"background_cars must be an integer in [0, 20], got {self.background_cars!r}")
         opts = self.planner_options
@@ -142,6 +145,9 @@ class EpisodeRecord:
     driver_fallback_steps: int
     steps: int
     duration_s: float
+    sim_dt_s: float
+    control_period_s: float
+    plan_exact_execution: bool
     times_s: list
     belief: list
     human_actions: list
@@ -199,6 +205,34 @@ def _brake(state: np.ndarray, dt: float, a_min: float) -> tuple[float, float]:
     return max(a_min, -max(state[3], 0.0) / dt), 0.0
 
 
+def _timing(planner, model_dt: float, n_substeps: int | None) -> tuple[int, int, bool]:
+    """Control period (in model steps), simulator frames per model step, and whether the planner's own
+    Euler frames coincide with the simulator's (then its plans execute exactly as predicted).
+
+    The planner's period and frames come from ``planner.config.dt`` / ``.substeps`` when it has them.
+    ``n_substeps=None`` picks the fewest frames per model step that also divide the planner's frame.
+    """
+    cfg = getattr(planner, "config", None)
+    p_dt = getattr(cfg, "dt", None)
+    p_sub = getattr(cfg, "substeps", None)
+    period = 1
+    if p_dt is not None:
+        r = float(p_dt) / model_dt
+        if abs(r - round(r)) < 1e-9 and round(r) >= 1:
+            period = int(round(r))
+    if n_substeps is not None:
+        n = int(n_substeps)
+    elif p_dt is None or p_sub is None:
+        n = 2
+    else:
+        frame = float(p_dt) / int(p_sub)
+        n = next((m for m in range(1, 21) if abs((f := frame / (model_dt / m)) - round(f)) < 1e-9), 2)
+    exact = False
+    if p_dt is not None and p_sub is not None:
+        exact = abs(float(p_dt) / int(p_sub) - model_dt / n) < 1e-12 and period * model_dt == float(p_dt)
+    return period, n, exact
+
+
 def _percentile(xs: list, q: float) -> float | None:
     return float(np.percentile(xs, q)) if xs else None
 
@@ -224,15 +258,16 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
             oracle_box[0] = get_oracle(model)
         return oracle_box[0]
 
+    planner = _build_planner(cfg, model, oracle_factory)
+    planner.reset()
+    period, n_sub, exact = _timing(planner, dt, cfg.n_substeps)
     human_start = getattr(model, "human_start", None)
     wkw = {} if human_start is None else {"human_start": tuple(np.asarray(human_start, float))}
-    wcfg = WorldConfig(robot_speed=cfg.robot_speed, model_dt=dt, n_substeps=cfg.n_substeps,
+    wcfg = WorldConfig(robot_speed=cfg.robot_speed, model_dt=dt, n_substeps=n_sub,
                        background_cars=cfg.background_cars, **wkw)
     world = IntersectionWorld(wcfg, model_step_fn(model), float(model.speed))
     world.reset(cfg.seed)
     driver = make_driver(cfg.driver, DriverContext(model, cfg.goal, cfg.seed, oracle_factory))
-    planner = _build_planner(cfg, model, oracle_factory)
-    planner.reset()
 
     learner = model.learner
     e = learner.from_belief(np.array([cfg.prior, 1.0 - cfg.prior]))
@@ -250,34 +285,40 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
     n_steps = int(round(cfg.duration_s / dt))
     a_min = wcfg.acceleration_range[0]
 
+    a_cmd, d_cmd, braking = 0.0, 0.0, False
+
     for k in range(n_steps):
         b = learner.to_belief(e)[0]
         rs = world.robot_state
         plan = None
-        try:
-            inp = PlannerInput(time_s=world.time_s, robot_state=np.concatenate([rs[:3], [max(rs[3], 0.0)]]),
-                               human_history=np.array(history), belief=b)
-            out = planner.plan(inp)
-            a, d = float(out.acceleration), float(out.steering)
-            if not (math.isfinite(a) and math.isfinite(d)):
-                raise ValueError(f"planner returned a non-finite control ({a}, {d})")
-            diag = out.diagnostics
-            plan = out.plan
-            solve_ms.append(float(diag.solve_ms))
-            wall_ms.append(float(diag.wall_ms))
-            successes += bool(diag.success)
-            branch_times.append(_json_time(diag.branch_time_s))
-            if diag.fallback:
-                fallback_kinds[diag.fallback] = fallback_kinds.get(diag.fallback, 0) + 1
-        except Exception as exc:  # noqa: BLE001 - any planner failure: record it, brake, go on
-            failures.append({"time_s": world.time_s, "error": f"{type(exc).__name__}: {exc}"})
-            fallback_kinds["brake"] = fallback_kinds.get("brake", 0) + 1
-            branch_times.append(None)
-            a, d = _brake(rs, dt, a_min)
+        if k % period == 0:
+            braking = False
+            try:
+                inp = PlannerInput(time_s=world.time_s, robot_state=np.concatenate([rs[:3], [max(rs[3], 0.0)]]),
+                                   human_history=np.array(history), belief=b)
+                out = planner.plan(inp)
+                a_cmd, d_cmd = float(out.acceleration), float(out.steering)
+                if not (math.isfinite(a_cmd) and math.isfinite(d_cmd)):
+                    raise ValueError(f"planner returned a non-finite control ({a_cmd}, {d_cmd})")
+                diag = out.diagnostics
+                plan = out.plan
+                solve_ms.append(float(diag.solve_ms))
+                wall_ms.append(float(diag.wall_ms))
+                successes += bool(diag.success)
+                branch_times.append(_json_time(diag.branch_time_s))
+                if diag.fallback:
+                    fallback_kinds[diag.fallback] = fallback_kinds.get(diag.fallback, 0) + 1
+            except Exception as exc:  # noqa: BLE001 - any planner failure: record it, brake, go on
+                failures.append({"time_s": world.time_s, "error": f"{type(exc).__name__}: {exc}"})
+                fallback_kinds["brake"] = fallback_kinds.get("brake", 0) + 1
+                branch_times.append(None)
+                braking = True
+        a, d = _brake(rs, dt, a_min) if braking else (a_cmd, d_cmd)
         a = max(a, -max(rs[3], 0.0) / dt)  # never reverse: the planners' model keeps speed >= 0
         if video is not None:
             frames.append({"time_s": world.time_s, "robot": rs.copy(), "human": x_h.copy(),
-                           "plan": plan, "belief": b.copy()})
+                           "plan": plan if plan is not None else (frames[-1]["plan"] if frames else None),
+                           "belief": b.copy()})
 
         u = driver.act(x_h, b, k)
         step = world.advance(a, d, u)
@@ -333,6 +374,9 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
         driver_fallback_steps=int(getattr(driver, "fallback_steps", 0)),
         steps=len(human_actions),
         duration_s=world.time_s,
+        sim_dt_s=wcfg.sim_dt,
+        control_period_s=period * dt,
+        plan_exact_execution=exact,
         times_s=times,
         belief=beliefs,
         human_actions=human_actions,

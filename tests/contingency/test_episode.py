@@ -150,3 +150,40 @@ def test_bad_config_rejected():
         EpisodeConfig(seed=-3)
     with pytest.raises(ValueError, match="valid planners"):
         run_episode(EpisodeConfig(planner="no-such-planner"), model=StandInModel())
+
+
+def test_timing_follows_the_planner_period_and_frames():
+    from types import SimpleNamespace
+
+    from contingency.episode import _timing
+
+    p = SimpleNamespace(config=SimpleNamespace(dt=0.2, substeps=4))
+    assert _timing(p, 0.1, None) == (2, 2, True)  # 0.05 s frames: plans execute exactly
+    p = SimpleNamespace(config=SimpleNamespace(dt=0.2, substeps=3))
+    assert _timing(p, 0.1, None) == (2, 3, False)  # 1/30 s frames divide both 0.1 s and 1/15 s
+    assert _timing(SimpleNamespace(), 0.1, None) == (1, 2, False)
+    assert _timing(SimpleNamespace(), 0.1, 5) == (1, 5, False)
+
+
+class Periodic(Creep):
+    class config:  # noqa: N801 - mimics ContingencyConfig's fields
+        dt = 0.2
+        substeps = 4
+
+    calls = 0
+
+    def compute_plan(self, inp):
+        Periodic.calls += 1
+        assert abs(inp.time_s / 0.2 - round(inp.time_s / 0.2)) < 1e-9
+        return PlannerOutput(0.5, 0.0, None, PlannerDiagnostics(solve_ms=1.0))
+
+
+def test_planner_called_once_per_its_period_and_control_held():
+    if "test-periodic" not in available_planners():
+        register_planner("test-periodic", Periodic)
+    Periodic.calls = 0
+    rec = run_episode(_cfg(planner="test-periodic", duration_s=1.0), model=StandInModel())
+    assert Periodic.calls == 5 and rec.control_period_s == pytest.approx(0.2)
+    assert rec.plan_exact_execution and rec.sim_dt_s == pytest.approx(0.05)
+    v = np.array([s[3] for s in rec.robot_states])
+    np.testing.assert_allclose(np.diff(v), 0.05, atol=1e-12)  # 0.5 m/s^2 held every step

@@ -1,0 +1,127 @@
+"""Animation of an episode: the scene (road, cars, the shared segment and branch plans, the human
+predictions) beside the belief over time, drawn with matplotlib (Agg, no display) and saved as a GIF.
+
+Frame: highway-env intersection frame, drawn with y pointing down as on highway-env's screen.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+
+from contingency.metrics import footprint
+
+__all__ = ["render_scene", "write_gif"]
+
+VIEW_M = 28.0  # half width of the scene view (m)
+GOAL_COLOURS = {"straight": "tab:blue", "left": "tab:orange"}
+
+
+def _road_polygons(network) -> list[np.ndarray]:
+    polys = []
+    for _from, tos in network.graph.items():
+        for _to, lanes in tos.items():
+            for lane in lanes:
+                s = np.linspace(0.0, lane.length, max(2, int(lane.length / 1.0)))
+                w = lane.width_at(0.0) / 2
+                left = np.array([lane.position(si, -w) for si in s])
+                right = np.array([lane.position(si, w) for si in s])
+                polys.append(np.vstack([left, right[::-1]]))
+    return polys
+
+
+def _draw_scene(ax, world, robot: np.ndarray, human: np.ndarray, plan: Any = None) -> None:
+    import matplotlib.patches as mpatches
+
+    if not hasattr(world, "_road_polys_cache"):
+        world._road_polys_cache = _road_polygons(world.network)
+    for poly in world._road_polys_cache:
+        ax.add_patch(mpatches.Polygon(poly, closed=True, facecolor="0.82", edgecolor="none", zorder=0))
+    ax.plot(*world.goal, marker="*", color="tab:green", markersize=12, zorder=2)
+    if plan is not None:
+        sh = np.asarray(plan.shared.states)
+        for name, br in plan.branches.items():
+            st = np.asarray(br.states)
+            ax.plot(st[:, 0], st[:, 1], "--", color=GOAL_COLOURS.get(name, "k"), lw=1.5, zorder=3,
+                    label=f"branch {name}")
+        ax.plot(sh[:, 0], sh[:, 1], "-", color="tab:green", lw=3, zorder=4, label="shared segment")
+        for name, pred in (plan.predictions or {}).items():
+            pr = np.asarray(pred)
+            ax.plot(pr[:, 0], pr[:, 1], ":", color=GOAL_COLOURS.get(name, "k"), lw=2, zorder=3,
+                    label=f"human if {name}")
+    for pose, colour, label in ((robot[:3], "tab:green", "robot"), (human[:3], "tab:red", "human")):
+        ax.add_patch(mpatches.Polygon(footprint(*pose), closed=True, facecolor=colour, edgecolor="k",
+                                      alpha=0.9, zorder=5, label=label))
+    ax.set_xlim(-VIEW_M, VIEW_M)
+    ax.set_ylim(VIEW_M, -VIEW_M)  # y down, as on highway-env's screen
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def _draw_belief(ax, times: Sequence[float], beliefs: Sequence[float], t_now: float, duration: float,
+                 confidence: float | None, goal: str | None) -> None:
+    t = np.asarray(times)
+    b = np.asarray(beliefs)
+    m = t <= t_now + 1e-9
+    ax.plot(t[m], b[m], color=GOAL_COLOURS["straight"], lw=2, label='b("straight")')
+    ax.plot(t[m], 1 - b[m], color=GOAL_COLOURS["left"], lw=2, label='b("left")')
+    if confidence is not None:
+        ax.axhline(confidence, color="k", ls=":", lw=1, label=f"confidence {confidence:g}")
+    ax.set_xlim(0, max(duration, 1e-6))
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("time (s)")
+    ax.set_title(f"belief (true goal: {goal})" if goal else "belief")
+    ax.legend(loc="lower left", fontsize=7)
+
+
+def render_scene(world, belief: np.ndarray | None = None, plan: Any = None, dpi: int = 80) -> np.ndarray:
+    """RGB image (H, W, 3) uint8 of the world's current scene (and the belief as a bar, if given)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(5, 5), dpi=dpi)
+    ax = fig.add_subplot(1, 1, 1)
+    _draw_scene(ax, world, world.robot_state, world.human_state, plan)
+    if belief is not None:
+        ax.set_title(f't = {world.time_s:.1f} s   b("straight") = {float(belief[0]):.2f}')
+    return _to_rgb(fig)
+
+
+def _to_rgb(fig) -> np.ndarray:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+
+def write_gif(path: str, frames: list[dict], world, beliefs: tuple[Sequence[float], Sequence[float]],
+              goal: str | None = None, confidence: float | None = 0.9, fps: int = 10, dpi: int = 70) -> str:
+    """Write an animated GIF of ``frames`` (dicts with time_s, robot, human, plan, belief) to ``path``."""
+    import imageio.v2 as imageio
+    from matplotlib.figure import Figure
+
+    if not frames:
+        raise ValueError("frames must not be empty")
+    if not (isinstance(fps, int) and 1 <= fps <= 60):
+        raise ValueError(f"fps must be an integer in [1, 60], got {fps!r}")
+    times, bvals = beliefs
+    duration = float(max(times)) if len(times) else 0.0
+    images = []
+    for fr in frames:
+        fig = Figure(figsize=(9, 4.5), dpi=dpi)
+        ax_scene = fig.add_axes([0.01, 0.02, 0.5, 0.9])
+        ax_b = fig.add_axes([0.6, 0.14, 0.37, 0.75])
+        _draw_scene(ax_scene, world, np.asarray(fr["robot"]), np.asarray(fr["human"]), fr.get("plan"))
+        ax_scene.set_title(f"t = {fr['time_s']:.1f} s")
+        handles, labels = ax_scene.get_legend_handles_labels()
+        if handles:
+            ax_scene.legend(handles, labels, loc="upper right", fontsize=6)
+        _draw_belief(ax_b, times, bvals, fr["time_s"], duration, confidence, goal)
+        images.append(_to_rgb(fig))
+    imageio.mimsave(path, images, duration=1.0 / fps, loop=0)
+    return path
