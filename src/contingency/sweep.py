@@ -56,10 +56,11 @@ __all__ = [
 GOALS = ("straight", "left")
 NA_PRIOR = "n/a"
 DEFAULT_EPISODE_FN = "contingency.sweep:run_real_episode"
+DEFAULT_WARMUP_FN = "contingency.sweep:warm_real_episode"
 _RESERVED = ("planner", "goal", "prior", "driver", "seed")
 _TOP_KEYS = {
     "name", "description", "planners", "prior_independent", "drivers", "goals", "priors", "levels",
-    "seeds", "seed_base", "episode", "salt", "imports",
+    "seeds", "seed_base", "episode", "salt", "imports", "warm_by",
 }
 EpisodeFn = Callable[[dict[str, Any]], Mapping[str, Any]]
 
@@ -81,6 +82,7 @@ class SweepSpec:
     salt: str = ""
     description: str = ""
     imports: tuple[str, ...] = ()
+    warm_by: tuple[str, ...] = ("human_speed",)
 
     @classmethod
     def from_dict(cls, raw: Mapping[str, Any], source: str = "sweep config") -> "SweepSpec":
@@ -130,6 +132,7 @@ class SweepSpec:
             salt=_string(raw.get("salt", ""), "salt", source),
             description=_string(raw.get("description", ""), "description", source),
             imports=_names(raw.get("imports", []), "imports", source, allow_empty=True),
+            warm_by=_names(raw.get("warm_by", ["human_speed"]), "warm_by", source, allow_empty=True),
         )
 
 
@@ -315,10 +318,23 @@ def validate_names(spec: SweepSpec, planners: Iterable[str] | None = None,
 
 # ------------------------------------------------------------------------------------ execution
 def run_real_episode(params: dict[str, Any]) -> dict[str, Any]:
-    """Run one real closed-loop episode: ``run_episode(EpisodeConfig(**params)).to_dict()``."""
+    """Run one real closed-loop episode: ``run_episode(EpisodeConfig(**params)).to_dict(traces=False)``.
+
+    The stored record keeps the belief trace but not the per-step state trajectories.
+    """
     from contingency.episode import EpisodeConfig, run_episode
 
-    return run_episode(EpisodeConfig(**params)).to_dict()
+    return run_episode(EpisodeConfig(**params)).to_dict(traces=False)
+
+
+def warm_real_episode(params: dict[str, Any]) -> dict[str, Any]:
+    """Build the human model and TTL oracle of ``params`` (reach solves them once, cached on disk)."""
+    from contingency.episode import get_oracle
+    from contingency.world import load_human_model
+
+    t0 = time.perf_counter()
+    get_oracle(load_human_model(params.get("human_speed")))
+    return {"human_speed": params.get("human_speed"), "warm_s": time.perf_counter() - t0}
 
 
 def resolve_episode_fn(fn: EpisodeFn | str | None) -> tuple[EpisodeFn | str, str]:
@@ -421,6 +437,7 @@ def run_sweep(
     known_planners: Iterable[str] | None = None,
     known_drivers: Iterable[str] | None = None,
     known_fields: Iterable[str] | None = None,
+    warmup_fn: EpisodeFn | str | None = None,
 ) -> SweepReport:
     """Run (or resume) the sweep: every episode of ``spec`` whose hash is not yet in ``store``.
 
@@ -428,11 +445,19 @@ def run_sweep(
     scheduler address (or a ``distributed.Client``); when given, the episodes run on that cluster.
     With the default episode function, planner/driver names and episode fields are checked against
     the registries before anything runs; with an injected function, against ``known_*`` if given.
+
+    Before the episodes, ``warmup_fn`` (default with the default episode function: build the TTL
+    analysis) runs once per distinct value of the ``spec.warm_by`` fields among the episodes to
+    run, all in parallel, so that workers do not solve the same analysis at the same time; a
+    failing warm-up is reported on stderr and the episodes then fail (and are stored) on their own.
     """
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
         raise ValueError(f"workers must be an integer >= 0, got {workers!r}")
     import_modules(spec.imports)
     fn, identity = resolve_episode_fn(episode_fn)
+    if warmup_fn is None and identity == DEFAULT_EPISODE_FN:
+        warmup_fn = DEFAULT_WARMUP_FN
+    warm = resolve_episode_fn(warmup_fn)[0] if warmup_fn is not None else None
     if identity == DEFAULT_EPISODE_FN:
         validate_names(spec, _registered_planners() if known_planners is None else known_planners,
                        _registered_drivers() if known_drivers is None else known_drivers)
@@ -440,9 +465,11 @@ def run_sweep(
     validate_names(spec, known_planners, known_drivers, known_fields)
     episodes = expand(spec, salt=identity)
     if retry_failed:
-        store.delete(e.config_hash for e in episodes if e.config_hash in store.hashes(STATUS_FAILED))
+        failed_before = store.hashes(STATUS_FAILED)
+        store.delete(e.config_hash for e in episodes if e.config_hash in failed_before)
     done = store.hashes()
     todo = [e for e in episodes if e.config_hash not in done]
+    warm_params = _warm_groups(todo, spec.warm_by) if warm is not None else []
     t0 = time.perf_counter()
     bar = _progress(spec.name, len(episodes), len(episodes) - len(todo), progress)
     failed = 0
@@ -460,16 +487,33 @@ def run_sweep(
         if not todo:
             pass
         elif scheduler is not None:
-            _run_dask(fn, spec.imports, todo, scheduler, record)
+            _run_dask(fn, spec.imports, todo, scheduler, record, (warm, warm_params))
         elif workers == 0:
+            _report_warm([execute_episode(warm, p, spec.imports) for p in warm_params])
             for ep in todo:
                 record(ep, execute_episode(fn, ep.params, spec.imports))
         else:
-            _run_pool(fn, spec.imports, todo, workers, record)
+            _run_pool(fn, spec.imports, todo, workers, record, (warm, warm_params))
     finally:
         bar.close()
     return SweepReport(spec.name, len(episodes), len(episodes) - len(todo), len(todo), failed,
                        time.perf_counter() - t0, tuple(e.config_hash for e in episodes))
+
+
+def _warm_groups(todo: Sequence[Episode], fields: Sequence[str]) -> list[dict[str, Any]]:
+    """The first episode's parameters for each distinct value of ``fields`` (empty if no fields)."""
+    if not fields:
+        return []
+    groups: dict[str, dict[str, Any]] = {}
+    for ep in todo:
+        groups.setdefault(canonical_json([ep.params.get(f) for f in fields]), ep.params)
+    return list(groups.values())
+
+
+def _report_warm(results: Iterable[tuple[str, dict | None, str | None, float]]) -> None:
+    for status, _rec, err, _elapsed in results:
+        if status != STATUS_OK:
+            print(f"warning: warm-up failed: {(err or '').splitlines()[0]}", file=sys.stderr)
 
 
 def _progress(name: str, total: int, initial: int, enabled: bool):
@@ -480,7 +524,7 @@ def _progress(name: str, total: int, initial: int, enabled: bool):
 
 
 def _run_pool(fn: EpisodeFn | str, imports: Sequence[str], todo: Sequence[Episode], workers: int,
-              record: Callable[[Episode, tuple], None]) -> None:
+              record: Callable[[Episode, tuple], None], warmup: tuple = (None, [])) -> None:
     """Process pool with at most ``workers`` episodes in flight.
 
     If a worker process dies (segfault, OOM kill), the pool is rebuilt; every episode that was in
@@ -495,6 +539,14 @@ def _run_pool(fn: EpisodeFn | str, imports: Sequence[str], todo: Sequence[Episod
         in_flight: dict[cf.Future, Episode] = {}
         broken = False
         try:
+            warm, warm_params = warmup
+            if warm is not None and warm_params:
+                futs = [pool.submit(execute_episode, warm, p, imports) for p in warm_params]
+                _report_warm(_pool_results(futs))
+                warmup = (None, [])
+                if any(isinstance(f.exception(), cf.process.BrokenProcessPool) for f in futs):
+                    broken = True
+                    continue  # a fresh pool for the episodes
             while queue or suspects or in_flight:
                 if not in_flight and suspects:
                     ep = suspects.pop()
@@ -531,14 +583,28 @@ def _run_pool(fn: EpisodeFn | str, imports: Sequence[str], todo: Sequence[Episod
             return
 
 
+def _pool_results(futures: Sequence[cf.Future]) -> list[tuple]:
+    out = []
+    for f in futures:
+        try:
+            out.append(f.result())
+        except Exception as e:  # noqa: BLE001 - a dead warm-up worker only costs the warm-up
+            out.append((STATUS_FAILED, None, f"{type(e).__name__}: {e}", 0.0))
+    return out
+
+
 def _run_dask(fn: EpisodeFn | str, imports: Sequence[str], todo: Sequence[Episode], scheduler: Any,
-              record: Callable[[Episode, tuple], None]) -> None:
+              record: Callable[[Episode, tuple], None], warmup: tuple = (None, [])) -> None:
     """Submit every episode to a dask.distributed cluster; store results as they complete."""
     from distributed import Client, as_completed
 
     own = not isinstance(scheduler, Client)
     client = Client(scheduler) if own else scheduler
     try:
+        warm, warm_params = warmup
+        if warm is not None and warm_params:
+            wf = [client.submit(execute_episode, warm, p, imports, pure=False) for p in warm_params]
+            _report_warm(_pool_results(wf))
         futures = {client.submit(execute_episode, fn, ep.params, imports, pure=False): ep for ep in todo}
         for fut in as_completed(futures):
             ep = futures[fut]

@@ -298,3 +298,25 @@ def test_dask_local_cluster_equals_process_pool(tmp_path):
                                   dashboard_address=None, silence_logs=40) as cluster:
         report, on_dask = _run(spec, tmp_path / "dask.sqlite", scheduler=cluster.scheduler_address)
     assert report.ran == len(pooled) and on_dask == pooled
+
+
+def fake_warmup(params: dict) -> dict:
+    """Appends the human speed it warmed to a file; raises for speed 9 (a failing analysis)."""
+    with open(Path(params["marker_dir"]) / "warm.txt", "a") as f:
+        f.write(f"{params['human_speed']}\n")
+    if params["human_speed"] == 9.0:
+        raise RuntimeError("analysis failed")
+    return {}
+
+
+@pytest.mark.parametrize("workers", [0, 2])
+def test_warmup_runs_once_per_group_before_episodes(tmp_path, workers, capsys):
+    spec = _spec(levels={"robot_speed": {"a": 0.0, "b": 5.0}, "human_speed": {"slow": 4.0, "bad": 9.0}},
+                 seeds=1, episode={"marker_dir": str(tmp_path)})
+    report, snap = _run(spec, tmp_path / "s.sqlite", workers=workers, warmup_fn=fake_warmup)
+    assert sorted((tmp_path / "warm.txt").read_text().split()) == ["4.0", "9.0"]
+    assert report.ran == len(snap) == report.total and report.failed == 0
+    assert "warm-up failed: RuntimeError: analysis failed" in capsys.readouterr().err
+    (tmp_path / "warm.txt").unlink()
+    _run(spec, tmp_path / "s.sqlite", workers=workers, warmup_fn=fake_warmup)  # nothing to do: no warm-up
+    assert not (tmp_path / "warm.txt").exists()
