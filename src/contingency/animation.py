@@ -112,11 +112,15 @@ def write_gif(path: str, frames: list[dict], world, beliefs: tuple[Sequence[floa
     times, bvals = beliefs
     duration = float(max(times)) if len(times) else 0.0
     images = []
-    for fr in frames:
+    robot_xy = np.array([np.asarray(fr["robot"])[:2] for fr in frames])
+    human_xy = np.array([np.asarray(fr["human"])[:2] for fr in frames])
+    for i, fr in enumerate(frames):
         fig = Figure(figsize=(9, 4.5), dpi=dpi)
         ax_scene = fig.add_axes([0.01, 0.02, 0.5, 0.9])
         ax_b = fig.add_axes([0.6, 0.14, 0.37, 0.75])
         _draw_scene(ax_scene, world, np.asarray(fr["robot"]), np.asarray(fr["human"]), fr.get("plan"))
+        ax_scene.plot(robot_xy[: i + 1, 0], robot_xy[: i + 1, 1], color="tab:green", lw=1, alpha=0.6, zorder=2)
+        ax_scene.plot(human_xy[: i + 1, 0], human_xy[: i + 1, 1], color="tab:red", lw=1, alpha=0.6, zorder=2)
         ax_scene.set_title(f"t = {fr['time_s']:.1f} s")
         handles, labels = ax_scene.get_legend_handles_labels()
         if handles:

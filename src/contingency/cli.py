@@ -1,0 +1,126 @@
+"""The ``contingency`` command.
+
+``contingency run``: one closed-loop episode (planner vs simulated human), its record printed as text or
+as one JSON object (``--json``), optionally a GIF (``--video``).
+``contingency table``: the driving results table (implemented in :mod:`contingency.table`, imported only
+when that subcommand is used).
+Bad input prints ``error: ...`` (naming the valid choices) and exits with status 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Sequence
+
+__all__ = ["main", "build_parser"]
+
+
+def _add_run_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--planner", required=True, help="planner name (see `contingency run --list`)")
+    p.add_argument("--goal", required=True, choices=("straight", "left"), help="the human's true goal")
+    p.add_argument("--prior", required=True, type=float, help='prior b("straight"), in (0, 1)')
+    p.add_argument("--driver", required=True, help="simulated human driver name")
+    p.add_argument("--seed", required=True, type=int, help="episode seed (integer >= 0)")
+    p.add_argument("--robot-speed", type=float, default=6.0, help="robot initial speed, m/s (default 6)")
+    p.add_argument("--human-speed", type=float, default=None, help="human speed, m/s (default: the model's)")
+    p.add_argument("--duration", type=float, default=8.0, help="episode length limit, s (default 8)")
+    p.add_argument("--video", default=None, metavar="OUT.gif", help="write an animated GIF of the episode")
+    p.add_argument("--json", action="store_true", help="print the record as one JSON object")
+    p.add_argument("--traces", action="store_true", help="with --json: include per-step states and actions")
+
+
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The argument parser; ``table``'s own arguments are added only when ``argv`` names ``table``."""
+    parser = argparse.ArgumentParser(
+        prog="contingency",
+        description="Contingency planning at a highway-env intersection against simulated human drivers.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="{run,table}")
+    run = sub.add_parser("run", help="run one closed-loop episode and print its record",
+                         description="Run one closed-loop episode and print its record.")
+    _add_run_arguments(run)
+    table = sub.add_parser("table", help="run the sweep and print the driving results table",
+                           description="Run (or resume) the sweep and print the driving results table.")
+    args = list(sys.argv[1:] if argv is None else argv)
+    positional = [a for a in args if not a.startswith("-")]
+    if positional[:1] == ["table"]:
+        from contingency.table import add_table_arguments
+
+        add_table_arguments(table)
+    return parser
+
+
+def _print_text(d: dict) -> None:
+    def fmt(v):
+        if v is None:
+            return "-"
+        if isinstance(v, float):
+            return f"{v:.3f}"
+        return str(v)
+
+    keys = ("collision", "min_distance_m", "goal_distance_m", "reached_goal", "time_to_goal_s",
+            "confidence_reached_s", "branch_time_s", "solve_ms_median", "solve_ms_p95", "fallbacks",
+            "steps", "duration_s", "elapsed_s")
+    c = d["config"]
+    print(f"planner {c['planner']}  driver {c['driver']}  goal {c['goal']}  prior b(straight)={c['prior']:g}"
+          f"  seed {c['seed']}")
+    for k in keys:
+        print(f"  {k:22s} {fmt(d.get(k))}")
+    for f in d.get("planner_failures", []):
+        print(f"  planner failure at {f['time_s']:.1f} s: {f['error']}")
+    b = d.get("belief", [])
+    if b:
+        print(f'  b("straight")          {b[0]:.3f} -> {b[-1]:.3f}')
+
+
+def _run(args: argparse.Namespace) -> int:
+    from contingency.episode import EpisodeConfig, run_episode
+    from contingency.planners.registry import available_planners
+
+    if args.planner not in available_planners():
+        print(f"error: unknown planner {args.planner!r}; valid planners: {', '.join(available_planners())}",
+              file=sys.stderr)
+        return 2
+    try:
+        cfg = EpisodeConfig(planner=args.planner, goal=args.goal, prior=args.prior, driver=args.driver,
+                            seed=args.seed, robot_speed=args.robot_speed, human_speed=args.human_speed,
+                            duration_s=args.duration)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        rec = run_episode(cfg, video=args.video)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except (ImportError, OSError) as exc:
+        print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+    d = rec.to_dict(traces=args.traces)
+    if args.json:
+        print(json.dumps(d, allow_nan=False))
+    else:
+        _print_text(d)
+        if args.video:
+            print(f"  video                  {args.video}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``contingency`` console script; returns the exit status."""
+    parser = build_parser(argv)
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    if args.command == "run":
+        return _run(args)
+    from contingency.table import table_command
+
+    return int(table_command(args) or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,116 @@
+"""`contingency run`: flags, JSON record, GIF, clean errors (no traceback) for bad names."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from contingency import cli
+from contingency.planners.base import Planner, PlannerDiagnostics, PlannerOutput
+from contingency.planners.registry import available_planners, register_planner
+
+TURN, DT, SPEED = 2.0, 0.1, 6.0
+
+
+class StandInModel:
+    """reach-interface stand-in (Dubins step, Boltzmann likelihood, reach's own BayesLearner)."""
+
+    dt, speed, goal_names = DT, SPEED, ("straight", "left")
+    turn_rates = np.array([-TURN, 0.0, TURN])
+
+    def __init__(self):
+        from reach.learners import BayesLearner
+
+        self.learner = BayesLearner(self.likelihood, n_hypotheses=2)
+
+    def step(self, x, u):
+        x = np.atleast_2d(np.asarray(x, float))
+        w = self.turn_rates[np.broadcast_to(np.asarray(u), (x.shape[0],)).astype(int)]
+        return np.stack([x[:, 0] + SPEED * DT * np.cos(x[:, 2]), x[:, 1] + SPEED * DT * np.sin(x[:, 2]),
+                         x[:, 2] + w * DT], axis=1)
+
+    def likelihood(self, x):
+        x = np.atleast_2d(x)
+        q_s = np.broadcast_to(-np.abs(self.turn_rates)[None, :], (x.shape[0], 3))
+        q_l = np.where((x[:, 1] > -12)[:, None], -np.abs(self.turn_rates + TURN)[None, :], q_s)
+        p = np.exp(np.stack([q_s, q_l], axis=2))
+        return p / p.sum(axis=1, keepdims=True)
+
+
+class Coast(Planner):
+    def name(self):
+        return "test-coast"
+
+    def compute_plan(self, inp):
+        return PlannerOutput(0.0, 0.0, None, PlannerDiagnostics(solve_ms=2.0, branch_time_s=float("inf")))
+
+
+@pytest.fixture
+def stand_in(monkeypatch):
+    import contingency.world as world
+
+    monkeypatch.setitem(world._MODELS, ("highway", None), StandInModel())
+    if "test-coast" not in available_planners():
+        register_planner("test-coast", Coast)
+
+
+ARGS = ["run", "--planner", "test-coast", "--goal", "left", "--prior", "0.5", "--driver", "noisily-rational",
+        "--seed", "3", "--duration", "1.0"]
+
+
+def test_help_lists_subcommands(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert "run" in out and "table" in out
+    with pytest.raises(SystemExit):
+        cli.main(["run", "--help"])
+    out = capsys.readouterr().out
+    for flag in ("--planner", "--goal", "--prior", "--driver", "--seed", "--robot-speed", "--human-speed",
+                 "--video", "--json"):
+        assert flag in out
+
+
+def test_json_record(stand_in, capsys):
+    assert cli.main(ARGS + ["--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    for key in ("collision", "min_distance_m", "goal_distance_m", "confidence_reached_s", "branch_time_s",
+                "solve_ms_median", "fallbacks"):
+        assert key in d
+    assert d["branch_time_s"] is None and d["solve_ms_median"] == pytest.approx(2.0)
+    assert d["config"]["seed"] == 3 and d["steps"] == 10
+
+
+def test_text_record_and_video(stand_in, capsys, tmp_path):
+    import imageio.v2 as imageio
+
+    gif = tmp_path / "ep.gif"
+    assert cli.main(ARGS + ["--video", str(gif)]) == 0
+    out = capsys.readouterr().out
+    assert "min_distance_m" in out and "ep.gif" in out
+    frames = imageio.mimread(gif)
+    assert len(frames) == 11 and frames[0].ndim == 3
+    assert np.std(frames[0]) > 10  # not blank
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [(("--planner", "nope"), "valid planners: "), (("--driver", "nope"), "valid drivers: "),
+     (("--prior", "1.5"), "prior must be in"), (("--seed", "-1"), "seed must be")],
+)
+def test_bad_input_clean_error(stand_in, capsys, change, message):
+    args = list(ARGS)
+    i = args.index(change[0])
+    args[i + 1] = change[1]
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and message in err and "Traceback" not in err
+
+
+def test_console_script_bad_planner_subprocess():
+    r = subprocess.run([sys.executable, "-m", "contingency.cli", "run", "--planner", "nope", "--goal", "left",
+                        "--prior", "0.5", "--driver", "rational", "--seed", "0"], capture_output=True, text=True)
+    assert r.returncode == 2 and "valid planners" in r.stderr and "Traceback" not in r.stderr
