@@ -31,6 +31,7 @@ __all__ = [
     "shape_checks",
     "build_table",
     "to_markdown",
+    "breakdown_markdown",
     "to_csv",
     "plot_efficiency_vs_safety",
     "write_outputs",
@@ -175,8 +176,9 @@ def shape_checks(rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]
 
 
 def build_table(episodes: Sequence[StoredEpisode], planner_order: Sequence[str] = _PLANNER_ORDER,
-                missing: int = 0, name: str = "") -> dict[str, Any]:
-    """The full table object: rows, per-goal rows, shape checks, timing and bookkeeping."""
+                missing: int = 0, name: str = "", breakdown: Sequence[str] = ("goal",)) -> dict[str, Any]:
+    """The full table object: rows, shape checks, timing, bookkeeping, and for each key field in
+    ``breakdown`` the rows split by that field (``rows_by_<field>``)."""
     rows = aggregate(episodes, planner_order)
     timing = []
     for planner in _order({e.key["planner"] for e in episodes}, planner_order):
@@ -191,7 +193,7 @@ def build_table(episodes: Sequence[StoredEpisode], planner_order: Sequence[str] 
     return {
         "sweep": name,
         "rows": rows,
-        "rows_by_goal": aggregate(episodes, planner_order, by=("goal",)),
+        **{f"rows_by_{f}": aggregate(episodes, planner_order, by=(f,)) for f in breakdown},
         "shape": shape_checks(rows),
         "episodes_total": len(episodes),
         "failures": sum(1 for e in episodes if not e.ok),
@@ -199,6 +201,18 @@ def build_table(episodes: Sequence[StoredEpisode], planner_order: Sequence[str] 
         "failure_messages": dict(sorted(errors.items(), key=lambda kv: -kv[1])[:10]),
         "timing": timing,
     }
+
+
+def breakdown_markdown(rows: Sequence[Mapping[str, Any]], field: str) -> str:
+    """A compact table of rows split by ``field`` (ours only)."""
+    lines = [f"| planner | prior | {field} | episodes | efficiency | safety | collision rate | failures |",
+             "|---|---|---|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['planner']} | {r['prior']} | {r[field]} | {r['episodes']} "
+                     f"| {_ms(r['efficiency_mean_m'], r['efficiency_std_m'])} "
+                     f"| {_ms(r['safety_mean_m'], r['safety_std_m'])} | {_rate(r['collision_rate'])} "
+                     f"| {r['failures']} |")
+    return "\n".join(lines) + "\n"
 
 
 def _ms(mean: float | None, std: float | None) -> str:
@@ -297,7 +311,11 @@ def write_outputs(table: Mapping[str, Any], out: str | Path) -> dict[str, Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths = {"markdown": out / "table.md", "csv": out / "table.csv", "json": out / "table.json",
              "plot": out / "efficiency_vs_safety.png"}
-    paths["markdown"].write_text(to_markdown(table))
+    parts = [f"# Driving table: {table.get('sweep', '')}\n", to_markdown(table)]
+    for k, rows in table.items():
+        if k.startswith("rows_by_") and rows:
+            parts.append(f"\n## By {k[len('rows_by_'):]}\n\n" + breakdown_markdown(rows, k[len("rows_by_"):]))
+    paths["markdown"].write_text("\n".join(parts))
     paths["csv"].write_text(to_csv(table))
     paths["json"].write_text(json.dumps(table, indent=1) + "\n")
     plot_efficiency_vs_safety(table, paths["plot"])
@@ -343,7 +361,8 @@ def table_command(args: argparse.Namespace) -> int:
     if not episodes:
         print(f"error: the store {store_path} holds no episode of sweep {spec.name!r}", file=sys.stderr)
         return 1
-    table = build_table(episodes, spec.planners, missing=len(hashes) - len(episodes), name=spec.name)
+    table = build_table(episodes, spec.planners, missing=len(hashes) - len(episodes), name=spec.name,
+                        breakdown=("goal", *spec.levels))
     table["store"] = str(store_path)
     paths = write_outputs(table, out)
     if args.json:

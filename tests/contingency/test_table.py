@@ -151,6 +151,11 @@ def test_table_command_runs_resumes_and_rebuilds_from_store(tmp_path, cfg, capsy
     assert first["failures"] == 2 * 2 * 2 * 3 and first["missing"] == 0
     for name in ("table.md", "table.csv", "table.json", "efficiency_vs_safety.png", "episodes.sqlite"):
         assert (out / name).stat().st_size > 0
+    by_speed = first["rows_by_robot_speed"]
+    assert {r["robot_speed"] for r in by_speed} == {"stopped", "fast"}
+    assert sum(r["episodes"] for r in by_speed) == sum(r["episodes"] for r in first["rows"])
+    md = (out / "table.md").read_text()
+    assert "## By goal" in md and "## By robot_speed" in md
     # the same sweep in a fresh store (same seeds) gives the same table; --from-store rebuilds it
     assert table_command(_parse(common + ["--workers", "2", "--store", str(tmp_path / "b.sqlite")])) == 0
     second = json.loads(capsys.readouterr().out)
