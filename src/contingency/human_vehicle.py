@@ -1,10 +1,11 @@
 """A highway-env car that moves exactly by a discrete-time Dubins model (the human that ``reach`` analyses).
 
 Frame: highway-env intersection frame (x right, y down, heading from +x towards +y); m, s, rad.
-The car is told one action index per model step (``command``); the world then calls ``step(sim_dt)``
-``n_substeps`` times. At the end of the model step the state is set to ``step_fn(x, u)`` exactly (no
-accumulation of rounding); in between, the car drives straight along the heading it held before the turn,
-which is exactly the model's own convention (position moves first, then the heading turns).
+The car is told one action index per model step (``command``, which evaluates ``step_fn(x, u)``); the
+world then calls ``step(sim_dt)`` ``n_substeps`` times. At the end of the model step the state is set to
+``step_fn(x, u)`` exactly (no accumulation of rounding); in between, the car moves linearly from x to
+x' with the heading it held before the turn, which is the model's own convention (position moves first,
+then the heading turns; a STOP action keeps it in place).
 Right-of-way rules, IDM and the bicycle kinematics never act on it; collisions are flagged (``crashed``)
 but do not push it: its motion is scripted.
 """
@@ -68,9 +69,15 @@ class DubinsHumanVehicle(Vehicle):
         """Start a model step with action index ``u``; allowed only between model steps."""
         if self._u is not None:
             raise RuntimeError("command() called before the previous model step was completed")
+        nxt = np.asarray(self.step_fn(self._state.copy(), int(u)), dtype=float)
+        if nxt.shape != (3,) or not np.all(np.isfinite(nxt)):
+            raise ValueError(f"step_fn must return a finite (3,) state, got {nxt!r}")
         self._u = int(u)
         self._start = self._state.copy()
+        self._end = nxt
         self._k = 0
+        # the model's own speed over this step (0 for a STOP action), for highway-env's collision checks
+        self.speed = float(np.linalg.norm(nxt[:2] - self._start[:2]) / self.model_dt)
 
     def act(self, action: dict | str | None = None) -> None:
         """Ignore highway-env's action interface: the human follows only ``command``."""
@@ -88,19 +95,15 @@ class DubinsHumanVehicle(Vehicle):
         if abs(dt - self.sim_dt) > 1e-9 * max(1.0, self.sim_dt):
             raise ValueError(f"dt must equal model_dt / n_substeps = {self.sim_dt} s, got {dt}")
         self._k += 1
-        if self._k == self.n_substeps:
-            nxt = np.asarray(self.step_fn(self._start.copy(), self._u), dtype=float)
-            if nxt.shape != (3,):
-                raise ValueError(f"step_fn must return a (3,) state, got shape {nxt.shape}")
-            self._state = nxt
-            self.position = nxt[:2].copy()
-            self.heading = float(nxt[2])
+        if self._k == self.n_substeps:  # the model's state, exactly
+            self._state = self._end
+            self.position = self._end[:2].copy()
+            self.heading = float(self._end[2])
             self._u = None
-        else:
-            phi = self._start[2]
-            d = self.speed * self._k * self.sim_dt
-            self.position = self._start[:2] + d * np.array([np.cos(phi), np.sin(phi)])
-            self.heading = float(phi)
+        else:  # along the segment the model step moves on, heading held (position moves before the turn)
+            f = self._k / self.n_substeps
+            self.position = self._start[:2] + f * (self._end[:2] - self._start[:2])
+            self.heading = float(self._start[2])
         if self.impact is not None:  # scripted: flag the crash, do not push the car
             self.crashed = True
             self.impact = None

@@ -190,3 +190,21 @@ def test_gymnasium_env_passes_check_env_and_is_registered():
         IntersectionEnv(model=StandInModel(), driver="nobody")
     with pytest.raises(ValueError, match="prior"):
         IntersectionEnv(model=StandInModel(), prior=1.0)
+
+
+def test_stop_action_keeps_the_human_in_place():
+    def step_with_stop(x, u):
+        return x.copy() if u == 3 else dubins_step(x, u)
+
+    cfg = WorldConfig(n_substeps=3)
+    world = IntersectionWorld(cfg, step_with_stop, SPEED)
+    world.reset(0)
+    x0 = world.human_state
+    world.human.command(3)
+    assert world.human.speed == 0.0
+    for _ in range(3):
+        world.road.act()
+        world.road.step(cfg.sim_dt)
+        np.testing.assert_array_equal(world.human.position, x0[:2])
+    world.advance(0.0, 0.0, 1)
+    assert world.human.speed == pytest.approx(SPEED)
