@@ -7,6 +7,7 @@ and spawn workers inherit sys.path).
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import random
@@ -320,3 +321,76 @@ def test_warmup_runs_once_per_group_before_episodes(tmp_path, workers, capsys):
     (tmp_path / "warm.txt").unlink()
     _run(spec, tmp_path / "s.sqlite", workers=workers, warmup_fn=fake_warmup)  # nothing to do: no warm-up
     assert not (tmp_path / "warm.txt").exists()
+
+
+# ------------------------------------------------------------------------------ the real episode
+def _real_available() -> bool:
+    try:
+        import reach.scenarios.intersection  # noqa: F401
+        from contingency.planners import available_planners
+    except ImportError:
+        return False
+    return {"safeguard-all", "max-ttl"} <= set(available_planners())
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _real_available(), reason="needs reach.scenarios.intersection and the planners")
+def test_tiny_real_sweep_is_deterministic_and_resumable(tmp_path):
+    from contingency.episode import TIMING_FIELDS
+
+    spec = SweepSpec.from_dict({
+        "name": "tiny-real", "planners": ["safeguard-all", "max-ttl"], "drivers": ["noisily-rational"],
+        "goals": ["left"], "priors": {"incorrect": 0.2}, "levels": {"robot_speed": {"fast": 5.0}},
+        "seeds": 1, "episode": {"duration_s": 3.0},
+    })
+    with EpisodeStore(tmp_path / "x.sqlite") as st:  # the real registries, checked before anything runs
+        with pytest.raises(ValueError, match=r"unknown planner\(s\) \['no-such-planner'\]"):
+            run_sweep(dataclasses.replace(spec, planners=("no-such-planner",)), st, workers=0, progress=False)
+        with pytest.raises(ValueError, match=r"unknown driver\(s\) \['reckless'\]"):
+            run_sweep(dataclasses.replace(spec, drivers=("reckless",)), st, workers=0, progress=False)
+        with pytest.raises(ValueError, match=r"\['horizon_typo'\] are not EpisodeConfig fields"):
+            run_sweep(dataclasses.replace(spec, episode={"horizon_typo": 1}), st, workers=0, progress=False)
+        assert len(st) == 0
+
+    def strip(snap):
+        return [(h, k, p, s, {f: v for f, v in (r or {}).items() if f not in TIMING_FIELDS}, e)
+                for h, k, p, s, r, e in snap]
+
+    with EpisodeStore(tmp_path / "a.sqlite") as st:
+        report = run_sweep(spec, st, workers=0, progress=False)
+        a = strip(_snapshot(st))
+    assert report.ran == 2 and report.failed == 0, a
+    for _h, key, params, status, rec, _e in a:
+        assert status == "ok" and params["prior"] == pytest.approx(0.8 if key["prior"] == "incorrect" else 0.5)
+        for f in ("collision", "min_distance_m", "goal_distance_m", "confidence_reached_s", "branch_time_s",
+                  "fallbacks"):
+            assert f in rec
+    with EpisodeStore(tmp_path / "b.sqlite") as st:
+        run_sweep(spec, st, workers=2, progress=False)
+        assert strip(_snapshot(st)) == a
+        assert run_sweep(spec, st, workers=2, progress=False).ran == 0
+
+
+def _registries_available() -> bool:
+    try:
+        from contingency.planners import available_planners  # noqa: F401
+        from contingency.drivers import available_drivers  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+@pytest.mark.skipif(not _registries_available(), reason="needs the planner and driver registries")
+def test_real_registries_reject_unknown_names_before_running(tmp_path):
+    from contingency.drivers import available_drivers
+    from contingency.planners import available_planners
+
+    spec = _spec(planners=["no-such-planner"], drivers=[available_drivers()[0]])
+    with EpisodeStore(tmp_path / "s.sqlite") as st:
+        with pytest.raises(ValueError, match=r"unknown planner\(s\) \['no-such-planner'\]; registered"):
+            run_sweep(spec, st, workers=0, progress=False)
+        if available_planners():
+            spec = _spec(planners=[available_planners()[0]], drivers=["reckless"])
+            with pytest.raises(ValueError, match=r"unknown driver\(s\) \['reckless'\]"):
+                run_sweep(spec, st, workers=0, progress=False)
+        assert len(st) == 0
