@@ -10,8 +10,9 @@ Built in:
 - ``rational``: the most likely action ``argmax_u P(u | x_h, g_true)`` (lowest index on ties);
 - ``adversarial``: adversarial-but-legal: inside ``U^t = {u : P(u | x_h, g_true) >= threshold}``, the action
   that delays the robot's learning most, read from the ``reach`` TTL oracle (``oracle.best_action``), i.e.
-  the worst case the time-to-learn bounds. Where the oracle has no answer (``None``: past its horizon or off
-  its grid) the driver acts rationally and counts it in ``fallback_steps``.
+  the worst case the time-to-learn bounds (``oracle.best_action(goal_index, x_h, b, k)``, k = steps since
+  the start, i.e. into the oracle's horizon). Where the oracle has no answer (``None``) the driver acts
+  rationally and counts it in ``fallback_steps``.
 
 Add your own with ``register_driver("name", factory)``; a factory takes a :class:`DriverContext` and
 returns a :class:`Driver`.
@@ -134,8 +135,10 @@ class AdversarialDriver(Driver):
 
     def act(self, x_h: np.ndarray, belief: np.ndarray, step: int) -> int:
         x = np.asarray(x_h, dtype=float)
-        b = np.asarray(belief, dtype=float)
-        u = self.oracle.best_action(self.ctx.goal, x, b, int(step))
+        # the oracle takes beliefs strictly inside (0, 1): a saturated float belief is nudged inside
+        b = np.clip(np.asarray(belief, dtype=float), 1e-12, 1.0)
+        b = b / b.sum()
+        u = self.oracle.best_action(self.goal_index, x, b, int(step))
         if u is None:
             self.fallback_steps += 1
             return int(np.argmax(self.probabilities(x)))

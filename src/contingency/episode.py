@@ -10,7 +10,10 @@ Per model step (``model.dt`` s, 0.1 s for the ``highway`` preset), in this order
 4. the robot observes the human's new state, infers the action it took (``observed_action``) and
    updates its belief with ``model.learner.update``: the very learner object ``reach`` analyses.
 
-The episode ends at a collision, when the robot passes its goal (``stop_at_goal``), or at ``duration_s``.
+Once the human enters its true goal's region (``model.human.in_goal``), the analysed model has ended:
+the human then keeps its lane (the zero turn rate) and the belief is no longer updated (past the
+goal the Q-functions describe nothing). The episode ends at a collision, when the robot passes its
+goal (``stop_at_goal``), or at ``duration_s``.
 Frame: highway-env intersection frame (x right, y down); m, s, rad.
 """
 
@@ -53,6 +56,7 @@ class EpisodeConfig:
     ``planner_options``: keyword arguments for ``make_planner`` (stored sorted, as pairs).
     ``n_substeps``: simulator frames per model step; None = chosen so that the planner's Euler frames
     are whole numbers of simulator frames (see ``_timing``).
+    ``human_start``: (x, y, phi) of the human; None = the model's start (``model.config.start``).
     """
 
     planner: str = "max-ttl"
@@ -67,6 +71,7 @@ class EpisodeConfig:
     n_substeps: int | None = None
     background_cars: int = 0
     stop_at_goal: bool = True
+    human_start: tuple | None = None
     planner_options: tuple = ()
 
     def __post_init__(self) -> None:
@@ -94,6 +99,11 @@ class EpisodeConfig:
             raise ValueError(f"n_substeps must be None (auto) or an integer in [1, 100], got {self.n_substeps!r}")
         if int(self.background_cars) != self.background_cars or not 0 <= self.background_cars <= 20:
             raise ValueError(f"background_cars must be an integer in [0, 20], got {self.background_cars!r}")
+        if self.human_start is not None:
+            hs = np.asarray(self.human_start, dtype=float)
+            if hs.shape != (3,) or not np.all(np.isfinite(hs)):
+                raise ValueError(f"human_start must be None or a finite (x m, y m, phi rad), got {self.human_start!r}")
+            object.__setattr__(self, "human_start", tuple(float(v) for v in hs))
         opts = self.planner_options
         if isinstance(opts, Mapping):
             opts = tuple(sorted(opts.items()))
@@ -143,6 +153,7 @@ class EpisodeRecord:
     fallback_kinds: dict
     planner_failures: list
     driver_fallback_steps: int
+    human_goal_reached_s: float | None
     steps: int
     duration_s: float
     sim_dt_s: float
@@ -205,6 +216,14 @@ def _brake(state: np.ndarray, dt: float, a_min: float) -> tuple[float, float]:
     return max(a_min, -max(state[3], 0.0) / dt), 0.0
 
 
+def _in_goal(model, x_h: np.ndarray, goal_index: int) -> bool:
+    """Whether the human state lies in the model's region of goal ``goal_index`` (False if unknown)."""
+    fn = getattr(model, "in_goal", None) or getattr(getattr(model, "human", None), "in_goal", None)
+    if fn is None:
+        return False
+    return bool(np.asarray(fn(np.asarray(x_h, dtype=float)[None], goal_index)).ravel()[0])
+
+
 def _timing(planner, model_dt: float, n_substeps: int | None) -> tuple[int, int, bool]:
     """Control period (in model steps), simulator frames per model step, and whether the planner's own
     Euler frames coincide with the simulator's (then its plans execute exactly as predicted).
@@ -261,7 +280,9 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
     planner = _build_planner(cfg, model, oracle_factory)
     planner.reset()
     period, n_sub, exact = _timing(planner, dt, cfg.n_substeps)
-    human_start = getattr(model, "human_start", None)
+    human_start = cfg.human_start or getattr(model, "human_start", None)
+    if human_start is None:  # reach's IntersectionModel keeps it in its config
+        human_start = getattr(getattr(model, "config", None), "start", None)
     wkw = {} if human_start is None else {"human_start": tuple(np.asarray(human_start, float))}
     wcfg = WorldConfig(robot_speed=cfg.robot_speed, model_dt=dt, n_substeps=n_sub,
                        background_cars=cfg.background_cars, **wkw)
@@ -286,6 +307,8 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
     a_min = wcfg.acceleration_range[0]
 
     a_cmd, d_cmd, braking = 0.0, 0.0, False
+    human_goal_t = None
+    keep_lane = int(np.argmin(np.abs(np.asarray(model.turn_rates, dtype=float))))
 
     for k in range(n_steps):
         b = learner.to_belief(e)[0]
@@ -320,10 +343,11 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
                            "plan": plan if plan is not None else (frames[-1]["plan"] if frames else None),
                            "belief": b.copy()})
 
-        u = driver.act(x_h, b, k)
+        u = driver.act(x_h, b, k) if human_goal_t is None else keep_lane
         step = world.advance(a, d, u)
         u_seen = observed_action(model, x_h, step.human_state)
-        e = learner.update(e, x_h[None], np.array([u_seen]))
+        if human_goal_t is None:
+            e = learner.update(e, x_h[None], np.array([u_seen]))
         x_h = step.human_state
         history.append(x_h)
         b_new = learner.to_belief(e)[0]
@@ -337,6 +361,8 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
         min_dist = min(min_dist, step.min_distance_m)
         if conf_t is None and b_new[goal_index] >= cfg.confidence:
             conf_t = step.time_s
+        if human_goal_t is None and _in_goal(model, x_h, goal_index):
+            human_goal_t = step.time_s
         if step.crashed:
             collision, collision_t = True, step.time_s
             break
@@ -372,6 +398,7 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
         fallback_kinds=fallback_kinds,
         planner_failures=failures,
         driver_fallback_steps=int(getattr(driver, "fallback_steps", 0)),
+        human_goal_reached_s=human_goal_t,
         steps=len(human_actions),
         duration_s=world.time_s,
         sim_dt_s=wcfg.sim_dt,

@@ -73,7 +73,7 @@ def test_adversarial_reads_oracle_and_falls_back_rationally():
     acts = [d.act(X0, B0, k) for k in range(8)]
     assert acts == [2] * 5 + [0] * 3  # past the oracle's horizon: the rational action
     assert d.fallback_steps == 3 and len(built) == 1
-    assert oracle.calls[0] == ("left", 0)
+    assert oracle.calls[0] == (1, 0)  # goal index, step
     with pytest.raises(ValueError, match="oracle"):
         make_driver("adversarial", DriverContext(FakeModel(), "left"))
 
