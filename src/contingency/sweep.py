@@ -479,10 +479,14 @@ def run_sweep(
         status, rec, err, elapsed = result
         store.put(ep.config_hash, ep.key, ep.params, status, rec, err, elapsed)
         failed += status == STATUS_FAILED
-        bar.update(1)
         if failed:
             bar.set_postfix(failed=failed, refresh=False)
+        elif warm_params:
+            bar.set_postfix_str("", refresh=False)
+        bar.update(1)
 
+    if todo and warm_params:
+        bar.set_postfix_str(f"warm-up: {len(warm_params)} analysis(es)")
     try:
         if not todo:
             pass
