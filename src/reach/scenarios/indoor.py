@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 
@@ -124,11 +124,16 @@ class OccupancyMap:
 
 @dataclass(frozen=True)
 class GridWorld:
-    """Free/occupied nodes of two physical axes; ``free[ix, iy]`` (x index first, as in :class:`reach.Grid`)."""
+    """Free/occupied nodes of two physical axes; ``free[ix, iy]`` (x index first, as in :class:`reach.Grid`).
+
+    ``stay``: optional ``(n_x, n_y)`` bool mask of the nodes where standing still is allowed (default:
+    everywhere). A node with no available move always keeps 'stay' (so every node has an action).
+    """
 
     x_axis: Axis
     y_axis: Axis
     free: np.ndarray
+    stay: Optional[np.ndarray] = None
 
     def __post_init__(self) -> None:
         if self.x_axis.periodic or self.y_axis.periodic:
@@ -140,6 +145,18 @@ class GridWorld:
             raise ValueError(f"x and y axes must have equal spacing for grid actions, got "
                              f"{self.x_axis.spacing} and {self.y_axis.spacing}")
         object.__setattr__(self, "free", f)
+        if self.stay is not None:
+            st = np.asarray(self.stay, dtype=bool)
+            if st.shape != f.shape:
+                raise ValueError(f"stay must have shape {f.shape}, got {st.shape}")
+            object.__setattr__(self, "stay", st)
+
+    def with_stay_only_at(self, points: Sequence[Sequence[float]]) -> "GridWorld":
+        """A copy where standing still is allowed only at the nearest nodes of ``points`` (metres)."""
+        st = np.zeros(self.shape, dtype=bool)
+        ix, iy = self.index(np.asarray(points, dtype=np.float64).reshape(-1, 2))
+        st[ix, iy] = True
+        return GridWorld(self.x_axis, self.y_axis, self.free, st)
 
     @classmethod
     def from_map(cls, occ: OccupancyMap, x_axis: Axis, y_axis: Axis) -> "GridWorld":
@@ -174,20 +191,21 @@ class GridWorld:
         return ix, iy
 
     def node_available(self) -> np.ndarray:
-        """``(n_x, n_y, 9)`` bool: action available at each node (stay always; moves into free nodes on the axes)."""
+        """``(n_x, n_y, 9)`` bool: moves from a free node into a free node on the axes; stay per ``self.stay``."""
         return self._node_available
 
     @cached_property
     def _node_available(self) -> np.ndarray:
         nx, ny = self.shape
         avail = np.zeros((nx, ny, len(MOVES)), dtype=bool)
-        avail[:, :, STAY] = True
         pad = np.zeros((nx + 2, ny + 2), dtype=bool)
         pad[1:-1, 1:-1] = self.free
         for u, (dx, dy) in enumerate(MOVES):
             if u == STAY:
                 continue
-            avail[:, :, u] = pad[1 + dx : nx + 1 + dx, 1 + dy : ny + 1 + dy]
+            avail[:, :, u] = pad[1 + dx : nx + 1 + dx, 1 + dy : ny + 1 + dy] & self.free
+        stay = np.ones(self.shape, dtype=bool) if self.stay is None else self.stay
+        avail[:, :, STAY] = stay | ~avail.any(axis=2)
         return avail
 
     # ---- callables for reach.JointSystem ---------------------------------------------------------
@@ -225,6 +243,8 @@ class GridWorld:
         gix, giy = int(gix[0]), int(giy[0])
         if not self.free[gix, giy]:
             raise ValueError(f"goal {list(goal)} lies on an occupied node")
+        if not self.node_available()[gix, giy, STAY]:
+            raise ValueError(f"goal {list(goal)}: standing still must be allowed at the goal node (see GridWorld.stay)")
         cost = -np.where(np.abs(MOVES).sum(axis=1) == 2, np.sqrt(2.0), 1.0)
         return self._value_iteration(np.broadcast_to(cost, self.shape + (len(MOVES),)), discount,
                                      absorbing=(gix, giy), tol=tol, max_iter=max_iter)

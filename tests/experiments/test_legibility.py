@@ -1,0 +1,73 @@
+"""Legible/deceptive analysis: TTLs of the living-room model against exact enumeration."""
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "tests" / "reach"))
+from oracle import _hit  # noqa: E402  (exact enumeration of every admissible control sequence)
+
+import reach  # noqa: E402
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(f"exp_{name}", ROOT / "experiments" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses look their module up here
+    spec.loader.exec_module(mod)
+    return mod
+
+
+leg = _load("legibility")
+
+
+def exact_steps(system, query, z, horizon):
+    out = np.full(len(z), -1)
+    for k in range(horizon + 1):
+        hit = _hit(system, query, z, k, 0.0)
+        out[(out < 0) & hit] = k
+    return out
+
+
+@pytest.mark.parametrize("goal", [0, 1])
+@pytest.mark.parametrize("strategy", ["min", "max"])
+def test_ttl_equals_exact_enumeration_in_living_room(goal, strategy):
+    horizon = 5
+    setup = leg.LegibilitySetup(steps=horizon)
+    world, system, grid, _ = leg.build(setup)
+    q = leg.query(setup, goal, strategy)
+    sol = reach.solve(system, grid, q, horizon)
+    rng = np.random.default_rng(goal)
+    free = world.free_nodes()
+    xy = free[rng.choice(len(free), 50, replace=False)]
+    e0 = rng.uniform(-2.0, 2.0, len(xy))  # priors b(g1) in about [0.12, 0.88]
+    z = np.column_stack([xy, e0])
+    got = sol.ttl_steps(z)
+    want = exact_steps(system, q, z, horizon)
+    assert np.array_equal(got, want), np.flatnonzero(got != want)
+    assert len(np.unique(want)) >= 3  # not a trivial check
+
+
+def test_experiment_numbers_and_trajectories_agree():
+    setup = leg.LegibilitySetup()
+    res = leg.run(setup)
+    for g in (0, 1):
+        legible = res["runs"][(g, "min")]
+        traj = legible["trajectory"]
+        # the extracted control sequence realises the solved TTL with the exact learner
+        assert traj.reached_step is not None
+        assert traj.reached_step * setup.dt == pytest.approx(legible["ttl_s"])
+        # legible data is never slower than walking the goal-optimal path
+        assert legible["ttl_s"] <= res["optimal"][g]["ttl_s"] + 1e-9
+        # the deceptive human delays learning beyond the legible one
+        assert res["runs"][(g, "max")]["ttl_s"] > legible["ttl_s"]
+
+
+def test_bad_setup_is_rejected():
+    with pytest.raises(ValueError, match="threshold"):
+        leg.LegibilitySetup(threshold=1.5)
+    with pytest.raises(ValueError, match="stay"):
+        leg.LegibilitySetup(stay="sometimes")
