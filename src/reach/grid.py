@@ -188,6 +188,23 @@ class Grid:
         return cls(tuple(Axis(**a) for a in d["axes"]), int(d["state_dim"]))
 
 
+def stencil(axes: Sequence[Axis], points: np.ndarray, mode: str = "linear"):
+    """Interpolation stencil of ``points`` (N, len(axes)) on the product of ``axes`` (any axes,
+    e.g. a physical grid alone). Returns ``(idx (N, C), w (N, C), outside (N,))``."""
+    _check_mode(mode)
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != len(axes):
+        raise ValueError(f"points must have shape (N, {len(axes)}), got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("points contain NaN or infinite coordinates")
+    return _stencil(tuple(axes), pts, mode)
+
+
+def mesh(axes: Sequence[Axis]) -> np.ndarray:
+    """All nodes of the product of ``axes``, shape ``(prod n, len(axes))``, C order."""
+    return _mesh(axes)
+
+
 def _mesh(axes: Sequence[Axis]) -> np.ndarray:
     mesh = np.meshgrid(*[a.nodes for a in axes], indexing="ij")
     return np.stack([m.ravel() for m in mesh], axis=1)

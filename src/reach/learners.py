@@ -110,22 +110,16 @@ class BayesLearner(Learner):
         return confidence - self.to_belief(e)[:, k]
 
     # ---- dynamics -----------------------------------------------------------------------------
-    def update(self, e: np.ndarray, x: np.ndarray, u) -> np.ndarray:
-        """One Bayes step ``b'_k ∝ P(u | x; theta_k) b_k`` in the learner's coordinates."""
-        e = np.atleast_2d(np.asarray(e, dtype=np.float64))
-        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
-        n = e.shape[0]
-        u = _as_controls(u, n)
+    def _checked_likelihood(self, x: np.ndarray) -> np.ndarray:
         p = np.asarray(self.likelihood(x), dtype=np.float64)
         if p.ndim != 3 or p.shape[0] != x.shape[0] or p.shape[2] != self.n_hypotheses:
             raise ValueError(
                 f"likelihood(x) must return shape (N, n_controls, {self.n_hypotheses}); got {p.shape} for N={x.shape[0]}"
             )
-        if np.any(u < 0) or np.any(u >= p.shape[1]):
-            raise ValueError(
-                f"control index out of range for the likelihood's {p.shape[1]} controls (got {int(u.min())}..{int(u.max())})"
-            )
-        pu = p[np.arange(n), u, :] if p.shape[0] == n else p[np.zeros(n, dtype=np.int64), u, :]
+        return p
+
+    def _apply(self, e: np.ndarray, pu: np.ndarray) -> np.ndarray:
+        """Posterior coordinates from prior coordinates ``e`` and observed-control likelihoods ``pu`` (N, K)."""
         if self.coords == "logodds":
             lp = np.log(np.maximum(pu, _TINY))
             return e + (lp[:, :-1] - lp[:, -1:])
@@ -138,6 +132,21 @@ class BayesLearner(Learner):
         if self.clip is not None:
             out = np.clip(out, self.clip[0], self.clip[1])
         return out
+
+    def update(self, e: np.ndarray, x: np.ndarray, u) -> np.ndarray:
+        """One Bayes step ``b'_k ∝ P(u | x; theta_k) b_k`` in the learner's coordinates."""
+        e = np.atleast_2d(np.asarray(e, dtype=np.float64))
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        n = e.shape[0]
+        u = _as_controls(u, n)
+        p = self._checked_likelihood(x)
+        if np.any(u < 0) or np.any(u >= p.shape[1]):
+            raise ValueError(
+                f"control index out of range for the likelihood's {p.shape[1]} controls (got {int(u.min())}..{int(u.max())})"
+            )
+        if p.shape[0] != n:
+            raise ValueError(f"x has {p.shape[0]} rows but e has {n}")
+        return self._apply(e, p[np.arange(n), u, :])
 
     def describe(self) -> dict:
         return {"type": "BayesLearner", "n_hypotheses": self.n_hypotheses, "coords": self.coords,

@@ -1,0 +1,314 @@
+"""The unsignalized-intersection analysis: worst-case TTL of an oncoming Dubins car's goal.
+
+Presets (see :data:`PRESETS`):
+
+* ``reference`` — the paper's MATLAB setup exactly (paper frame: x right, y up): 30x30x20 physical
+  grid over [-7.75, 7.75]^2 x [0, 2 pi), belief b(g1) on 20 nodes in [0, 1] clipped to
+  [1/19, 18/19], dt 0.0891 s, 20 steps, turn rate (2 pi/20)/dt, STOP only at the goal node, nearest
+  snapping, target b within 0.95 +- 0.045 (g1) or 0.05 +- 0.045 (g2), ``V <= 1e-4`` counts as reached.
+* ``default`` — the same physical scene with accurate numerics: multilinear interpolation, a finer
+  grid, log-odds belief coordinates (the Bayes update is then an exact shift), goal regions of one
+  reference cell instead of a single node, target b >= confidence.
+* ``highway`` — highway-env ``intersection-v0`` geometry in its frame (x right, y down, heading
+  clockwise on screen): lanes 4 m wide at +-2 m, corner fillets of radius 7 m around (+-11, +-11).
+  The human comes from the north (x = -2, heading +pi/2); g1 = straight to the south exit, g2 = left
+  turn to the east exit. Turn rate = speed / 13 m, so holding it traces highway-env's left-turn lane
+  (radius 13 m) and holding 0 traces the straight lane; dt 0.1 s (the simulator's observation rate).
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+
+from ..grid import Axis, Grid
+from ..learners import BayesLearner
+from ..query import BeliefTarget, FunctionTarget, LikelyControls, Query
+from ..solve import Solution, solve
+from ..system import JointSystem
+from .dubins import DubinsHuman, Goal
+
+CACHE_VERSION = "1"
+
+# Published worst-case TTLs (s) of the reference code, uThresh 0.27 (reference-setups.md).
+REFERENCE_TTL_S = {0.2: {"g1": 0.7126, "g2": 1.3362}, 0.5: {"g1": 0.5345, "g2": 1.3362},
+                   0.8: {"g1": 0.2672, "g2": 1.3362}}
+
+
+@dataclass(frozen=True)
+class IntersectionConfig:
+    """Everything that defines one intersection analysis (hashed for the on-disk cache)."""
+
+    frame: str  # "paper" (y up) or "highway-env" (y down)
+    x_range: tuple[float, float]
+    y_range: tuple[float, float]
+    n_xy: tuple[int, int]
+    n_heading: int
+    speed: float  # m/s
+    dt: float  # s
+    steps: int
+    turn_rate: float  # rad/s; controls are (-turn_rate, 0, +turn_rate) (+ STOP)
+    goals: tuple[Goal, ...]
+    start: tuple[float, float, float]
+    road: str  # "blocks" (square corner blocks) or "fillets" (highway-env rounded corners)
+    block: float  # corner block side (m) for "blocks"; fillet radius (m) for "fillets"
+    half_road: float  # half width of each road (m)
+    stop_action: bool
+    mode: str  # "nearest" | "linear"
+    belief_coords: str  # "prob" | "logodds"
+    n_belief: int
+    belief_range: tuple[float, float]
+    belief_clip: Optional[tuple[float, float]]
+    target: str  # "band" (reference) | "threshold"
+    tol: float
+    gamma: float = 0.98
+    beta: float = 1.0
+    off_road_on_node: bool = False
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["goals"] = [dataclasses.asdict(g) for g in self.goals]
+        return d
+
+    def key(self) -> str:
+        blob = json.dumps({"v": CACHE_VERSION, **self.to_dict()}, sort_keys=True, default=float)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _reference() -> IntersectionConfig:
+    dt = (15.5 / 29) / 6.0
+    return IntersectionConfig(
+        frame="paper", x_range=(-7.75, 7.75), y_range=(-7.75, 7.75), n_xy=(30, 30), n_heading=20,
+        speed=6.0, dt=dt, steps=20, turn_rate=(2 * np.pi / 20) / dt,
+        goals=(Goal("g1", -6.5, 1.83, np.pi), Goal("g2", -1.83, -6.5, 3 * np.pi / 2)),
+        start=(6.0, 1.83, np.pi), road="blocks", block=4.1, half_road=3.66, stop_action=True,
+        mode="nearest", belief_coords="prob", n_belief=20, belief_range=(0.0, 1.0),
+        belief_clip=(1 / 19, 18 / 19), target="band", tol=1e-4)
+
+
+def _default() -> IntersectionConfig:
+    ref = _reference()
+    cell = 15.5 / 29
+    return dataclasses.replace(
+        ref, n_xy=(59, 59), n_heading=40, mode="linear", belief_coords="logodds", n_belief=61,
+        belief_range=(-6.0, 6.0), belief_clip=None, target="threshold", tol=0.0,
+        goals=tuple(dataclasses.replace(g, radius=cell, heading_tol=np.pi / 10) for g in ref.goals))
+
+
+def _highway() -> IntersectionConfig:
+    speed = 6.0
+    return IntersectionConfig(
+        frame="highway-env", x_range=(-12.0, 20.0), y_range=(-28.0, 16.0), n_xy=(33, 45), n_heading=36,
+        speed=speed, dt=0.1, steps=40, turn_rate=speed / 13.0,
+        goals=(Goal("straight", -2.0, 14.0, np.pi / 2, radius=2.0, heading_tol=np.pi / 6),
+               Goal("left", 18.0, 2.0, 0.0, radius=2.0, heading_tol=np.pi / 6)),
+        start=(-2.0, -25.0, np.pi / 2), road="fillets", block=7.0, half_road=4.0, stop_action=False,
+        mode="linear", belief_coords="logodds", n_belief=41, belief_range=(-8.0, 8.0), belief_clip=None,
+        target="threshold", tol=0.0)
+
+
+PRESETS = {"reference": _reference, "default": _default, "highway": _highway}
+
+
+def preset_config(preset: str = "highway", **overrides) -> IntersectionConfig:
+    """The named preset with field overrides (unknown field names are errors)."""
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
+    cfg = PRESETS[preset]()
+    bad = set(overrides) - {f.name for f in dataclasses.fields(IntersectionConfig)}
+    if bad:
+        raise ValueError(f"unknown intersection setting(s) {sorted(bad)}")
+    if "speed" in overrides and "turn_rate" not in overrides and preset == "highway":
+        overrides["turn_rate"] = float(overrides["speed"]) / 13.0
+    cfg = dataclasses.replace(cfg, **overrides)
+    _validate(cfg)
+    return cfg
+
+
+def _validate(c: IntersectionConfig) -> None:
+    if not (np.isfinite(c.speed) and c.speed > 0):
+        raise ValueError(f"speed must be > 0 m/s (the Dubins human never stops), got {c.speed}")
+    if not (np.isfinite(c.dt) and c.dt > 0):
+        raise ValueError(f"dt must be > 0 s, got {c.dt}")
+    if int(c.steps) != c.steps or c.steps <= 0:
+        raise ValueError(f"steps (horizon) must be a positive integer, got {c.steps}")
+
+
+def off_road_fn(c: IntersectionConfig):
+    """``off_road(px, py) -> bool`` of the configuration's road shape."""
+    if c.road == "blocks":
+        inner_x = c.x_range[1] - c.block
+
+        def off(px, py):
+            return (np.abs(px) >= inner_x - 1e-9) & (np.abs(py) >= inner_x - 1e-9)
+        return off
+    if c.road == "fillets":
+        corner = c.half_road + c.block  # centre of each fillet at (+-corner, +-corner)
+
+        def off(px, py):
+            ax, ay = np.abs(px), np.abs(py)
+            return (ax > c.half_road) & (ay > c.half_road) & (np.hypot(ax - corner, ay - corner) < c.block)
+        return off
+    raise ValueError(f"road must be 'blocks' or 'fillets', got {c.road!r}")
+
+
+class IntersectionModel:
+    """The oncoming human as a Dubins car, its Boltzmann likelihood, and the robot's Bayes learner."""
+
+    def __init__(self, config: IntersectionConfig):
+        self.config = c = config
+        ax = (Axis(c.x_range[0], c.x_range[1], c.n_xy[0], name="x"),
+              Axis(c.y_range[0], c.y_range[1], c.n_xy[1], name="y"),
+              Axis(0.0, 2 * np.pi, c.n_heading, periodic=True, name="heading"))
+        self.human = _cached_human(c, ax)
+        self.learner = BayesLearner(self.human.likelihood, len(c.goals), c.belief_coords,
+                                    clip=c.belief_clip)
+        if len(c.goals) != 2 and c.belief_coords == "prob":
+            raise ValueError("prob belief coordinates are implemented for two goals; use logodds")
+        est_axes = [Axis(c.belief_range[0], c.belief_range[1], c.n_belief, name=f"e{k}")
+                    for k in range(len(c.goals) - 1)]
+        self.grid = Grid.from_axes(ax, est_axes)
+        self.system = JointSystem(self.human.step, self.learner, self.human.n_controls, 3,
+                                  likelihood=self.human.likelihood, available=self.human.available,
+                                  control_values=self.turn_rates, dt=c.dt, name="intersection")
+
+    # ---- the contract used by the driving side ----------------------------------------------------
+    @property
+    def dt(self) -> float:
+        return self.config.dt
+
+    @property
+    def speed(self) -> float:
+        return self.config.speed
+
+    @property
+    def turn_rates(self) -> np.ndarray:
+        return np.array(self.human.turn_rates)
+
+    @property
+    def goal_names(self) -> tuple[str, ...]:
+        return self.human.goal_names
+
+    def step(self, x: np.ndarray, u) -> np.ndarray:
+        return self.human.step(x, u)
+
+    def likelihood(self, x: np.ndarray) -> np.ndarray:
+        return self.human.likelihood(x)
+
+    # ---- queries ----------------------------------------------------------------------------------
+    def estimate(self, prior: float | Sequence[float]) -> np.ndarray:
+        """Estimate coordinates of a prior: a float is b(g1) (two goals), else the full belief."""
+        b = np.atleast_1d(np.asarray(prior, dtype=float))
+        if b.size == 1:
+            if len(self.config.goals) != 2:
+                raise ValueError("a scalar prior needs exactly two goals; pass the full belief")
+            b = np.array([b[0], 1.0 - b[0]])
+        if not np.all((b > 0) & (b < 1)):
+            raise ValueError(f"prior must lie in the open interval (0, 1), got {b.tolist()}")
+        return self.learner.from_belief(b)[0]
+
+    def query(self, goal: int, strategy: str = "max", threshold: float = 0.27, confidence: float = 0.9) -> Query:
+        c = self.config
+        if not 0 <= goal < len(c.goals):
+            raise ValueError(f"goal index must be in [0, {len(c.goals) - 1}], got {goal}")
+        controls = LikelyControls(goal, threshold, inclusive=True)
+        if c.target == "band":
+            if len(c.goals) != 2 or c.belief_coords != "prob":
+                raise ValueError("the reference 'band' target needs two goals and prob coordinates")
+            # b(g*) in [confidence + 0.005, 0.995] (0.95 +- 0.045 at confidence 0.9), as the reference
+            half = (0.99 - confidence) / 2
+            centre = (confidence + 1.0) / 2 if goal == 0 else 1.0 - (confidence + 1.0) / 2
+            if half <= 0:
+                raise ValueError(f"confidence must be < 0.99 for the reference band target, got {confidence}")
+            target = FunctionTarget(lambda z, c0=centre, h=half: np.abs(z[:, 3] - c0) - h, name=f"band{centre}")
+        else:
+            target = BeliefTarget(goal, confidence)
+        return Query(target, controls, strategy)
+
+    def solve(self, goal: int, strategy: str = "max", threshold: float = 0.27, confidence: float = 0.9,
+              cache: bool = True) -> Solution:
+        """Backward solve for one goal, cached on disk by the full configuration."""
+        q = self.query(goal, strategy, threshold, confidence)
+        key = hashlib.sha256(json.dumps([self.config.key(), goal, strategy, float(threshold), float(confidence)])
+                             .encode()).hexdigest()[:20]
+        path = cache_dir() / f"intersection-V-{key}.npz"
+        if cache and path.exists():
+            try:
+                return Solution.load(path, system=self.system, query=q)
+            except Exception:  # a corrupt cache entry is recomputed
+                path.unlink(missing_ok=True)
+        sol = solve(self.system, self.grid, q, self.config.steps, mode=self.config.mode, tol=self.config.tol,
+                    config={"intersection": self.config.to_dict(), "goal": goal, "threshold": threshold,
+                            "confidence": confidence})
+        if cache:
+            tmp = path.with_suffix(".tmp")
+            sol.save(tmp)
+            os.replace(tmp, path)
+        return sol
+
+    def joint_state(self, x_h: Sequence[float], prior) -> np.ndarray:
+        return np.concatenate([np.asarray(x_h, dtype=float), self.estimate(prior)])
+
+
+def cache_dir() -> Path:
+    """On-disk cache of Q tables and value functions (``$REACH_CACHE_DIR`` or ``~/.cache/reach``)."""
+    d = Path(os.environ.get("REACH_CACHE_DIR", Path.home() / ".cache" / "reach"))
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def _cached_human(c: IntersectionConfig, axes) -> DubinsHuman:
+    kw = dict(axes=axes, speed=c.speed, turn_rates=(-c.turn_rate, 0.0, c.turn_rate), dt=c.dt, goals=c.goals,
+              off_road=off_road_fn(c), stop_action=c.stop_action, beta=c.beta, gamma=c.gamma, mode=c.mode,
+              off_road_on_node=c.off_road_on_node)
+    return DubinsHuman(**kw)
+
+
+def build_model(preset: str = "highway", human_speed: Optional[float] = None, **overrides) -> IntersectionModel:
+    """An :class:`IntersectionModel` of a preset (``human_speed`` in m/s overrides the Dubins speed)."""
+    if human_speed is not None:
+        overrides["speed"] = float(human_speed)
+    return IntersectionModel(preset_config(preset, **overrides))
+
+
+@dataclass
+class TTLOracle:
+    """Worst-case (or best-case) TTL per goal from stored value functions, for branch times."""
+
+    model: IntersectionModel
+    strategy: str = "max"
+    threshold: float = 0.27
+    confidence: float = 0.9
+    cache: bool = True
+    solutions: list = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.solutions = [self.model.solve(k, self.strategy, self.threshold, self.confidence, self.cache)
+                          for k in range(len(self.model.goal_names))]
+
+    def ttl_s(self, x_h: Sequence[float], b) -> dict:
+        """TTL (s) per goal name from human state ``x_h`` and belief ``b`` (b(g1) or the full belief)."""
+        z = self.model.joint_state(x_h, b)[None]
+        return {name: float(s.ttl(z)[0]) for name, s in zip(self.model.goal_names, self.solutions)}
+
+    def branch_time_s(self, x_h: Sequence[float], b) -> float:
+        """max over goals of the TTL (s): the contingency branch time; inf if some goal is not learned."""
+        return max(self.ttl_s(x_h, b).values())
+
+    def best_action(self, goal: int, x_h: Sequence[float], b, step: int = 0) -> int:
+        """The analysed strategy's action for true goal ``goal`` at ``step`` steps into the horizon."""
+        z = self.model.joint_state(x_h, b)[None]
+        sol = self.solutions[goal]
+        steps_to_go = max(1, sol.steps - int(step))
+        return int(sol.optimal_action(z, steps_to_go)[0])
+
+
+def ttl_oracle(model: IntersectionModel, strategy: str = "max", threshold: float = 0.27,
+               confidence: float = 0.9, cache: bool = True) -> TTLOracle:
+    return TTLOracle(model, strategy, threshold, confidence, cache)
