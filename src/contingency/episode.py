@@ -52,11 +52,13 @@ class EpisodeConfig:
     """One episode. Speeds in m/s, times in s; ``prior`` = b("straight") at t = 0 (open interval (0, 1)).
 
     ``goal``: the human's true goal. ``human_speed=None``: the model preset's speed.
-    ``confidence``: belief level in the true goal whose first crossing is recorded.
+    ``confidence``: belief level in the true goal whose first crossing is recorded; with ``threshold``
+    (the legal set ``U^t = {u : P(u | x, g*) >= threshold}``) it also configures the TTL oracle.
     ``planner_options``: keyword arguments for ``make_planner`` (stored sorted, as pairs).
     ``n_substeps``: simulator frames per model step; None = chosen so that the planner's Euler frames
     are whole numbers of simulator frames (see ``_timing``).
     ``human_start``: (x, y, phi) of the human; None = the model's start (``model.config.start``).
+    ``robot_start``: (x, y, heading) of the robot; None = ``WorldConfig``'s (2, 20, -pi/2).
     """
 
     planner: str = "max-ttl"
@@ -68,10 +70,12 @@ class EpisodeConfig:
     human_speed: float | None = None
     duration_s: float = 8.0
     confidence: float = 0.9
+    threshold: float = 0.27
     n_substeps: int | None = None
     background_cars: int = 0
     stop_at_goal: bool = True
     human_start: tuple | None = None
+    robot_start: tuple | None = None
     planner_options: tuple = ()
 
     def __post_init__(self) -> None:
@@ -94,16 +98,19 @@ class EpisodeConfig:
         object.__setattr__(self, "confidence", _check_range("confidence", self.confidence, 0.5, 1.0, True))
         if not self.confidence < 1.0:
             raise ValueError(f"confidence must be in (0.5, 1), got {self.confidence!r}")
+        object.__setattr__(self, "threshold", _check_range("threshold", self.threshold, 0.0, 1.0))
         if self.n_substeps is not None and (int(self.n_substeps) != self.n_substeps
                                             or not 1 <= self.n_substeps <= 100):
             raise ValueError(f"n_substeps must be None (auto) or an integer in [1, 100], got {self.n_substeps!r}")
         if int(self.background_cars) != self.background_cars or not 0 <= self.background_cars <= 20:
             raise ValueError(f"background_cars must be an integer in [0, 20], got {self.background_cars!r}")
-        if self.human_start is not None:
-            hs = np.asarray(self.human_start, dtype=float)
-            if hs.shape != (3,) or not np.all(np.isfinite(hs)):
-                raise ValueError(f"human_start must be None or a finite (x m, y m, phi rad), got {self.human_start!r}")
-            object.__setattr__(self, "human_start", tuple(float(v) for v in hs))
+        for name in ("human_start", "robot_start"):
+            pose = getattr(self, name)
+            if pose is not None:
+                arr = np.asarray(pose, dtype=float)
+                if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+                    raise ValueError(f"{name} must be None or a finite (x m, y m, heading rad), got {pose!r}")
+                object.__setattr__(self, name, tuple(float(v) for v in arr))
         opts = self.planner_options
         if isinstance(opts, Mapping):
             opts = tuple(sorted(opts.items()))
@@ -216,6 +223,19 @@ def _brake(state: np.ndarray, dt: float, a_min: float) -> tuple[float, float]:
     return max(a_min, -max(state[3], 0.0) / dt), 0.0
 
 
+BELIEF_EPS = 1e-9
+
+
+def _planner_belief(b: np.ndarray) -> np.ndarray:
+    """The belief handed to planners: clipped to [BELIEF_EPS, 1 - BELIEF_EPS] and renormalised.
+
+    Bayes updates with a zero-probability action saturate a float belief at exactly 0/1; the TTL
+    oracle (log-odds coordinates) rejects that, and 1e-9 changes no planner's weighting.
+    """
+    c = np.clip(b, BELIEF_EPS, 1.0 - BELIEF_EPS)
+    return c / c.sum()
+
+
 def _in_goal(model, x_h: np.ndarray, goal_index: int) -> bool:
     """Whether the human state lies in the model's region of goal ``goal_index`` (False if unknown)."""
     fn = getattr(model, "in_goal", None) or getattr(getattr(model, "human", None), "in_goal", None)
@@ -274,7 +294,7 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
 
     def oracle_factory():
         if oracle_box[0] is None:
-            oracle_box[0] = get_oracle(model)
+            oracle_box[0] = get_oracle(model, threshold=cfg.threshold, confidence=cfg.confidence)
         return oracle_box[0]
 
     planner = _build_planner(cfg, model, oracle_factory)
@@ -284,6 +304,8 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
     if human_start is None:  # reach's IntersectionModel keeps it in its config
         human_start = getattr(getattr(model, "config", None), "start", None)
     wkw = {} if human_start is None else {"human_start": tuple(np.asarray(human_start, float))}
+    if cfg.robot_start is not None:
+        wkw["robot_start"] = cfg.robot_start
     wcfg = WorldConfig(robot_speed=cfg.robot_speed, model_dt=dt, n_substeps=n_sub,
                        background_cars=cfg.background_cars, **wkw)
     world = IntersectionWorld(wcfg, model_step_fn(model), float(model.speed))
@@ -318,7 +340,7 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
             braking = False
             try:
                 inp = PlannerInput(time_s=world.time_s, robot_state=np.concatenate([rs[:3], [max(rs[3], 0.0)]]),
-                                   human_history=np.array(history), belief=b)
+                                   human_history=np.array(history), belief=_planner_belief(b))
                 out = planner.plan(inp)
                 a_cmd, d_cmd = float(out.acceleration), float(out.steering)
                 if not (math.isfinite(a_cmd) and math.isfinite(d_cmd)):

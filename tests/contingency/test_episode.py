@@ -187,3 +187,58 @@ def test_planner_called_once_per_its_period_and_control_held():
     assert rec.plan_exact_execution and rec.sim_dt_s == pytest.approx(0.05)
     v = np.array([s[3] for s in rec.robot_states])
     np.testing.assert_allclose(np.diff(v), 0.05, atol=1e-12)  # 0.5 m/s^2 held every step
+
+
+# ---- with reach's real highway model (slow: the Q tables and value functions are built or loaded) -------
+ADVERSARY_GRID_ERROR_S = 0.2
+"""Measured: on lane-centre starts (x = -2 m, y0 in -25..-13 m, priors 0.2/0.5/0.8, both goals: 42 cases)
+the adversary's exact rollout reached b(g*) >= 0.9 at most 2 steps (0.2 s) after the oracle's grid TTL."""
+
+
+@pytest.fixture(scope="module")
+def real():
+    from contingency.episode import get_oracle
+    from contingency.world import load_human_model
+
+    model = load_human_model()
+    return model, get_oracle(model)
+
+
+@pytest.mark.slow
+def test_real_model_human_moves_exactly_and_belief_equals_learner(real):
+    model, _ = real
+    rec = run_episode(_cfg(goal="left", duration_s=4.0), model=model)
+    xs = np.array(rec.human_states)
+    e = model.learner.from_belief(np.array([0.5, 0.5]))
+    want = [0.5]
+    for k, u in enumerate(rec.human_actions):
+        assert np.array_equal(model.step(xs[k][None], np.array([u]))[0], xs[k + 1])  # bit-exact
+        if rec.human_goal_reached_s is None or (k + 1) * model.dt <= rec.human_goal_reached_s + 1e-9:
+            e = model.learner.update(e, xs[k][None], np.array([u]))
+        want.append(model.learner.to_belief(e)[0, 0])
+    assert rec.observed_actions == rec.human_actions
+    assert rec.belief == want
+    assert rec.belief[-1] < 0.1  # the left turn is learnt
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("y0", [-25.0, -19.0])
+def test_adversary_with_max_ttl_learns_within_worst_case_ttl(real, y0):
+    model, oracle = real
+    gidx = {g: i for i, g in enumerate(model.goal_names)}
+    for goal in ("straight", "left"):
+        for prior in (0.2, 0.5, 0.8):
+            x0 = np.array([-2.0, y0, np.pi / 2])
+            ttl = oracle.ttl_s(x0, prior)[goal]
+            assert math.isfinite(ttl)
+            rec = run_episode(EpisodeConfig(planner="max-ttl", driver="adversarial", goal=goal, prior=prior,
+                                            seed=0, duration_s=4.0, human_start=tuple(x0)),
+                              model=model, oracle=oracle)
+            assert rec.branch_time_s == pytest.approx(oracle.branch_time_s(x0, prior))
+            assert rec.planner_failures == []
+            assert rec.confidence_reached_s is not None, (goal, prior)
+            assert rec.confidence_reached_s <= ttl + ADVERSARY_GRID_ERROR_S + 1e-9, (goal, prior, ttl)
+            # the adversary stayed legal: every action in U^t = {u : P(u | x, g*) >= 0.27}
+            xs = np.array(rec.human_states[:-1])
+            p = model.likelihood(xs)[np.arange(len(xs)), np.array(rec.human_actions), gidx[goal]]
+            assert np.all(p >= 0.27 - 1e-12)
