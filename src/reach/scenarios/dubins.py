@@ -59,6 +59,7 @@ class DubinsHuman:
     vi_max_iter: int = 5000
     mode: str = "linear"
     off_road_on_node: bool = False
+    q_table: Optional[np.ndarray] = field(default=None, repr=False)  # precomputed Q (cache), else solved
     q: np.ndarray = field(init=False, repr=False)  # (n_goals, n_phys, n_u)
     goal_masks: np.ndarray = field(init=False, repr=False)  # (n_goals, n_phys) bool
     vi_iterations: list = field(init=False, default_factory=list)
@@ -75,7 +76,12 @@ class DubinsHuman:
         self.turn_rates = tuple(float(w) for w in self.turn_rates)
         self.nodes = mesh(self.axes)
         self.goal_masks = np.stack([self._goal_mask(g) for g in self.goals])
-        self.q = np.stack([self._value_iteration(k) for k in range(len(self.goals))])
+        shape = (len(self.goals), len(self.nodes), self.n_controls)
+        if self.q_table is not None and self.q_table.shape == shape:
+            self.q = self.q_table
+        else:
+            self.q = np.stack([self._value_iteration(k) for k in range(len(self.goals))])
+        self.q_table = None
 
     # ---- model -------------------------------------------------------------------------------
     @property

@@ -264,10 +264,27 @@ def cache_dir() -> Path:
 
 
 def _cached_human(c: IntersectionConfig, axes) -> DubinsHuman:
+    """The Dubins human; its Q tables (value iteration) are cached on disk by the physical config."""
     kw = dict(axes=axes, speed=c.speed, turn_rates=(-c.turn_rate, 0.0, c.turn_rate), dt=c.dt, goals=c.goals,
               off_road=off_road_fn(c), stop_action=c.stop_action, beta=c.beta, gamma=c.gamma, mode=c.mode,
               off_road_on_node=c.off_road_on_node)
-    return DubinsHuman(**kw)
+    phys = {k: v for k, v in c.to_dict().items()
+            if k not in ("steps", "belief_coords", "n_belief", "belief_range", "belief_clip", "target", "tol", "start")}
+    key = hashlib.sha256(json.dumps({"v": CACHE_VERSION, **phys}, sort_keys=True, default=float).encode()).hexdigest()[:20]
+    path = cache_dir() / f"intersection-Q-{key}.npy"
+    q = None
+    if path.exists():
+        try:
+            q = np.load(path)
+        except Exception:  # corrupt entry: recompute
+            q = None
+    human = DubinsHuman(**kw, q_table=q)
+    if q is None:
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "wb") as fh:
+            np.save(fh, human.q)
+        os.replace(tmp, path)
+    return human
 
 
 def build_model(preset: str = "highway", human_speed: Optional[float] = None, **overrides) -> IntersectionModel:
