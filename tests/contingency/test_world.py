@@ -208,3 +208,38 @@ def test_stop_action_keeps_the_human_in_place():
         np.testing.assert_array_equal(world.human.position, x0[:2])
     world.advance(0.0, 0.0, 1)
     assert world.human.speed == pytest.approx(SPEED)
+
+
+@pytest.mark.slow
+def test_gymnasium_env_with_reach_model_and_adversary():
+    import gymnasium
+    from gymnasium.utils.env_checker import check_env
+
+    from contingency.world import ENV_ID
+
+    env = gymnasium.make(ENV_ID, driver="adversarial", goal="left", duration_s=4.0)
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    beliefs = []
+    for _ in range(40):
+        obs, r, term, trunc, info = env.step(np.zeros(2, dtype=np.float32))
+        beliefs.append(obs[10])
+        if term or trunc:
+            break
+    assert beliefs[-1] < 0.1  # b("straight") falls: the left turn is learnt online
+
+
+def test_background_cars_are_idm_and_seeded():
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    world = IntersectionWorld(WorldConfig(background_cars=4), dubins_step, SPEED)
+    world.reset(3)
+    cars = [v for v in world.road.vehicles if isinstance(v, IDMVehicle)]
+    assert len(cars) == 4
+    pos = [c.position.copy() for c in cars]
+    world.reset(3)
+    cars = [v for v in world.road.vehicles if isinstance(v, IDMVehicle)]
+    assert all(np.array_equal(a, c.position) for a, c in zip(pos, cars))  # same seed, same scene
+    for _ in range(10):
+        world.advance(0.0, 0.0, 1)
+    assert all(np.linalg.norm(c.position - a) > 1.0 for a, c in zip(pos, cars))  # IDM drives them
