@@ -246,12 +246,16 @@ class GridWorld:
         if not self.node_available()[gix, giy, STAY]:
             raise ValueError(f"goal {list(goal)}: standing still must be allowed at the goal node (see GridWorld.stay)")
         cost = -np.where(np.abs(MOVES).sum(axis=1) == 2, np.sqrt(2.0), 1.0)
-        return self._value_iteration(np.broadcast_to(cost, self.shape + (len(MOVES),)), discount,
+        return self.value_iteration(np.broadcast_to(cost, self.shape + (len(MOVES),)), discount,
                                      absorbing=(gix, giy), tol=tol, max_iter=max_iter)
 
-    def _value_iteration(self, reward: np.ndarray, discount: float, absorbing: tuple[int, int] | None,
-                         tol: float, max_iter: int) -> np.ndarray:
-        """Q for ``Q(x,u) = reward[x,u] + discount V(x+move(u))`` (``absorbing`` node: V = 0, Q(stay) = 0)."""
+    def value_iteration(self, reward: np.ndarray, discount: float, absorbing: tuple[int, int] | None = None,
+                        tol: float = 1e-9, max_iter: int = 100_000) -> np.ndarray:
+        """Q (n_x, n_y, 9) of ``Q(x,u) = reward[x,u] + discount V(x+move(u))``, ``V = max_u Q``.
+
+        ``reward`` (n_x, n_y, 9) per step; unavailable actions get ``-inf``; an ``absorbing`` node index
+        ``(ix, iy)`` has ``V = 0`` and only 'stay' (Q = 0). Iterates until the largest change < ``tol``.
+        """
         nx, ny = self.shape
         avail = self.node_available()
         v = np.full((nx, ny), float(np.min(reward)) / (1.0 - discount))
