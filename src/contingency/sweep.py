@@ -82,7 +82,7 @@ class SweepSpec:
     salt: str = ""
     description: str = ""
     imports: tuple[str, ...] = ()
-    warm_by: tuple[str, ...] = ("human_speed",)
+    warm_by: tuple[str, ...] = ("human_speed", "threshold", "confidence")
 
     @classmethod
     def from_dict(cls, raw: Mapping[str, Any], source: str = "sweep config") -> "SweepSpec":
@@ -132,7 +132,8 @@ class SweepSpec:
             salt=_string(raw.get("salt", ""), "salt", source),
             description=_string(raw.get("description", ""), "description", source),
             imports=_names(raw.get("imports", []), "imports", source, allow_empty=True),
-            warm_by=_names(raw.get("warm_by", ["human_speed"]), "warm_by", source, allow_empty=True),
+            warm_by=_names(raw.get("warm_by", ["human_speed", "threshold", "confidence"]), "warm_by", source,
+                           allow_empty=True),
         )
 
 
@@ -328,13 +329,15 @@ def run_real_episode(params: dict[str, Any]) -> dict[str, Any]:
 
 
 def warm_real_episode(params: dict[str, Any]) -> dict[str, Any]:
-    """Build the human model and TTL oracle of ``params`` (reach solves them once, cached on disk)."""
-    from contingency.episode import get_oracle
+    """Build the human model and TTL oracle the episode ``params`` will use (reach solves them once
+    and caches them on disk; this process keeps them in memory too)."""
+    from contingency.episode import EpisodeConfig, get_oracle
     from contingency.world import load_human_model
 
     t0 = time.perf_counter()
-    get_oracle(load_human_model(params.get("human_speed")))
-    return {"human_speed": params.get("human_speed"), "warm_s": time.perf_counter() - t0}
+    cfg = EpisodeConfig(**params)
+    get_oracle(load_human_model(cfg.human_speed), threshold=cfg.threshold, confidence=cfg.confidence)
+    return {"human_speed": cfg.human_speed, "warm_s": time.perf_counter() - t0}
 
 
 def resolve_episode_fn(fn: EpisodeFn | str | None) -> tuple[EpisodeFn | str, str]:
