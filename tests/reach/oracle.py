@@ -39,3 +39,35 @@ def _hit(system, query, z, k, tol):
             res[rows] |= h
     res[~any_adm] = False  # cannot move: only what is already inside counts
     return inside | res
+
+
+def exact_first_hit_steps(system, query, z0, horizon, tol=0.0):
+    """Same answer as :func:`exact_ttl_steps` in one traversal of the game tree:
+    ``T(z) = 0`` inside the target, else ``1 + min/max_{u in U(x)} T(f(z, u))`` (inf past the horizon)."""
+    z0 = np.atleast_2d(np.asarray(z0, dtype=float))
+    t = _first_hit(system, query, z0, horizon, tol)
+    return np.where(np.isfinite(t), t, -1).astype(int)
+
+
+def _first_hit(system, query, z, r, tol):
+    out = np.full(z.shape[0], np.inf)
+    inside = query.target(z, system) <= tol
+    out[inside] = 0.0
+    todo = ~inside
+    if r == 0 or not todo.any():
+        return out
+    zt = z[todo]
+    adm = query.admissible(zt[:, : system.state_dim], system)
+    maximize = query.strategy == "max"
+    best = np.full(zt.shape[0], -np.inf if maximize else np.inf)
+    for u in range(system.n_controls):
+        rows = adm[:, u]
+        if not rows.any():
+            continue
+        t = _first_hit(system, query, system.step(zt[rows], u), r - 1, tol)
+        best[rows] = np.maximum(best[rows], t) if maximize else np.minimum(best[rows], t)
+    best[~adm.any(axis=1)] = np.inf
+    res = 1.0 + best
+    res[res > r] = np.inf
+    out[todo] = res
+    return out
