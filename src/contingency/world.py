@@ -44,6 +44,7 @@ __all__ = [
     "IntersectionWorld",
     "make_intersection_network",
     "load_human_model",
+    "highway_env_class_state",
     "model_step_fn",
     "IntersectionEnv",
     "ENV_ID",
@@ -263,6 +264,31 @@ class IntersectionWorld:
             crashed = crashed or bool(self.ego.crashed)
         self.steps += 1
         return WorldStep(self.time_s, self.robot_state, self.human_state, float(dmin), crashed, (a, d))
+
+
+def highway_env_class_state() -> dict:
+    """Snapshot {(class, attribute): repr} of every plain class attribute of highway-env's road and
+    vehicle classes, to check that nothing here (or elsewhere) rewrote them."""
+    import inspect
+
+    import highway_env.road.lane as lane
+    import highway_env.road.regulation as regulation
+    import highway_env.road.road as road
+    import highway_env.vehicle.behavior as behavior
+    import highway_env.vehicle.controller as controller
+    import highway_env.vehicle.kinematics as kinematics
+    import highway_env.vehicle.objects as objects
+
+    snap = {}
+    for mod in (behavior, controller, kinematics, objects, road, regulation, lane):
+        for cname, cls in inspect.getmembers(mod, inspect.isclass):
+            if not cls.__module__.startswith("highway_env"):
+                continue
+            for k, v in vars(cls).items():
+                if k.startswith("__") or callable(v) or isinstance(v, (property, classmethod, staticmethod)):
+                    continue
+                snap[(f"{cls.__module__}.{cname}", k)] = repr(v)
+    return snap
 
 
 # ---- the human model -------------------------------------------------------------------------------------

@@ -242,3 +242,31 @@ def test_adversary_with_max_ttl_learns_within_worst_case_ttl(real, y0):
             xs = np.array(rec.human_states[:-1])
             p = model.likelihood(xs)[np.arange(len(xs)), np.array(rec.human_actions), gidx[goal]]
             assert np.all(p >= 0.27 - 1e-12)
+
+
+@pytest.mark.slow
+def test_real_planner_same_seed_same_record_and_no_class_mutation(real):
+    from contingency.world import highway_env_class_state as _class_attributes
+
+    model, oracle = real
+    before = _class_attributes()
+    cfg = EpisodeConfig(planner="max-ttl", goal="straight", prior=0.2, driver="noisily-rational", seed=4,
+                        duration_s=3.0)
+    a = run_episode(cfg, model=model, oracle=oracle).to_dict()
+    b = run_episode(cfg, model=model, oracle=oracle).to_dict()
+    assert _class_attributes() == before
+    for rec in (a, b):
+        for f in TIMING_FIELDS:
+            rec.pop(f)
+    assert a == b
+
+
+@pytest.mark.slow
+def test_real_planner_failure_is_a_recorded_fallback(real):
+    model, oracle = real
+    # robot put nose to nose with the oncoming human: the optimiser cannot start collision-free
+    cfg = EpisodeConfig(planner="safeguard-all", goal="straight", prior=0.5, driver="rational", seed=0,
+                        duration_s=1.0, robot_start=(-2.0, -17.5, -np.pi / 2), robot_speed=0.0)
+    rec = run_episode(cfg, model=model, oracle=oracle)
+    assert rec.fallbacks >= 1 and rec.fallback_kinds
+    assert rec.collision and rec.min_distance_m < 0.5

@@ -1,7 +1,5 @@
 """The highway-env world: geometry = intersection-v0, scripted human, ego kinematics, no class mutation."""
 
-import inspect
-
 import numpy as np
 import pytest
 
@@ -19,22 +17,9 @@ def dubins_step(x: np.ndarray, u: int) -> np.ndarray:
 
 
 def _class_attributes() -> dict:
-    import highway_env.road.lane as lane
-    import highway_env.road.regulation as regulation
-    import highway_env.road.road as road
-    import highway_env.vehicle.behavior as behavior
-    import highway_env.vehicle.controller as controller
-    import highway_env.vehicle.kinematics as kinematics
-    import highway_env.vehicle.objects as objects
+    from contingency.world import highway_env_class_state
 
-    snap = {}
-    for mod in (behavior, controller, kinematics, objects, road, regulation, lane):
-        for cname, cls in inspect.getmembers(mod, inspect.isclass):
-            if cls.__module__.startswith("highway_env"):
-                for k, v in vars(cls).items():
-                    if not k.startswith("__") and not callable(v) and not isinstance(v, (property, classmethod, staticmethod)):
-                        snap[(cname, k)] = repr(v)
-    return snap
+    return highway_env_class_state()
 
 
 def test_network_equals_intersection_v0():
@@ -42,12 +27,17 @@ def test_network_equals_intersection_v0():
     from highway_env.vehicle.behavior import IDMVehicle
 
     saved = {k: getattr(IDMVehicle, k) for k in ("DISTANCE_WANTED", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN")}
+    before = _class_attributes()
     try:
         env = IntersectionEnv(config={"initial_vehicle_count": 0, "spawn_probability": 0.0})
         ref = env.unwrapped.road.network
+        changed = {k for k in before if _class_attributes()[k] != before[k]}
+        # the snapshot sees what intersection-v0's reset does to IDMVehicle (so the isolation test can fail)
+        assert {k for _, k in changed} == set(saved)
     finally:  # intersection-v0's reset rewrites IDMVehicle's class attributes; undo it
         for k, v in saved.items():
             setattr(IDMVehicle, k, v)
+    assert _class_attributes() == before
     ours = make_intersection_network()
     ref_ids = {(a, b, i) for a in ref.graph for b in ref.graph[a] for i in range(len(ref.graph[a][b]))}
     our_ids = {(a, b, i) for a in ours.graph for b in ours.graph[a] for i in range(len(ours.graph[a][b]))}
