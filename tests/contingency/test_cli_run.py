@@ -114,3 +114,10 @@ def test_console_script_bad_planner_subprocess():
     r = subprocess.run([sys.executable, "-m", "contingency.cli", "run", "--planner", "nope", "--goal", "left",
                         "--prior", "0.5", "--driver", "rational", "--seed", "0"], capture_output=True, text=True)
     assert r.returncode == 2 and "valid planners" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_table_subcommand_help_is_delegated(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["table", "--help"])
+    assert e.value.code == 0
+    assert "--from-store" in capsys.readouterr().out  # contingency.table's own arguments

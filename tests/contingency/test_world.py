@@ -233,3 +233,14 @@ def test_background_cars_are_idm_and_seeded():
     for _ in range(10):
         world.advance(0.0, 0.0, 1)
     assert all(np.linalg.norm(c.position - a) > 1.0 for a, c in zip(pos, cars))  # IDM drives them
+
+
+def test_env_render_rgb_array():
+    from contingency.world import IntersectionEnv
+
+    env = IntersectionEnv(goal="straight", model=StandInModel(), render_mode="rgb_array")
+    env.reset(seed=0)
+    env.step(np.zeros(2, dtype=np.float32))
+    img = env.render()
+    assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3 and np.std(img) > 10
+    assert IntersectionEnv(model=StandInModel()).render() is None  # no render_mode: nothing drawn
