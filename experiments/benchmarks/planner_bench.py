@@ -1,0 +1,137 @@
+"""Receding-horizon benchmark of the contingency optimiser on the intersection approach.
+
+Closed loop without highway-env (so that only the planner is timed): the robot starts on its
+approach lane and is moved by the kinematic bicycle (:mod:`contingency.robot`, the simulator's own
+equations) with the control the planner returns; the human drives its true route at constant speed
+(pure pursuit, :class:`RouteFollowingPredictor` as the simulator); the belief is updated every step by
+Bayes' rule with a Gaussian likelihood (sigma 0.05 rad) of the observed heading against each
+hypothesis' one-step prediction (a stand-in for reach's Boltzmann learner, which the episodes use).
+Each step the warm-started planner is timed, and a second planner with warm start disabled solves
+the very same input (cold: heuristic initial guess, no multipliers).
+
+Prints ONE JSON object: solves, median_ms, p95_ms, median_iterations, success_rate (warm), the
+same for cold (median_ms_cold, p95_ms_cold, median_iterations_cold, success_rate_cold),
+warm_start_speedup = median_ms_cold / median_ms, fallbacks, horizon_s, dt, N, and the scenarios.
+Times are wall-clock milliseconds of ``Planner.plan`` (prediction + NLP fill + Ipopt + unpacking).
+
+    python experiments/benchmarks/planner_bench.py [--steps 60] [--policy heuristic] [--horizon 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from contingency.branching import make_policy
+from contingency.geometry import HYPOTHESES
+from contingency.planners.base import PlannerInput
+from contingency.planners.contingency import ContingencyConfig, ContingencyPlanner
+from contingency.prediction import RouteFollowingPredictor
+from contingency.robot import bicycle_step
+
+SCENARIOS = (  # (robot y0 on x=+2 heading -pi/2, robot speed, human y0 on x=-2 heading +pi/2, true goal)
+    (30.0, 7.0, -25.0, "straight"),
+    (30.0, 7.0, -25.0, "left"),
+    (40.0, 5.0, -20.0, "straight"),
+)
+
+
+def wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+class _ConstOracle:
+    """A stand-in TTL oracle for the TTL policies (the benchmark times the optimiser, not reach)."""
+
+    def __init__(self, seconds: float) -> None:
+        self.seconds = seconds
+
+    def branch_time_s(self, x_h, b) -> float:
+        return self.seconds
+
+
+def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: float = 0.05,
+        verbose: bool = False, **config) -> dict:
+    cfg = ContingencyConfig(horizon_steps=horizon, **config)
+    pol = make_policy(policy, oracle=_ConstOracle(1.0))
+    pred = RouteFollowingPredictor(human_speed)
+    warm = ContingencyPlanner(pol, pred, cfg)
+    cold = ContingencyPlanner(make_policy(policy, oracle=_ConstOracle(1.0)), pred, replace(cfg, warm_start=False))
+    sim_human = RouteFollowingPredictor(human_speed)
+    rec = {k: [] for k in ("ms", "it", "ok", "ms_c", "it_c", "ok_c", "fb", "cpu")}
+    min_gap = math.inf
+    for ry, rv, hy, goal in SCENARIOS:
+        warm.reset()
+        cold.reset()
+        x = np.array([2.0, ry, -math.pi / 2, rv])
+        h = np.array([-2.0, hy, math.pi / 2])
+        b = np.full(len(HYPOTHESES), 1.0 / len(HYPOTHESES))
+        hist = [h]
+        for k in range(steps):
+            inp = PlannerInput(k * cfg.dt, x, np.array(hist[-10:]), b)
+            c0 = time.process_time()
+            out = warm.plan(inp)
+            rec["cpu"].append((time.process_time() - c0) * 1e3)
+            oc = cold.plan(inp)
+            if verbose and not out.diagnostics.success:
+                print(goal, k, out.diagnostics.status, out.diagnostics.fallback, np.round(x, 2), np.round(h, 2),
+                      np.round(b, 4), file=sys.stderr)
+            d, dc = out.diagnostics, oc.diagnostics
+            rec["ms"].append(d.wall_ms), rec["it"].append(d.iterations), rec["ok"].append(d.success)
+            rec["ms_c"].append(dc.wall_ms), rec["it_c"].append(dc.iterations), rec["ok_c"].append(dc.success)
+            rec["fb"].append(d.fallback)
+            # world step: robot by the bicycle with the applied control, human along its true route
+            x = np.array(bicycle_step(x, [out.acceleration, out.steering], cfg.dt, cfg.substeps))
+            x[3] = max(x[3], 0.0)
+            one = pred.predict(h, 1, cfg.dt)
+            h = sim_human.predict(h, 1, cfg.dt)[goal][1]
+            like = np.array([math.exp(-0.5 * (wrap(one[g][1, 2] - h[2]) / sigma) ** 2) for g in HYPOTHESES])
+            b = np.clip(b * like / max(float(np.sum(b * like)), 1e-300), 1e-9, 1.0)
+            b = b / b.sum()
+            hist.append(h)
+            min_gap = min(min_gap, float(np.hypot(*(x[:2] - h[:2]))))
+
+    def stats(ms, it, ok):
+        return float(np.median(ms)), float(np.percentile(ms, 95)), float(np.median(it)), float(np.mean(ok))
+
+    m, p95, it, ok = stats(rec["ms"], rec["it"], rec["ok"])
+    mc, p95c, itc, okc = stats(rec["ms_c"], rec["it_c"], rec["ok_c"])
+    return {
+        "solves": len(rec["ms"]), "median_ms": round(m, 2), "p95_ms": round(p95, 2), "median_iterations": it,
+        "success_rate": round(ok, 4), "median_ms_cold": round(mc, 2), "p95_ms_cold": round(p95c, 2),
+        "median_iterations_cold": itc, "success_rate_cold": round(okc, 4),
+        "warm_start_speedup": round(mc / m, 2), "median_cpu_ms": round(float(np.median(rec["cpu"])), 2),
+        "fallbacks": sum(f is not None for f in rec["fb"]),
+        "min_centre_distance_m": round(min_gap, 2),
+        "policy": policy, "horizon_s": round(horizon * cfg.dt, 3), "dt": cfg.dt, "N": horizon,
+        "substeps": cfg.substeps, "discs": cfg.discs, "scenarios": len(SCENARIOS), "steps_per_scenario": steps,
+        "cpu_count": os.cpu_count(),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=60, help="receding-horizon steps per scenario (>= 17)")
+    ap.add_argument("--policy", default="heuristic", help="safeguard-all | heuristic | max-ttl | adaptive-ttl")
+    ap.add_argument("--horizon", type=int, default=ContingencyConfig().horizon_steps, help="N steps")
+    ap.add_argument("--verbose", action="store_true", help="print every failed solve to stderr")
+    ap.add_argument("--config", default="{}", help='JSON of ContingencyConfig fields, e.g. {"discs": 2}')
+    a = ap.parse_args(argv)
+    config = json.loads(a.config)
+    if "ipopt" in config:
+        config["ipopt"] = tuple((str(k), v) for k, v in dict(config["ipopt"]).items())
+    if a.steps * len(SCENARIOS) < 50:
+        ap.error("need at least 50 solves in total: --steps >= 17")
+    print(json.dumps(run(a.steps, a.policy, a.horizon, verbose=a.verbose, **config)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,135 @@
+"""Branch-time policies: when the contingency tree may split into per-hypothesis branches.
+
+A policy answers ``branch_time_s(inp)``: the time (s, from now) until which the plan must stay safe
+for every hypothesis; ``inf`` = never branch (the shared segment is the whole horizon). The planner
+turns it into ``k_b = clip(ceil(t_b / dt), 1, N)`` shared control steps (the control applied now is
+always shared).
+
+- ``safeguard-all``: inf.
+- ``heuristic``: a fixed 0.3265 s (the reference's 2 x planning dt) at every replan.
+- ``max-ttl``: the oracle's worst-case TTL (max over goals) queried once, at the episode's first call,
+  from the human's pose and the prior; it marks an absolute instant t0 + TTL, so later replans use
+  the time left, ``max(TTL - (t - t0), 0)`` (the paper planned once at t0).
+- ``adaptive-ttl``: re-queried at every replan from the current human pose and belief.
+
+The oracle is injected: any object with ``branch_time_s(x_h (3,), b (K,)) -> float`` (seconds, inf if
+not learnt within its horizon), e.g. ``reach.scenarios.intersection.ttl_oracle(...)``.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+
+if TYPE_CHECKING:  # no runtime import: planners import this module
+    from .planners.base import PlannerInput
+
+HEURISTIC_BRANCH_TIME_S = 0.3265  # [s] the reference's heuristic (2 x its planning dt 0.163 s)
+
+
+class TTLOracle(Protocol):
+    def branch_time_s(self, x_h: np.ndarray, b: np.ndarray) -> float: ...
+
+
+def _check_oracle(oracle: Any) -> Any:
+    if oracle is None or not callable(getattr(oracle, "branch_time_s", None)):
+        raise ValueError("oracle must provide branch_time_s(x_h, b) -> seconds "
+                         "(e.g. reach.scenarios.intersection.ttl_oracle(model))")
+    return oracle
+
+
+def _query(oracle: Any, inp: PlannerInput) -> float:
+    t = float(oracle.branch_time_s(np.asarray(inp.human_state), np.asarray(inp.belief)))
+    if math.isnan(t) or t < 0:
+        raise ValueError(f"oracle.branch_time_s returned {t!r}; expected seconds >= 0 or inf")
+    return t
+
+
+class BranchPolicy(ABC):
+    """Maps a planner input to the branch time (s from now)."""
+
+    name: str = ""
+
+    def reset(self) -> None:
+        """Start of an episode."""
+
+    @abstractmethod
+    def branch_time_s(self, inp: PlannerInput) -> float:
+        """Seconds from ``inp.time_s`` until the tree may branch (inf = never)."""
+
+
+class SafeguardAll(BranchPolicy):
+    name = "safeguard-all"
+
+    def branch_time_s(self, inp: PlannerInput) -> float:
+        return math.inf
+
+
+class FixedBranchTime(BranchPolicy):
+    """The same branch time (s from now) at every replan; default = the reference heuristic."""
+
+    name = "heuristic"
+
+    def __init__(self, seconds: float = HEURISTIC_BRANCH_TIME_S) -> None:
+        if math.isnan(seconds) or seconds < 0:
+            raise ValueError(f"seconds must be >= 0 (inf allowed), got {seconds!r}")
+        self.seconds = float(seconds)
+
+    def branch_time_s(self, inp: PlannerInput) -> float:
+        return self.seconds
+
+
+class MaxTTLAtStart(BranchPolicy):
+    """Worst-case TTL at the episode's first call, counted down in absolute time (see module doc)."""
+
+    name = "max-ttl"
+
+    def __init__(self, oracle: Any) -> None:
+        self.oracle = _check_oracle(oracle)
+        self.reset()
+
+    def reset(self) -> None:
+        self.t0: float | None = None
+        self.ttl0: float = math.inf
+
+    def branch_time_s(self, inp: PlannerInput) -> float:
+        if self.t0 is None:
+            self.t0, self.ttl0 = inp.time_s, _query(self.oracle, inp)
+        return max(self.ttl0 - (inp.time_s - self.t0), 0.0)
+
+
+class AdaptiveTTL(BranchPolicy):
+    """Worst-case TTL re-queried from the current human pose and belief at every replan."""
+
+    name = "adaptive-ttl"
+
+    def __init__(self, oracle: Any) -> None:
+        self.oracle = _check_oracle(oracle)
+
+    def branch_time_s(self, inp: PlannerInput) -> float:
+        return _query(self.oracle, inp)
+
+
+def make_policy(name: str, oracle: Any = None, seconds: float = HEURISTIC_BRANCH_TIME_S) -> BranchPolicy:
+    """Policy by name: safeguard-all | heuristic | max-ttl | adaptive-ttl (the last two need ``oracle``)."""
+    if name == "safeguard-all":
+        return SafeguardAll()
+    if name == "heuristic":
+        return FixedBranchTime(seconds)
+    if name == "max-ttl":
+        return MaxTTLAtStart(oracle)
+    if name == "adaptive-ttl":
+        return AdaptiveTTL(oracle)
+    raise ValueError(f"unknown branch policy {name!r}; valid: safeguard-all, heuristic, max-ttl, adaptive-ttl")
+
+
+def steps_from_branch_time(t_b: float, dt: float, horizon_steps: int) -> int:
+    """Shared control steps k_b = clip(ceil(t_b / dt), 1, N) (inf -> N); 1e-9 s slack against round-off."""
+    if math.isnan(t_b) or t_b < 0:
+        raise ValueError(f"branch time must be >= 0 or inf, got {t_b!r}")
+    if math.isinf(t_b):
+        return horizon_steps
+    return int(min(max(math.ceil(t_b / dt - 1e-9), 1), horizon_steps))

@@ -1,0 +1,76 @@
+"""Planners for the closed-loop intersection: interface, registry, the contingency optimiser, baselines.
+
+Registered names (``make_planner(name, **kw)``):
+
+- ``safeguard-all``, ``heuristic``, ``max-ttl``, ``adaptive-ttl``: the contingency optimiser with each
+  branch-time policy (:mod:`contingency.branching`); the last two need ``oracle=`` (an object with
+  ``branch_time_s(x_h, b)``, e.g. ``reach.scenarios.intersection.ttl_oracle(model)``).
+  Common keywords: ``model`` (``reach``'s IntersectionModel: gives the human speed, and the predictor
+  when ``prediction="boltzmann"``), ``prediction`` ("route" default | "boltzmann"), ``human_speed``
+  (m/s, default ``model.speed`` or 6), ``config`` (:class:`ContingencyConfig`); ``heuristic`` also
+  takes ``branch_time_s`` (default 0.3265).
+- ``constant-speed``, ``stop-and-go``: rule-based baselines (:mod:`contingency.planners.baselines`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ..branching import HEURISTIC_BRANCH_TIME_S, AdaptiveTTL, FixedBranchTime, MaxTTLAtStart, SafeguardAll
+from .base import Plan, Planner, PlannerDiagnostics, PlannerInput, PlannerOutput, Trajectory
+from .baselines import ConstantSpeedPlanner, StopAndGoPlanner
+from .contingency import ContingencyConfig, ContingencyPlanner, CostWeights
+from .registry import available_planners, make_planner, register_planner
+
+__all__ = [
+    "Planner", "PlannerInput", "PlannerOutput", "PlannerDiagnostics", "Plan", "Trajectory",
+    "make_planner", "register_planner", "available_planners",
+    "ContingencyPlanner", "ContingencyConfig", "CostWeights", "ConstantSpeedPlanner", "StopAndGoPlanner",
+]
+
+
+def _predictor(model: Any, prediction: str, human_speed: float | None, config: ContingencyConfig):
+    from ..prediction import BoltzmannDubinsPredictor, RouteFollowingPredictor
+
+    speed = human_speed if human_speed is not None else float(getattr(model, "speed", 6.0) if model else 6.0)
+    if prediction == "route":
+        return RouteFollowingPredictor(speed, config.geometry, config.hypotheses)
+    if prediction == "boltzmann":
+        if model is None:
+            raise ValueError('prediction="boltzmann" needs model= (reach.scenarios.intersection.build_model())')
+        return BoltzmannDubinsPredictor(model, config.hypotheses)
+    raise ValueError(f"prediction must be 'route' or 'boltzmann', got {prediction!r}")
+
+
+def _contingency(policy, label: str, model, prediction, human_speed, config) -> ContingencyPlanner:
+    config = config if config is not None else ContingencyConfig()
+    return ContingencyPlanner(policy, _predictor(model, prediction, human_speed, config), config, label=label)
+
+
+def _safeguard_all(model: Any = None, prediction: str = "route", human_speed: float | None = None,
+                   config: ContingencyConfig | None = None) -> ContingencyPlanner:
+    return _contingency(SafeguardAll(), "safeguard-all", model, prediction, human_speed, config)
+
+
+def _heuristic(model: Any = None, prediction: str = "route", human_speed: float | None = None,
+               config: ContingencyConfig | None = None,
+               branch_time_s: float = HEURISTIC_BRANCH_TIME_S) -> ContingencyPlanner:
+    return _contingency(FixedBranchTime(branch_time_s), "heuristic", model, prediction, human_speed, config)
+
+
+def _max_ttl(oracle: Any = None, model: Any = None, prediction: str = "route", human_speed: float | None = None,
+             config: ContingencyConfig | None = None) -> ContingencyPlanner:
+    return _contingency(MaxTTLAtStart(oracle), "max-ttl", model, prediction, human_speed, config)
+
+
+def _adaptive_ttl(oracle: Any = None, model: Any = None, prediction: str = "route",
+                  human_speed: float | None = None, config: ContingencyConfig | None = None) -> ContingencyPlanner:
+    return _contingency(AdaptiveTTL(oracle), "adaptive-ttl", model, prediction, human_speed, config)
+
+
+register_planner("safeguard-all", _safeguard_all)
+register_planner("heuristic", _heuristic)
+register_planner("max-ttl", _max_ttl)
+register_planner("adaptive-ttl", _adaptive_ttl)
+register_planner("constant-speed", ConstantSpeedPlanner)
+register_planner("stop-and-go", StopAndGoPlanner)
