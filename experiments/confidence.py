@@ -155,6 +155,8 @@ def summary(setup: ConfidenceSetup, res: dict, paths: list[str]) -> dict:
         "analysis": "confidence",
         "ttl_min_s": res["ttl_min_s"], "ttl_max_s": res["ttl_max_s"],
         "n_map_states": int(len(res["free"])), "map_unreached": res["unreached"],
+        "ttl_p95_s": float(np.percentile(res["ttl_map"][np.isfinite(res["ttl_map"])], 95)),
+        "ttl_max_at_m": res["free"][int(np.argmax(np.where(np.isfinite(res["ttl_map"]), res["ttl_map"], -1)))].tolist(),
         "ttl_by_prior": {f"{p:g}": v["mean"] for p, v in res["by_prior"].items()},
         "ttl_std_by_prior": {f"{p:g}": v["std"] for p, v in res["by_prior"].items()},
         "paper": PAPER,

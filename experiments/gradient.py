@@ -13,7 +13,7 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from tqdm import tqdm
@@ -165,7 +165,8 @@ def summary(setup: GradientSetup, res: dict, paths: list[str]) -> dict:
     row25 = res["earliest"][i25]
     return {
         "analysis": "gradient", "earliest_time_s": table,
-        "from_0.25_to_any_max_s": _num(row25.max()),
+        "from_0.25_to_any_max_s": _num(row25.max()),  # None if some w node is not reached within the horizon
+        "from_0.25_reached_fraction": float(np.isfinite(row25).mean()),
         "from_0.9_to_0.1_s": table.get("0.9", {}).get("0.1"),
         "paper": PAPER,
         "setup": {"map": setup.map_name, "window": [-setup.extent, setup.extent], "grid": [setup.n_xy, setup.n_xy, setup.n_w],
@@ -187,15 +188,27 @@ def main(argv=None) -> int:
                     help="the paper's MaxEnt gradient, or what the reference MATLAB code computes")
     ap.add_argument("--q-nodes", choices=("reference", "dense"), default="reference",
                     help="weights at which Q is precomputed: the reference's {0, 0.5, 0.98} or every w node")
+    ap.add_argument("--no-variant", action="store_true",
+                    help="skip the second run with the reference code's update rule (for comparison)")
     args = ap.parse_args(argv)
     setup = GradientSetup(q_nodes=args.q_nodes, obstacle_feature=args.obstacle_feature, update=args.update)
     res = run(setup)
     paths = figures(setup, res, args.out)
     s = summary(setup, res, paths)
+    if not args.no_variant and setup.update == "paper":
+        vsetup = replace(setup, update="reference-code")
+        vres = run(vsetup)
+        vpaths = figures(vsetup, vres, args.out)
+        v = summary(vsetup, vres, vpaths)
+        s["variant_reference_code_rule"] = {k: v[k] for k in ("earliest_time_s", "from_0.25_to_any_max_s",
+                                                               "from_0.25_reached_fraction", "from_0.9_to_0.1_s",
+                                                               "total_s", "figures")}
     if args.json:
         print(json.dumps(s))
     else:
         print(f"earliest time (s) {s['earliest_time_s']}; figures: {paths}")
+        if "variant_reference_code_rule" in s:
+            print(f"with the reference code's rule: {s['variant_reference_code_rule']['earliest_time_s']}")
     return 0
 
 
