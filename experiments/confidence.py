@@ -96,8 +96,11 @@ def run(setup: ConfidenceSetup) -> dict:
     for p in setup.priors:
         t = sol.ttl(np.column_stack([pick, np.full(len(pick), logodds(p))]))
         fin = t[np.isfinite(t)]
+        tall = sol.ttl(np.column_stack([free, np.full(len(free), logodds(p))]))
+        tall = tall[np.isfinite(tall)]
         by_prior[p] = {"mean": float(fin.mean()) if len(fin) else None, "std": float(fin.std()) if len(fin) else None,
-                       "unreached": int((~np.isfinite(t)).sum())}
+                       "unreached": int((~np.isfinite(t)).sum()),
+                       "map_min": float(tall.min()) if len(tall) else None}
     finite = ttl_map[np.isfinite(ttl_map)]
     return {"world": world, "solution": sol, "free": free, "ttl_map": ttl_map, "prior_states": pick,
             "by_prior": by_prior, "ttl_min_s": float(finite.min()) if len(finite) else None,
@@ -159,6 +162,7 @@ def summary(setup: ConfidenceSetup, res: dict, paths: list[str]) -> dict:
         "ttl_max_at_m": res["free"][int(np.argmax(np.where(np.isfinite(res["ttl_map"]), res["ttl_map"], -1)))].tolist(),
         "ttl_by_prior": {f"{p:g}": v["mean"] for p, v in res["by_prior"].items()},
         "ttl_std_by_prior": {f"{p:g}": v["std"] for p, v in res["by_prior"].items()},
+        "ttl_map_min_by_prior": {f"{p:g}": v["map_min"] for p, v in res["by_prior"].items()},
         "paper": PAPER,
         "setup": {"map": setup.map_name, "grid": list(sol.grid.shape), "betas": list(setup.betas), "dt_s": setup.dt,
                   "steps": setup.steps, "goal": list(setup.goal), "confidence": setup.confidence,
