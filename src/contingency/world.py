@@ -9,6 +9,10 @@ that env, whose ``reset`` rewrites ``IDMVehicle`` class attributes for the whole
 Actors: the ego (robot) is a plain highway-env ``Vehicle`` (kinematic bicycle, forward Euler) driven by
 (acceleration m/s^2, steering rad); the human is a ``DubinsHumanVehicle`` moving exactly by the ``reach``
 model; optional background IDM cars. Nothing here writes a highway-env class attribute.
+Right-of-way rules: a plain ``Road`` (no rules) unless background cars are asked for; then a
+``RegulatedRoad``, whose rules only ever stop ``ControlledVehicle``s (the IDM cars), never the scripted
+human or the ego. The robot's goal is the point ``goal_exit_distance`` (10 m) into the west exit lane,
+(-21, -2), on the left-turn route of :mod:`contingency.geometry`.
 The world advances one human-model step (``model_dt``) per ``advance`` call, in ``n_substeps`` simulator
 frames of ``road.act(); road.step(sim_dt)``; collisions come from highway-env's ``crashed`` flags.
 """
