@@ -270,3 +270,25 @@ def test_real_planner_failure_is_a_recorded_fallback(real):
     rec = run_episode(cfg, model=model, oracle=oracle)
     assert rec.fallbacks >= 1 and rec.fallback_kinds
     assert rec.collision and rec.min_distance_m < 0.5
+
+
+@pytest.mark.slow
+def test_plans_execute_in_the_simulator_as_the_planner_predicted(real):
+    from contingency.episode import _timing
+    from contingency.planners import PlannerInput, make_planner
+    from contingency.world import IntersectionWorld, WorldConfig, model_step_fn
+
+    model, _ = real
+    planner = make_planner("safeguard-all", model=model)
+    period, n_sub, exact = _timing(planner, model.dt, None)
+    assert exact, "planner frames should coincide with the simulator's"
+    world = IntersectionWorld(WorldConfig(model_dt=model.dt, n_substeps=n_sub, human_start=model.config.start),
+                              model_step_fn(model), model.speed)
+    world.reset(0)
+    for _ in range(3):
+        out = planner.plan(PlannerInput(time_s=world.time_s, robot_state=world.robot_state,
+                                        human_history=world.human_state[None], belief=np.array([0.5, 0.5])))
+        assert out.diagnostics.success
+        for _ in range(period):
+            world.advance(out.acceleration, out.steering, 1)
+        np.testing.assert_allclose(world.robot_state, out.plan.shared.states[1], atol=1e-9)
