@@ -1,10 +1,11 @@
 """One closed-loop episode: planner vs simulated human in the highway-env world, belief learnt online.
 
 Per model step (``model.dt`` s, 0.1 s for the ``highway`` preset), in this order:
-1. the planner gets the robot state, the observed human history and the current belief, and returns
-   the controls to hold for this step (an exception or a non-finite control is caught, recorded in
-   ``planner_failures`` and replaced by the brake fallback: steering 0, the strongest braking that does
-   not reverse);
+1. at the start of each control period (the planner's ``config.dt`` when it is a multiple of the model
+   step, else every model step) the planner gets the robot state, the observed human history and the
+   current belief, and returns the controls to hold for the period (an exception or a non-finite
+   control is caught, recorded in ``planner_failures`` and replaced by the brake fallback: steering 0,
+   the strongest braking that does not reverse);
 2. the driver picks the human's action from the true goal (it may read the belief: the adversary does);
 3. the world advances (``n_substeps`` highway-env frames); collisions are highway-env's ``crashed`` flag;
 4. the robot observes the human's new state, infers the action it took (``observed_action``) and
@@ -268,7 +269,7 @@ def _timing(planner, model_dt: float, n_substeps: int | None) -> tuple[int, int,
         n = next((m for m in range(1, 21) if abs((f := frame / (model_dt / m)) - round(f)) < 1e-9), 2)
     exact = False
     if p_dt is not None and p_sub is not None:
-        exact = abs(float(p_dt) / int(p_sub) - model_dt / n) < 1e-12 and period * model_dt == float(p_dt)
+        exact = abs(float(p_dt) / int(p_sub) - model_dt / n) < 1e-12 and abs(period * model_dt - float(p_dt)) < 1e-9
     return period, n, exact
 
 

@@ -292,3 +292,11 @@ def test_plans_execute_in_the_simulator_as_the_planner_predicted(real):
         for _ in range(period):
             world.advance(out.acceleration, out.steering, 1)
         np.testing.assert_allclose(world.robot_state, out.plan.shared.states[1], atol=1e-9)
+
+
+def test_timing_period_three_model_steps():
+    from types import SimpleNamespace
+
+    from contingency.episode import _timing
+
+    assert _timing(SimpleNamespace(config=SimpleNamespace(dt=0.3, substeps=3)), 0.1, None) == (3, 1, True)
