@@ -195,6 +195,8 @@ def summary(setup: LegibilitySetup, res: dict, paths: list[str]) -> dict:
     ttl = {f"g{g + 1}": {s: _num(res["runs"][(g, s)]["ttl_s"]) for s in ("min", "max")} for g in (0, 1)}
     return {
         "analysis": "legibility", "ttl_s": ttl,
+        "deceptive_belief_at_end": {f"g{g + 1}": float(res["system"].learner.to_belief(
+            res["runs"][(g, "max")]["trajectory"].states[-1:, 2:])[0, g]) for g in (0, 1)},
         "goal_optimal_path_ttl_s": {f"g{g + 1}": _num(res["optimal"][g]["ttl_s"]) for g in (0, 1)},
         "heading_changes": {f"g{g + 1}": {**{s: heading_changes(res["runs"][(g, s)]["trajectory"].states[:, :2])
                                             for s in ("min", "max")},
