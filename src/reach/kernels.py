@@ -3,50 +3,94 @@
 Layout: joint node ``s = ix * n_e + ie`` (physical cell ``ix``, estimate node ``ie``). The next state
 of node ``s`` under control ``u`` is interpolated as (multilinear interpolation factorises)
 
-    V(f(s, u)) = sum_c pw[ix,u,c] * sum_k ew[ix,u,ie,k] * V[pidx[ix,u,c] * n_e + eidx[ix,u,ie] + eoff[k]]
+    V(f(s, u)) = sum_k ew[ix,u,ie,k] * W[eidx[ix,u,ie] + eoff[k]],
+    W[j]       = sum_c pw[ix,u,c] * V[pidx[ix,u,c] * n_e + j]          (j = 0 .. n_e-1)
 
 with physical corners ``c`` (shared by every estimate node of the cell) and estimate corners ``k``.
+:func:`backup` computes the physically interpolated estimate line ``W`` once per (cell, control)
+(contiguous loads, SIMD) and then gathers the estimate stencils from it: ``n_c + n_k`` multiply-adds
+per (node, control) instead of ``n_c * n_k``. :func:`backup_plain` is the independent reference
+(full joint stencils, no factorisation).
 """
 from __future__ import annotations
 
 import numba as nb
 import numpy as np
 
+# Physical cells per parallel work item: scratch lines are allocated once per block, and blocks are
+# small enough to balance two threads on grids of a few thousand cells.
+_BLOCK = 128
+
 
 @nb.njit(parallel=True, cache=True, nogil=True)
 def backup(v_next, l, out, pidx, pw, eidx, ew, eoff, adm, maximize):
-    """One step of ``V^t = min{l, opt_{u in U(x)} V^{t+1}(f(z, u))}``; writes ``out``."""
+    """One step of ``V^t = min{l, opt_{u in U(x)} V^{t+1}(f(z, u))}``; writes ``out``.
+
+    Accumulates in float64 (values are float32); equals :func:`backup_plain` up to float32 rounding.
+    A node without any admissible control cannot move: it keeps ``l`` (documented rule).
+    """
     n_x, n_u, n_c = pidx.shape
     n_e = eidx.shape[2]
     n_k = eoff.shape[0]
-    for ix in nb.prange(n_x):
-        for ie in range(n_e):
-            s = ix * n_e + ie
-            best = -np.inf if maximize else np.inf
+    n_b = (n_x + _BLOCK - 1) // _BLOCK
+    for b in nb.prange(n_b):
+        line = np.empty(n_e, dtype=np.float64)
+        best = np.empty(n_e, dtype=np.float64)
+        for ix in range(b * _BLOCK, min(n_x, (b + 1) * _BLOCK)):
             moved = False
             for u in range(n_u):
                 if not adm[ix, u]:
                     continue
+                # stage 1: W = sum_c pw_c V[pidx_c * n_e + :], contiguous rows (slices: no index wraparound)
+                r = pidx[ix, u, 0] * n_e
+                w = np.float64(pw[ix, u, 0])
+                vr = v_next[r : r + n_e]
+                for j in range(n_e):
+                    line[j] = w * vr[j]
+                for c in range(1, n_c):
+                    r = pidx[ix, u, c] * n_e
+                    w = np.float64(pw[ix, u, c])
+                    vr = v_next[r : r + n_e]
+                    for j in range(n_e):
+                        line[j] += w * vr[j]
+                # stage 2: estimate stencils gathered from W, then min/max over the controls
+                ei = eidx[ix, u]
+                ewu = ew[ix, u]
+                if n_k == 2:  # one estimate axis, multilinear
+                    o1 = eoff[1]
+                    if not moved:
+                        for ie in range(n_e):
+                            be = ei[ie]
+                            best[ie] = ewu[ie, 0] * line[be] + ewu[ie, 1] * line[be + o1]
+                    elif maximize:
+                        for ie in range(n_e):
+                            be = ei[ie]
+                            best[ie] = max(best[ie], ewu[ie, 0] * line[be] + ewu[ie, 1] * line[be + o1])
+                    else:
+                        for ie in range(n_e):
+                            be = ei[ie]
+                            best[ie] = min(best[ie], ewu[ie, 0] * line[be] + ewu[ie, 1] * line[be + o1])
+                else:  # nearest (n_k = 1) or several estimate axes
+                    for ie in range(n_e):
+                        be = ei[ie]
+                        acc = 0.0
+                        for k in range(n_k):
+                            acc += ewu[ie, k] * line[be + eoff[k]]
+                        if not moved:
+                            best[ie] = acc
+                        elif maximize:
+                            best[ie] = max(best[ie], acc)
+                        else:
+                            best[ie] = min(best[ie], acc)
                 moved = True
-                be = eidx[ix, u, ie]
-                acc = 0.0
-                for c in range(n_c):
-                    w = pw[ix, u, c]
-                    if w == 0.0:
-                        continue
-                    row = pidx[ix, u, c] * n_e + be
-                    inner = 0.0
-                    for k in range(n_k):
-                        inner += ew[ix, u, ie, k] * v_next[row + eoff[k]]
-                    acc += w * inner
-                if maximize:
-                    if acc > best:
-                        best = acc
-                elif acc < best:
-                    best = acc
-            lv = l[s]
-            # A node without any admissible control cannot move: it keeps l (documented rule).
-            out[s] = lv if (not moved or lv < best) else best
+            s0 = ix * n_e
+            ls = l[s0 : s0 + n_e]
+            os_ = out[s0 : s0 + n_e]
+            if moved:
+                for ie in range(n_e):
+                    os_[ie] = min(ls[ie], best[ie])
+            else:
+                os_[:] = ls
 
 
 @nb.njit(parallel=True, cache=True, nogil=True)
@@ -72,6 +116,52 @@ def backup_plain(v_next, l, out, idx, w, adm, n_e, maximize):
                 best = acc
         lv = l[s]
         out[s] = lv if (not moved or lv < best) else best
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def bounded_stencil(q, lo, spacing, n, strides, linear, idx_out, w_out):
+    """Multilinear (or nearest) stencils of points ``q`` (N, d) on a product of bounded uniform axes.
+
+    The same floating-point operations as :meth:`reach.Axis.stencil` and ``grid._stencil`` (so the
+    tables are identical): base node ``idx_out[i]`` (corner offsets are the sums of ``strides`` of the
+    set bits, highest bit = first axis) and corner weights ``w_out[i, c]``. Coordinates beyond an axis
+    are clamped onto it; returns how many rows had one.
+    """
+    n_q, d = q.shape
+    n_k = w_out.shape[1]
+    outside = 0
+    for i in nb.prange(n_q):
+        base = 0
+        out_i = False
+        for k in range(d):
+            t = (q[i, k] - lo[k]) / spacing[k]
+            if t < -1e-9 or t > n[k] - 1 + 1e-9:
+                out_i = True
+            t = min(max(t, 0.0), n[k] - 1.0)
+            if linear:
+                i0 = min(np.int64(np.floor(t)), n[k] - 2)
+            else:
+                i0 = min(np.int64(np.floor(t + 0.5)), n[k] - 1)
+            base += i0 * strides[k]
+        if out_i:
+            outside += 1
+        idx_out[i] = base
+        if not linear:
+            w_out[i, 0] = 1.0
+            continue
+        for c in range(n_k):
+            wc = 1.0
+            for k in range(d):
+                t = (q[i, k] - lo[k]) / spacing[k]
+                t = min(max(t, 0.0), n[k] - 1.0)
+                i0 = min(np.int64(np.floor(t)), n[k] - 2)
+                wk = t - i0
+                if (c >> (d - 1 - k)) & 1:
+                    wc *= wk
+                else:
+                    wc *= 1.0 - wk
+            w_out[i, c] = wc
+    return outside
 
 
 @nb.njit(cache=True)

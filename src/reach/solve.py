@@ -7,6 +7,7 @@ Values are stored by *steps to go*: ``values[k] = V^{T-k}`` (so ``values[0] = l`
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from dataclasses import dataclass, field
@@ -16,6 +17,7 @@ import numpy as np
 
 from . import kernels
 from .grid import Grid, _check_mode
+from .learners import BayesLearner
 from .query import Query
 from .system import JointSystem
 
@@ -37,7 +39,12 @@ class Transitions:
 
 
 def build_transitions(system: JointSystem, grid: Grid, mode: str = "linear") -> Transitions:
-    """Next-state stencils of every (node, control): physical part per cell, estimate part per node."""
+    """Next-state stencils of every (node, control): physical part per cell, estimate part per node.
+
+    The learner's next estimate is computed for every (cell, estimate node, control) (a Bayes
+    likelihood only once per cell); the estimate stencils are formed by a compiled helper that
+    performs the same floating-point operations as :meth:`reach.Grid.stencil` (identical tables).
+    """
     _check_mode(mode)
     if system.state_dim != grid.state_dim or system.estimate_dim != grid.estimate_dim:
         raise ValueError(
@@ -61,27 +68,60 @@ def build_transitions(system: JointSystem, grid: Grid, mode: str = "linear") -> 
         pidx[:, u, :], pw[:, u, :], pout[:, u] = idx, w, outside
     eidx = np.empty((n_x, n_u, n_e), dtype=np.int32)
     ew = np.empty((n_x, n_u, n_e, n_k), dtype=np.float32)
+    e_axes = grid.estimate_axes
     e_shape = grid.shape[d:]
     strides = [int(np.prod(e_shape[k + 1 :])) for k in range(len(e_shape))]
     de = grid.estimate_dim
     eoff = np.array(
         [sum(strides[k] for k in range(de) if (c >> (de - 1 - k)) & 1) for c in range(n_k)], dtype=np.int32
     )
+    st_args = (np.array([a.lo for a in e_axes]), np.array([a.spacing for a in e_axes]),
+               np.array([a.n for a in e_axes], dtype=np.int64), np.array(strides, dtype=np.int64), mode == "linear")
+    learner = system.learner
+    # ``learner.update_grid(E, X, u)`` (if a learner has it) may exploit its structure. A Bayes
+    # learner's likelihood depends on the physical cell only: it is evaluated once per cell and chunk
+    # (not once per node and control) and handed to an unchanged copy of the learner.
+    update_grid = getattr(learner, "update_grid", None)
+    bayes = update_grid is None and isinstance(learner, BayesLearner)
     e_out = 0
     cells_per_chunk = max(1, _CHUNK // n_e)
+    idx0 = np.empty(min(n_x, cells_per_chunk) * n_e, dtype=np.int64)
+    wk = np.empty((idx0.shape[0], n_k), dtype=np.float64)
     for start in range(0, n_x, cells_per_chunk):
         stop = min(n_x, start + cells_per_chunk)
-        xs = np.repeat(X[start:stop], n_e, axis=0)
-        es = np.tile(E, (stop - start, 1))
+        m = (stop - start) * n_e
+        upd = learner.update
+        if update_grid is None:
+            xs = np.repeat(X[start:stop], n_e, axis=0)
+            es = np.tile(E, (stop - start, 1))
+            if bayes:
+                upd = dataclasses.replace(learner, likelihood=_CellLikelihood(learner.likelihood, X[start:stop], xs)).update
         for u in range(n_u):
-            en = system.learner.update(es, xs, u)
+            en = update_grid(E, X[start:stop], u) if update_grid is not None else upd(es, xs, u)
+            en = np.ascontiguousarray(en, dtype=np.float64)
+            if en.shape != (m, de):
+                raise ValueError(f"learner update returned shape {en.shape}, expected {(m, de)} (control {u})")
             if not np.all(np.isfinite(en)):
                 raise ValueError(f"learner update returned NaN or infinite estimates (control {u})")
-            idx, w, outside = grid.stencil(en, mode, axes=slice(d, None))
-            e_out += int(outside.sum())
-            eidx[start:stop, u, :] = idx[:, 0].reshape(stop - start, n_e)
-            ew[start:stop, u, :, :] = w.reshape(stop - start, n_e, n_k)
+            # the same stencils as grid.stencil(en, mode, axes=slice(d, None)), compiled
+            e_out += int(kernels.bounded_stencil(en, *st_args, idx0[:m], wk[:m]))
+            eidx[start:stop, u, :] = idx0[:m].reshape(stop - start, n_e)
+            ew[start:stop, u, :, :] = wk[:m].reshape(stop - start, n_e, n_k)
     return Transitions(pidx, pw, eidx, ew, eoff, pout, e_out)
+
+
+class _CellLikelihood:
+    """A likelihood evaluated once on the physical cells of a chunk and repeated for their estimate
+    nodes. Called with the repeated array ``xs`` it was made for, it returns the cached values; with
+    any other array it defers to the user's function."""
+
+    def __init__(self, fn, cells: np.ndarray, xs: np.ndarray):
+        self.fn, self.xs = fn, xs
+        p = np.asarray(fn(cells), dtype=np.float64)
+        self.p = np.repeat(p, xs.shape[0] // max(1, cells.shape[0]), axis=0) if p.ndim == 3 and p.shape[0] == cells.shape[0] else None
+
+    def __call__(self, x):
+        return self.p if (x is self.xs and self.p is not None) else self.fn(x)
 
 
 @dataclass

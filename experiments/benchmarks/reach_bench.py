@@ -1,0 +1,273 @@
+"""Speed benchmark of the reach backward solver (issue 2, "Speed"): prints ONE JSON object.
+
+Workload: a Dubins human (x, y bounded, heading periodic) watched by a log-odds Bayes learner over two
+goals with a Boltzmann likelihood, 3 turn-rate controls, 20 steps, worst case (``max``) over the
+controls likely under goal 0, target b(goal 0) >= 0.9, multilinear interpolation. The same recurrence
+is solved by a plain NumPy + ``scipy.interpolate.RegularGridInterpolator`` baseline on the same grid.
+
+    python experiments/benchmarks/reach_bench.py                 # 41x41x30x20 (1.0 M states) + 5 M RSS run
+    python experiments/benchmarks/reach_bench.py --quick         # small grid, seconds (smoke run)
+    python experiments/benchmarks/reach_bench.py --json-out bench.json
+
+Cold times run in fresh subprocesses: once with ``NUMBA_CACHE_DIR`` pointed at an empty temporary
+directory (numba compiles) and once more with the directory it filled (numba loads its cache).
+Keys are described in ``experiments/benchmarks/README.md``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+SHAPE = (41, 41, 30, 20)
+BIG_SHAPE = (71, 71, 50, 20)  # 5.04 M states
+QUICK_SHAPE = (21, 21, 16, 12)
+QUICK_BIG_SHAPE = (31, 31, 24, 16)
+STEPS = 20
+HALF_WIDTH = 7.75  # m
+SPEED = 5.0  # m/s
+OMEGA = 2.5  # rad/s: turn-rate controls {-OMEGA, 0, +OMEGA}
+BETA = 4.0  # Boltzmann rationality
+LOOKAHEAD = 1.5  # m: Q(x, u; g) = -|position + LOOKAHEAD * heading after u - g|
+GOALS = np.array([[-6.5, 1.83], [-1.83, -6.5]])
+LOGODDS = 6.0  # estimate axis: log(b0 / b1) in [-LOGODDS, LOGODDS]
+CONFIDENCE = 0.9
+DELTA = 0.1  # admissible controls: P(u | x; goal 0) >= DELTA
+
+
+# ---- the workload (plain numpy; no dependency on the driving code) ---------------------------------
+def workload(shape=SHAPE):
+    """``(system, grid, query)`` of the benchmark on a grid of ``shape`` = (n_x, n_y, n_heading, n_belief)."""
+    import reach
+
+    nx, ny, nphi, ne = shape
+    grid = reach.Grid.from_axes(
+        [reach.Axis(-HALF_WIDTH, HALF_WIDTH, nx, name="x"), reach.Axis(-HALF_WIDTH, HALF_WIDTH, ny, name="y"),
+         reach.Axis(0.0, 2 * np.pi, nphi, periodic=True, name="heading")],
+        [reach.Axis(-LOGODDS, LOGODDS, ne, name="logodds")])
+    dt = grid.axes[0].spacing / 6.0  # about 0.83 cells per step at SPEED: not grid-aligned
+    omega = np.array([-OMEGA, 0.0, OMEGA])
+
+    def dynamics(x, u):
+        out = np.empty_like(x)
+        out[:, 0] = x[:, 0] + SPEED * dt * np.cos(x[:, 2])
+        out[:, 1] = x[:, 1] + SPEED * dt * np.sin(x[:, 2])
+        out[:, 2] = x[:, 2] + omega[u] * dt
+        return out
+
+    def likelihood(x):
+        heading = x[:, 2:3] + omega[None, :] * dt
+        px = x[:, 0:1] + LOOKAHEAD * np.cos(heading)
+        py = x[:, 1:2] + LOOKAHEAD * np.sin(heading)
+        q = -np.hypot(px[:, :, None] - GOALS[None, None, :, 0], py[:, :, None] - GOALS[None, None, :, 1])
+        p = np.exp(BETA * (q - q.max(axis=1, keepdims=True)))
+        return p / p.sum(axis=1, keepdims=True)  # (N, 3 controls, 2 goals)
+
+    learner = reach.BayesLearner(likelihood, 2, "logodds")
+    system = reach.JointSystem(dynamics, learner, 3, 3, likelihood=likelihood, dt=dt, name="dubins-bench")
+    query = reach.Query(reach.BeliefTarget(0, CONFIDENCE), reach.LikelyControls(0, DELTA), "max",
+                        on_empty="most-likely")
+    return system, grid, query
+
+
+# ---- the baseline: plain NumPy + scipy RegularGridInterpolator ------------------------------------
+def baseline_solve(system, grid, query, steps):
+    """``values[k] = V^{T-k}`` by 4D ``RegularGridInterpolator`` (linear) at the exact next states.
+
+    Out-of-grid rule as the engine's default: bounded coordinates are clipped onto the grid, periodic
+    ones wrapped (the periodic axis is padded with a copy of its first node). A node without an
+    admissible control keeps ``l``. Returns ``(values (steps+1, states) float32, seconds of the steps)``.
+    """
+    from scipy.interpolate import RegularGridInterpolator
+
+    z = grid.points()
+    d = grid.state_dim
+    adm = query.admissible(grid.physical_grid_points(), system)
+    adm_nodes = np.repeat(adm, grid.n_estimate, axis=0)  # (states, n_u)
+    l = np.asarray(query.target(z, system), dtype=np.float64).astype(np.float32)
+    axes_nodes = []
+    for a in grid.axes:
+        axes_nodes.append(np.append(a.nodes, a.hi) if a.periodic else a.nodes)
+    nxt = []
+    for u in range(system.n_controls):
+        q = np.concatenate([system.dynamics(z[:, :d], u), system.learner.update(z[:, d:], z[:, :d], u)], axis=1)
+        for k, a in enumerate(grid.axes):
+            q[:, k] = np.mod(q[:, k] - a.lo, a.hi - a.lo) + a.lo if a.periodic else np.clip(q[:, k], a.lo, a.hi)
+        nxt.append(q)
+    maximize = query.strategy == "max"
+    values = np.empty((steps + 1, grid.states), dtype=np.float32)
+    values[0] = l
+    t0 = time.perf_counter()
+    for k in range(1, steps + 1):
+        v = values[k - 1].astype(np.float64).reshape(grid.shape)
+        for ax, a in enumerate(grid.axes):
+            if a.periodic:
+                v = np.concatenate([v, np.take(v, [0], axis=ax)], axis=ax)
+        rgi = RegularGridInterpolator(axes_nodes, v, method="linear", bounds_error=False, fill_value=None)
+        best = np.full(grid.states, -np.inf if maximize else np.inf)
+        for u in range(system.n_controls):
+            vu = rgi(nxt[u])
+            vu = np.where(adm_nodes[:, u], vu, best)
+            best = np.maximum(best, vu) if maximize else np.minimum(best, vu)
+        moved = adm_nodes.any(axis=1)
+        values[k] = np.where(moved, np.minimum(l, best), l).astype(np.float32)
+    return values, time.perf_counter() - t0
+
+
+# ---- measurements ------------------------------------------------------------------------------------
+def _rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
+
+
+def _numba_info() -> dict:
+    import numba
+
+    from reach import kernels
+
+    hits = sum(sum(f.stats.cache_hits.values()) for f in (kernels.backup, kernels.bounded_stencil))
+    misses = sum(sum(f.stats.cache_misses.values()) for f in (kernels.backup, kernels.bounded_stencil))
+    try:
+        layer = numba.threading_layer()
+    except ValueError:
+        layer = None
+    return {"numba_cache_hits": hits, "numba_cache_misses": misses, "numba_threads": numba.get_num_threads(),
+            "threading_layer": layer}
+
+
+def child(shape, steps) -> dict:
+    """One solve in this (fresh) process: time of the first ``reach.solve`` and peak RSS."""
+    t0 = time.perf_counter()
+    import reach
+
+    system, grid, query = workload(shape)
+    t1 = time.perf_counter()
+    sol = reach.solve(system, grid, query, steps)
+    t2 = time.perf_counter()
+    return {"import_and_setup_s": t1 - t0, "solve_s": t2 - t1, "loop_s": sol.stats.solve_s,
+            "precompute_s": sol.stats.precompute_s, "states": grid.states, "backups": sol.stats.backups,
+            "peak_rss_mb": _rss_mb(), **_numba_info()}
+
+
+def run_child(shape, steps, cache_dir=None) -> dict:
+    """Run :func:`child` in a fresh interpreter (``cache_dir``: its ``NUMBA_CACHE_DIR``)."""
+    env = dict(os.environ) if cache_dir is None else dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
+    cmd = [sys.executable, os.path.abspath(__file__), "--child", ",".join(map(str, shape)), "--steps", str(steps)]
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+    if res.returncode != 0:
+        raise RuntimeError(f"benchmark child failed ({res.returncode}):\n{res.stderr[-4000:]}")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="small grids and few repeats (a smoke run, seconds)")
+    ap.add_argument("--json-out", help="also write the JSON object to this file")
+    ap.add_argument("--shape", help="grid shape n_x,n_y,n_heading,n_belief (default 41,41,30,20)")
+    ap.add_argument("--big-shape", help="shape of the peak-RSS run (default 71,71,50,20 = 5.04 M states)")
+    ap.add_argument("--no-big", action="store_true", help="skip the big peak-RSS run")
+    ap.add_argument("--steps", type=int, default=STEPS)
+    ap.add_argument("--repeats", type=int, default=None, help="warm repeats (default 7, quick 3)")
+    ap.add_argument("--baseline-steps", type=int, default=None,
+                    help="steps the scipy baseline solves (default 2, quick 2); its rate is per backup")
+    ap.add_argument("--child", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.child:
+        print(json.dumps(child(tuple(int(s) for s in args.child.split(",")), args.steps)))
+        return {}
+
+    import numba
+    import reach
+
+    shape = tuple(int(s) for s in args.shape.split(",")) if args.shape else (QUICK_SHAPE if args.quick else SHAPE)
+    big = tuple(int(s) for s in args.big_shape.split(",")) if args.big_shape else (
+        QUICK_BIG_SHAPE if args.quick else BIG_SHAPE)
+    repeats = args.repeats or (3 if args.quick else 7)
+    b_steps = min(args.steps, args.baseline_steps or 2)
+    steps = args.steps
+    out = {"grid_shape": list(shape), "states": int(np.prod(shape)), "controls": 3, "steps": steps,
+           "workload": "Dubins (x, y bounded, heading periodic) + log-odds Bayes belief over 2 goals, "
+                       "Boltzmann likelihood, strategy max over {u: P(u|x;g0) >= 0.1}, multilinear"}
+    load0 = os.getloadavg()[0]
+
+    # cold: fresh processes, first with an empty numba cache (compiles), then with the cache it wrote
+    with tempfile.TemporaryDirectory(prefix="reach-bench-numba-") as cache_dir:
+        cold = run_child(shape, steps, cache_dir)
+        cached = run_child(shape, steps, cache_dir)
+    out["solve_s_cold"] = cold["solve_s"]
+    out["solve_s_cold_compile"] = cold["solve_s"]
+    out["solve_s_cold_cached"] = cached["solve_s"]
+    out["numba_cache_cold_process"] = {"hits": cold["numba_cache_hits"], "misses": cold["numba_cache_misses"]}
+    out["numba_cache_second_process"] = {"hits": cached["numba_cache_hits"], "misses": cached["numba_cache_misses"]}
+    out["import_s_cold_cached"] = cached["import_and_setup_s"]
+    out["peak_rss_mb"] = cached["peak_rss_mb"]
+
+    # warm: this process, after one solve; median of repeats
+    system, grid, query = workload(shape)
+    sol = reach.solve(system, grid, query, steps)
+    walls, loops, pres = [], [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        sol = reach.solve(system, grid, query, steps)
+        walls.append(time.perf_counter() - t0)
+        loops.append(sol.stats.solve_s)
+        pres.append(sol.stats.precompute_s)
+    backups = sol.stats.backups
+    out["admissible_fraction"] = backups / (steps * grid.states * system.n_controls)
+    out["backups"] = backups
+    out["solve_s_warm"] = float(np.median(walls))
+    out["solve_s_warm_min"] = float(np.min(walls))
+    out["precompute_s_warm"] = float(np.median(pres))
+    out["backup_loop_s_warm"] = float(np.median(loops))
+    out["backups_per_s"] = backups / out["backup_loop_s_warm"]
+    out["backups_per_s_incl_precompute"] = backups / out["solve_s_warm"]
+    out["repeats"] = repeats
+
+    # baseline on the same grid, fewer steps; compared per backup
+    bvals, b_s = baseline_solve(system, grid, query, b_steps)
+    b_backups = backups * b_steps / steps
+    out["baseline"] = "numpy + scipy.interpolate.RegularGridInterpolator (linear, 4D, exact next states precomputed)"
+    out["baseline_steps"] = b_steps
+    out["baseline_extrapolated"] = (f"baseline solved {b_steps} of {steps} steps; its rate is per backup and "
+                                    f"baseline_solve_s_extrapolated = its time x {steps}/{b_steps}")
+    out["baseline_solve_s_extrapolated"] = b_s * steps / b_steps
+    out["baseline_backups_per_s"] = b_backups / b_s
+    out["speedup_vs_baseline"] = out["backups_per_s"] / out["baseline_backups_per_s"]
+    out["speedup_vs_baseline_incl_precompute"] = out["backups_per_s_incl_precompute"] / out["baseline_backups_per_s"]
+    out["max_abs_diff_vs_baseline"] = float(np.max(np.abs(bvals - sol.values[: b_steps + 1])))
+    out["max_abs_value"] = float(np.max(np.abs(sol.values[: b_steps + 1])))
+    del bvals, sol
+
+    # big run: its own process, so peak RSS is its own (numba cache already warm)
+    if not args.no_big:
+        bigres = run_child(big, steps)
+        out["big_grid_shape"] = list(big)
+        out["big_states"] = bigres["states"]
+        out["big_peak_rss_mb"] = bigres["peak_rss_mb"]
+        out["big_solve_s_cold_cached"] = bigres["solve_s"]
+        out["big_backups_per_s"] = bigres["backups"] / bigres["loop_s"]
+
+    out["targets"] = {"backups_per_s >= 60e6": out["backups_per_s"] >= 60e6,
+                      "speedup_vs_baseline >= 30": out["speedup_vs_baseline"] >= 30,
+                      "big_peak_rss_mb < 2048": (out.get("big_peak_rss_mb", np.inf) < 2048) if not args.no_big else None}
+    out["machine"] = {"cpus": os.cpu_count(), "numba_threads": numba.get_num_threads(),
+                      "threading_layer": _numba_info()["threading_layer"], "numba": numba.__version__,
+                      "numpy": np.__version__, "python": platform.python_version(),
+                      "loadavg_1min_start": load0, "loadavg_1min_end": os.getloadavg()[0]}
+    text = json.dumps(out, indent=1)
+    print(text)
+    if args.json_out:
+        with open(args.json_out, "w") as fh:
+            fh.write(text + "\n")
+    return out
+
+
+if __name__ == "__main__":
+    main()
