@@ -42,7 +42,8 @@ __all__ = [
 #: Keys every row has, in CSV column order (the first eight are the published JSON contract).
 ROW_KEYS = (
     "planner", "prior", "episodes", "efficiency_mean_m", "efficiency_std_m", "safety_mean_m",
-    "safety_std_m", "collision_rate", "failures", "collisions", "confidence_reached_rate",
+    "safety_std_m", "collision_rate", "failures", "collisions", "reached_goal_rate", "time_to_goal_mean_s",
+    "confidence_reached_rate",
     "branch_time_mean_s", "fallbacks_mean",
     "paper_efficiency_mean_m", "paper_efficiency_std_m", "paper_safety_mean_m", "paper_safety_std_m",
 )
@@ -105,6 +106,8 @@ def aggregate(
         conf = [r.get("confidence_reached_s") for r in ok if "confidence_reached_s" in r]
         bts = [b for b in (_branch_time(r.get("branch_time_s")) for r in ok) if b is not None]
         fbs = [float(r["fallbacks"]) for r in ok if _finite(r.get("fallbacks")) is not None]
+        ttg = [r.get("time_to_goal_s") for r in ok if "time_to_goal_s" in r]
+        ttg_ok = [t for t in (_finite(x) for x in ttg) if t is not None]
         e_mean, e_std = _stats(eff)
         s_mean, s_std = _stats(saf)
         paper = paper_row(gk[0], gk[1])
@@ -114,6 +117,8 @@ def aggregate(
             "safety_mean_m": s_mean, "safety_std_m": s_std,
             "collision_rate": (sum(col) / len(col)) if col else None,
             "failures": bad, "collisions": sum(col),
+            "reached_goal_rate": (len(ttg_ok) / len(ttg)) if ttg else None,
+            "time_to_goal_mean_s": float(np.mean(ttg_ok)) if ttg_ok else None,
             "confidence_reached_rate": (sum(c is not None for c in conf) / len(conf)) if conf else None,
             "branch_time_mean_s": float(np.mean(bts)) if bts else None,
             "fallbacks_mean": float(np.mean(fbs)) if fbs else None,
@@ -219,6 +224,10 @@ def _ms(mean: float | None, std: float | None) -> str:
     return "-" if mean is None else f"{mean:.2f} m ({std:.2f})"
 
 
+def _sec(v: float | None) -> str:
+    return "-" if v is None else f"{v:.2f} s"
+
+
 def _rate(v: float | None) -> str:
     return "-" if v is None else f"{100 * v:.0f}%"
 
@@ -231,8 +240,8 @@ def to_markdown(table: Mapping[str, Any]) -> str:
     """The table in the paper's layout, ours beside the paper's, plus collision rate and failures."""
     lines = [
         "| planner | prior | episodes | efficiency (ours) | efficiency (paper) | safety (ours) "
-        "| safety (paper) | collision rate | failures |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| safety (paper) | collision rate | reached goal | time to goal | failures |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in table["rows"]:
         lines.append(
@@ -241,11 +250,14 @@ def to_markdown(table: Mapping[str, Any]) -> str:
             f"| {_ms(r['paper_efficiency_mean_m'], r['paper_efficiency_std_m'])} "
             f"| {_ms(r['safety_mean_m'], r['safety_std_m'])} "
             f"| {_ms(r['paper_safety_mean_m'], r['paper_safety_std_m'])} "
-            f"| {_rate(r['collision_rate'])} | {r['failures']} |"
+            f"| {_rate(r['collision_rate'])} | {_rate(r.get('reached_goal_rate'))} "
+            f"| {_sec(r.get('time_to_goal_mean_s'))} | {r['failures']} |"
         )
     lines.append("")
     lines.append("Efficiency: final distance from the robot to its goal (lower is better). Safety: minimum "
-                 "signed distance between the footprints (negative = overlap). Mean (sample std).")
+                 "signed distance between the footprints (negative = overlap). Mean (sample std). "
+                 "Reached goal: share of episodes in which the robot reached its goal; time to goal: "
+                 "mean over those.")
     shape = table.get("shape", {})
     if shape:
         lines.append("")

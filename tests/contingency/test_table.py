@@ -40,7 +40,7 @@ def table_episode(params: dict) -> dict:
 
 def _ep(h, planner, prior, eff, saf, col, goal="straight", ok=True) -> StoredEpisode:
     rec = {"goal_distance_m": eff, "min_distance_m": saf, "collision": col, "branch_time_s": [0.2, 0.4],
-           "confidence_reached_s": 1.0, "fallbacks": 1} if ok else None
+           "confidence_reached_s": 1.0, "fallbacks": 1, "time_to_goal_s": None if col else 4.0} if ok else None
     return StoredEpisode(h, {"planner": planner, "prior": prior, "goal": goal, "seed": 0}, {},
                          STATUS_OK if ok else STATUS_FAILED, rec, None if ok else "RuntimeError: x", 0.1)
 
@@ -71,6 +71,7 @@ def test_aggregate_statistics_failures_and_order():
     assert u["efficiency_mean_m"] == 2.0 and u["efficiency_std_m"] == pytest.approx(np.std([1, 3], ddof=1))
     assert u["safety_mean_m"] == 0.0 and u["safety_std_m"] == pytest.approx(np.std([0.5, -0.5], ddof=1))
     assert u["collision_rate"] == 0.5 and u["branch_time_mean_s"] == pytest.approx(0.3)
+    assert u["reached_goal_rate"] == 0.5 and u["time_to_goal_mean_s"] == 4.0
     assert u["paper_efficiency_mean_m"] == 3.42 and rows[3]["paper_efficiency_mean_m"] is None
     assert rows[0]["efficiency_std_m"] == 0.0  # one episode
     by_goal = aggregate(eps, by=("goal",))
@@ -109,7 +110,7 @@ def test_markdown_and_csv():
                          _ep("c", "boom", "correct", 0, 0, False, ok=False)], missing=2)
     md = to_markdown(table)
     assert "| max-ttl (Max TTL) | uniform | 2 | 2.00 m (1.41) | 3.42 m (3.13) | 0.00 m (0.71) " \
-           "| 0.55 m (0.77) | 50% | 0 |" in md
+           "| 0.55 m (0.77) | 50% | 50% | 4.00 s | 0 |" in md
     assert "1 failed episode(s), 2 not run yet." in md and "RuntimeError: x" in md
     rows = list(csv.DictReader(io.StringIO(to_csv(table))))
     assert list(rows[0]) == list(ROW_KEYS) and rows[0]["collision_rate"] == "0.5"
