@@ -121,17 +121,34 @@ class AllControls(ControlSet):
 
 @dataclass(frozen=True)
 class LikelyControls(ControlSet):
-    """``{u : P(u | x; theta_hypothesis) >= delta}`` (``inclusive=True``) or ``> delta`` (``False``)."""
+    """``{u : P(u | x; theta_hypothesis) >= delta}`` (``inclusive=True``) or ``> delta`` (``False``).
+
+    ``snap_axes``: physical axes on which to evaluate the set at the nearest node instead of at
+    ``x`` itself, making ``U^t`` piecewise constant over grid cells. A hard threshold on a smooth
+    likelihood makes the worst-case TTL discontinuous in ``x`` (an adversary can hide on slivers
+    thinner than a cell where ``P`` is just above ``delta``); snapping gives the grid solve and exact
+    rollouts the same admissible sets.
+    """
 
     hypothesis: int
     delta: float
     inclusive: bool = True
+    snap_axes: Optional[tuple] = None
 
     def __post_init__(self) -> None:
         _check_unit("control threshold delta", self.delta)
 
+    def _at(self, x):
+        if self.snap_axes is None:
+            return x
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        if x.shape[1] != len(self.snap_axes):
+            raise ValueError(f"snap_axes has {len(self.snap_axes)} axes but x has {x.shape[1]} columns")
+        return np.column_stack([a.lo + a.spacing * a.stencil(x[:, k], "nearest")[0]
+                                for k, a in enumerate(self.snap_axes)])
+
     def mask(self, x, system):
-        p = system.probabilities(x)
+        p = system.probabilities(self._at(x))
         if not 0 <= self.hypothesis < p.shape[2]:
             raise ValueError(f"hypothesis must be in [0, {p.shape[2] - 1}], got {self.hypothesis}")
         pk = p[:, :, self.hypothesis]
@@ -139,11 +156,12 @@ class LikelyControls(ControlSet):
         return m & system.available_mask(x)
 
     def most_likely(self, x, system):
-        return np.argmax(system.probabilities(x)[:, :, self.hypothesis], axis=1)
+        return np.argmax(system.probabilities(self._at(x))[:, :, self.hypothesis], axis=1)
 
     def describe(self):
         return {"type": "LikelyControls", "hypothesis": int(self.hypothesis), "delta": float(self.delta),
-                "inclusive": bool(self.inclusive)}
+                "inclusive": bool(self.inclusive),
+                "snap_axes": None if self.snap_axes is None else [a.to_dict() for a in self.snap_axes]}
 
 
 @dataclass(frozen=True)

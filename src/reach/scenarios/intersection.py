@@ -70,6 +70,7 @@ class IntersectionConfig:
     gamma: float = 0.98
     beta: float = 1.0
     off_road_on_node: bool = False
+    controls_at: str = "node"  # U^t evaluated at the nearest physical "node" or at the exact "state"
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -136,6 +137,8 @@ def _validate(c: IntersectionConfig) -> None:
         raise ValueError(f"speed must be > 0 m/s (the Dubins human never stops), got {c.speed}")
     if not (np.isfinite(c.dt) and c.dt > 0):
         raise ValueError(f"dt must be > 0 s, got {c.dt}")
+    if c.controls_at not in ("node", "state"):
+        raise ValueError(f"controls_at must be 'node' or 'state', got {c.controls_at!r}")
     if int(c.steps) != c.steps or c.steps <= 0:
         raise ValueError(f"steps (horizon) must be a positive integer, got {c.steps}")
 
@@ -217,7 +220,9 @@ class IntersectionModel:
         c = self.config
         if not 0 <= goal < len(c.goals):
             raise ValueError(f"goal index must be in [0, {len(c.goals) - 1}], got {goal}")
-        controls = LikelyControls(goal, threshold, inclusive=True)
+        # U^t is evaluated at the nearest physical node (see LikelyControls.snap_axes and the README)
+        controls = LikelyControls(goal, threshold, inclusive=True,
+                                  snap_axes=self.grid.state_axes if c.controls_at == "node" else None)
         if c.target == "band":
             if len(c.goals) != 2 or c.belief_coords != "prob":
                 raise ValueError("the reference 'band' target needs two goals and prob coordinates")
