@@ -22,9 +22,17 @@ counted once. J = lateral offset^2 + (v - v_ref)^2 + comfort (a^2, delta^2, rate
 delta, the first against the previously applied control) - progress along the route at the end.
 
 Prediction: by default :class:`~contingency.prediction.RouteFollowingPredictor` (constant speed along
-each hypothesis' lane centre), because it needs no value function and is exactly what a rational
-Dubins human at fixed speed does up to its turn-rate quantisation; pass
-``predictor=BoltzmannDubinsPredictor(model)`` to plan against ``reach``'s own Boltzmann model.
+each hypothesis' lane centre, pure pursuit from the observed pose), because it costs ~1 ms per replan
+and is what the ``highway`` Dubins human does when it holds its lane's turn rate (speed / 13 m).
+``prediction="boltzmann"`` (registry) or ``predictor=BoltzmannDubinsPredictor(model)`` plans against
+``reach``'s own Boltzmann model (most likely action per goal); that is the same model the simulated
+human samples from, but it costs 15-30 ms per replan (60 likelihood evaluations), which alone would
+exceed the real-time budget, and its modal left turn cuts the corner by up to 3.5 m (away from the
+robot's path).
+
+Hypotheses whose belief is below ``prune_belief`` (1e-3) get no collision constraints: the learner has
+ruled them out. Collision constraints carry a slack with an exact L1 penalty (so Ipopt always has a
+feasible point and detects infeasibility fast); any slack above 1e-6 m^2 counts as a failure.
 
 Failure handling (never raises on solver failure): if Ipopt fails, or the start is already in collision
 with a prediction, the planner applies the next control of the last successful plan's shared segment
@@ -91,6 +99,8 @@ class ContingencyConfig:
     a_max: float = 3.0
     steer_max: float = math.pi / 4
     discs: int = 3
+    collision: str = "pairs"  # "pairs": every disc pair; "softmin": one smooth, conservative constraint per step
+    softmin_tau: float = 0.25  # [m^2] softmin temperature: at most tau*log(discs^2) below the true min
     margin: float = 0.3  # [m] added to the disc-disc clearance 2 r
     corridor_margin: float = 0.0  # [m] shrinks the road-limit corridor
     slack_penalty: float = 1e4  # per m^2 of collision-constraint slack; any slack > 1e-6 = failure
@@ -125,6 +135,8 @@ class ContingencyConfig:
         need(isinstance(self.max_iter, int) and self.max_iter >= 1, "max_iter must be an integer >= 1")
         need(self.max_wall_s > 0, "max_wall_s must be > 0")
         need(len(self.hypotheses) >= 1, "hypotheses must not be empty")
+        need(self.collision in ("softmin", "pairs"), f"collision must be 'softmin' or 'pairs', got {self.collision!r}")
+        need(0 < self.softmin_tau <= 2.0, f"softmin_tau must be in (0, 2] m^2, got {self.softmin_tau!r}")
         DiscFootprint(VEHICLE_LENGTH, VEHICLE_WIDTH, self.discs)  # validates discs
         self.geometry.corridor_half_width(VEHICLE_WIDTH, self.corridor_margin)  # validates the margin
 
@@ -183,8 +195,16 @@ class _TreeNLP:
             pairs = []
             for cx, cy in fp.centres(rx, ry, rpsi, CASADI_OPS):
                 for qx, qy in fp.centres(hx, hy, hpsi, CASADI_OPS):
-                    pairs.append((cx - qx) ** 2 + (cy - qy) ** 2 + _BIG * (1 - active[h]) + S[h, :])
-            con(ca.vec(ca.vertcat(*pairs)) >= dmin2, len(pairs))
+                    pairs.append((cx - qx) ** 2 + (cy - qy) ** 2)
+            P = ca.vertcat(*pairs)  # (pairs, N) squared centre distances
+            relax = _BIG * (1 - active[h]) + S[h, :]
+            if cfg.collision == "pairs":
+                con(ca.vec(P + ca.repmat(relax, P.shape[0], 1)) >= dmin2, len(pairs))
+            else:  # smooth min: tau-log-sum-exp, shifted by the exact min for stability; <= min(P)
+                lo = ca.horzcat(*[ca.mmin(P[:, k]) for k in range(N)])
+                soft = lo - cfg.softmin_tau * ca.log(ca.sum1(ca.exp(-(P - ca.repmat(lo, P.shape[0], 1))
+                                                                    / cfg.softmin_tau)))
+                con(soft + relax >= dmin2, 1)
         con(ca.vec(S) >= 0, K)
         opti.minimize(J + cfg.slack_penalty * ca.sum1(ca.sum2(S)))
 
