@@ -11,8 +11,10 @@ Built in:
 - ``adversarial``: adversarial-but-legal: inside ``U^t = {u : P(u | x_h, g_true) >= threshold}``, the action
   that delays the robot's learning most, read from the ``reach`` TTL oracle (``oracle.best_action``), i.e.
   the worst case the time-to-learn bounds (``oracle.best_action(goal_index, x_h, b, k)``, k = steps since
-  the start, i.e. into the oracle's horizon). Where the oracle has no answer (``None``) the driver acts
-  rationally and counts it in ``fallback_steps``.
+  the start, i.e. into the oracle's horizon). Legality is checked at the exact state against the
+  likelihood the robot's learner uses; where the oracle has no answer (``None``) or its action is not in
+  ``U^t`` there (the grid evaluates ``U^t`` at its nearest node), the driver takes the most likely action
+  and counts it in ``fallback_steps``.
 
 Add your own with ``register_driver("name", factory)``; a factory takes a :class:`DriverContext` and
 returns a :class:`Driver`.
@@ -133,19 +135,28 @@ class AdversarialDriver(Driver):
             self._oracle = o() if callable(o) and not hasattr(o, "best_action") else o
         return self._oracle
 
+    @property
+    def threshold(self) -> float:
+        """The legality threshold of ``U^t`` (the oracle's ``threshold``, else 0.27)."""
+        return float(getattr(self.oracle, "threshold", 0.27))
+
     def act(self, x_h: np.ndarray, belief: np.ndarray, step: int) -> int:
         x = np.asarray(x_h, dtype=float)
         # the oracle takes beliefs strictly inside (0, 1): a saturated float belief is nudged inside
         b = np.clip(np.asarray(belief, dtype=float), 1e-12, 1.0)
         b = b / b.sum()
         u = self.oracle.best_action(self.goal_index, x, b, int(step))
-        if u is None:
-            self.fallback_steps += 1
-            return int(np.argmax(self.probabilities(x)))
-        u = int(u)
-        if not 0 <= u < self.n_actions:
-            raise ValueError(f"oracle.best_action returned {u}, outside [0, {self.n_actions})")
-        return u
+        p = self.probabilities(x)
+        if u is not None:
+            u = int(u)
+            if not 0 <= u < self.n_actions:
+                raise ValueError(f"oracle.best_action returned {u}, outside [0, {self.n_actions})")
+            if p[u] >= self.threshold - 1e-12:
+                return u
+        # no answer, or an action outside U^t at this exact state (the grid evaluates U^t at its nodes):
+        # the most likely action, which is always legal
+        self.fallback_steps += 1
+        return int(np.argmax(p))
 
 
 DriverFactory = Callable[[DriverContext], Driver]

@@ -69,11 +69,16 @@ def test_adversarial_reads_oracle_and_falls_back_rationally():
         built.append(1)
         return oracle
 
-    d = make_driver("adversarial", DriverContext(FakeModel(), "left", oracle=factory))
+    d = make_driver("adversarial", DriverContext(FakeModel(), "straight", oracle=factory))
     acts = [d.act(X0, B0, k) for k in range(8)]
-    assert acts == [2] * 5 + [0] * 3  # past the oracle's horizon: the rational action
+    # action 2 has P = 0.1 < 0.27 under "straight": illegal, so the most likely action (1) is taken
+    assert acts == [1] * 8 and d.fallback_steps == 8
+    oracle.threshold = 0.05  # now action 2 is inside U^t
+    d = make_driver("adversarial", DriverContext(FakeModel(), "straight", oracle=oracle))
+    acts = [d.act(X0, B0, k) for k in range(8)]
+    assert acts == [2] * 5 + [1] * 3  # past the oracle's answers (None): the most likely action
     assert d.fallback_steps == 3 and len(built) == 1
-    assert oracle.calls[0] == (1, 0)  # goal index, step
+    assert oracle.calls[0] == (0, 0)  # goal index, step
     with pytest.raises(ValueError, match="oracle"):
         make_driver("adversarial", DriverContext(FakeModel(), "left"))
 

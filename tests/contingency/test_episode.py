@@ -191,8 +191,10 @@ def test_planner_called_once_per_its_period_and_control_held():
 
 # ---- with reach's real highway model (slow: the Q tables and value functions are built or loaded) -------
 ADVERSARY_GRID_ERROR_S = 0.2
-"""Measured: on lane-centre starts (x = -2 m, y0 in -25..-13 m, priors 0.2/0.5/0.8, both goals: 42 cases)
-the adversary's exact rollout reached b(g*) >= 0.9 at most 2 steps (0.2 s) after the oracle's grid TTL."""
+"""Measured (reach at e01fb49): from starts x in {-2, -2.5} m, y0 in {-25, -23, ..., -13} m, priors
+0.2/0.5/0.8, both goals (84 cases), the adversary's exact rollout reached b(g*) >= 0.9 at most 2 steps
+(0.2 s) after the oracle's grid TTL. (Starts half-way between grid nodes, x = -1.5 m, are far worse:
+the oracle says 0.1 s where the rollout needs up to 1.6 s; reported to the reach side.)"""
 
 
 @pytest.fixture(scope="module")
