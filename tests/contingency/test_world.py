@@ -164,7 +164,8 @@ def test_gymnasium_env_passes_check_env_and_is_registered():
 
     env = IntersectionEnv(goal="left", model=StandInModel(), duration_s=3.0)
     check_env(env, skip_render_check=True)
-    env2 = gymnasium.make(ENV_ID, model=StandInModel(), duration_s=2.0)
+    # "module:id" makes gymnasium import contingency.world (which registers the id) by itself
+    env2 = gymnasium.make(f"contingency.world:{ENV_ID}", model=StandInModel(), duration_s=2.0)
     obs, info = env2.reset(seed=5)
     assert env2.observation_space.contains(obs) and info["true_goal"] in ("straight", "left")
     total = 0
