@@ -132,8 +132,8 @@ def _numba_info() -> dict:
 
     from reach import kernels
 
-    hits = sum(sum(f.stats.cache_hits.values()) for f in (kernels.backup, kernels.bounded_stencil))
-    misses = sum(sum(f.stats.cache_misses.values()) for f in (kernels.backup, kernels.bounded_stencil))
+    hits = sum(sum(f.stats.cache_hits.values()) for f in (kernels.backup, kernels.estimate_stencils))
+    misses = sum(sum(f.stats.cache_misses.values()) for f in (kernels.backup, kernels.estimate_stencils))
     try:
         layer = numba.threading_layer()
     except ValueError:

@@ -119,48 +119,56 @@ def backup_plain(v_next, l, out, idx, w, adm, n_e, maximize):
 
 
 @nb.njit(parallel=True, cache=True, nogil=True)
-def bounded_stencil(q, lo, spacing, n, strides, linear, idx_out, w_out):
-    """Multilinear (or nearest) stencils of points ``q`` (N, d) on a product of bounded uniform axes.
+def estimate_stencils(q, e_nodes, shift, lo, spacing, n, strides, linear, eidx_out, ew_out):
+    """Multilinear (or nearest) stencils of next estimates on a product of bounded uniform axes.
 
-    The same floating-point operations as :meth:`reach.Axis.stencil` and ``grid._stencil`` (so the
-    tables are identical): base node ``idx_out[i]`` (corner offsets are the sums of ``strides`` of the
-    set bits, highest bit = first axis) and corner weights ``w_out[i, c]``. Coordinates beyond an axis
-    are clamped onto it; returns how many rows had one.
+    Next estimate of (cell ``i``, estimate node ``ie``): ``q[i, ie]`` (shape ``(cells, n_e, d)``), or,
+    when ``q`` is empty, ``e_nodes[ie] + shift[i]`` (a learner that moves every estimate of a cell
+    by the same amount). The same floating-point operations as :meth:`reach.Axis.stencil` and
+    ``grid._stencil`` (identical tables): writes the base node ``eidx_out[i, ie]`` (corner ``c`` adds
+    the ``strides`` of its set bits, highest bit = first axis) and the corner weights
+    ``ew_out[i, ie, c]``. Coordinates beyond an axis are clamped onto it; returns how many
+    (cell, node) pairs had one.
     """
-    n_q, d = q.shape
-    n_k = w_out.shape[1]
+    n_cells, n_e = eidx_out.shape
+    d = e_nodes.shape[1]
+    n_k = ew_out.shape[2]
+    from_q = q.shape[0] > 0
     outside = 0
-    for i in nb.prange(n_q):
-        base = 0
-        out_i = False
-        for k in range(d):
-            t = (q[i, k] - lo[k]) / spacing[k]
-            if t < -1e-9 or t > n[k] - 1 + 1e-9:
-                out_i = True
-            t = min(max(t, 0.0), n[k] - 1.0)
-            if linear:
-                i0 = min(np.int64(np.floor(t)), n[k] - 2)
-            else:
-                i0 = min(np.int64(np.floor(t + 0.5)), n[k] - 1)
-            base += i0 * strides[k]
-        if out_i:
-            outside += 1
-        idx_out[i] = base
-        if not linear:
-            w_out[i, 0] = 1.0
-            continue
-        for c in range(n_k):
-            wc = 1.0
+    for i in nb.prange(n_cells):
+        t = np.empty(d, dtype=np.float64)
+        i0 = np.empty(d, dtype=np.int64)
+        for ie in range(n_e):
+            base = 0
+            out_i = False
             for k in range(d):
-                t = (q[i, k] - lo[k]) / spacing[k]
-                t = min(max(t, 0.0), n[k] - 1.0)
-                i0 = min(np.int64(np.floor(t)), n[k] - 2)
-                wk = t - i0
-                if (c >> (d - 1 - k)) & 1:
-                    wc *= wk
+                qk = q[i, ie, k] if from_q else e_nodes[ie, k] + shift[i, k]
+                tk = (qk - lo[k]) / spacing[k]
+                if tk < -1e-9 or tk > n[k] - 1 + 1e-9:
+                    out_i = True
+                tk = min(max(tk, 0.0), n[k] - 1.0)
+                if linear:
+                    ik = min(np.int64(np.floor(tk)), n[k] - 2)
                 else:
-                    wc *= 1.0 - wk
-            w_out[i, c] = wc
+                    ik = min(np.int64(np.floor(tk + 0.5)), n[k] - 1)
+                t[k] = tk
+                i0[k] = ik
+                base += ik * strides[k]
+            if out_i:
+                outside += 1
+            eidx_out[i, ie] = base
+            if not linear:
+                ew_out[i, ie, 0] = 1.0
+                continue
+            for c in range(n_k):
+                wc = 1.0
+                for k in range(d):
+                    wk = t[k] - i0[k]
+                    if (c >> (d - 1 - k)) & 1:
+                        wc *= wk
+                    else:
+                        wc *= 1.0 - wk
+                ew_out[i, ie, c] = wc
     return outside
 
 

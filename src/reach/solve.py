@@ -41,9 +41,11 @@ class Transitions:
 def build_transitions(system: JointSystem, grid: Grid, mode: str = "linear") -> Transitions:
     """Next-state stencils of every (node, control): physical part per cell, estimate part per node.
 
-    The learner's next estimate is computed for every (cell, estimate node, control) (a Bayes
-    likelihood only once per cell); the estimate stencils are formed by a compiled helper that
-    performs the same floating-point operations as :meth:`reach.Grid.stencil` (identical tables).
+    The learner's next estimate is computed for every (cell, estimate node, control): from one shift
+    per (cell, control) for a log-odds Bayes learner (its update does not depend on the estimate),
+    otherwise node by node with the Bayes likelihood evaluated once per cell. The estimate stencils
+    are formed by a compiled helper that performs the same floating-point operations as
+    :meth:`reach.Grid.stencil`: the tables are identical to stencils of the learner's updates.
     """
     _check_mode(mode)
     if system.state_dim != grid.state_dim or system.estimate_dim != grid.estimate_dim:
@@ -78,15 +80,19 @@ def build_transitions(system: JointSystem, grid: Grid, mode: str = "linear") -> 
     st_args = (np.array([a.lo for a in e_axes]), np.array([a.spacing for a in e_axes]),
                np.array([a.n for a in e_axes], dtype=np.int64), np.array(strides, dtype=np.int64), mode == "linear")
     learner = system.learner
+    no_q, no_shift = np.empty((0, 0, de)), np.empty((0, de))
+    shifts = _logodds_shifts(learner, X, E, n_u)
+    e_out = 0
+    if shifts is not None:
+        for u in range(n_u):
+            e_out += int(kernels.estimate_stencils(no_q, E, shifts[u], *st_args, eidx[:, u], ew[:, u]))
+        return Transitions(pidx, pw, eidx, ew, eoff, pout, e_out)
     # ``learner.update_grid(E, X, u)`` (if a learner has it) may exploit its structure. A Bayes
     # learner's likelihood depends on the physical cell only: it is evaluated once per cell and chunk
     # (not once per node and control) and handed to an unchanged copy of the learner.
     update_grid = getattr(learner, "update_grid", None)
     bayes = update_grid is None and isinstance(learner, BayesLearner)
-    e_out = 0
     cells_per_chunk = max(1, _CHUNK // n_e)
-    idx0 = np.empty(min(n_x, cells_per_chunk) * n_e, dtype=np.int64)
-    wk = np.empty((idx0.shape[0], n_k), dtype=np.float64)
     for start in range(0, n_x, cells_per_chunk):
         stop = min(n_x, start + cells_per_chunk)
         m = (stop - start) * n_e
@@ -98,16 +104,42 @@ def build_transitions(system: JointSystem, grid: Grid, mode: str = "linear") -> 
                 upd = dataclasses.replace(learner, likelihood=_CellLikelihood(learner.likelihood, X[start:stop], xs)).update
         for u in range(n_u):
             en = update_grid(E, X[start:stop], u) if update_grid is not None else upd(es, xs, u)
-            en = np.ascontiguousarray(en, dtype=np.float64)
+            en = np.asarray(en, dtype=np.float64)
             if en.shape != (m, de):
                 raise ValueError(f"learner update returned shape {en.shape}, expected {(m, de)} (control {u})")
             if not np.all(np.isfinite(en)):
                 raise ValueError(f"learner update returned NaN or infinite estimates (control {u})")
             # the same stencils as grid.stencil(en, mode, axes=slice(d, None)), compiled
-            e_out += int(kernels.bounded_stencil(en, *st_args, idx0[:m], wk[:m]))
-            eidx[start:stop, u, :] = idx0[:m].reshape(stop - start, n_e)
-            ew[start:stop, u, :, :] = wk[:m].reshape(stop - start, n_e, n_k)
+            q = np.ascontiguousarray(en).reshape(stop - start, n_e, de)
+            e_out += int(kernels.estimate_stencils(q, E, no_shift, *st_args, eidx[start:stop, u],
+                                                     ew[start:stop, u]))
     return Transitions(pidx, pw, eidx, ew, eoff, pout, e_out)
+
+
+def _logodds_shifts(learner, X: np.ndarray, E: np.ndarray, n_u: int) -> Optional[list]:
+    """Per-(cell, control) shifts ``e' - e`` of a log-odds :class:`BayesLearner`, or ``None``.
+
+    Its update is ``e' = e + (log P(u|x;theta_k) - log P(u|x;theta_K))``, independent of ``e``
+    (learners.py), so the shift is computed once per cell from ``e = 0`` and ``e_nodes + shift`` is
+    the same floating-point sum as the update of every node. Checked exactly at the first and last
+    estimate node of every cell; any difference (a changed or subclassed learner) returns ``None``
+    and the caller updates every node.
+    """
+    if type(learner) is not BayesLearner or learner.coords != "logodds":
+        return None
+    n_x, de = X.shape[0], E.shape[1]
+    learner = dataclasses.replace(learner, likelihood=_CellLikelihood(learner.likelihood, X, X))  # once
+    shifts = []
+    for u in range(n_u):
+        sh = np.asarray(learner.update(np.zeros((n_x, de)), X, u), dtype=np.float64)
+        if sh.shape != (n_x, de) or not np.all(np.isfinite(sh)):
+            return None
+        for node in (E[0], E[-1]):
+            probe = learner.update(np.broadcast_to(node, (n_x, de)).copy(), X, u)
+            if not np.array_equal(probe, node[None, :] + sh):
+                return None
+        shifts.append(np.ascontiguousarray(sh))
+    return shifts
 
 
 class _CellLikelihood:

@@ -118,10 +118,32 @@ def test_cells_without_admissible_control_keep_l():
     assert np.array_equal(sol.values[:, keep], np.broadcast_to(sol.values[0, keep], (4, int(keep.sum()))))
 
 
-@pytest.mark.parametrize("case", sorted(CASES))
+class _SubclassedBayes(reach.BayesLearner):
+    """A log-odds Bayes learner whose update is overridden: the per-cell shift shortcut must not apply."""
+
+    def update(self, e, x, u):
+        return super().update(e, x, u)
+
+
+def _function_learner():
+    base = point_goal_system()
+    fl = reach.FunctionLearner(lambda e, x, u: e * 0.9 + 0.2 * (u[:, None] - 2) - 0.05 * x[:, :1], 1, "affine")
+    return reach.JointSystem(base.dynamics, fl, 5, 2), reach.Grid.from_axes(point_grid(9).state_axes, [reach.Axis(-1, 1, 9)])
+
+
+def _subclassed():
+    base = point_goal_system()
+    system = reach.JointSystem(base.dynamics, _SubclassedBayes(base.likelihood), 5, 2, likelihood=base.likelihood)
+    return system, point_grid(9, 15)
+
+
+TABLE_CASES = {**CASES, "function-learner": _function_learner, "subclassed-bayes": _subclassed}
+
+
+@pytest.mark.parametrize("case", sorted(TABLE_CASES))
 @pytest.mark.parametrize("mode", ["linear", "nearest"])
 def test_compiled_estimate_tables_equal_numpy_stencils(case, mode):
-    system, grid = CASES[case]()
+    system, grid = TABLE_CASES[case]()
     tr = reach.build_transitions(system, grid, mode)
     X, E = grid.physical_grid_points(), grid.estimate_grid_points()
     n_x, n_e, d = X.shape[0], E.shape[0], grid.state_dim
@@ -156,9 +178,23 @@ def test_numba_cache_is_used_by_a_second_process():
         "import json, numpy as np, sys; sys.path.insert(0, %r)\n"
         "import reach; from reach import kernels; from systems import point_goal_system, point_grid\n"
         "reach.solve(point_goal_system(), point_grid(5, 5), reach.Query(reach.BeliefTarget(0, 0.8)), 1)\n"
-        "f = [kernels.backup, kernels.bounded_stencil]\n"
+        "f = [kernels.backup, kernels.estimate_stencils]\n"
         "print(json.dumps([[sum(k.stats.cache_hits.values()), sum(k.stats.cache_misses.values())] for k in f]))\n"
     ) % str(Path(__file__).parent)
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=dict(os.environ), check=True)
     stats = json.loads(res.stdout.strip().splitlines()[-1])
     assert all(hits >= 1 and misses == 0 for hits, misses in stats), stats
+
+
+def test_logodds_shift_shortcut_applies_only_to_the_plain_bayes_learner():
+    import importlib
+
+    solve_mod = importlib.import_module("reach.solve")
+
+    system, grid = point_goal_system(), point_grid(7, 9)
+    X, E = grid.physical_grid_points(), grid.estimate_grid_points()
+    assert solve_mod._logodds_shifts(system.learner, X, E, system.n_controls) is not None
+    sub, _ = _subclassed()
+    assert solve_mod._logodds_shifts(sub.learner, X, E, sub.n_controls) is None
+    prob, _ = _prob_coords()
+    assert solve_mod._logodds_shifts(prob.learner, X, E[:, :1] * 0 + 0.5, prob.n_controls) is None
