@@ -347,12 +347,12 @@ def solve(system: JointSystem, grid: Grid, query: Query, steps: int, *, mode: st
     t0 = time.perf_counter()
     tr = transitions if transitions is not None else build_transitions(system, grid, mode)
     X = grid.physical_grid_points()
-    adm = query.admissible(X, system)
+    adm = np.ascontiguousarray(query.admissible(X, system), dtype=bool)
     excluded = 0
     if out_of_grid == "exclude":
         excluded = int((adm & tr.physical_outside).sum())
         adm = adm & ~tr.physical_outside
-    l = np.asarray(query.target(grid.points(), system), dtype=np.float64).astype(np.float32)
+    l = np.asarray(query.target(_joint_points(grid), system), dtype=np.float64).astype(np.float32)
     t1 = time.perf_counter()
     values = np.empty((steps + 1, grid.states), dtype=np.float32)
     values[0] = l
@@ -370,6 +370,14 @@ def solve(system: JointSystem, grid: Grid, query: Query, steps: int, *, mode: st
     if config:
         cfg["user"] = config
     return Solution(grid, values, float(system.dt), mode, query.strategy, float(tol), stats, cfg, system, query)
+
+
+def _joint_points(grid: Grid) -> np.ndarray:
+    """``grid.points()`` (the same values, C order) written in one pass instead of meshgrid + stack."""
+    z = np.empty(grid.shape + (grid.ndim,))
+    for k, a in enumerate(grid.axes):
+        z[..., k] = a.nodes.reshape((1,) * k + (-1,) + (1,) * (grid.ndim - k - 1))
+    return z.reshape(-1, grid.ndim)
 
 
 def conservative_ttl(solutions: list[Solution], z0: np.ndarray) -> np.ndarray:
