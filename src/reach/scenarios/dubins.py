@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Callable, Optional, Sequence
 
+import numba as nb
 import numpy as np
 
 from ..grid import Axis, mesh, stencil
@@ -144,23 +145,14 @@ class DubinsHuman:
             pos = self.nodes[idx[u][:, 0]] if self.off_road_on_node else nxt
             terminal_bad[u] = outside | self.off_road(pos[:, 0], pos[:, 1])
             reward[u] = -1.0 if self.turn_rates[u] == 0.0 else -self.turn_cost
-        v = np.zeros(n)
-        it = 0
+        stop = np.zeros(nu, dtype=np.bool_)
+        if self.stop_action:
+            stop[self.stop_index] = True
         q = np.empty((n, nu))
-        for it in range(1, self.vi_max_iter + 1):
-            for u in range(nu):
-                q[:, u] = reward[u] + self.gamma * np.sum(v[idx[u]] * w[u], axis=1)
-                q[terminal_bad[u], u] = self.off_road_reward
-            q = self._mask_unavailable(q, goal)
-            v_new = q.max(axis=1)
-            if not self.stop_action:
-                v_new[goal] = 0.0
-            delta = np.max(np.abs(v_new - v))
-            v = v_new
-            if delta < self.vi_tol:
-                break
-        self.vi_iterations.append(it)
-        return q
+        it = _value_iteration(idx, w, reward, terminal_bad, goal, stop, self.stop_action, self.gamma,
+                              self.off_road_reward, self.vi_tol, self.vi_max_iter, q)
+        self.vi_iterations.append(int(it))
+        return self._mask_unavailable(q, goal)
 
     def _mask_unavailable(self, q: np.ndarray, goal_mask: np.ndarray) -> np.ndarray:
         if self.stop_action:
@@ -207,3 +199,41 @@ class DubinsHuman:
             x = self.step(x, u)
             out.append(x[0].copy())
         return np.array(out)
+
+
+@nb.njit(cache=True)
+def _value_iteration(idx, w, reward, bad, goal, stop, has_stop, gamma, bad_reward, tol, max_iter, q):
+    """Q(x,u) = r(x,u) + gamma V(f(x,u)) (``bad_reward``, terminal, if f leaves the road/grid);
+    V = max_u Q; STOP (only at the goal) gives 0; without STOP the goal is absorbing with V = 0.
+    Iterates until max |V_new - V| < tol; returns the number of sweeps."""
+    nu, n, nc = idx.shape
+    v = np.zeros(n)
+    v_new = np.empty(n)
+    it = 0
+    for it in range(1, max_iter + 1):
+        delta = 0.0
+        for s in range(n):
+            best = -np.inf
+            for u in range(nu):
+                if stop[u]:
+                    qu = 0.0 if goal[s] else -np.inf
+                elif bad[u, s]:
+                    qu = bad_reward
+                else:
+                    acc = 0.0
+                    for c in range(nc):
+                        acc += w[u, s, c] * v[idx[u, s, c]]
+                    qu = reward[u, s] + gamma * acc
+                q[s, u] = qu
+                if qu > best:
+                    best = qu
+            if goal[s] and not has_stop:
+                best = 0.0
+            v_new[s] = best
+            d = abs(best - v[s])
+            if d > delta:
+                delta = d
+        v[:] = v_new
+        if delta < tol:
+            break
+    return it

@@ -71,6 +71,9 @@ class IntersectionConfig:
     beta: float = 1.0
     off_road_on_node: bool = False
     controls_at: str = "node"  # U^t evaluated at the nearest physical "node" or at the exact "state"
+    off_road_reward: float = -1e9  # terminal reward for leaving the road or the grid
+    q_n_xy: Optional[tuple[int, int]] = None  # physical grid of the Q tables (None: the joint grid's)
+    q_n_heading: Optional[int] = None
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -111,7 +114,11 @@ def _highway() -> IntersectionConfig:
                Goal("left", 18.0, 2.0, 0.0, radius=2.0, heading_tol=np.pi / 6)),
         start=(-2.0, -25.0, np.pi / 2), road="fillets", block=7.0, half_road=4.0, stop_action=False,
         mode="linear", belief_coords="logodds", n_belief=41, belief_range=(-8.0, 8.0), belief_clip=None,
-        target="threshold", tol=0.0)
+        target="threshold", tol=0.0,
+        # Q on a finer grid (0.5 m, 5 deg) than the joint grid, and a bounded off-road reward: with
+        # multilinear interpolation a -1e9 reward leaks into every stencil that touches a dead end
+        # and makes the likelihood degenerate (all-or-nothing); -100 is ~3x the cost of any route.
+        off_road_reward=-100.0, q_n_xy=(65, 89), q_n_heading=72)
 
 
 PRESETS = {"reference": _reference, "default": _default, "highway": _highway}
@@ -169,7 +176,10 @@ class IntersectionModel:
         ax = (Axis(c.x_range[0], c.x_range[1], c.n_xy[0], name="x"),
               Axis(c.y_range[0], c.y_range[1], c.n_xy[1], name="y"),
               Axis(0.0, 2 * np.pi, c.n_heading, periodic=True, name="heading"))
-        self.human = _cached_human(c, ax)
+        q_ax = (Axis(c.x_range[0], c.x_range[1], (c.q_n_xy or c.n_xy)[0], name="x"),
+                Axis(c.y_range[0], c.y_range[1], (c.q_n_xy or c.n_xy)[1], name="y"),
+                Axis(0.0, 2 * np.pi, c.q_n_heading or c.n_heading, periodic=True, name="heading"))
+        self.human = _cached_human(c, q_ax)
         self.learner = BayesLearner(self.human.likelihood, len(c.goals), c.belief_coords,
                                     clip=c.belief_clip)
         if len(c.goals) != 2 and c.belief_coords == "prob":
@@ -272,8 +282,10 @@ def _cached_human(c: IntersectionConfig, axes) -> DubinsHuman:
     """The Dubins human; its Q tables (value iteration) are cached on disk by the physical config."""
     kw = dict(axes=axes, speed=c.speed, turn_rates=(-c.turn_rate, 0.0, c.turn_rate), dt=c.dt, goals=c.goals,
               off_road=off_road_fn(c), stop_action=c.stop_action, beta=c.beta, gamma=c.gamma, mode=c.mode,
-              off_road_on_node=c.off_road_on_node)
+              off_road_on_node=c.off_road_on_node, off_road_reward=c.off_road_reward)
     phys = {k: v for k, v in c.to_dict().items()
+            if k not in ("n_xy", "n_heading") or (c.q_n_xy is None and c.q_n_heading is None)}
+    phys = {k: v for k, v in phys.items()
             if k not in ("steps", "belief_coords", "n_belief", "belief_range", "belief_clip", "target", "tol", "start")}
     key = hashlib.sha256(json.dumps({"v": CACHE_VERSION, **phys}, sort_keys=True, default=float).encode()).hexdigest()[:20]
     path = cache_dir() / f"intersection-Q-{key}.npy"
@@ -314,9 +326,18 @@ class TTLOracle:
         self.solutions = [self.model.solve(k, self.strategy, self.threshold, self.confidence, self.cache)
                           for k in range(len(self.model.goal_names))]
 
+    def _z(self, x_h, b) -> np.ndarray:
+        # beliefs of exactly 0 or 1 (a saturated online belief) are clipped into the open interval;
+        # their log-odds lie beyond the estimate axis, which clamps them anyway
+        bb = np.clip(np.atleast_1d(np.asarray(b, dtype=float)), 1e-12, 1 - 1e-12)
+        if bb.size > 1:
+            bb = bb / bb.sum()
+        return self.model.joint_state(x_h, bb if bb.size > 1 else bb[0])[None]
+
     def ttl_s(self, x_h: Sequence[float], b) -> dict:
-        """TTL (s) per goal name from human state ``x_h`` and belief ``b`` (b(g1) or the full belief)."""
-        z = self.model.joint_state(x_h, b)[None]
+        """TTL (s) per goal name from human state ``x_h`` and belief ``b`` (b(g1) or the full belief;
+        0 and 1 are allowed and clipped to 1e-12 from the ends)."""
+        z = self._z(x_h, b)
         return {name: float(s.ttl(z)[0]) for name, s in zip(self.model.goal_names, self.solutions)}
 
     def branch_time_s(self, x_h: Sequence[float], b) -> float:
@@ -325,7 +346,7 @@ class TTLOracle:
 
     def best_action(self, goal: int, x_h: Sequence[float], b, step: int = 0) -> int:
         """The analysed strategy's action for true goal ``goal`` at ``step`` steps into the horizon."""
-        z = self.model.joint_state(x_h, b)[None]
+        z = self._z(x_h, b)
         sol = self.solutions[goal]
         steps_to_go = max(1, sol.steps - int(step))
         return int(sol.optimal_action(z, steps_to_go)[0])
