@@ -74,6 +74,7 @@ class IntersectionConfig:
     off_road_reward: float = -1e9  # terminal reward for leaving the road or the grid
     q_n_xy: Optional[tuple[int, int]] = None  # physical grid of the Q tables (None: the joint grid's)
     q_n_heading: Optional[int] = None
+    q_mode: Optional[str] = None  # interpolation of the Q tables (None: ``mode``)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -230,9 +231,10 @@ class IntersectionModel:
         c = self.config
         if not 0 <= goal < len(c.goals):
             raise ValueError(f"goal index must be in [0, {len(c.goals) - 1}], got {goal}")
-        # U^t is evaluated at the nearest physical node (see LikelyControls.snap_axes and the README)
+        # U^t is evaluated at the nearest node of the human model's Q grid, i.e. it is part of the
+        # model and piecewise constant over its cells (see LikelyControls.snap_axes and the README)
         controls = LikelyControls(goal, threshold, inclusive=True,
-                                  snap_axes=self.grid.state_axes if c.controls_at == "node" else None)
+                                  snap_axes=self.human.axes if c.controls_at == "node" else None)
         if c.target == "band":
             if len(c.goals) != 2 or c.belief_coords != "prob":
                 raise ValueError("the reference 'band' target needs two goals and prob coordinates")
@@ -281,10 +283,12 @@ def cache_dir() -> Path:
 def _cached_human(c: IntersectionConfig, axes) -> DubinsHuman:
     """The Dubins human; its Q tables (value iteration) are cached on disk by the physical config."""
     kw = dict(axes=axes, speed=c.speed, turn_rates=(-c.turn_rate, 0.0, c.turn_rate), dt=c.dt, goals=c.goals,
-              off_road=off_road_fn(c), stop_action=c.stop_action, beta=c.beta, gamma=c.gamma, mode=c.mode,
+              off_road=off_road_fn(c), stop_action=c.stop_action, beta=c.beta, gamma=c.gamma, mode=c.q_mode or c.mode,
               off_road_on_node=c.off_road_on_node, off_road_reward=c.off_road_reward)
     phys = {k: v for k, v in c.to_dict().items()
             if k not in ("n_xy", "n_heading") or (c.q_n_xy is None and c.q_n_heading is None)}
+    if c.q_mode is not None:
+        phys.pop("mode", None)
     phys = {k: v for k, v in phys.items()
             if k not in ("steps", "belief_coords", "n_belief", "belief_range", "belief_clip", "target", "tol", "start")}
     key = hashlib.sha256(json.dumps({"v": CACHE_VERSION, **phys}, sort_keys=True, default=float).encode()).hexdigest()[:20]
