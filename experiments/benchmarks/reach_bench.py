@@ -229,6 +229,14 @@ def main(argv=None) -> dict:
     out["backups_per_s"] = backups / out["backup_loop_s_warm"]
     out["backups_per_s_incl_precompute"] = backups / out["solve_s_warm"]
     out["repeats"] = repeats
+    # the same backups on one thread (how much the second core adds on this machine right now)
+    tr = reach.build_transitions(system, grid)
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    one = [reach.solve(system, grid, query, steps, transitions=tr).stats.solve_s for _ in range(max(2, repeats // 2))]
+    numba.set_num_threads(threads)
+    del tr
+    out["backups_per_s_1_thread"] = backups / float(np.median(one))
 
     # baseline on the same grid, fewer steps; compared per backup
     bvals, b_s = baseline_solve(system, grid, query, b_steps)
@@ -260,6 +268,7 @@ def main(argv=None) -> dict:
     out["machine"] = {"cpus": os.cpu_count(), "numba_threads": numba.get_num_threads(),
                       "threading_layer": _numba_info()["threading_layer"], "numba": numba.__version__,
                       "numpy": np.__version__, "python": platform.python_version(),
+                      "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY"),
                       "loadavg_1min_start": load0, "loadavg_1min_end": os.getloadavg()[0]}
     text = json.dumps(out, indent=1)
     print(text)

@@ -14,8 +14,16 @@ per (node, control) instead of ``n_c * n_k``. :func:`backup_plain` is the indepe
 """
 from __future__ import annotations
 
-import numba as nb
-import numpy as np
+import os
+
+# OpenMP workers that spin at the barrier after every parallel loop steal the cores they wait for
+# whenever the machine is shared (measured here: 2-thread backups 5-10x slower on small grids, 2x
+# on 1 M states, with other processes running). Sleep instead; a user's own setting wins. Takes
+# effect if this module is imported before the first parallel numba call loads libgomp.
+os.environ.setdefault("OMP_WAIT_POLICY", "passive")
+
+import numba as nb  # noqa: E402
+import numpy as np  # noqa: E402
 
 # Physical cells per parallel work item: scratch lines are allocated once per block, and blocks are
 # small enough to balance two threads on grids of a few thousand cells.
