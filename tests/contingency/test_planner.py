@@ -138,13 +138,13 @@ def test_belief_one_ignores_other_hypothesis_after_kb(parked):
 
 def test_default_prunes_hypotheses_the_belief_rules_out(parked):
     x0, poses = parked
-    assert CFG.prune_belief == pytest.approx(1e-3)
+    assert CFG.prune_belief == pytest.approx(1e-2)
     pl = ContingencyPlanner(FixedBranchTime(0.3265), FixedPredictor(poses), CFG)
-    out = pl.plan(inp(x0, belief=(1e-4, 1 - 1e-4)))
+    out = pl.plan(inp(x0, belief=(5e-3, 1 - 5e-3)))
     assert out.diagnostics.success
     # not planned against at all: even the 'straight' branch drives through the parked car
     assert clearance(pl.last_tree["straight"][0][1:], out.plan.predictions["straight"][1:]).min() < -1.0
-    kept = pl.plan(inp(x0, belief=(2e-3, 1 - 2e-3), t=0.0))
+    kept = pl.plan(inp(x0, belief=(2e-2, 1 - 2e-2), t=0.0))
     assert kept.diagnostics.success
     assert clearance(pl.last_tree["straight"][0][1:], kept.plan.predictions["straight"][1:]).min() >= -1e-6
 
@@ -184,7 +184,8 @@ def test_infeasible_problem_falls_back_and_records_it():
     out = pl.plan(inp(x0))
     d = out.diagnostics
     assert not d.success and d.fallback == "brake" and "infeasible" in d.status.lower()
-    assert out.acceleration == pytest.approx(CFG.a_min)
+    assert out.acceleration == pytest.approx(CFG.a_min) and out.plan is None
+    assert pl._last is None and pl.last_tree == {}  # an infeasible plan is never kept as a good one
 
 
 @pytest.mark.parametrize("field,kwargs,match", [

@@ -30,14 +30,15 @@ human samples from, but it costs 15-30 ms per replan (60 likelihood evaluations)
 exceed the real-time budget, and its modal left turn cuts the corner by up to 3.5 m (away from the
 robot's path).
 
-Hypotheses whose belief is below ``prune_belief`` (1e-3) get no collision constraints: the learner has
+Hypotheses whose belief is below ``prune_belief`` (1e-2) get no collision constraints: the learner has
 ruled them out. Collision constraints carry a slack with an exact L1 penalty (so Ipopt always has a
 feasible point and detects infeasibility fast); any slack above 1e-6 m^2 counts as a failure.
 
-Failure handling (never raises on solver failure): if Ipopt fails, or the start is already in collision
-with a prediction, the planner applies the next control of the last successful plan's shared segment
-(safe for every hypothesis by construction) while it lasts, else brakes (a = max(a_min, -v / dt),
-steering held); ``diagnostics.fallback`` records which.
+Failure handling (never raises on solver failure): if Ipopt fails, the problem is infeasible (the
+solve needed collision slack), or the start is already in collision with a prediction, the planner
+applies the next control of the last successful plan's shared segment (safe for every hypothesis by
+construction) while it lasts, else brakes (a = max(a_min, -v / dt), steering held).
+``diagnostics.fallback`` records which ("shared-segment" or "brake") and ``success`` is False.
 """
 
 from __future__ import annotations
@@ -102,15 +103,17 @@ class ContingencyConfig:
     collision: str = "pairs"  # "pairs": every disc pair; "softmin": one smooth, conservative constraint per step
     softmin_tau: float = 0.25  # [m^2] softmin temperature: at most tau*log(discs^2) below the true min
     margin: float = 0.3  # [m] added to the disc-disc clearance 2 r
+    margin_rate: float = 0.1  # [m/s] extra clearance per second of lead time (0.6 m at 6 s)
     corridor_margin: float = 0.0  # [m] shrinks the road-limit corridor
     slack_penalty: float = 1e4  # per m^2 of collision-constraint slack; any slack > 1e-6 = failure
     belief_floor: float = 1e-3  # cost weight floor of a branch (conditioning)
-    prune_belief: float = 1e-3  # hypotheses with belief below this are not planned against
+    prune_belief: float = 1e-2  # hypotheses with belief below this are not planned against
     warm_start: bool = True  # shifted previous primal solution as the initial guess
     warm_duals: bool = True  # ... and its shifted multipliers (Ipopt warm_start_init_point)
     warm_mu_init: float = 1e-3
-    max_iter: int = 150
-    max_wall_s: float = 1.0
+    max_iter: int = 60  # deterministic cap of warm solves (they take 3-10); failures cost at most this
+    max_iter_cold: int = 200  # cap of cold solves (first call, or warm start disabled)
+    max_wall_s: float = 1.0  # safety net only (a wall-clock limit would make episodes machine-dependent)
     weights: CostWeights = field(default_factory=CostWeights)
     geometry: IntersectionGeometry = field(default_factory=IntersectionGeometry)
     hypotheses: tuple[str, ...] = HYPOTHESES
@@ -129,10 +132,11 @@ class ContingencyConfig:
              f"need 0 < v_max <= 40 and 0 <= v_ref <= v_max, got {self.v_max!r}, {self.v_ref!r}")
         need(self.a_min < 0 < self.a_max, f"need a_min < 0 < a_max, got {self.a_min!r}, {self.a_max!r}")
         need(0 < self.steer_max < math.pi / 2, f"steer_max must be in (0, pi/2), got {self.steer_max!r}")
-        need(self.margin >= 0 and self.corridor_margin >= 0, "margins must be >= 0")
+        need(self.margin >= 0 and self.corridor_margin >= 0 and self.margin_rate >= 0, "margins must be >= 0")
         need(0 < self.belief_floor < 0.1, f"belief_floor must be in (0, 0.1), got {self.belief_floor!r}")
         need(0 <= self.prune_belief < 0.5, f"prune_belief must be in [0, 0.5), got {self.prune_belief!r}")
         need(isinstance(self.max_iter, int) and self.max_iter >= 1, "max_iter must be an integer >= 1")
+        need(isinstance(self.max_iter_cold, int) and self.max_iter_cold >= 1, "max_iter_cold must be an integer >= 1")
         need(self.max_wall_s > 0, "max_wall_s must be > 0")
         need(len(self.hypotheses) >= 1, "hypotheses must not be empty")
         need(self.collision in ("softmin", "pairs"), f"collision must be 'softmin' or 'pairs', got {self.collision!r}")
@@ -151,6 +155,8 @@ class _TreeNLP:
         route = cfg.geometry.robot_route()
         hw = cfg.geometry.corridor_half_width(VEHICLE_WIDTH, cfg.corridor_margin)
         dmin2 = (2 * fp.radius + cfg.margin) ** 2
+        # clearance grows with lead time (prediction error grows): (2 r + margin + rate * t_k)^2, k = 1..N
+        dmin2_k = ca.DM((2 * fp.radius + cfg.margin + cfg.margin_rate * dt * np.arange(1, N + 1)) ** 2).T
         opti = ca.Opti()
         self.g_blocks: list[int] = []  # constraint rows per time step, per subject_to call, in order
 
@@ -199,12 +205,13 @@ class _TreeNLP:
             P = ca.vertcat(*pairs)  # (pairs, N) squared centre distances
             relax = _BIG * (1 - active[h]) + S[h, :]
             if cfg.collision == "pairs":
-                con(ca.vec(P + ca.repmat(relax, P.shape[0], 1)) >= dmin2, len(pairs))
+                con(ca.vec(P + ca.repmat(relax, P.shape[0], 1)) >= ca.vec(ca.repmat(dmin2_k, P.shape[0], 1)),
+                    len(pairs))
             else:  # smooth min: tau-log-sum-exp, shifted by the exact min for stability; <= min(P)
                 lo = ca.horzcat(*[ca.mmin(P[:, k]) for k in range(N)])
                 soft = lo - cfg.softmin_tau * ca.log(ca.sum1(ca.exp(-(P - ca.repmat(lo, P.shape[0], 1))
                                                                     / cfg.softmin_tau)))
-                con(soft + relax >= dmin2, 1)
+                con(soft + relax >= dmin2_k, 1)
         con(ca.vec(S) >= 0, K)
         opti.minimize(J + cfg.slack_penalty * ca.sum1(ca.sum2(S)))
 
@@ -220,11 +227,11 @@ class _TreeNLP:
         bounds = ca.Function("bounds", [opti.p], [opti.lbg, opti.ubg])
         lbg, ubg = bounds(np.zeros(opti.p.shape[0]))
         self.lbg, self.ubg = np.array(lbg).ravel(), np.array(ubg).ravel()
-        ipopt = {"print_level": 0, "sb": "yes", "max_iter": cfg.max_iter, "tol": 1e-6,
+        ipopt = {"print_level": 0, "sb": "yes", "max_iter": cfg.max_iter_cold, "tol": 1e-6,
                  "constr_viol_tol": 1e-8, "acceptable_constr_viol_tol": 1e-8,
                  "max_wall_time": cfg.max_wall_s, "linear_solver": "mumps", "mu_strategy": "adaptive"}
         ipopt.update(dict(cfg.ipopt))
-        warm = dict(ipopt, warm_start_init_point="yes", mu_init=cfg.warm_mu_init,
+        warm = dict(ipopt, max_iter=cfg.max_iter, warm_start_init_point="yes", mu_init=cfg.warm_mu_init,
                     warm_start_bound_push=1e-6, warm_start_mult_bound_push=1e-6,
                     warm_start_slack_bound_push=1e-6, warm_start_bound_frac=1e-6,
                     warm_start_slack_bound_frac=1e-6)
@@ -392,6 +399,8 @@ class ContingencyPlanner(Planner):
 
     def _fallback(self, inp: PlannerInput, status: str, tb: float, kb: int, solve_ms: float,
                   iters: int) -> PlannerOutput:
+        """Rest of the last plan's shared segment, else brake. (The relaxed, minimum-violation plan of an
+        infeasible problem is NOT used: its L1 optimum may drive through an obstacle it cannot avoid.)"""
         cfg = self.config
         last = self._last
         if last is not None:
@@ -447,9 +456,10 @@ class ContingencyPlanner(Planner):
             g = np.array(res["g"]).ravel()
             viol = float(max(np.max(nlp.lbg - g, initial=0.0), np.max(g - nlp.ubg, initial=0.0)))
             slack = float(np.max(nlp.unpack(xopt)[3])) if np.all(np.isfinite(xopt)) else math.inf
-            ok = ok and np.all(np.isfinite(xopt)) and viol <= _CONSTRAINT_TOL
-            if ok and slack > _CONSTRAINT_TOL:
-                ok, status = False, f"collision-infeasible (slack {slack:.2e} m^2)"
+            ok = ok and bool(np.all(np.isfinite(xopt))) and viol <= _CONSTRAINT_TOL
+            if ok and slack > _CONSTRAINT_TOL:  # converged, but only by giving up clearance
+                ok = False
+                status = f"collision-infeasible (slack {slack:.2e} m^2)"
             elif not ok and status == "Solve_Succeeded":
                 status = f"constraint-violation {viol:.2e}"
         except RuntimeError as exc:  # CasADi evaluation errors: never propagate
@@ -468,14 +478,15 @@ class ContingencyPlanner(Planner):
                       for g, h in enumerate(cfg.hypotheses)},
             predictions={h: preds[g] for g, h in enumerate(cfg.hypotheses)},
         )
+        out = PlannerOutput(float(U0[0, 0]), float(U0[1, 0]), plan, PlannerDiagnostics(
+            solve_ms=solve_ms, status=status, success=True, iterations=iters, fallback=None,
+            branch_time_s=tb, k_b=kb))
         #: the whole tree of the last successful solve: hypothesis -> (states (N+1, 4), controls (N, 2))
         self.last_tree = {h: (full[g], Us[g].T.copy()) for g, h in enumerate(cfg.hypotheses)}
         self._last = _LastPlan(inp.time_s, U0[:, :kb].T.copy(), plan, Xs, U0, Ds,
                                np.array(res["lam_g"]).ravel(), np.array(res["lam_x"]).ravel())
         self._u_prev = U0[:, 0].copy()
-        return PlannerOutput(float(U0[0, 0]), float(U0[1, 0]), plan, PlannerDiagnostics(
-            solve_ms=solve_ms, status=status, success=True, iterations=iters, fallback=None,
-            branch_time_s=tb, k_b=kb))
+        return out
 
     def with_config(self, **changes: Any) -> "ContingencyPlanner":
         """A new planner with the same policy and predictor and ``config`` fields replaced."""
