@@ -34,7 +34,19 @@ from ..solve import Solution, solve
 from ..system import JointSystem
 from .dubins import DubinsHuman, Goal
 
-CACHE_VERSION = "1"
+def _code_version() -> str:
+    """Hash of the source that determines cached results (the engine and this scenario), so that a
+    changed model or solver never answers from a stale cache entry."""
+    root = Path(__file__).resolve().parent.parent
+    files = sorted(root.glob("*.py")) + [root / "scenarios" / "dubins.py", root / "scenarios" / "intersection.py"]
+    h = hashlib.sha256()
+    for f in files:
+        if f.name != "cli.py" and f.name != "plots.py":
+            h.update(f.read_bytes())
+    return h.hexdigest()[:12]
+
+
+CACHE_VERSION = _code_version()
 
 # Published worst-case TTLs (s) of the reference code, uThresh 0.27 (reference-setups.md).
 REFERENCE_TTL_S = {0.2: {"g1": 0.7126, "g2": 1.3362}, 0.5: {"g1": 0.5345, "g2": 1.3362},
@@ -163,8 +175,11 @@ def off_road_fn(c: IntersectionConfig):
         corner = c.half_road + c.block  # centre of each fillet at (+-corner, +-corner)
 
         def off(px, py):
+            # beyond both roads' edges and not on a right-turn lane: the corner squares
+            # [half_road, corner]^2 are road outside the fillet disc of radius ``block``
             ax, ay = np.abs(px), np.abs(py)
-            return (ax > c.half_road) & (ay > c.half_road) & (np.hypot(ax - corner, ay - corner) < c.block)
+            in_corner = (ax > c.half_road) & (ay > c.half_road)
+            return in_corner & ((ax > corner) | (ay > corner) | (np.hypot(ax - corner, ay - corner) < c.block))
         return off
     raise ValueError(f"road must be 'blocks' or 'fillets', got {c.road!r}")
 
