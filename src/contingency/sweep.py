@@ -75,7 +75,7 @@ class SweepSpec:
     drivers: tuple[str, ...]
     goals: tuple[str, ...]
     priors: dict[str, float]
-    levels: dict[str, dict[str, float]]
+    levels: dict[str, dict[str, Any]]
     seeds: tuple[int, ...]
     prior_independent: tuple[str, ...] = ("safeguard-all",)
     episode: dict[str, Any] = field(default_factory=dict)
@@ -110,15 +110,13 @@ class SweepSpec:
         levels_raw = raw.get("levels", {})
         if not isinstance(levels_raw, Mapping):
             raise ValueError(f"{source}: levels must be a table of field -> {{level = value}}")
-        levels: dict[str, dict[str, float]] = {}
+        levels: dict[str, dict[str, Any]] = {}
         for fname, lv in levels_raw.items():
             if fname in _RESERVED:
                 raise ValueError(f"{source}: levels.{fname}: {fname!r} is a sweep axis of its own")
             if not isinstance(lv, Mapping) or not lv:
-                raise ValueError(f"{source}: levels.{fname} must be a non-empty table level_name = number")
-            levels[str(fname)] = {
-                str(k): _number(v, f"levels.{fname}.{k}", source) for k, v in lv.items()
-            }
+                raise ValueError(f"{source}: levels.{fname} must be a non-empty table level_name = number or [numbers]")
+            levels[str(fname)] = {str(k): _level(v, f"levels.{fname}.{k}", source) for k, v in lv.items()}
         seeds = _seeds(raw.get("seeds", 1), raw.get("seed_base", 0), source)
         episode = raw.get("episode", {})
         if not isinstance(episode, Mapping):
@@ -166,6 +164,15 @@ def _number(v: Any, name: str, source: str, lo: float = -math.inf, hi: float = m
         lb, rb = ("(", ")") if open_interval else ("[", "]")
         raise ValueError(f"{source}: {name} = {v} outside the allowed range {lb}{lo}, {hi}{rb}")
     return float(v)
+
+
+def _level(v: Any, name: str, source: str) -> float | list[float]:
+    """A level value: a finite number, or a non-empty list of them (e.g. a start pose)."""
+    if isinstance(v, (list, tuple)):
+        if not v:
+            raise ValueError(f"{source}: {name} must be a number or a non-empty list of numbers")
+        return [_number(x, f"{name}[{i}]", source) for i, x in enumerate(v)]
+    return _number(v, name, source)
 
 
 def _seeds(v: Any, base: Any, source: str) -> tuple[int, ...]:

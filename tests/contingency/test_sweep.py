@@ -109,6 +109,16 @@ def test_expand_counts_priors_and_order():
     assert expand(spec) == eps  # deterministic
 
 
+def test_list_valued_levels():
+    spec = _spec(levels={"human_start": {"near": [-2.0, -16.0, 1.5708], "far": [-2, -25, 1.5708]}})
+    starts = {tuple(e.params["human_start"]) for e in expand(spec)}
+    assert starts == {(-2.0, -16.0, 1.5708), (-2.0, -25.0, 1.5708)}
+    with pytest.raises(ValueError, match=r"levels.human_start.near\[1\] must be a finite number"):
+        _spec(levels={"human_start": {"near": [-2.0, "x"]}})
+    with pytest.raises(ValueError, match="non-empty list"):
+        _spec(levels={"human_start": {"near": []}})
+
+
 def test_seed_list_seed_base_and_episode_fields():
     spec = _spec(seeds=[3, 7], episode={"delay_s": 0.0})
     assert spec.seeds == (3, 7)
