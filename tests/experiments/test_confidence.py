@@ -1,36 +1,13 @@
 """Confidence-aware analysis: the engine's TTLs on the bookstore model against exact enumeration."""
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
+from experiment_modules import load_experiment
+from oracle import exact_ttl_steps as exact_steps
 
-ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "tests" / "reach"))
-from oracle import _hit  # noqa: E402  (exact enumeration of every admissible control sequence)
-
-import reach  # noqa: E402
+import reach
 
 
-def _load(name):
-    spec = importlib.util.spec_from_file_location(f"exp_{name}", ROOT / "experiments" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses look their module up here
-    spec.loader.exec_module(mod)
-    return mod
-
-
-conf = _load("confidence")
-
-
-def exact_steps(system, query, z, horizon):
-    """Vectorised exact TTL in steps (-1 beyond the horizon)."""
-    out = np.full(len(z), -1)
-    for k in range(horizon + 1):
-        hit = _hit(system, query, z, k, 0.0)
-        out[(out < 0) & hit] = k
-    return out
+conf = load_experiment("confidence")
 
 
 @pytest.mark.parametrize("prior", [0.2, 0.5])

@@ -1,26 +1,13 @@
 """Gradient-learning analysis: the update against finite differences, forward reach against enumeration."""
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
+from experiment_modules import load_experiment
 
 import reach
 from reach.scenarios.indoor import boltzmann
 
-ROOT = Path(__file__).resolve().parents[2]
 
-
-def _load(name):
-    spec = importlib.util.spec_from_file_location(f"exp_{name}", ROOT / "experiments" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses look their module up here
-    spec.loader.exec_module(mod)
-    return mod
-
-
-grad = _load("gradient")
+grad = load_experiment("gradient")
 
 
 @pytest.fixture(scope="module")

@@ -1,35 +1,13 @@
 """Legible/deceptive analysis: TTLs of the living-room model against exact enumeration."""
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
+from experiment_modules import load_experiment
+from oracle import exact_ttl_steps as exact_steps
 
-ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "tests" / "reach"))
-from oracle import _hit  # noqa: E402  (exact enumeration of every admissible control sequence)
-
-import reach  # noqa: E402
+import reach
 
 
-def _load(name):
-    spec = importlib.util.spec_from_file_location(f"exp_{name}", ROOT / "experiments" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses look their module up here
-    spec.loader.exec_module(mod)
-    return mod
-
-
-leg = _load("legibility")
-
-
-def exact_steps(system, query, z, horizon):
-    out = np.full(len(z), -1)
-    for k in range(horizon + 1):
-        hit = _hit(system, query, z, k, 0.0)
-        out[(out < 0) & hit] = k
-    return out
+leg = load_experiment("legibility")
 
 
 @pytest.mark.parametrize("goal", [0, 1])

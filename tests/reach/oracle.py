@@ -8,15 +8,13 @@ import numpy as np
 
 
 def exact_ttl_steps(system, query, z0, horizon, tol=0.0):
+    """First k with hit_k, per row of ``z0`` (vectorised); -1 beyond the horizon."""
     z0 = np.atleast_2d(np.asarray(z0, dtype=float))
-    return np.array([_one(system, query, z[None, :], horizon, tol) for z in z0])
-
-
-def _one(system, query, z, horizon, tol):
+    out = np.full(len(z0), -1)
     for k in range(horizon + 1):
-        if _hit(system, query, z, k, tol)[0]:
-            return k
-    return -1
+        hit = _hit(system, query, z0, k, tol)
+        out[(out < 0) & hit] = k
+    return out
 
 
 def _hit(system, query, z, k, tol):
