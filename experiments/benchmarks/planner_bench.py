@@ -12,7 +12,10 @@ the very same input (cold: heuristic initial guess, no multipliers).
 Prints ONE JSON object: solves, median_ms, p95_ms, median_iterations, success_rate (warm), the
 same for cold (median_ms_cold, p95_ms_cold, median_iterations_cold, success_rate_cold),
 warm_start_speedup = median_ms_cold / median_ms, fallbacks, horizon_s, dt, N, and the scenarios.
-Times are wall-clock milliseconds of ``Planner.plan`` (prediction + NLP fill + Ipopt + unpacking).
+Times are wall-clock milliseconds of ``Planner.plan`` (prediction + NLP fill + Ipopt + unpacking);
+``median_cpu_ms`` is the process CPU time of the same calls (what the wall time would be on an idle
+machine); ``*_tree`` restrict to the solves of the full two-branch tree (before the belief has pruned
+a hypothesis, after which the planner solves a single trajectory).
 
     python experiments/benchmarks/planner_bench.py [--steps 60] [--policy heuristic] [--horizon 30]
 """
@@ -65,7 +68,7 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
     warm = ContingencyPlanner(pol, pred, cfg)
     cold = ContingencyPlanner(make_policy(policy, oracle=_ConstOracle(1.0)), pred, replace(cfg, warm_start=False))
     sim_human = RouteFollowingPredictor(human_speed)
-    rec = {k: [] for k in ("ms", "it", "ok", "ms_c", "it_c", "ok_c", "fb", "cpu")}
+    rec = {k: [] for k in ("ms", "it", "ok", "ms_c", "it_c", "ok_c", "fb", "cpu", "branches")}
     min_gap = math.inf
     for ry, rv, hy, goal in SCENARIOS:
         warm.reset()
@@ -87,6 +90,7 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
             rec["ms"].append(d.wall_ms), rec["it"].append(d.iterations), rec["ok"].append(d.success)
             rec["ms_c"].append(dc.wall_ms), rec["it_c"].append(dc.iterations), rec["ok_c"].append(dc.success)
             rec["fb"].append(d.fallback)
+            rec["branches"].append(len(out.plan.branches) if out.plan is not None else 0)
             # world step: robot by the bicycle with the applied control, human along its true route
             x = np.array(bicycle_step(x, [out.acceleration, out.steering], cfg.dt, cfg.substeps))
             x[3] = max(x[3], 0.0)
@@ -101,6 +105,7 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
     def stats(ms, it, ok):
         return float(np.median(ms)), float(np.percentile(ms, 95)), float(np.median(it)), float(np.mean(ok))
 
+    tree = np.array(rec["branches"]) >= 2  # solves of the full two-branch tree (before pruning)
     m, p95, it, ok = stats(rec["ms"], rec["it"], rec["ok"])
     mc, p95c, itc, okc = stats(rec["ms_c"], rec["it_c"], rec["ok_c"])
     return {
@@ -109,6 +114,9 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
         "median_iterations_cold": itc, "success_rate_cold": round(okc, 4),
         "warm_start_speedup": round(mc / m, 2), "median_cpu_ms": round(float(np.median(rec["cpu"])), 2),
         "fallbacks": sum(f is not None for f in rec["fb"]),
+        "tree_solves": int(np.sum(tree)), "median_ms_tree": round(float(np.median(np.array(rec["ms"])[tree])), 2)
+        if tree.any() else None,
+        "p95_ms_tree": round(float(np.percentile(np.array(rec["ms"])[tree], 95)), 2) if tree.any() else None,
         "min_centre_distance_m": round(min_gap, 2),
         "policy": policy, "horizon_s": round(horizon * cfg.dt, 3), "dt": cfg.dt, "N": horizon,
         "substeps": cfg.substeps, "discs": cfg.discs, "scenarios": len(SCENARIOS), "steps_per_scenario": steps,

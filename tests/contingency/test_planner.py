@@ -142,11 +142,16 @@ def test_default_prunes_hypotheses_the_belief_rules_out(parked):
     pl = ContingencyPlanner(FixedBranchTime(0.3265), FixedPredictor(poses), CFG)
     out = pl.plan(inp(x0, belief=(5e-3, 1 - 5e-3)))
     assert out.diagnostics.success
-    # not planned against at all: even the 'straight' branch drives through the parked car
-    assert clearance(pl.last_tree["straight"][0][1:], out.plan.predictions["straight"][1:]).min() < -1.0
-    kept = pl.plan(inp(x0, belief=(2e-2, 1 - 2e-2), t=0.0))
-    assert kept.diagnostics.success
+    # not planned against at all: a single 'left' trajectory that drives through the parked car
+    assert set(pl.last_tree) == {"left"} and set(out.plan.branches) == {"left"}
+    assert set(out.plan.predictions) == {"straight", "left"}
+    assert clearance(pl.last_tree["left"][0][1:], out.plan.predictions["straight"][1:]).min() < -1.0
+    # the next replan, with the hypothesis back in play, warm-starts across the change of tree
+    kept = pl.plan(inp(out.plan.shared.states[1], belief=(2e-2, 1 - 2e-2), t=DT))
+    assert kept.diagnostics.success and set(pl.last_tree) == {"straight", "left"}
     assert clearance(pl.last_tree["straight"][0][1:], kept.plan.predictions["straight"][1:]).min() >= -1e-6
+    back = pl.plan(inp(kept.plan.shared.states[1], belief=(5e-3, 1 - 5e-3), t=2 * DT))
+    assert back.diagnostics.success and set(pl.last_tree) == {"left"}
 
 
 def test_safeguard_all_avoids_every_hypothesis_over_the_horizon(parked):

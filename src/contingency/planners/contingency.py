@@ -284,6 +284,7 @@ class _LastPlan:
     time_s: float
     shared_controls: np.ndarray  # (k_b, 2)
     plan: Plan
+    hyps: tuple[str, ...]  # the hypotheses that NLP planned for
     Xs: list[np.ndarray]
     U0: np.ndarray
     Ds: list[np.ndarray]
@@ -309,8 +310,14 @@ class ContingencyPlanner(Planner):
         self.predictor = predictor or RouteFollowingPredictor(human_speed, self.config.geometry,
                                                               self.config.hypotheses)
         self._label = label or f"contingency[{self.policy.name}]"
-        self._nlp = _nlp_for(self.config)
+        self._nlp = _nlp_for(self.config)  # the full tree; sub-trees are built on first use
         self.reset()
+
+    def _nlp_for(self, hyps: tuple[str, ...]) -> _TreeNLP:
+        """The NLP over the hypotheses ``hyps`` (a subset of the configured ones, order kept)."""
+        if hyps == self.config.hypotheses:
+            return self._nlp
+        return _nlp_for(replace(self.config, hypotheses=hyps))
 
     def name(self) -> str:
         return self._label
@@ -336,11 +343,11 @@ class ContingencyPlanner(Planner):
             out.append(p)
         return out
 
-    def _cold_guess(self, x0: np.ndarray, preds: list[np.ndarray]):
+    def _cold_guess(self, x0: np.ndarray, preds: list[np.ndarray], nlp: _TreeNLP):
         """Best of a few constant-acceleration speed profiles along the route centre line: the one
         with the most progress that keeps clear of every prediction (else the largest clearance);
         controls zero. A feasible start is what makes Ipopt's cold solves reliable."""
-        cfg, nlp = self.config, self._nlp
+        cfg = self.config
         N = cfg.horizon_steps
         s0, _ = nlp.route.frenet(x0[0], x0[1])
         v0 = min(max(x0[3], 0.0), cfg.v_max)
@@ -368,10 +375,12 @@ class ContingencyPlanner(Planner):
         d2 = np.sum((rc[:, :, None, :] - hc[:, None, :, :]) ** 2, axis=-1)
         return float(d2.min() - self._nlp.dmin2)
 
-    def _warm_guess(self, inp: PlannerInput):
+    def _warm_guess(self, inp: PlannerInput, hyps: tuple[str, ...]):
+        """The last solution shifted to now; None if it is too old or planned for other hypotheses
+        (a branch that ignored a hypothesis now back in play is a bad start: cold-start instead)."""
         last, cfg = self._last, self.config
         j = int(round((inp.time_s - last.time_s) / cfg.dt))
-        if j < 1 or j >= cfg.horizon_steps:
+        if j < 1 or j >= cfg.horizon_steps or hyps != last.hyps:
             return None
         def shift(A: np.ndarray) -> np.ndarray:
             return np.hstack([A[:, j:], np.repeat(A[:, -1:], j, axis=1)])
@@ -380,8 +389,7 @@ class ContingencyPlanner(Planner):
         for X in last.Xs:
             Xn = shift(X)
             for k in range(cfg.horizon_steps - j, cfg.horizon_steps):  # extend by rolling out
-                prev = Xn[:, k - 1]
-                Xn[:, k] = bicycle_step(prev, [0.0, U0[1, k]], cfg.dt, cfg.substeps)
+                Xn[:, k] = bicycle_step(Xn[:, k - 1], [0.0, U0[1, k]], cfg.dt, cfg.substeps)
             Xn[2] += 2 * np.pi * np.round((inp.robot_state[2] - Xn[2, 0]) / (2 * np.pi))
             Xn[3] = np.clip(Xn[3], 0.0, cfg.v_max)
             Xs.append(Xn)
@@ -433,12 +441,18 @@ class ContingencyPlanner(Planner):
         if self._start_in_collision(x0, preds):
             return self._fallback(inp, "start-in-collision", tb, kb, 0.0, 0)
         shared = (np.arange(N + 1) <= kb).astype(float)
-        w = (inp.belief + cfg.belief_floor) / (1.0 + K * cfg.belief_floor)
-        active = (inp.belief >= cfg.prune_belief).astype(float)
-        p = np.array(nlp.pack_p(x0, self._u_prev, *[q.T for q in preds], w, shared[None, :], active)).ravel()
-        warm = self._warm_guess(inp) if (cfg.warm_start and self._last is not None) else None
+        # hypotheses the belief has ruled out are dropped: the tree is built over the others only
+        keep = [g for g in range(K) if inp.belief[g] >= cfg.prune_belief] or list(range(K))
+        hyps = tuple(cfg.hypotheses[g] for g in keep)
+        nlp = self._nlp_for(hyps)
+        b = inp.belief[keep] / inp.belief[keep].sum()
+        w = (b + cfg.belief_floor) / (1.0 + len(keep) * cfg.belief_floor)
+        kpreds = [preds[g] for g in keep]
+        p = np.array(nlp.pack_p(x0, self._u_prev, *[q.T for q in kpreds], w, shared[None, :],
+                                np.ones(len(keep)))).ravel()
+        warm = self._warm_guess(inp, hyps) if (cfg.warm_start and self._last is not None) else None
         if warm is None:
-            guess, solver, duals = self._cold_guess(x0, preds), nlp.solver, {}
+            guess, solver, duals = self._cold_guess(x0, kpreds, nlp), nlp.solver, {}
         else:
             guess, j = warm
             solver, duals = nlp.solver, {}
@@ -474,16 +488,15 @@ class ContingencyPlanner(Planner):
         full = [np.hstack([x0[:, None], X]).T for X in Xs]  # (N+1, 4) per branch
         plan = Plan(
             shared=Trajectory(times[: kb + 1], full[0][: kb + 1], U0[:, :kb].T),
-            branches={h: Trajectory(times[kb:], full[g][kb:], Us[g][:, kb:].T)
-                      for g, h in enumerate(cfg.hypotheses)},
+            branches={h: Trajectory(times[kb:], full[g][kb:], Us[g][:, kb:].T) for g, h in enumerate(hyps)},
             predictions={h: preds[g] for g, h in enumerate(cfg.hypotheses)},
         )
         out = PlannerOutput(float(U0[0, 0]), float(U0[1, 0]), plan, PlannerDiagnostics(
             solve_ms=solve_ms, status=status, success=True, iterations=iters, fallback=None,
             branch_time_s=tb, k_b=kb))
         #: the whole tree of the last successful solve: hypothesis -> (states (N+1, 4), controls (N, 2))
-        self.last_tree = {h: (full[g], Us[g].T.copy()) for g, h in enumerate(cfg.hypotheses)}
-        self._last = _LastPlan(inp.time_s, U0[:, :kb].T.copy(), plan, Xs, U0, Ds,
+        self.last_tree = {h: (full[g], Us[g].T.copy()) for g, h in enumerate(hyps)}
+        self._last = _LastPlan(inp.time_s, U0[:, :kb].T.copy(), plan, hyps, Xs, U0, Ds,
                                np.array(res["lam_g"]).ravel(), np.array(res["lam_x"]).ravel())
         self._u_prev = U0[:, 0].copy()
         return out
