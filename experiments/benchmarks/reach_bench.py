@@ -127,6 +127,11 @@ def _rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
 
 
+def _cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
 def _numba_info() -> dict:
     import numba
 
@@ -213,12 +218,14 @@ def main(argv=None) -> dict:
     system, grid, query = workload(shape)
     sol = reach.solve(system, grid, query, steps)
     walls, loops, pres = [], [], []
+    cpu0 = _cpu_s()
     for _ in range(repeats):
         t0 = time.perf_counter()
         sol = reach.solve(system, grid, query, steps)
         walls.append(time.perf_counter() - t0)
         loops.append(sol.stats.solve_s)
         pres.append(sol.stats.precompute_s)
+    cpu_per_wall = (_cpu_s() - cpu0) / float(np.sum(walls))
     backups = sol.stats.backups
     out["admissible_fraction"] = backups / (steps * grid.states * system.n_controls)
     out["backups"] = backups
@@ -229,6 +236,7 @@ def main(argv=None) -> dict:
     out["backups_per_s"] = backups / out["backup_loop_s_warm"]
     out["backups_per_s_incl_precompute"] = backups / out["solve_s_warm"]
     out["repeats"] = repeats
+    out["cpu_s_per_wall_s_warm"] = cpu_per_wall  # 2.0 = both cores ours; less = shared with other work
     # the same backups on one thread (how much the second core adds on this machine right now)
     tr = reach.build_transitions(system, grid)
     threads = numba.get_num_threads()
