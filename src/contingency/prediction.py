@@ -53,7 +53,7 @@ class RouteFollowingPredictor:
 
     def __init__(self, speed: float = 6.0, geometry: IntersectionGeometry | None = None,
                  hypotheses: Sequence[str] = HYPOTHESES, lookahead: float = 4.0,
-                 max_turn_rate: float | None = None, substeps: int = 2, resolution: float = 0.1) -> None:
+                 max_turn_rate: float | None = None, substeps: int = 1, resolution: float = 0.1) -> None:
         geometry = geometry or IntersectionGeometry()
         if max_turn_rate is None:  # 1.5 x what the 13 m left-turn lane needs: the Dubins human's rate + room to correct
             max_turn_rate = 1.5 * max(speed, 0.1) / geometry.left_turn_radius

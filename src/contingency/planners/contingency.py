@@ -15,8 +15,9 @@ Constraints, for k = 1..N (the state at k = 0 is measured):
 - road limits: lateral offset from the robot's route centre line |e| <= lane/2 - width/2 (one
   constraint per branch, relaxed by a big constant on the duplicated shared states of g >= 1);
 - collision against hypothesis h at step k: the robot state of branch ``sel(k, h) = 0 if k <= k_b else h``
-  (shared states are branch 0's) keeps every pair of footprint discs ``2 r + margin`` apart from the
-  predicted human pose ``P_h[k]``; so the shared segment avoids every hypothesis and branch g only g.
+  (shared states are branch 0's) keeps every pair of footprint discs (3 per 5 x 2 m car, r = 1.30 m)
+  ``2 r + margin + margin_rate t_k`` apart from the predicted human pose ``P_h[k]`` (0.3 m + 0.1 m/s:
+  predictions get worse with lead time); so the shared segment avoids every hypothesis, branch g only g.
 Cost: ``sum_g w_g J(X_g, U_g)`` with ``w_g = (b_g + eps) / (1 + K eps)``; the shared part of J is thus
 counted once. J = lateral offset^2 + (v - v_ref)^2 + comfort (a^2, delta^2, rate of change of a and
 delta, the first against the previously applied control) - progress along the route at the end.
@@ -30,9 +31,13 @@ human samples from, but it costs 15-30 ms per replan (60 likelihood evaluations)
 exceed the real-time budget, and its modal left turn cuts the corner by up to 3.5 m (away from the
 robot's path).
 
-Hypotheses whose belief is below ``prune_belief`` (1e-2) get no collision constraints: the learner has
-ruled them out. Collision constraints carry a slack with an exact L1 penalty (so Ipopt always has a
-feasible point and detects infeasibility fast); any slack above 1e-6 m^2 counts as a failure.
+Hypotheses whose belief is below ``prune_belief`` (1e-2) are ruled out: the tree is then built over
+the others only (with two hypotheses: a single trajectory, about 3x cheaper; each subset's NLP is
+also built once and cached). Collision constraints carry a slack with an exact L1 penalty (Ipopt then
+always has a feasible point and recognises infeasible problems in few iterations); any slack above
+1e-6 m^2 counts as a failure. Warm start: the previous solution and its multipliers shifted by the
+elapsed steps (Ipopt ``warm_start_init_point``, mu_init 1e-3, adaptive mu); cold start: the best of a
+few constant-acceleration speed profiles along the route that clears the predictions.
 
 Failure handling (never raises on solver failure): if Ipopt fails, the problem is infeasible (the
 solve needed collision slack), or the start is already in collision with a prediction, the planner
@@ -113,7 +118,7 @@ class ContingencyConfig:
     warm_mu_init: float = 1e-3
     max_iter: int = 60  # deterministic cap of warm solves (they take 3-10); failures cost at most this
     max_iter_cold: int = 200  # cap of cold solves (first call, or warm start disabled)
-    max_wall_s: float = 1.0  # safety net only (a wall-clock limit would make episodes machine-dependent)
+    max_wall_s: float = 10.0  # safety net only (a wall-clock limit would make episodes machine-dependent)
     weights: CostWeights = field(default_factory=CostWeights)
     geometry: IntersectionGeometry = field(default_factory=IntersectionGeometry)
     hypotheses: tuple[str, ...] = HYPOTHESES
