@@ -91,7 +91,7 @@ def build_transitions(system: JointSystem, grid: Grid, mode: str = "linear") -> 
     # learner's likelihood depends on the physical cell only: it is evaluated once per cell and chunk
     # (not once per node and control) and handed to an unchanged copy of the learner.
     update_grid = getattr(learner, "update_grid", None)
-    bayes = update_grid is None and isinstance(learner, BayesLearner)
+    bayes = update_grid is None and type(learner) is BayesLearner  # a subclass may hold more state
     cells_per_chunk = max(1, _CHUNK // n_e)
     for start in range(0, n_x, cells_per_chunk):
         stop = min(n_x, start + cells_per_chunk)
