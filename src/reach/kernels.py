@@ -143,6 +143,27 @@ def estimate_stencils(q, e_nodes, shift, lo, spacing, n, strides, linear, eidx_o
     n_k = ew_out.shape[2]
     from_q = q.shape[0] > 0
     outside = 0
+    if d == 1:  # one estimate axis (two hypotheses): no scratch arrays, no corner loop
+        lo0, sp0, n0 = lo[0], spacing[0], n[0]
+        for i in nb.prange(n_cells):
+            ei = eidx_out[i]
+            ewi = ew_out[i]
+            for ie in range(n_e):
+                qk = q[i, ie, 0] if from_q else e_nodes[ie, 0] + shift[i, 0]
+                tk = (qk - lo0) / sp0
+                if tk < -1e-9 or tk > n0 - 1 + 1e-9:
+                    outside += 1
+                tk = min(max(tk, 0.0), n0 - 1.0)
+                if linear:
+                    ik = min(np.int64(np.floor(tk)), n0 - 2)
+                    wk = tk - ik
+                    ei[ie] = ik
+                    ewi[ie, 0] = 1.0 * (1.0 - wk)
+                    ewi[ie, 1] = 1.0 * wk
+                else:
+                    ei[ie] = min(np.int64(np.floor(tk + 0.5)), n0 - 1)
+                    ewi[ie, 0] = 1.0
+        return outside
     for i in nb.prange(n_cells):
         t = np.empty(d, dtype=np.float64)
         i0 = np.empty(d, dtype=np.int64)
