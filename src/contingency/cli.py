@@ -1,7 +1,9 @@
 """The ``contingency`` command.
 
 ``contingency run``: one closed-loop episode (planner vs simulated human), its record printed as text or
-as one JSON object (``--json``), optionally a GIF (``--video``).
+as one JSON object (``--json``), optionally a GIF (``--video``); ``--execution receding|commit`` picks
+replanning every control period (default) or the plan-once contingency protocol
+(:mod:`contingency.episode`).
 ``contingency table``: the driving results table (implemented in :mod:`contingency.table`, imported only
 when that subcommand is used).
 Bad input prints ``error: ...`` (naming the valid choices) and exits with status 2, without a traceback.
@@ -26,6 +28,9 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot-speed", type=float, default=6.0, help="robot initial speed, m/s (default 6)")
     p.add_argument("--human-speed", type=float, default=None, help="human speed, m/s (default: the model's)")
     p.add_argument("--duration", type=float, default=8.0, help="episode length limit, s (default 8)")
+    p.add_argument("--execution", choices=("receding", "commit"), default="receding",
+                   help="receding: replan every control period (default); commit: plan once at t=0, execute the "
+                        "shared segment, take the most likely hypothesis' branch at the branch time, open loop")
     p.add_argument("--video", default=None, metavar="OUT.gif", help="write an animated GIF of the episode")
     p.add_argument("--json", action="store_true", help="print the record as one JSON object")
     p.add_argument("--traces", action="store_true", help="with --json: include per-step states and actions")
@@ -62,12 +67,19 @@ def _print_text(d: dict) -> None:
 
     keys = ("collision", "min_distance_m", "goal_distance_m", "reached_goal", "time_to_goal_s",
             "confidence_reached_s", "branch_time_s", "solve_ms_median", "solve_ms_p95", "fallbacks",
-            "steps", "duration_s", "elapsed_s")
+            "steps", "duration_s", "end_reason", "elapsed_s")
     c = d["config"]
     print(f"planner {c['planner']}  driver {c['driver']}  goal {c['goal']}  prior b(straight)={c['prior']:g}"
           f"  seed {c['seed']}")
     for k in keys:
         print(f"  {k:22s} {fmt(d.get(k))}")
+    if c.get("execution") == "commit":
+        print(f"  {'execution':22s} commit")
+        if d.get("chosen_branch") is None:
+            print(f"  {'chosen_branch':22s} - (the plan never branched)")
+        else:
+            print(f"  {'chosen_branch':22s} {d['chosen_branch']} at {d['branch_taken_s']:.2f} s "
+                  f"(b(straight)={d['belief_at_branch']:.3f})")
     for f in d.get("planner_failures", []):
         print(f"  planner failure at {f['time_s']:.1f} s: {f['error']}")
     b = d.get("belief", [])
@@ -86,7 +98,7 @@ def _run(args: argparse.Namespace) -> int:
     try:
         cfg = EpisodeConfig(planner=args.planner, goal=args.goal, prior=args.prior, driver=args.driver,
                             seed=args.seed, robot_speed=args.robot_speed, human_speed=args.human_speed,
-                            duration_s=args.duration)
+                            duration_s=args.duration, execution=args.execution)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -11,10 +11,25 @@ Per model step (``model.dt`` s, 0.1 s for the ``highway`` preset), in this order
 4. the robot observes the human's new state, infers the action it took (``observed_action``) and
    updates its belief with ``model.learner.update``: the very learner object ``reach`` analyses.
 
+Execution (``EpisodeConfig.execution``):
+- ``"receding"`` (default): the closed loop above; the planner replans every control period with the
+  current belief, so a branch that turns out wrong is simply re-planned away (no commitment).
+- ``"commit"``: the contingency-plan protocol the paper evaluates (its planner planned once and each plan
+  was evaluated against the true human). The planner is called ONCE, at t = 0; the robot executes the
+  plan's shared segment exactly (``k_b`` controls of the planner's period), then, at the branch instant
+  ``t_b = k_b * period``, takes the branch of the most likely hypothesis under the belief learnt by then
+  (``argmax b``, the first hypothesis on an exact tie) and executes that branch open loop to the plan's
+  end. The episode ends there (``end_reason="plan-end"``) unless it ended earlier. The belief is still
+  learnt every step (it decides the branch and is recorded). Recorded: ``chosen_branch``,
+  ``belief_at_branch`` (b("straight") at ``t_b``) and ``branch_taken_s`` (``t_b``). A plan whose shared
+  segment is the whole horizon (safeguard-all) never branches (``chosen_branch=None``). A planner that
+  returns no plan at t = 0 (failure or a plan-less planner) brakes for the whole episode.
+
 Once the human enters its true goal's region (``model.human.in_goal``), the analysed model has ended:
 the human then keeps its lane (the zero turn rate) and the belief is no longer updated (past the
 goal the Q-functions describe nothing). The episode ends at a collision, when the robot passes its
-goal (``stop_at_goal``), or at ``duration_s``.
+goal (``stop_at_goal``), or at ``duration_s`` (``end_reason``: "collision", "goal", "duration", or
+"plan-end" in commit mode).
 Frame: highway-env intersection frame (x right, y down); m, s, rad.
 """
 
@@ -35,6 +50,7 @@ from contingency.world import IntersectionWorld, WorldConfig, load_human_model, 
 __all__ = ["EpisodeConfig", "EpisodeRecord", "run_episode", "get_oracle", "TIMING_FIELDS"]
 
 GOALS = ("straight", "left")
+EXECUTIONS = ("receding", "commit")
 TIMING_FIELDS = ("solve_ms_median", "solve_ms_p95", "solve_ms_max", "wall_ms_median", "elapsed_s")
 """Record fields that measure wall time (they differ between otherwise identical runs)."""
 
@@ -59,7 +75,11 @@ class EpisodeConfig:
     ``n_substeps``: simulator frames per model step; None = chosen so that the planner's Euler frames
     are whole numbers of simulator frames (see ``_timing``).
     ``human_start``: (x, y, phi) of the human; None = the model's start (``model.config.start``).
-    ``robot_start``: (x, y, heading) of the robot; None = ``WorldConfig``'s (2, 20, -pi/2).
+    ``robot_start``: (x, y, heading) of the robot; None = ``WorldConfig``'s default (see
+    :data:`contingency.world.DEFAULT_ROBOT_START`).
+    ``execution``: "receding" (replan every control period, the default) or "commit" (plan once at
+    t = 0, execute the shared segment, take the argmax-belief branch at the branch time, open loop);
+    see the module docstring.
     """
 
     planner: str = "max-ttl"
@@ -78,8 +98,11 @@ class EpisodeConfig:
     human_start: tuple | None = None
     robot_start: tuple | None = None
     planner_options: tuple = ()
+    execution: str = "receding"
 
     def __post_init__(self) -> None:
+        if self.execution not in EXECUTIONS:
+            raise ValueError(f"execution must be one of {EXECUTIONS}, got {self.execution!r}")
         if not isinstance(self.planner, str) or not self.planner:
             raise ValueError(f"planner must be a non-empty name, got {self.planner!r}")
         if self.goal not in GOALS:
@@ -139,7 +162,12 @@ class EpisodeRecord:
     ``branch_times_s`` holds the planner's branch time at every step (``None`` = infinite: never
     branch); ``branch_time_s`` is the one used at the first step. ``belief`` is b("straight") at
     ``times_s``. Trajectories are ``robot_states`` (x, y, heading, speed) and ``human_states``
-    (x, y, phi) at ``times_s``; ``human_actions`` and ``observed_actions`` per step.
+    (x, y, phi) at ``times_s``; ``human_actions``, ``observed_actions`` and ``applied_controls``
+    (the robot's (acceleration m/s^2, steering rad) as the simulator applied them) per step.
+    Commit execution: ``chosen_branch`` (hypothesis name, None if the plan never branched),
+    ``belief_at_branch`` (b("straight") when the branch was taken) and ``branch_taken_s``.
+    ``end_reason``: "collision", "goal", "duration" or "plan-end". ``fallback_events``: one
+    {time_s, fallback, status} per planner call that returned its own fallback (the solver status says why).
     """
 
     config: dict
@@ -159,6 +187,7 @@ class EpisodeRecord:
     solver_successes: int
     fallbacks: int
     fallback_kinds: dict
+    fallback_events: list
     planner_failures: list
     driver_fallback_steps: int
     human_goal_reached_s: float | None
@@ -174,6 +203,12 @@ class EpisodeRecord:
     robot_states: list
     human_states: list
     elapsed_s: float
+    execution: str = "receding"
+    end_reason: str = "duration"
+    chosen_branch: str | None = None
+    belief_at_branch: float | None = None
+    branch_taken_s: float | None = None
+    applied_controls: list = field(default_factory=list)
     frames: list = field(default_factory=list, repr=False)
 
     def to_dict(self, traces: bool = True) -> dict:
@@ -181,7 +216,8 @@ class EpisodeRecord:
         the per-step lists except the belief."""
         d = {k: v for k, v in self.__dict__.items() if k != "frames"}
         if not traces:
-            for k in ("robot_states", "human_states", "human_actions", "observed_actions", "branch_times_s"):
+            for k in ("robot_states", "human_states", "human_actions", "observed_actions", "branch_times_s",
+                      "applied_controls"):
                 d.pop(k)
         return d
 
@@ -273,6 +309,35 @@ def _timing(planner, model_dt: float, n_substeps: int | None) -> tuple[int, int,
     return period, n, exact
 
 
+def _commit_tree(plan, control_dt: float, names: tuple) -> tuple[np.ndarray, dict]:
+    """The controls of a contingency ``plan`` for commit execution: shared (k_b, 2) and one (n, 2) array
+    per hypothesis (all branches equally long). Raises ValueError when there is no plan, a hypothesis
+    has no branch, or the plan's controls are not ``control_dt`` apart (they could not be executed as
+    planned)."""
+    if plan is None:
+        raise ValueError("commit execution needs a contingency plan; the planner returned plan=None")
+    missing = [h for h in names if h not in plan.branches]
+    if missing:
+        raise ValueError(f"commit execution: the plan has no branch for hypotheses {missing}")
+    shared = np.asarray(plan.shared.controls, dtype=float).reshape(-1, 2)
+    branches = {h: np.asarray(plan.branches[h].controls, dtype=float).reshape(-1, 2) for h in names}
+    if len({len(v) for v in branches.values()}) != 1:
+        raise ValueError("commit execution: the plan's branches have different lengths")
+    times = [np.asarray(plan.shared.times_s, float)] + [np.asarray(plan.branches[h].times_s, float)
+                                                         for h in names]
+    for t in times:
+        if len(t) > 1 and np.max(np.abs(np.diff(t) - control_dt)) > 1e-9:
+            raise ValueError(f"commit execution: the plan's controls are {np.diff(t)[0]:.4g} s apart, not the "
+                             f"control period {control_dt:.4g} s (a whole number of model steps)")
+    if not (np.all(np.isfinite(shared)) and all(np.all(np.isfinite(v)) for v in branches.values())):
+        raise ValueError("commit execution: the plan has non-finite controls")
+    return shared, branches
+
+
+def _branch_len(tree: tuple) -> int:
+    return len(next(iter(tree[1].values()))) if tree[1] else 0
+
+
 def _percentile(xs: list, q: float) -> float | None:
     return float(np.percentile(xs, q)) if xs else None
 
@@ -322,6 +387,7 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
     human_actions, seen_actions, branch_times = [], [], []
     solve_ms, wall_ms, failures, frames = [], [], [], []
     fallback_kinds: dict[str, int] = {}
+    fallback_events: list[dict] = []
     successes = 0
     min_dist = world.distance()
     collision, collision_t, time_to_goal = False, None, None
@@ -332,13 +398,23 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
     a_cmd, d_cmd, braking = 0.0, 0.0, False
     human_goal_t = None
     keep_lane = int(np.argmin(np.abs(np.asarray(model.turn_rates, dtype=float))))
+    commit = cfg.execution == "commit"
+    names = tuple(model.goal_names)
+    tree = None  # commit: (shared controls (k_b, 2), {hypothesis: branch controls (n, 2)})
+    chosen, b_branch, t_branch = None, None, None
+    end_reason = "duration"
+    applied = []
 
     for k in range(n_steps):
         b = learner.to_belief(e)[0]
         rs = world.robot_state
         plan = None
-        if k % period == 0:
-            braking = False
+        j = k // period  # index of the control period (commit: of the plan's control)
+        if commit and tree is not None and j >= len(tree[0]) + _branch_len(tree):
+            end_reason = "plan-end"
+            break
+        if k % period == 0 and (not commit or k == 0):
+            braking, recorded = False, False
             try:
                 inp = PlannerInput(time_s=world.time_s, robot_state=np.concatenate([rs[:3], [max(rs[3], 0.0)]]),
                                    human_history=np.array(history), belief=_planner_belief(b))
@@ -352,13 +428,31 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
                 wall_ms.append(float(diag.wall_ms))
                 successes += bool(diag.success)
                 branch_times.append(_json_time(diag.branch_time_s))
+                recorded = True
                 if diag.fallback:
                     fallback_kinds[diag.fallback] = fallback_kinds.get(diag.fallback, 0) + 1
+                    fallback_events.append({"time_s": world.time_s, "fallback": str(diag.fallback),
+                                            "status": str(diag.status)})
+                if commit:
+                    if plan is None and diag.fallback:  # the planner's own fallback: no tree to commit to
+                        braking = True
+                    else:
+                        tree = _commit_tree(plan, period * dt, names)
             except Exception as exc:  # noqa: BLE001 - any planner failure: record it, brake, go on
                 failures.append({"time_s": world.time_s, "error": f"{type(exc).__name__}: {exc}"})
                 fallback_kinds["brake"] = fallback_kinds.get("brake", 0) + 1
-                branch_times.append(None)
+                if not recorded:
+                    branch_times.append(None)
                 braking = True
+        if commit and tree is not None and not braking:
+            shared_u, branches_u = tree
+            kb = len(shared_u)
+            if j < kb:
+                a_cmd, d_cmd = (float(v) for v in shared_u[j])
+            else:
+                if chosen is None:  # the branch instant: argmax belief (first hypothesis on a tie)
+                    chosen, b_branch, t_branch = names[int(np.argmax(b))], float(b[0]), world.time_s
+                a_cmd, d_cmd = (float(v) for v in branches_u[chosen][j - kb])
         a, d = _brake(rs, dt, a_min) if braking else (a_cmd, d_cmd)
         a = max(a, -max(rs[3], 0.0) / dt)  # never reverse: the planners' model keeps speed >= 0
         if video is not None:
@@ -386,12 +480,14 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
             conf_t = step.time_s
         if human_goal_t is None and _in_goal(model, x_h, goal_index):
             human_goal_t = step.time_s
+        applied.append([float(v) for v in step.applied_action])
         if step.crashed:
-            collision, collision_t = True, step.time_s
+            collision, collision_t, end_reason = True, step.time_s, "collision"
             break
         if time_to_goal is None and world.reached_goal():
             time_to_goal = step.time_s
             if cfg.stop_at_goal:
+                end_reason = "goal"
                 break
 
     if video is not None:
@@ -419,6 +515,7 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
         solver_successes=successes,
         fallbacks=sum(fallback_kinds.values()),
         fallback_kinds=fallback_kinds,
+        fallback_events=fallback_events,
         planner_failures=failures,
         driver_fallback_steps=int(getattr(driver, "fallback_steps", 0)),
         human_goal_reached_s=human_goal_t,
@@ -434,5 +531,11 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
         robot_states=robot_states,
         human_states=human_states,
         elapsed_s=time.perf_counter() - t_start,
+        execution=cfg.execution,
+        end_reason=end_reason,
+        chosen_branch=chosen,
+        belief_at_branch=b_branch,
+        branch_taken_s=t_branch,
+        applied_controls=applied,
         frames=frames,
     )

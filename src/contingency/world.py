@@ -45,6 +45,8 @@ from contingency.metrics import signed_distance
 __all__ = [
     "WorldConfig",
     "WorldStep",
+    "DEFAULT_ROBOT_START",
+    "DEFAULT_HUMAN_START",
     "IntersectionWorld",
     "make_intersection_network",
     "load_human_model",
@@ -96,17 +98,34 @@ def _check_pose(name: str, pose) -> tuple[float, float, float]:
     return (float(p[0]), float(p[1]), float(p[2]))
 
 
+DEFAULT_HUMAN_START = (-2.0, -25.0, np.pi / 2)
+"""The human's default start: the ``reach`` ``highway`` preset's (``IntersectionConfig.start``), 14 m
+before the point where the left-turn lane leaves the straight one (y = -11 m)."""
+
+DEFAULT_ROBOT_START = (2.0, 27.14, -np.pi / 2)
+"""The robot's default start: on its approach lane, as far along its left-turn route from the conflict
+point as the human's default start is along its straight lane (26.62 m each). The conflict point is where
+the robot's left-turn arc crosses the human's straight lane centre (x = -2 m, y = 1.62 m, 110.48 m along
+the robot route). With both cars at the same speed (6 m/s, the human's and the robot's default) and
+nobody changing speed, both reach it together (after 4.44 s): the left turn and the straight path
+genuinely conflict in time, as in the reference (robot and human each ~6 m from the crossing at 6 m/s).
+The previous default (2, 20) reached the conflict 1.19 s before the human, so the robot simply drove
+through first whatever it believed."""
+
+
 @dataclass(frozen=True)
 class WorldConfig:
-    """Scene of one episode. Poses are (x m, y m, heading rad) in the intersection frame.
+    """Scene of one episode. Poses are (x m, y m, heading rad) in the intersection frame; the default
+    starts (:data:`DEFAULT_ROBOT_START`, :data:`DEFAULT_HUMAN_START`) put both cars the same distance
+    from the point where the robot's left turn crosses the human's straight path.
 
     ``n_substeps`` simulator frames of ``model_dt / n_substeps`` s make one human-model step.
     ``acceleration_range`` (m/s^2) and ``steering_range`` (rad) clip the ego's controls.
     """
 
-    robot_start: tuple[float, float, float] = (2.0, 20.0, -np.pi / 2)
+    robot_start: tuple[float, float, float] = DEFAULT_ROBOT_START
     robot_speed: float = 6.0
-    human_start: tuple[float, float, float] = (-2.0, -20.0, np.pi / 2)
+    human_start: tuple[float, float, float] = DEFAULT_HUMAN_START
     model_dt: float = 0.1
     n_substeps: int = 2
     acceleration_range: tuple[float, float] = (-6.0, 3.0)
@@ -329,7 +348,8 @@ class IntersectionEnv(gym.Env):
     the robot's online belief b("straight") (Bayes update with ``model.learner``); time (s).
     Reward: route progress of the ego this step / 10 m, minus 5 on a collision.
     Terminated on a collision or when the ego passes its goal; truncated at ``duration_s``.
-    ``goal=None`` draws the human's true goal from ``np_random`` at each reset.
+    ``goal=None`` draws the human's true goal from ``np_random`` at each reset. Without ``world_config``
+    the human starts at the model's start (``model.human_start`` or ``model.config.start``).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -361,7 +381,13 @@ class IntersectionEnv(gym.Env):
             raise ValueError(f"duration_s must be in (0, 120] s, got {duration_s}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
-        base = world_config or WorldConfig(robot_speed=robot_speed)
+        if world_config is None:  # the human starts where the model does (as in run_episode)
+            start = getattr(self.model, "human_start", None)
+            if start is None:
+                start = getattr(getattr(self.model, "config", None), "start", None)
+            wkw = {} if start is None else {"human_start": tuple(float(v) for v in start)}
+            world_config = WorldConfig(robot_speed=robot_speed, **wkw)
+        base = world_config
         if abs(base.model_dt - float(self.model.dt)) > 1e-12:
             from dataclasses import replace
 

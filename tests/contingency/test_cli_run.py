@@ -70,7 +70,7 @@ def test_help_lists_subcommands(capsys):
         cli.main(["run", "--help"])
     out = capsys.readouterr().out
     for flag in ("--planner", "--goal", "--prior", "--driver", "--seed", "--robot-speed", "--human-speed",
-                 "--video", "--json"):
+                 "--video", "--json", "--execution"):
         assert flag in out
 
 
@@ -121,3 +121,42 @@ def test_table_subcommand_help_is_delegated(capsys):
         cli.main(["table", "--help"])
     assert e.value.code == 0
     assert "--from-store" in capsys.readouterr().out  # contingency.table's own arguments
+
+
+class Tree(Planner):
+    """A fixed two-branch plan with 0.1 s controls (the stand-in's model step): 3 shared, 5 per branch."""
+
+    def name(self):
+        return "test-cli-tree"
+
+    def compute_plan(self, inp):
+        from contingency.planners.base import Plan, Trajectory
+
+        t = inp.time_s + 0.1 * np.arange(9)
+        z = np.zeros((9, 4))
+        plan = Plan(shared=Trajectory(t[:4], z[:4], np.zeros((3, 2))),
+                    branches={h: Trajectory(t[3:], z[3:], np.full((5, 2), [a, 0.0]))
+                              for h, a in (("straight", -1.0), ("left", 1.0))})
+        return PlannerOutput(0.0, 0.0, plan, PlannerDiagnostics(solve_ms=2.0, branch_time_s=0.3, k_b=3))
+
+
+def test_execution_commit_flag(stand_in, capsys):
+    if "test-cli-tree" not in available_planners():
+        register_planner("test-cli-tree", Tree)
+    args = list(ARGS)
+    args[args.index("--planner") + 1] = "test-cli-tree"
+    assert cli.main(args + ["--execution", "commit", "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["config"]["execution"] == "commit" and d["execution"] == "commit"
+    assert d["end_reason"] == "plan-end" and d["steps"] == 8
+    assert d["chosen_branch"] == "straight" and d["belief_at_branch"] == pytest.approx(0.5)  # tie -> first
+    assert d["branch_taken_s"] == pytest.approx(0.3)
+    assert cli.main(args + ["--execution", "commit"]) == 0
+    out = capsys.readouterr().out
+    assert "chosen_branch" in out and "straight at 0.30 s" in out
+    assert cli.main(args + ["--json"]) == 0  # receding is the default
+    d = json.loads(capsys.readouterr().out)
+    assert d["execution"] == "receding" and d["chosen_branch"] is None and d["steps"] == 10
+    with pytest.raises(SystemExit) as e:
+        cli.main(args + ["--execution", "open-loop"])
+    assert e.value.code == 2 and "invalid choice" in capsys.readouterr().err

@@ -19,6 +19,7 @@ class StandInModel:
     speed = SPEED
     turn_rates = np.array([-TURN, 0.0, TURN])
     goal_names = ("straight", "left")
+    human_start = (-2.0, -20.0, np.pi / 2)  # 8 m before the stand-in's fork (y = -12 m)
 
     def __init__(self):
         from reach.learners import BayesLearner
@@ -94,6 +95,7 @@ def test_planner_failure_is_caught_recorded_and_brakes():
     assert [f["time_s"] for f in rec.planner_failures] == pytest.approx([0.3, 0.4])
     assert "solver exploded" in rec.planner_failures[0]["error"]
     assert rec.fallbacks == 3 and rec.fallback_kinds == {"brake": 2, "shared-segment": 1}
+    assert [(round(f["time_s"], 9), f["fallback"]) for f in rec.fallback_events] == [(0.7, "shared-segment")]
     v = [s[3] for s in rec.robot_states]
     assert v[3] == pytest.approx(6.0) and v[5] < v[3]  # braked during the two failed steps
     assert min(v) >= 0.0
@@ -302,3 +304,109 @@ def test_timing_period_three_model_steps():
     from contingency.episode import _timing
 
     assert _timing(SimpleNamespace(config=SimpleNamespace(dt=0.3, substeps=3)), 0.1, None) == (3, 1, True)
+
+
+# ---- commit execution (plan once, shared segment, argmax-belief branch, open loop) ------------------------
+class TreeOnce(Planner):
+    """Returns a fixed contingency tree (controls per hypothesis differ) with a 0.2 s period."""
+
+    class config:  # noqa: N801 - mimics ContingencyConfig's fields
+        dt = 0.2
+        substeps = 4
+
+    calls = 0
+    N = 8
+
+    def __init__(self, kb=3):
+        self.kb = kb
+
+    def name(self):
+        return "test-tree"
+
+    def compute_plan(self, inp):
+        from contingency.planners.base import Plan, Trajectory
+
+        TreeOnce.calls += 1
+        kb, n = self.kb, self.N
+        t = inp.time_s + 0.2 * np.arange(n + 1)
+        shared_u = np.column_stack([0.1 * np.arange(1, kb + 1), np.zeros(kb)])  # 0.1, 0.2, 0.3 m/s^2
+        branch_u = {"straight": np.column_stack([-np.ones(n - kb), np.zeros(n - kb)]),  # brake to yield
+                    "left": np.column_stack([np.full(n - kb, 0.5), np.full(n - kb, 0.05)])}
+        dummy = np.zeros((n + 1, 4))
+        plan = Plan(shared=Trajectory(t[:kb + 1], dummy[:kb + 1], shared_u),
+                    branches={h: Trajectory(t[kb:], dummy[kb:], u) for h, u in branch_u.items()})
+        return PlannerOutput(float(shared_u[0, 0]), 0.0, plan,
+                             PlannerDiagnostics(solve_ms=1.0, branch_time_s=0.5, k_b=kb))
+
+
+if "test-tree" not in available_planners():
+    register_planner("test-tree", TreeOnce)
+
+
+class NearFork(StandInModel):
+    human_start = (-2.0, -14.0, np.pi / 2)  # the left-turner turns after 0.33 s: informative by 0.6 s
+
+
+@pytest.mark.parametrize("goal,prior,kb,want", [
+    ("left", 0.95, 2, "straight"), ("straight", 0.2, 2, "left"),  # 0.4 s: nothing learnt, the prior decides
+    ("left", 0.95, 4, "left"), ("straight", 0.2, 4, "straight"),  # 0.8 s: the turn (or not) has been seen
+    ("left", 0.5, 3, "left")])
+def test_commit_executes_shared_segment_then_argmax_branch_open_loop(goal, prior, kb, want):
+    TreeOnce.calls = 0
+    rec = run_episode(_cfg(planner="test-tree", goal=goal, prior=prior, duration_s=5.0, execution="commit",
+                           planner_options={"kb": kb}), model=NearFork())
+    assert TreeOnce.calls == 1  # planned once, at t = 0
+    n, period = TreeOnce.N, 2
+    assert rec.end_reason == "plan-end" and rec.steps == n * period  # stops at the plan's end (1.6 s)
+    assert rec.branch_taken_s == pytest.approx(kb * 0.2)
+    k_b = kb * period
+    # the chosen branch is the argmax of the belief learnt by the branch instant (b(straight) at step k_b)
+    assert rec.belief_at_branch == rec.belief[k_b]
+    assert rec.chosen_branch == ("straight" if rec.belief[k_b] >= 0.5 else "left") == want
+    shared = [[0.1 * (k // period + 1), 0.0] for k in range(k_b)]
+    branch = {"straight": [-1.0, 0.0], "left": [0.5, 0.05]}[want]
+    np.testing.assert_allclose(rec.applied_controls[:k_b], shared, atol=1e-12)
+    np.testing.assert_allclose(rec.applied_controls[k_b:], [branch] * (len(rec.applied_controls) - k_b),
+                               atol=1e-12)
+
+
+def test_commit_with_a_planless_planner_records_a_failure_and_brakes():
+    rec = run_episode(_cfg(execution="commit", duration_s=1.0), model=StandInModel())  # test-creep: no plan
+    assert len(rec.planner_failures) == 1 and "contingency plan" in rec.planner_failures[0]["error"]
+    assert rec.chosen_branch is None and rec.end_reason == "duration"
+    v = [s[3] for s in rec.robot_states]
+    assert v[-1] == pytest.approx(0.0) and all(b <= a + 1e-12 for a, b in zip(v, v[1:]))
+
+
+def test_receding_records_no_branch_choice_and_execution_is_validated():
+    rec = run_episode(_cfg(duration_s=0.5), model=StandInModel())
+    assert rec.execution == "receding" and rec.chosen_branch is None and rec.belief_at_branch is None
+    assert len(rec.applied_controls) == rec.steps
+    with pytest.raises(ValueError, match="execution"):
+        EpisodeConfig(execution="open-loop")
+
+
+@pytest.mark.slow
+def test_real_planner_commit_executes_the_planned_tree(real):
+    """Commit mode with the real optimiser: the simulator reproduces the t = 0 plan's shared segment and
+    then the chosen branch's states (plans execute exactly), and the choice is the argmax belief."""
+    from contingency.planners import ContingencyConfig, PlannerInput, make_planner
+    from contingency.world import DEFAULT_ROBOT_START
+
+    model, oracle = real
+    ccfg = ContingencyConfig(max_wall_s=60.0)  # the single t = 0 solve must not depend on machine load
+    cfg = EpisodeConfig(planner="heuristic", goal="straight", prior=0.2, driver="rational", seed=0,
+                        execution="commit", planner_options={"config": ccfg})
+    rec = run_episode(cfg, model=model, oracle=oracle)
+    planner = make_planner("heuristic", model=model, config=ccfg)
+    out = planner.plan(PlannerInput(time_s=0.0, robot_state=np.array([*DEFAULT_ROBOT_START, 6.0]),
+                                    human_history=np.array([model.config.start]), belief=np.array([0.2, 0.8])))
+    assert out.diagnostics.success and rec.fallbacks == 0 and rec.planner_failures == []
+    plan, kb, period = out.plan, out.diagnostics.k_b, 2
+    assert rec.branch_taken_s == pytest.approx(kb * 0.2)
+    assert rec.chosen_branch == ("straight" if rec.belief[kb * period] >= 0.5 else "left")
+    want = np.vstack([plan.shared.states, plan.branches[rec.chosen_branch].states[1:]])
+    got = np.array(rec.robot_states)[::period]
+    n = min(len(got), len(want))
+    assert n > kb + 3
+    np.testing.assert_allclose(got[:n], want[:n], atol=1e-6)

@@ -134,6 +134,7 @@ class StandInModel:
     speed = SPEED
     turn_rates = np.array([-TURN, 0.0, TURN])
     goal_names = ("straight", "left")
+    human_start = (-2.0, -20.0, np.pi / 2)  # 8 m before the stand-in's fork (y = -12 m)
 
     def __init__(self):
         from reach.learners import BayesLearner
@@ -245,3 +246,24 @@ def test_env_render_rgb_array():
     img = env.render()
     assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3 and np.std(img) > 10
     assert IntersectionEnv(model=StandInModel()).render() is None  # no render_mode: nothing drawn
+
+
+def test_default_starts_conflict_in_time():
+    """Robot and human start equally far (along their paths) from where the robot's left turn crosses the
+    human's straight lane, so at equal speeds they arrive together; the human starts where the model does."""
+    from reach.scenarios.intersection import preset_config
+
+    from contingency.geometry import IntersectionGeometry
+    from contingency.world import DEFAULT_HUMAN_START, DEFAULT_ROBOT_START
+
+    assert np.allclose(DEFAULT_HUMAN_START, preset_config("highway").start)
+    cfg = WorldConfig()
+    assert cfg.robot_start == DEFAULT_ROBOT_START and cfg.human_start == DEFAULT_HUMAN_START
+    route = IntersectionGeometry().robot_route()
+    s = np.linspace(route.offsets[1], route.offsets[2], 200001)  # the left-turn arc
+    xy = route.pose_at(s)[:, :2]
+    i = int(np.argmin(np.abs(xy[:, 0] - DEFAULT_HUMAN_START[0])))  # crossing of the human's lane centre x = -2
+    human_to_conflict = xy[i, 1] - DEFAULT_HUMAN_START[1]
+    robot_to_conflict = s[i] - route.frenet(*DEFAULT_ROBOT_START[:2])[0]
+    assert human_to_conflict == pytest.approx(26.62, abs=0.01)
+    assert robot_to_conflict == pytest.approx(human_to_conflict, abs=0.01)
