@@ -61,7 +61,7 @@ class _ConstOracle:
 
 
 def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: float = 0.05,
-        verbose: bool = False, **config) -> dict:
+        verbose: int = 0, **config) -> dict:
     cfg = ContingencyConfig(horizon_steps=horizon, **config)
     pol = make_policy(policy, oracle=_ConstOracle(1.0))
     pred = RouteFollowingPredictor(human_speed)
@@ -83,6 +83,9 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
             out = warm.plan(inp)
             rec["cpu"].append((time.process_time() - c0) * 1e3)
             oc = cold.plan(inp)
+            if verbose > 1:
+                print(goal, k, len(out.plan.branches) if out.plan else 0, out.diagnostics.iterations,
+                      round(out.diagnostics.wall_ms, 1), round(rec["cpu"][-1], 1), file=sys.stderr)
             if verbose and not out.diagnostics.success:
                 print(goal, k, out.diagnostics.status, out.diagnostics.fallback, np.round(x, 2), np.round(h, 2),
                       np.round(b, 4), file=sys.stderr)
@@ -117,6 +120,8 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
         "tree_solves": int(np.sum(tree)), "median_ms_tree": round(float(np.median(np.array(rec["ms"])[tree])), 2)
         if tree.any() else None,
         "p95_ms_tree": round(float(np.percentile(np.array(rec["ms"])[tree], 95)), 2) if tree.any() else None,
+        "median_cpu_ms_tree": round(float(np.median(np.array(rec["cpu"])[tree])), 2) if tree.any() else None,
+        "median_iterations_tree": float(np.median(np.array(rec["it"])[tree])) if tree.any() else None,
         "min_centre_distance_m": round(min_gap, 2),
         "policy": policy, "horizon_s": round(horizon * cfg.dt, 3), "dt": cfg.dt, "N": horizon,
         "substeps": cfg.substeps, "discs": cfg.discs, "scenarios": len(SCENARIOS), "steps_per_scenario": steps,
@@ -129,7 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=60, help="receding-horizon steps per scenario (>= 17)")
     ap.add_argument("--policy", default="heuristic", help="safeguard-all | heuristic | max-ttl | adaptive-ttl")
     ap.add_argument("--horizon", type=int, default=ContingencyConfig().horizon_steps, help="N steps")
-    ap.add_argument("--verbose", action="store_true", help="print every failed solve to stderr")
+    ap.add_argument("--verbose", action="count", default=0,
+                    help="print every failed solve to stderr (twice: every solve)")
     ap.add_argument("--config", default="{}", help='JSON of ContingencyConfig fields, e.g. {"discs": 2}')
     a = ap.parse_args(argv)
     config = json.loads(a.config)

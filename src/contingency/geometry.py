@@ -30,8 +30,8 @@ HYPOTHESES: tuple[str, ...] = ("straight", "left")  # order fixed by the contrac
 
 #: numpy implementation of the operations the Frenet formulas need (CasADi's twin lives in the planner).
 NUMPY_OPS = SimpleNamespace(
-    sqrt=np.sqrt, atan2=np.arctan2, cos=np.cos, sin=np.sin,
-    if_else=lambda c, a, b: np.where(c, a, b),
+    sqrt=np.sqrt, atan2=np.arctan2, cos=np.cos, sin=np.sin, tan=np.tan, atan=np.arctan,
+    fmin=np.minimum, fmax=np.maximum, if_else=lambda c, a, b: np.where(c, a, b),
 )
 
 

@@ -8,7 +8,7 @@ import pytest
 from contingency.branching import FixedBranchTime, SafeguardAll
 from contingency.geometry import HYPOTHESES, IntersectionGeometry
 from contingency.planners import ContingencyConfig, ContingencyPlanner, PlannerInput
-from contingency.robot import DiscFootprint, rollout
+from contingency.robot import CapsuleFootprint, DiscFootprint, collision_clearance, rollout
 
 CFG = ContingencyConfig()
 N, DT = CFG.horizon_steps, CFG.dt
@@ -47,12 +47,8 @@ def robot_on_route(s, v):
 
 
 def clearance(states, human):
-    """min over steps and disc pairs of centre distance - (2 r + margin) (m)."""
-    fp = DiscFootprint(5.0, 2.0, CFG.discs)
-    rc = np.array(fp.centres(states[:, 0], states[:, 1], states[:, 2])).transpose(2, 0, 1)
-    hc = np.array(fp.centres(human[:, 0], human[:, 1], human[:, 2])).transpose(2, 0, 1)
-    d = np.sqrt(np.sum((rc[:, :, None] - hc[:, None]) ** 2, axis=-1)).min(axis=(1, 2))
-    return d - (2 * fp.radius + CFG.margin)
+    """Per step, the optimiser's collision-model clearance (m) with the base margin (no growth)."""
+    return collision_clearance(states, human, CFG.collision, CFG.discs, CFG.margin)
 
 
 @pytest.fixture(scope="module")
@@ -237,3 +233,19 @@ def test_warm_start_reuses_the_shifted_plan():
     assert second.diagnostics.iterations < first.diagnostics.iterations
     pl.reset()
     assert pl.last_tree == {} and pl._last is None
+
+
+def test_collision_models_cover_the_car_rectangles():
+    """Both shapes contain the 5 x 2 m rectangle, so clearance >= 0 implies no footprint overlap."""
+    rng = np.random.default_rng(3)
+    cap, fp = CapsuleFootprint(), DiscFootprint(5.0, 2.0, 3)
+    pts = np.column_stack([rng.uniform(-2.5, 2.5, 2000), rng.uniform(-1.0, 1.0, 2000)])
+    assert np.all(cap.distance2(pts[:, 0], pts[:, 1], 0.0, 0.0, 0.0) <= cap.radius**2 + 1e-12)
+    assert cap.radius == pytest.approx(np.hypot(0.5, 1.0))
+    for model in ("capsule", "pairs"):
+        # side by side in the two lanes (4 m apart): clear; nose to tail 0.5 m apart: not
+        side = collision_clearance(np.array([[2.0, 0.0, math.pi / 2]]), np.array([[-2.0, 0.0, math.pi / 2]]), model)
+        tail = collision_clearance(np.array([[0.0, 0.0, 0.0]]), np.array([[5.5, 0.0, 0.0]]), model)
+        assert side[0] > 0 and tail[0] < 0
+    with pytest.raises(ValueError, match="model"):
+        collision_clearance(np.zeros((1, 3)), np.zeros((1, 3)), "boxes")

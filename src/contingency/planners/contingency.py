@@ -15,9 +15,11 @@ Constraints, for k = 1..N (the state at k = 0 is measured):
 - road limits: lateral offset from the robot's route centre line |e| <= lane/2 - width/2 (one
   constraint per branch, relaxed by a big constant on the duplicated shared states of g >= 1);
 - collision against hypothesis h at step k: the robot state of branch ``sel(k, h) = 0 if k <= k_b else h``
-  (shared states are branch 0's) keeps every pair of footprint discs (3 per 5 x 2 m car, r = 1.30 m)
-  ``2 r + margin + margin_rate t_k`` apart from the predicted human pose ``P_h[k]`` (0.3 m + 0.1 m/s:
-  predictions get worse with lead time); so the shared segment avoids every hypothesis, branch g only g.
+  (shared states are branch 0's) keeps each of its 3 footprint discs (r = 1.30 m, covering the 5 x 2 m
+  car) ``r + r_c + margin + margin_rate t_k`` from the segment of the capsule (half-length 2 m, radius
+  r_c = 1.118 m) that covers the predicted human car ``P_h[k]`` (0.3 m + 0.1 m/s: predictions get worse
+  with lead time): 3 smooth-almost-everywhere constraints per step and hypothesis instead of 9 disc
+  pairs (``collision="pairs"``); so the shared segment avoids every hypothesis, branch g only g.
 Cost: ``sum_g w_g J(X_g, U_g)`` with ``w_g = (b_g + eps) / (1 + K eps)``; the shared part of J is thus
 counted once. J = lateral offset^2 + (v - v_ref)^2 + comfort (a^2, delta^2, rate of change of a and
 delta, the first against the previously applied control) - progress along the route at the end.
@@ -60,11 +62,12 @@ import numpy as np
 from ..branching import BranchPolicy, SafeguardAll, steps_from_branch_time
 from ..geometry import HYPOTHESES, IntersectionGeometry, wrap_angle
 from ..prediction import Predictor, RouteFollowingPredictor
-from ..robot import VEHICLE_LENGTH, VEHICLE_WIDTH, DiscFootprint, bicycle_step
+from ..robot import (VEHICLE_LENGTH, VEHICLE_WIDTH, CapsuleFootprint, DiscFootprint, bicycle_step,
+                     collision_clearance)
 from .base import Plan, Planner, PlannerDiagnostics, PlannerInput, PlannerOutput, Trajectory
 
 CASADI_OPS = SimpleNamespace(sqrt=ca.sqrt, atan2=ca.atan2, cos=ca.cos, sin=ca.sin, tan=ca.tan,
-                             atan=ca.atan, if_else=ca.if_else)
+                             atan=ca.atan, fmin=ca.fmin, fmax=ca.fmax, if_else=ca.if_else)
 _BIG = 1.0e4  # [m^2] relaxation of masked-out road-limit constraints
 _CONSTRAINT_TOL = 1.0e-6  # a solution is accepted only with max violation <= this
 
@@ -105,7 +108,7 @@ class ContingencyConfig:
     a_max: float = 3.0
     steer_max: float = math.pi / 4
     discs: int = 3
-    collision: str = "pairs"  # "pairs": every disc pair; "softmin": one smooth, conservative constraint per step
+    collision: str = "capsule"  # robot discs vs human capsule | "pairs": every disc pair | "softmin" of pairs
     softmin_tau: float = 0.25  # [m^2] softmin temperature: at most tau*log(discs^2) below the true min
     margin: float = 0.3  # [m] added to the disc-disc clearance 2 r
     margin_rate: float = 0.1  # [m/s] extra clearance per second of lead time (0.6 m at 6 s)
@@ -144,7 +147,8 @@ class ContingencyConfig:
         need(isinstance(self.max_iter_cold, int) and self.max_iter_cold >= 1, "max_iter_cold must be an integer >= 1")
         need(self.max_wall_s > 0, "max_wall_s must be > 0")
         need(len(self.hypotheses) >= 1, "hypotheses must not be empty")
-        need(self.collision in ("softmin", "pairs"), f"collision must be 'softmin' or 'pairs', got {self.collision!r}")
+        need(self.collision in ("capsule", "softmin", "pairs"),
+             f"collision must be 'capsule', 'pairs' or 'softmin', got {self.collision!r}")
         need(0 < self.softmin_tau <= 2.0, f"softmin_tau must be in (0, 2] m^2, got {self.softmin_tau!r}")
         DiscFootprint(VEHICLE_LENGTH, VEHICLE_WIDTH, self.discs)  # validates discs
         self.geometry.corridor_half_width(VEHICLE_WIDTH, self.corridor_margin)  # validates the margin
@@ -159,9 +163,11 @@ class _TreeNLP:
         fp = DiscFootprint(VEHICLE_LENGTH, VEHICLE_WIDTH, cfg.discs)
         route = cfg.geometry.robot_route()
         hw = cfg.geometry.corridor_half_width(VEHICLE_WIDTH, cfg.corridor_margin)
-        dmin2 = (2 * fp.radius + cfg.margin) ** 2
-        # clearance grows with lead time (prediction error grows): (2 r + margin + rate * t_k)^2, k = 1..N
-        dmin2_k = ca.DM((2 * fp.radius + cfg.margin + cfg.margin_rate * dt * np.arange(1, N + 1)) ** 2).T
+        cap = CapsuleFootprint()
+        reach_m = fp.radius + (cap.radius if cfg.collision == "capsule" else fp.radius)  # primitives' radii
+        dmin2 = (reach_m + cfg.margin) ** 2
+        # clearance grows with lead time (prediction error grows): (radii + margin + rate * t_k)^2, k = 1..N
+        dmin2_k = ca.DM((reach_m + cfg.margin + cfg.margin_rate * dt * np.arange(1, N + 1)) ** 2).T
         opti = ca.Opti()
         self.g_blocks: list[int] = []  # constraint rows per time step, per subject_to call, in order
 
@@ -205,11 +211,14 @@ class _TreeNLP:
             hx, hy, hpsi = pred[h][0, 1:], pred[h][1, 1:], pred[h][2, 1:]
             pairs = []
             for cx, cy in fp.centres(rx, ry, rpsi, CASADI_OPS):
+                if cfg.collision == "capsule":  # robot disc to the human's capsule segment
+                    pairs.append(cap.distance2(cx, cy, hx, hy, hpsi, CASADI_OPS))
+                    continue
                 for qx, qy in fp.centres(hx, hy, hpsi, CASADI_OPS):
                     pairs.append((cx - qx) ** 2 + (cy - qy) ** 2)
-            P = ca.vertcat(*pairs)  # (pairs, N) squared centre distances
+            P = ca.vertcat(*pairs)  # (pairs, N) squared distances
             relax = _BIG * (1 - active[h]) + S[h, :]
-            if cfg.collision == "pairs":
+            if cfg.collision in ("pairs", "capsule"):
                 con(ca.vec(P + ca.repmat(relax, P.shape[0], 1)) >= ca.vec(ca.repmat(dmin2_k, P.shape[0], 1)),
                     len(pairs))
             else:  # smooth min: tau-log-sum-exp, shifted by the exact min for stability; <= min(P)
@@ -363,7 +372,7 @@ class ContingencyPlanner(Planner):
             s = float(s0) + np.cumsum(0.5 * (np.r_[v0, v[:-1]] + v) * cfg.dt)
             poses = nlp.route.pose_at(s)
             clear = min(self._clearance(poses, p[1:]) for p in preds)
-            key = (clear >= 0.5, s[-1] if clear >= 0.5 else clear)
+            key = (clear >= 0.1, s[-1] if clear >= 0.1 else clear)
             if best_key is None or key > best_key:
                 best, best_key = (poses, v), key
         poses, v = best
@@ -373,12 +382,9 @@ class ContingencyPlanner(Planner):
         return [X.copy() for _ in range(nlp.K)], U0, [np.zeros_like(U0) for _ in range(nlp.K - 1)]
 
     def _clearance(self, robot: np.ndarray, human: np.ndarray) -> float:
-        """min over steps and disc pairs of (distance^2 - dmin^2) (m^2) for (n, >=3) pose arrays."""
-        fp = self._nlp.footprint
-        rc = np.array(fp.centres(robot[:, 0], robot[:, 1], robot[:, 2])).transpose(2, 0, 1)  # (n, discs, 2)
-        hc = np.array(fp.centres(human[:, 0], human[:, 1], human[:, 2])).transpose(2, 0, 1)
-        d2 = np.sum((rc[:, :, None, :] - hc[:, None, :, :]) ** 2, axis=-1)
-        return float(d2.min() - self._nlp.dmin2)
+        """min over steps of the collision model's clearance (m) with the base margin."""
+        cfg = self.config
+        return float(np.min(collision_clearance(robot, human, cfg.collision, cfg.discs, cfg.margin)))
 
     def _warm_guess(self, inp: PlannerInput, hyps: tuple[str, ...]):
         """The last solution shifted to now; None if it is too old or planned for other hypotheses
@@ -401,14 +407,9 @@ class ContingencyPlanner(Planner):
         return (Xs, U0, Ds), j
 
     def _start_in_collision(self, x0: np.ndarray, preds: list[np.ndarray]) -> bool:
-        fp = self._nlp.footprint
-        rc = np.array(fp.centres(x0[0], x0[1], x0[2]))
-        for p in preds:  # the observed human pose is row 0 of every prediction
-            hc = np.array(fp.centres(p[0, 0], p[0, 1], p[0, 2]))
-            d2 = np.sum((rc[:, None, :] - hc[None, :, :]) ** 2, axis=-1)
-            if np.any(d2 < (2 * fp.radius) ** 2):  # footprint discs overlap (margin not counted)
-                return True
-        return False
+        """The covering shapes overlap now (margin not counted): row 0 of a prediction is the human now."""
+        cfg = self.config
+        return any(collision_clearance(x0[None, :3], p[:1], cfg.collision, cfg.discs)[0] < 0 for p in preds)
 
     def _fallback(self, inp: PlannerInput, status: str, tb: float, kb: int, solve_ms: float,
                   iters: int) -> PlannerOutput:
