@@ -96,3 +96,24 @@ def test_factorised_kernel_equals_plain_joint_kernel():
         kernels.backup_plain(v, l, out, idx, w, adm, n_e, True)
         v = out
         np.testing.assert_allclose(sol.values[k], v, atol=1e-5)
+
+
+@pytest.mark.parametrize("strategy", ["min", "max"])
+def test_three_hypotheses_nearest_equals_enumeration(strategy):
+    """K = 3 goals, a 2D log-odds estimate grid; log-ratios are multiples of the spacing (grid-aligned)."""
+    tables = np.array([[0.5, 0.25, 0.25], [0.25, 0.25, 0.5], [0.25, 0.5, 0.25]]).T  # (controls, hypotheses)
+
+    def lik(x):
+        return np.broadcast_to(tables, (x.shape[0], 3, 3)).copy()
+
+    learner = reach.BayesLearner(lik, 3, "logodds")
+    system = reach.JointSystem(lambda x, u: np.clip(x + (u - 1), 0, 4), learner, 3, 1, likelihood=lik)
+    ax = reach.Axis(-6 * LOG2, 6 * LOG2, 13)
+    grid = reach.Grid.from_axes([reach.Axis(0, 4, 5)], [ax, reach.Axis(-6 * LOG2, 6 * LOG2, 13)])
+    query = reach.Query(reach.BeliefTarget(0, 0.75), reach.LikelyControls(0, 0.3), strategy)
+    sol = reach.solve(system, grid, query, 6, mode="nearest")
+    z = grid.points()
+    z = z[(np.abs(z[:, 1]) <= 1.01 * LOG2) & (np.abs(z[:, 2]) <= 1.01 * LOG2)]
+    want = exact_ttl_steps(system, query, z, 6)
+    np.testing.assert_array_equal(sol.ttl_steps(z), want)
+    assert len(np.unique(want)) >= 2
