@@ -84,7 +84,8 @@ def baseline_solve(system, grid, query, steps):
 
     Out-of-grid rule as the engine's default: bounded coordinates are clipped onto the grid, periodic
     ones wrapped (the periodic axis is padded with a copy of its first node). A node without an
-    admissible control keeps ``l``. Returns ``(values (steps+1, states) float32, seconds of the steps)``.
+    admissible control keeps ``l``. Returns ``(values (steps+1, states) float32, wall seconds of the
+    steps, CPU seconds of the steps)``.
     """
     from scipy.interpolate import RegularGridInterpolator
 
@@ -105,7 +106,7 @@ def baseline_solve(system, grid, query, steps):
     maximize = query.strategy == "max"
     values = np.empty((steps + 1, grid.states), dtype=np.float32)
     values[0] = l
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu_s()
     for k in range(1, steps + 1):
         v = values[k - 1].astype(np.float64).reshape(grid.shape)
         for ax, a in enumerate(grid.axes):
@@ -119,7 +120,7 @@ def baseline_solve(system, grid, query, steps):
             best = np.maximum(best, vu) if maximize else np.minimum(best, vu)
         moved = adm_nodes.any(axis=1)
         values[k] = np.where(moved, np.minimum(l, best), l).astype(np.float32)
-    return values, time.perf_counter() - t0
+    return values, time.perf_counter() - t0, _cpu_s() - c0
 
 
 # ---- measurements ------------------------------------------------------------------------------------
@@ -219,11 +220,14 @@ def main(argv=None) -> dict:
     sol = reach.solve(system, grid, query, steps)
     walls, loops, pres = [], [], []
     cpu0 = _cpu_s()
+    loop_cpu = []
     for _ in range(repeats):
+        c1 = _cpu_s()
         t0 = time.perf_counter()
         sol = reach.solve(system, grid, query, steps)
         walls.append(time.perf_counter() - t0)
         loops.append(sol.stats.solve_s)
+        loop_cpu.append(_cpu_s() - c1)
         pres.append(sol.stats.precompute_s)
     cpu_per_wall = (_cpu_s() - cpu0) / float(np.sum(walls))
     backups = sol.stats.backups
@@ -247,7 +251,7 @@ def main(argv=None) -> dict:
     out["backups_per_s_1_thread"] = backups / float(np.median(one))
 
     # baseline on the same grid, fewer steps; compared per backup
-    bvals, b_s = baseline_solve(system, grid, query, b_steps)
+    bvals, b_s, b_cpu = baseline_solve(system, grid, query, b_steps)
     b_backups = backups * b_steps / steps
     out["baseline"] = "numpy + scipy.interpolate.RegularGridInterpolator (linear, 4D, exact next states precomputed)"
     out["baseline_steps"] = b_steps
@@ -257,6 +261,11 @@ def main(argv=None) -> dict:
     out["baseline_backups_per_s"] = b_backups / b_s
     out["speedup_vs_baseline"] = out["backups_per_s"] / out["baseline_backups_per_s"]
     out["speedup_vs_baseline_incl_precompute"] = out["backups_per_s_incl_precompute"] / out["baseline_backups_per_s"]
+    # per CPU second (less sensitive to how much of the shared machine each phase got): the engine's
+    # CPU includes its precompute; the baseline's only its steps
+    out["backups_per_cpu_s_incl_precompute"] = backups / float(np.median(loop_cpu))
+    out["baseline_backups_per_cpu_s"] = b_backups / b_cpu
+    out["speedup_vs_baseline_per_cpu_s_incl_precompute"] = out["backups_per_cpu_s_incl_precompute"] / out["baseline_backups_per_cpu_s"]
     out["max_abs_diff_vs_baseline"] = float(np.max(np.abs(bvals - sol.values[: b_steps + 1])))
     out["max_abs_value"] = float(np.max(np.abs(sol.values[: b_steps + 1])))
     del bvals, sol

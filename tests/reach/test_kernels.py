@@ -166,7 +166,7 @@ def test_solve_matches_scipy_regular_grid_interpolator_baseline():
     system, grid, query = bench.workload((11, 10, 12, 9))
     steps = 4
     sol = reach.solve(system, grid, query, steps)
-    base, _ = bench.baseline_solve(system, grid, query, steps)
+    base, _, _ = bench.baseline_solve(system, grid, query, steps)
     assert np.max(np.abs(sol.values - base)) < 1e-5
     assert np.ptp(base[-1] - base[0]) > 0.1  # the recurrence moved the values
 
