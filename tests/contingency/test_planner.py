@@ -80,9 +80,8 @@ def test_solution_meets_dynamics_and_constraints(parked):
         assert clearance(states[1:], preds[h][1:]).min() >= -1e-6
         for other in HYPOTHESES:
             assert clearance(states[1:kb + 1], preds[other][1:kb + 1]).min() >= -1e-6
-    # every NLP constraint, evaluated by CasADi at the returned solution
-    nlp = pl._nlp
-    assert nlp.n_g > 0
+    # every NLP constraint (dynamics equalities included), re-evaluated by CasADi at the solution
+    assert pl._nlp.n_g > 0 and 0.0 <= pl.last_constraint_violation() <= 1e-6
     # the plan object mirrors the tree
     assert out.plan.shared.states.shape == (kb + 1, 4) and out.plan.shared.controls.shape == (kb, 2)
     for h in HYPOTHESES:

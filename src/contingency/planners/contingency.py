@@ -182,7 +182,6 @@ class _TreeNLP:
         pred = [opti.parameter(3, N + 1) for _ in range(K)]
         wts = opti.parameter(K)
         shared = opti.parameter(1, N + 1)  # 1 where state k is shared (k <= k_b)
-        active = opti.parameter(K)  # 1 = plan against hypothesis h, 0 = ruled out by the belief
         m = shared[:, 1:]  # control k shared iff state k+1 is
         U = [U0] + [U0 + ca.repmat(1 - m, 2, 1) * Dg for Dg in D]
         X = [ca.horzcat(x0, Xg) for Xg in Xv]
@@ -217,7 +216,7 @@ class _TreeNLP:
                 for qx, qy in fp.centres(hx, hy, hpsi, CASADI_OPS):
                     pairs.append((cx - qx) ** 2 + (cy - qy) ** 2)
             P = ca.vertcat(*pairs)  # (pairs, N) squared distances
-            relax = _BIG * (1 - active[h]) + S[h, :]
+            relax = S[h, :]
             if cfg.collision in ("pairs", "capsule"):
                 con(ca.vec(P + ca.repmat(relax, P.shape[0], 1)) >= ca.vec(ca.repmat(dmin2_k, P.shape[0], 1)),
                     len(pairs))
@@ -237,7 +236,7 @@ class _TreeNLP:
                        for o, (r, c) in zip(self.offsets, self.var_shapes)])
         if not np.array_equal(np.array(probe).ravel(), np.arange(self.offsets[-1])):
             raise RuntimeError("unexpected Opti variable layout")  # guards the slicing below
-        self.pack_p = ca.Function("pack_p", [x0, u_prev] + pred + [wts, shared, active], [opti.p])
+        self.pack_p = ca.Function("pack_p", [x0, u_prev] + pred + [wts, shared], [opti.p])
         bounds = ca.Function("bounds", [opti.p], [opti.lbg, opti.ubg])
         lbg, ubg = bounds(np.zeros(opti.p.shape[0]))
         self.lbg, self.ubg = np.array(lbg).ravel(), np.array(ubg).ravel()
@@ -304,6 +303,8 @@ class _LastPlan:
     Ds: list[np.ndarray]
     lam_g: np.ndarray
     lam_x: np.ndarray
+    x: np.ndarray  # the NLP's solution vector and parameter vector (for checks)
+    p: np.ndarray
 
 
 class ContingencyPlanner(Planner):
@@ -454,8 +455,7 @@ class ContingencyPlanner(Planner):
         b = inp.belief[keep] / inp.belief[keep].sum()
         w = (b + cfg.belief_floor) / (1.0 + len(keep) * cfg.belief_floor)
         kpreds = [preds[g] for g in keep]
-        p = np.array(nlp.pack_p(x0, self._u_prev, *[q.T for q in kpreds], w, shared[None, :],
-                                np.ones(len(keep)))).ravel()
+        p = np.array(nlp.pack_p(x0, self._u_prev, *[q.T for q in kpreds], w, shared[None, :])).ravel()
         warm = self._warm_guess(inp, hyps) if (cfg.warm_start and self._last is not None) else None
         if warm is None:
             guess, solver, duals = self._cold_guess(x0, kpreds, nlp), nlp.solver, {}
@@ -503,9 +503,18 @@ class ContingencyPlanner(Planner):
         #: the whole tree of the last successful solve: hypothesis -> (states (N+1, 4), controls (N, 2))
         self.last_tree = {h: (full[g], Us[g].T.copy()) for g, h in enumerate(hyps)}
         self._last = _LastPlan(inp.time_s, U0[:, :kb].T.copy(), plan, hyps, Xs, U0, Ds,
-                               np.array(res["lam_g"]).ravel(), np.array(res["lam_x"]).ravel())
+                               np.array(res["lam_g"]).ravel(), np.array(res["lam_x"]).ravel(), xopt, p)
         self._u_prev = U0[:, 0].copy()
         return out
+
+    def last_constraint_violation(self) -> float:
+        """Largest violation of any NLP constraint (dynamics, bounds, road, collision) at the last
+        accepted solution, re-evaluated by CasADi; nan if there is none."""
+        if self._last is None:
+            return math.nan
+        nlp = self._nlp_for(self._last.hyps)
+        g = np.array(nlp.g_fun(self._last.x, self._last.p)).ravel()
+        return float(max(np.max(nlp.lbg - g, initial=0.0), np.max(g - nlp.ubg, initial=0.0)))
 
     def with_config(self, **changes: Any) -> "ContingencyPlanner":
         """A new planner with the same policy and predictor and ``config`` fields replaced."""
