@@ -49,15 +49,21 @@ def backup(v_next, l, out, pidx, pw, eidx, ew, eoff, adm, maximize):
             for u in range(n_u):
                 if not adm[ix, u]:
                     continue
-                # stage 1: W = sum_c pw_c V[pidx_c * n_e + :], contiguous rows (slices: no index wraparound)
-                r = pidx[ix, u, 0] * n_e
-                w = np.float64(pw[ix, u, 0])
+                # stage 1: W = sum_c pw_c V[pidx_c * n_e + :], contiguous rows (slices: no index
+                # wraparound); corners of weight 0 are skipped, as before (no 0 * inf from an infinite l)
+                c0 = 0
+                while c0 < n_c - 1 and pw[ix, u, c0] == 0.0:
+                    c0 += 1
+                r = pidx[ix, u, c0] * n_e
+                w = np.float64(pw[ix, u, c0])
                 vr = v_next[r : r + n_e]
                 for j in range(n_e):
                     line[j] = w * vr[j]
-                for c in range(1, n_c):
-                    r = pidx[ix, u, c] * n_e
+                for c in range(c0 + 1, n_c):
                     w = np.float64(pw[ix, u, c])
+                    if w == 0.0:
+                        continue
+                    r = pidx[ix, u, c] * n_e
                     vr = v_next[r : r + n_e]
                     for j in range(n_e):
                         line[j] += w * vr[j]
