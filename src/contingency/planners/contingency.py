@@ -17,7 +17,7 @@ Constraints, for k = 1..N (the state at k = 0 is measured):
 - collision against hypothesis h at step k: the robot state of branch ``sel(k, h) = 0 if k <= k_b else h``
   (shared states are branch 0's) keeps each of its 3 footprint discs (r = 1.30 m, covering the 5 x 2 m
   car) ``r + r_c + margin + margin_rate t_k`` from the segment of the capsule (half-length 2 m, radius
-  r_c = 1.118 m) that covers the predicted human car ``P_h[k]`` (0.3 m + 0.1 m/s: predictions get worse
+  r_c = 1.118 m) that covers the predicted human car ``P_h[k]`` (0.5 m + 0.1 m/s: predictions get worse
   with lead time): 3 smooth-almost-everywhere constraints per step and hypothesis instead of 9 disc
   pairs (``collision="pairs"``); so the shared segment avoids every hypothesis, branch g only g.
 Cost: ``sum_g w_g J(X_g, U_g)`` with ``w_g = (b_g + eps) / (1 + K eps)``; the shared part of J is thus
@@ -110,7 +110,8 @@ class ContingencyConfig:
     discs: int = 3
     collision: str = "capsule"  # robot discs vs human capsule | "pairs": every disc pair | "softmin" of pairs
     softmin_tau: float = 0.25  # [m^2] softmin temperature: at most tau*log(discs^2) below the true min
-    margin: float = 0.3  # [m] added to the disc-disc clearance 2 r
+    margin: float = 0.5  # [m] beyond the covering shapes: prediction error, and highway-env flags a
+    #                      crash already when the cars would touch within one frame at their velocities
     margin_rate: float = 0.1  # [m/s] extra clearance per second of lead time (0.6 m at 6 s)
     corridor_margin: float = 0.0  # [m] shrinks the road-limit corridor
     slack_penalty: float = 1e4  # per m^2 of collision-constraint slack; any slack > 1e-6 = failure
