@@ -101,7 +101,7 @@ def build_transitions(system: JointSystem, grid: Grid, mode: str = "linear") -> 
             xs = np.repeat(X[start:stop], n_e, axis=0)
             es = np.tile(E, (stop - start, 1))
             if bayes:
-                upd = dataclasses.replace(learner, likelihood=_CellLikelihood(learner.likelihood, X[start:stop], xs)).update
+                upd = _with_likelihood(learner, _CellLikelihood(learner.likelihood, X[start:stop], xs)).update
         for u in range(n_u):
             en = update_grid(E, X[start:stop], u) if update_grid is not None else upd(es, xs, u)
             en = np.asarray(en, dtype=np.float64)
@@ -128,7 +128,7 @@ def _logodds_shifts(learner, X: np.ndarray, E: np.ndarray, n_u: int) -> Optional
     if type(learner) is not BayesLearner or learner.coords != "logodds":
         return None
     n_x, de = X.shape[0], E.shape[1]
-    learner = dataclasses.replace(learner, likelihood=_CellLikelihood(learner.likelihood, X, X))  # once
+    learner = _with_likelihood(learner, _CellLikelihood(learner.likelihood, X, X))  # evaluated once
     shifts = []
     for u in range(n_u):
         sh = np.asarray(learner.update(np.zeros((n_x, de)), X, u), dtype=np.float64)
@@ -140,6 +140,14 @@ def _logodds_shifts(learner, X: np.ndarray, E: np.ndarray, n_u: int) -> Optional
                 return None
         shifts.append(np.ascontiguousarray(sh))
     return shifts
+
+
+def _with_likelihood(learner: BayesLearner, likelihood) -> BayesLearner:
+    """A copy of ``learner`` with another likelihood function (the learner itself if that fails)."""
+    try:
+        return dataclasses.replace(learner, likelihood=likelihood)
+    except (TypeError, ValueError):
+        return learner
 
 
 class _CellLikelihood:
