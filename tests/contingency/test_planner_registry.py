@@ -69,3 +69,26 @@ def test_stop_and_go_waits_for_the_human():
         if k == 8:
             assert x[1] > 11.0 + 2.4  # stopped before the stop line while the human approaches
     assert x[1] < 11.0  # and went once it had passed
+
+
+def test_the_documented_plugin_example_runs_as_written():
+    """The example in contingency.planners.baselines' docstring, executed verbatim (name changed)."""
+    import textwrap
+
+    import contingency.planners.baselines as baselines
+    from contingency.geometry import IntersectionGeometry
+    from contingency.planners.baselines import pure_pursuit_steering
+
+    doc = baselines.__doc__
+    code = textwrap.dedent(doc.split("::\n")[1].split("\nafter which")[0])
+    assert len([ln for ln in code.strip().splitlines()]) < 30
+    code = code.replace('"constant-speed"', '"doc-example"')
+    ns = dict(Planner=Planner, PlannerInput=PlannerInput, PlannerOutput=PlannerOutput,
+              PlannerDiagnostics=PlannerDiagnostics, IntersectionGeometry=IntersectionGeometry, np=np,
+              pure_pursuit_steering=pure_pursuit_steering, register_planner=register_planner)
+    try:
+        exec(compile(code, "baselines-docstring", "exec"), ns)
+        out = make_planner("doc-example", speed=5.0).plan(inp([2.0, 30.0, -math.pi / 2, 4.0]))
+        assert out.acceleration == pytest.approx(1.0) and abs(out.steering) < 1e-9
+    finally:
+        _REGISTRY.pop("doc-example", None)

@@ -1,6 +1,6 @@
 """Simple baseline planners; ``constant-speed`` doubles as the documented plug-in example.
 
-Plugging in a planner (this is the whole of it, 20 lines)::
+Plugging in a planner (this is the whole of it, 18 lines; the test suite executes it verbatim)::
 
     class ConstantSpeedPlanner(Planner):
         '''Hold ``speed`` (m/s) along the robot's left-turn route, ignoring the human.'''
