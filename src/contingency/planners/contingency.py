@@ -241,8 +241,10 @@ class _TreeNLP:
         bounds = ca.Function("bounds", [opti.p], [opti.lbg, opti.ubg])
         lbg, ubg = bounds(np.zeros(opti.p.shape[0]))
         self.lbg, self.ubg = np.array(lbg).ravel(), np.array(ubg).ravel()
-        ipopt = {"print_level": 0, "sb": "yes", "max_iter": cfg.max_iter_cold, "tol": 1e-6,
-                 "constr_viol_tol": 1e-8, "acceptable_constr_viol_tol": 1e-8,
+        # tolerances: constraint violation 5e-7 (unscaled; the planner itself rejects > 1e-6), scaled
+        # optimality 1e-5 (the last iterations only polish the objective in the 7th digit)
+        ipopt = {"print_level": 0, "sb": "yes", "max_iter": cfg.max_iter_cold, "tol": 1e-5,
+                 "constr_viol_tol": 5e-7, "acceptable_constr_viol_tol": 5e-7,
                  "max_wall_time": cfg.max_wall_s, "linear_solver": "mumps", "mu_strategy": "adaptive",
                  # measured 12-15% less CPU per solve on this problem, same iterations and successes:
                  "fast_step_computation": "yes", "mumps_permuting_scaling": 0, "mumps_scaling": 0,
