@@ -155,6 +155,7 @@ def shape_checks(rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]
         out["max_ttl_more_efficient_than_safeguard_all"] = {
             "holds": all(r["efficiency_mean_m"] < ref for r in mt),
             "evidence": {"safeguard-all": ref, **{f"max-ttl/{r['prior']}": r["efficiency_mean_m"] for r in mt}},
+            "time_to_goal_s": {f"{r['planner']}/{r['prior']}": r.get("time_to_goal_mean_s") for r in sg + mt},
         }
     else:
         out["max_ttl_more_efficient_than_safeguard_all"] = {"holds": None, "evidence": {}}
