@@ -214,6 +214,9 @@ def test_bad_configuration_and_belief_size_rejected():
         ContingencyConfig(dt=float("nan"))
     with pytest.raises(ValueError, match="a_min"):
         ContingencyConfig(a_min=1.0)
+    with pytest.raises(ValueError, match="no_such_option"):
+        ContingencyPlanner(SafeguardAll(), FixedPredictor({"straight": FAR, "left": FAR}),
+                           ContingencyConfig(ipopt=(("no_such_option", 1),)))
     pl = ContingencyPlanner(SafeguardAll(), FixedPredictor({"straight": FAR, "left": FAR}), CFG)
     with pytest.raises(ValueError, match="belief"):
         pl.plan(PlannerInput(0.0, robot_on_route(85.0, 5.0), np.array([FAR]), np.array([0.2, 0.3, 0.5])))

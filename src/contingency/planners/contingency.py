@@ -258,8 +258,11 @@ class _TreeNLP:
         self.g_fun = ca.Function("g", [opti.x, opti.p], [opti.g])  # all constraints, for checks
         nlp = {"x": opti.x, "p": opti.p, "f": opti.f, "g": opti.g}
         common = {"expand": True, "print_time": False, "detect_simple_bounds": True, "calc_lam_p": False}
-        self.solver = ca.nlpsol("contingency", "ipopt", nlp, dict(common, ipopt=ipopt))
-        self.warm_solver = ca.nlpsol("contingency_warm", "ipopt", nlp, dict(common, ipopt=warm))
+        try:
+            self.solver = ca.nlpsol("contingency", "ipopt", nlp, dict(common, ipopt=ipopt))
+            self.warm_solver = ca.nlpsol("contingency_warm", "ipopt", nlp, dict(common, ipopt=warm))
+        except RuntimeError as exc:  # e.g. an unknown or ill-typed entry of cfg.ipopt
+            raise ValueError(f"ipopt options {dict(cfg.ipopt)} rejected by Ipopt: {str(exc).splitlines()[-1]}") from None
         self.n_x, self.n_g = int(opti.x.shape[0]), int(opti.g.shape[0])
         if sum(self.g_blocks) * N != self.n_g:
             raise RuntimeError("unexpected Opti constraint layout")
