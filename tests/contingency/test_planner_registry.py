@@ -21,6 +21,8 @@ def test_contract_names_are_registered():
         assert n in names
     with pytest.raises(ValueError, match="valid names: adaptive-ttl, constant-speed"):
         make_planner("no-such-planner")
+    with pytest.raises(ValueError, match="accepted keywords: .*branch_time_s"):
+        make_planner("heuristic", branch_time=1.0)  # a typo is an error, not ignored
 
 
 def test_register_a_new_planner_by_name():

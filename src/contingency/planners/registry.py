@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 from typing import Any, Callable
 
 from .base import Planner
@@ -32,4 +33,12 @@ def make_planner(name: str, **kw: Any) -> Planner:
         factory = _REGISTRY[name]
     except KeyError:
         raise ValueError(f"unknown planner {name!r}; valid names: {', '.join(available_planners())}") from None
+    try:
+        sig = inspect.signature(factory)
+    except (TypeError, ValueError):  # builtins without a signature: let the call decide
+        return factory(**kw)
+    try:
+        sig.bind(**kw)
+    except TypeError as exc:
+        raise ValueError(f"planner {name!r}: {exc}; accepted keywords: {', '.join(sig.parameters) or 'none'}") from None
     return factory(**kw)
