@@ -50,6 +50,7 @@ construction) while it lasts, else brakes (a = max(a_min, -v / dt), steering hel
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import dataclass, field, fields, replace
@@ -310,6 +311,7 @@ class _LastPlan:
     Xs: list[np.ndarray]
     U0: np.ndarray
     Ds: list[np.ndarray]
+    Us: list[np.ndarray]  # full controls (2, N) per branch
     lam_g: np.ndarray
     lam_x: np.ndarray
     x: np.ndarray  # the NLP's solution vector and parameter vector (for checks)
@@ -334,7 +336,12 @@ class ContingencyPlanner(Planner):
         self.predictor = predictor or RouteFollowingPredictor(human_speed, self.config.geometry,
                                                               self.config.hypotheses)
         self._label = label or f"contingency[{self.policy.name}]"
-        self._nlp = _nlp_for(self.config)  # the full tree; sub-trees are built on first use
+        self._nlp = _nlp_for(self.config)  # the full tree
+        if len(self.config.hypotheses) <= 3:  # and every sub-tree, now rather than mid-episode
+            hs = self.config.hypotheses
+            for r in range(1, len(hs)):
+                for sub in itertools.combinations(hs, r):
+                    self._nlp_for(sub)
         self.reset()
 
     def _nlp_for(self, hyps: tuple[str, ...]) -> _TreeNLP:
@@ -397,24 +404,31 @@ class ContingencyPlanner(Planner):
         return float(np.min(collision_clearance(robot, human, cfg.collision, cfg.discs, cfg.margin)))
 
     def _warm_guess(self, inp: PlannerInput, hyps: tuple[str, ...]):
-        """The last solution shifted to now; None if it is too old or planned for other hypotheses
-        (a branch that ignored a hypothesis now back in play is a bad start: cold-start instead)."""
+        """The last solution shifted to now, restricted to ``hyps`` if hypotheses were pruned since;
+        None if it is too old or a hypothesis came back (a branch that ignored it is a bad start).
+        Returns (guess, shift, same_hypotheses)."""
         last, cfg = self._last, self.config
         j = int(round((inp.time_s - last.time_s) / cfg.dt))
-        if j < 1 or j >= cfg.horizon_steps or hyps != last.hyps:
+        if j < 1 or j >= cfg.horizon_steps or not set(hyps) <= set(last.hyps):
             return None
         def shift(A: np.ndarray) -> np.ndarray:
             return np.hstack([A[:, j:], np.repeat(A[:, -1:], j, axis=1)])
-        U0, Ds = shift(last.U0), [shift(D) for D in last.Ds]
+        if hyps == last.hyps:
+            X_old, U0, Ds = last.Xs, shift(last.U0), [shift(D) for D in last.Ds]
+        else:  # hypotheses were pruned: the kept branches remain feasible for their hypotheses
+            src = [last.hyps.index(h) for h in hyps]
+            X_old = [last.Xs[g] for g in src]
+            U0 = shift(last.Us[src[0]])
+            Ds = [shift(last.Us[g]) - U0 for g in src[1:]]
         Xs = []
-        for X in last.Xs:
+        for X in X_old:
             Xn = shift(X)
             for k in range(cfg.horizon_steps - j, cfg.horizon_steps):  # extend by rolling out
                 Xn[:, k] = bicycle_step(Xn[:, k - 1], [0.0, U0[1, k]], cfg.dt, cfg.substeps)
             Xn[2] += 2 * np.pi * np.round((inp.robot_state[2] - Xn[2, 0]) / (2 * np.pi))
             Xn[3] = np.clip(Xn[3], 0.0, cfg.v_max)
             Xs.append(Xn)
-        return (Xs, U0, Ds), j
+        return (Xs, U0, Ds), j, hyps == last.hyps
 
     def _start_in_collision(self, x0: np.ndarray, preds: list[np.ndarray]) -> bool:
         """The covering shapes overlap now (margin not counted): row 0 of a prediction is the human now."""
@@ -469,9 +483,9 @@ class ContingencyPlanner(Planner):
         if warm is None:
             guess, solver, duals = self._cold_guess(x0, kpreds, nlp), nlp.solver, {}
         else:
-            guess, j = warm
-            solver, duals = nlp.solver, {}
-            if cfg.warm_duals:
+            guess, j, same = warm
+            solver, duals = nlp.solver, {}  # after pruning: primal guess only (other multipliers)
+            if cfg.warm_duals and same:
                 lam_g, lam_x = nlp.shift_duals(self._last.lam_g, self._last.lam_x, j)
                 solver, duals = nlp.warm_solver, {"lam_g0": lam_g, "lam_x0": lam_x}
         t0 = time.perf_counter()
@@ -511,7 +525,7 @@ class ContingencyPlanner(Planner):
             branch_time_s=tb, k_b=kb))
         #: the whole tree of the last successful solve: hypothesis -> (states (N+1, 4), controls (N, 2))
         self.last_tree = {h: (full[g], Us[g].T.copy()) for g, h in enumerate(hyps)}
-        self._last = _LastPlan(inp.time_s, U0[:, :kb].T.copy(), plan, hyps, Xs, U0, Ds,
+        self._last = _LastPlan(inp.time_s, U0[:, :kb].T.copy(), plan, hyps, Xs, U0, Ds, Us,
                                np.array(res["lam_g"]).ravel(), np.array(res["lam_x"]).ravel(), xopt, p)
         self._u_prev = U0[:, 0].copy()
         return out
