@@ -404,3 +404,16 @@ def test_real_registries_reject_unknown_names_before_running(tmp_path):
             with pytest.raises(ValueError, match=r"unknown driver\(s\) \['reckless'\]"):
                 run_sweep(spec, st, workers=0, progress=False)
         assert len(st) == 0
+
+
+def imports_probe(params: dict) -> dict:
+    """Reports whether the spec's plug-in module was imported in this (worker) process."""
+    return {"imported": "test_store" in sys.modules, **fake_episode(params)}
+
+
+def test_plugin_imports_reach_the_workers(tmp_path):
+    spec = _spec(planners=["max-ttl"], seeds=1, imports=["test_store"])
+    _, snap = _run(spec, tmp_path / "s.sqlite", workers=2, episode_fn=imports_probe)
+    assert snap and all(s[4]["imported"] for s in snap)
+    with pytest.raises(ValueError, match="cannot import plug-in module 'no_such_plugin_xyz'"):
+        _run(_spec(imports=["no_such_plugin_xyz"]), tmp_path / "t.sqlite", workers=0)
