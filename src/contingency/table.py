@@ -325,7 +325,10 @@ def write_outputs(table: Mapping[str, Any], out: str | Path) -> dict[str, Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths = {"markdown": out / "table.md", "csv": out / "table.csv", "json": out / "table.json",
              "plot": out / "efficiency_vs_safety.png"}
-    parts = [f"# Driving table: {table.get('sweep', '')}\n", to_markdown(table)]
+    head = f"# Driving table: {table.get('sweep', '')}\n"
+    if table.get("code_version"):
+        head += f"\nCode: `{table['code_version']}`; store: `{table.get('store', '')}`.\n"
+    parts = [head, to_markdown(table)]
     for k, rows in table.items():
         if k.startswith("rows_by_") and rows:
             parts.append(f"\n## By {k[len('rows_by_'):]}\n\n" + breakdown_markdown(rows, k[len("rows_by_"):]))
@@ -347,6 +350,18 @@ def add_table_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--from-store", action="store_true", help="do not run anything: rebuild from the store")
     g.add_argument("--out", type=Path, default=None,
                    help="output folder (default results/driving_table or results/driving_table_quick)")
+
+
+def _code_version() -> str | None:
+    """``git describe --always --dirty`` of this source checkout, or None outside a git checkout."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
 
 
 def table_command(args: argparse.Namespace) -> int:
@@ -378,6 +393,7 @@ def table_command(args: argparse.Namespace) -> int:
     table = build_table(episodes, spec.planners, missing=len(hashes) - len(episodes), name=spec.name,
                         breakdown=("goal", *spec.levels))
     table["store"] = str(store_path)
+    table["code_version"] = _code_version()
     paths = write_outputs(table, out)
     if args.json:
         print(json.dumps(table))
