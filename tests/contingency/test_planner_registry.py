@@ -94,3 +94,11 @@ def test_the_documented_plugin_example_runs_as_written():
         assert out.acceleration == pytest.approx(1.0) and abs(out.steering) < 1e-9
     finally:
         _REGISTRY.pop("doc-example", None)
+
+
+def test_config_overrides_by_dict_for_sweeps():
+    pl = make_planner("heuristic", config={"horizon_steps": 20, "weights": {"speed": 0.3}, "ipopt": {"max_cpu_time": 5.0}})
+    assert pl.config.horizon_steps == 20 and pl.config.weights.speed == 0.3
+    assert pl.plan(inp([2.0, 30.0, -math.pi / 2, 5.0])).diagnostics.success
+    with pytest.raises(ValueError, match="config"):
+        make_planner("heuristic", config={"horizon": 20})

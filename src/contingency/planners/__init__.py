@@ -7,7 +7,8 @@ Registered names (``make_planner(name, **kw)``):
   ``branch_time_s(x_h, b)``, e.g. ``reach.scenarios.intersection.ttl_oracle(model)``).
   Common keywords: ``model`` (``reach``'s IntersectionModel: gives the human speed, and the predictor
   when ``prediction="boltzmann"``), ``prediction`` ("route" default | "boltzmann"), ``human_speed``
-  (m/s, default ``model.speed`` or 6), ``config`` (:class:`ContingencyConfig`); ``heuristic`` also
+  (m/s, default ``model.speed`` or 6), ``config`` (:class:`ContingencyConfig` or a dict of its fields,
+  e.g. ``{"horizon_steps": 25, "ipopt": {"print_level": 0}}``); ``heuristic`` also
   takes ``branch_time_s`` (default 0.3265).
 - ``constant-speed``, ``stop-and-go``: rule-based baselines (:mod:`contingency.planners.baselines`).
 """
@@ -42,8 +43,29 @@ def _predictor(model: Any, prediction: str, human_speed: float | None, config: C
     raise ValueError(f"prediction must be 'route' or 'boltzmann', got {prediction!r}")
 
 
+def _as_config(config: Any) -> ContingencyConfig:
+    """A ContingencyConfig from None, a ContingencyConfig, or a JSON-able dict of its fields (sweeps)."""
+    if config is None:
+        return ContingencyConfig()
+    if isinstance(config, ContingencyConfig):
+        return config
+    if isinstance(config, dict):
+        kw = dict(config)
+        if "weights" in kw and isinstance(kw["weights"], dict):
+            kw["weights"] = CostWeights(**kw["weights"])
+        if "ipopt" in kw and isinstance(kw["ipopt"], dict):
+            kw["ipopt"] = tuple(sorted(kw["ipopt"].items()))
+        if "hypotheses" in kw:
+            kw["hypotheses"] = tuple(kw["hypotheses"])
+        try:
+            return ContingencyConfig(**kw)
+        except TypeError as exc:
+            raise ValueError(f"config: {exc}") from None
+    raise ValueError(f"config must be a ContingencyConfig or a dict of its fields, got {type(config).__name__}")
+
+
 def _contingency(policy, label: str, model, prediction, human_speed, config) -> ContingencyPlanner:
-    config = config if config is not None else ContingencyConfig()
+    config = _as_config(config)
     return ContingencyPlanner(policy, _predictor(model, prediction, human_speed, config), config, label=label)
 
 
