@@ -25,12 +25,12 @@ counted once. J = lateral offset^2 + (v - v_ref)^2 + comfort (a^2, delta^2, rate
 delta, the first against the previously applied control) - progress along the route at the end.
 
 Prediction: by default :class:`~contingency.prediction.RouteFollowingPredictor` (constant speed along
-each hypothesis' lane centre, pure pursuit from the observed pose), because it costs ~1 ms per replan
+each hypothesis' lane centre, pure pursuit from the observed pose), because it costs 0.5 ms per replan
 and is what the ``highway`` Dubins human does when it holds its lane's turn rate (speed / 13 m).
 ``prediction="boltzmann"`` (registry) or ``predictor=BoltzmannDubinsPredictor(model)`` plans against
 ``reach``'s own Boltzmann model (most likely action per goal); that is the same model the simulated
-human samples from, but it costs 15-30 ms per replan (60 likelihood evaluations), which alone would
-exceed the real-time budget, and its modal left turn cuts the corner by up to 3.5 m (away from the
+human samples from, but it costs 9 ms per replan on an idle core (60 likelihood evaluations; more
+than the median solve itself), and its modal left turn cuts the corner by up to 3.5 m (away from the
 robot's path).
 
 Hypotheses whose belief is below ``prune_belief`` (1e-2) are ruled out: the tree is then built over
