@@ -417,3 +417,33 @@ def test_plugin_imports_reach_the_workers(tmp_path):
     assert snap and all(s[4]["imported"] for s in snap)
     with pytest.raises(ValueError, match="cannot import plug-in module 'no_such_plugin_xyz'"):
         _run(_spec(imports=["no_such_plugin_xyz"]), tmp_path / "t.sqlite", workers=0)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _real_available(), reason="needs reach.scenarios.intersection and the planners")
+def test_real_planner_failures_are_recorded_and_the_sweep_goes_on(tmp_path):
+    from contingency.planners import register_planner
+    from contingency.planners.baselines import ConstantSpeedPlanner
+
+    class RaisingPlanner(ConstantSpeedPlanner):
+        def compute_plan(self, inp):
+            raise RuntimeError("solver failed on purpose")
+
+    def broken_factory():
+        raise RuntimeError("planner construction failed on purpose")
+
+    register_planner("test-raises-in-plan", RaisingPlanner, overwrite=True)
+    register_planner("test-raises-at-build", broken_factory, overwrite=True)
+    spec = SweepSpec.from_dict({
+        "name": "failing", "planners": ["test-raises-at-build", "test-raises-in-plan", "safeguard-all"],
+        "drivers": ["noisily-rational"], "goals": ["straight"], "priors": {"uniform": 0.5},
+        "levels": {"robot_speed": {"fast": 5.0}}, "seeds": 1, "episode": {"duration_s": 1.0},
+    })
+    with EpisodeStore(tmp_path / "s.sqlite") as st:
+        report = run_sweep(spec, st, workers=0, progress=False)  # inline: the test's registrations apply
+        by = {e.key["planner"]: e for e in st.episodes()}
+    assert report.ran == 3 and report.failed == 1
+    assert not by["test-raises-at-build"].ok and "construction failed on purpose" in by["test-raises-at-build"].error
+    in_plan = by["test-raises-in-plan"]  # the episode catches it per step: brake fallback, recorded
+    assert in_plan.ok and in_plan.record["fallbacks"] > 0
+    assert by["safeguard-all"].ok
