@@ -613,7 +613,10 @@ def _run_dask(fn: EpisodeFn | str, imports: Sequence[str], todo: Sequence[Episod
     from distributed import Client, as_completed
 
     own = not isinstance(scheduler, Client)
-    client = Client(scheduler) if own else scheduler
+    try:
+        client = Client(scheduler) if own else scheduler
+    except (OSError, TimeoutError) as e:
+        raise ValueError(f"--scheduler {scheduler!r}: cannot connect to a dask scheduler there ({e})") from None
     try:
         warm, warm_params = warmup
         if warm is not None and warm_params:

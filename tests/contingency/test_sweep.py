@@ -447,3 +447,12 @@ def test_real_planner_failures_are_recorded_and_the_sweep_goes_on(tmp_path):
     in_plan = by["test-raises-in-plan"]  # the episode catches it per step: brake fallback, recorded
     assert in_plan.ok and in_plan.record["fallbacks"] > 0
     assert by["safeguard-all"].ok
+
+
+def test_unreachable_scheduler_is_a_clear_error(tmp_path):
+    pytest.importorskip("distributed")
+    import dask
+
+    with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):
+        with pytest.raises(ValueError, match="cannot connect to a dask scheduler"):
+            _run(_spec(seeds=1), tmp_path / "s.sqlite", scheduler="tcp://127.0.0.1:9")
