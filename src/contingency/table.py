@@ -327,7 +327,7 @@ def write_outputs(table: Mapping[str, Any], out: str | Path) -> dict[str, Path]:
              "plot": out / "efficiency_vs_safety.png"}
     head = f"# Driving table: {table.get('sweep', '')}\n"
     if table.get("code_version"):
-        head += f"\nCode: `{table['code_version']}`; store: `{table.get('store', '')}`.\n"
+        head += f"\nTable built at code `{table['code_version']}` from `{table.get('store', '')}`.\n"
     parts = [head, to_markdown(table)]
     for k, rows in table.items():
         if k.startswith("rows_by_") and rows:
