@@ -16,11 +16,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping
 
-__all__ = ["STATUS_OK", "STATUS_FAILED", "StoredEpisode", "EpisodeStore", "config_hash", "canonical_json"]
+__all__ = ["STATUS_OK", "STATUS_FAILED", "StoredEpisode", "EpisodeStore", "config_hash", "canonical_json",
+           "code_version"]
 
 STATUS_OK = "ok"
 STATUS_FAILED = "failed"
-_SCHEMA_VERSION = "1"
+_SCHEMA_VERSION = "2"
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (name TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -32,7 +33,8 @@ CREATE TABLE IF NOT EXISTS episodes (
     record_json TEXT,
     error       TEXT,
     elapsed_s   REAL NOT NULL,
-    finished_at REAL NOT NULL
+    finished_at REAL NOT NULL,
+    code_version TEXT
 );
 """
 
@@ -40,6 +42,18 @@ CREATE TABLE IF NOT EXISTS episodes (
 def canonical_json(obj: Any) -> str:
     """JSON with sorted keys and no whitespace: equal data gives equal text."""
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=True)
+
+
+def code_version() -> str | None:
+    """``git describe --always --dirty`` of this source checkout, or None outside a git checkout."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return (out.stdout.strip() or None) if out.returncode == 0 else None
 
 
 def config_hash(params: Mapping[str, Any], salt: str = "") -> str:
@@ -59,6 +73,7 @@ class StoredEpisode:
     record: dict[str, Any] | None
     error: str | None
     elapsed_s: float
+    code_version: str | None = None
 
     @property
     def ok(self) -> bool:
@@ -82,6 +97,9 @@ class EpisodeStore:
             row = self._conn.execute("SELECT value FROM meta WHERE name='schema'").fetchone()
             if row is None:
                 self._conn.execute("INSERT INTO meta VALUES ('schema', ?)", (_SCHEMA_VERSION,))
+            elif row[0] == "1":  # v1 had no code_version column
+                self._conn.execute("ALTER TABLE episodes ADD COLUMN code_version TEXT")
+                self._conn.execute("UPDATE meta SET value = ? WHERE name = 'schema'", (_SCHEMA_VERSION,))
             elif row[0] != _SCHEMA_VERSION:
                 raise ValueError(
                     f"store {self.path}: schema version {row[0]!r}, this code reads {_SCHEMA_VERSION!r}"
@@ -97,15 +115,17 @@ class EpisodeStore:
         record: Mapping[str, Any] | None = None,
         error: str | None = None,
         elapsed_s: float = 0.0,
+        code_version: str | None = None,
     ) -> None:
-        """Store (or replace) one finished episode and commit at once."""
+        """Store (or replace) one finished episode and commit at once (``code_version``: provenance)."""
         if status not in (STATUS_OK, STATUS_FAILED):
             raise ValueError(f"status must be 'ok' or 'failed', got {status!r}")
         if status == STATUS_OK and record is None:
             raise ValueError("record is required when status is 'ok'")
         with self._conn:
             self._conn.execute(
-                "INSERT OR REPLACE INTO episodes VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                "INSERT OR REPLACE INTO episodes (config_hash, key_json, params_json, status, record_json, error, "
+                "elapsed_s, finished_at, code_version) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (
                     config_hash,
                     canonical_json(dict(key)),
@@ -115,6 +135,7 @@ class EpisodeStore:
                     error,
                     float(elapsed_s),
                     time.time(),
+                    code_version,
                 ),
             )
 
@@ -137,14 +158,14 @@ class EpisodeStore:
     def get(self, config_hash: str) -> StoredEpisode | None:
         """The episode stored under ``config_hash``, or ``None``."""
         row = self._conn.execute(
-            "SELECT * FROM episodes WHERE config_hash = ?", (config_hash,)
+            f"SELECT {_COLUMNS} FROM episodes WHERE config_hash = ?", (config_hash,)
         ).fetchone()
         return None if row is None else _to_episode(row)
 
     def episodes(self, hashes: Iterable[str] | None = None) -> list[StoredEpisode]:
         """Stored episodes (all, or those among ``hashes``), sorted by hash for a stable order."""
         if hashes is None:
-            rows = self._conn.execute("SELECT * FROM episodes ORDER BY config_hash").fetchall()
+            rows = self._conn.execute(f"SELECT {_COLUMNS} FROM episodes ORDER BY config_hash").fetchall()
             return [_to_episode(r) for r in rows]
         found = [self.get(h) for h in sorted(set(hashes))]
         return [e for e in found if e is not None]
@@ -166,8 +187,11 @@ class EpisodeStore:
         self.close()
 
 
+_COLUMNS = "config_hash, key_json, params_json, status, record_json, error, elapsed_s, code_version"
+
+
 def _to_episode(row: tuple) -> StoredEpisode:
-    h, key_json, params_json, status, record_json, error, elapsed_s, _finished = row
+    h, key_json, params_json, status, record_json, error, elapsed_s, code_version = row
     return StoredEpisode(
         config_hash=h,
         key=json.loads(key_json),
@@ -176,4 +200,5 @@ def _to_episode(row: tuple) -> StoredEpisode:
         record=None if record_json is None else json.loads(record_json),
         error=error,
         elapsed_s=float(elapsed_s),
+        code_version=code_version,
     )

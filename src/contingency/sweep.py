@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
-from contingency.store import STATUS_FAILED, STATUS_OK, EpisodeStore, canonical_json, config_hash
+from contingency.store import STATUS_FAILED, STATUS_OK, EpisodeStore, canonical_json, code_version, config_hash
 
 __all__ = [
     "GOALS",
@@ -481,13 +481,14 @@ def run_sweep(
     todo = [e for e in episodes if e.config_hash not in done]
     warm_params = _warm_groups(todo, spec.warm_by) if warm is not None else []
     t0 = time.perf_counter()
+    version = code_version() if todo else None
     bar = _progress(spec.name, len(episodes), len(episodes) - len(todo), progress)
     failed = 0
 
     def record(ep: Episode, result: tuple[str, dict | None, str | None, float]) -> None:
         nonlocal failed
         status, rec, err, elapsed = result
-        store.put(ep.config_hash, ep.key, ep.params, status, rec, err, elapsed)
+        store.put(ep.config_hash, ep.key, ep.params, status, rec, err, elapsed, code_version=version)
         failed += status == STATUS_FAILED
         if failed:
             bar.set_postfix(failed=failed, refresh=False)

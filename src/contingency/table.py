@@ -22,7 +22,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from contingency.paper_values import PAPER_PLANNER_LABELS, paper_row
-from contingency.store import EpisodeStore, StoredEpisode
+from contingency.store import EpisodeStore, StoredEpisode, code_version
 
 __all__ = [
     "ROW_KEYS",
@@ -205,6 +205,7 @@ def build_table(episodes: Sequence[StoredEpisode], planner_order: Sequence[str] 
         "failures": sum(1 for e in episodes if not e.ok),
         "missing": missing,
         "failure_messages": dict(sorted(errors.items(), key=lambda kv: -kv[1])[:10]),
+        "episode_code_versions": _count(e.code_version or "unknown" for e in episodes),
         "timing": timing,
     }
 
@@ -219,6 +220,13 @@ def breakdown_markdown(rows: Sequence[Mapping[str, Any]], field: str) -> str:
                      f"| {_ms(r['safety_mean_m'], r['safety_std_m'])} | {_rate(r['collision_rate'])} "
                      f"| {r['failures']} |")
     return "\n".join(lines) + "\n"
+
+
+def _count(items: Iterable[str]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for it in items:
+        out[it] = out.get(it, 0) + 1
+    return dict(sorted(out.items()))
 
 
 def _ms(mean: float | None, std: float | None) -> str:
@@ -328,6 +336,9 @@ def write_outputs(table: Mapping[str, Any], out: str | Path) -> dict[str, Path]:
     head = f"# Driving table: {table.get('sweep', '')}\n"
     if table.get("code_version"):
         head += f"\nTable built at code `{table['code_version']}` from `{table.get('store', '')}`.\n"
+    versions = table.get("episode_code_versions") or {}
+    if versions:
+        head += "Episodes computed at code: " + ", ".join(f"`{v}` ({n})" for v, n in versions.items()) + ".\n"
     parts = [head, to_markdown(table)]
     for k, rows in table.items():
         if k.startswith("rows_by_") and rows:
@@ -350,18 +361,6 @@ def add_table_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--from-store", action="store_true", help="do not run anything: rebuild from the store")
     g.add_argument("--out", type=Path, default=None,
                    help="output folder (default results/driving_table or results/driving_table_quick)")
-
-
-def _code_version() -> str | None:
-    """``git describe --always --dirty`` of this source checkout, or None outside a git checkout."""
-    import subprocess
-
-    try:
-        out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=Path(__file__).resolve().parent,
-                             capture_output=True, text=True, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() or None if out.returncode == 0 else None
 
 
 def table_command(args: argparse.Namespace) -> int:
@@ -393,7 +392,7 @@ def table_command(args: argparse.Namespace) -> int:
     table = build_table(episodes, spec.planners, missing=len(hashes) - len(episodes), name=spec.name,
                         breakdown=("goal", *spec.levels))
     table["store"] = str(store_path)
-    table["code_version"] = _code_version()
+    table["code_version"] = code_version()
     paths = write_outputs(table, out)
     if args.json:
         print(json.dumps(table))

@@ -4,7 +4,7 @@ import sqlite3
 
 import pytest
 
-from contingency.store import STATUS_FAILED, STATUS_OK, EpisodeStore, canonical_json, config_hash
+from contingency.store import STATUS_FAILED, STATUS_OK, EpisodeStore, canonical_json, code_version, config_hash
 
 
 def test_config_hash_is_order_independent_and_sensitive():
@@ -65,3 +65,31 @@ def test_schema_mismatch_is_a_clear_error(tmp_path):
     con.close()
     with pytest.raises(ValueError, match="schema version"):
         EpisodeStore(path)
+
+
+def test_code_version_is_stored_and_v1_stores_are_migrated(tmp_path):
+    with EpisodeStore(tmp_path / "s.sqlite") as st:
+        st.put("h", {}, {}, STATUS_OK, {"x": 1}, code_version="abc123-dirty")
+        st.put("g", {}, {}, STATUS_OK, {"x": 2})
+        assert st.get("h").code_version == "abc123-dirty" and st.get("g").code_version is None
+    old = tmp_path / "v1.sqlite"  # a store written by schema 1 (no code_version column)
+    con = sqlite3.connect(old)
+    with con:
+        con.executescript("""
+            CREATE TABLE meta (name TEXT PRIMARY KEY, value TEXT NOT NULL);
+            INSERT INTO meta VALUES ('schema', '1');
+            CREATE TABLE episodes (config_hash TEXT PRIMARY KEY, key_json TEXT NOT NULL, params_json TEXT NOT NULL,
+                status TEXT NOT NULL, record_json TEXT, error TEXT, elapsed_s REAL NOT NULL, finished_at REAL NOT NULL);
+            INSERT INTO episodes VALUES ('h1', '{}', '{}', 'ok', '{"x": 1}', NULL, 0.5, 0.0);
+        """)
+    con.close()
+    with EpisodeStore(old) as st:
+        e = st.get("h1")
+        assert e.record == {"x": 1} and e.code_version is None
+        st.put("h2", {}, {}, STATUS_OK, {"x": 2}, code_version="v")
+        assert st.get("h2").code_version == "v"
+
+
+def test_code_version_of_this_checkout():
+    v = code_version()
+    assert v is None or (isinstance(v, str) and v)

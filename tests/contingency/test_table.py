@@ -150,6 +150,7 @@ def test_table_command_runs_resumes_and_rebuilds_from_store(tmp_path, cfg, capsy
     sg = first["rows"][0]
     assert sg["episodes"] == 2 * 2 * 2 and sg["paper_safety_mean_m"] == 0.73
     assert first["failures"] == 2 * 2 * 2 * 3 and first["missing"] == 0
+    assert sum(first["episode_code_versions"].values()) == first["episodes_total"]  # provenance per episode
     for name in ("table.md", "table.csv", "table.json", "efficiency_vs_safety.png", "episodes.sqlite"):
         assert (out / name).stat().st_size > 0
     by_speed = first["rows_by_robot_speed"]
