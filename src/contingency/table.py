@@ -48,6 +48,8 @@ ROW_KEYS = (
     "paper_efficiency_mean_m", "paper_efficiency_std_m", "paper_safety_mean_m", "paper_safety_std_m",
 )
 PRIOR_ORDER = ("n/a", "correct", "incorrect", "uniform")
+#: Record fields the table needs from every successful episode.
+REQUIRED_RECORD_KEYS = ("goal_distance_m", "min_distance_m", "collision")
 _PLANNER_ORDER = ("safeguard-all", "heuristic", "max-ttl", "adaptive-ttl")
 
 
@@ -99,6 +101,11 @@ def aggregate(
     for gk in sorted(groups, key=lambda g: (planners.index(g[0]), priors.index(g[1]), *g[2:])):
         eps = groups[gk]
         ok = [e.record for e in eps if e.ok and e.record is not None]
+        for e in eps:
+            missing = [k for k in REQUIRED_RECORD_KEYS if e.ok and k not in (e.record or {})]
+            if missing:
+                raise ValueError(f"episode {e.config_hash} ({e.key}): record lacks {missing}; an episode record "
+                                 f"needs {list(REQUIRED_RECORD_KEYS)}")
         bad = sum(1 for e in eps if not e.ok)
         eff = [float(r["goal_distance_m"]) for r in ok]
         saf = [float(r["min_distance_m"]) for r in ok]
@@ -389,8 +396,12 @@ def table_command(args: argparse.Namespace) -> int:
     if not episodes:
         print(f"error: the store {store_path} holds no episode of sweep {spec.name!r}", file=sys.stderr)
         return 1
-    table = build_table(episodes, spec.planners, missing=len(hashes) - len(episodes), name=spec.name,
-                        breakdown=("goal", *spec.levels))
+    try:
+        table = build_table(episodes, spec.planners, missing=len(hashes) - len(episodes), name=spec.name,
+                            breakdown=("goal", *spec.levels))
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     table["store"] = str(store_path)
     table["code_version"] = code_version()
     paths = write_outputs(table, out)

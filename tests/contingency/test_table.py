@@ -85,6 +85,12 @@ def _row(planner, prior, eff, col, saf=0.5):
             "safety_mean_m": saf, "collision_rate": col}
 
 
+def test_record_without_required_fields_is_a_clear_error():
+    ep = StoredEpisode("h", {"planner": "p", "prior": "correct"}, {}, STATUS_OK, {"collision": False}, None, 0.0)
+    with pytest.raises(ValueError, match=r"record lacks \['goal_distance_m', 'min_distance_m'\]"):
+        aggregate([ep])
+
+
 def test_shape_checks_hold_and_fail():
     good = [_row("safeguard-all", "n/a", 6.9, 0.0),
             *[_row("heuristic", p, 5.0, c) for p, c in [("correct", 0), ("incorrect", 0.5), ("uniform", 0.25)]],
