@@ -271,7 +271,7 @@ def test_killed_sweep_resumes_to_the_same_records(tmp_path):
     """))
     ref_path, run_path = tmp_path / "ref.sqlite", tmp_path / "run.sqlite"
     common = ["--config", str(cfg), "--episode-fn", "test_sweep:fake_episode", "--no-progress"]
-    assert main(common + ["--store", str(ref_path), "--workers", "0"]) == 0
+    assert main(common + ["--store", str(ref_path), "--workers", "2"]) == 0
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")])}
     cmd = [sys.executable, "-m", "contingency.sweep", *common, "--store", str(run_path), "--workers", "2"]
     proc = subprocess.Popen(cmd, env=env, start_new_session=True,
