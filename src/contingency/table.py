@@ -398,7 +398,7 @@ def table_command(args: argparse.Namespace) -> int:
         return 1
     try:
         table = build_table(episodes, spec.planners, missing=len(hashes) - len(episodes), name=spec.name,
-                            breakdown=("goal", *spec.levels))
+                            breakdown=("goal", *(("driver",) if len(spec.drivers) > 1 else ()), *spec.levels))
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
