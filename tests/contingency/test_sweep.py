@@ -270,9 +270,9 @@ def test_killed_sweep_resumes_to_the_same_records(tmp_path):
         delay_s = 0.15
     """))
     ref_path, run_path = tmp_path / "ref.sqlite", tmp_path / "run.sqlite"
-    common = ["--config", str(cfg), "--episode-fn", "test_sweep:fake_episode", "--no-progress"]
+    common = ["--config", str(cfg), "--episode-fn", f"{fake_episode.__module__}:fake_episode", "--no-progress"]
     assert main(common + ["--store", str(ref_path), "--workers", "2"]) == 0
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")])}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(HERE), *sys.path])}  # this module, as pytest imports it
     cmd = [sys.executable, "-m", "contingency.sweep", *common, "--store", str(run_path), "--workers", "2"]
     proc = subprocess.Popen(cmd, env=env, start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -24,6 +24,7 @@ from contingency.table import (
     to_markdown,
 )
 
+EPISODE_FN = f"{__name__}:table_episode"  # importable the way pytest imported this module
 CONTRACT_KEYS = ("planner", "prior", "episodes", "efficiency_mean_m", "efficiency_std_m", "safety_mean_m",
                  "safety_std_m", "collision_rate")
 
@@ -146,7 +147,7 @@ def cfg(tmp_path):
 
 def test_table_command_runs_resumes_and_rebuilds_from_store(tmp_path, cfg, capsys):
     out = tmp_path / "out"
-    common = ["--config", str(cfg), "--episode-fn", "test_table:table_episode", "--no-progress",
+    common = ["--config", str(cfg), "--episode-fn", EPISODE_FN, "--no-progress",
               "--out", str(out), "--json"]
     assert table_command(_parse(common + ["--workers", "0"])) == 0
     first = json.loads(capsys.readouterr().out)
@@ -177,17 +178,17 @@ def test_table_command_runs_resumes_and_rebuilds_from_store(tmp_path, cfg, capsy
 
 
 def test_table_command_errors(tmp_path, cfg, capsys):
-    args = _parse(["--config", str(cfg), "--episode-fn", "test_table:table_episode", "--from-store",
+    args = _parse(["--config", str(cfg), "--episode-fn", EPISODE_FN, "--from-store",
                    "--out", str(tmp_path / "none")])
     assert table_command(args) == 2
     assert "no store" in capsys.readouterr().err
-    args = _parse(["--config", str(cfg), "--episode-fn", "test_table:table_episode", "--workers", "0",
+    args = _parse(["--config", str(cfg), "--episode-fn", EPISODE_FN, "--workers", "0",
                    "--no-progress", "--out", str(tmp_path / "o"), "--set", "priors.correct=2"])
     assert table_command(args) == 2
     assert "priors.correct = 2 outside the allowed range (0.0, 1.0)" in capsys.readouterr().err
     with EpisodeStore(tmp_path / "o" / "x.sqlite"):
         pass
-    args = _parse(["--config", str(cfg), "--episode-fn", "test_table:table_episode", "--from-store",
+    args = _parse(["--config", str(cfg), "--episode-fn", EPISODE_FN, "--from-store",
                    "--store", str(tmp_path / "o" / "x.sqlite")])
     assert table_command(args) == 1
     assert "holds no episode" in capsys.readouterr().err
