@@ -11,10 +11,18 @@ from contingency.robot import DiscFootprint, bicycle_step, rollout
 def network():
     gym = pytest.importorskip("gymnasium")
     pytest.importorskip("highway_env")
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    # intersection-v0's reset rewrites IDMVehicle class attributes for the whole process: undo it
+    saved = {k: v for k, v in vars(IDMVehicle).items() if k.isupper()}
     env = gym.make("intersection-v0")
     env.reset(seed=0)
-    yield env.unwrapped.road
-    env.close()
+    try:
+        yield env.unwrapped.road
+    finally:
+        env.close()
+        for k, v in saved.items():
+            setattr(IDMVehicle, k, v)
 
 
 def _routes():
