@@ -1,15 +1,16 @@
 """Sweeps of closed-loop intersection episodes: spec (TOML + overrides), expansion, execution.
 
 A sweep spec names the axes: planners, drivers, true goals, prior kinds (probability on the TRUE
-goal, converted to b("straight") per episode), named levels of any numeric episode field (robot and
-human initial speed) and seeds. ``expand`` turns it into episodes, each with a key (the sweep
+goal, converted to b("straight") per episode), named levels of any episode field (numbers or lists
+of numbers: robot and human initial speed, the human's start pose) and seeds. ``expand`` turns it into episodes, each with a key (the sweep
 coordinates), the exact ``EpisodeConfig`` keyword arguments and a configuration hash. ``run_sweep``
 executes the episodes not yet in the store on a local process pool (spawn context) or a
 dask.distributed cluster, storing each result the moment it arrives, in the parent process only.
 Results depend only on the episode parameters, never on the backend or the order of completion.
 
 The function that runs ONE episode is injectable (a callable or ``"module:function"``); the default
-builds ``contingency.episode.EpisodeConfig(**params)`` and returns ``run_episode(cfg).to_dict()``.
+builds ``contingency.episode.EpisodeConfig(**params)`` and returns ``run_episode(cfg).to_dict(traces=False)``.
+Plug-in modules listed in the spec's ``imports`` are imported in the parent and in every worker.
 """
 from __future__ import annotations
 
