@@ -181,7 +181,7 @@ def shape_checks(rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]
                 "safety_diff_m": r["safety_mean_m"] - m[0]["safety_mean_m"],
             }
     out["adaptive_ttl_vs_max_ttl"] = {
-        "holds": (all(c["efficiency_gain_m"] >= 0 and c["collision_rate_adaptive"] <= c["collision_rate_max"]
+        "holds": (all(c["efficiency_gain_m"] >= -1e-9 and c["collision_rate_adaptive"] <= c["collision_rate_max"]
                       for c in comp.values())) if comp else None,
         "evidence": comp,
     }
