@@ -130,8 +130,11 @@ def _highway() -> IntersectionConfig:
         target="threshold", tol=0.0,
         # Q on a finer grid (0.5 m, 5 deg) than the joint grid, and a bounded off-road reward: with
         # multilinear interpolation a -1e9 reward leaks into every stencil that touches a dead end
-        # and makes the likelihood degenerate (all-or-nothing); -100 is ~3x the cost of any route.
-        off_road_reward=-100.0, q_n_xy=(65, 89), q_n_heading=72)
+        # and makes the likelihood degenerate (all-or-nothing). It must still beat discounting: a
+        # crash k steps ahead costs 300 * 0.98^k, which stays above the cost of any route to the
+        # goal (< 50) for the ~70 steps a 4 m/s car needs to leave the grid after missing its turn
+        # (with -100, "crash late" beat "reach the goal" and a 4 m/s left-turner was never learned).
+        off_road_reward=-300.0, q_n_xy=(65, 89), q_n_heading=72)
 
 
 PRESETS = {"reference": _reference, "default": _default, "highway": _highway}
