@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from contingency.world import IntersectionWorld, WorldConfig, make_intersection_network
+from standins import StandInModel
 
 TURN = 2.0  # rad/s
 DT = 0.1
@@ -125,36 +126,6 @@ def test_bad_config_rejected():
     world.reset(0)
     with pytest.raises(ValueError, match="finite"):
         world.advance(np.nan, 0, 1)
-
-
-class StandInModel:
-    """reach-interface stand-in: Dubins step above, a Boltzmann likelihood, reach's own BayesLearner."""
-
-    dt = DT
-    speed = SPEED
-    turn_rates = np.array([-TURN, 0.0, TURN])
-    goal_names = ("straight", "left")
-    human_start = (-2.0, -20.0, np.pi / 2)  # 8 m before the stand-in's fork (y = -12 m)
-
-    def __init__(self):
-        from reach.learners import BayesLearner
-
-        self.learner = BayesLearner(self.likelihood, n_hypotheses=2)
-
-    def step(self, x, u):
-        x = np.atleast_2d(x)
-        u = np.broadcast_to(np.asarray(u), (x.shape[0],))
-        return np.stack([dubins_step(xi, int(ui)) for xi, ui in zip(x, u)])
-
-    def likelihood(self, x):
-        x = np.atleast_2d(x)
-        # straight prefers no turn, left prefers turning left (negative rate in y-down) once past y = -12
-        q_straight = -np.abs(self.turn_rates)[None, :] * np.ones((x.shape[0], 1))
-        want_left = (x[:, 1] > -12)[:, None]
-        q_left = np.where(want_left, -np.abs(self.turn_rates + TURN)[None, :], q_straight)
-        q = np.stack([q_straight, q_left], axis=2)
-        p = np.exp(q)
-        return p / p.sum(axis=1, keepdims=True)
 
 
 def test_gymnasium_env_passes_check_env_and_is_registered():
