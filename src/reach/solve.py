@@ -87,23 +87,20 @@ def build_transitions(system: JointSystem, grid: Grid, mode: str = "linear") -> 
         for u in range(n_u):
             e_out += int(kernels.estimate_stencils(no_q, E, shifts[u], *st_args, eidx[:, u], ew[:, u]))
         return Transitions(pidx, pw, eidx, ew, eoff, pout, e_out)
-    # ``learner.update_grid(E, X, u)`` (if a learner has it) may exploit its structure. A Bayes
-    # learner's likelihood depends on the physical cell only: it is evaluated once per cell and chunk
-    # (not once per node and control) and handed to an unchanged copy of the learner.
-    update_grid = getattr(learner, "update_grid", None)
-    bayes = update_grid is None and type(learner) is BayesLearner  # a subclass may hold more state
+    # A Bayes learner's likelihood depends on the physical cell only: it is evaluated once per cell
+    # and chunk (not once per node and control) and handed to an unchanged copy of the learner.
+    bayes = type(learner) is BayesLearner  # a subclass may hold more state
     cells_per_chunk = max(1, _CHUNK // n_e)
     for start in range(0, n_x, cells_per_chunk):
         stop = min(n_x, start + cells_per_chunk)
         m = (stop - start) * n_e
+        xs = np.repeat(X[start:stop], n_e, axis=0)
+        es = np.tile(E, (stop - start, 1))
         upd = learner.update
-        if update_grid is None:
-            xs = np.repeat(X[start:stop], n_e, axis=0)
-            es = np.tile(E, (stop - start, 1))
-            if bayes:
-                upd = _with_likelihood(learner, _CellLikelihood(learner.likelihood, X[start:stop], xs)).update
+        if bayes:
+            upd = _with_likelihood(learner, _CellLikelihood(learner.likelihood, X[start:stop], xs)).update
         for u in range(n_u):
-            en = update_grid(E, X[start:stop], u) if update_grid is not None else upd(es, xs, u)
+            en = upd(es, xs, u)
             en = np.asarray(en, dtype=np.float64)
             if en.shape != (m, de):
                 raise ValueError(f"learner update returned shape {en.shape}, expected {(m, de)} (control {u})")
