@@ -99,6 +99,10 @@ def _run(args: argparse.Namespace) -> int:
         cfg = EpisodeConfig(planner=args.planner, goal=args.goal, prior=args.prior, driver=args.driver,
                             seed=args.seed, robot_speed=args.robot_speed, human_speed=args.human_speed,
                             duration_s=args.duration, execution=args.execution)
+        if args.video is not None:
+            from contingency.outputs import check_output_file
+
+            check_output_file(args.video, "--video")
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -107,7 +111,10 @@ def _run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except (ImportError, OSError) as exc:
+    except OSError as exc:
+        print(f"error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except ImportError as exc:
         print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
     d = rec.to_dict(traces=args.traces)

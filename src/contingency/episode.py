@@ -56,12 +56,23 @@ TIMING_FIELDS = ("solve_ms_median", "solve_ms_p95", "solve_ms_max", "wall_ms_med
 
 
 def _check_range(name: str, value: float, lo: float, hi: float, open_lo: bool = False) -> float:
+    br = "(" if open_lo else "["
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a number in {br}{lo}, {hi}], got {value!r}")
     v = float(value)
     ok = np.isfinite(v) and (v > lo if open_lo else v >= lo) and v <= hi
     if not ok:
-        br = "(" if open_lo else "["
         raise ValueError(f"{name} must be in {br}{lo}, {hi}], got {value!r}")
     return v
+
+
+def _is_int(value: Any) -> bool:
+    """An integer that is not a bool (floats with an integer value are accepted, as before)."""
+    if isinstance(value, (bool, np.bool_)):
+        return False
+    if isinstance(value, (int, np.integer)):
+        return True
+    return isinstance(value, (float, np.floating)) and math.isfinite(value) and float(value).is_integer()
 
 
 @dataclass(frozen=True)
@@ -107,12 +118,13 @@ class EpisodeConfig:
             raise ValueError(f"planner must be a non-empty name, got {self.planner!r}")
         if self.goal not in GOALS:
             raise ValueError(f"goal must be one of {GOALS}, got {self.goal!r}")
-        object.__setattr__(self, "prior", _check_range("prior", self.prior, 0.0, 1.0, open_lo=True))
-        if not self.prior < 1.0:
-            raise ValueError(f"prior must be in the open interval (0, 1), got {self.prior!r}")
+        if (isinstance(self.prior, (bool, np.bool_)) or not isinstance(self.prior, (int, float, np.number))
+                or not 0.0 < float(self.prior) < 1.0):
+            raise ValueError(f"prior must lie in the open interval (0, 1), got {self.prior!r}")
+        object.__setattr__(self, "prior", float(self.prior))
         if self.driver not in available_drivers():
             raise ValueError(f"unknown driver {self.driver!r}; valid drivers: {', '.join(available_drivers())}")
-        if isinstance(self.seed, bool) or int(self.seed) != self.seed or not 0 <= self.seed < 2**63:
+        if not _is_int(self.seed) or not 0 <= self.seed < 2**63:
             raise ValueError(f"seed must be an integer in [0, 2**63), got {self.seed!r}")
         object.__setattr__(self, "seed", int(self.seed))
         object.__setattr__(self, "robot_speed", _check_range("robot_speed", self.robot_speed, 0.0, 20.0))
@@ -123,15 +135,20 @@ class EpisodeConfig:
         if not self.confidence < 1.0:
             raise ValueError(f"confidence must be in (0.5, 1), got {self.confidence!r}")
         object.__setattr__(self, "threshold", _check_range("threshold", self.threshold, 0.0, 1.0))
-        if self.n_substeps is not None and (int(self.n_substeps) != self.n_substeps
-                                            or not 1 <= self.n_substeps <= 100):
+        if self.n_substeps is not None and (not _is_int(self.n_substeps) or not 1 <= self.n_substeps <= 100):
             raise ValueError(f"n_substeps must be None (auto) or an integer in [1, 100], got {self.n_substeps!r}")
-        if int(self.background_cars) != self.background_cars or not 0 <= self.background_cars <= 20:
+        if not _is_int(self.background_cars) or not 0 <= self.background_cars <= 20:
             raise ValueError(f"background_cars must be an integer in [0, 20], got {self.background_cars!r}")
+        if not isinstance(self.stop_at_goal, (bool, np.bool_)):
+            raise ValueError(f"stop_at_goal must be true or false, got {self.stop_at_goal!r}")
+        object.__setattr__(self, "stop_at_goal", bool(self.stop_at_goal))
         for name in ("human_start", "robot_start"):
             pose = getattr(self, name)
             if pose is not None:
-                arr = np.asarray(pose, dtype=float)
+                try:
+                    arr = np.asarray(pose, dtype=float)
+                except (TypeError, ValueError):
+                    arr = np.full(0, np.nan)
                 if arr.shape != (3,) or not np.all(np.isfinite(arr)):
                     raise ValueError(f"{name} must be None or a finite (x m, y m, heading rad), got {pose!r}")
                 object.__setattr__(self, name, tuple(float(v) for v in arr))

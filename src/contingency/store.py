@@ -10,18 +10,25 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import sqlite3
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping
 
-__all__ = ["STATUS_OK", "STATUS_FAILED", "StoredEpisode", "EpisodeStore", "config_hash", "canonical_json",
-           "code_version"]
+__all__ = ["STATUS_OK", "STATUS_FAILED", "StoredEpisode", "EpisodeStore", "StoreError", "config_hash",
+           "canonical_json", "code_version"]
 
 STATUS_OK = "ok"
 STATUS_FAILED = "failed"
 _SCHEMA_VERSION = "2"
+
+
+
+class StoreError(ValueError):
+    """The file given as a store is not a usable episode store (the message names the path)."""
+
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (name TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -84,26 +91,91 @@ class StoredEpisode:
 class EpisodeStore:
     """An sqlite3 file of episodes; safe to reopen, resume and read while nothing writes."""
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, read_only: bool = False) -> None:
+        """Open (or create) the store at ``path``; ``read_only=True`` opens an existing store without
+        ever writing to it. Anything that is not an episode store (a directory, random bytes, another
+        sqlite database) is a :class:`StoreError` naming the path, and the file is left as it was."""
         self.path = Path(path)
-        if str(path) != ":memory:":
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._conn = sqlite3.connect(str(path), timeout=30.0)
-        if str(path) != ":memory:":
-            self._conn.execute("PRAGMA journal_mode=WAL")
-        self._conn.execute("PRAGMA synchronous=NORMAL")
-        with self._conn:
-            self._conn.executescript(_SCHEMA)
-            row = self._conn.execute("SELECT value FROM meta WHERE name='schema'").fetchone()
-            if row is None:
-                self._conn.execute("INSERT INTO meta VALUES ('schema', ?)", (_SCHEMA_VERSION,))
-            elif row[0] == "1":  # v1 had no code_version column
-                self._conn.execute("ALTER TABLE episodes ADD COLUMN code_version TEXT")
-                self._conn.execute("UPDATE meta SET value = ? WHERE name = 'schema'", (_SCHEMA_VERSION,))
-            elif row[0] != _SCHEMA_VERSION:
-                raise ValueError(
-                    f"store {self.path}: schema version {row[0]!r}, this code reads {_SCHEMA_VERSION!r}"
-                )
+        self.read_only = read_only
+        self._lock_fh = None
+        memory = str(path) == ":memory:"
+        if not memory:
+            if self.path.is_dir():
+                raise StoreError(f"store {self.path}: is a directory, not an episode store (sqlite file)")
+            if read_only and not self.path.exists():
+                raise StoreError(f"store {self.path}: does not exist")
+            if not read_only:
+                try:
+                    self.path.parent.mkdir(parents=True, exist_ok=True)
+                except OSError as e:
+                    raise StoreError(f"store {self.path}: cannot create its folder ({e.strerror or e})") from None
+        existed = memory or self.path.exists()
+        try:
+            if read_only:
+                self._conn = sqlite3.connect(f"{self.path.resolve().as_uri()}?mode=ro", uri=True, timeout=30.0)
+            else:
+                self._conn = sqlite3.connect(str(path), timeout=30.0)
+            tables = {r[0] for r in self._conn.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+            if existed and not memory and tables and not {"meta", "episodes"} <= tables:
+                self._conn.close()
+                raise StoreError(f"store {self.path}: an sqlite database with tables {sorted(tables)}, not an "
+                                 f"episode store; refusing to modify it")
+            if read_only:
+                row = self._conn.execute("SELECT value FROM meta WHERE name='schema'").fetchone()
+                if row is None or row[0] not in ("1", _SCHEMA_VERSION):
+                    raise StoreError(f"store {self.path}: schema version {row and row[0]!r}, this code reads "
+                                     f"{_SCHEMA_VERSION!r}")
+                self._has_code_version = row[0] == _SCHEMA_VERSION
+                return
+            self._has_code_version = True
+            if not memory:
+                self._conn.execute("PRAGMA journal_mode=WAL")
+            self._conn.execute("PRAGMA synchronous=NORMAL")
+            with self._conn:
+                self._conn.executescript(_SCHEMA)
+                row = self._conn.execute("SELECT value FROM meta WHERE name='schema'").fetchone()
+                if row is None:
+                    self._conn.execute("INSERT INTO meta VALUES ('schema', ?)", (_SCHEMA_VERSION,))
+                elif row[0] == "1":  # v1 had no code_version column
+                    self._conn.execute("ALTER TABLE episodes ADD COLUMN code_version TEXT")
+                    self._conn.execute("UPDATE meta SET value = ? WHERE name = 'schema'", (_SCHEMA_VERSION,))
+                elif row[0] != _SCHEMA_VERSION:
+                    raise StoreError(
+                        f"store {self.path}: schema version {row[0]!r}, this code reads {_SCHEMA_VERSION!r}"
+                    )
+        except sqlite3.Error as e:
+            raise StoreError(f"store {self.path}: not a readable episode store ({e})") from None
+
+    @property
+    def _columns(self) -> str:
+        return _COLUMNS if self._has_code_version else _COLUMNS.replace("code_version", "NULL")
+
+    def lock(self) -> None:
+        """Take this store for one writer (a sweep) until :meth:`close`; a second sweep on the same store
+        gets a :class:`StoreError` saying it is in use (an advisory ``flock`` on ``<store>.lock``, released
+        by the operating system if the process dies)."""
+        if str(self.path) == ":memory:" or self._lock_fh is not None:
+            return
+        import fcntl
+
+        lock_path = self.path.with_name(self.path.name + ".lock")
+        try:
+            fh = open(lock_path, "a+")
+        except OSError as e:
+            raise StoreError(f"store {self.path}: cannot create its lock file {lock_path} ({e.strerror or e})") from None
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.seek(0)
+            holder = fh.read().strip()
+            fh.close()
+            raise StoreError(f"store {self.path}: in use by another sweep ({holder or 'unknown process'}); wait for "
+                             f"it to finish or use another --store") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"pid {os.getpid()} since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
+        fh.flush()
+        self._lock_fh = fh
 
     # -- writing ---------------------------------------------------------------------------
     def put(
@@ -158,14 +230,14 @@ class EpisodeStore:
     def get(self, config_hash: str) -> StoredEpisode | None:
         """The episode stored under ``config_hash``, or ``None``."""
         row = self._conn.execute(
-            f"SELECT {_COLUMNS} FROM episodes WHERE config_hash = ?", (config_hash,)
+            f"SELECT {self._columns} FROM episodes WHERE config_hash = ?", (config_hash,)
         ).fetchone()
         return None if row is None else _to_episode(row)
 
     def episodes(self, hashes: Iterable[str] | None = None) -> list[StoredEpisode]:
         """Stored episodes (all, or those among ``hashes``), sorted by hash for a stable order."""
         if hashes is None:
-            rows = self._conn.execute(f"SELECT {_COLUMNS} FROM episodes ORDER BY config_hash").fetchall()
+            rows = self._conn.execute(f"SELECT {self._columns} FROM episodes ORDER BY config_hash").fetchall()
             return [_to_episode(r) for r in rows]
         found = [self.get(h) for h in sorted(set(hashes))]
         return [e for e in found if e is not None]
@@ -177,8 +249,11 @@ class EpisodeStore:
         return iter(self.episodes())
 
     def close(self) -> None:
-        """Close the database connection."""
+        """Close the database connection (and release the writer's lock)."""
         self._conn.close()
+        if self._lock_fh is not None:
+            self._lock_fh.close()
+            self._lock_fh = None
 
     def __enter__(self) -> "EpisodeStore":
         return self

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
+from contingency.outputs import check_output_dir
 from contingency.store import STATUS_FAILED, STATUS_OK, EpisodeStore, canonical_json, code_version, config_hash
 
 __all__ = [
@@ -42,6 +43,9 @@ __all__ = [
     "apply_overrides",
     "expand",
     "validate_names",
+    "check_sweep",
+    "validate_episode_configs",
+    "SweepInterrupted",
     "run_sweep",
     "run_real_episode",
     "resolve_episode_fn",
@@ -63,6 +67,8 @@ _TOP_KEYS = {
     "name", "description", "planners", "prior_independent", "drivers", "goals", "priors", "levels",
     "seeds", "seed_base", "episode", "salt", "imports", "warm_by",
 }
+SCHEDULER_CONNECT_TIMEOUT_S = 5.0
+"""How long ``--scheduler`` waits for a dask scheduler before it is an error (dask's own default: 30 s)."""
 EpisodeFn = Callable[[dict[str, Any]], Mapping[str, Any]]
 
 
@@ -107,7 +113,10 @@ class SweepSpec:
         for kind, p in priors_raw.items():
             if kind == NA_PRIOR:
                 raise ValueError(f"{source}: prior kind {NA_PRIOR!r} is reserved for prior-independent planners")
-            priors[str(kind)] = _number(p, f"priors.{kind}", source, lo=0.0, hi=1.0, open_interval=True)
+            if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 < p < 1.0:
+                raise ValueError(f"{source}: priors.{kind} (probability on the true goal) must lie in the open "
+                                 f"interval (0, 1), got {p!r}")
+            priors[str(kind)] = float(p)
         levels_raw = raw.get("levels", {})
         if not isinstance(levels_raw, Mapping):
             raise ValueError(f"{source}: levels must be a table of field -> {{level = value}}")
@@ -325,6 +334,45 @@ def validate_names(spec: SweepSpec, planners: Iterable[str] | None = None,
             raise ValueError(f"sweep {spec.name!r}: {bad} are not EpisodeConfig fields; fields: {sorted(fields)}")
 
 
+def check_sweep(spec: SweepSpec, *, episode_fn: EpisodeFn | str | None = None,
+                known_planners: Iterable[str] | None = None, known_drivers: Iterable[str] | None = None,
+                known_fields: Iterable[str] | None = None) -> list[Episode]:
+    """Everything ``run_sweep`` checks before it runs anything, without a store: plug-in imports, the
+    episode function, names (against the registries with the default episode function, else against
+    ``known_*`` if given) and, with the default episode function, every episode's ``EpisodeConfig``.
+    Returns the expanded episodes; ValueError on the first problem."""
+    import_modules(spec.imports)
+    _fn, identity = resolve_episode_fn(episode_fn)
+    if identity == DEFAULT_EPISODE_FN:
+        validate_names(spec, _registered_planners() if known_planners is None else known_planners,
+                       _registered_drivers() if known_drivers is None else known_drivers)
+        known_fields = _episode_fields() if known_fields is None else known_fields
+    validate_names(spec, known_planners, known_drivers, known_fields)
+    episodes = expand(spec, salt=identity)
+    if identity == DEFAULT_EPISODE_FN:
+        validate_episode_configs(spec, episodes)
+    return episodes
+
+
+def validate_episode_configs(spec: SweepSpec, episodes: Sequence[Episode]) -> None:
+    """Build every episode's ``EpisodeConfig`` before anything runs; the first invalid one is a
+    ValueError naming the sweep, the episode key and the field (and how many episodes share it)."""
+    from contingency.episode import EpisodeConfig
+
+    errors: dict[str, list[Episode]] = {}
+    for ep in episodes:
+        try:
+            EpisodeConfig(**ep.params)
+        except (TypeError, ValueError) as e:
+            errors.setdefault(str(e), []).append(ep)
+    if errors:
+        msg, eps = next(iter(errors.items()))
+        more = f" ({len(eps)} of {len(episodes)} episodes)" if len(eps) > 1 else ""
+        others = f"; and {len(errors) - 1} other problem(s)" if len(errors) > 1 else ""
+        raise ValueError(f"sweep {spec.name!r}: episode {canonical_json(eps[0].key)}: {msg}{more}{others}; "
+                         f"nothing was run")
+
+
 # ------------------------------------------------------------------------------------ execution
 def run_real_episode(params: dict[str, Any]) -> dict[str, Any]:
     """Run one real closed-loop episode: ``run_episode(EpisodeConfig(**params)).to_dict(traces=False)``.
@@ -464,17 +512,13 @@ def run_sweep(
     """
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
         raise ValueError(f"workers must be an integer >= 0, got {workers!r}")
-    import_modules(spec.imports)
     fn, identity = resolve_episode_fn(episode_fn)
     if warmup_fn is None and identity == DEFAULT_EPISODE_FN:
         warmup_fn = DEFAULT_WARMUP_FN
     warm = resolve_episode_fn(warmup_fn)[0] if warmup_fn is not None else None
-    if identity == DEFAULT_EPISODE_FN:
-        validate_names(spec, _registered_planners() if known_planners is None else known_planners,
-                       _registered_drivers() if known_drivers is None else known_drivers)
-        known_fields = _episode_fields() if known_fields is None else known_fields
-    validate_names(spec, known_planners, known_drivers, known_fields)
-    episodes = expand(spec, salt=identity)
+    episodes = check_sweep(spec, episode_fn=episode_fn, known_planners=known_planners,
+                           known_drivers=known_drivers, known_fields=known_fields)
+    store.lock()
     if retry_failed:
         failed_before = store.hashes(STATUS_FAILED)
         store.delete(e.config_hash for e in episodes if e.config_hash in failed_before)
@@ -499,6 +543,7 @@ def run_sweep(
 
     if todo and warm_params:
         bar.set_postfix_str(f"warm-up: {len(warm_params)} analysis(es)")
+    old_term = _raise_on_sigterm()
     try:
         if not todo:
             pass
@@ -511,9 +556,51 @@ def run_sweep(
         else:
             _run_pool(fn, spec.imports, todo, workers, record, (warm, warm_params))
     finally:
+        _restore_sigterm(old_term)
         bar.close()
     return SweepReport(spec.name, len(episodes), len(episodes) - len(todo), len(todo), failed,
                        time.perf_counter() - t0, tuple(e.config_hash for e in episodes))
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """SIGTERM (or SIGINT) reached the sweep's main process; its workers have been ended."""
+
+
+def _raise_on_sigterm() -> Any:
+    """In the main thread: make SIGTERM raise :class:`SweepInterrupted` (so that the worker processes
+    are ended on the way out); returns the previous handler (``None`` outside the main thread)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum, frame):
+        raise SweepInterrupted(f"signal {signum}")
+
+    return signal.signal(signal.SIGTERM, handler)
+
+
+def _restore_sigterm(old: Any) -> None:
+    import signal
+
+    if old is not None:
+        signal.signal(signal.SIGTERM, old)
+
+
+def _end_workers(pool: cf.ProcessPoolExecutor) -> None:
+    """Terminate (then kill) a process pool's workers and shut it down without waiting for them."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for proc in procs:
+        if proc.is_alive():
+            proc.terminate()
+    deadline = time.monotonic() + 5.0
+    for proc in procs:
+        proc.join(timeout=max(0.0, deadline - time.monotonic()))
+        if proc.is_alive():
+            proc.kill()
+            proc.join(timeout=1.0)
+    pool.shutdown(wait=False, cancel_futures=True)
 
 
 def _warm_groups(todo: Sequence[Episode], fields: Sequence[str]) -> list[dict[str, Any]]:
@@ -593,6 +680,9 @@ def _run_pool(fn: EpisodeFn | str, imports: Sequence[str], todo: Sequence[Episod
                 if broken:
                     suspects.extend(in_flight.values())
                     break
+        except BaseException:  # SIGINT/SIGTERM or an error in the parent: never leave workers behind
+            _end_workers(pool)
+            raise
         finally:
             pool.shutdown(wait=not broken, cancel_futures=True)
         if not broken:
@@ -616,7 +706,7 @@ def _run_dask(fn: EpisodeFn | str, imports: Sequence[str], todo: Sequence[Episod
 
     own = not isinstance(scheduler, Client)
     try:
-        client = Client(scheduler) if own else scheduler
+        client = Client(scheduler, timeout=SCHEDULER_CONNECT_TIMEOUT_S) if own else scheduler
     except (OSError, TimeoutError) as e:
         raise ValueError(f"--scheduler {scheduler!r}: cannot connect to a dask scheduler there ({e})") from None
     try:
@@ -686,13 +776,25 @@ def default_workers(args: argparse.Namespace) -> int:
     return max(1, multiprocessing.cpu_count())
 
 
-def sweep_command(args: argparse.Namespace, default_out: Path | None = None) -> tuple[SweepSpec, Path, SweepReport]:
-    """Run/resume the sweep named by ``args``; returns (spec, store path, report)."""
+def sweep_command(args: argparse.Namespace, default_out: Path | None = None,
+                  check_outputs: Callable[[], None] | None = None) -> tuple[SweepSpec, Path, SweepReport]:
+    """Run/resume the sweep named by ``args``; returns (spec, store path, report).
+
+    Everything is checked before anything is written: the spec, every episode (``check_sweep``), the
+    workers, then ``check_outputs`` (the caller's output paths), then the store."""
     spec = spec_from_args(args)
+    check_sweep(spec, episode_fn=args.episode_fn)
+    default_workers(args)
     store_path = args.store
+    if store_path is not None and (Path(store_path).exists() or Path(store_path).is_symlink()):
+        with EpisodeStore(store_path, read_only=True):
+            pass  # an existing file must be an episode store before anything is created
     if store_path is None:
         out = getattr(args, "out", None) or default_out or Path("results") / spec.name
+        check_output_dir(out, "--out")
         store_path = Path(out) / "episodes.sqlite"
+    if check_outputs is not None:
+        check_outputs()
     with EpisodeStore(store_path) as store:
         report = run_sweep(spec, store, episode_fn=args.episode_fn, workers=default_workers(args),
                            scheduler=args.scheduler, progress=not args.no_progress,
@@ -711,6 +813,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:
+        print(f"error: {e.filename or ''}: {e.strerror or e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted: the episodes finished so far are stored; run again to resume", file=sys.stderr)
+        return 130
     print(canonical_json({**report.to_dict(), "store": str(store_path)}))
     return 0
 

@@ -374,6 +374,8 @@ def table_command(args: argparse.Namespace) -> int:
     """Run or resume the sweep (unless ``--from-store``), then print and write the table."""
     from contingency.sweep import expand, resolve_episode_fn, spec_from_args, sweep_command
 
+    from contingency.outputs import check_output_dir
+
     out = args.out or Path("results") / ("driving_table_quick" if args.quick else "driving_table")
     args.out = out
     try:
@@ -382,17 +384,27 @@ def table_command(args: argparse.Namespace) -> int:
             store_path = args.store or Path(out) / "episodes.sqlite"
             if not Path(store_path).exists():
                 raise ValueError(f"--from-store: no store at {store_path} (run without --from-store first)")
+            with EpisodeStore(store_path, read_only=True):
+                pass  # a store we can read, before the output folder is made
+            check_output_dir(out, "--out")
         else:
-            spec, store_path, report = sweep_command(args, default_out=out)
+            spec, store_path, report = sweep_command(args, default_out=out,
+                                                     check_outputs=lambda: check_output_dir(out, "--out"))
             print(f"sweep {spec.name}: {report.ran} run, {report.skipped} already stored, "
                   f"{report.failed} failed, {report.elapsed_s:.1f} s", file=sys.stderr)
         _fn, identity = resolve_episode_fn(args.episode_fn)
         hashes = [e.config_hash for e in expand(spec, salt=identity)]
-        with EpisodeStore(store_path) as store:
+        with EpisodeStore(store_path, read_only=True) as store:
             episodes = store.episodes(hashes)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:
+        print(f"error: {e.filename or ''}: {e.strerror or e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted: the episodes finished so far are stored; run again to resume", file=sys.stderr)
+        return 130
     if not episodes:
         print(f"error: the store {store_path} holds no episode of sweep {spec.name!r}", file=sys.stderr)
         return 1
@@ -404,7 +416,11 @@ def table_command(args: argparse.Namespace) -> int:
         return 2
     table["store"] = str(store_path)
     table["code_version"] = code_version()
-    paths = write_outputs(table, out)
+    try:
+        paths = write_outputs(table, out)
+    except OSError as e:
+        print(f"error: --out {out}: cannot write the table ({e.strerror or e})", file=sys.stderr)
+        return 2
     if args.json:
         print(json.dumps(table))
     else:

@@ -374,7 +374,7 @@ class IntersectionEnv(gym.Env):
         if goal is not None and goal not in names:
             raise ValueError(f"goal must be one of {names} or None, got {goal!r}")
         if not (np.isfinite(prior) and 0 < prior < 1):
-            raise ValueError(f"prior must be in the open interval (0, 1), got {prior}")
+            raise ValueError(f"prior must lie in the open interval (0, 1), got {prior}")
         if driver not in available_drivers():
             raise ValueError(f"unknown driver {driver!r}; valid drivers: {', '.join(available_drivers())}")
         if not (np.isfinite(duration_s) and 0 < duration_s <= 120):

@@ -10,6 +10,11 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 
+MAX_HUMAN_SPEED = 20.0
+"""Largest ``--human-speed`` (m/s), as ``contingency``'s ``EpisodeConfig.human_speed``: faster, the car
+crosses the 15.5 m reference box in a handful of steps and leaves the grid on every step."""
+
+
 def _finite_or_none(v: float) -> Optional[float]:
     return None if not math.isfinite(v) else round(float(v), 6)
 
@@ -27,7 +32,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
 def _check_unit(name: str, v: float, open_interval: bool = False) -> None:
     ok = (0 < v < 1) if open_interval else (0 <= v <= 1)
     if not (math.isfinite(v) and ok):
-        raise ValueError(f"{name} must lie in {'(0, 1)' if open_interval else '[0, 1]'}, got {v}")
+        raise ValueError(f"{name} must lie in {'the open interval (0, 1)' if open_interval else '[0, 1]'}, got {v}")
 
 
 def _model(args):
@@ -35,6 +40,9 @@ def _model(args):
 
     _check_unit("--threshold", args.threshold)
     _check_unit("--confidence", args.confidence, open_interval=True)
+    if args.human_speed is not None and not (math.isfinite(args.human_speed)
+                                             and 0 < args.human_speed <= MAX_HUMAN_SPEED):
+        raise ValueError(f"--human-speed must be in (0, {MAX_HUMAN_SPEED:g}] m/s, got {args.human_speed}")
     return build_model(args.preset, human_speed=args.human_speed)
 
 
@@ -54,7 +62,8 @@ def cmd_ttl(args) -> int:
         ttl = {k: float(s.ttl(z)[0]) for k, s in zip(keys, sols)}
         row = {"prior": p, "ttl_s": {k: _finite_or_none(v) for k, v in ttl.items()},
                "branch_time_s": _finite_or_none(max(ttl.values()))}
-        if args.preset == "reference" and p in REFERENCE_TTL_S and args.strategy == "max" and args.threshold == 0.27:
+        if (args.preset == "reference" and p in REFERENCE_TTL_S and args.strategy == "max" and args.threshold == 0.27
+                and args.human_speed is None and args.confidence == 0.9):
             row["reference_ttl_s"] = REFERENCE_TTL_S[p]
         results.append(row)
     out = {"preset": args.preset, "dt_s": model.dt, "steps": model.config.steps, "strategy": args.strategy,
@@ -89,6 +98,15 @@ def cmd_plot(args) -> int:
     from .plots import plot_intersection
 
     _check_unit("--prior", args.prior, open_interval=True)
+    if args.heading is not None and not math.isfinite(args.heading):
+        raise ValueError(f"--heading must be a finite angle in rad, got {args.heading}")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"--out {out}: cannot create this folder ({e.strerror or e})") from None
     model = _model(args)
     files = plot_intersection(model, Path(args.out), prior=args.prior, heading=args.heading,
                               strategy=args.strategy, threshold=args.threshold, confidence=args.confidence,
@@ -121,6 +139,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return args.func(args)
     except ValueError as exc:
         print(f"reach: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"reach: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
         return 2
 
 

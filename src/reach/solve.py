@@ -8,9 +8,11 @@ Values are stored by *steps to go*: ``values[k] = V^{T-k}`` (so ``values[0] = l`
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Optional
 
 import numpy as np
@@ -307,19 +309,77 @@ class Solution:
 
     # ---- storage ------------------------------------------------------------------------------------
     def save(self, path) -> None:
-        """Save values, grid and full configuration (``.npz``)."""
+        """Save values, grid and full configuration (``.npz``), with a content hash of the configuration
+        (``meta["config_hash"]``, see :func:`solution_config_hash`) that :meth:`load` checks."""
         meta = {"grid": self.grid.to_dict(), "dt": self.dt, "mode": self.mode, "strategy": self.strategy,
                 "tol": self.tol, "stats": self.stats.to_dict(), "config": self.config}
+        meta = json.loads(json.dumps(meta))
+        meta["config_hash"] = solution_config_hash(meta)
         with open(path, "wb") as fh:
             np.savez(fh, values=self.values, meta=np.array(json.dumps(meta)))
 
     @classmethod
-    def load(cls, path, system: Optional[JointSystem] = None, query: Optional[Query] = None) -> "Solution":
-        with np.load(path, allow_pickle=False) as data:
-            meta = json.loads(str(data["meta"]))
-            values = data["values"]
-        return cls(Grid.from_dict(meta["grid"]), values, float(meta["dt"]), meta["mode"], meta["strategy"],
-                   float(meta["tol"]), SolveStats(**meta["stats"]), meta["config"], system, query)
+    def load(cls, path, system: Optional[JointSystem] = None, query: Optional[Query] = None,
+             expect: Optional[dict] = None) -> "Solution":
+        """Load a saved solution; :class:`SolutionFileError` if the file is damaged or does not match.
+
+        Checked: the file is a readable ``.npz`` with ``values`` and ``meta``; the stored configuration
+        hash matches the stored configuration; ``values`` is a finite float array of shape
+        ``(steps + 1, grid.states)``; and every entry of ``expect`` equals the stored one (keys
+        ``strategy``, ``dt``, ``tol``, ``mode``, or any key of the solution's ``config``, e.g.
+        ``{"user": ..., "steps": 20}``), compared as canonical JSON. A swapped or damaged file never
+        answers.
+        """
+        path_s = str(path)
+        if Path(path_s).is_dir():
+            raise SolutionFileError(f"solution file {path_s}: is a directory")
+        try:
+            with np.load(path_s, allow_pickle=False) as data:
+                if "meta" not in data.files or "values" not in data.files:
+                    raise SolutionFileError(f"solution file {path_s}: damaged (lacks {'meta' if 'meta' not in data.files else 'values'})")
+                meta = json.loads(str(data["meta"]))
+                values = data["values"]
+            grid = Grid.from_dict(meta["grid"])
+            stored_hash = meta.get("config_hash")
+            if stored_hash is None:
+                raise SolutionFileError(f"solution file {path_s}: has no configuration hash (older format)")
+            if solution_config_hash(meta) != stored_hash:
+                raise SolutionFileError(f"solution file {path_s}: damaged (its configuration does not match its hash)")
+            sol = cls(grid, values, float(meta["dt"]), meta["mode"], meta["strategy"], float(meta["tol"]),
+                      SolveStats(**meta["stats"]), meta["config"], system, query)
+        except SolutionFileError:
+            raise
+        except Exception as e:  # noqa: BLE001 - truncated, empty, not an npz, bad meta: all 'damaged'
+            raise SolutionFileError(f"solution file {path_s}: damaged ({type(e).__name__}: {e})") from None
+        steps = sol.config.get("steps")
+        if (values.ndim != 2 or values.shape[0] < 1 or values.shape[1] != grid.states
+                or (steps is not None and values.shape[0] != int(steps) + 1)):
+            raise SolutionFileError(f"solution file {path_s}: values of shape {values.shape}, expected "
+                                    f"({'steps' if steps is None else int(steps)} + 1, {grid.states})")
+        if values.dtype.kind != "f" or not np.all(np.isfinite(values)):
+            raise SolutionFileError(f"solution file {path_s}: values are not all finite numbers")
+        if expect:
+            stored = {"strategy": sol.strategy, "dt": sol.dt, "tol": sol.tol, "mode": sol.mode, **sol.config}
+            for k, v in expect.items():
+                if _canonical(stored.get(k)) != _canonical(v):
+                    raise SolutionFileError(f"solution file {path_s}: stored {k} does not match the requested one")
+        return sol
+
+
+class SolutionFileError(ValueError):
+    """A saved solution is damaged (truncated, empty, no meta, a directory in its place) or was computed
+    for another configuration than the one requested."""
+
+
+def _canonical(obj) -> str:
+    return json.dumps(json.loads(json.dumps(obj)), sort_keys=True, separators=(",", ":"))
+
+
+def solution_config_hash(meta: dict) -> str:
+    """SHA-256 (hex) of what defines a saved solution: configuration (system, query, horizon, user
+    config such as the goal, threshold and confidence), strategy, grid, dt, mode and tol."""
+    key = {k: meta.get(k) for k in ("config", "strategy", "grid", "dt", "mode", "tol")}
+    return hashlib.sha256(_canonical(key).encode()).hexdigest()
 
 
 def _rows(z: np.ndarray, d: int, name: str) -> np.ndarray:

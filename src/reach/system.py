@@ -9,6 +9,8 @@ import numpy as np
 from .learners import Learner
 
 DynamicsFn = Callable[[np.ndarray, int], np.ndarray]
+LIKELIHOOD_SUM_ATOL = 1e-6
+"""How far a likelihood row ``sum_u P(u | x, theta)`` may be from 1 (float32 tables, summed)."""
 
 
 @dataclass
@@ -82,6 +84,12 @@ class JointSystem:
             )
         if not np.all(np.isfinite(p)) or np.any(p < 0):
             raise ValueError("likelihood returned NaN or negative probabilities")
+        sums = p.sum(axis=1)
+        if not np.allclose(sums, 1.0, rtol=0.0, atol=LIKELIHOOD_SUM_ATOL):
+            n, k = np.unravel_index(int(np.argmax(np.abs(sums - 1.0))), sums.shape)
+            raise ValueError(f"likelihood of system {self.name!r}: P(u | x, theta) must sum to 1 over the "
+                             f"{self.n_controls} controls for every state and hypothesis (within "
+                             f"{LIKELIHOOD_SUM_ATOL:g}); row {n}, hypothesis {k} sums to {sums[n, k]:.6g}")
         return p
 
     def available_mask(self, x: np.ndarray) -> np.ndarray:

@@ -99,7 +99,7 @@ def test_text_record_and_video(stand_in, capsys, tmp_path):
 @pytest.mark.parametrize(
     "change, message",
     [(("--planner", "nope"), "valid planners: "), (("--driver", "nope"), "valid drivers: "),
-     (("--prior", "1.5"), "prior must be in"), (("--seed", "-1"), "seed must be")],
+     (("--prior", "1.5"), "prior must lie in the open interval (0, 1)"), (("--seed", "-1"), "seed must be")],
 )
 def test_bad_input_clean_error(stand_in, capsys, change, message):
     args = list(ARGS)

@@ -134,7 +134,7 @@ def test_seed_list_seed_base_and_episode_fields():
         ({"planners": ["a", "a"]}, "duplicates"),
         ({"drivers": 3}, "drivers must be a list"),
         ({"goals": ["right"]}, "goals"),
-        ({"priors": {"correct": 1.5}}, r"priors.correct = 1.5 outside the allowed range \(0.0, 1.0\)"),
+        ({"priors": {"correct": 1.5}}, r"priors.correct \(probability on the true goal\) must lie in the open interval \(0, 1\), got 1.5"),
         ({"priors": {"correct": 0.0}}, "priors.correct"),
         ({"priors": {"n/a": 0.5}}, "reserved"),
         ({"levels": {"robot_speed": {"fast": "quick"}}}, "levels.robot_speed.fast must be a finite number"),

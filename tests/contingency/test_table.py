@@ -185,7 +185,7 @@ def test_table_command_errors(tmp_path, cfg, capsys):
     args = _parse(["--config", str(cfg), "--episode-fn", EPISODE_FN, "--workers", "0",
                    "--no-progress", "--out", str(tmp_path / "o"), "--set", "priors.correct=2"])
     assert table_command(args) == 2
-    assert "priors.correct = 2 outside the allowed range (0.0, 1.0)" in capsys.readouterr().err
+    assert "priors.correct (probability on the true goal) must lie in the open interval (0, 1), got 2" in capsys.readouterr().err
     with EpisodeStore(tmp_path / "o" / "x.sqlite"):
         pass
     args = _parse(["--config", str(cfg), "--episode-fn", EPISODE_FN, "--from-store",

@@ -89,7 +89,7 @@ def test_cli_json_and_errors(capsys):
     r = out["results"][0]
     assert r["branch_time_s"] == max(r["ttl_s"].values())
     assert main(["ttl", "intersection", "--prior", "1.5"]) == 2
-    assert "--prior must lie in (0, 1)" in capsys.readouterr().err
+    assert "--prior must lie in the open interval (0, 1)" in capsys.readouterr().err
     assert main(["ttl", "intersection", "--preset", "nope"]) == 2
     assert "unknown preset" in capsys.readouterr().err
     assert main(["ttl", "intersection", "--threshold", "0.6"]) == 2

@@ -21,6 +21,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional, Sequence
@@ -30,7 +31,7 @@ import numpy as np
 from ..grid import Axis, Grid
 from ..learners import BayesLearner
 from ..query import BeliefTarget, FunctionTarget, LikelyControls, Query
-from ..solve import Solution, solve
+from ..solve import Solution, SolutionFileError, solve
 from ..system import JointSystem
 from .dubins import DubinsHuman, Goal
 
@@ -156,14 +157,14 @@ def preset_config(preset: str = "highway", **overrides) -> IntersectionConfig:
 
 
 def _validate(c: IntersectionConfig) -> None:
-    if not (np.isfinite(c.speed) and c.speed > 0):
+    if isinstance(c.speed, bool) or not isinstance(c.speed, (int, float, np.number)) or not (np.isfinite(c.speed) and c.speed > 0):
         raise ValueError(f"speed must be > 0 m/s (the Dubins human never stops), got {c.speed}")
     if not (np.isfinite(c.dt) and c.dt > 0):
         raise ValueError(f"dt must be > 0 s, got {c.dt}")
     if c.controls_at not in ("node", "state"):
         raise ValueError(f"controls_at must be 'node' or 'state', got {c.controls_at!r}")
-    if int(c.steps) != c.steps or c.steps <= 0:
-        raise ValueError(f"steps (horizon) must be a positive integer, got {c.steps}")
+    if isinstance(c.steps, bool) or not isinstance(c.steps, (int, np.integer)) or c.steps <= 0:
+        raise ValueError(f"steps (horizon) must be a positive integer, got {c.steps!r}")
 
 
 def off_road_fn(c: IntersectionConfig):
@@ -273,14 +274,19 @@ class IntersectionModel:
         key = hashlib.sha256(json.dumps([self.config.key(), goal, strategy, float(threshold), float(confidence)])
                              .encode()).hexdigest()[:20]
         path = cache_dir() / f"intersection-V-{key}.npz"
+        user = {"intersection": self.config.to_dict(), "goal": goal, "threshold": float(threshold),
+                "confidence": float(confidence)}
+        if cache and path.is_dir():
+            raise ValueError(f"cache entry {path} is a directory; remove it (cache folder: $REACH_CACHE_DIR)")
         if cache and path.exists():
-            try:
-                return Solution.load(path, system=self.system, query=q)
-            except Exception:  # a corrupt cache entry is recomputed
-                path.unlink(missing_ok=True)
+            try:  # the file must be the solution of exactly this configuration, undamaged
+                return Solution.load(path, system=self.system, query=q,
+                                     expect={"user": user, "strategy": strategy, "steps": int(self.config.steps),
+                                             "mode": self.config.mode, "tol": float(self.config.tol)})
+            except SolutionFileError as e:
+                warnings.warn(f"{e}; recomputing it", stacklevel=2)
         sol = solve(self.system, self.grid, q, self.config.steps, mode=self.config.mode, tol=self.config.tol,
-                    config={"intersection": self.config.to_dict(), "goal": goal, "threshold": threshold,
-                            "confidence": confidence})
+                    config=user)
         if cache:
             tmp = path.with_suffix(".tmp")
             sol.save(tmp)
@@ -312,12 +318,22 @@ def _cached_human(c: IntersectionConfig, axes) -> DubinsHuman:
     key = hashlib.sha256(json.dumps({"v": CACHE_VERSION, **phys}, sort_keys=True, default=float).encode()).hexdigest()[:20]
     path = cache_dir() / f"intersection-Q-{key}.npy"
     q = None
+    if path.is_dir():
+        raise ValueError(f"cache entry {path} is a directory; remove it (cache folder: $REACH_CACHE_DIR)")
     if path.exists():
         try:
-            q = np.load(path)
-        except Exception:  # corrupt entry: recompute
+            q = np.load(path, allow_pickle=False)
+            if q.dtype.kind != "f" or q.ndim != 3 or np.isnan(q).any():  # -inf marks unavailable controls
+                raise ValueError(f"a {q.dtype} array of shape {q.shape} with NaNs or not a Q table")
+        except Exception as e:  # noqa: BLE001 - damaged entry (truncated, empty, wrong content): recompute
+            warnings.warn(f"Q-table cache entry {path} is damaged ({type(e).__name__}: {e}); recomputing it",
+                          stacklevel=2)
             q = None
     human = DubinsHuman(**kw, q_table=q)
+    if q is not None and human.q is not q:  # wrong shape: DubinsHuman re-solved it
+        warnings.warn(f"Q-table cache entry {path} has shape {q.shape}, expected {human.q.shape}; recomputed it",
+                      stacklevel=2)
+        q = None
     if q is None:
         tmp = path.with_name(path.name + ".tmp")
         with open(tmp, "wb") as fh:

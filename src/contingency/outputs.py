@@ -1,0 +1,49 @@
+"""Output paths checked before any work starts: a folder to write into, or one file to write.
+
+An output that cannot be written (a path below ``/proc``, an existing file where a folder is wanted,
+a folder without write permission) is a ValueError naming the flag, raised *before* an episode or a
+sweep runs, instead of an ``OSError`` traceback after it.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+__all__ = ["check_output_dir", "check_output_file"]
+
+
+def _probe(folder: Path, flag: str, path: Path) -> None:
+    """Create and remove one temporary file in ``folder`` (os.access is not enough: root passes it)."""
+    try:
+        fd, name = tempfile.mkstemp(dir=folder, prefix=".write-probe-")
+        os.close(fd)
+        os.unlink(name)
+    except OSError as e:
+        raise ValueError(f"{flag} {path}: cannot write into {folder} ({e.strerror or e})") from None
+
+
+def check_output_dir(path: str | os.PathLike, flag: str = "--out") -> Path:
+    """Make sure ``path`` is (or can be made) a writable folder; creates it. ValueError naming ``flag``."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{flag} {path}: exists and is not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"{flag} {path}: cannot create this folder ({e.strerror or e})") from None
+    _probe(path, flag, path)
+    return path
+
+
+def check_output_file(path: str | os.PathLike, flag: str) -> Path:
+    """Make sure the file ``path`` can be written (its folder exists and is writable, and it is not a
+    folder itself); creates nothing. ValueError naming ``flag``."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{flag} {path}: is a folder, expected a file name")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise ValueError(f"{flag} {path}: the folder {parent} does not exist")
+    _probe(parent, flag, path)
+    return path
