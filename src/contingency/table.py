@@ -44,7 +44,8 @@ ROW_KEYS = (
     "planner", "prior", "episodes", "efficiency_mean_m", "efficiency_std_m", "safety_mean_m",
     "safety_std_m", "collision_rate", "failures", "collisions", "reached_goal_rate", "time_to_goal_mean_s",
     "confidence_reached_rate",
-    "branch_time_mean_s", "fallbacks_mean",
+    "branch_time_mean_s", "fallbacks_mean", "fallbacks_total", "planner_failures_total",
+    "episodes_with_planner_failures",
     "paper_efficiency_mean_m", "paper_efficiency_std_m", "paper_safety_mean_m", "paper_safety_std_m",
 )
 PRIOR_ORDER = ("n/a", "correct", "incorrect", "uniform")
@@ -113,6 +114,7 @@ def aggregate(
         conf = [r.get("confidence_reached_s") for r in ok if "confidence_reached_s" in r]
         bts = [b for b in (_branch_time(r.get("branch_time_s")) for r in ok) if b is not None]
         fbs = [float(r["fallbacks"]) for r in ok if _finite(r.get("fallbacks")) is not None]
+        pfs = [len(r["planner_failures"]) for r in ok if isinstance(r.get("planner_failures"), list)]
         ttg = [r.get("time_to_goal_s") for r in ok if "time_to_goal_s" in r]
         ttg_ok = [t for t in (_finite(x) for x in ttg) if t is not None]
         e_mean, e_std = _stats(eff)
@@ -129,6 +131,9 @@ def aggregate(
             "confidence_reached_rate": (sum(c is not None for c in conf) / len(conf)) if conf else None,
             "branch_time_mean_s": float(np.mean(bts)) if bts else None,
             "fallbacks_mean": float(np.mean(fbs)) if fbs else None,
+            "fallbacks_total": int(sum(fbs)) if fbs else None,
+            "planner_failures_total": int(sum(pfs)) if pfs else None,
+            "episodes_with_planner_failures": sum(1 for n in pfs if n) if pfs else None,
             "paper_efficiency_mean_m": paper.efficiency_mean_m if paper else None,
             "paper_efficiency_std_m": paper.efficiency_std_m if paper else None,
             "paper_safety_mean_m": paper.safety_mean_m if paper else None,
@@ -248,6 +253,12 @@ def _rate(v: float | None) -> str:
     return "-" if v is None else f"{100 * v:.0f}%"
 
 
+def _count_of(n: int | None, episodes: int | None) -> str:
+    if n is None:
+        return "-"
+    return f"{n} ({episodes})" if n else "0"
+
+
 def _label(planner: str) -> str:
     return f"{planner} ({PAPER_PLANNER_LABELS[planner]})" if planner in PAPER_PLANNER_LABELS else planner
 
@@ -256,8 +267,9 @@ def to_markdown(table: Mapping[str, Any]) -> str:
     """The table in the paper's layout, ours beside the paper's, plus collision rate and failures."""
     lines = [
         "| planner | prior | episodes | efficiency (ours) | efficiency (paper) | safety (ours) "
-        "| safety (paper) | collision rate | reached goal | time to goal | failures |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| safety (paper) | collision rate | reached goal | time to goal | failures | planner failures (episodes) "
+        "| fallbacks |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in table["rows"]:
         lines.append(
@@ -267,13 +279,17 @@ def to_markdown(table: Mapping[str, Any]) -> str:
             f"| {_ms(r['safety_mean_m'], r['safety_std_m'])} "
             f"| {_ms(r['paper_safety_mean_m'], r['paper_safety_std_m'])} "
             f"| {_rate(r['collision_rate'])} | {_rate(r.get('reached_goal_rate'))} "
-            f"| {_sec(r.get('time_to_goal_mean_s'))} | {r['failures']} |"
+            f"| {_sec(r.get('time_to_goal_mean_s'))} | {r['failures']} "
+            f"| {_count_of(r.get('planner_failures_total'), r.get('episodes_with_planner_failures'))} "
+            f"| {'-' if r.get('fallbacks_total') is None else r['fallbacks_total']} |"
         )
     lines.append("")
     lines.append("Efficiency: final distance from the robot to its goal (lower is better). Safety: minimum "
                  "signed distance between the footprints (negative = overlap). Mean (sample std). "
                  "Reached goal: share of episodes in which the robot reached its goal; time to goal: "
-                 "mean over those.")
+                 "mean over those. Failures: episodes that did not finish. Planner failures: planning calls "
+                 "that raised or returned non-finite controls (in how many episodes); each was replaced by "
+                 "the brake fallback, as were the steps counted under fallbacks.")
     shape = table.get("shape", {})
     if shape:
         lines.append("")

@@ -307,6 +307,15 @@ class Solution:
         vals.append(float(self.values_at(z)[max(0, n - len(controls))][0]))
         return Trajectory(np.array(states), np.array(controls, dtype=np.int64), np.array(vals), reached, self.dt)
 
+    def outside_grid(self, z0: np.ndarray) -> np.ndarray:
+        """Which rows of ``z0`` lie outside the grid's box on a bounded axis: ``(N,)`` bool.
+
+        Every query (``values_at``, ``ttl``, ``ttl_steps``, actions) clamps such a state onto the box
+        and answers for the clamped state; periodic axes (headings) wrap and are never outside. Check
+        this where a caller's states may leave the analysed region."""
+        _idx, _w, outside = self.grid.stencil(_rows(z0, self.grid.ndim, "z0"), self.mode)
+        return np.asarray(outside, dtype=bool)
+
     # ---- storage ------------------------------------------------------------------------------------
     def save(self, path) -> None:
         """Save values, grid and full configuration (``.npz``), with a content hash of the configuration

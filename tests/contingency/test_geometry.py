@@ -9,8 +9,8 @@ from contingency.robot import DiscFootprint, bicycle_step, rollout
 
 @pytest.fixture(scope="module")
 def network():
-    gym = pytest.importorskip("gymnasium")
-    pytest.importorskip("highway_env")
+    import gymnasium as gym
+    import highway_env  # noqa: F401 (registers intersection-v0)
     from highway_env.vehicle.behavior import IDMVehicle
 
     # intersection-v0's reset rewrites IDMVehicle class attributes for the whole process: undo it

@@ -89,8 +89,8 @@ def test_boltzmann_predictor_rolls_out_the_most_likely_action_per_goal():
 
 @pytest.mark.slow
 def test_boltzmann_predictor_with_reach_highway_model_plans():
-    intersection = pytest.importorskip("reach.scenarios.intersection")
     from contingency.planners import PlannerInput, make_planner
+    from reach.scenarios import intersection
 
     model = intersection.build_model("highway")
     pred = BoltzmannDubinsPredictor(model).predict(START, 30, 0.2)

@@ -1,6 +1,7 @@
 """Tests of the embedded episode store (sqlite3)."""
 import math
 import sqlite3
+from pathlib import Path
 
 import pytest
 
@@ -91,5 +92,16 @@ def test_code_version_is_stored_and_v1_stores_are_migrated(tmp_path):
 
 
 def test_code_version_of_this_checkout():
+    """In a git checkout it is ``git describe --always --dirty`` of the source (asked independently
+    here); outside one (an installed package) it is None."""
+    import subprocess
+
+    import contingency.store as store_mod
+
+    src = Path(store_mod.__file__).resolve().parent
+    res = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=src, capture_output=True, text=True)
     v = code_version()
-    assert v is None or (isinstance(v, str) and v)
+    if res.returncode == 0:
+        assert isinstance(v, str) and v == res.stdout.strip() and len(v) >= 7
+    else:
+        assert v is None

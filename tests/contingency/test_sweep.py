@@ -302,7 +302,7 @@ def test_killed_sweep_resumes_to_the_same_records(tmp_path):
 
 
 def test_dask_local_cluster_equals_process_pool(tmp_path):
-    distributed = pytest.importorskip("distributed")
+    import distributed
     spec = _spec(planners=["safeguard-all", "heuristic", "boom"], seeds=1)
     _, pooled = _run(spec, tmp_path / "pool.sqlite", workers=2)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
@@ -334,17 +334,7 @@ def test_warmup_runs_once_per_group_before_episodes(tmp_path, workers, capsys):
 
 
 # ------------------------------------------------------------------------------ the real episode
-def _real_available() -> bool:
-    try:
-        import reach.scenarios.intersection  # noqa: F401
-        from contingency.planners import available_planners
-    except ImportError:
-        return False
-    return {"safeguard-all", "max-ttl"} <= set(available_planners())
-
-
 @pytest.mark.slow
-@pytest.mark.skipif(not _real_available(), reason="needs reach.scenarios.intersection and the planners")
 def test_tiny_real_sweep_is_deterministic_and_resumable(tmp_path):
     from contingency.episode import TIMING_FIELDS
 
@@ -381,16 +371,6 @@ def test_tiny_real_sweep_is_deterministic_and_resumable(tmp_path):
         assert run_sweep(spec, st, workers=2, progress=False).ran == 0
 
 
-def _registries_available() -> bool:
-    try:
-        from contingency.planners import available_planners  # noqa: F401
-        from contingency.drivers import available_drivers  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-@pytest.mark.skipif(not _registries_available(), reason="needs the planner and driver registries")
 def test_real_registries_reject_unknown_names_before_running(tmp_path):
     from contingency.drivers import available_drivers
     from contingency.planners import available_planners
@@ -420,7 +400,6 @@ def test_plugin_imports_reach_the_workers(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not _real_available(), reason="needs reach.scenarios.intersection and the planners")
 def test_real_planner_failures_are_recorded_and_the_sweep_goes_on(tmp_path):
     from contingency.planners import register_planner
     from contingency.planners.baselines import ConstantSpeedPlanner
@@ -450,7 +429,6 @@ def test_real_planner_failures_are_recorded_and_the_sweep_goes_on(tmp_path):
 
 
 def test_unreachable_scheduler_is_a_clear_error(tmp_path):
-    pytest.importorskip("distributed")
     import dask
 
     with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):

@@ -97,13 +97,15 @@ def test_cli_json_and_errors(capsys):
 
 
 def test_unreached_ttl_is_null_in_json(capsys):
-    # one step of horizon cannot reach 90 % from a 0.2 prior
-    from reach.scenarios.intersection import preset_config  # noqa: F401 (documented override path)
-
-    assert main(["ttl", "intersection", "--preset", "reference", "--prior", "0.2", "--confidence", "0.98",
+    # the reference clips b(g1) to [1/19, 18/19] = [0.053, 0.947]; at confidence 0.985 its band target
+    # is b(g1) in [0.99, 0.995] (b(g2) likewise): unreachable for both goals, so the TTLs are null
+    reference = build_model("reference")
+    assert reference.config.belief_clip[1] < 0.99
+    assert main(["ttl", "intersection", "--preset", "reference", "--prior", "0.2", "--confidence", "0.985",
                  "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["results"][0]["ttl_s"]["g1"] is None or out["results"][0]["ttl_s"]["g1"] > 0
+    assert out["results"][0]["ttl_s"] == {"g1": None, "g2": None}
+    assert out["results"][0]["branch_time_s"] is None
 
 
 def test_console_script_help():

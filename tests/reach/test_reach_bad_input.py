@@ -166,3 +166,12 @@ def test_reach_cli_existing_file_as_out(tmp_path, capsys):
 def test_steps_is_named(steps):
     with pytest.raises(ValueError, match=r"steps \(horizon\) must be a positive integer"):
         intersection.preset_config("reference", steps=steps)
+
+
+def test_outside_grid_says_which_queries_were_clamped():
+    sol, _system, _q = _small_solution()
+    lo, hi = sol.grid.axes[1].lo, sol.grid.axes[1].hi
+    z = np.array([[4.0, 0.0], [-1.0, 0.0], [8.0, 0.0], [8.5, 0.0], [4.0, hi + 1.0], [4.0, lo]])
+    assert sol.outside_grid(z).tolist() == [False, True, False, True, True, False]
+    # the answer outside is the clamped state's
+    assert np.array_equal(sol.ttl(z[[1]]), sol.ttl(np.array([[0.0, 0.0]])))
