@@ -20,12 +20,22 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
-if TYPE_CHECKING:  # no runtime import: planners import this module
-    from .planners.base import PlannerInput
+
+class BranchInput(Protocol):
+    """What a policy reads of the planner's input (``contingency.planners.base.PlannerInput`` is one):
+    the time (s), the human's current pose (x, y, phi) and the belief over the hypotheses. Declared here
+    so that this module depends on no planner module (the planners import it)."""
+
+    time_s: float
+    human_state: np.ndarray
+    belief: np.ndarray
+
+
+PlannerInput = BranchInput  # the name the policies' annotations use
 
 HEURISTIC_BRANCH_TIME_S = 0.3265  # [s] the reference's heuristic (2 x its planning dt 0.163 s)
 

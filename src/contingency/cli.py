@@ -138,7 +138,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _run(args)
     from contingency.table import table_command
 
-    return int(table_command(args) or 0)
+    try:
+        return int(table_command(args) or 0)
+    except OSError as exc:  # an output that failed while being written (checked before the sweep)
+        print(f"error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

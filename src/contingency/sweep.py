@@ -237,9 +237,11 @@ def load_spec(path: str | Path, overrides: Iterable[str] = ()) -> SweepSpec:
 
 
 def default_config_path(quick: bool = False) -> Path:
-    """``experiments/driving_table[_quick].toml`` of this source checkout."""
-    name = "driving_table_quick.toml" if quick else "driving_table.toml"
-    return Path(__file__).resolve().parents[2] / "experiments" / name
+    """The shipped ``driving_table[_quick].toml`` (package data in :mod:`contingency.configs`; a source
+    checkout links them as ``experiments/driving_table[_quick].toml``)."""
+    from contingency.configs import config_path
+
+    return config_path("driving_table_quick" if quick else "driving_table")
 
 
 # ------------------------------------------------------------------------------------ expansion

@@ -390,11 +390,11 @@ def table_command(args: argparse.Namespace) -> int:
     """Run or resume the sweep (unless ``--from-store``), then print and write the table."""
     from contingency.sweep import expand, resolve_episode_fn, spec_from_args, sweep_command
 
-    from contingency.outputs import check_output_dir
-
     out = args.out or Path("results") / ("driving_table_quick" if args.quick else "driving_table")
     args.out = out
     try:
+        from contingency.outputs import check_output_dir
+
         if args.from_store:
             spec = spec_from_args(args)
             store_path = args.store or Path(out) / "episodes.sqlite"
@@ -432,11 +432,7 @@ def table_command(args: argparse.Namespace) -> int:
         return 2
     table["store"] = str(store_path)
     table["code_version"] = code_version()
-    try:
-        paths = write_outputs(table, out)
-    except OSError as e:
-        print(f"error: --out {out}: cannot write the table ({e.strerror or e})", file=sys.stderr)
-        return 2
+    paths = write_outputs(table, out)
     if args.json:
         print(json.dumps(table))
     else:

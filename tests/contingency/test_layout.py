@@ -1,0 +1,50 @@
+"""Module boundaries: branch policies without an import cycle, the old import paths of moved names."""
+import subprocess
+import sys
+
+
+def _modules_after(stmt: str) -> set[str]:
+    code = f"import sys; {stmt}; print(' '.join(sorted(sys.modules)))"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return set(res.stdout.split())
+
+
+def test_branching_imports_no_planner_module():
+    mods = _modules_after("import contingency.branching")
+    assert not any(m.startswith("contingency.planners") for m in mods), sorted(m for m in mods if "planners" in m)
+
+
+def test_planner_input_satisfies_the_branch_input_protocol():
+    import numpy as np
+
+    from contingency.branching import AdaptiveTTL, MaxTTLAtStart
+    from contingency.planners.base import PlannerInput
+
+    class Oracle:
+        def branch_time_s(self, x_h, b):
+            return float(x_h[0] + 10 * b[0])
+
+    inp = PlannerInput(1.0, np.array([0.0, 0.0, 0.0, 5.0]), np.array([[1.0, 2.0, 0.5]]), np.array([0.2, 0.8]))
+    assert AdaptiveTTL(Oracle()).branch_time_s(inp) == 3.0
+    assert MaxTTLAtStart(Oracle()).branch_time_s(inp) == 3.0
+
+
+def test_sweep_specs_ship_as_package_data_and_experiments_links_them():
+    from pathlib import Path
+
+    from contingency.configs import config_path, shipped_configs
+    from contingency.sweep import default_config_path, load_spec
+
+    root = Path(__file__).resolve().parents[2]
+    assert {"driving_table", "driving_table_quick"} <= set(shipped_configs())
+    for quick in (False, True):
+        path = default_config_path(quick)
+        assert path.parent.name == "configs" and path.parent.parent.name == "contingency"
+        link = root / "experiments" / path.name
+        assert link.is_symlink() and link.resolve() == path.resolve()
+        assert load_spec(path).name == path.stem
+    assert config_path("driving_table.toml") == default_config_path(False)
+    import pytest
+
+    with pytest.raises(ValueError, match="no sweep spec 'nope'"):
+        config_path("nope")
