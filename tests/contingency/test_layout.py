@@ -48,3 +48,14 @@ def test_sweep_specs_ship_as_package_data_and_experiments_links_them():
 
     with pytest.raises(ValueError, match="no sweep spec 'nope'"):
         config_path("nope")
+
+
+def test_collision_shapes_live_in_footprints_and_old_paths_still_work():
+    from contingency import footprints, metrics, robot
+
+    for name in ("VEHICLE_LENGTH", "VEHICLE_WIDTH", "DiscFootprint", "CapsuleFootprint", "collision_clearance"):
+        assert getattr(robot, name) is getattr(footprints, name)
+    for name in ("footprint", "signed_distance", "polygon_signed_distance", "CAR_LENGTH_M", "CAR_WIDTH_M"):
+        assert getattr(metrics, name) is getattr(footprints, name)
+    assert footprints.CAR_LENGTH_M == footprints.VEHICLE_LENGTH == 5.0
+    assert footprints.CAR_WIDTH_M == footprints.VEHICLE_WIDTH == 2.0
