@@ -100,7 +100,7 @@ def test_from_store_opens_read_only_and_changes_nothing(tmp_path, capsys):
 @pytest.mark.parametrize("bad", ["/proc/no-such-folder/x", "existing-file"])
 def test_table_output_that_cannot_be_written_fails_before_the_sweep(tmp_path, capsys, bad, monkeypatch):
     ran = []
-    monkeypatch.setattr(sweep_mod, "run_sweep", lambda *a, **k: ran.append(1))
+    monkeypatch.setattr("contingency.sweep.cli.run_sweep", lambda *a, **k: ran.append(1))
     if bad == "existing-file":
         bad = str(tmp_path / "a-file")
         Path(bad).write_text("keep me")

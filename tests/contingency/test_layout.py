@@ -59,3 +59,39 @@ def test_collision_shapes_live_in_footprints_and_old_paths_still_work():
         assert getattr(metrics, name) is getattr(footprints, name)
     assert footprints.CAR_LENGTH_M == footprints.VEHICLE_LENGTH == 5.0
     assert footprints.CAR_WIDTH_M == footprints.VEHICLE_WIDTH == 2.0
+
+
+def test_sweep_package_rooms_and_the_old_names():
+    import importlib
+
+    import contingency.sweep as sweep
+    from contingency.sweep import cli, run, runners, spec
+
+    expand = importlib.import_module("contingency.sweep.expand")  # the attribute is the function expand()
+    assert sweep.SweepSpec is spec.SweepSpec and sweep.expand is expand.expand
+    assert sweep.run_sweep is run.run_sweep and sweep.main is cli.main
+    assert sweep.execute_episode is runners.execute_episode
+    # the default episode function's identity (part of every stored episode's hash) is unchanged
+    assert sweep.DEFAULT_EPISODE_FN == "contingency.sweep:run_real_episode"
+    assert runners._import_fn(sweep.DEFAULT_EPISODE_FN) is runners.run_real_episode
+    for name in sweep.__all__:
+        assert hasattr(sweep, name), name
+
+
+def test_every_executor_runs_todo_and_records_each_result():
+    from contingency.store import STATUS_OK
+    from contingency.sweep import Episode, InlineExecutor, PoolExecutor, make_executor
+
+    todo = [Episode({"i": i}, {"planner": "p", "goal": "straight", "prior": 0.5, "seed": i}, f"h{i}") for i in range(4)]
+    for executor in (InlineExecutor(_double_seed), PoolExecutor("test_layout:_double_seed", workers=2),
+                     make_executor(_double_seed, workers=0)):
+        got = {}
+        executor.run(todo, lambda ep, res: got.__setitem__(ep.config_hash, res))
+        assert sorted(got) == [e.config_hash for e in todo]
+        assert all(r[0] == STATUS_OK and r[1] == {"twice": 2 * int(h[1:])} for h, r in got.items())
+    assert type(make_executor(_double_seed, workers=2)).__name__ == "PoolExecutor"
+    assert type(make_executor(_double_seed, scheduler="tcp://x:1")).__name__ == "DaskExecutor"
+
+
+def _double_seed(params):
+    return {"twice": 2 * params["seed"]}

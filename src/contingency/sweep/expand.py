@@ -1,0 +1,144 @@
+"""From a spec to its episodes (key, exact ``EpisodeConfig`` arguments, configuration hash), and every
+check made before anything runs: registered names, episode fields, each episode's ``EpisodeConfig``."""
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from typing import Any, Iterable, Sequence
+
+from contingency.store import canonical_json, config_hash
+from contingency.sweep.runners import DEFAULT_EPISODE_FN, EpisodeFn, import_modules, resolve_episode_fn
+from contingency.sweep.spec import _RESERVED, GOALS, NA_PRIOR, SweepSpec
+
+__all__ = ["Episode", "prior_b_straight", "expand", "validate_names", "check_sweep", "validate_episode_configs"]
+
+
+# ------------------------------------------------------------------------------------ expansion
+@dataclass(frozen=True)
+class Episode:
+    """One episode of a sweep: coordinates, EpisodeConfig keyword arguments and their hash."""
+
+    key: dict[str, Any]
+    params: dict[str, Any]
+    config_hash: str
+
+
+def prior_b_straight(goal: str, p_true: float) -> float:
+    """b("straight") of a prior that puts ``p_true`` on the true goal ``goal``."""
+    if goal not in GOALS:
+        raise ValueError(f"goal must be one of {list(GOALS)}, got {goal!r}")
+    return p_true if goal == "straight" else 1.0 - p_true
+
+
+def expand(spec: SweepSpec, salt: str = "") -> list[Episode]:
+    """All episodes of ``spec`` in a fixed order (seed outermost, so any prefix covers every cell).
+
+    Prior-independent planners (``spec.prior_independent``) run once per other coordinate with the
+    uniform prior b = 0.5 and prior kind ``"n/a"``.
+    """
+    level_fields = list(spec.levels)
+    level_combos = list(itertools.product(*(list(spec.levels[f].items()) for f in level_fields)))
+    out: list[Episode] = []
+    for seed in spec.seeds:
+        for combo in level_combos:
+            for goal in spec.goals:
+                for planner in spec.planners:
+                    kinds = [(NA_PRIOR, None)] if planner in spec.prior_independent else list(spec.priors.items())
+                    for kind, p_true in kinds:
+                        b = 0.5 if p_true is None else prior_b_straight(goal, p_true)
+                        for driver in spec.drivers:
+                            key: dict[str, Any] = {"planner": planner, "prior": kind, "goal": goal,
+                                                   "driver": driver, "seed": seed}
+                            params: dict[str, Any] = {"planner": planner, "goal": goal, "prior": b,
+                                                      "driver": driver, "seed": seed}
+                            for fname, (lname, value) in zip(level_fields, combo):
+                                key[fname] = lname
+                                params[fname] = value
+                            params.update(spec.episode)
+                            h = config_hash(params, salt=spec.salt + "|" + salt)
+                            out.append(Episode(key=key, params=params, config_hash=h))
+    if len({e.config_hash for e in out}) != len(out):
+        raise ValueError(f"sweep {spec.name!r}: two episodes have identical parameters (duplicate levels?)")
+    return out
+
+
+# ----------------------------------------------------------------------------------- validation
+def _registered_planners() -> set[str]:
+    from contingency.planners import available_planners
+
+    return set(available_planners())
+
+
+def _registered_drivers() -> set[str]:
+    from contingency.drivers import available_drivers
+
+    return set(available_drivers())
+
+
+def _episode_fields() -> set[str] | None:
+    import dataclasses
+
+    from contingency.episode import EpisodeConfig
+
+    return {f.name for f in dataclasses.fields(EpisodeConfig)}
+
+
+def validate_names(spec: SweepSpec, planners: Iterable[str] | None = None,
+                   drivers: Iterable[str] | None = None, fields: Iterable[str] | None = None) -> None:
+    """Raise ValueError if the spec names a planner, driver or episode field not in the given sets.
+
+    A set left as ``None`` is not checked.
+    """
+    checks = [("planner", spec.planners, planners), ("driver", spec.drivers, drivers)]
+    for what, names, known in checks:
+        if known is None:
+            continue
+        known = set(known)
+        bad = [n for n in names if n not in known]
+        if bad:
+            raise ValueError(f"sweep {spec.name!r}: unknown {what}(s) {bad}; registered: {sorted(known)}")
+    if fields is not None:
+        fields = set(fields)
+        used = set(_RESERVED) | set(spec.levels) | set(spec.episode)
+        bad = sorted(used - fields)
+        if bad:
+            raise ValueError(f"sweep {spec.name!r}: {bad} are not EpisodeConfig fields; fields: {sorted(fields)}")
+
+
+def check_sweep(spec: SweepSpec, *, episode_fn: EpisodeFn | str | None = None,
+                known_planners: Iterable[str] | None = None, known_drivers: Iterable[str] | None = None,
+                known_fields: Iterable[str] | None = None) -> list[Episode]:
+    """Everything ``run_sweep`` checks before it runs anything, without a store: plug-in imports, the
+    episode function, names (against the registries with the default episode function, else against
+    ``known_*`` if given) and, with the default episode function, every episode's ``EpisodeConfig``.
+    Returns the expanded episodes; ValueError on the first problem."""
+    import_modules(spec.imports)
+    _fn, identity = resolve_episode_fn(episode_fn)
+    if identity == DEFAULT_EPISODE_FN:
+        validate_names(spec, _registered_planners() if known_planners is None else known_planners,
+                       _registered_drivers() if known_drivers is None else known_drivers)
+        known_fields = _episode_fields() if known_fields is None else known_fields
+    validate_names(spec, known_planners, known_drivers, known_fields)
+    episodes = expand(spec, salt=identity)
+    if identity == DEFAULT_EPISODE_FN:
+        validate_episode_configs(spec, episodes)
+    return episodes
+
+
+def validate_episode_configs(spec: SweepSpec, episodes: Sequence[Episode]) -> None:
+    """Build every episode's ``EpisodeConfig`` before anything runs; the first invalid one is a
+    ValueError naming the sweep, the episode key and the field (and how many episodes share it)."""
+    from contingency.episode import EpisodeConfig
+
+    errors: dict[str, list[Episode]] = {}
+    for ep in episodes:
+        try:
+            EpisodeConfig(**ep.params)
+        except (TypeError, ValueError) as e:
+            errors.setdefault(str(e), []).append(ep)
+    if errors:
+        msg, eps = next(iter(errors.items()))
+        more = f" ({len(eps)} of {len(episodes)} episodes)" if len(eps) > 1 else ""
+        others = f"; and {len(errors) - 1} other problem(s)" if len(errors) > 1 else ""
+        raise ValueError(f"sweep {spec.name!r}: episode {canonical_json(eps[0].key)}: {msg}{more}{others}; "
+                         f"nothing was run")

@@ -1,0 +1,194 @@
+"""The sweep spec: a validated declaration of a sweep's axes (TOML file + ``--set`` overrides).
+
+See ``experiments/driving_table.toml`` (``contingency/configs/driving_table.toml``) for the format.
+"""
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+__all__ = ["GOALS", "NA_PRIOR", "SweepSpec", "apply_overrides", "load_spec", "default_config_path"]
+
+GOALS = ("straight", "left")
+NA_PRIOR = "n/a"
+_RESERVED = ("planner", "goal", "prior", "driver", "seed")
+_TOP_KEYS = {
+    "name", "description", "planners", "prior_independent", "drivers", "goals", "priors", "levels",
+    "seeds", "seed_base", "episode", "salt", "imports", "warm_by",
+}
+
+
+# ------------------------------------------------------------------------------------------ spec
+@dataclass(frozen=True)
+class SweepSpec:
+    """A validated sweep declaration (see ``experiments/driving_table.toml`` for the format)."""
+
+    name: str
+    planners: tuple[str, ...]
+    drivers: tuple[str, ...]
+    goals: tuple[str, ...]
+    priors: dict[str, float]
+    levels: dict[str, dict[str, Any]]
+    seeds: tuple[int, ...]
+    prior_independent: tuple[str, ...] = ("safeguard-all",)
+    episode: dict[str, Any] = field(default_factory=dict)
+    salt: str = ""
+    description: str = ""
+    imports: tuple[str, ...] = ()
+    warm_by: tuple[str, ...] = ("human_speed", "threshold", "confidence")
+
+    @classmethod
+    def from_dict(cls, raw: Mapping[str, Any], source: str = "sweep config") -> "SweepSpec":
+        """Validate a raw mapping (parsed TOML); every problem is a ValueError naming the field."""
+        unknown = sorted(set(raw) - _TOP_KEYS)
+        if unknown:
+            raise ValueError(f"{source}: unknown key(s) {unknown}; allowed: {sorted(_TOP_KEYS)}")
+        name = _string(raw.get("name", "sweep"), "name", source)
+        planners = _names(raw.get("planners"), "planners", source)
+        drivers = _names(raw.get("drivers"), "drivers", source)
+        goals = _names(raw.get("goals", list(GOALS)), "goals", source)
+        bad = [g for g in goals if g not in GOALS]
+        if bad:
+            raise ValueError(f"{source}: goals {bad} unknown; allowed: {list(GOALS)}")
+        prior_indep = _names(raw.get("prior_independent", ["safeguard-all"]), "prior_independent", source,
+                             allow_empty=True)
+        priors_raw = raw.get("priors", {"correct": 0.8, "incorrect": 0.2, "uniform": 0.5})
+        if not isinstance(priors_raw, Mapping) or not priors_raw:
+            raise ValueError(f"{source}: priors must be a non-empty table kind = probability on the true goal")
+        priors: dict[str, float] = {}
+        for kind, p in priors_raw.items():
+            if kind == NA_PRIOR:
+                raise ValueError(f"{source}: prior kind {NA_PRIOR!r} is reserved for prior-independent planners")
+            if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 < p < 1.0:
+                raise ValueError(f"{source}: priors.{kind} (probability on the true goal) must lie in the open "
+                                 f"interval (0, 1), got {p!r}")
+            priors[str(kind)] = float(p)
+        levels_raw = raw.get("levels", {})
+        if not isinstance(levels_raw, Mapping):
+            raise ValueError(f"{source}: levels must be a table of field -> {{level = value}}")
+        levels: dict[str, dict[str, Any]] = {}
+        for fname, lv in levels_raw.items():
+            if fname in _RESERVED:
+                raise ValueError(f"{source}: levels.{fname}: {fname!r} is a sweep axis of its own")
+            if not isinstance(lv, Mapping) or not lv:
+                raise ValueError(f"{source}: levels.{fname} must be a non-empty table level_name = number or [numbers]")
+            levels[str(fname)] = {str(k): _level(v, f"levels.{fname}.{k}", source) for k, v in lv.items()}
+        seeds = _seeds(raw.get("seeds", 1), raw.get("seed_base", 0), source)
+        episode = raw.get("episode", {})
+        if not isinstance(episode, Mapping):
+            raise ValueError(f"{source}: episode must be a table of fixed EpisodeConfig fields")
+        clash = sorted(set(episode) & (set(_RESERVED) | set(levels)))
+        if clash:
+            raise ValueError(f"{source}: episode fields {clash} are sweep axes; set them in their own key")
+        return cls(
+            name=name, planners=planners, drivers=drivers, goals=goals, priors=priors, levels=levels,
+            seeds=seeds, prior_independent=prior_indep, episode=dict(episode),
+            salt=_string(raw.get("salt", ""), "salt", source),
+            description=_string(raw.get("description", ""), "description", source),
+            imports=_names(raw.get("imports", []), "imports", source, allow_empty=True),
+            warm_by=_names(raw.get("warm_by", ["human_speed", "threshold", "confidence"]), "warm_by", source,
+                           allow_empty=True),
+        )
+
+
+def _string(v: Any, name: str, source: str) -> str:
+    if not isinstance(v, str):
+        raise ValueError(f"{source}: {name} must be a string, got {v!r}")
+    return v
+
+
+def _names(v: Any, name: str, source: str, allow_empty: bool = False) -> tuple[str, ...]:
+    if v is None:
+        raise ValueError(f"{source}: {name} is required (a list of names)")
+    if isinstance(v, str):
+        v = [v]
+    if not isinstance(v, (list, tuple)) or not all(isinstance(x, str) and x for x in v):
+        raise ValueError(f"{source}: {name} must be a list of non-empty strings, got {v!r}")
+    if not v and not allow_empty:
+        raise ValueError(f"{source}: {name} must not be empty")
+    if len(set(v)) != len(v):
+        raise ValueError(f"{source}: {name} has duplicates: {list(v)}")
+    return tuple(v)
+
+
+def _number(v: Any, name: str, source: str, lo: float = -math.inf, hi: float = math.inf,
+            open_interval: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ValueError(f"{source}: {name} must be a finite number, got {v!r}")
+    inside = (lo < v < hi) if open_interval else (lo <= v <= hi)
+    if not inside:
+        lb, rb = ("(", ")") if open_interval else ("[", "]")
+        raise ValueError(f"{source}: {name} = {v} outside the allowed range {lb}{lo}, {hi}{rb}")
+    return float(v)
+
+
+def _level(v: Any, name: str, source: str) -> float | list[float]:
+    """A level value: a finite number, or a non-empty list of them (e.g. a start pose)."""
+    if isinstance(v, (list, tuple)):
+        if not v:
+            raise ValueError(f"{source}: {name} must be a number or a non-empty list of numbers")
+        return [_number(x, f"{name}[{i}]", source) for i, x in enumerate(v)]
+    return _number(v, name, source)
+
+
+def _seeds(v: Any, base: Any, source: str) -> tuple[int, ...]:
+    if isinstance(base, bool) or not isinstance(base, int) or base < 0:
+        raise ValueError(f"{source}: seed_base must be an integer >= 0, got {base!r}")
+    if isinstance(v, int) and not isinstance(v, bool):
+        if v < 1:
+            raise ValueError(f"{source}: seeds = {v}: a count must be >= 1 (or give a list of seeds)")
+        return tuple(range(base, base + v))
+    if isinstance(v, (list, tuple)) and v and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
+                                                  for s in v):
+        if len(set(v)) != len(v):
+            raise ValueError(f"{source}: seeds has duplicates: {list(v)}")
+        return tuple(v)
+    raise ValueError(f"{source}: seeds must be a count >= 1 or a non-empty list of integers >= 0, got {v!r}")
+
+
+def apply_overrides(raw: Mapping[str, Any], overrides: Iterable[str]) -> dict[str, Any]:
+    """Apply ``KEY=VALUE`` overrides (dotted keys, TOML values; bare words are strings) to a copy."""
+    out = json.loads(json.dumps(raw))  # deep copy of plain TOML data
+    for item in overrides:
+        if "=" not in item:
+            raise ValueError(f"override {item!r} must look like KEY=VALUE (e.g. seeds=3, priors.correct=0.9)")
+        key, text = (s.strip() for s in item.split("=", 1))
+        if not key or any(not part for part in key.split(".")):
+            raise ValueError(f"override {item!r}: empty key")
+        try:
+            value = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text
+        node = out
+        parts = key.split(".")
+        for part in parts[:-1]:
+            nxt = node.setdefault(part, {})
+            if not isinstance(nxt, dict):
+                raise ValueError(f"override {item!r}: {part!r} is not a table")
+            node = nxt
+        node[parts[-1]] = value
+    return out
+
+
+def load_spec(path: str | Path, overrides: Iterable[str] = ()) -> SweepSpec:
+    """Read a TOML sweep spec, apply overrides, validate."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"sweep config {path} does not exist") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"sweep config {path} is not valid TOML: {e}") from None
+    return SweepSpec.from_dict(apply_overrides(raw, overrides), source=str(path))
+
+
+def default_config_path(quick: bool = False) -> Path:
+    """The shipped ``driving_table[_quick].toml`` (package data in :mod:`contingency.configs`; a source
+    checkout links them as ``experiments/driving_table[_quick].toml``)."""
+    from contingency.configs import config_path
+
+    return config_path("driving_table_quick" if quick else "driving_table")
