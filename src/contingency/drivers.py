@@ -143,8 +143,9 @@ class AdversarialDriver(Driver):
     def act(self, x_h: np.ndarray, belief: np.ndarray, step: int) -> int:
         x = np.asarray(x_h, dtype=float)
         # the oracle takes beliefs strictly inside (0, 1): a saturated float belief is nudged inside
-        b = np.clip(np.asarray(belief, dtype=float), 1e-12, 1.0)
-        b = b / b.sum()
+        from reach.learners import clip_belief
+
+        b = clip_belief(belief, 1e-12, 1.0)
         u = self.oracle.best_action(self.goal_index, x, b, int(step))
         p = self.probabilities(x)
         if u is not None:

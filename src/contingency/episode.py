@@ -286,8 +286,9 @@ def _planner_belief(b: np.ndarray) -> np.ndarray:
     Bayes updates with a zero-probability action saturate a float belief at exactly 0/1; the TTL
     oracle (log-odds coordinates) rejects that, and 1e-9 changes no planner's weighting.
     """
-    c = np.clip(b, BELIEF_EPS, 1.0 - BELIEF_EPS)
-    return c / c.sum()
+    from reach.learners import clip_belief
+
+    return clip_belief(b, BELIEF_EPS)
 
 
 def _in_goal(model, x_h: np.ndarray, goal_index: int) -> bool:

@@ -174,3 +174,18 @@ class FunctionLearner(Learner):
 
     def describe(self) -> dict:
         return {"type": "FunctionLearner", "name": self.name, "estimate_dim": self.estimate_dim}
+
+
+def clip_belief(b, lo: float = 1e-12, hi: Optional[float] = None) -> np.ndarray:
+    """A belief moved strictly inside the simplex: entries clipped to ``[lo, hi]`` (``hi`` default
+    ``1 - lo``), then renormalised over the last axis; ``b`` is (K,) or (N, K) probabilities.
+
+    The one place that nudges a saturated float belief (exactly 0 or 1 after a zero-probability
+    observation) back inside, for consumers that need the open interval (log-odds coordinates, the
+    TTL oracle, planners' weights). Callers keep their own ``lo`` (1e-12 for the oracle, 1e-9 for planners).
+    """
+    hi = 1.0 - lo if hi is None else hi
+    if not (0.0 < lo < hi <= 1.0):
+        raise ValueError(f"clip_belief needs 0 < lo < hi <= 1, got lo={lo}, hi={hi}")
+    c = np.clip(np.asarray(b, dtype=float), lo, hi)
+    return c / c.sum(axis=-1, keepdims=True)

@@ -74,3 +74,16 @@ def test_snap_axes_evaluates_at_the_nearest_node():
     assert reach.LikelyControls(0, d, snap_axes=axes).mask(at, system)[:, 0].tolist() == [False, True]
     with pytest.raises(ValueError, match="snap_axes has 2 axes but x has 1 columns"):
         reach.LikelyControls(0, 0.3, snap_axes=axes).mask(np.zeros((1, 1)), system)
+
+
+def test_clip_belief_is_inside_the_open_simplex_and_renormalised():
+    from reach.learners import clip_belief
+
+    b = clip_belief(np.array([[1.0, 0.0], [0.3, 0.7], [0.0, 1.0]]), 1e-9)
+    assert np.all(b > 0) and np.all(b < 1) and np.allclose(b.sum(axis=1), 1.0)
+    np.testing.assert_array_equal(b[1], [0.3, 0.7])  # an interior belief is unchanged
+    np.testing.assert_allclose(b[0], np.array([1 - 1e-9, 1e-9]) / 1.0)
+    only_low = clip_belief(np.array([1.0, 0.0, 0.0]), 1e-12, 1.0)  # clip from below only, as the adversary does
+    np.testing.assert_allclose(only_low, np.array([1.0, 1e-12, 1e-12]) / (1 + 2e-12))
+    with pytest.raises(ValueError, match="0 < lo < hi <= 1"):
+        clip_belief(np.array([0.5, 0.5]), 0.6)
