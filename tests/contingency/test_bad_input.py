@@ -202,8 +202,23 @@ def _sweep_proc(tmp_path: Path, store: Path, delay: float) -> subprocess.Popen:
 
 
 def _children(pid: int) -> list[int]:
-    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True).stdout
-    return [int(x) for x in out.split()]
+    """Child process ids of ``pid`` (from /proc: field 4 of /proc/<child>/stat is the parent's id)."""
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(") ", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if int(fields[1]) == pid:
+            kids.append(int(stat.parent.name))
+    return kids
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_text(errors="replace")
+    except OSError:
+        return ""
 
 
 def _alive(pid: int) -> bool:
@@ -225,8 +240,7 @@ def test_signal_to_the_main_process_ends_its_workers(tmp_path, sig):
         deadline = time.time() + 60
         workers: list[int] = []
         while time.time() < deadline and proc.poll() is None:
-            workers = [c for c in _children(proc.pid)
-                       if "resource_tracker" not in Path(f"/proc/{c}/cmdline").read_text(errors="replace")]
+            workers = [c for c in _children(proc.pid) if "resource_tracker" not in _cmdline(c)]
             if len(workers) >= 2:
                 break
             time.sleep(0.1)
