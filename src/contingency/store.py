@@ -117,7 +117,6 @@ class EpisodeStore:
                 self._conn = sqlite3.connect(str(path), timeout=30.0)
             tables = {r[0] for r in self._conn.execute("SELECT name FROM sqlite_master WHERE type='table'")}
             if existed and not memory and tables and not {"meta", "episodes"} <= tables:
-                self._conn.close()
                 raise StoreError(f"store {self.path}: an sqlite database with tables {sorted(tables)}, not an "
                                  f"episode store; refusing to modify it")
             if read_only:
@@ -143,8 +142,17 @@ class EpisodeStore:
                     raise StoreError(
                         f"store {self.path}: schema version {row[0]!r}, this code reads {_SCHEMA_VERSION!r}"
                     )
-        except sqlite3.Error as e:
+        except (sqlite3.Error, StoreError) as e:
+            conn = getattr(self, "_conn", None)
+            if conn is not None:
+                conn.close()
+            if isinstance(e, StoreError):
+                raise
             raise StoreError(f"store {self.path}: not a readable episode store ({e})") from None
+
+    def _writable(self) -> None:
+        if self.read_only:
+            raise StoreError(f"store {self.path}: opened read-only")
 
     @property
     def _columns(self) -> str:
@@ -154,6 +162,7 @@ class EpisodeStore:
         """Take this store for one writer (a sweep) until :meth:`close`; a second sweep on the same store
         gets a :class:`StoreError` saying it is in use (an advisory ``flock`` on ``<store>.lock``, released
         by the operating system if the process dies)."""
+        self._writable()
         if str(self.path) == ":memory:" or self._lock_fh is not None:
             return
         import fcntl
@@ -190,6 +199,7 @@ class EpisodeStore:
         code_version: str | None = None,
     ) -> None:
         """Store (or replace) one finished episode and commit at once (``code_version``: provenance)."""
+        self._writable()
         if status not in (STATUS_OK, STATUS_FAILED):
             raise ValueError(f"status must be 'ok' or 'failed', got {status!r}")
         if status == STATUS_OK and record is None:
@@ -213,6 +223,7 @@ class EpisodeStore:
 
     def delete(self, hashes: Iterable[str]) -> int:
         """Remove the given episodes (e.g. failures to retry); returns how many were removed."""
+        self._writable()
         hashes = list(hashes)
         with self._conn:
             cur = self._conn.executemany("DELETE FROM episodes WHERE config_hash = ?", [(h,) for h in hashes])

@@ -84,6 +84,15 @@ def test_code_version_is_stored_and_v1_stores_are_migrated(tmp_path):
             INSERT INTO episodes VALUES ('h1', '{}', '{}', 'ok', '{"x": 1}', NULL, 0.5, 0.0);
         """)
     con.close()
+    before = old.read_bytes()
+    with EpisodeStore(old, read_only=True) as st:  # read-only: readable as v1, not migrated
+        assert st.get("h1").record == {"x": 1} and st.get("h1").code_version is None
+        assert [e.config_hash for e in st.episodes()] == ["h1"]
+        with pytest.raises(ValueError, match="opened read-only"):
+            st.put("h3", {}, {}, STATUS_OK, {"x": 3})
+        with pytest.raises(ValueError, match="opened read-only"):
+            st.delete(["h1"])
+    assert old.read_bytes() == before
     with EpisodeStore(old) as st:
         e = st.get("h1")
         assert e.record == {"x": 1} and e.code_version is None
