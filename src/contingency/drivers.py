@@ -16,6 +16,10 @@ Built in:
   ``U^t`` there (the grid evaluates ``U^t`` at its nearest node), the driver takes the most likely action
   and counts it in ``fallback_steps``.
 
+Humans the analysis did not assume (``idm``, ``late-decider``, ``lane-drift``, ``beta-mismatch``,
+``beta-mismatch-3``) live in :mod:`contingency.drivers_extra`, registered here on import; the first three
+move freely (``moves_freely``: ``next_state(...)`` returns a pose instead of an action index).
+
 Add your own with ``register_driver("name", factory)``; a factory takes a :class:`DriverContext` and
 returns a :class:`Driver`.
 """
@@ -191,3 +195,5 @@ def make_driver(name: str, ctx: DriverContext) -> Driver:
 
 for _cls in (NoisilyRationalDriver, RationalDriver, AdversarialDriver):
     register_driver(_cls.name, _cls)
+
+from contingency import drivers_extra as _drivers_extra  # noqa: E402,F401 - registers idm, late-decider, ...

@@ -8,8 +8,18 @@ Per model step (``model.dt`` s, 0.1 s for the ``highway`` preset), in this order
    the strongest braking that does not reverse);
 2. the driver picks the human's action from the true goal (it may read the belief: the adversary does);
 3. the world advances (``n_substeps`` highway-env frames); collisions are highway-env's ``crashed`` flag;
-4. the robot observes the human's new state, infers the action it took (``observed_action``) and
-   updates its belief with ``model.learner.update``: the very learner object ``reach`` analyses.
+4. the robot observes the human's new state and updates its belief with ``model.learner`` (the very
+   learner object ``reach`` analyses) through :class:`contingency.belief.BeliefTracker`: exactly
+   today's ``learner.update`` with the inferred action when a model action explains the move (every
+   driver sampled from the model), else the likelihood of the observed motion (drivers that move
+   freely: ``idm``, ``late-decider``, ``lane-drift``; they return a pose, not an action).
+
+Where the guarantee holds: ``inside_ut_share`` is the share of observed steps whose (nearest) model
+action lies in ``U^t = {u : P(u | x, g_true) >= threshold}``; for the TTL branch-time policies
+(``max-ttl``, ``adaptive-ttl``) ``branch_time_used_s`` is the branch time of the first planner call
+(t = 0: the worst-case TTL from the start) and ``guarantee_held`` says whether the belief reached
+``confidence`` on the true goal no later than that (None: no finite TTL, or the episode ended before
+it without confidence).
 
 Execution (``EpisodeConfig.execution``):
 - ``"receding"`` (default): the closed loop above; the planner replans every control period with the
@@ -43,14 +53,16 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from contingency.belief import BeliefTracker
 from contingency.drivers import DriverContext, available_drivers, make_driver
-from contingency.human_vehicle import observed_action
 from contingency.world import IntersectionWorld, WorldConfig, load_human_model, model_step_fn
 
 __all__ = ["EpisodeConfig", "EpisodeRecord", "run_episode", "get_oracle", "TIMING_FIELDS"]
 
 GOALS = ("straight", "left")
 EXECUTIONS = ("receding", "commit")
+TTL_PLANNERS = ("max-ttl", "adaptive-ttl")
+"""Planners whose branch time is the worst-case TTL (``branch_time_used_s``, ``guarantee_held``)."""
 TIMING_FIELDS = ("solve_ms_median", "solve_ms_p95", "solve_ms_max", "wall_ms_median", "elapsed_s")
 """Record fields that measure wall time (they differ between otherwise identical runs)."""
 
@@ -209,6 +221,15 @@ class EpisodeRecord:
     belief_at_branch: float | None = None
     branch_taken_s: float | None = None
     applied_controls: list = field(default_factory=list)
+    # humans the analysis did not assume (contingency.belief; see the module docstring)
+    inside_ut_share: float | None = None
+    guarantee_held: bool | None = None
+    branch_time_used_s: float | None = None
+    observed_exact_share: float | None = None
+    observation_residual_max_m: float | None = None
+    observation_residual_mean_m: float | None = None
+    observation_residual_heading_max_rad: float | None = None
+    observed_action_likelihoods: list = field(default_factory=list)
     frames: list = field(default_factory=list, repr=False)
 
     def to_dict(self, traces: bool = True) -> dict:
@@ -378,8 +399,8 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
     world.reset(cfg.seed)
     driver = make_driver(cfg.driver, DriverContext(model, cfg.goal, cfg.seed, oracle_factory))
 
-    learner = model.learner
-    e = learner.from_belief(np.array([cfg.prior, 1.0 - cfg.prior]))
+    tracker = BeliefTracker(model, np.array([cfg.prior, 1.0 - cfg.prior]), goal_index, cfg.threshold)
+    free = bool(getattr(driver, "moves_freely", False))
     x_h = world.human_state
     history = [x_h]
     times, beliefs = [0.0], [float(cfg.prior)]
@@ -406,7 +427,7 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
     applied = []
 
     for k in range(n_steps):
-        b = learner.to_belief(e)[0]
+        b = tracker.belief
         rs = world.robot_state
         plan = None
         j = k // period  # index of the control period (commit: of the plan's control)
@@ -460,20 +481,24 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
                            "plan": plan if plan is not None else (frames[-1]["plan"] if frames else None),
                            "belief": b.copy()})
 
-        u = driver.act(x_h, b, k) if human_goal_t is None else keep_lane
+        if free:  # a pose one step ahead (it keeps following its lane past its goal)
+            u = driver.next_state(x_h, b, k, rs)
+        else:
+            u = driver.act(x_h, b, k) if human_goal_t is None else keep_lane
         step = world.advance(a, d, u)
-        u_seen = observed_action(model, x_h, step.human_state)
         if human_goal_t is None:
-            e = learner.update(e, x_h[None], np.array([u_seen]))
+            u_seen = tracker.observe(x_h, step.human_state).action
+        else:
+            u_seen = tracker.nearest_action(x_h, step.human_state)
         x_h = step.human_state
         history.append(x_h)
-        b_new = learner.to_belief(e)[0]
+        b_new = tracker.belief
 
         times.append(step.time_s)
         beliefs.append(float(b_new[0]))
         robot_states.append(step.robot_state.tolist())
         human_states.append(x_h.tolist())
-        human_actions.append(int(u))
+        human_actions.append(-1 if free else int(u))
         seen_actions.append(int(u_seen))
         min_dist = min(min_dist, step.min_distance_m)
         if conf_t is None and b_new[goal_index] >= cfg.confidence:
@@ -494,9 +519,19 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
         from contingency.animation import write_gif
 
         frames.append({"time_s": world.time_s, "robot": world.robot_state, "human": x_h.copy(), "plan": None,
-                       "belief": learner.to_belief(e)[0]})
+                       "belief": tracker.belief})
         write_gif(video, frames, world, beliefs=(times, beliefs), goal=cfg.goal)
 
+    obs = tracker.summary()
+    bt_used = None
+    if cfg.planner in TTL_PLANNERS and branch_times:
+        bt_used = branch_times[0]
+    held = None
+    if bt_used is not None:
+        if conf_t is not None and conf_t <= bt_used + 1e-9:
+            held = True
+        elif world.time_s >= bt_used - 1e-9:
+            held = False
     return EpisodeRecord(
         config=cfg.to_dict(),
         collision=collision,
@@ -537,5 +572,13 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
         belief_at_branch=b_branch,
         branch_taken_s=t_branch,
         applied_controls=applied,
+        inside_ut_share=obs["inside_ut_share"],
+        guarantee_held=held,
+        branch_time_used_s=bt_used,
+        observed_exact_share=obs["observed_exact_share"],
+        observation_residual_max_m=obs["observation_residual_max_m"],
+        observation_residual_mean_m=obs["observation_residual_mean_m"],
+        observation_residual_heading_max_rad=obs["observation_residual_heading_max_rad"],
+        observed_action_likelihoods=obs["observed_action_likelihoods"],
         frames=frames,
     )

@@ -62,7 +62,7 @@ class DubinsHumanVehicle(Vehicle):
 
     @property
     def pending_action(self) -> int | None:
-        """Action index of the model step in progress, None between model steps."""
+        """Action index of the model step in progress (-1: a ``command_state`` step), None between model steps."""
         return self._u
 
     def command(self, u: int) -> None:
@@ -77,6 +77,22 @@ class DubinsHumanVehicle(Vehicle):
         self._end = nxt
         self._k = 0
         # the model's own speed over this step (0 for a STOP action), for highway-env's collision checks
+        self.speed = float(np.linalg.norm(nxt[:2] - self._start[:2]) / self.model_dt)
+
+    def command_state(self, next_state: np.ndarray) -> None:
+        """Start a model step that ends at ``next_state`` (x m, y m, phi rad) instead of at a model
+        successor: the motion of a driver that is not the ``reach`` model (``drivers_extra``). Between
+        frames the car moves linearly with its heading held, as in ``command``; allowed only between
+        model steps."""
+        if self._u is not None:
+            raise RuntimeError("command_state() called before the previous model step was completed")
+        nxt = np.asarray(next_state, dtype=float).reshape(-1)
+        if nxt.shape != (3,) or not np.all(np.isfinite(nxt)):
+            raise ValueError(f"next_state must be a finite (x, y, phi), got {next_state!r}")
+        self._u = -1  # a free-motion step (no model action)
+        self._start = self._state.copy()
+        self._end = nxt.copy()
+        self._k = 0
         self.speed = float(np.linalg.norm(nxt[:2] - self._start[:2]) / self.model_dt)
 
     def act(self, action: dict | str | None = None) -> None:

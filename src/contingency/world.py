@@ -271,12 +271,18 @@ class IntersectionWorld:
         d = float(np.clip(steering, *self.config.steering_range))
         return a, d
 
-    def advance(self, acceleration: float, steering: float, human_action: int) -> WorldStep:
-        """Hold the ego's (acceleration, steering) and the human's action for one model step."""
+    def advance(self, acceleration: float, steering: float, human_action) -> WorldStep:
+        """Hold the ego's (acceleration, steering) and the human's action for one model step.
+
+        ``human_action``: a model action index, or the human's pose (x, y, phi) (3,) at the end of the
+        step for a driver that moves freely (not by the model's actions)."""
         if self.road is None:
             raise RuntimeError("reset() must be called before advance()")
         a, d = self.clip_action(acceleration, steering)
-        self.human.command(human_action)
+        if np.ndim(human_action) == 0:
+            self.human.command(human_action)
+        else:
+            self.human.command_state(np.asarray(human_action, dtype=float))
         dmin = np.inf
         crashed = False
         for _ in range(self.config.n_substeps):

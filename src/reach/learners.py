@@ -148,6 +148,18 @@ class BayesLearner(Learner):
             raise ValueError(f"x has {p.shape[0]} rows but e has {n}")
         return self._apply(e, p[np.arange(n), u, :])
 
+    def update_likelihood(self, e: np.ndarray, pu: np.ndarray) -> np.ndarray:
+        """One Bayes step ``b'_k ∝ pu_k b_k`` from observation likelihoods ``pu`` (N, K) given directly
+        (e.g. a mixture over controls when the observed control is uncertain); with ``pu`` equal to
+        ``P(u | x; theta_k)`` of one control it is exactly :meth:`update`."""
+        e = np.atleast_2d(np.asarray(e, dtype=np.float64))
+        pu = np.atleast_2d(np.asarray(pu, dtype=np.float64))
+        if pu.shape != (e.shape[0], self.n_hypotheses):
+            raise ValueError(f"pu must have shape ({e.shape[0]}, {self.n_hypotheses}), got {pu.shape}")
+        if not np.all(np.isfinite(pu)) or np.any(pu < 0):
+            raise ValueError("pu must hold finite likelihoods >= 0")
+        return self._apply(e, pu)
+
     def describe(self) -> dict:
         return {"type": "BayesLearner", "n_hypotheses": self.n_hypotheses, "coords": self.coords,
                 "clip": list(self.clip) if self.clip else None}
