@@ -10,7 +10,9 @@ do not:
   straight at that speed during it), so its longitudinal control slows down, brakes and stops for the
   robot when the robot is in its lane ahead. The private road has no right-of-way rules (the
   human's straight lane has priority over the robot's left turn in highway-env's rules anyway) and no
-  collision response (the world detects collisions). Parameters are drawn per seed (instance
+  collision response (the world detects collisions). highway-env's kinematics would let the car
+  reverse when the IDM brakes hard at standstill; its speed is clipped at 0 after every frame (the
+  only change to highway-env's behaviour). Parameters are drawn per seed (instance
   attributes only; no highway-env class attribute is ever written), uniformly from
   :data:`IDM_PARAMETER_RANGES`; ``target_speed`` is a factor of the model's speed.
 - ``late-decider``: drives the straight lane centre at the model's speed and commits to its goal only
@@ -238,10 +240,12 @@ class IDMDriver(MotionDriver):
             p.action = {"acceleration": 0.0, "steering": 0.0}
             p.on_state_update()
         dt = float(self.model.dt) / self.frames_per_step
+        c = self.vehicle
         for _ in range(self.frames_per_step):
             self._road.act()
             self._road.step(dt)
-        c = self.vehicle
+            if c.speed < 0.0:  # highway-env's Vehicle may reverse under IDM braking; a driver stops instead
+                c.speed = 0.0
         return np.array([c.position[0], c.position[1], c.heading % (2 * math.pi)], dtype=float)
 
 

@@ -46,6 +46,7 @@ ROW_KEYS = (
     "confidence_reached_rate",
     "branch_time_mean_s", "fallbacks_mean",
     "paper_efficiency_mean_m", "paper_efficiency_std_m", "paper_safety_mean_m", "paper_safety_std_m",
+    "inside_ut_share_mean", "guarantee_held_rate", "guarantee_determined", "branch_time_used_mean_s",
 )
 PRIOR_ORDER = ("n/a", "correct", "incorrect", "uniform")
 #: Record fields the table needs from every successful episode.
@@ -115,6 +116,9 @@ def aggregate(
         fbs = [float(r["fallbacks"]) for r in ok if _finite(r.get("fallbacks")) is not None]
         ttg = [r.get("time_to_goal_s") for r in ok if "time_to_goal_s" in r]
         ttg_ok = [t for t in (_finite(x) for x in ttg) if t is not None]
+        ins = [v for v in (_finite(r.get("inside_ut_share")) for r in ok) if v is not None]
+        held = [r["guarantee_held"] for r in ok if isinstance(r.get("guarantee_held"), bool)]
+        btu = [v for v in (_finite(r.get("branch_time_used_s")) for r in ok) if v is not None]
         e_mean, e_std = _stats(eff)
         s_mean, s_std = _stats(saf)
         paper = paper_row(gk[0], gk[1])
@@ -133,6 +137,11 @@ def aggregate(
             "paper_efficiency_std_m": paper.efficiency_std_m if paper else None,
             "paper_safety_mean_m": paper.safety_mean_m if paper else None,
             "paper_safety_std_m": paper.safety_std_m if paper else None,
+            # where the guarantee holds (episode records of contingency.belief; None = not recorded)
+            "inside_ut_share_mean": float(np.mean(ins)) if ins else None,
+            "guarantee_held_rate": (sum(held) / len(held)) if held else None,
+            "guarantee_determined": len(held),
+            "branch_time_used_mean_s": float(np.mean(btu)) if btu else None,
         }
         for name, value in zip(by, gk[2:]):
             row[name] = value
@@ -218,13 +227,21 @@ def build_table(episodes: Sequence[StoredEpisode], planner_order: Sequence[str] 
 
 
 def breakdown_markdown(rows: Sequence[Mapping[str, Any]], field: str) -> str:
-    """A compact table of rows split by ``field`` (ours only)."""
-    lines = [f"| planner | prior | {field} | episodes | efficiency | safety | collision rate | failures |",
-             "|---|---|---|---:|---:|---:|---:|---:|"]
+    """A compact table of rows split by ``field`` (ours only). ``inside U^t``: mean share of the human's
+    observed steps inside ``U^t``; ``guarantee held``: share of the episodes whose outcome is known in
+    which the belief was confident by the TTL branch time (max-ttl / adaptive-ttl); ``branch time``:
+    mean TTL branch time used at t = 0."""
+    lines = [f"| planner | prior | {field} | episodes | efficiency | safety | collision rate | inside U^t "
+             f"| guarantee held | branch time | failures |",
+             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
+        held = _rate(r.get("guarantee_held_rate"))
+        if r.get("guarantee_determined"):
+            held += f" of {r['guarantee_determined']}"
         lines.append(f"| {r['planner']} | {r['prior']} | {r[field]} | {r['episodes']} "
                      f"| {_ms(r['efficiency_mean_m'], r['efficiency_std_m'])} "
                      f"| {_ms(r['safety_mean_m'], r['safety_std_m'])} | {_rate(r['collision_rate'])} "
+                     f"| {_rate(r.get('inside_ut_share_mean'))} | {held} | {_sec(r.get('branch_time_used_mean_s'))} "
                      f"| {r['failures']} |")
     return "\n".join(lines) + "\n"
 

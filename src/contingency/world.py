@@ -351,7 +351,8 @@ class IntersectionEnv(gym.Env):
     Action: Box[-1, 1]^2 mapped linearly to (acceleration in ``acceleration_range`` m/s^2, steering in
     ``steering_range`` rad), held for one model step (``model.dt`` s).
     Observation (float32, 12): ego x, y, cos h, sin h, speed; human x, y, cos phi, sin phi, speed;
-    the robot's online belief b("straight") (Bayes update with ``model.learner``); time (s).
+    the robot's online belief b("straight") (``model.learner`` through
+    :class:`contingency.belief.BeliefTracker`, from the observed human motion); time (s).
     Reward: route progress of the ego this step / 10 m, minus 5 on a collision.
     Terminated on a collision or when the ego passes its goal; truncated at ``duration_s``.
     ``goal=None`` draws the human's true goal from ``np_random`` at each reset. Without ``world_config``
@@ -412,7 +413,7 @@ class IntersectionEnv(gym.Env):
     def _obs(self) -> np.ndarray:
         r = self.world.robot_state
         h = self.world.human_state
-        b = self.model.learner.to_belief(self._e)[0]
+        b = self._tracker.belief
         o = np.array([r[0], r[1], np.cos(r[2]), np.sin(r[2]), r[3], h[0], h[1], np.cos(h[2]), np.sin(h[2]),
                       self.world.human_speed, b[0], self.world.time_s], dtype=np.float64)
         return np.clip(o, self.observation_space.low, self.observation_space.high).astype(np.float32)
@@ -432,13 +433,14 @@ class IntersectionEnv(gym.Env):
         ctx = DriverContext(self.model, self.true_goal, int(self.np_random.integers(2**31 - 1)), oracle)
         self._driver = make_driver(self.driver_name, ctx)
         self.world.reset(int(self.np_random.integers(2**31 - 1)))
-        self._e = self.model.learner.from_belief(np.array([self.prior, 1.0 - self.prior]))
+        from contingency.belief import BeliefTracker
+
+        self._tracker = BeliefTracker(self.model, np.array([self.prior, 1.0 - self.prior]), names.index(self.true_goal),
+                                      float(getattr(oracle, "threshold", 0.27)))
         self._s = self.world.progress()[0]
         return self._obs(), {"true_goal": self.true_goal}
 
     def step(self, action):
-        from contingency.human_vehicle import observed_action
-
         if self._driver is None:
             raise RuntimeError("reset() must be called before step()")
         act = np.clip(np.asarray(action, dtype=float).reshape(2), -1.0, 1.0)
@@ -446,11 +448,15 @@ class IntersectionEnv(gym.Env):
         a = alo + (act[0] + 1.0) / 2.0 * (ahi - alo)
         d = slo + (act[1] + 1.0) / 2.0 * (shi - slo)
         x_h = self.world.human_state
-        b = self.model.learner.to_belief(self._e)[0]
-        u = self._driver.act(x_h, b, self.world.steps)
-        out = self.world.advance(a, d, u)
-        u_seen = observed_action(self.model, x_h, out.human_state)
-        self._e = self.model.learner.update(self._e, x_h[None], np.array([u_seen]))
+        b = self._tracker.belief
+        if getattr(self._driver, "moves_freely", False):  # idm, late-decider, lane-drift: a pose, not an action
+            target = self._driver.next_state(x_h, b, self.world.steps, self.world.robot_state)
+            out = self.world.advance(a, d, target)
+            u = -1
+        else:
+            u = self._driver.act(x_h, b, self.world.steps)
+            out = self.world.advance(a, d, u)
+        self._tracker.observe(x_h, out.human_state)  # the belief from the observed motion (contingency.belief)
         s = self.world.progress()[0]
         reward = (s - self._s) / 10.0 - 5.0 * float(out.crashed)
         self._s = s
@@ -466,7 +472,7 @@ class IntersectionEnv(gym.Env):
             return None
         from contingency.animation import render_scene
 
-        b = self.model.learner.to_belief(self._e)[0]
+        b = self._tracker.belief
         return render_scene(self.world, belief=b)
 
 
