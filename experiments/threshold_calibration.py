@@ -110,7 +110,10 @@ def _warm(delta: float) -> float:
     from contingency.world import load_human_model
 
     model = load_human_model(None)
-    oracle = get_oracle(model, threshold=float(delta), confidence=0.9)
+    try:
+        oracle = get_oracle(model, threshold=float(delta), confidence=0.9)
+    except FileNotFoundError:  # another process saved the same analysis at the same moment: load it
+        oracle = get_oracle(model, threshold=float(delta), confidence=0.9)
     return float(oracle.branch_time_s(np.asarray(model.config.start, float), 0.5))
 
 
@@ -187,7 +190,7 @@ def run(drivers: tuple[str, ...] = DEFAULT_DRIVERS, table: dict = FULL, workers:
         lik = {d: np.array([v for r in base[d] for v in r["observed_action_likelihoods"] if v is not None])
                for d in drivers}
         deltas = {d: {k: calibrated_delta(lik[d], q) for k, q in QUANTILES.items()} for d in drivers}
-        new = sorted({v for dd in deltas.values() for v in dd.values()} - {BASE_DELTA})
+        new = sorted({dd["delta_99"] for dd in deltas.values()} - {BASE_DELTA})
         bts = dict(zip(new, runner.map(_warm, new, "TTL analyses at calibrated deltas", progress)))
         bts[BASE_DELTA] = bt_base
         jobs = [p for d in drivers for p in episode_params(d, deltas[d]["delta_99"], table)]
@@ -215,7 +218,6 @@ def run(drivers: tuple[str, ...] = DEFAULT_DRIVERS, table: dict = FULL, workers:
             "inside_share_at_delta_95": inside_share(p, d95),
             "inside_share_at_delta_99": inside_share(p, d99),
             "branch_time_s_at_0.27": _none_if_inf(bts[BASE_DELTA]),
-            "branch_time_s_at_delta_95": _none_if_inf(bts[d95]),
             "guarantee_held_rate_at_0.27": s0["guarantee_held_rate"],
             "guarantee_held_rate_at_delta_99": s1["guarantee_held_rate"],
             "safety_mean_m_at_0.27": s0["safety_mean_m"],
@@ -236,39 +238,49 @@ def run(drivers: tuple[str, ...] = DEFAULT_DRIVERS, table: dict = FULL, workers:
 
 
 def plot(result: dict, path: str | Path) -> Path:
-    """Delta vs branch time (the TTL analysis) and delta vs collision rate (per driver, 0.27 -> delta_99)."""
+    """The trade-off: delta vs branch time (the TTL analysis; infinite = triangles at the top), and per
+    driver the max-ttl collision rate and efficiency at 0.27 (hollow) and at its delta_99 (filled)."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
-    bt = sorted((float(k), v) for k, v in result["branch_time_s_by_delta"].items())
-    horizon = max([v for _k, v in bt if v is not None] + [1.0]) * 1.15
-    xs = [max(k, 1e-4) for k, _ in bt]
-    ys = [v if v is not None else horizon for _k, v in bt]
-    ax1.plot(xs, ys, "k.-")
-    for x, (_k, v) in zip(xs, bt):
-        if v is None:
-            ax1.annotate("inf", (x, horizon), textcoords="offset points", xytext=(0, 4), ha="center", fontsize=7)
+    fig, (ax1, ax2, ax3) = plt.subplots(1, 3, figsize=(15, 4.4))
+    bt = sorted((max(float(k), 1e-6), v) for k, v in result["branch_time_s_by_delta"].items())
+    finite = [(k, v) for k, v in bt if v is not None]
+    top = max([v for _k, v in finite] + [1.0]) * 1.15
+    if finite:
+        ax1.plot([k for k, _ in finite], [v for _, v in finite], "k.-", label="worst-case TTL")
+    inf = [k for k, v in bt if v is None]
+    if inf:
+        ax1.plot(inf, [top] * len(inf), "k^", label="infinite (never learnt: max-ttl never branches)")
     ax1.axvline(BASE_DELTA, color="grey", ls="--", lw=0.8)
     ax1.set_xscale("log")
-    ax1.set_xlabel("delta (U^t = {u : P(u | x, g*) >= delta})")
-    ax1.set_ylabel("worst-case TTL = branch time [s]\n(model start, b = 0.5; top = infinite)")
-    ax1.set_title("the analysis: smaller delta, later branch")
+    ax1.set_ylim(0, top * 1.08)
+    ax1.set_xlabel("delta  (U^t = {u : P(u | x, g*) >= delta})")
+    ax1.set_ylabel("branch time = worst-case TTL [s]\n(model start, b = 0.5)")
+    ax1.set_title("analysis: a smaller delta branches later (or never)")
+    ax1.legend(fontsize=7, loc="lower left")
     for i, (name, r) in enumerate(result["drivers"].items()):
         c = f"C{i}"
-        x0, x1 = BASE_DELTA, max(r["delta_99"], 1e-4)
+        x0, x1 = BASE_DELTA, max(r["delta_99"], 1e-6)
         ax1.axvline(x1, color=c, lw=1.0, alpha=0.7)
-        ax2.plot([x0, x1], [r["collision_rate_at_0.27"], r["collision_rate_at_delta_99"]], "-", color=c, alpha=0.6)
-        ax2.plot([x0], [r["collision_rate_at_0.27"]], "o", color=c, mfc="none")
-        ax2.plot([x1], [r["collision_rate_at_delta_99"]], "o", color=c,
-                 label=f"{name}: delta_99={r['delta_99']:.3g}, inside@0.27={100 * r['inside_share_at_0.27']:.0f}%")
-    ax2.set_xscale("log")
-    ax2.set_xlabel("delta")
+        for ax, key in ((ax2, "collision_rate"), (ax3, "efficiency_mean_m")):
+            y0, y1 = r[f"{key}_at_0.27"], r[f"{key}_at_delta_99"]
+            ax.plot([x0, x1], [y0, y1], "-", color=c, alpha=0.5)
+            ax.plot([x0], [y0], "o", color=c, mfc="none", ms=8)
+            ax.plot([x1], [y1], "o", color=c, label=f"{name}: delta_99 = {r['delta_99']:.3g} "
+                                                    f"({100 * r['inside_share_at_0.27']:.0f}% inside at 0.27)")
+    for ax in (ax2, ax3):
+        ax.set_xscale("log")
+        ax.set_xlabel("delta")
+    ax2.set_ylim(-0.02, max(0.12, 1.2 * max(max(r["collision_rate_at_0.27"], r["collision_rate_at_delta_99"])
+                                             for r in result["drivers"].values())))
     ax2.set_ylabel("max-ttl collision rate")
-    ax2.set_title("driving: at 0.27 (hollow) vs at delta_99 (filled)")
-    ax2.legend(fontsize=7, loc="upper left")
+    ax2.set_title("driving: at 0.27 (hollow) and at delta_99 (filled)")
+    ax2.legend(fontsize=6.5, loc="upper left")
+    ax3.set_ylabel("efficiency: distance left to the robot's goal [m]")
+    ax3.set_title("cost: lower is better")
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -234,3 +234,34 @@ def test_gym_env_drives_a_motion_driver_and_learns_from_its_motion():
             break
     assert info["human_action"] == -1
     assert obs[10] < 0.1  # b("straight") fell: the left turn was learnt from the observed motion
+
+
+def test_sweep_threshold_reaches_the_oracle(monkeypatch):
+    """``episode.threshold`` of a sweep config is the oracle's delta (and the driver's U^t)."""
+    import contingency.episode as ep
+    from contingency.planners.registry import available_planners, register_planner
+    from contingency.sweep import SweepSpec, apply_overrides, expand
+
+    from standins import StandInModel
+    from test_episode import Creep
+
+    seen = {}
+
+    class Probe(Creep):
+        def name(self):
+            return "test-oracle-probe"
+
+    def probe(oracle):
+        seen["oracle"] = oracle
+        return Probe()
+
+    if "test-oracle-probe" not in available_planners():
+        register_planner("test-oracle-probe", probe)
+    monkeypatch.setattr(ep, "get_oracle", lambda model, **kw: dict(kw))
+    raw = {"planners": ["test-oracle-probe"], "drivers": ["noisily-rational"], "goals": ["left"],
+           "priors": {"uniform": 0.5}, "episode": {"duration_s": 0.5}}
+    spec = SweepSpec.from_dict(apply_overrides(raw, ["episode.threshold=0.11"]))
+    (e,) = expand(spec)
+    assert e.params["threshold"] == 0.11
+    ep.run_episode(ep.EpisodeConfig(**e.params), model=StandInModel())
+    assert seen["oracle"] == {"threshold": 0.11, "confidence": 0.9}
