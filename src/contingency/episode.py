@@ -180,6 +180,13 @@ class EpisodeRecord:
     ``belief_at_branch`` (b("straight") when the branch was taken) and ``branch_taken_s``.
     ``end_reason``: "collision", "goal", "duration" or "plan-end". ``fallback_events``: one
     {time_s, fallback, status} per planner call that returned its own fallback (the solver status says why).
+    ``human_actions`` is -1 at every step of a driver that moves freely (no model action).
+    Where the guarantee holds (:class:`contingency.belief.BeliefTracker`): ``inside_ut_share``,
+    ``guarantee_held``, ``branch_time_used_s`` (module docstring); ``observed_exact_share`` (share of
+    steps a model action explains exactly), ``observation_residual_max_m`` / ``_mean_m`` /
+    ``observation_residual_heading_max_rad`` (distance from the observation to the nearest model
+    successor at the model's speed) and ``observed_action_likelihoods`` (``P(u_obs | x, g_true)`` per
+    observed step, kept with ``traces=False``).
     """
 
     config: dict
