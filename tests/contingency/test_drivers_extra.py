@@ -265,3 +265,30 @@ def test_sweep_threshold_reaches_the_oracle(monkeypatch):
     assert e.params["threshold"] == 0.11
     ep.run_episode(ep.EpisodeConfig(**e.params), model=StandInModel())
     assert seen["oracle"] == {"threshold": 0.11, "confidence": 0.9}
+
+
+def test_world_plays_back_a_pose_exactly():
+    from contingency.world import IntersectionWorld, WorldConfig
+
+    from standins import StandInModel
+
+    model = StandInModel()
+    world = IntersectionWorld(WorldConfig(n_substeps=4), lambda x, u: model.step(x[None], u)[0], 6.0)
+    world.reset(0)
+    x0 = world.human_state
+    target = x0 + np.array([0.13, 0.55, -0.02])
+    world.human.command_state(target)
+    world.road.act()
+    world.road.step(world.config.sim_dt)
+    np.testing.assert_allclose(world.human.position, x0[:2] + 0.25 * (target[:2] - x0[:2]), atol=1e-12)
+    assert world.human.heading == x0[2]  # held until the end of the model step, as for model actions
+    with pytest.raises(RuntimeError, match="previous model step"):
+        world.human.command_state(target)
+    for _ in range(3):
+        world.road.act()
+        world.road.step(world.config.sim_dt)
+    assert np.array_equal(world.human_state, target)
+    step = world.advance(0.0, 0.0, target + np.array([0.0, 0.6, 0.0]))  # advance() takes a pose too
+    assert np.array_equal(step.human_state, target + np.array([0.0, 0.6, 0.0]))
+    with pytest.raises(ValueError, match="finite"):
+        world.advance(0.0, 0.0, np.array([np.nan, 0.0, 0.0]))
