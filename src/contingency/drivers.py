@@ -34,6 +34,7 @@ __all__ = [
     "NoisilyRationalDriver",
     "RationalDriver",
     "AdversarialDriver",
+    "PathFollowerDriver",
     "register_driver",
     "make_driver",
     "available_drivers",
@@ -52,6 +53,7 @@ class DriverContext:
     goal: str
     seed: int = 0
     oracle: Any = None
+    path: Any = None  # (times (n,) s, poses (n, >=3)): the path a ``path-follower`` driver drives
 
     def __post_init__(self) -> None:
         names = tuple(getattr(self.model, "goal_names", ()))
@@ -159,6 +161,39 @@ class AdversarialDriver(Driver):
         return int(np.argmax(p))
 
 
+class PathFollowerDriver(Driver):
+    """Drives ``ctx.path`` open loop, never reacting (the paper's Table I human: its true goal's
+    predicted path). ``pose(t)`` is the path's pose at time ``t`` s (linear in time, heading
+    unwrapped, held after the end); ``act`` returns the model action nearest to the path's mean turn
+    rate over model step ``step`` (what an observer of the path infers; the robot's learner reads it).
+    """
+
+    name = "path-follower"
+
+    def __init__(self, ctx: DriverContext) -> None:
+        if ctx.path is None:
+            raise ValueError("the path-follower driver needs DriverContext.path = (times s, poses (n, 3))")
+        times, poses = ctx.path
+        t = np.asarray(times, dtype=float)
+        q = np.asarray(poses, dtype=float)
+        if t.ndim != 1 or q.ndim != 2 or q.shape[0] != t.size or q.shape[1] < 3 or t.size < 2 \
+                or not np.all(np.diff(t) > 0) or not np.all(np.isfinite(q)):
+            raise ValueError("DriverContext.path must be (increasing times (n,), finite poses (n, >=3)), n >= 2")
+        self.times, self.poses = t, q[:, :3].copy()
+        self.poses[:, 2] = np.unwrap(self.poses[:, 2])
+        super().__init__(ctx)
+
+    def pose(self, t: float) -> np.ndarray:
+        """(x, y, heading) on the path at time ``t`` (s from the path's start)."""
+        return np.array([np.interp(t, self.times, self.poses[:, i]) for i in range(3)])
+
+    def act(self, x_h: np.ndarray, belief: np.ndarray, step: int) -> int:
+        dt = float(self.model.dt)
+        t0 = self.times[0] + step * dt
+        rate = (self.pose(t0 + dt)[2] - self.pose(t0)[2]) / dt
+        return int(np.argmin(np.abs(np.asarray(self.model.turn_rates, dtype=float) - rate)))
+
+
 DriverFactory = Callable[[DriverContext], Driver]
 _REGISTRY: dict[str, DriverFactory] = {}
 
@@ -189,5 +224,5 @@ def make_driver(name: str, ctx: DriverContext) -> Driver:
     return driver
 
 
-for _cls in (NoisilyRationalDriver, RationalDriver, AdversarialDriver):
+for _cls in (NoisilyRationalDriver, RationalDriver, AdversarialDriver, PathFollowerDriver):
     register_driver(_cls.name, _cls)

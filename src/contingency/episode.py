@@ -80,6 +80,8 @@ class EpisodeConfig:
     ``execution``: "receding" (replan every control period, the default) or "commit" (plan once at
     t = 0, execute the shared segment, take the argmax-belief branch at the branch time, open loop);
     see the module docstring.
+    ``scene``: "highway" (default, this module) or "paper" (the reference's Table I scene and protocol,
+    :mod:`contingency.paper_episode`; speeds are the cars' initial speeds there).
     """
 
     planner: str = "max-ttl"
@@ -99,8 +101,13 @@ class EpisodeConfig:
     robot_start: tuple | None = None
     planner_options: tuple = ()
     execution: str = "receding"
+    scene: str = "highway"
 
     def __post_init__(self) -> None:
+        from contingency.scenes import SCENES
+
+        if self.scene not in SCENES:
+            raise ValueError(f"scene must be one of {SCENES}, got {self.scene!r}")
         if self.execution not in EXECUTIONS:
             raise ValueError(f"execution must be one of {EXECUTIONS}, got {self.execution!r}")
         if not isinstance(self.planner, str) or not self.planner:
@@ -352,6 +359,10 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
 
     if not isinstance(cfg, EpisodeConfig):
         raise ValueError(f"cfg must be an EpisodeConfig, got {type(cfg).__name__}")
+    if cfg.scene == "paper":
+        from contingency.paper_episode import run_paper_episode
+
+        return run_paper_episode(cfg)
     t_start = time.perf_counter()
     model = model if model is not None else load_human_model(cfg.human_speed)
     dt = float(model.dt)

@@ -128,6 +128,8 @@ class ContingencyConfig:
     geometry: IntersectionGeometry = field(default_factory=IntersectionGeometry)
     hypotheses: tuple[str, ...] = HYPOTHESES
     ipopt: tuple[tuple[str, Any], ...] = ()  # extra Ipopt options, e.g. (("mu_strategy", "adaptive"),)
+    goal_progress_m: float | None = None  # None: reward progress; else [m] route arc length of a goal:
+    #                                       cost progress * |s_N - goal| (smoothed) instead (paper scene)
 
     def __post_init__(self) -> None:
         def need(cond: bool, msg: str) -> None:
@@ -199,8 +201,10 @@ class _TreeNLP:
             relax = 0 if g == 0 else _BIG * m
             con(e**2 - relax <= hw**2, 1)
             du = ca.diff(ca.horzcat(u_prev, U[g]), 1, 1)
+            prog = (-w.progress * s[-1] if cfg.goal_progress_m is None
+                    else w.progress * ca.sqrt((s[-1] - cfg.goal_progress_m) ** 2 + 1e-2))
             Jg = (w.lateral * ca.sumsqr(e) + w.speed * ca.sumsqr(Xv[g][3, :] - cfg.v_ref)
-                  - w.progress * s[-1] + w.accel * ca.sumsqr(U[g][0, :]) + w.steer * ca.sumsqr(U[g][1, :])
+                  + prog + w.accel * ca.sumsqr(U[g][0, :]) + w.steer * ca.sumsqr(U[g][1, :])
                   + w.accel_rate * ca.sumsqr(du[0, :]) + w.steer_rate * ca.sumsqr(du[1, :]))
             if g > 0:
                 Jg = Jg + w.branch_reg * ca.sum2(m * ca.sum1(D[g - 1] ** 2))
