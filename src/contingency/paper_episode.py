@@ -243,6 +243,7 @@ def run_paper_episode(cfg):
         "footprint_collision": bool(foot < 0), "k_b": kb, "requested_branch_time_s":
             None if not math.isfinite(tb_req) else float(tb_req),
         "observations": observations, "observations_used": n_obs, "plan_ms": float(diag.wall_ms),
+        "plan_cache_hit": bool(getattr(planner, "last_cache_hit", False)),
         "planner_status": str(diag.status), "chosen_is_true_goal": None if chosen is None else chosen == cfg.goal,
     }
     for k, v in extra.items():

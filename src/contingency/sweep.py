@@ -344,6 +344,11 @@ def warm_real_episode(params: dict[str, Any]) -> dict[str, Any]:
 
     t0 = time.perf_counter()
     cfg = EpisodeConfig(**params)
+    if cfg.scene == "paper":  # the paper scene's TTL model is reach's reference preset
+        from contingency.scenes import paper_ttl_s
+
+        paper_ttl_s(cfg.prior, cfg.threshold, cfg.confidence)
+        return {"scene": "paper", "warm_s": time.perf_counter() - t0}
     get_oracle(load_human_model(cfg.human_speed), threshold=cfg.threshold, confidence=cfg.confidence)
     return {"human_speed": cfg.human_speed, "warm_s": time.perf_counter() - t0}
 

@@ -368,13 +368,22 @@ def add_table_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--from-store", action="store_true", help="do not run anything: rebuild from the store")
     g.add_argument("--out", type=Path, default=None,
                    help="output folder (default results/driving_table or results/driving_table_quick)")
+    g.add_argument("--scene", choices=("highway", "paper"), default="highway",
+                   help="paper: Table I in the paper's own scene and protocol (experiments/paper_table.toml, "
+                        "ours and the reference's spline-search; default output results/paper_table)")
 
 
 def table_command(args: argparse.Namespace) -> int:
     """Run or resume the sweep (unless ``--from-store``), then print and write the table."""
     from contingency.sweep import expand, resolve_episode_fn, spec_from_args, sweep_command
 
-    out = args.out or Path("results") / ("driving_table_quick" if args.quick else "driving_table")
+    paper = getattr(args, "scene", "highway") == "paper"
+    if paper and args.config is None:
+        from contingency.paper_table import default_paper_config
+
+        args.config = default_paper_config()
+    default = "paper_table" if paper else ("driving_table_quick" if args.quick else "driving_table")
+    out = args.out or Path("results") / default
     args.out = out
     try:
         if args.from_store:
@@ -404,10 +413,42 @@ def table_command(args: argparse.Namespace) -> int:
         return 2
     table["store"] = str(store_path)
     table["code_version"] = code_version()
+    if paper:  # the paper scene's rows, markdown and plot (contingency.paper_table)
+        return _paper_outputs(table, episodes, out, args.json)
     paths = write_outputs(table, out)
     if args.json:
         print(json.dumps(table))
     else:
         print(to_markdown(table))
         print("written: " + ", ".join(str(p) for p in paths.values()), file=sys.stderr)
+    return 0
+
+
+def _paper_outputs(table: dict, episodes: Sequence[StoredEpisode], out: Path, as_json: bool) -> int:
+    """``--scene paper``: rows per (planner, branch policy, prior) with the paper's values beside ours."""
+    from contingency.paper_table import paper_markdown, paper_rows, planner_comparison, plot_paper_table
+
+    table["scene"] = "paper"
+    table["rows"] = paper_rows(table["rows"], episodes)
+    table["planner_comparison"] = planner_comparison(episodes)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    md = paper_markdown(table)
+    (out / "table.md").write_text(f"# Table I in the paper's scene: {table.get('sweep', '')}\n\n" + md)
+    (out / "table.json").write_text(json.dumps(table, indent=1) + "\n")
+    keys = list(dict.fromkeys(["planner", "branch_policy", *ROW_KEYS, "footprint_safety_mean_m",
+                               "footprint_safety_std_m", "efficiency_diff_paper_std", "safety_diff_paper_std",
+                               "efficiency_agrees", "safety_sign_agrees", "plan_ms_median", "plan_ms_p95"]))
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=keys, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in table["rows"]:
+        w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in keys})
+    (out / "table.csv").write_text(buf.getvalue())
+    plot = plot_paper_table(table, out / "efficiency_vs_safety.png")
+    if as_json:
+        print(json.dumps(table))
+    else:
+        print(md)
+        print(f"written: {out / 'table.md'}, {out / 'table.csv'}, {out / 'table.json'}, {plot}", file=sys.stderr)
     return 0

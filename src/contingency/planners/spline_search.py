@@ -339,6 +339,7 @@ class SplineSearchPlanner(Planner):
         start = np.array(inp.robot_state, float)
         kb = self.k_b(inp)
         status = "ok"
+        self.last_cache_hit = False
         if kb is None:
             traj = single_spline_search(start, sc.robot_goal, sc, cfg.safeguard_grid, True,
                                         [preds[g] for g in GOAL_NAMES])
@@ -376,6 +377,7 @@ class SplineSearchPlanner(Planner):
         key = (tuple(np.round(start, 9)), kb, self.cfg, self.scene,
                tuple(np.asarray(preds[g]).round(9).tobytes() for g in GOAL_NAMES))
         table = _TABLES.get(key)
+        self.last_cache_hit = table is not None
         if table is None:
             table = build_search_table(start, preds, kb, self.cfg, self.scene)
             if len(_TABLES) > 64:
