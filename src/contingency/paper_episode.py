@@ -7,7 +7,8 @@ segment, and at the branch waypoint takes the branch of the argmax posterior (fi
 the posterior is learnt by ``reach``'s own learner (the ``reference`` preset's Bayes learner) from the
 path-follower's observed actions over every model step (0.0891 s) that ends by the branch time
 (``observations="model-steps"``), or from one step ending at the branch time (``"one"``), or not at
-all (``"none"``: the prior). Safeguard-all never branches.
+all (``"none"``: the prior); ``"true-goal"`` (an ablation) takes the true goal's branch, i.e. assumes
+the belief was learnt by the branch time, which is what the TTL guarantees for a human inside U^t. Safeguard-all never branches.
 
 Planners: ``spline-search:<policy>`` (the reference's planner, :mod:`contingency.planners.spline_search`)
 and our CasADi optimiser under the names ``safeguard-all``, ``heuristic``, ``max-ttl`` (planning in
@@ -36,7 +37,7 @@ from .scenes import (GOAL_NAMES, PAPER, HighwayFramePredictor, PaperPredictor, f
 __all__ = ["run_paper_episode", "paper_efficiency", "paper_safety", "footprint_min_distance",
            "paper_contingency_config", "OBSERVATIONS", "OURS"]
 
-OBSERVATIONS = ("model-steps", "one", "none")
+OBSERVATIONS = ("model-steps", "one", "none", "true-goal")
 OURS = ("safeguard-all", "heuristic", "max-ttl")
 
 
@@ -135,6 +136,10 @@ def _belief_at(cfg, path: np.ndarray, t_b: float, observations: str) -> tuple[np
     gname = model.goal_names[GOAL_NAMES.index(cfg.goal)]
     driver = make_driver("path-follower", DriverContext(model, gname, cfg.seed, path=(PAPER.times, path)))
     dt = float(model.dt)
+    if observations == "true-goal":
+        b = np.full(len(GOAL_NAMES), 0.0)
+        b[GOAL_NAMES.index(cfg.goal)] = 1.0
+        return b, 0
     n = int(math.floor(t_b / dt + 1e-9)) if math.isfinite(t_b) else 0
     steps = {"model-steps": range(n), "one": [max(n - 1, 0)] if n else [], "none": []}[observations]
     if observations == "one" and math.isfinite(t_b) and t_b > 0:  # one step of dt ending at t_b

@@ -25,7 +25,10 @@ skipped.
   15.5/24 m and 2 pi/20, but anchored at the robot's start pose: see ``_shared_candidates``) and is checked against both
   predictions; from each shared end state, per goal g, the branch (waypoints k_b..49) is the best of a
   25 x 25 end-point grid by its own reward (obstacles, collisions with g's prediction only, goal term
-  on its last 2 waypoints); the plan maximises R_shared + sum_g b_g R_g with b = the prior.
+  on every waypoint, or with ``branch_goal_reward="last2"`` on the branch's last 2 only and none on the
+  shared segment, as ``reference-setups.md`` records for the newest code); the plan maximises
+  R_shared + sum_g b_g R_g with b = the prior. If no shared segment is feasible at k_b, the branch
+  moves to the next waypoint (recorded in the status).
 
 Registered (public registry only): ``spline-search`` (keyword ``branch_policy``: "safeguard-all",
 "heuristic" or "max-ttl") and, for sweeps, ``spline-search:<policy>`` for each policy.
@@ -61,7 +64,9 @@ class SplineSearchConfig:
     shared_grid: int = 25  # shared-segment end points per axis
     shared_headings: int = 20
     shared_speeds: tuple = (0.01, 1.01, 2.01, 3.01, 4.01, 5.01)
-    branch_goal_reward: str = "last2"  # "last2" (reference) | "all"
+    branch_goal_reward: str = "all"  # "all": goal term on every waypoint (repository commit 23bdb1d, and
+    #                                  what reproduces Table I, see README) | "last2": branches' last 2 only
+    shared_anchor: str = "start"  # shared grid anchored at the start pose | "world" (linspace over the world)
     prediction_grid: int = 15  # grid of the human predictions (scene predictor)
     chunk_points: int = 2_000_000  # waypoints evaluated per NumPy chunk (memory bound)
 
@@ -70,6 +75,8 @@ class SplineSearchConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and 2 <= v <= 200):
                 raise ValueError(f"{name} must be an integer in [2, 200], got {v!r}")
+        if self.shared_anchor not in ("start", "world"):
+            raise ValueError(f"shared_anchor must be 'start' or 'world', got {self.shared_anchor!r}")
         if self.branch_goal_reward not in ("last2", "all"):
             raise ValueError(f"branch_goal_reward must be 'last2' or 'all', got {self.branch_goal_reward!r}")
         sp = tuple(float(v) for v in self.shared_speeds)
@@ -196,6 +203,9 @@ def _shared_candidates(start: np.ndarray, k_b: int, cfg: SplineSearchConfig, sce
     ax_y = start[1] + step * np.arange(-math.floor((start[1] + w) / step), math.floor((w - start[1]) / step) + 1)
     hs = start[2] + 2 * np.pi / cfg.shared_headings * np.arange(cfg.shared_headings)
     hs = (hs + np.pi) % (2 * np.pi) - np.pi
+    if cfg.shared_anchor == "world":
+        ax_x = ax_y = np.linspace(-w, w, cfg.shared_grid)
+        hs = np.linspace(-np.pi + 0.01, np.pi, cfg.shared_headings)
     X, Y, H, V = np.meshgrid(ax_x, ax_y, hs, np.asarray(cfg.shared_speeds), indexing="ij")
     ends = np.stack([X.ravel(), Y.ravel(), H.ravel(), V.ravel()], axis=-1)
     ends = ends[obstacle_reward(ends[:, 0], ends[:, 1], True, scene) >= 0.0]
