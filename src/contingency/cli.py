@@ -31,6 +31,9 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--execution", choices=("receding", "commit"), default="receding",
                    help="receding: replan every control period (default); commit: plan once at t=0, execute the "
                         "shared segment, take the most likely hypothesis' branch at the branch time, open loop")
+    p.add_argument("--scene", choices=("highway", "paper"), default="highway",
+                   help="highway (default) or paper: the reference's Table I scene and protocol (use --driver "
+                        "path-follower --execution commit and both speeds in [0, 6] m/s)")
     p.add_argument("--video", default=None, metavar="OUT.gif", help="write an animated GIF of the episode")
     p.add_argument("--json", action="store_true", help="print the record as one JSON object")
     p.add_argument("--traces", action="store_true", help="with --json: include per-step states and actions")
@@ -91,6 +94,9 @@ def _run(args: argparse.Namespace) -> int:
     from contingency.episode import EpisodeConfig, run_episode
     from contingency.planners.registry import available_planners
 
+    if args.scene == "paper":
+        import contingency.planners.spline_search  # noqa: F401 - registers the paper's planner
+
     if args.planner not in available_planners():
         print(f"error: unknown planner {args.planner!r}; valid planners: {', '.join(available_planners())}",
               file=sys.stderr)
@@ -98,7 +104,7 @@ def _run(args: argparse.Namespace) -> int:
     try:
         cfg = EpisodeConfig(planner=args.planner, goal=args.goal, prior=args.prior, driver=args.driver,
                             seed=args.seed, robot_speed=args.robot_speed, human_speed=args.human_speed,
-                            duration_s=args.duration, execution=args.execution)
+                            duration_s=args.duration, execution=args.execution, scene=args.scene)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -187,3 +187,20 @@ def test_bad_input_is_a_clear_error():
                                   robot_speed=1.0, human_speed=1.0, execution="commit"))
     with pytest.raises(ValueError, match="branch_goal_reward"):
         SplineSearchConfig(branch_goal_reward="some")
+
+
+def test_cli_run_paper_scene(capsys):
+    from contingency.cli import main
+
+    rc = main(["run", "--scene", "paper", "--planner", "spline-search:safeguard-all", "--goal", "straight",
+               "--prior", "0.5", "--driver", "path-follower", "--seed", "0", "--robot-speed", "1",
+               "--human-speed", "1", "--execution", "commit", "--json"])
+    assert rc == 0
+    import json
+
+    rec = json.loads(capsys.readouterr().out)
+    assert rec["scene"] == "paper" and rec["chosen_branch"] is None and rec["min_distance_m"] == rec["paper_safety_m"]
+    assert main(["run", "--scene", "paper", "--planner", "stop-and-go", "--goal", "left", "--prior", "0.5",
+                 "--driver", "path-follower", "--seed", "0", "--robot-speed", "1", "--human-speed", "1",
+                 "--execution", "commit"]) == 2
+    assert "does not run in the paper scene" in capsys.readouterr().err

@@ -1,0 +1,62 @@
+"""Plan time in the paper scene: our CasADi optimiser vs the reference's spline search, same plans.
+
+``python experiments/benchmarks/paper_planner_bench.py [--policies heuristic max-ttl safeguard-all]``
+plans the 27 Table I cases (robot x human initial speed x prior) per branch policy with both planners,
+every plan computed from scratch (spline-search: its per-process search cache cleared before each plan;
+ours: planner.reset() before each plan, i.e. a cold Ipopt solve; the NLP is built before timing), and prints one
+JSON object: per policy and planner the median / p95 / max wall time (ms) and the ratio
+spline-search / ours of the medians (the spline search is the baseline).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--policies", nargs="+", default=["safeguard-all", "heuristic", "max-ttl"])
+    a = p.parse_args(argv)
+    from contingency.episode import EpisodeConfig
+    from contingency.paper_episode import _branch_time, _planner
+    from contingency.planners import spline_search
+    from contingency.planners.base import PlannerInput
+    from contingency.scenes import PAPER, to_highway_frame
+
+    speeds = (0.01, 1.0, 4.0)
+    out: dict = {"cases_per_policy": 27, "policies": {}}
+    for pol in a.policies:
+        res = {}
+        for fam, name in (("contingency", pol), ("spline-search", f"spline-search:{pol}")):
+            times = []
+            for rv in speeds:
+                for hv in speeds:
+                    for prior in (0.2, 0.5, 0.8):
+                        cfg = EpisodeConfig(scene="paper", planner=name, prior=prior, driver="path-follower",
+                                            robot_speed=rv, human_speed=hv, execution="commit")
+                        tb = _branch_time(cfg, {})
+                        planner, frame = _planner(cfg, hv, tb, {})
+                        planner.reset()
+                        spline_search._TABLES.clear()
+                        start = np.array([*PAPER.robot_start, rv])
+                        h0 = np.asarray(PAPER.human_start, float)
+                        b = np.array([prior, 1 - prior])
+                        inp = (PlannerInput(0.0, to_highway_frame(start[None])[0], to_highway_frame(h0[None]), b)
+                               if frame == "highway" else PlannerInput(0.0, start, h0[None], b))
+                        t0 = time.perf_counter()
+                        planner.plan(inp)
+                        times.append((time.perf_counter() - t0) * 1e3)
+            res[fam] = {"median_ms": float(np.median(times)), "p95_ms": float(np.percentile(times, 95)),
+                        "max_ms": float(np.max(times))}
+        res["ratio_spline_over_ours_median"] = res["spline-search"]["median_ms"] / res["contingency"]["median_ms"]
+        out["policies"][pol] = res
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
