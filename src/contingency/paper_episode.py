@@ -20,7 +20,13 @@ preset at the human start and the prior (1.3362 s at threshold 0.27); ``planner_
 
 Metrics at the 50 time-aligned waypoints: efficiency = |robot(8 s) - (1.83, 6.5)|; safety = min centre
 distance - 2 x 1.2 m (negative = the circles overlap = ``collision``); ``footprint_min_distance_m`` =
-min signed distance of highway-env's 5 m x 2 m footprints at the same waypoints.
+min signed distance of highway-env's 5 m x 2 m footprints at the same waypoints; ``reached_goal`` =
+within the reference's 1 m goal radius at 8 s. The record is an
+:class:`~contingency.episode.EpisodeRecord` (``goal_distance_m`` = efficiency, ``min_distance_m`` =
+safety) with these extra keys: ``scene``, ``paper_efficiency_m``, ``paper_safety_m``,
+``footprint_min_distance_m``, ``footprint_collision``, ``k_b``, ``requested_branch_time_s``,
+``observations``, ``observations_used``, ``plan_ms``, ``plan_cache_hit``, ``planner_status``,
+``chosen_is_true_goal``.
 """
 from __future__ import annotations
 
