@@ -204,3 +204,25 @@ def test_cli_run_paper_scene(capsys):
                  "--driver", "path-follower", "--seed", "0", "--robot-speed", "1", "--human-speed", "1",
                  "--execution", "commit"]) == 2
     assert "does not run in the paper scene" in capsys.readouterr().err
+
+
+def test_same_seeds_give_the_same_paper_table(tmp_path, monkeypatch):
+    from contingency.store import EpisodeStore
+    from contingency.sweep import run_sweep
+    from contingency.table import build_table
+
+    monkeypatch.setenv("REACH_CACHE_DIR", str(tmp_path / "cache"))
+    spec = load_spec("experiments/paper_table.toml", [
+        'planners=["spline-search:heuristic", "spline-search:safeguard-all", "heuristic"]',
+        "levels.robot_speed={slow=1.0}", "levels.human_speed={fast=4.0}"])
+    tables = []
+    for i in range(2):
+        with EpisodeStore(tmp_path / f"s{i}.sqlite") as store:
+            rep = run_sweep(spec, store, workers=0, progress=False)
+            assert rep.failed == 0 and rep.ran == 14
+            eps = store.episodes(list(rep.hashes))
+        rows = paper_rows(build_table(eps, spec.planners)["rows"], eps)
+        tables.append([{k: v for k, v in r.items() if not k.startswith("plan_ms")} for r in rows])
+    assert tables[0] == tables[1]
+    assert {(r["planner"], r["branch_policy"]) for r in tables[0]} == {
+        ("spline-search", "heuristic"), ("spline-search", "safeguard-all"), ("contingency", "heuristic")}
