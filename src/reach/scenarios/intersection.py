@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -335,18 +336,34 @@ def build_model(preset: str = "highway", human_speed: Optional[float] = None, **
 
 @dataclass
 class TTLOracle:
-    """Worst-case (or best-case) TTL per goal from stored value functions, for branch times."""
+    """Worst-case (or best-case) TTL per goal, for branch times.
+
+    ``exact=True`` (default): :func:`reach.exact_ttl` of the model's own game at the queried state
+    (exact dynamics, learner and admissible sets; cached by state and belief), so a ``max`` branch
+    time is never shorter than the time an adversary inside ``U^t`` can keep the goal ambiguous.
+    Where enumeration exceeds ``max_nodes`` frontier states the answer is ``inf`` (never branch:
+    safe, counted in ``exact_overflows``). ``exact=False``: the stored grid value functions.
+    The grid solutions are built on first use (``best_action``, or ``exact=False``).
+    """
 
     model: IntersectionModel
     strategy: str = "max"
     threshold: float = 0.27
     confidence: float = 0.9
     cache: bool = True
-    solutions: list = field(init=False)
+    exact: bool = True
+    max_nodes: int = 200_000
+    exact_overflows: int = field(init=False, default=0)
+    _solutions: Optional[list] = field(init=False, default=None, repr=False)
+    _memo: dict = field(init=False, default_factory=dict, repr=False)
 
-    def __post_init__(self) -> None:
-        self.solutions = [self.model.solve(k, self.strategy, self.threshold, self.confidence, self.cache)
-                          for k in range(len(self.model.goal_names))]
+    @property
+    def solutions(self) -> list:
+        """The grid solutions per goal (solved or loaded from the cache on first use)."""
+        if self._solutions is None:
+            self._solutions = [self.model.solve(k, self.strategy, self.threshold, self.confidence, self.cache)
+                               for k in range(len(self.model.goal_names))]
+        return self._solutions
 
     def _z(self, x_h, b) -> np.ndarray:
         # beliefs of exactly 0 or 1 (a saturated online belief) are clipped into the open interval;
@@ -356,11 +373,36 @@ class TTLOracle:
             bb = bb / bb.sum()
         return self.model.joint_state(x_h, bb if bb.size > 1 else bb[0])[None]
 
-    def ttl_s(self, x_h: Sequence[float], b) -> dict:
-        """TTL (s) per goal name from human state ``x_h`` and belief ``b`` (b(g1) or the full belief;
-        0 and 1 are allowed and clipped to 1e-12 from the ends)."""
+    def exact_ttl_s(self, x_h: Sequence[float], b) -> dict:
+        """Exact TTL (s) per goal name (``inf``: not within the horizon, or beyond ``max_nodes``)."""
+        from ..exact import exact_ttl
+
+        z = self._z(x_h, b)
+        key = tuple(float(v) for v in z[0])
+        if key not in self._memo:
+            out = {}
+            for k, name in enumerate(self.model.goal_names):
+                q = self.model.query(k, self.strategy, self.threshold, self.confidence)
+                try:
+                    out[name] = float(exact_ttl(self.model.system, q, z, self.model.config.steps,
+                                                self.model.config.tol, max_nodes=self.max_nodes)[0])
+                except ValueError as exc:
+                    if "max_nodes" not in str(exc) or self.strategy != "max":
+                        raise
+                    self.exact_overflows += 1
+                    out[name] = math.inf
+            self._memo[key] = out
+        return dict(self._memo[key])
+
+    def grid_ttl_s(self, x_h: Sequence[float], b) -> dict:
+        """TTL (s) per goal name from the stored grid value functions."""
         z = self._z(x_h, b)
         return {name: float(s.ttl(z)[0]) for name, s in zip(self.model.goal_names, self.solutions)}
+
+    def ttl_s(self, x_h: Sequence[float], b) -> dict:
+        """TTL (s) per goal name from human state ``x_h`` and belief ``b`` (b(g1) or the full belief;
+        0 and 1 are allowed and clipped to 1e-12 from the ends): exact or grid (see ``exact``)."""
+        return self.exact_ttl_s(x_h, b) if self.exact else self.grid_ttl_s(x_h, b)
 
     def branch_time_s(self, x_h: Sequence[float], b) -> float:
         """max over goals of the TTL (s): the contingency branch time; inf if some goal is not learned."""
@@ -375,5 +417,7 @@ class TTLOracle:
 
 
 def ttl_oracle(model: IntersectionModel, strategy: str = "max", threshold: float = 0.27,
-               confidence: float = 0.9, cache: bool = True) -> TTLOracle:
-    return TTLOracle(model, strategy, threshold, confidence, cache)
+               confidence: float = 0.9, cache: bool = True, exact: bool = True,
+               max_nodes: int = 200_000) -> TTLOracle:
+    """The TTL oracle of the contingency planner's branch times (exact by default, see :class:`TTLOracle`)."""
+    return TTLOracle(model, strategy, threshold, confidence, cache, exact, max_nodes)
