@@ -9,6 +9,8 @@ import time
 from pathlib import Path
 from typing import Optional, Sequence
 
+import numpy as np
+
 
 def _finite_or_none(v: float) -> Optional[float]:
     return None if not math.isfinite(v) else round(float(v), 6)
@@ -54,6 +56,10 @@ def cmd_ttl(args) -> int:
         ttl = {k: float(s.ttl(z)[0]) for k, s in zip(keys, sols)}
         row = {"prior": p, "ttl_s": {k: _finite_or_none(v) for k, v in ttl.items()},
                "branch_time_s": _finite_or_none(max(ttl.values()))}
+        if args.exact:
+            ex = _exact_row(model, args, z)
+            row["ttl_exact_s"] = {k: _finite_or_none(v) for k, v in zip(keys, ex)}
+            row["branch_time_s"] = _finite_or_none(max(ex))
         if args.preset == "reference" and p in REFERENCE_TTL_S and args.strategy == "max" and args.threshold == 0.27:
             row["reference_ttl_s"] = REFERENCE_TTL_S[p]
         results.append(row)
@@ -70,18 +76,89 @@ def cmd_ttl(args) -> int:
     names = ", ".join(f"{k} = {n}" for k, n in zip(keys, model.goal_names))
     print(f"goals: {names}; human start {tuple(round(v, 3) for v in model.config.start)}")
     fmt = lambda v: "not within horizon" if v is None else f"{v:.4f} s"
-    header = f"{'prior b(g1)':>11} | " + " | ".join(f"{'TTL_' + k:>18}" for k in keys) + f" | {'branch time':>18}"
+    header = f"{'prior b(g1)':>11} | " + " | ".join(f"{'TTL_' + k:>18}" for k in keys)
+    if args.exact:
+        header += " | " + " | ".join(f"{'exact TTL_' + k:>18}" for k in keys)
+    header += f" | {'branch time':>18}"
     if any("reference_ttl_s" in r for r in results):
         header += " | reference (g1, g2)"
     print(header)
     print("-" * len(header))
     for r in results:
         line = f"{r['prior']:>11} | " + " | ".join(f"{fmt(r['ttl_s'][k]):>18}" for k in keys)
+        if args.exact:
+            line += " | " + " | ".join(f"{fmt(r['ttl_exact_s'][k]):>18}" for k in keys)
         line += f" | {fmt(r['branch_time_s']):>18}"
         if "reference_ttl_s" in r:
             ref = r["reference_ttl_s"]
             line += f" | {ref['g1']:.4f} s, {ref['g2']:.4f} s"
         print(line)
+    return 0
+
+
+def _exact_row(model, args, z) -> list:
+    """Exact TTL (s) per goal at joint state ``z`` (``reach.exact_ttl`` of the model's own game)."""
+    from .exact import exact_ttl
+
+    out = []
+    for k in range(len(model.goal_names)):
+        q = model.query(k, args.strategy, args.threshold, args.confidence)
+        out.append(float(exact_ttl(model.system, q, z, model.config.steps, model.config.tol,
+                                   max_nodes=args.max_nodes)[0]))
+    return out
+
+
+def cmd_validate(args) -> int:
+    """Grid TTL vs exact enumeration at sampled continuous states (JSON keys: see the README)."""
+    from .scenarios.intersection import solve_margin_model, validation_samples
+    from .validate import summarize, validate
+
+    t0 = time.perf_counter()
+    model = _model(args)
+    names = list(model.goal_names)
+    keys = [f"g{k + 1}" for k in range(len(names))]
+    if args.goal is None:
+        goals = list(range(len(names)))
+    elif args.goal in names or args.goal in keys:
+        goals = [names.index(args.goal) if args.goal in names else keys.index(args.goal)]
+    else:
+        raise ValueError(f"--goal must be one of {names + keys}, got {args.goal!r}")
+    if args.samples < 1:
+        raise ValueError(f"--samples must be a positive integer, got {args.samples}")
+    z = validation_samples(model, args.preset, args.samples, args.seed)
+    by_goal, errs, results, undetermined = {}, [], {}, {}
+    for k in goals:
+        if args.solver == "margin":
+            sol = solve_margin_model(model, k, args.strategy, args.threshold, args.confidence, cache=not args.no_cache)
+        else:
+            sol = model.solve(k, args.strategy, args.threshold, args.confidence, cache=not args.no_cache)
+        v = validate(sol, z, max_nodes=args.max_nodes, progress=not args.json)
+        ok = v.determined
+        err = v.error_steps[ok]
+        by_goal[names[k]] = v.summary()
+        undetermined[names[k]] = int((~ok).sum())
+        errs.append(err)
+        results[names[k]] = v
+    all_err = np.concatenate(errs)
+    out = {"preset": args.preset, **summarize(all_err), "by_goal": by_goal, "strategy": args.strategy,
+           "solver": args.solver, "seed": args.seed, "samples_per_goal": args.samples,
+           "undetermined": int(sum(undetermined.values())), "dt_s": model.dt, "steps": model.config.steps,
+           "wall_s": round(time.perf_counter() - t0, 1)}
+    if args.out:
+        from .plots import plot_validation
+
+        out["figure"] = str(plot_validation(model, results, Path(args.out), args.preset))
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    print(f"intersection validation ({args.preset}, {args.strategy}, {args.solver} solver): grid TTL - exact TTL "
+          f"at {args.samples} sampled states per goal")
+    for name, s in [("all", out)] + list(by_goal.items()):
+        print(f"  {name:>10}: equal {s['exact_equal']:.3f}, within one step {s['within1']:.3f}, optimistic by >= 2 "
+              f"{s['optimistic_by_2plus']:.3f}, max optimistic {s['max_optimistic_steps']} / pessimistic "
+              f"{s['max_pessimistic_steps']} steps ({s['samples']} states)")
+    if out.get("figure"):
+        print(out["figure"])
     return 0
 
 
@@ -105,7 +182,22 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.add_argument("--prior", type=float, nargs="+", default=[0.2, 0.5, 0.8], help="prior b(g1) values")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--exact", action="store_true",
+                   help="add exact TTLs (enumeration of the model's game, reach.exact_ttl) as ttl_exact_s; "
+                        "branch_time_s is then their max")
+    p.add_argument("--max-nodes", type=int, default=2_000_000, help="frontier budget of the exact search")
     p.set_defaults(func=cmd_ttl)
+    p = sub.add_parser("validate", help="grid TTL vs exact enumeration at sampled continuous states")
+    _add_common(p)
+    p.add_argument("--goal", default=None, help="goal name (or g1, g2); default: every goal")
+    p.add_argument("--samples", type=int, default=300, help="sampled states per goal")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed")
+    p.add_argument("--solver", choices=["joint", "margin"], default="joint",
+                   help="joint: the preset's grid solve (what reach ttl reports); margin: reach.solve_margin")
+    p.add_argument("--max-nodes", type=int, default=300_000, help="frontier budget of the exact search per state")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", default=None, help="folder for the error figure (PNG)")
+    p.set_defaults(func=cmd_validate)
     p = sub.add_parser("plot", help="TTL map and worst-case human trajectory figures")
     _add_common(p)
     p.add_argument("--prior", type=float, default=0.5, help="prior b(g1)")

@@ -185,3 +185,58 @@ def exact_ttl(system: JointSystem, query: Query, z0: np.ndarray, steps: int, tol
     """
     k = exact_ttl_steps(system, query, z0, steps, tol, max_nodes=max_nodes, stats=stats)
     return np.where(k >= 0, k * float(system.dt), np.inf)
+
+
+def lookahead_ttl_steps(solution, z0: np.ndarray, lookahead: int, *, max_nodes: int = DEFAULT_MAX_NODES) -> np.ndarray:
+    """TTL in steps (``-1`` = not within the horizon) of an exact search ``lookahead`` levels deep whose
+    leaves are answered by a solved value function (``solution.ttl_steps``, capped to the steps left).
+
+    ``lookahead = 0`` is the solution's own answer, ``lookahead >= solution.steps`` is
+    :func:`exact_ttl_steps`. The exact levels resolve what a grid cannot near the query state (the
+    admissible sets and the target boundary are exact there); deeper errors are the grid's.
+    ``solution`` needs ``system``, ``query``, ``steps``, ``tol`` and ``ttl_steps`` (a
+    :class:`reach.Solution` or :class:`reach.MarginSolution`).
+    """
+    system, query = solution.system, solution.query
+    if system is None or query is None:
+        raise ValueError("lookahead_ttl_steps needs a solution with its system and query attached")
+    if isinstance(lookahead, bool) or int(lookahead) != lookahead or lookahead < 0:
+        raise ValueError(f"lookahead must be an integer >= 0, got {lookahead!r}")
+    steps = int(solution.steps)
+    z = _check(system, query, z0, steps, solution.tol, max_nodes)
+    depth = min(int(lookahead), steps)
+    maximize = query.strategy == "max"
+    out = np.empty(z.shape[0], dtype=np.int64)
+    for i in range(z.shape[0]):
+        out[i] = _lookahead_one(solution, system, query, z[i], steps, depth, float(solution.tol), int(max_nodes),
+                                maximize)
+    return out
+
+
+def _lookahead_one(solution, system, query, z0, steps, depth, tol, max_nodes, maximize) -> int:
+    front = z0[None, :]
+    for k in range(depth + 1):
+        inside = np.asarray(query.target(front, system), dtype=np.float64) <= tol
+        if maximize:
+            front = front[~inside]
+            if front.shape[0] == 0:
+                return k
+        elif inside.any():
+            return k
+        if front.shape[0] == 0:
+            return -1
+        if k == depth:
+            break
+        front, stuck = _successors(system, query, front, maximize)
+        if maximize and stuck:
+            return -1
+        if front.shape[0] > max_nodes:
+            raise ValueError(f"lookahead: the frontier has {front.shape[0]} states after {k + 1} steps, more than "
+                             f"max_nodes={max_nodes}; use a shorter lookahead")
+    if depth == steps:
+        return -1  # states outside the target remain at the horizon (max) / none reached it (min)
+    t = np.asarray(solution.ttl_steps(front), dtype=np.int64)
+    left = steps - depth
+    t = np.where((t < 0) | (t > left), left + 1, t)
+    best = int(t.max()) if maximize else int(t.min())
+    return -1 if best > left else depth + best

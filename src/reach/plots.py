@@ -97,3 +97,32 @@ def _show_ttl(ax, X, Y, t, title, model) -> None:
     _road(ax, model)
     ax.plot(model.config.start[0], model.config.start[1], "rx", ms=9)
     ax.set_title(title, fontsize=9)
+
+
+def plot_validation(model, results: dict, out: Path, preset: str) -> Path:
+    """Grid TTL minus exact TTL (steps) at each validation sample over (x, y), one panel per goal."""
+    plt = _plt()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(1, len(results), figsize=(5.5 * len(results), 5), squeeze=False)
+    for ax, (name, v) in zip(axes[0], results.items()):
+        ok = v.determined
+        err = v.error_steps
+        sc = ax.scatter(v.z[ok, 0], v.z[ok, 1], c=np.clip(err[ok], -5, 5), cmap="coolwarm_r", vmin=-5, vmax=5, s=18,
+                        edgecolors="k", linewidths=0.2)
+        if (~ok).any():
+            ax.scatter(v.z[~ok, 0], v.z[~ok, 1], marker="x", c="k", s=18, label="exact: over budget")
+            ax.legend(loc="lower right", fontsize=8)
+        bad = ok & (err <= -2)
+        ax.set_title(f"{name}: grid - exact (steps); optimistic by >= 2 at {int(bad.sum())}/{int(ok.sum())}")
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        if model.config.frame == "highway-env":
+            ax.invert_yaxis()
+        fig.colorbar(sc, ax=ax, label="grid TTL - exact TTL (steps; < 0 optimistic)")
+    fig.tight_layout()
+    path = out / f"validation_{preset}.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -2,7 +2,8 @@
 
 :func:`validate` takes any solved value function with a system and query attached (a
 :class:`reach.Solution` or :class:`reach.MarginSolution`) and states ``z_samples``, computes the
-solution's TTL and :func:`reach.exact_ttl` there, and reports how often they agree. Steps beyond
+solution's TTL and :func:`reach.exact_ttl` there, and reports how often they agree. A sample whose
+exact search exceeds ``max_nodes`` frontier states is *undetermined*: counted, not compared. Steps beyond
 the horizon count as ``steps + 1``. *Optimistic* = the solution's TTL is shorter than the exact one
 (for a worst case: the unsafe direction); the error in steps is ``grid - exact``.
 """
@@ -15,6 +16,7 @@ import numpy as np
 
 from .exact import DEFAULT_MAX_NODES, exact_ttl_steps
 
+UNDETERMINED = -2  # exact_steps of a sample whose exact search exceeded max_nodes
 SUMMARY_KEYS = ("samples", "exact_equal", "within1", "optimistic_by_2plus", "max_optimistic_steps",
                 "max_pessimistic_steps")
 
@@ -29,14 +31,20 @@ class Validation:
     horizon: int
 
     @property
+    def determined(self) -> np.ndarray:
+        """Samples whose exact search finished within ``max_nodes`` (the others are left out of the summary)."""
+        return self.exact_steps != UNDETERMINED
+
+    @property
     def error_steps(self) -> np.ndarray:
-        """``grid - exact`` per sample (negative = optimistic)."""
+        """``grid - exact`` per sample (negative = optimistic); meaningless where not :attr:`determined`."""
         return self.grid_steps - self.exact_steps
 
     def summary(self) -> dict:
         """``{"samples", "exact_equal", "within1", "optimistic_by_2plus", "max_optimistic_steps",
-        "max_pessimistic_steps"}`` (fractions in [0, 1], steps as integers >= 0)."""
-        return summarize(self.error_steps)
+        "max_pessimistic_steps", "undetermined"}`` over the determined samples (fractions in [0, 1],
+        steps as integers >= 0; ``undetermined`` = samples beyond the exact search's budget)."""
+        return {**summarize(self.error_steps[self.determined]), "undetermined": int((~self.determined).sum())}
 
 
 def summarize(err: np.ndarray) -> dict:
@@ -71,8 +79,17 @@ def validate(solution, z_samples: np.ndarray, *, max_nodes: int = DEFAULT_MAX_NO
         from tqdm import tqdm
 
         rows = tqdm(rows, desc="exact TTL", unit="state", leave=False)
-    ex = np.array([exact_ttl_steps(system, query, z[i], T, solution.tol, max_nodes=max_nodes)[0] for i in rows],
+    ex = np.array([_exact_or_undetermined(system, query, z[i], T, solution.tol, max_nodes) for i in rows],
                   dtype=np.int64)
     g = np.where(g < 0, T + 1, g)
-    ex = np.where(ex < 0, T + 1, ex)
+    ex = np.where(ex == -1, T + 1, ex)
     return Validation(z, g, ex, T)
+
+
+def _exact_or_undetermined(system, query, z, steps, tol, max_nodes) -> int:
+    try:
+        return int(exact_ttl_steps(system, query, z, steps, tol, max_nodes=max_nodes)[0])
+    except ValueError as exc:
+        if "max_nodes" not in str(exc):
+            raise
+        return UNDETERMINED

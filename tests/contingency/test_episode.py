@@ -162,11 +162,10 @@ def test_planner_called_once_per_its_period_and_control_held():
 
 
 # ---- with reach's real highway model (slow: the Q tables and value functions are built or loaded) -------
-ADVERSARY_GRID_ERROR_S = 0.2
-"""Measured (reach at e01fb49): from starts x in {-2, -2.5} m, y0 in {-25, -23, ..., -13} m, priors
-0.2/0.5/0.8, both goals (84 cases), the adversary's exact rollout reached b(g*) >= 0.9 at most 2 steps
-(0.2 s) after the oracle's grid TTL. (Starts half-way between grid nodes, x = -1.5 m, are far worse:
-the oracle says 0.1 s where the rollout needs up to 1.6 s; reported to the reach side.)"""
+# The oracle's TTL is reach.exact_ttl of the model's own game (TTLOracle(exact=True), the default): an upper
+# bound for every human inside U^t, so the adversary must be confident no later than it (no tolerance).
+# Starts on the lane centre and half-way between the 1 m joint-grid nodes (x = -1.5 m), where the grid
+# TTL used to be up to 1.6 s short.
 
 
 @pytest.fixture(scope="module")
@@ -196,13 +195,13 @@ def test_real_model_human_moves_exactly_and_belief_equals_learner(real):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("y0", [-25.0, -19.0])
-def test_adversary_with_max_ttl_learns_within_worst_case_ttl(real, y0):
+@pytest.mark.parametrize("xh, y0", [(-2.0, -25.0), (-2.0, -19.0), (-1.5, -25.0), (-1.5, -20.5)])
+def test_adversary_with_max_ttl_learns_within_worst_case_ttl(real, xh, y0):
     model, oracle = real
     gidx = {g: i for i, g in enumerate(model.goal_names)}
     for goal in ("straight", "left"):
         for prior in (0.2, 0.5, 0.8):
-            x0 = np.array([-2.0, y0, np.pi / 2])
+            x0 = np.array([xh, y0, np.pi / 2])
             ttl = oracle.ttl_s(x0, prior)[goal]
             assert math.isfinite(ttl)
             rec = run_episode(EpisodeConfig(planner="max-ttl", driver="adversarial", goal=goal, prior=prior,
@@ -211,7 +210,8 @@ def test_adversary_with_max_ttl_learns_within_worst_case_ttl(real, y0):
             assert rec.branch_time_s == pytest.approx(oracle.branch_time_s(x0, prior))
             assert rec.planner_failures == []
             assert rec.confidence_reached_s is not None, (goal, prior)
-            assert rec.confidence_reached_s <= ttl + ADVERSARY_GRID_ERROR_S + 1e-9, (goal, prior, ttl)
+            assert rec.confidence_reached_s <= ttl + 1e-9, (goal, prior, ttl)
+            assert ttl <= rec.branch_time_s + 1e-9
             # the adversary stayed legal: every action in U^t = {u : P(u | x, g*) >= 0.27}
             xs = np.array(rec.human_states[:-1])
             p = model.likelihood(xs)[np.arange(len(xs)), np.array(rec.human_actions), gidx[goal]]

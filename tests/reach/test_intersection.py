@@ -116,3 +116,58 @@ def test_reach_does_not_import_driving_or_solver_stacks():
             "bad = [m for m in ('casadi', 'highway_env', 'contingency') if m in sys.modules]; print(bad)")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert res.stdout.strip() == "[]", res.stdout + res.stderr
+
+
+def test_cli_exact_adds_exact_ttls_and_branch_time_is_their_max(capsys, reference):
+    assert main(["ttl", "intersection", "--preset", "reference", "--prior", "0.2", "0.8", "--exact", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    import reach
+
+    for r in out["results"]:
+        assert set(r["ttl_exact_s"]) == set(r["ttl_s"]) == {"g1", "g2"}
+        z = reference.joint_state(reference.config.start, r["prior"])[None]
+        for k, key in enumerate(("g1", "g2")):
+            want = reach.exact_ttl(reference.system, reference.query(k), z, reference.config.steps,
+                                   reference.config.tol)[0]
+            got = r["ttl_exact_s"][key]
+            assert (got is None and np.isinf(want)) or got == pytest.approx(want)
+        vals = [np.inf if v is None else v for v in r["ttl_exact_s"].values()]
+        assert (r["branch_time_s"] is None and np.isinf(max(vals))) or r["branch_time_s"] == pytest.approx(max(vals))
+
+
+def test_cli_validate_json_keys_and_figure(capsys, tmp_path):
+    assert main(["validate", "intersection", "--preset", "reference", "--samples", "6", "--seed", "1",
+                 "--goal", "g1", "--json", "--out", str(tmp_path)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    keys = {"preset", "samples", "exact_equal", "within1", "optimistic_by_2plus", "max_optimistic_steps",
+            "max_pessimistic_steps", "by_goal"}
+    assert keys <= set(out)
+    assert out["preset"] == "reference" and list(out["by_goal"]) == ["g1"]
+    g = out["by_goal"]["g1"]
+    assert g["samples"] + g["undetermined"] == 6
+    for s in (out, g):
+        assert all(0.0 <= s[k] <= 1.0 for k in ("exact_equal", "within1", "optimistic_by_2plus"))
+        assert s["exact_equal"] <= s["within1"]
+        assert isinstance(s["max_optimistic_steps"], int) and isinstance(s["max_pessimistic_steps"], int)
+    assert (tmp_path / "validation_reference.png").stat().st_size > 0
+    assert main(["validate", "intersection", "--preset", "reference", "--goal", "nope"]) == 2
+    assert "--goal must be one of" in capsys.readouterr().err
+    assert main(["validate", "intersection", "--preset", "reference", "--samples", "0"]) == 2
+    assert "--samples" in capsys.readouterr().err
+
+
+def test_exact_oracle_is_exact_and_cached(reference):
+    import reach
+    from reach.scenarios.intersection import ttl_oracle
+
+    oracle = ttl_oracle(reference)
+    x0 = np.array(reference.config.start)
+    got = oracle.ttl_s(x0, 0.2)
+    z = reference.joint_state(x0, 0.2)[None]
+    for k, name in enumerate(reference.goal_names):
+        want = reach.exact_ttl(reference.system, reference.query(k), z, reference.config.steps, reference.config.tol)[0]
+        assert got[name] == want
+    assert oracle.branch_time_s(x0, 0.2) == max(got.values())
+    assert len(oracle._memo) == 1 and oracle._solutions is None  # no grid solve needed for exact answers
+    oracle.ttl_s(x0, 0.2)
+    assert len(oracle._memo) == 1

@@ -95,7 +95,10 @@ def test_validate_known_answer():
     z = z[np.abs(z[:, 1]) <= LOG2 + 1e-9]
     s = reach.validate(sol, z).summary()
     assert s == {"samples": len(z), "exact_equal": 1.0, "within1": 1.0, "optimistic_by_2plus": 0.0,
-                 "max_optimistic_steps": 0, "max_pessimistic_steps": 0}
+                 "max_optimistic_steps": 0, "max_pessimistic_steps": 0, "undetermined": 0}
+    tiny = reach.validate(reach.solve(system, grid, reach.Query(reach.BeliefTarget(0, 0.999999), reach.AllControls(), "min"),
+                                      7), z[:2], max_nodes=1)
+    assert tiny.summary()["undetermined"] == 2 and tiny.summary()["samples"] == 0
     from reach.validate import summarize
 
     assert summarize(np.array([0, -1, -3, 2])) == {"samples": 4, "exact_equal": 0.25, "within1": 0.5,

@@ -421,3 +421,52 @@ def ttl_oracle(model: IntersectionModel, strategy: str = "max", threshold: float
                max_nodes: int = 200_000) -> TTLOracle:
     """The TTL oracle of the contingency planner's branch times (exact by default, see :class:`TTLOracle`)."""
     return TTLOracle(model, strategy, threshold, confidence, cache, exact, max_nodes)
+
+
+# ---- validation against exact enumeration (issue 10) ----------------------------------------------
+# Where the human really drives, per preset: (x range m, y range m, heading centre rad, heading
+# half-width rad, b(g1) range). highway: the approach lane x in [-4, 0] m, 2-13 m before the junction;
+# reference/default: the approach lane of the paper's scene (y in [0, 3.66] m, westbound) near the start.
+VALIDATION_REGIONS = {
+    "highway": ((-4.0, 0.0), (-27.0, -15.0), np.pi / 2, np.deg2rad(10.0), (0.1, 0.9)),
+    "default": ((4.0, 7.0), (0.9, 2.75), np.pi, np.deg2rad(10.0), (0.1, 0.9)),
+    "reference": ((4.0, 7.0), (0.9, 2.75), np.pi, np.deg2rad(10.0), (0.1, 0.9)),
+}
+
+
+def validation_samples(model: IntersectionModel, preset: str, n: int, seed: int = 0) -> np.ndarray:
+    """``n`` joint states drawn uniformly from the preset's region (:data:`VALIDATION_REGIONS`)."""
+    if preset not in VALIDATION_REGIONS:
+        raise ValueError(f"no validation region for preset {preset!r}; choose one of {sorted(VALIDATION_REGIONS)}")
+    if isinstance(n, bool) or int(n) != n or n < 1:
+        raise ValueError(f"--samples must be a positive integer, got {n}")
+    (x0, x1), (y0, y1), h, dh, (b0, b1) = VALIDATION_REGIONS[preset]
+    rng = np.random.default_rng(seed)
+    x = np.column_stack([rng.uniform(x0, x1, n), rng.uniform(y0, y1, n), np.mod(h + rng.uniform(-dh, dh, n), 2 * np.pi)])
+    b = rng.uniform(b0, b1, n)
+    e = model.learner.from_belief(np.column_stack([b, 1.0 - b]))
+    return np.column_stack([x, e])
+
+
+def solve_margin_model(model: IntersectionModel, goal: int, strategy: str = "max", threshold: float = 0.27,
+                       confidence: float = 0.9, cache: bool = True):
+    """:func:`reach.solve_margin` of one goal on the human model's Q grid (cached on disk)."""
+    from ..margin import MarginSolution, solve_margin
+
+    c = model.config
+    q = model.query(goal, strategy, threshold, confidence)
+    key = hashlib.sha256(json.dumps(["margin", c.key(), goal, strategy, float(threshold), float(confidence)])
+                         .encode()).hexdigest()[:20]
+    path = cache_dir() / f"intersection-H-{key}.npz"
+    if cache and path.exists():
+        try:
+            return MarginSolution.load(path, system=model.system, query=q)
+        except Exception:  # a corrupt cache entry is recomputed
+            path.unlink(missing_ok=True)
+    sol = solve_margin(model.system, model.human.axes, q, c.steps, tol=c.tol,
+                       config={"intersection": c.to_dict(), "goal": goal, "threshold": threshold})
+    if cache:
+        tmp = path.with_suffix(".tmp")
+        sol.save(tmp)
+        os.replace(tmp, path)
+    return sol

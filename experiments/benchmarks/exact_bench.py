@@ -1,0 +1,148 @@
+"""Benchmark of exact point TTLs and point queries (issue 10): prints ONE JSON object.
+
+Cases: the ``highway`` preset (6 m/s human, 40 steps of 0.1 s, worst case over U^t = {u : P >= 0.27},
+target b >= 0.9), both goals, priors 0.2 / 0.5 / 0.8, from the lane start (-2, -25) and off the lane
+centre (-1.5, -25). ``exact_ttl`` (forward frontier search, merged levels) against a plain NumPy
+recursion over the game tree (``T(z) = 0`` in the target, else ``1 + max_u T(f(z, u))``, vectorised over
+the siblings of each level, no merging: the style of ``tests/reach/oracle.py``), run in the same process
+on the cases it finishes within ``--baseline-budget-s`` (the first case over the budget stops the baseline
+for the cases after it; it is not killed mid-case). Point queries: ``Solution.ttl`` (joint grid),
+``MarginSolution.ttl`` (``reach.solve_margin`` on the Q grid) and the exact oracle, per state and goal.
+
+    python experiments/benchmarks/exact_bench.py [--quick] [--json-out FILE]
+
+Keys: ``exact_ttl_ms_median``, ``baseline_ms_median`` (medians over the cases both ran),
+``speedup_vs_baseline`` (ratio of those medians), ``cases`` (one object per case: goal, prior, start,
+exact_steps, exact_ms, frontier_max, baseline_ms or null), ``point_query_us`` (per state and goal, medians
+of ``--repeats`` calls on 1 state), ``solve`` (time and memory of the joint and margin solves).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+
+def baseline_ttl_steps(system, query, z, horizon, tol=0.0) -> int:
+    """Plain recursion over the game tree (no merging, no early stop at a surviving branch)."""
+    def rec(zs, r):
+        out = np.full(zs.shape[0], np.inf)
+        inside = query.target(zs, system) <= tol
+        out[inside] = 0.0
+        todo = ~inside
+        if r == 0 or not todo.any():
+            return out
+        zt = zs[todo]
+        adm = query.admissible(zt[:, : system.state_dim], system)
+        best = np.full(zt.shape[0], -np.inf if query.strategy == "max" else np.inf)
+        for u in range(system.n_controls):
+            rows = adm[:, u]
+            if rows.any():
+                t = rec(system.step(zt[rows], u), r - 1)
+                best[rows] = np.maximum(best[rows], t) if query.strategy == "max" else np.minimum(best[rows], t)
+        res = 1.0 + best
+        res[res > r] = np.inf
+        out[todo] = res
+        return out
+    t = rec(np.atleast_2d(z), horizon)[0]
+    return int(t) if np.isfinite(t) else -1
+
+
+def _median_us(fn, repeats: int) -> float:
+    fn()
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts) * 1e6)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="lane-start cases only, short baseline budget")
+    ap.add_argument("--baseline-budget-s", type=float, default=20.0, help="stop the baseline after a case longer than this")
+    ap.add_argument("--repeats", type=int, default=200, help="repeats of each point query")
+    ap.add_argument("--json-out", default=None)
+    args = ap.parse_args(argv)
+    if args.repeats < 1:
+        raise SystemExit("--repeats must be >= 1")
+    os.environ.setdefault("REACH_CACHE_DIR", tempfile.mkdtemp(prefix="reach-exact-bench-"))
+    import resource
+
+    import reach
+    from reach.scenarios.intersection import build_model, solve_margin_model, ttl_oracle
+
+    model = build_model("highway")
+    c = model.config
+    starts = [(-2.0, -25.0, np.pi / 2)] + ([] if args.quick else [(-1.5, -25.0, np.pi / 2)])
+    budget = 2.0 if args.quick else args.baseline_budget_s
+    cases, baseline_on = [], True
+    for g, name in enumerate(model.goal_names):
+        q = model.query(g, "max")
+        for x0 in starts:
+            for prior in (0.2, 0.5, 0.8):
+                z = model.joint_state(x0, prior)[None]
+                st = reach.ExactStats([])
+                t = time.perf_counter()
+                k = int(reach.exact_ttl_steps(model.system, q, z, c.steps, c.tol, stats=st)[0])
+                ms = (time.perf_counter() - t) * 1e3
+                row = {"goal": name, "prior": prior, "start": list(x0), "exact_steps": k, "exact_ms": round(ms, 2),
+                       "frontier_max": st.max_frontier, "baseline_ms": None}
+                if baseline_on:
+                    t = time.perf_counter()
+                    kb = baseline_ttl_steps(model.system, q, z, c.steps, c.tol)
+                    bms = (time.perf_counter() - t) * 1e3
+                    if kb != k:
+                        raise SystemExit(f"baseline {kb} != exact {k} for {row}")
+                    row["baseline_ms"] = round(bms, 2)
+                    baseline_on = bms <= budget * 1e3
+                cases.append(row)
+                print(json.dumps(row), file=sys.stderr, flush=True)
+    both = [r for r in cases if r["baseline_ms"] is not None]
+    ex_med = float(np.median([r["exact_ms"] for r in both])) if both else None
+    bl_med = float(np.median([r["baseline_ms"] for r in both])) if both else None
+    # solves (times from the solution stats; memory = the stored value arrays) and point queries
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    joint = [model.solve(g, "max", cache=False) for g in range(2)]
+    margin = [solve_margin_model(model, g, "max", cache=False) for g in range(2)]
+    z1 = model.joint_state((-1.7, -23.3, np.pi / 2 + 0.05), 0.5)[None]
+    oracle = ttl_oracle(model)
+    pq = {"joint_grid_solution_ttl": _median_us(lambda: joint[0].ttl(z1), args.repeats),
+          "margin_solution_ttl": _median_us(lambda: margin[0].ttl(z1), args.repeats),
+          "exact_ttl": _median_us(lambda: reach.exact_ttl(model.system, model.query(0, "max"), z1, c.steps), 5)}
+    oracle.exact_ttl_s(z1[0, :3], 0.5)
+    out = {
+        "exact_ttl_ms_median": ex_med, "baseline_ms_median": bl_med,
+        "speedup_vs_baseline": (bl_med / ex_med) if both else None, "cases": cases,
+        "cases_with_baseline": len(both),
+        "exact_ttl_ms_median_all": float(np.median([r["exact_ms"] for r in cases])),
+        "exact_ttl_ms_max": float(max(r["exact_ms"] for r in cases)),
+        "point_query_us": pq,
+        "solve": {
+            "joint_s": [round(s.stats.solve_s + s.stats.precompute_s, 2) for s in joint],
+            "joint_values_mb": round(joint[0].values.nbytes / 2**20, 1),
+            "joint_grid": list(model.grid.shape),
+            "margin_s": [round(s.stats.solve_s + s.stats.precompute_s, 2) for s in margin],
+            "margin_values_mb": round(margin[0].values.nbytes / 2**20, 1),
+            "margin_grid": [a.n for a in margin[0].axes],
+            "peak_rss_mb_before_solves": round(rss0, 1),
+            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        },
+        "load_avg_1min": os.getloadavg()[0],
+    }
+    text = json.dumps(out)
+    print(text)
+    if args.json_out:
+        with open(args.json_out, "w") as fh:
+            fh.write(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
