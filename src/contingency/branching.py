@@ -13,7 +13,13 @@ always shared).
 - ``adaptive-ttl``: re-queried at every replan from the current human pose and belief.
 
 The oracle is injected: any object with ``branch_time_s(x_h (3,), b (K,)) -> float`` (seconds, inf if
-not learnt within its horizon), e.g. ``reach.scenarios.intersection.ttl_oracle(...)``.
+not learnt within its horizon), e.g. ``reach.scenarios.intersection.ttl_oracle(...)``. That default
+oracle answers with ``reach.exact_ttl`` of the model's own game (cached by state and belief; the model
+fixes the speed): the branch time is never shorter than the time a human acting inside ``U^t`` can keep
+its goal ambiguous; where enumeration exceeds the oracle's ``max_nodes`` it answers inf (never branch).
+Exact queries take 2-500 ms per goal from the highway lane (median ~0.1 s), so ``adaptive-ttl`` is exact
+at every replan too; the grid value functions are not used for branch times (validation shows them
+optimistic by 2+ steps at 12-30 % of continuous states: see the README).
 """
 
 from __future__ import annotations

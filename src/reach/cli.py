@@ -148,6 +148,13 @@ def cmd_validate(args) -> int:
         from .plots import plot_validation
 
         out["figure"] = str(plot_validation(model, results, Path(args.out), args.preset))
+        csv = Path(args.out) / f"validation_{args.preset}.csv"
+        with open(csv, "w") as fh:
+            fh.write("goal,x_m,y_m,heading_rad,estimate,grid_steps,exact_steps\n")  # exact -2: undetermined
+            for name, v in results.items():
+                for zi, gi, ei in zip(v.z, v.grid_steps, v.exact_steps):
+                    fh.write(f"{name},{zi[0]:.6f},{zi[1]:.6f},{zi[2]:.6f},{zi[3]:.6f},{gi},{ei}\n")
+        out["csv"] = str(csv)
     if args.json:
         print(json.dumps(out))
         return 0
@@ -196,7 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="joint: the preset's grid solve (what reach ttl reports); margin: reach.solve_margin")
     p.add_argument("--max-nodes", type=int, default=300_000, help="frontier budget of the exact search per state")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--out", default=None, help="folder for the error figure (PNG)")
+    p.add_argument("--out", default=None, help="folder for the error figure (PNG) and the per-sample CSV")
     p.set_defaults(func=cmd_validate)
     p = sub.add_parser("plot", help="TTL map and worst-case human trajectory figures")
     _add_common(p)

@@ -114,7 +114,7 @@ def plot_validation(model, results: dict, out: Path, preset: str) -> Path:
             ax.scatter(v.z[~ok, 0], v.z[~ok, 1], marker="x", c="k", s=18, label="exact: over budget")
             ax.legend(loc="lower right", fontsize=8)
         bad = ok & (err <= -2)
-        ax.set_title(f"{name}: grid - exact (steps); optimistic by >= 2 at {int(bad.sum())}/{int(ok.sum())}")
+        ax.set_title(f"{name}: grid TTL - exact TTL (steps)\noptimistic by >= 2 at {int(bad.sum())} of {int(ok.sum())}")
         ax.set_aspect("equal")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
