@@ -5,8 +5,9 @@ target b >= 0.9), both goals, priors 0.2 / 0.5 / 0.8, from the lane start (-2, -
 centre (-1.5, -25). ``exact_ttl`` (forward frontier search, merged levels) against a plain NumPy
 recursion over the game tree (``T(z) = 0`` in the target, else ``1 + max_u T(f(z, u))``, vectorised over
 the siblings of each level, no merging: the style of ``tests/reach/oracle.py``), run in the same process
-on the cases it finishes within ``--baseline-budget-s`` (the first case over the budget stops the baseline
-for the cases after it; it is not killed mid-case). Point queries: ``Solution.ttl`` (joint grid),
+on the cases whose exact search never holds more than ``--baseline-max-frontier`` states in one level
+(the tree the baseline walks grows with that frontier: 2,097 states took it 19 s, so larger cases would
+take many minutes). Point queries: ``Solution.ttl`` (joint grid),
 ``MarginSolution.ttl`` (``reach.solve_margin`` on the Q grid) and the exact oracle, per state and goal.
 
     python experiments/benchmarks/exact_bench.py [--quick] [--json-out FILE]
@@ -66,7 +67,8 @@ def _median_us(fn, repeats: int) -> float:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="lane-start cases only, short baseline budget")
-    ap.add_argument("--baseline-budget-s", type=float, default=20.0, help="stop the baseline after a case longer than this")
+    ap.add_argument("--baseline-max-frontier", type=int, default=2500,
+                    help="run the baseline only on cases whose exact frontier stays at or below this")
     ap.add_argument("--repeats", type=int, default=200, help="repeats of each point query")
     ap.add_argument("--json-out", default=None)
     args = ap.parse_args(argv)
@@ -81,8 +83,8 @@ def main(argv=None) -> int:
     model = build_model("highway")
     c = model.config
     starts = [(-2.0, -25.0, np.pi / 2)] + ([] if args.quick else [(-1.5, -25.0, np.pi / 2)])
-    budget = 2.0 if args.quick else args.baseline_budget_s
-    cases, baseline_on = [], True
+    cap = 400 if args.quick else args.baseline_max_frontier
+    cases = []
     for g, name in enumerate(model.goal_names):
         q = model.query(g, "max")
         for x0 in starts:
@@ -94,14 +96,13 @@ def main(argv=None) -> int:
                 ms = (time.perf_counter() - t) * 1e3
                 row = {"goal": name, "prior": prior, "start": list(x0), "exact_steps": k, "exact_ms": round(ms, 2),
                        "frontier_max": st.max_frontier, "baseline_ms": None}
-                if baseline_on:
+                if st.max_frontier <= cap:
                     t = time.perf_counter()
                     kb = baseline_ttl_steps(model.system, q, z, c.steps, c.tol)
                     bms = (time.perf_counter() - t) * 1e3
                     if kb != k:
                         raise SystemExit(f"baseline {kb} != exact {k} for {row}")
                     row["baseline_ms"] = round(bms, 2)
-                    baseline_on = bms <= budget * 1e3
                 cases.append(row)
                 print(json.dumps(row), file=sys.stderr, flush=True)
     both = [r for r in cases if r["baseline_ms"] is not None]

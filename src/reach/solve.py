@@ -222,7 +222,26 @@ class Solution:
         return np.einsum("tnc,nc->tn", self.values[:, idx], w)
 
     def ttl_steps(self, z0: np.ndarray) -> np.ndarray:
-        """Steps to learn from each row of ``z0``; ``-1`` where not within the horizon."""
+        """Steps to learn from each row of ``z0``; ``-1`` where not within the horizon.
+
+        A compiled point kernel (tens of microseconds per state) answers every row whose interpolated
+        values all stay more than 1e-9 from ``tol``; the others go through :meth:`values_at`, so the
+        answer is the same as the reference path's."""
+        from .margin_kernels import grid_first_hit
+
+        z0 = _rows(z0, self.grid.ndim, "z0")
+        if self.values.dtype == np.float32 and self.values.flags.c_contiguous:
+            if getattr(self, "_pt_args", None) is None:
+                a = self.grid.axes
+                shape = [ax.n for ax in a]
+                self._pt_args = (np.array([ax.lo for ax in a]), np.array([ax.spacing for ax in a]),
+                                 np.array(shape, dtype=np.int64), np.array([ax.periodic for ax in a]),
+                                 np.array([int(np.prod(shape[k + 1:])) for k in range(len(a))], dtype=np.int64))
+            k = grid_first_hit(self.values, *self._pt_args, z0, float(self.tol), self.mode == "nearest", 1e-9)
+            redo = k == -2
+            if redo.any():
+                k[redo] = kernels.first_hit(np.ascontiguousarray(self.values_at(z0[redo])), self.tol)
+            return k
         return kernels.first_hit(np.ascontiguousarray(self.values_at(z0)), self.tol)
 
     def ttl(self, z0: np.ndarray) -> np.ndarray:
