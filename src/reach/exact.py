@@ -96,7 +96,26 @@ def _successors(system: JointSystem, query: Query, z: np.ndarray, maximize: bool
     nxt = np.concatenate(parts, axis=0)
     if not np.all(np.isfinite(nxt)):
         raise ValueError("dynamics or learner returned NaN or infinite states")
-    return np.unique(nxt, axis=0), bool(stuck.any())
+    return _merge(nxt), bool(stuck.any())
+
+
+def _merge(rows: np.ndarray) -> np.ndarray:
+    """The distinct rows of ``rows`` (bit-equal rows merged), sorted by the first column.
+
+    Equal rows have equal first columns, so one float sort finds every candidate group; only rows
+    whose first column repeats go through the (slower) full-row ``np.unique``."""
+    if rows.shape[0] < 2:
+        return rows
+    rows = rows[np.argsort(rows[:, 0], kind="stable")]
+    same = rows[1:, 0] == rows[:-1, 0]
+    if not same.any():
+        return rows
+    dup = np.zeros(rows.shape[0], dtype=bool)
+    dup[1:] |= same
+    dup[:-1] |= same
+    merged = np.unique(rows[dup], axis=0)
+    out = np.concatenate([rows[~dup], merged], axis=0)
+    return out[np.argsort(out[:, 0], kind="stable")]
 
 
 WITNESS_EXPANSIONS = 2000

@@ -54,16 +54,18 @@ def _check_applicable(system: JointSystem, query: Query) -> int:
 
 
 def evidence_shifts(system: JointSystem, x: np.ndarray, sign: int) -> np.ndarray:
-    """``sigma s(x, u)`` (N, n_controls): the learner's own update from ``e = 0`` (checked to be a pure
-    shift at two other estimates; a learner whose update depends on ``e`` is refused)."""
-    n = x.shape[0]
+    """``sigma s(x, u)`` (N, n_controls): the log-odds shift of the learner's own update
+    (:meth:`reach.BayesLearner._apply` from ``e = 0``, the same floating-point operations as
+    ``update``), with the likelihood evaluated once for all controls."""
+    lr = system.learner
+    if type(lr) is not BayesLearner or lr.coords != "logodds" or lr.n_hypotheses != 2:
+        raise ValueError("evidence shifts need a two-hypothesis log-odds BayesLearner")
+    p = lr._checked_likelihood(np.atleast_2d(np.asarray(x, dtype=np.float64)))
+    n = p.shape[0]
     out = np.empty((n, system.n_controls))
+    zero = np.zeros((n, 1))
     for u in range(system.n_controls):
-        s = np.asarray(system.learner.update(np.zeros((n, 1)), x, u), dtype=np.float64)
-        for e in (-3.0, 2.5):
-            probe = system.learner.update(np.full((n, 1), e), x, u)
-            if not np.allclose(probe - e, s, rtol=0.0, atol=1e-9):
-                raise ValueError("the learner's update is not a pure shift of the log-odds; use reach.solve")
+        s = lr._apply(zero, p[:, u, :])
         if not np.all(np.isfinite(s)):
             raise ValueError(f"the learner's log-odds shift is not finite (control {u})")
         out[:, u] = sign * s[:, 0]

@@ -96,3 +96,15 @@ def test_bad_input(bad, match):
     kw.update(bad)
     with pytest.raises(ValueError, match=match):
         reach.exact_ttl(system, query, kw["z0"], kw["steps"], kw["tol"], max_nodes=kw["max_nodes"])
+
+
+def test_merge_keeps_exactly_the_distinct_rows():
+    from reach.exact import _merge
+
+    rng = np.random.default_rng(0)
+    base = rng.integers(0, 3, (400, 3)).astype(float)  # many repeated first columns and rows
+    got = _merge(base)
+    want = np.unique(base, axis=0)
+    assert got.shape == want.shape
+    np.testing.assert_array_equal(np.unique(got, axis=0), want)
+    np.testing.assert_array_equal(_merge(np.arange(6.0).reshape(3, 2)), np.arange(6.0).reshape(3, 2))

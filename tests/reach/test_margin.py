@@ -108,3 +108,15 @@ def test_validate_known_answer():
         reach.validate(sol, np.array([[np.nan, 0.0]]))
     with pytest.raises(ValueError, match="shape"):
         reach.validate(sol, np.zeros((3, 5)))
+
+
+def test_evidence_shifts_are_the_learners_update():
+    from reach.margin import evidence_shifts
+
+    system = point_goal_system()
+    x = np.random.default_rng(3).uniform(-2, 2, (50, 2))
+    s = evidence_shifts(system, x, -1)
+    for u in range(system.n_controls):
+        for e in (0.0, 1.7):
+            np.testing.assert_allclose(system.learner.update(np.full((50, 1), e), x, u)[:, 0] - e, -s[:, u],
+                                       rtol=0, atol=1e-12)
