@@ -13,7 +13,7 @@ take many minutes). Point queries: ``Solution.ttl`` (joint grid),
     python experiments/benchmarks/exact_bench.py [--quick] [--json-out FILE]
 
 Keys: ``exact_ttl_ms_median``, ``baseline_ms_median`` (medians over the cases both ran),
-``speedup_vs_baseline`` (ratio of those medians), ``cases`` (one object per case: goal, prior, start,
+``speedup_vs_baseline`` (ratio of those medians), ``by_goal`` (the same per goal), ``cases`` (one object per case: goal, prior, start,
 exact_steps, exact_ms, frontier_max, baseline_ms or null), ``point_query_us`` (per state and goal, medians
 of ``--repeats`` calls on 1 state), ``solve`` (time and memory of the joint and margin solves).
 """
@@ -118,10 +118,17 @@ def main(argv=None) -> int:
           "margin_solution_ttl": _median_us(lambda: margin[0].ttl(z1), args.repeats),
           "exact_ttl": _median_us(lambda: reach.exact_ttl(model.system, model.query(0, "max"), z1, c.steps), 5)}
     oracle.exact_ttl_s(z1[0, :3], 0.5)
+    by_goal = {}
+    for name in model.goal_names:
+        b = [r for r in both if r["goal"] == name]
+        if b:
+            e_m, b_m = float(np.median([r["exact_ms"] for r in b])), float(np.median([r["baseline_ms"] for r in b]))
+            by_goal[name] = {"exact_ttl_ms_median": e_m, "baseline_ms_median": b_m, "speedup_vs_baseline": b_m / e_m,
+                             "cases": len(b)}
     out = {
         "exact_ttl_ms_median": ex_med, "baseline_ms_median": bl_med,
         "speedup_vs_baseline": (bl_med / ex_med) if both else None, "cases": cases,
-        "cases_with_baseline": len(both),
+        "cases_with_baseline": len(both), "by_goal": by_goal,
         "exact_ttl_ms_median_all": float(np.median([r["exact_ms"] for r in cases])),
         "exact_ttl_ms_max": float(max(r["exact_ms"] for r in cases)),
         "point_query_us": pq,

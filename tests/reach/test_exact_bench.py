@@ -1,0 +1,24 @@
+"""The exact-TTL benchmark runs and prints the keys issue 10 asks for (timings are not asserted)."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[2] / "experiments" / "benchmarks" / "exact_bench.py"
+
+
+@pytest.mark.slow
+def test_exact_bench_prints_one_json_object(tmp_path):
+    env = dict(os.environ, REACH_CACHE_DIR=str(tmp_path))
+    res = subprocess.run([sys.executable, str(BENCH), "--quick", "--repeats", "3"], capture_output=True, text=True,
+                         env=env, timeout=900)
+    assert res.returncode == 0, res.stderr[-2000:]
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    for key in ("exact_ttl_ms_median", "baseline_ms_median", "speedup_vs_baseline", "cases", "point_query_us"):
+        assert key in out
+    assert len(out["cases"]) == 6 and all(c["exact_steps"] > 0 for c in out["cases"])
+    assert out["cases_with_baseline"] >= 1 and out["speedup_vs_baseline"] > 0
+    assert set(out["point_query_us"]) >= {"joint_grid_solution_ttl", "margin_solution_ttl", "exact_ttl"}
