@@ -17,8 +17,9 @@ not learnt within its horizon), e.g. ``reach.scenarios.intersection.ttl_oracle(.
 oracle answers with ``reach.exact_ttl`` of the model's own game (cached by state and belief; the model
 fixes the speed): the branch time is never shorter than the time a human acting inside ``U^t`` can keep
 its goal ambiguous; where enumeration exceeds the oracle's ``max_nodes`` it answers inf (never branch).
-Exact queries take 2-500 ms per goal from the highway lane (median ~0.1 s), so ``adaptive-ttl`` is exact
-at every replan too; the grid value functions are not used for branch times (validation shows them
+Exact queries take 2-600 ms per goal from the highway lane start; ``adaptive-ttl`` asks for them at
+later replans within a smaller frontier budget and falls back to the counted-down start TTL (see
+:class:`AdaptiveTTL`); the grid value functions are not used for branch times (validation shows them
 optimistic by 2+ steps at 12-30 % of continuous states: see the README).
 """
 
@@ -108,15 +109,44 @@ class MaxTTLAtStart(BranchPolicy):
 
 
 class AdaptiveTTL(BranchPolicy):
-    """Worst-case TTL re-queried from the current human pose and belief at every replan."""
+    """Worst-case TTL re-queried from the current human pose and belief at every replan.
+
+    With an oracle that offers ``branch_time_bounded_s(x_h, b, max_nodes) -> float | None`` (the exact
+    ``reach`` oracle), later replans ask for the exact answer within ``replan_max_nodes`` frontier
+    states (a few to ~100 ms); where that is not enough (``None``) the first call's TTL, counted down as
+    ``max-ttl`` does, is used instead: both bound the time an adversary inside ``U^t`` can stay
+    ambiguous. Other oracles are simply re-queried with ``branch_time_s``.
+    """
 
     name = "adaptive-ttl"
 
-    def __init__(self, oracle: Any) -> None:
+    def __init__(self, oracle: Any, replan_max_nodes: int = 2000) -> None:
         self.oracle = _check_oracle(oracle)
+        if isinstance(replan_max_nodes, bool) or int(replan_max_nodes) != replan_max_nodes or replan_max_nodes < 1:
+            raise ValueError(f"replan_max_nodes must be a positive integer, got {replan_max_nodes!r}")
+        self.replan_max_nodes = int(replan_max_nodes)
+        self.reset()
+
+    def reset(self) -> None:
+        self.t0: float | None = None
+        self.ttl0: float = math.inf
+        self.countdown_replans = 0  # replans answered by the counted-down start TTL
 
     def branch_time_s(self, inp: PlannerInput) -> float:
-        return _query(self.oracle, inp)
+        bounded = getattr(self.oracle, "branch_time_bounded_s", None)
+        if self.t0 is None or bounded is None:
+            t = _query(self.oracle, inp)
+            if self.t0 is None:
+                self.t0, self.ttl0 = inp.time_s, t
+            return t
+        t = bounded(np.asarray(inp.human_state), np.asarray(inp.belief), self.replan_max_nodes)
+        if t is None:
+            self.countdown_replans += 1
+            return max(self.ttl0 - (inp.time_s - self.t0), 0.0)
+        t = float(t)
+        if math.isnan(t) or t < 0:
+            raise ValueError(f"oracle.branch_time_bounded_s returned {t!r}; expected seconds >= 0, inf or None")
+        return t
 
 
 def make_policy(name: str, oracle: Any = None, seconds: float = HEURISTIC_BRANCH_TIME_S) -> BranchPolicy:

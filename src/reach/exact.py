@@ -148,7 +148,7 @@ def _witness(system, query, front, depth, tol, budget=WITNESS_EXPANSIONS) -> boo
     return False
 
 
-def _one(system, query, z0, steps, tol, max_nodes, sizes) -> int:
+def _one(system, query, z0, steps, tol, max_nodes, sizes, witness_expansions=WITNESS_EXPANSIONS) -> int:
     maximize = query.strategy == "max"
     front = z0[None, :]
     for k in range(steps + 1):
@@ -168,7 +168,8 @@ def _one(system, query, z0, steps, tol, max_nodes, sizes) -> int:
         if maximize and stuck:
             return -1  # a stuck state outside the target stays outside forever
         if front.shape[0] > max_nodes:
-            if maximize and _witness(system, query, front, steps - (k + 1), tol):
+            if maximize and witness_expansions > 0 and _witness(system, query, front, steps - (k + 1), tol,
+                                                                 witness_expansions):
                 return -1  # an admissible sequence provably stays outside the target to the horizon
             raise ValueError(
                 f"exact_ttl: the frontier has {front.shape[0]} states after {k + 1} of {steps} steps, more than "
@@ -177,32 +178,36 @@ def _one(system, query, z0, steps, tol, max_nodes, sizes) -> int:
 
 
 def exact_ttl_steps(system: JointSystem, query: Query, z0: np.ndarray, steps: int, tol: float = 0.0, *,
-                    max_nodes: int = DEFAULT_MAX_NODES, stats: Optional[ExactStats] = None) -> np.ndarray:
+                    max_nodes: int = DEFAULT_MAX_NODES, stats: Optional[ExactStats] = None,
+                    witness_expansions: int = WITNESS_EXPANSIONS) -> np.ndarray:
     """Exact TTL in steps per row of ``z0`` (joint states, (N, d) or (d,)); ``-1`` = not within ``steps``.
 
     ``l(z) <= tol`` counts as reached (as in :func:`reach.solve`). ``max_nodes`` bounds the number of
     distinct states of one frontier level (ValueError beyond it). Pass an :class:`ExactStats` to
-    record the frontier sizes.
+    record the frontier sizes. ``witness_expansions``: depth-first expansions allowed to prove ``inf``
+    once a ``max`` frontier overflows (0: raise at once).
     """
     z = _check(system, query, z0, steps, tol, max_nodes)
     out = np.empty(z.shape[0], dtype=np.int64)
     rec = [] if stats is None else stats.frontier_sizes
     for i in range(z.shape[0]):
         sizes: list = []
-        out[i] = _one(system, query, z[i], int(steps), float(tol), int(max_nodes), sizes)
+        out[i] = _one(system, query, z[i], int(steps), float(tol), int(max_nodes), sizes, int(witness_expansions))
         rec.append(sizes)
     return out
 
 
 def exact_ttl(system: JointSystem, query: Query, z0: np.ndarray, steps: int, tol: float = 0.0, *,
-              max_nodes: int = DEFAULT_MAX_NODES, stats: Optional[ExactStats] = None) -> np.ndarray:
+              max_nodes: int = DEFAULT_MAX_NODES, stats: Optional[ExactStats] = None,
+              witness_expansions: int = WITNESS_EXPANSIONS) -> np.ndarray:
     """Exact time to learn (s) from each row of ``z0``: ``dt * steps``, ``inf`` = not within ``steps``.
 
     ``T(z) = 0`` in the target, else ``1 + max|min_{u in U^t(x)} T(f(z, u))`` with the exact dynamics
     and learner and the query's own admissible sets (see the module docstring for the algorithm and
     ``max_nodes``).
     """
-    k = exact_ttl_steps(system, query, z0, steps, tol, max_nodes=max_nodes, stats=stats)
+    k = exact_ttl_steps(system, query, z0, steps, tol, max_nodes=max_nodes, stats=stats,
+                        witness_expansions=witness_expansions)
     return np.where(k >= 0, k * float(system.dt), np.inf)
 
 

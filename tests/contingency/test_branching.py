@@ -96,3 +96,24 @@ def test_policies_drive_the_optimiser_by_name():
     # an explicit branch time in the input overrides the policy
     explicit = PlannerInput(0.0, confident.robot_state, confident.human_history, confident.belief, 0.6)
     assert make_planner("safeguard-all").plan(explicit).diagnostics.k_b == 3
+
+
+class BoundedOracle(StubOracle):
+    """An oracle with a budgeted exact query: None (over budget) for beliefs above 0.6."""
+
+    def branch_time_bounded_s(self, x_h, b, max_nodes):
+        self.bounded_calls = getattr(self, "bounded_calls", 0) + 1
+        return None if b[0] > 0.6 else 0.3
+
+
+def test_adaptive_ttl_uses_bounded_exact_queries_and_counts_down_when_over_budget():
+    oracle = BoundedOracle(2.0)
+    pol = AdaptiveTTL(oracle, replan_max_nodes=50)
+    assert pol.branch_time_s(inp(0.0, b=(0.5, 0.5))) == 2.0  # first call: the full query
+    assert pol.branch_time_s(inp(0.2, b=(0.5, 0.5))) == 0.3  # cheap exact answer
+    assert pol.branch_time_s(inp(0.6, b=(0.9, 0.1))) == pytest.approx(1.4)  # over budget: 2.0 - 0.6
+    assert pol.countdown_replans == 1 and oracle.bounded_calls == 2 and len(oracle.calls) == 1
+    pol.reset()
+    assert pol.branch_time_s(inp(1.0, b=(0.9, 0.1))) == 2.0 and pol.countdown_replans == 0
+    with pytest.raises(ValueError, match="replan_max_nodes"):
+        AdaptiveTTL(oracle, replan_max_nodes=0)

@@ -373,26 +373,40 @@ class TTLOracle:
             bb = bb / bb.sum()
         return self.model.joint_state(x_h, bb if bb.size > 1 else bb[0])[None]
 
-    def exact_ttl_s(self, x_h: Sequence[float], b) -> dict:
-        """Exact TTL (s) per goal name (``inf``: not within the horizon, or beyond ``max_nodes``)."""
-        from ..exact import exact_ttl
+    def _exact(self, z: np.ndarray, max_nodes: int, witness: bool) -> dict:
+        """Exact TTL (s) per goal name at joint state ``z``; ``None`` for a goal beyond ``max_nodes``."""
+        from ..exact import WITNESS_EXPANSIONS, exact_ttl
 
-        z = self._z(x_h, b)
-        key = tuple(float(v) for v in z[0])
+        key = (tuple(float(v) for v in z[0]), int(max_nodes), bool(witness))
         if key not in self._memo:
             out = {}
             for k, name in enumerate(self.model.goal_names):
                 q = self.model.query(k, self.strategy, self.threshold, self.confidence)
                 try:
-                    out[name] = float(exact_ttl(self.model.system, q, z, self.model.config.steps,
-                                                self.model.config.tol, max_nodes=self.max_nodes)[0])
+                    out[name] = float(exact_ttl(self.model.system, q, z, self.model.config.steps, self.model.config.tol,
+                                                max_nodes=max_nodes,
+                                                witness_expansions=WITNESS_EXPANSIONS if witness else 0)[0])
                 except ValueError as exc:
                     if "max_nodes" not in str(exc) or self.strategy != "max":
                         raise
-                    self.exact_overflows += 1
-                    out[name] = math.inf
+                    out[name] = None
             self._memo[key] = out
         return dict(self._memo[key])
+
+    def exact_ttl_s(self, x_h: Sequence[float], b) -> dict:
+        """Exact TTL (s) per goal name (``inf``: not within the horizon, or beyond ``max_nodes``)."""
+        out = self._exact(self._z(x_h, b), self.max_nodes, True)
+        if any(v is None for v in out.values()):
+            self.exact_overflows += 1
+        return {k: (math.inf if v is None else v) for k, v in out.items()}
+
+    def branch_time_bounded_s(self, x_h: Sequence[float], b, max_nodes: int) -> Optional[float]:
+        """Exact branch time (s) if every goal's search fits in ``max_nodes`` frontier states, else ``None``
+        (for replans that must be quick: :class:`contingency.branching.AdaptiveTTL`)."""
+        if not self.exact:
+            return self.branch_time_s(x_h, b)
+        out = self._exact(self._z(x_h, b), int(max_nodes), False)
+        return None if any(v is None for v in out.values()) else max(out.values())
 
     def grid_ttl_s(self, x_h: Sequence[float], b) -> dict:
         """TTL (s) per goal name from the stored grid value functions."""
