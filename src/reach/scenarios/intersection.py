@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import warnings
 from dataclasses import dataclass, field
@@ -351,18 +352,34 @@ def build_model(preset: str = "highway", human_speed: Optional[float] = None, **
 
 @dataclass
 class TTLOracle:
-    """Worst-case (or best-case) TTL per goal from stored value functions, for branch times."""
+    """Worst-case (or best-case) TTL per goal, for branch times.
+
+    ``exact=True`` (default): :func:`reach.exact_ttl` of the model's own game at the queried state
+    (exact dynamics, learner and admissible sets; cached by state and belief), so a ``max`` branch
+    time is never shorter than the time an adversary inside ``U^t`` can keep the goal ambiguous.
+    Where enumeration exceeds ``max_nodes`` frontier states the answer is ``inf`` (never branch:
+    safe, counted in ``exact_overflows``). ``exact=False``: the stored grid value functions.
+    The grid solutions are built on first use (``best_action``, or ``exact=False``).
+    """
 
     model: IntersectionModel
     strategy: str = "max"
     threshold: float = 0.27
     confidence: float = 0.9
     cache: bool = True
-    solutions: list = field(init=False)
+    exact: bool = True
+    max_nodes: int = 200_000
+    exact_overflows: int = field(init=False, default=0)
+    _solutions: Optional[list] = field(init=False, default=None, repr=False)
+    _memo: dict = field(init=False, default_factory=dict, repr=False)
 
-    def __post_init__(self) -> None:
-        self.solutions = [self.model.solve(k, self.strategy, self.threshold, self.confidence, self.cache)
-                          for k in range(len(self.model.goal_names))]
+    @property
+    def solutions(self) -> list:
+        """The grid solutions per goal (solved or loaded from the cache on first use)."""
+        if self._solutions is None:
+            self._solutions = [self.model.solve(k, self.strategy, self.threshold, self.confidence, self.cache)
+                               for k in range(len(self.model.goal_names))]
+        return self._solutions
 
     def _z(self, x_h, b) -> np.ndarray:
         # beliefs of exactly 0 or 1 (a saturated online belief) are clipped into the open interval;
@@ -372,11 +389,50 @@ class TTLOracle:
             bb = bb / bb.sum()
         return self.model.joint_state(x_h, bb if bb.size > 1 else bb[0])[None]
 
-    def ttl_s(self, x_h: Sequence[float], b) -> dict:
-        """TTL (s) per goal name from human state ``x_h`` and belief ``b`` (b(g1) or the full belief;
-        0 and 1 are allowed and clipped to 1e-12 from the ends)."""
+    def _exact(self, z: np.ndarray, max_nodes: int, witness: bool) -> dict:
+        """Exact TTL (s) per goal name at joint state ``z``; ``None`` for a goal beyond ``max_nodes``."""
+        from ..exact import WITNESS_EXPANSIONS, exact_ttl
+
+        key = (tuple(float(v) for v in z[0]), int(max_nodes), bool(witness))
+        if key not in self._memo:
+            out = {}
+            for k, name in enumerate(self.model.goal_names):
+                q = self.model.query(k, self.strategy, self.threshold, self.confidence)
+                try:
+                    out[name] = float(exact_ttl(self.model.system, q, z, self.model.config.steps, self.model.config.tol,
+                                                max_nodes=max_nodes,
+                                                witness_expansions=WITNESS_EXPANSIONS if witness else 0)[0])
+                except ValueError as exc:
+                    if "max_nodes" not in str(exc) or self.strategy != "max":
+                        raise
+                    out[name] = None
+            self._memo[key] = out
+        return dict(self._memo[key])
+
+    def exact_ttl_s(self, x_h: Sequence[float], b) -> dict:
+        """Exact TTL (s) per goal name (``inf``: not within the horizon, or beyond ``max_nodes``)."""
+        out = self._exact(self._z(x_h, b), self.max_nodes, True)
+        if any(v is None for v in out.values()):
+            self.exact_overflows += 1
+        return {k: (math.inf if v is None else v) for k, v in out.items()}
+
+    def branch_time_bounded_s(self, x_h: Sequence[float], b, max_nodes: int) -> Optional[float]:
+        """Exact branch time (s) if every goal's search fits in ``max_nodes`` frontier states, else ``None``
+        (for replans that must be quick: :class:`contingency.branching.AdaptiveTTL`)."""
+        if not self.exact:
+            return self.branch_time_s(x_h, b)
+        out = self._exact(self._z(x_h, b), int(max_nodes), False)
+        return None if any(v is None for v in out.values()) else max(out.values())
+
+    def grid_ttl_s(self, x_h: Sequence[float], b) -> dict:
+        """TTL (s) per goal name from the stored grid value functions."""
         z = self._z(x_h, b)
         return {name: float(s.ttl(z)[0]) for name, s in zip(self.model.goal_names, self.solutions)}
+
+    def ttl_s(self, x_h: Sequence[float], b) -> dict:
+        """TTL (s) per goal name from human state ``x_h`` and belief ``b`` (b(g1) or the full belief;
+        0 and 1 are allowed and clipped to 1e-12 from the ends): exact or grid (see ``exact``)."""
+        return self.exact_ttl_s(x_h, b) if self.exact else self.grid_ttl_s(x_h, b)
 
     def branch_time_s(self, x_h: Sequence[float], b) -> float:
         """max over goals of the TTL (s): the contingency branch time; inf if some goal is not learned."""
@@ -391,5 +447,56 @@ class TTLOracle:
 
 
 def ttl_oracle(model: IntersectionModel, strategy: str = "max", threshold: float = 0.27,
-               confidence: float = 0.9, cache: bool = True) -> TTLOracle:
-    return TTLOracle(model, strategy, threshold, confidence, cache)
+               confidence: float = 0.9, cache: bool = True, exact: bool = True,
+               max_nodes: int = 200_000) -> TTLOracle:
+    """The TTL oracle of the contingency planner's branch times (exact by default, see :class:`TTLOracle`)."""
+    return TTLOracle(model, strategy, threshold, confidence, cache, exact, max_nodes)
+
+
+# ---- validation against exact enumeration (issue 10) ----------------------------------------------
+# Where the human really drives, per preset: (x range m, y range m, heading centre rad, heading
+# half-width rad, b(g1) range). highway: the approach lane x in [-4, 0] m, 2-13 m before the junction;
+# reference/default: the approach lane of the paper's scene (y in [0, 3.66] m, westbound) near the start.
+VALIDATION_REGIONS = {
+    "highway": ((-4.0, 0.0), (-27.0, -15.0), np.pi / 2, np.deg2rad(10.0), (0.1, 0.9)),
+    "default": ((4.0, 7.0), (0.9, 2.75), np.pi, np.deg2rad(10.0), (0.1, 0.9)),
+    "reference": ((4.0, 7.0), (0.9, 2.75), np.pi, np.deg2rad(10.0), (0.1, 0.9)),
+}
+
+
+def validation_samples(model: IntersectionModel, preset: str, n: int, seed: int = 0) -> np.ndarray:
+    """``n`` joint states drawn uniformly from the preset's region (:data:`VALIDATION_REGIONS`)."""
+    if preset not in VALIDATION_REGIONS:
+        raise ValueError(f"no validation region for preset {preset!r}; choose one of {sorted(VALIDATION_REGIONS)}")
+    if isinstance(n, bool) or int(n) != n or n < 1:
+        raise ValueError(f"--samples must be a positive integer, got {n}")
+    (x0, x1), (y0, y1), h, dh, (b0, b1) = VALIDATION_REGIONS[preset]
+    rng = np.random.default_rng(seed)
+    x = np.column_stack([rng.uniform(x0, x1, n), rng.uniform(y0, y1, n), np.mod(h + rng.uniform(-dh, dh, n), 2 * np.pi)])
+    b = rng.uniform(b0, b1, n)
+    e = model.learner.from_belief(np.column_stack([b, 1.0 - b]))
+    return np.column_stack([x, e])
+
+
+def solve_margin_model(model: IntersectionModel, goal: int, strategy: str = "max", threshold: float = 0.27,
+                       confidence: float = 0.9, cache: bool = True):
+    """:func:`reach.solve_margin` of one goal on the human model's Q grid (cached on disk)."""
+    from ..margin import MarginSolution, solve_margin
+
+    c = model.config
+    q = model.query(goal, strategy, threshold, confidence)
+    key = hashlib.sha256(json.dumps(["margin", c.key(), goal, strategy, float(threshold), float(confidence)])
+                         .encode()).hexdigest()[:20]
+    path = cache_dir() / f"intersection-H-{key}.npz"
+    if cache and path.exists():
+        try:
+            return MarginSolution.load(path, system=model.system, query=q)
+        except Exception:  # a corrupt cache entry is recomputed
+            path.unlink(missing_ok=True)
+    sol = solve_margin(model.system, model.human.axes, q, c.steps, tol=c.tol,
+                       config={"intersection": c.to_dict(), "goal": goal, "threshold": threshold})
+    if cache:
+        tmp = path.with_suffix(".tmp")
+        sol.save(tmp)
+        os.replace(tmp, path)
+    return sol
