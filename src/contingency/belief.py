@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["ObservationNoise", "Observation", "BeliefTracker", "U_T_TOL"]
+__all__ = ["ObservationNoise", "Observation", "BeliefTracker", "U_T_TOL", "human_in_goal"]
 
 U_T_TOL = 1e-12
 """Tolerance of the ``U^t`` membership test (the adversarial driver's legality check uses the same)."""
@@ -196,3 +196,12 @@ class BeliefTracker:
             "observation_residual_heading_max_rad": max(head) if head else None,
             "observed_action_likelihoods": [o.likelihood_true for o in obs],
         }
+
+
+def human_in_goal(model, x_h: np.ndarray, goal_index: int) -> bool:
+    """Whether the human state (3,) lies in the model's region of goal ``goal_index`` (False if the model
+    has no goal regions): past it the analysed model has ended and the belief is no longer updated."""
+    fn = getattr(model, "in_goal", None) or getattr(getattr(model, "human", None), "in_goal", None)
+    if fn is None:
+        return False
+    return bool(np.asarray(fn(np.asarray(x_h, dtype=float)[None], goal_index)).ravel()[0])

@@ -25,8 +25,10 @@ AGREEMENT_FLOOR_M = 1.0
 
 
 def default_paper_config() -> Path:
-    """``experiments/paper_table.toml`` of this source checkout."""
-    return Path(__file__).resolve().parents[2] / "experiments" / "paper_table.toml"
+    """The shipped ``paper_table.toml`` (package data; ``experiments/paper_table.toml`` links to it)."""
+    from contingency.configs import config_path
+
+    return config_path("paper_table")
 
 
 def split_planner(name: str) -> tuple[str, str]:

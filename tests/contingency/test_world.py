@@ -132,7 +132,8 @@ def test_gymnasium_env_passes_check_env_and_is_registered():
     import gymnasium
     from gymnasium.utils.env_checker import check_env
 
-    from contingency.world import ENV_ID, IntersectionEnv
+    from contingency.env import IntersectionEnv
+    from contingency.world import ENV_ID
 
     env = IntersectionEnv(goal="left", model=StandInModel(), duration_s=3.0)
     check_env(env, skip_render_check=True)
@@ -209,7 +210,7 @@ def test_background_cars_are_idm_and_seeded():
 
 
 def test_env_render_rgb_array():
-    from contingency.world import IntersectionEnv
+    from contingency.env import IntersectionEnv
 
     env = IntersectionEnv(goal="straight", model=StandInModel(), render_mode="rgb_array")
     env.reset(seed=0)
@@ -238,3 +239,24 @@ def test_default_starts_conflict_in_time():
     robot_to_conflict = s[i] - route.frenet(*DEFAULT_ROBOT_START[:2])[0]
     assert human_to_conflict == pytest.approx(26.62, abs=0.01)
     assert robot_to_conflict == pytest.approx(human_to_conflict, abs=0.01)
+
+
+def test_env_stops_learning_once_the_human_reached_its_goal():
+    """The gym env follows run_episode's rule (one BeliefTracker, contingency.belief): the belief is not
+    updated once the human is inside its true goal's region; before that it is."""
+    from contingency.env import IntersectionEnv
+
+    class GoalModel(StandInModel):
+        def in_goal(self, x, k):  # "reached" once past y = -9 m (after the fork at y = -12 m)
+            return np.asarray(x)[:, 1] > -9.0
+
+    env = IntersectionEnv(goal="left", driver="rational", model=GoalModel(), duration_s=5.0)
+    obs, _ = env.reset(seed=0)
+    beliefs, ys = [float(obs[10])], [float(obs[6])]
+    for _ in range(40):
+        obs, *_ = env.step(np.zeros(2, dtype=np.float32))
+        beliefs.append(float(obs[10]))
+        ys.append(float(obs[6]))
+    first_in = next(i for i, y in enumerate(ys) if y > -9.0)
+    assert beliefs[first_in] != beliefs[0]  # learning before the goal
+    assert len(set(beliefs[first_in:])) == 1 and len(beliefs) - first_in > 5  # frozen after it

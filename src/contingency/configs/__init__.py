@@ -1,4 +1,4 @@
-"""The sweep specs that ship with the package (``driving_table.toml``, ``driving_table_quick.toml``).
+"""The sweep specs that ship with the package (``driving_table.toml``, ``driving_table_quick.toml``, ``paper_table.toml``, ...).
 
 They are package data, found with :func:`config_path` whether the package is installed or run from a
 source checkout; ``experiments/<name>.toml`` in the checkout are links to these files.
