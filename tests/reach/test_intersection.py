@@ -171,3 +171,23 @@ def test_exact_oracle_is_exact_and_cached(reference):
     assert len(oracle._memo) == 1 and oracle._solutions is None  # no grid solve needed for exact answers
     oracle.ttl_s(x0, 0.2)
     assert len(oracle._memo) == 1
+
+
+@pytest.mark.slow
+def test_highway_exact_ttl_from_the_lane_start():
+    """The README's exact worst-case TTLs of the highway preset (steps of 0.1 s), from the lane start
+    and half-way between joint-grid nodes; the independent recursion agrees on the cheap cases."""
+    import reach
+
+    model = build_model("highway")
+    c = model.config
+    want = {0: (14, 10, 4), 1: (21, 23, 24)}
+    for k in (0, 1):
+        q = model.query(k, "max")
+        z = np.stack([model.joint_state(c.start, p) for p in (0.2, 0.5, 0.8)])
+        got = reach.exact_ttl_steps(model.system, q, z, c.steps, c.tol)
+        assert tuple(got) == want[k]
+    q = model.query(0, "max")
+    z = np.stack([model.joint_state((-1.5, -25.0, np.pi / 2), p) for p in (0.2, 0.8)])
+    np.testing.assert_array_equal(reach.exact_ttl_steps(model.system, q, z, c.steps, c.tol),
+                                  exact_first_hit_steps(model.system, q, z, c.steps, c.tol))
