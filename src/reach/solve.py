@@ -227,7 +227,7 @@ class Solution:
         A compiled point kernel (tens of microseconds per state) answers every row whose interpolated
         values all stay more than 1e-9 from ``tol``; the others go through :meth:`values_at`, so the
         answer is the same as the reference path's."""
-        from .margin_kernels import grid_first_hit
+        from .point_kernels import grid_first_hit
 
         z0 = _rows(z0, self.grid.ndim, "z0")
         if self.values.dtype == np.float32 and self.values.flags.c_contiguous:
