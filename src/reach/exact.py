@@ -37,6 +37,10 @@ from .system import JointSystem
 DEFAULT_MAX_NODES = 2_000_000
 
 
+class FrontierBudgetExceeded(ValueError):
+    """A frontier of the exact search outgrew ``max_nodes`` (a ValueError: callers may catch either)."""
+
+
 @dataclass
 class ExactStats:
     """What one :func:`exact_ttl_steps` call explored: frontier size per level, per start row."""
@@ -171,7 +175,7 @@ def _one(system, query, z0, steps, tol, max_nodes, sizes, witness_expansions=WIT
             if maximize and witness_expansions > 0 and _witness(system, query, front, steps - (k + 1), tol,
                                                                  witness_expansions):
                 return -1  # an admissible sequence provably stays outside the target to the horizon
-            raise ValueError(
+            raise FrontierBudgetExceeded(
                 f"exact_ttl: the frontier has {front.shape[0]} states after {k + 1} of {steps} steps, more than "
                 f"max_nodes={max_nodes}; shorten the horizon (steps) or raise max_nodes")
     return -1
@@ -255,7 +259,7 @@ def _lookahead_one(solution, system, query, z0, steps, depth, tol, max_nodes, ma
         if maximize and stuck:
             return -1
         if front.shape[0] > max_nodes:
-            raise ValueError(f"lookahead: the frontier has {front.shape[0]} states after {k + 1} steps, more than "
+            raise FrontierBudgetExceeded(f"lookahead: the frontier has {front.shape[0]} states after {k + 1} steps, more than "
                              f"max_nodes={max_nodes}; use a shorter lookahead")
     if depth == steps:
         return -1  # states outside the target remain at the horizon (max) / none reached it (min)

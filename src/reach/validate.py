@@ -14,7 +14,7 @@ from typing import Optional
 
 import numpy as np
 
-from .exact import DEFAULT_MAX_NODES, exact_ttl_steps
+from .exact import DEFAULT_MAX_NODES, FrontierBudgetExceeded, exact_ttl_steps
 
 UNDETERMINED = -2  # exact_steps of a sample whose exact search exceeded max_nodes
 SUMMARY_KEYS = ("samples", "exact_equal", "within1", "optimistic_by_2plus", "max_optimistic_steps",
@@ -72,6 +72,8 @@ def validate(solution, z_samples: np.ndarray, *, max_nodes: int = DEFAULT_MAX_NO
         raise ValueError(f"z_samples must have shape (N >= 1, {d}), got {np.shape(z_samples)}")
     if not np.all(np.isfinite(z)):
         raise ValueError("z_samples contains NaN or infinite entries")
+    if isinstance(max_nodes, bool) or int(max_nodes) != max_nodes or max_nodes < 1:
+        raise ValueError(f"max_nodes must be a positive integer, got {max_nodes!r}")
     T = int(solution.steps)
     g = np.asarray(solution.ttl_steps(z), dtype=np.int64)
     rows = range(z.shape[0])
@@ -89,7 +91,5 @@ def validate(solution, z_samples: np.ndarray, *, max_nodes: int = DEFAULT_MAX_NO
 def _exact_or_undetermined(system, query, z, steps, tol, max_nodes) -> int:
     try:
         return int(exact_ttl_steps(system, query, z, steps, tol, max_nodes=max_nodes)[0])
-    except ValueError as exc:
-        if "max_nodes" not in str(exc):
-            raise
+    except FrontierBudgetExceeded:
         return UNDETERMINED

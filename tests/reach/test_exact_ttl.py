@@ -77,7 +77,7 @@ def test_witness_proves_inf_beyond_the_budget():
 def test_budget_is_a_clear_error_not_a_hang():
     system = point_goal_system()
     query = reach.Query(reach.BeliefTarget(0, 0.999999), reach.AllControls(), "min")
-    with pytest.raises(ValueError, match="max_nodes=100"):
+    with pytest.raises(reach.FrontierBudgetExceeded, match="max_nodes=100"):
         reach.exact_ttl(system, query, np.zeros(3), 30, max_nodes=100)
 
 

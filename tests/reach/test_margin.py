@@ -108,6 +108,8 @@ def test_validate_known_answer():
         reach.validate(sol, np.array([[np.nan, 0.0]]))
     with pytest.raises(ValueError, match="shape"):
         reach.validate(sol, np.zeros((3, 5)))
+    with pytest.raises(ValueError, match="max_nodes must be a positive integer"):
+        reach.validate(sol, z[:2], max_nodes=0)
 
 
 def test_evidence_shifts_are_the_learners_update():

@@ -375,7 +375,7 @@ class TTLOracle:
 
     def _exact(self, z: np.ndarray, max_nodes: int, witness: bool) -> dict:
         """Exact TTL (s) per goal name at joint state ``z``; ``None`` for a goal beyond ``max_nodes``."""
-        from ..exact import WITNESS_EXPANSIONS, exact_ttl
+        from ..exact import WITNESS_EXPANSIONS, FrontierBudgetExceeded, exact_ttl
 
         key = (tuple(float(v) for v in z[0]), int(max_nodes), bool(witness))
         if key not in self._memo:
@@ -386,8 +386,8 @@ class TTLOracle:
                     out[name] = float(exact_ttl(self.model.system, q, z, self.model.config.steps, self.model.config.tol,
                                                 max_nodes=max_nodes,
                                                 witness_expansions=WITNESS_EXPANSIONS if witness else 0)[0])
-                except ValueError as exc:
-                    if "max_nodes" not in str(exc) or self.strategy != "max":
+                except FrontierBudgetExceeded:
+                    if self.strategy != "max":
                         raise
                     out[name] = None
             self._memo[key] = out
