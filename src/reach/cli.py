@@ -16,7 +16,7 @@ def _finite_or_none(v: float) -> Optional[float]:
 
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", choices=["intersection"], help="which scenario")
-    p.add_argument("--preset", default="reference", help="reference | default | highway (default: reference)")
+    p.add_argument("--preset", default="reference", help="reference | default | highway | highway-3way (default: reference)")
     p.add_argument("--threshold", type=float, default=0.27, help="control threshold delta: U = {u : P(u|x,g*) >= delta}")
     p.add_argument("--confidence", type=float, default=0.9, help="target confidence b(g*) >= this")
     p.add_argument("--strategy", choices=["max", "min"], default="max", help="max: adversarial (worst case), min: cooperative")
@@ -41,6 +41,10 @@ def _model(args):
 def cmd_ttl(args) -> int:
     from .scenarios.intersection import REFERENCE_TTL_S
 
+    if args.belief is not None or args.preset == "highway-3way":
+        return _cmd_ttl_beliefs(args)
+    if args.prior is None:
+        args.prior = [0.2, 0.5, 0.8]
     for p in args.prior:
         _check_unit("--prior", p, open_interval=True)
     t0 = time.perf_counter()
@@ -85,6 +89,39 @@ def cmd_ttl(args) -> int:
     return 0
 
 
+def _cmd_ttl_beliefs(args) -> int:
+    """``--belief b1,b2,b3`` (full belief vectors, any number of goals): TTL per goal name."""
+    from .scenarios.intersection_3way import parse_belief, ttl_rows
+
+    if args.prior is not None:
+        raise ValueError("--prior is b(g1) for two goals; with --belief or --preset highway-3way give full "
+                         "belief vectors, e.g. --belief 0.34,0.33,0.33")
+    t0 = time.perf_counter()
+    model = _model(args)
+    n = len(model.goal_names)
+    texts = args.belief or ([",".join([f"{1 / n:.6f}"] * n)] + [",".join("0.6" if j == k else f"{0.4 / (n - 1):.6g}"
+                                                                     for j in range(n)) for k in range(n)])
+    beliefs = [parse_belief(t, n) for t in texts]
+    sols = [model.solve(k, args.strategy, args.threshold, args.confidence, cache=not args.no_cache)
+            for k in range(n)]
+    rows = ttl_rows(model, sols, beliefs)
+    out = {"preset": args.preset, "dt_s": model.dt, "steps": model.config.steps, "strategy": args.strategy,
+           "threshold": args.threshold, "confidence": args.confidence, "goal_names": list(model.goal_names),
+           "human_start": list(model.config.start), "results": rows, "wall_s": round(time.perf_counter() - t0, 3)}
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    print(f"intersection TTL ({args.preset}; {args.strategy} strategy, delta {args.threshold}, "
+          f"confidence {args.confidence}; dt {model.dt:.4f} s x {model.config.steps} steps)")
+    fmt = lambda v: "never" if v is None else f"{v:.2f} s"
+    print("belief (" + ", ".join(model.goal_names) + ") | " + " | ".join(f"TTL_{g}" for g in model.goal_names)
+          + " | branch time")
+    for r in rows:
+        print(", ".join(f"{v:.3f}" for v in r["belief"]) + " | "
+              + " | ".join(fmt(r["ttl_s"][g]) for g in model.goal_names) + f" | {fmt(r['branch_time_s'])}")
+    return 0
+
+
 def cmd_plot(args) -> int:
     from .plots import plot_intersection
 
@@ -103,7 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
     p = sub.add_parser("ttl", help="best/worst-case time to learn each goal, per prior")
     _add_common(p)
-    p.add_argument("--prior", type=float, nargs="+", default=[0.2, 0.5, 0.8], help="prior b(g1) values")
+    p.add_argument("--prior", type=float, nargs="+", default=None, help="prior b(g1) values (two goals; default 0.2 0.5 0.8)")
+    p.add_argument("--belief", action="append", default=None, metavar="B1,B2,...",
+                   help="a full belief vector over the goals (repeatable), e.g. --belief 0.6,0.2,0.2 (highway-3way)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_ttl)
     p = sub.add_parser("plot", help="TTL map and worst-case human trajectory figures")

@@ -87,6 +87,8 @@ class IntersectionConfig:
     q_n_xy: Optional[tuple[int, int]] = None  # physical grid of the Q tables (None: the joint grid's)
     q_n_heading: Optional[int] = None
     q_mode: Optional[str] = None  # interpolation of the Q tables (None: ``mode``)
+    turn_rates: Optional[tuple[float, ...]] = None  # rad/s: explicit controls (None: (-turn_rate, 0, +turn_rate))
+    solver: str = "generic"  # "generic" (reach.solve, all layers) | "compact" (3 goals: first-hit maps)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -150,6 +152,9 @@ def preset_config(preset: str = "highway", **overrides) -> IntersectionConfig:
         raise ValueError(f"unknown intersection setting(s) {sorted(bad)}")
     if "speed" in overrides and "turn_rate" not in overrides and preset == "highway":
         overrides["turn_rate"] = float(overrides["speed"]) / 13.0
+    if "speed" in overrides and "turn_rates" not in overrides and preset == "highway-3way":
+        from .intersection_3way import three_way_turn_rates
+        overrides["turn_rates"] = three_way_turn_rates(float(overrides["speed"]))
     cfg = dataclasses.replace(cfg, **overrides)
     _validate(cfg)
     return cfg
@@ -269,6 +274,9 @@ class IntersectionModel:
     def solve(self, goal: int, strategy: str = "max", threshold: float = 0.27, confidence: float = 0.9,
               cache: bool = True) -> Solution:
         """Backward solve for one goal, cached on disk by the full configuration."""
+        if self.config.solver == "compact":  # three goals: the memory-lean 5-D solve
+            from .intersection_3way import compact_solve
+            return compact_solve(self, goal, strategy, threshold, confidence, cache)
         q = self.query(goal, strategy, threshold, confidence)
         key = hashlib.sha256(json.dumps([self.config.key(), goal, strategy, float(threshold), float(confidence)])
                              .encode()).hexdigest()[:20]
@@ -300,7 +308,8 @@ def cache_dir() -> Path:
 
 def _cached_human(c: IntersectionConfig, axes) -> DubinsHuman:
     """The Dubins human; its Q tables (value iteration) are cached on disk by the physical config."""
-    kw = dict(axes=axes, speed=c.speed, turn_rates=(-c.turn_rate, 0.0, c.turn_rate), dt=c.dt, goals=c.goals,
+    rates = tuple(c.turn_rates) if c.turn_rates is not None else (-c.turn_rate, 0.0, c.turn_rate)
+    kw = dict(axes=axes, speed=c.speed, turn_rates=rates, dt=c.dt, goals=c.goals,
               off_road=off_road_fn(c), stop_action=c.stop_action, beta=c.beta, gamma=c.gamma, mode=c.q_mode or c.mode,
               off_road_on_node=c.off_road_on_node, off_road_reward=c.off_road_reward)
     phys = {k: v for k, v in c.to_dict().items()
@@ -377,3 +386,9 @@ class TTLOracle:
 def ttl_oracle(model: IntersectionModel, strategy: str = "max", threshold: float = 0.27,
                confidence: float = 0.9, cache: bool = True) -> TTLOracle:
     return TTLOracle(model, strategy, threshold, confidence, cache)
+
+
+# ---- three-way intent (issue 14): the highway-3way preset lives in intersection_3way.py ----------------
+from .intersection_3way import highway_3way as _highway_3way  # noqa: E402
+
+PRESETS["highway-3way"] = _highway_3way

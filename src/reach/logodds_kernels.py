@@ -1,0 +1,135 @@
+"""Numba kernel of the backward recurrence for a log-odds Bayes learner over 2 estimate axes (K = 3).
+
+For a log-odds Bayes learner the estimate update is ``e' = e + shift(x, u)``: one shift per
+(physical cell, control), independent of the estimate. The estimate stencil of node ``(i, j)`` is
+therefore the same offset and fractional weights for every node of a cell, except where the shifted
+coordinate is clamped at an axis end. :func:`backup_logodds2` recomputes those per-axis stencils
+(``n1 + n2`` numbers per (cell, control)) instead of reading per-node tables, so a 5-D solve needs
+only two value layers and the first-hit map in memory.
+
+Layout (as :mod:`reach.kernels`): joint node ``s = ix * n_e + i * n2 + j`` (physical cell ``ix``,
+estimate node ``(i, j)`` with ``n_e = n1 * n2``). Stencils use the same floating-point operations
+as :func:`reach.kernels.estimate_stencils` (``t = (e_i + shift - lo) / spacing``, clamped onto the
+axis, base ``min(floor(t), n - 2)``), so the tables are those of the generic path.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "passive")  # see reach.kernels
+
+import numba as nb  # noqa: E402
+import numpy as np  # noqa: E402
+
+_BLOCK = 64
+NEVER = 255  # first-hit value meaning "not within the horizon" (uint8 maps: horizons <= 254)
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def backup_logodds2(v_next, l_e, out, hit, k, tol, pidx, pw, shifts, e1, e2, lo, sp, adm, maximize):
+    """One step ``V^t = min{l, opt_{u in U(x)} V^{t+1}(f(z, u))}`` for 2 log-odds estimate axes.
+
+    v_next, out: (n_x * n_e,) float32 layers; l_e: (n_e,) float32 target (depends on the estimate
+    only); hit: (n_x * n_e,) uint8 first-hit steps, set to ``k`` where still NEVER and ``out <= tol``;
+    pidx/pw: (n_x, n_u, n_c) physical stencils; shifts: (n_x, n_u, 2) log-odds shifts; e1, e2: the
+    estimate axes' nodes; lo, sp: their lower ends and spacings; adm: (n_x, n_u) admissible controls.
+    A cell without an admissible control cannot move and keeps ``l``. Accumulates in float64.
+    """
+    n_x, n_u, n_c = pidx.shape
+    n1 = e1.shape[0]
+    n2 = e2.shape[0]
+    n_e = n1 * n2
+    n_b = (n_x + _BLOCK - 1) // _BLOCK
+    for b in nb.prange(n_b):
+        line = np.empty(n_e, dtype=np.float64)
+        best = np.empty(n_e, dtype=np.float64)
+        tmp = np.empty(n_e, dtype=np.float64)
+        b1 = np.empty(n1, dtype=np.int64)
+        w1 = np.empty(n1, dtype=np.float64)
+        b2 = np.empty(n2, dtype=np.int64)
+        w2 = np.empty(n2, dtype=np.float64)
+        for ix in range(b * _BLOCK, min(n_x, (b + 1) * _BLOCK)):
+            moved = False
+            for u in range(n_u):
+                if not adm[ix, u]:
+                    continue
+                # stage 1: the physically interpolated estimate plane W (contiguous rows)
+                c0 = 0
+                while c0 < n_c - 1 and pw[ix, u, c0] == 0.0:
+                    c0 += 1
+                r = pidx[ix, u, c0] * n_e
+                w = np.float64(pw[ix, u, c0])
+                vr = v_next[r : r + n_e]
+                for j in range(n_e):
+                    line[j] = w * vr[j]
+                for c in range(c0 + 1, n_c):
+                    w = np.float64(pw[ix, u, c])
+                    if w == 0.0:
+                        continue
+                    r = pidx[ix, u, c] * n_e
+                    vr = v_next[r : r + n_e]
+                    for j in range(n_e):
+                        line[j] += w * vr[j]
+                # stage 2: per-axis stencils of the shifted estimate (same for every node of the cell)
+                s1 = shifts[ix, u, 0]
+                s2 = shifts[ix, u, 1]
+                for i in range(n1):
+                    t = (e1[i] + s1 - lo[0]) / sp[0]
+                    t = min(max(t, 0.0), n1 - 1.0)
+                    ib = min(np.int64(np.floor(t)), n1 - 2)
+                    b1[i] = ib
+                    w1[i] = t - ib
+                for j in range(n2):
+                    t = (e2[j] + s2 - lo[1]) / sp[1]
+                    t = min(max(t, 0.0), n2 - 1.0)
+                    jb = min(np.int64(np.floor(t)), n2 - 2)
+                    b2[j] = jb
+                    w2[j] = t - jb
+                # separable multilinear gather: along axis 2 within every row, then along axis 1
+                for i in range(n1):
+                    r0 = i * n2
+                    for j in range(n2):
+                        cj = r0 + b2[j]
+                        wb = w2[j]
+                        tmp[r0 + j] = (1.0 - wb) * line[cj] + wb * line[cj + 1]
+                for i in range(n1):
+                    ra = b1[i] * n2
+                    rb = ra + n2
+                    wa = w1[i]
+                    q0 = i * n2
+                    if not moved:
+                        for j in range(n2):
+                            best[q0 + j] = (1.0 - wa) * tmp[ra + j] + wa * tmp[rb + j]
+                    elif maximize:
+                        for j in range(n2):
+                            best[q0 + j] = max(best[q0 + j], (1.0 - wa) * tmp[ra + j] + wa * tmp[rb + j])
+                    else:
+                        for j in range(n2):
+                            best[q0 + j] = min(best[q0 + j], (1.0 - wa) * tmp[ra + j] + wa * tmp[rb + j])
+                moved = True
+            s0 = ix * n_e
+            for q in range(n_e):
+                val = l_e[q]
+                if moved and best[q] < val:
+                    val = best[q]
+                out[s0 + q] = val
+                if hit[s0 + q] == NEVER and out[s0 + q] <= tol:
+                    hit[s0 + q] = k
+
+
+@nb.njit(cache=True)
+def corner_max_hit(hit, idx, w, wmin):
+    """Point TTL in steps from a first-hit map: max of ``hit`` over the stencil corners whose weight
+    exceeds ``wmin`` (NEVER if any such corner is NEVER). ``idx``, ``w``: (N, C). An upper bound of
+    the first step at which the interpolated value is ``<= tol`` (every such corner has hit then)."""
+    n, n_c = idx.shape
+    res = np.empty(n, dtype=np.int64)
+    for p in range(n):
+        m = 0
+        for c in range(n_c):
+            if w[p, c] > wmin:
+                h = np.int64(hit[idx[p, c]])
+                if h > m:
+                    m = h
+        res[p] = m
+    return res
