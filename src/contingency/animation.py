@@ -15,7 +15,7 @@ from contingency.metrics import footprint
 __all__ = ["render_scene", "write_gif"]
 
 VIEW_M = 28.0  # half width of the scene view (m)
-GOAL_COLOURS = {"straight": "tab:blue", "left": "tab:orange"}
+GOAL_COLOURS = {"straight": "tab:blue", "left": "tab:orange", "right": "tab:green"}
 
 
 def _road_polygons(network) -> list[np.ndarray]:

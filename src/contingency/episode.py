@@ -50,6 +50,7 @@ from contingency.world import IntersectionWorld, WorldConfig, load_human_model, 
 __all__ = ["EpisodeConfig", "EpisodeRecord", "run_episode", "get_oracle", "TIMING_FIELDS"]
 
 GOALS = ("straight", "left")
+GOALS_3WAY = ("straight", "left", "right")  # EpisodeConfig(goals=GOALS_3WAY): three-way intent (issue 14)
 EXECUTIONS = ("receding", "commit")
 TIMING_FIELDS = ("solve_ms_median", "solve_ms_p95", "solve_ms_max", "wall_ms_median", "elapsed_s")
 """Record fields that measure wall time (they differ between otherwise identical runs)."""
@@ -99,14 +100,29 @@ class EpisodeConfig:
     robot_start: tuple | None = None
     planner_options: tuple = ()
     execution: str = "receding"
+    goals: tuple = GOALS  # the hypotheses: GOALS, or GOALS_3WAY (reach preset "highway-3way")
+    belief0: tuple | None = None  # initial belief over ``goals``; None: (prior, 1 - prior), or for three
+    #                               goals b(straight) = prior and the rest split equally
 
     def __post_init__(self) -> None:
         if self.execution not in EXECUTIONS:
             raise ValueError(f"execution must be one of {EXECUTIONS}, got {self.execution!r}")
         if not isinstance(self.planner, str) or not self.planner:
             raise ValueError(f"planner must be a non-empty name, got {self.planner!r}")
-        if self.goal not in GOALS:
-            raise ValueError(f"goal must be one of {GOALS}, got {self.goal!r}")
+        goals = (self.goals,) if isinstance(self.goals, str) else tuple(str(g) for g in self.goals)
+        if goals not in (GOALS, GOALS_3WAY):
+            raise ValueError(f"goals must be {list(GOALS)} or {list(GOALS_3WAY)}, got {list(goals)!r}")
+        object.__setattr__(self, "goals", goals)
+        if self.goal not in goals:
+            raise ValueError(f"goal must be one of {goals}, got {self.goal!r}")
+        if self.belief0 is not None:
+            b0 = np.asarray(self.belief0, dtype=float).ravel()
+            if b0.shape != (len(goals),) or not np.all(np.isfinite(b0) & (b0 > 0) & (b0 < 1)) \
+                    or abs(b0.sum() - 1.0) > 1e-6:
+                raise ValueError(f"belief0 must be {len(goals)} probabilities in (0, 1) summing to 1, "
+                                 f"got {self.belief0!r}")
+            object.__setattr__(self, "belief0", tuple(float(v) for v in b0 / b0.sum()))
+            object.__setattr__(self, "prior", float(b0[0] / b0.sum()))
         object.__setattr__(self, "prior", _check_range("prior", self.prior, 0.0, 1.0, open_lo=True))
         if not self.prior < 1.0:
             raise ValueError(f"prior must be in the open interval (0, 1), got {self.prior!r}")
@@ -148,7 +164,19 @@ class EpisodeConfig:
         """JSON-able dict of the configuration (``planner_options`` as a dict)."""
         d = asdict(self)
         d["planner_options"] = dict(self.planner_options)
+        if self.goals == GOALS and self.belief0 is None:  # two-goal records stay as they were
+            d.pop("goals")
+            d.pop("belief0")
         return d
+
+    def initial_belief(self) -> np.ndarray:
+        """The belief over ``goals`` at t = 0 (see ``belief0``)."""
+        if self.belief0 is not None:
+            return np.array(self.belief0)
+        if len(self.goals) == 2:
+            return np.array([self.prior, 1.0 - self.prior])
+        rest = (1.0 - self.prior) / (len(self.goals) - 1)
+        return np.array([self.prior] + [rest] * (len(self.goals) - 1))
 
 
 def _json_time(t: float | None) -> float | None:
@@ -248,6 +276,10 @@ def _build_planner(cfg: EpisodeConfig, model, oracle_factory):
     except (TypeError, ValueError):
         params = {}
     takes_kwargs = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    if len(cfg.goals) != 2 and "config" in params:  # three-way: the tree gets one branch per goal
+        c = kw.get("config") or {}
+        if isinstance(c, dict) and "hypotheses" not in c:
+            kw["config"] = {**c, "hypotheses": list(cfg.goals)}
     if "oracle" in params and "oracle" not in kw:
         kw["oracle"] = oracle_factory()
     if "model" in params and "model" not in kw and not takes_kwargs:
@@ -353,7 +385,11 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
     if not isinstance(cfg, EpisodeConfig):
         raise ValueError(f"cfg must be an EpisodeConfig, got {type(cfg).__name__}")
     t_start = time.perf_counter()
-    model = model if model is not None else load_human_model(cfg.human_speed)
+    if model is None:
+        model = load_human_model(cfg.human_speed) if len(cfg.goals) == 2 else \
+            load_human_model(cfg.human_speed, preset="highway-3way")
+    if tuple(model.goal_names) != cfg.goals and len(cfg.goals) != 2:
+        raise ValueError(f"goals {list(cfg.goals)} do not match the model's goals {list(model.goal_names)}")
     dt = float(model.dt)
     goal_index = tuple(model.goal_names).index(cfg.goal)
     oracle_box: list = [oracle]
@@ -379,7 +415,8 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
     driver = make_driver(cfg.driver, DriverContext(model, cfg.goal, cfg.seed, oracle_factory))
 
     learner = model.learner
-    e = learner.from_belief(np.array([cfg.prior, 1.0 - cfg.prior]))
+    b0 = cfg.initial_belief()
+    e = learner.from_belief(b0)
     x_h = world.human_state
     history = [x_h]
     times, beliefs = [0.0], [float(cfg.prior)]
@@ -391,7 +428,7 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
     successes = 0
     min_dist = world.distance()
     collision, collision_t, time_to_goal = False, None, None
-    conf_t = 0.0 if (cfg.prior, 1.0 - cfg.prior)[goal_index] >= cfg.confidence else None
+    conf_t = 0.0 if b0[goal_index] >= cfg.confidence else None
     n_steps = int(round(cfg.duration_s / dt))
     a_min = wcfg.acceleration_range[0]
 

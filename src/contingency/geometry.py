@@ -27,6 +27,7 @@ OUTER_DISTANCE = RIGHT_TURN_RADIUS + LANE_WIDTH / 2  # [m] 11: where approach la
 ACCESS_LENGTH = 100.0  # [m]
 SPEED_LIMIT = 10.0  # [m/s]
 HYPOTHESES: tuple[str, ...] = ("straight", "left")  # order fixed by the contracts
+HYPOTHESES_3WAY: tuple[str, ...] = ("straight", "left", "right")  # three-way intent (reach preset highway-3way)
 
 #: numpy implementation of the operations the Frenet formulas need (CasADi's twin lives in the planner).
 NUMPY_OPS = SimpleNamespace(
@@ -215,6 +216,19 @@ class IntersectionGeometry:
                           (approach, ArcSegment((R - c, -R + c), R, np.pi, np.pi / 2),
                            LineSegment((o, c), (a + o, c))),
                           (("o2", "ir2", 0), ("ir2", "il3", 0), ("il3", "o3", 0))),
+        }
+
+    def human_routes_3way(self) -> dict[str, Route]:
+        """:meth:`human_routes` plus ``right``: the right turn (radius 9 m around (-11, -11)) into the
+        west exit "o1", the robot's own exit lane (y = -2, heading pi). Order: straight, left, right."""
+        c, o, a = self.lane_centre, self.outer_distance, self.access_length
+        approach = LineSegment((-c, -a - o), (-c, -o))
+        return {
+            **self.human_routes(),
+            "right": Route("human-right",
+                           (approach, ArcSegment((-o, -o), self.right_turn_radius, 0.0, np.pi / 2),
+                            LineSegment((-o, -c), (-a - o, -c))),
+                           (("o2", "ir2", 0), ("ir2", "il1", 0), ("il1", "o1", 0))),
         }
 
     def on_road(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -53,7 +53,8 @@ class RouteFollowingPredictor:
 
     def __init__(self, speed: float = 6.0, geometry: IntersectionGeometry | None = None,
                  hypotheses: Sequence[str] = HYPOTHESES, lookahead: float = 4.0,
-                 max_turn_rate: float | None = None, substeps: int = 1, resolution: float = 0.1) -> None:
+                 max_turn_rate: float | None = None, substeps: int = 1, resolution: float = 0.1,
+                 routes: dict[str, Route] | None = None) -> None:
         geometry = geometry or IntersectionGeometry()
         if max_turn_rate is None:  # 1.5 x what the 13 m left-turn lane needs: the Dubins human's rate + room to correct
             max_turn_rate = 1.5 * max(speed, 0.1) / geometry.left_turn_radius
@@ -69,7 +70,7 @@ class RouteFollowingPredictor:
             raise ValueError(f"resolution must be in (0, 1] metres, got {resolution!r}")
         self.speed, self.lookahead, self.max_turn_rate = float(speed), float(lookahead), float(max_turn_rate)
         self.substeps = substeps
-        routes = geometry.human_routes()
+        routes = geometry.human_routes() if routes is None else routes  # e.g. geometry.human_routes_3way()
         missing = [h for h in hypotheses if h not in routes]
         if missing:
             raise ValueError(f"unknown hypotheses {missing}; valid: {list(routes)}")

@@ -55,13 +55,14 @@ __all__ = [
 ]
 
 GOALS = ("straight", "left")
+GOALS_3WAY = ("straight", "left", "right")  # scene.goals = [...]: three-way intent (issue 14)
 NA_PRIOR = "n/a"
 DEFAULT_EPISODE_FN = "contingency.sweep:run_real_episode"
 DEFAULT_WARMUP_FN = "contingency.sweep:warm_real_episode"
 _RESERVED = ("planner", "goal", "prior", "driver", "seed")
 _TOP_KEYS = {
     "name", "description", "planners", "prior_independent", "drivers", "goals", "priors", "levels",
-    "seeds", "seed_base", "episode", "salt", "imports", "warm_by",
+    "seeds", "seed_base", "episode", "salt", "imports", "warm_by", "scene",
 }
 EpisodeFn = Callable[[dict[str, Any]], Mapping[str, Any]]
 
@@ -95,9 +96,19 @@ class SweepSpec:
         planners = _names(raw.get("planners"), "planners", source)
         drivers = _names(raw.get("drivers"), "drivers", source)
         goals = _names(raw.get("goals", list(GOALS)), "goals", source)
-        bad = [g for g in goals if g not in GOALS]
+        scene = raw.get("scene", {})
+        if not isinstance(scene, Mapping) or set(scene) - {"goals"}:
+            raise ValueError(f"{source}: scene must be a table with the key 'goals' only, got {scene!r}")
+        scene_goals = GOALS
+        if "goals" in scene:  # the hypotheses of every episode; the true goal is swept over all of them
+            scene_goals = _names(scene["goals"], "scene.goals", source)
+            if scene_goals not in (GOALS, GOALS_3WAY):
+                raise ValueError(f"{source}: scene.goals must be {list(GOALS)} or {list(GOALS_3WAY)}, "
+                                 f"got {list(scene_goals)}")
+            goals = scene_goals
+        bad = [g for g in goals if g not in scene_goals]
         if bad:
-            raise ValueError(f"{source}: goals {bad} unknown; allowed: {list(GOALS)}")
+            raise ValueError(f"{source}: goals {bad} unknown; allowed: {list(scene_goals)}")
         prior_indep = _names(raw.get("prior_independent", ["safeguard-all"]), "prior_independent", source,
                              allow_empty=True)
         priors_raw = raw.get("priors", {"correct": 0.8, "incorrect": 0.2, "uniform": 0.5})
@@ -122,6 +133,10 @@ class SweepSpec:
         episode = raw.get("episode", {})
         if not isinstance(episode, Mapping):
             raise ValueError(f"{source}: episode must be a table of fixed EpisodeConfig fields")
+        if scene_goals != GOALS:
+            if "goals" in episode and tuple(episode["goals"]) != scene_goals:
+                raise ValueError(f"{source}: episode.goals contradicts scene.goals")
+            episode = {**episode, "goals": list(scene_goals)}
         clash = sorted(set(episode) & (set(_RESERVED) | set(levels)))
         if clash:
             raise ValueError(f"{source}: episode fields {clash} are sweep axes; set them in their own key")
@@ -250,6 +265,15 @@ def prior_b_straight(goal: str, p_true: float) -> float:
     return p_true if goal == "straight" else 1.0 - p_true
 
 
+def prior_belief(goal: str, p_true: float | None, goals: tuple) -> list[float]:
+    """Initial belief over ``goals`` with ``p_true`` on the true goal and the rest split equally
+    (``p_true=None``: uniform), for scenes with more than two goals."""
+    n = len(goals)
+    if p_true is None:
+        return [1.0 / n] * n
+    return [p_true if g == goal else (1.0 - p_true) / (n - 1) for g in goals]
+
+
 def expand(spec: SweepSpec, salt: str = "") -> list[Episode]:
     """All episodes of ``spec`` in a fixed order (seed outermost, so any prefix covers every cell).
 
@@ -265,7 +289,11 @@ def expand(spec: SweepSpec, salt: str = "") -> list[Episode]:
                 for planner in spec.planners:
                     kinds = [(NA_PRIOR, None)] if planner in spec.prior_independent else list(spec.priors.items())
                     for kind, p_true in kinds:
-                        b = 0.5 if p_true is None else prior_b_straight(goal, p_true)
+                        scene_goals = tuple(spec.episode.get("goals", GOALS))
+                        if len(scene_goals) > 2:
+                            b = prior_belief(goal, p_true, scene_goals)[0]
+                        else:
+                            b = 0.5 if p_true is None else prior_b_straight(goal, p_true)
                         for driver in spec.drivers:
                             key: dict[str, Any] = {"planner": planner, "prior": kind, "goal": goal,
                                                    "driver": driver, "seed": seed}
@@ -275,6 +303,8 @@ def expand(spec: SweepSpec, salt: str = "") -> list[Episode]:
                                 key[fname] = lname
                                 params[fname] = value
                             params.update(spec.episode)
+                            if len(scene_goals) > 2:  # three-way: the full initial belief
+                                params["belief0"] = prior_belief(goal, p_true, scene_goals)
                             h = config_hash(params, salt=spec.salt + "|" + salt)
                             out.append(Episode(key=key, params=params, config_hash=h))
     if len({e.config_hash for e in out}) != len(out):

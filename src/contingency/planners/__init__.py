@@ -35,7 +35,8 @@ def _predictor(model: Any, prediction: str, human_speed: float | None, config: C
 
     speed = human_speed if human_speed is not None else float(getattr(model, "speed", 6.0) if model else 6.0)
     if prediction == "route":
-        return RouteFollowingPredictor(speed, config.geometry, config.hypotheses)
+        routes = config.geometry.human_routes_3way() if "right" in config.hypotheses else None  # three-way
+        return RouteFollowingPredictor(speed, config.geometry, config.hypotheses, routes=routes)
     if prediction == "boltzmann":
         if model is None:
             raise ValueError('prediction="boltzmann" needs model= (reach.scenarios.intersection.build_model())')
