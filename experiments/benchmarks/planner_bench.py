@@ -14,8 +14,11 @@ same for cold (median_ms_cold, p95_ms_cold, median_iterations_cold, success_rate
 warm_start_speedup = median_ms_cold / median_ms, fallbacks, horizon_s, dt, N, and the scenarios.
 Times are wall-clock milliseconds of ``Planner.plan`` (prediction + NLP fill + Ipopt + unpacking);
 ``median_cpu_ms`` is the process CPU time of the same calls (what the wall time would be on an idle
-machine); ``*_tree`` restrict to the solves of the full two-branch tree (before the belief has pruned
+machine); ``*_tree`` restrict to the solves of the full tree (all branches) (before the belief has pruned
 a hypothesis, after which the planner solves a single trajectory).
+
+    Three-way (keys three_branch_median_ms, three_branch_p95_ms, three_way): the same loop over straight /
+    left / right with a fourth scenario (true goal right); --no-three-way skips it.
 
     python experiments/benchmarks/planner_bench.py [--steps 60] [--policy heuristic] [--horizon 30]
 """
@@ -33,7 +36,7 @@ from dataclasses import replace
 import numpy as np
 
 from contingency.branching import make_policy
-from contingency.geometry import HYPOTHESES
+from contingency.geometry import HYPOTHESES, HYPOTHESES_3WAY, IntersectionGeometry
 from contingency.planners.base import PlannerInput
 from contingency.planners.contingency import ContingencyConfig, ContingencyPlanner
 from contingency.prediction import RouteFollowingPredictor
@@ -44,6 +47,7 @@ SCENARIOS = (  # (robot y0 on x=+2 heading -pi/2, robot speed, human y0 on x=-2 
     (30.0, 7.0, -25.0, "left"),
     (40.0, 5.0, -20.0, "straight"),
 )
+SCENARIOS_3WAY = SCENARIOS + ((30.0, 7.0, -25.0, "right"),)  # three-way intent: one branch per goal
 
 
 def wrap(a: float) -> float:
@@ -61,21 +65,22 @@ class _ConstOracle:
 
 
 def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: float = 0.05,
-        verbose: int = 0, **config) -> dict:
-    cfg = ContingencyConfig(horizon_steps=horizon, **config)
+        verbose: int = 0, hypotheses: tuple = HYPOTHESES, scenarios: tuple = SCENARIOS, **config) -> dict:
+    cfg = ContingencyConfig(horizon_steps=horizon, hypotheses=tuple(hypotheses), **config)
     pol = make_policy(policy, oracle=_ConstOracle(1.0))
-    pred = RouteFollowingPredictor(human_speed)
+    routes = IntersectionGeometry().human_routes_3way() if "right" in hypotheses else None
+    pred = RouteFollowingPredictor(human_speed, hypotheses=hypotheses, routes=routes)
     warm = ContingencyPlanner(pol, pred, cfg)
     cold = ContingencyPlanner(make_policy(policy, oracle=_ConstOracle(1.0)), pred, replace(cfg, warm_start=False))
-    sim_human = RouteFollowingPredictor(human_speed)
+    sim_human = RouteFollowingPredictor(human_speed, hypotheses=hypotheses, routes=routes)
     rec = {k: [] for k in ("ms", "it", "ok", "ms_c", "it_c", "ok_c", "fb", "cpu", "branches")}
     min_gap = math.inf
-    for ry, rv, hy, goal in SCENARIOS:
+    for ry, rv, hy, goal in scenarios:
         warm.reset()
         cold.reset()
         x = np.array([2.0, ry, -math.pi / 2, rv])
         h = np.array([-2.0, hy, math.pi / 2])
-        b = np.full(len(HYPOTHESES), 1.0 / len(HYPOTHESES))
+        b = np.full(len(hypotheses), 1.0 / len(hypotheses))
         hist = [h]
         for k in range(steps):
             inp = PlannerInput(k * cfg.dt, x, np.array(hist[-10:]), b)
@@ -99,7 +104,7 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
             x[3] = max(x[3], 0.0)
             one = pred.predict(h, 1, cfg.dt)
             h = sim_human.predict(h, 1, cfg.dt)[goal][1]
-            like = np.array([math.exp(-0.5 * (wrap(one[g][1, 2] - h[2]) / sigma) ** 2) for g in HYPOTHESES])
+            like = np.array([math.exp(-0.5 * (wrap(one[g][1, 2] - h[2]) / sigma) ** 2) for g in hypotheses])
             b = np.clip(b * like / max(float(np.sum(b * like)), 1e-300), 1e-9, 1.0)
             b = b / b.sum()
             hist.append(h)
@@ -108,7 +113,7 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
     def stats(ms, it, ok):
         return float(np.median(ms)), float(np.percentile(ms, 95)), float(np.median(it)), float(np.mean(ok))
 
-    tree = np.array(rec["branches"]) >= 2  # solves of the full two-branch tree (before pruning)
+    tree = np.array(rec["branches"]) >= len(hypotheses)  # solves of the full tree (before pruning)
     m, p95, it, ok = stats(rec["ms"], rec["it"], rec["ok"])
     mc, p95c, itc, okc = stats(rec["ms_c"], rec["it_c"], rec["ok_c"])
     return {
@@ -124,7 +129,7 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
         "median_iterations_tree": float(np.median(np.array(rec["it"])[tree])) if tree.any() else None,
         "min_centre_distance_m": round(min_gap, 2),
         "policy": policy, "horizon_s": round(horizon * cfg.dt, 3), "dt": cfg.dt, "N": horizon,
-        "substeps": cfg.substeps, "discs": cfg.discs, "scenarios": len(SCENARIOS), "steps_per_scenario": steps,
+        "substeps": cfg.substeps, "discs": cfg.discs, "scenarios": len(scenarios), "steps_per_scenario": steps,
         "cpu_count": os.cpu_count(),
     }
 
@@ -137,13 +142,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--verbose", action="count", default=0,
                     help="print every failed solve to stderr (twice: every solve)")
     ap.add_argument("--config", default="{}", help='JSON of ContingencyConfig fields, e.g. {"discs": 2}')
+    ap.add_argument("--no-three-way", action="store_true",
+                    help="skip the three-hypothesis run (keys three_branch_*)")
     a = ap.parse_args(argv)
     config = json.loads(a.config)
     if "ipopt" in config:
         config["ipopt"] = tuple((str(k), v) for k, v in dict(config["ipopt"]).items())
     if a.steps * len(SCENARIOS) < 50:
         ap.error("need at least 50 solves in total: --steps >= 17")
-    print(json.dumps(run(a.steps, a.policy, a.horizon, verbose=a.verbose, **config)))
+    out = run(a.steps, a.policy, a.horizon, verbose=a.verbose, **config)
+    if not a.no_three_way:  # the same closed loop with straight / left / right: one branch per goal
+        three = run(a.steps, a.policy, a.horizon, verbose=a.verbose, hypotheses=HYPOTHESES_3WAY,
+                    scenarios=SCENARIOS_3WAY, **config)
+        out.update({"three_branch_median_ms": three["median_ms_tree"], "three_branch_p95_ms": three["p95_ms_tree"],
+                    "three_branch_solves": three["tree_solves"],
+                    "three_branch_median_cpu_ms": three["median_cpu_ms_tree"],
+                    "three_branch_median_iterations": three["median_iterations_tree"],
+                    "three_way": three})
+    print(json.dumps(out))
     return 0
 
 

@@ -113,10 +113,16 @@ class CompactSolution:
 
 def solve_compact(system: JointSystem, grid: Grid, query: Query, steps: int, *, tol: float = 0.0,
                   probes: Optional[np.ndarray] = None, config: Optional[dict] = None,
-                  progress: bool = False) -> CompactSolution:
+                  progress: bool = False, clamp: str = "ratio") -> CompactSolution:
     """Backward solve for a log-odds :class:`BayesLearner` over 3 hypotheses (2 estimate axes),
     multilinear interpolation, target a :class:`BeliefTarget`; ``steps`` <= 254 steps of
-    ``system.dt`` s. Same recurrence and stencils as :func:`reach.solve` (``out_of_grid="clip"``)."""
+    ``system.dt`` s. Same recurrence and stencils as :func:`reach.solve` (``out_of_grid="clip"``),
+    except that with ``clamp="ratio"`` (default) a next estimate beyond the upper end of an axis is
+    moved down equally in both coordinates first (keeping ``log b1 / b2``; see
+    :func:`reach.logodds_kernels.backup_logodds2`); ``clamp="box"`` clamps per axis like
+    :func:`reach.solve`."""
+    if clamp not in ("ratio", "box"):
+        raise ValueError(f"clamp must be 'ratio' or 'box', got {clamp!r}")
     learner = system.learner
     if type(learner) is not BayesLearner or learner.coords != "logodds":
         raise ValueError("solve_compact needs a BayesLearner with coords='logodds'")
@@ -181,7 +187,7 @@ def solve_compact(system: JointSystem, grid: Grid, query: Query, steps: int, *, 
         it = tqdm(it, desc="5-D backward solve", unit="step", leave=False)
     for k in it:
         lk.backup_logodds2(v_a, l_e, v_b, hit, k, np.float32(tol), pidx, pw, shifts, nodes[0], nodes[1], lo, sp,
-                           adm, maximize)
+                           adm, maximize, clamp == "ratio")
         v_a, v_b = v_b, v_a
         if probe_vals is not None:
             probe_vals[k] = (v_a[pidx_] * pw_).sum(axis=1)
@@ -194,7 +200,7 @@ def solve_compact(system: JointSystem, grid: Grid, query: Query, steps: int, *, 
                        physical_out_of_grid=int((adm & pout).sum()) * n_e, estimate_out_of_grid=e_out,
                        excluded_controls=0)
     cfg = {"system": system.describe(), "query": query.describe(), "steps": int(steps), "mode": "linear",
-           "out_of_grid": "clip", "solver": "compact"}
+           "out_of_grid": "clip", "solver": "compact", "clamp": clamp}
     if config:
         cfg["user"] = config
     return CompactSolution(grid, hit, int(steps), float(system.dt), query.strategy, float(tol), stats, cfg,

@@ -26,7 +26,7 @@ NEVER = 255  # first-hit value meaning "not within the horizon" (uint8 maps: hor
 
 
 @nb.njit(parallel=True, cache=True, nogil=True)
-def backup_logodds2(v_next, l_e, out, hit, k, tol, pidx, pw, shifts, e1, e2, lo, sp, adm, maximize):
+def backup_logodds2(v_next, l_e, out, hit, k, tol, pidx, pw, shifts, e1, e2, lo, sp, adm, maximize, ratio_clamp):
     """One step ``V^t = min{l, opt_{u in U(x)} V^{t+1}(f(z, u))}`` for 2 log-odds estimate axes.
 
     v_next, out: (n_x * n_e,) float32 layers; l_e: (n_e,) float32 target (depends on the estimate
@@ -34,16 +34,25 @@ def backup_logodds2(v_next, l_e, out, hit, k, tol, pidx, pw, shifts, e1, e2, lo,
     pidx/pw: (n_x, n_u, n_c) physical stencils; shifts: (n_x, n_u, 2) log-odds shifts; e1, e2: the
     estimate axes' nodes; lo, sp: their lower ends and spacings; adm: (n_x, n_u) admissible controls.
     A cell without an admissible control cannot move and keeps ``l``. Accumulates in float64.
+
+    ratio_clamp: a next estimate above an axis' upper end is first moved down by the same amount in
+    both coordinates until it is inside (keeping ``e1 - e2 = log b1 / b2``, i.e. only the
+    reference hypothesis' tiny belief is raised), then clamped per axis; False: per-axis clamping
+    only (as :func:`reach.solve`), which maps every state where both hypotheses 1 and 2 dwarf the
+    reference onto the corner ``b1 = b2`` and can make a goal unlearnable on the grid.
     """
     n_x, n_u, n_c = pidx.shape
     n1 = e1.shape[0]
     n2 = e2.shape[0]
     n_e = n1 * n2
     n_b = (n_x + _BLOCK - 1) // _BLOCK
+    hi0 = lo[0] + (n1 - 1) * sp[0]
+    hi1 = lo[1] + (n2 - 1) * sp[1]
     for b in nb.prange(n_b):
         line = np.empty(n_e, dtype=np.float64)
         best = np.empty(n_e, dtype=np.float64)
         tmp = np.empty(n_e, dtype=np.float64)
+        cand = np.empty(n_e, dtype=np.float64)
         b1 = np.empty(n1, dtype=np.int64)
         w1 = np.empty(n1, dtype=np.float64)
         b2 = np.empty(n2, dtype=np.int64)
@@ -97,15 +106,44 @@ def backup_logodds2(v_next, l_e, out, hit, k, tol, pidx, pw, shifts, e1, e2, lo,
                     rb = ra + n2
                     wa = w1[i]
                     q0 = i * n2
-                    if not moved:
-                        for j in range(n2):
-                            best[q0 + j] = (1.0 - wa) * tmp[ra + j] + wa * tmp[rb + j]
-                    elif maximize:
-                        for j in range(n2):
-                            best[q0 + j] = max(best[q0 + j], (1.0 - wa) * tmp[ra + j] + wa * tmp[rb + j])
-                    else:
-                        for j in range(n2):
-                            best[q0 + j] = min(best[q0 + j], (1.0 - wa) * tmp[ra + j] + wa * tmp[rb + j])
+                    for j in range(n2):
+                        cand[q0 + j] = (1.0 - wa) * tmp[ra + j] + wa * tmp[rb + j]
+                if ratio_clamp:  # nodes whose next estimate leaves an upper end: ratio-keeping clamp
+                    i_s = n1
+                    while i_s > 0 and e1[i_s - 1] + s1 > hi0:
+                        i_s -= 1
+                    j_s = n2
+                    while j_s > 0 and e2[j_s - 1] + s2 > hi1:
+                        j_s -= 1
+                    if i_s < n1 or j_s < n2:
+                        for i in range(n1):
+                            j0 = 0 if i >= i_s else j_s
+                            for j in range(j0, n2):
+                                x1 = e1[i] + s1
+                                x2 = e2[j] + s2
+                                m = max(x1 - hi0, x2 - hi1)
+                                if m > 0.0:
+                                    x1 -= m
+                                    x2 -= m
+                                t = min(max((x1 - lo[0]) / sp[0], 0.0), n1 - 1.0)
+                                ib = min(np.int64(np.floor(t)), n1 - 2)
+                                wa = t - ib
+                                t = min(max((x2 - lo[1]) / sp[1], 0.0), n2 - 1.0)
+                                jb = min(np.int64(np.floor(t)), n2 - 2)
+                                wb = t - jb
+                                r0 = ib * n2 + jb
+                                va = (1.0 - wb) * line[r0] + wb * line[r0 + 1]
+                                vb = (1.0 - wb) * line[r0 + n2] + wb * line[r0 + n2 + 1]
+                                cand[i * n2 + j] = (1.0 - wa) * va + wa * vb
+                if not moved:
+                    for q in range(n_e):
+                        best[q] = cand[q]
+                elif maximize:
+                    for q in range(n_e):
+                        best[q] = max(best[q], cand[q])
+                else:
+                    for q in range(n_e):
+                        best[q] = min(best[q], cand[q])
                 moved = True
             s0 = ix * n_e
             for q in range(n_e):

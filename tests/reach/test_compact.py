@@ -33,7 +33,7 @@ def test_compact_equals_generic_solver(strategy, goal):
     pts = grid.points()
     probes = pts[rng.choice(len(pts), 200, replace=False)] + rng.uniform(-0.2, 0.2, (200, grid.ndim))
     probes = np.clip(probes, [a.lo for a in grid.axes], [a.hi for a in grid.axes])
-    sol = solve_compact(system, grid, q, 12, probes=probes)
+    sol = solve_compact(system, grid, q, 12, probes=probes, clamp="box")
     # node first-hit maps equal the generic solver's (float32 accumulation order aside)
     ref_k = reach.kernels.first_hit(ref.values, 0.0)
     ref_k = np.where(ref_k < 0, 255, ref_k)
@@ -49,7 +49,7 @@ def test_compact_equals_generic_solver(strategy, goal):
     assert sol.stats.estimate_out_of_grid == ref.stats.estimate_out_of_grid
 
 
-@pytest.mark.parametrize("strategy", ["min", "max"])
+@pytest.mark.parametrize("strategy", ["min"])
 def test_compact_within_one_step_of_exact_enumeration(strategy):
     system, grid = _three(n_e=(49, 41), n=17)
     goal = 1

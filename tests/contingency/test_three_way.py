@@ -1,0 +1,133 @@
+"""Three-way intent (issue 14): the K = 3 contingency tree, the right-turn route and predictions,
+the drivers of every goal, three-goal episodes and sweeps."""
+import math
+
+import numpy as np
+import pytest
+
+from contingency.branching import FixedBranchTime
+from contingency.geometry import HYPOTHESES_3WAY, IntersectionGeometry
+from contingency.planners import ContingencyConfig, ContingencyPlanner, PlannerInput, make_planner
+from contingency.prediction import RouteFollowingPredictor
+from contingency.robot import collision_clearance, rollout
+
+CFG3 = ContingencyConfig(hypotheses=HYPOTHESES_3WAY)
+GEO = IntersectionGeometry()
+ROUTE = GEO.robot_route()
+FAR = np.array([-60.0, -60.0, 0.0])
+
+
+class FixedPredictor:
+    def __init__(self, poses):
+        self.poses = poses
+
+    def predict(self, human_state, steps, dt):
+        return {h: np.repeat(np.asarray(p, float)[None], steps + 1, axis=0) for h, p in self.poses.items()}
+
+
+def _inp(x0, belief, t=0.0):
+    return PlannerInput(t, np.asarray(x0, float), np.array([[-2.0, -25.0, math.pi / 2]]), np.asarray(belief, float))
+
+
+@pytest.fixture(scope="module")
+def tree3():
+    """'straight': a car parked on the robot's route 25 m ahead; 'right': one parked in the west exit
+    beyond the turn; 'left': nobody near."""
+    x0 = np.r_[ROUTE.pose_at(85.0), 7.0]
+    poses = {"straight": ROUTE.pose_at(110.0), "left": FAR, "right": ROUTE.pose_at(128.0)}
+    return x0, poses
+
+
+def test_three_branch_tree_shares_first_kb_controls_bit_identically(tree3):
+    x0, poses = tree3
+    for tb, kb in ((0.2, 1), (1.0, 5)):
+        pl = ContingencyPlanner(FixedBranchTime(tb), FixedPredictor(poses), CFG3)
+        out = pl.plan(_inp(x0, (0.4, 0.3, 0.3)))
+        d = out.diagnostics
+        assert d.success and d.k_b == kb
+        assert set(pl.last_tree) == set(HYPOTHESES_3WAY) and set(out.plan.branches) == set(HYPOTHESES_3WAY)
+        u0 = pl.last_tree["straight"][1]
+        for h in HYPOTHESES_3WAY:
+            xs, us = pl.last_tree[h]
+            assert np.array_equal(us[:kb], u0[:kb])  # bit-identical shared controls
+            assert np.max(np.abs(rollout(x0, us, CFG3.dt, CFG3.substeps) - xs)) <= 1e-6
+            # branch h avoids prediction h; the shared segment avoids all three
+            assert collision_clearance(xs[1:], out.plan.predictions[h][1:], CFG3.collision, CFG3.discs,
+                                       CFG3.margin).min() >= -1e-6
+            for o in HYPOTHESES_3WAY:
+                assert collision_clearance(xs[1:kb + 1], out.plan.predictions[o][1:kb + 1], CFG3.collision,
+                                           CFG3.discs, CFG3.margin).min() >= -1e-6
+        # the obstacles make the branches differ after the branch time
+        assert np.max(np.abs(pl.last_tree["straight"][1][kb:] - pl.last_tree["left"][1][kb:])) > 0.1
+        assert pl.last_constraint_violation() <= 1e-6
+
+
+def test_three_branch_tree_prunes_an_unlikely_goal(tree3):
+    x0, poses = tree3
+    pl = ContingencyPlanner(FixedBranchTime(0.6), FixedPredictor(poses), CFG3)
+    out = pl.plan(_inp(x0, (0.5, 0.495, 0.005)))
+    assert out.diagnostics.success and set(out.plan.branches) == {"straight", "left"}
+
+
+def test_right_route_matches_highway_env_lane():
+    from highway_env.envs.intersection_env import IntersectionEnv
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    saved = {k: getattr(IDMVehicle, k) for k in ("DISTANCE_WANTED", "TIME_WANTED", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN")
+             if hasattr(IDMVehicle, k)}
+    env = IntersectionEnv()
+    try:
+        env.reset(seed=0)
+        net = env.unwrapped.road.network
+        route = GEO.human_routes_3way()["right"]
+        for lane_id, seg, off in zip(route.lane_ids, route.segments, route.offsets):
+            lane = net.get_lane(lane_id)
+            assert lane.length == pytest.approx(seg.length, abs=1e-9)
+            for s in np.linspace(0.0, lane.length, 9):
+                assert np.allclose(route.pose_at(off + s)[:2], lane.position(s, 0.0), atol=1e-9)
+    finally:
+        env.close()
+        for k, v in saved.items():
+            setattr(IDMVehicle, k, v)
+
+
+def test_route_predictor_follows_the_right_turn():
+    p = RouteFollowingPredictor(6.0, GEO, HYPOTHESES_3WAY, routes=GEO.human_routes_3way())
+    pred = p.predict(np.array([-2.0, -25.0, math.pi / 2]), 30, 0.2)
+    assert set(pred) == set(HYPOTHESES_3WAY)
+    r = pred["right"]
+    # ends in the west exit lane (y = -2), heading west, at constant speed
+    assert abs(r[-1, 1] + 2.0) < 0.3 and abs(math.cos(r[-1, 2]) + 1.0) < 1e-2 and r[-1, 0] < -11
+    steps = np.hypot(*np.diff(r[:, :2], axis=0).T)
+    assert np.allclose(steps, 1.2, atol=0.05)
+    pl = make_planner("heuristic", config={"hypotheses": list(HYPOTHESES_3WAY)})
+    assert set(pl.predictor.predict(np.array([-2.0, -25.0, math.pi / 2]), 5, 0.2)) == set(HYPOTHESES_3WAY)
+
+
+def test_three_goal_episode_config_and_sweep_switch():
+    from contingency.episode import EpisodeConfig
+    from contingency.sweep import SweepSpec, expand
+
+    c = EpisodeConfig(goal="right", goals=("straight", "left", "right"), belief0=(0.2, 0.2, 0.6))
+    assert c.prior == pytest.approx(0.2) and np.allclose(c.initial_belief(), [0.2, 0.2, 0.6])
+    assert EpisodeConfig(goals=("straight", "left", "right"), prior=0.4).initial_belief() == pytest.approx([0.4, 0.3, 0.3])
+    assert "goals" not in EpisodeConfig().to_dict()  # two-goal records unchanged
+    with pytest.raises(ValueError, match="goal must be"):
+        EpisodeConfig(goal="right")
+    with pytest.raises(ValueError, match="belief0"):
+        EpisodeConfig(goals=("straight", "left", "right"), belief0=(0.5, 0.5))
+    with pytest.raises(ValueError, match="goals"):
+        EpisodeConfig(goals=("left", "right"))
+    spec = SweepSpec.from_dict({"planners": ["heuristic", "safeguard-all"], "drivers": ["rational"],
+                                "priors": {"correct": 0.8}, "scene": {"goals": ["straight", "left", "right"]}})
+    eps = expand(spec)
+    assert {e.key["goal"] for e in eps} == set(HYPOTHESES_3WAY)
+    for e in eps:
+        assert e.params["goals"] == list(HYPOTHESES_3WAY)
+        b = dict(zip(HYPOTHESES_3WAY, e.params["belief0"]))
+        if e.key["prior"] == "correct":
+            assert b[e.key["goal"]] == pytest.approx(0.8) and sum(b.values()) == pytest.approx(1.0)
+        else:
+            assert np.allclose(e.params["belief0"], 1 / 3)
+    with pytest.raises(ValueError, match="scene.goals"):
+        SweepSpec.from_dict({"planners": ["heuristic"], "drivers": ["rational"], "scene": {"goals": ["left", "right"]}})
