@@ -96,12 +96,14 @@ def _cmd_ttl_beliefs(args) -> int:
     if args.prior is not None:
         raise ValueError("--prior is b(g1) for two goals; with --belief or --preset highway-3way give full "
                          "belief vectors, e.g. --belief 0.34,0.33,0.33")
+    from .scenarios.intersection import preset_config
+
     t0 = time.perf_counter()
-    model = _model(args)
-    n = len(model.goal_names)
+    n = len(preset_config(args.preset).goals)
     texts = args.belief or ([",".join([f"{1 / n:.6f}"] * n)] + [",".join("0.6" if j == k else f"{0.4 / (n - 1):.6g}"
                                                                      for j in range(n)) for k in range(n)])
-    beliefs = [parse_belief(t, n) for t in texts]
+    beliefs = [parse_belief(t, n) for t in texts]  # bad input fails before any solve
+    model = _model(args)
     sols = [model.solve(k, args.strategy, args.threshold, args.confidence, cache=not args.no_cache)
             for k in range(n)]
     rows = ttl_rows(model, sols, beliefs)

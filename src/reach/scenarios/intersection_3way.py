@@ -16,8 +16,12 @@ that is not highway-env's lane, with w = v/9 the left turn would cut inside its 
 (not five: +-v/9 and +-v/13) keep the solve at the two-goal preset's cost per node; the two extra
 turns match no lane from this approach.
 
-The joint grid is 5-D (x, y, heading, log(b_straight / b_right), log(b_left / b_right)); it is
-solved by :func:`reach.compact.solve_compact` (first-hit maps, two float32 layers in memory).
+The joint grid is 5-D (x, y, heading, log(b_straight / b_right), log(b_left / b_right)):
+41 x 45 x 72 x 21 x 21 (1 m, 5 deg, 0.6 in log-odds over [-6, 6]; 58.6 M states), solved by
+:func:`reach.compact.solve_compact` (first-hit maps, two float32 layers in memory). Against exact
+enumeration near the junction (README, "Three-way intent") the belief resolution hardly matters
+(21, 31 and 61 nodes per axis give the same TTLs within one step) while the heading resolution does
+(5 deg makes the left turn exact where 10 deg was two steps late), so the states go to heading.
 """
 from __future__ import annotations
 
@@ -48,13 +52,13 @@ def highway_3way():
 
     speed = 6.0
     return IntersectionConfig(
-        frame="highway-env", x_range=(-20.0, 20.0), y_range=(-28.0, 16.0), n_xy=(41, 45), n_heading=36,
+        frame="highway-env", x_range=(-20.0, 20.0), y_range=(-28.0, 16.0), n_xy=(41, 45), n_heading=72,
         speed=speed, dt=0.1, steps=40, turn_rate=speed / LEFT_RADIUS_M,
         goals=(Goal("straight", -2.0, 14.0, np.pi / 2, radius=2.0, heading_tol=np.pi / 6),
                Goal("left", 18.0, 2.0, 0.0, radius=2.0, heading_tol=np.pi / 6),
                Goal("right", -18.0, -2.0, np.pi, radius=2.0, heading_tol=np.pi / 6)),
         start=(-2.0, -25.0, np.pi / 2), road="fillets", block=7.0, half_road=4.0, stop_action=False,
-        mode="linear", belief_coords="logodds", n_belief=31, belief_range=(-6.0, 6.0), belief_clip=None,
+        mode="linear", belief_coords="logodds", n_belief=21, belief_range=(-6.0, 6.0), belief_clip=None,
         target="threshold", tol=0.0, off_road_reward=-300.0, q_n_xy=(81, 89), q_n_heading=72,
         turn_rates=three_way_turn_rates(speed), solver="compact")
 
