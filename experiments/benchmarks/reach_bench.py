@@ -162,6 +162,44 @@ def child(shape, steps) -> dict:
             "peak_rss_mb": _rss_mb(), **_numba_info()}
 
 
+def child_three_way(quick: bool) -> dict:
+    """Issue 14: the ``highway-3way`` 5-D solve (x, y, heading, two log-odds) of one goal by the compact
+    solver, warm (numba compiled, Q tables cached), in this process; then the generic ``reach.solve``
+    and the compact solver on a small 5-D grid (both fit in memory there) for a same-run ratio."""
+    import reach
+    from reach.compact import solve_compact
+    from reach.scenarios.intersection import build_model
+
+    kw = dict(n_xy=(21, 23), n_heading=36, n_belief=11, steps=20, q_n_xy=None, q_n_heading=None) if quick else {}
+    m = build_model("highway-3way", **kw)
+    q = m.query(0, "max")
+    solve_compact(m.system, m.grid, q, 2)  # compile (or load numba's cache)
+    t0 = time.perf_counter()
+    sol = solve_compact(m.system, m.grid, q, m.config.steps)
+    wall = time.perf_counter() - t0
+    out = {"grid_shape": list(m.grid.shape), "states": int(m.grid.states), "steps": m.config.steps,
+           "solve_s_warm": wall, "backup_loop_s_warm": sol.stats.solve_s, "backups": sol.stats.backups,
+           "backups_per_s": sol.stats.backups / sol.stats.solve_s, "peak_rss_mb": _rss_mb(),
+           "hit_map_mb": sol.hit.nbytes / 2**20, "float32_all_layers_mb": 4 * (m.config.steps + 1) * m.grid.states / 2**20}
+    small = build_model("highway-3way", n_xy=(21, 23), n_heading=36, n_belief=11, steps=12, q_n_xy=None, q_n_heading=None)
+    qs = small.query(0, "max")
+    reach.solve(small.system, small.grid, qs, 2)
+    solve_compact(small.system, small.grid, qs, 2, clamp="box")
+    t0 = time.perf_counter()
+    gen = reach.solve(small.system, small.grid, qs, 12)
+    t_gen = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    com = solve_compact(small.system, small.grid, qs, 12, clamp="box")
+    t_com = time.perf_counter() - t0
+    k = reach.kernels.first_hit(gen.values, 0.0)
+    out["small_grid_shape"] = list(small.grid.shape)
+    out["small_generic_solve_s"] = t_gen
+    out["small_compact_solve_s"] = t_com
+    out["speedup_vs_generic"] = t_gen / t_com
+    out["small_first_hit_agreement"] = float(np.mean(np.where(k < 0, 255, k) == com.hit))
+    return out
+
+
 def run_child(shape, steps, cache_dir=None) -> dict:
     """Run :func:`child` in a fresh interpreter (``cache_dir``: its ``NUMBA_CACHE_DIR``)."""
     env = dict(os.environ) if cache_dir is None else dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
@@ -183,8 +221,13 @@ def main(argv=None) -> dict:
     ap.add_argument("--repeats", type=int, default=None, help="warm repeats (default 7, quick 3)")
     ap.add_argument("--baseline-steps", type=int, default=None,
                     help="steps the scipy baseline solves (default 2, quick 2); its rate is per backup")
+    ap.add_argument("--no-three-way", action="store_true", help="skip the highway-3way 5-D case (key three_way)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
+    ap.add_argument("--child-three-way", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.child_three_way:
+        print(json.dumps(child_three_way(args.quick)))
+        return {}
     if args.child:
         print(json.dumps(child(tuple(int(s) for s in args.child.split(",")), args.steps)))
         return {}
@@ -278,6 +321,13 @@ def main(argv=None) -> dict:
         out["big_peak_rss_mb"] = bigres["peak_rss_mb"]
         out["big_solve_s_cold_cached"] = bigres["solve_s"]
         out["big_backups_per_s"] = bigres["backups"] / bigres["loop_s"]
+
+    if not args.no_three_way:  # issue 14: its own process (peak RSS of the 5-D solve alone)
+        cmd = [sys.executable, __file__, "--child-three-way"] + (["--quick"] if args.quick else [])
+        res = subprocess.run(cmd, capture_output=True, text=True, check=True)
+        tw = json.loads(res.stdout.strip().splitlines()[-1])
+        out["three_way"] = {k: tw[k] for k in ("states", "solve_s_warm", "peak_rss_mb", "backups_per_s")}
+        out["three_way_detail"] = tw
 
     out["targets"] = {"backups_per_s >= 60e6": out["backups_per_s"] >= 60e6,
                       "speedup_vs_baseline >= 30": out["speedup_vs_baseline"] >= 30,

@@ -131,3 +131,27 @@ def test_three_goal_episode_config_and_sweep_switch():
             assert np.allclose(e.params["belief0"], 1 / 3)
     with pytest.raises(ValueError, match="scene.goals"):
         SweepSpec.from_dict({"planners": ["heuristic"], "drivers": ["rational"], "scene": {"goals": ["left", "right"]}})
+
+
+def test_three_goal_commit_episode_takes_one_of_three_branches():
+    """A real three-goal episode (heuristic branch time: no TTL solve needed) with a rational right-turner."""
+    from contingency.episode import EpisodeConfig, run_episode
+
+    rec = run_episode(EpisodeConfig(planner="heuristic", goal="right", goals=HYPOTHESES_3WAY, driver="rational",
+                                    belief0=(0.4, 0.3, 0.3), execution="commit", seed=0, duration_s=6.0))
+    assert not rec.planner_failures and rec.chosen_branch in HYPOTHESES_3WAY
+    assert tuple(rec.config["goals"]) == HYPOTHESES_3WAY and rec.belief[0] == pytest.approx(0.4)
+    assert rec.human_goal_reached_s is not None  # the rational right-turner reaches the west exit
+
+
+def test_three_way_sweep_spec_file_expands_over_three_true_goals():
+    from pathlib import Path
+
+    from contingency.sweep import expand, load_spec
+
+    spec = load_spec(Path(__file__).resolve().parents[2] / "experiments" / "driving_table_3way.toml")
+    eps = expand(spec)
+    assert {e.key["goal"] for e in eps} == set(HYPOTHESES_3WAY) and len(eps) == 3 * 8 * 10
+    quick = load_spec(Path(__file__).resolve().parents[2] / "experiments" / "driving_table_quick.toml",
+                      ['scene.goals=["straight","left","right"]'])
+    assert quick.goals == HYPOTHESES_3WAY and quick.episode["goals"] == list(HYPOTHESES_3WAY)
