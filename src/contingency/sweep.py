@@ -374,7 +374,8 @@ def warm_real_episode(params: dict[str, Any]) -> dict[str, Any]:
 
     t0 = time.perf_counter()
     cfg = EpisodeConfig(**params)
-    get_oracle(load_human_model(cfg.human_speed), threshold=cfg.threshold, confidence=cfg.confidence)
+    preset = "highway" if len(cfg.goals) == 2 else "highway-3way"  # three-way intent: the 5-D analysis
+    get_oracle(load_human_model(cfg.human_speed, preset=preset), threshold=cfg.threshold, confidence=cfg.confidence)
     return {"human_speed": cfg.human_speed, "warm_s": time.perf_counter() - t0}
 
 
