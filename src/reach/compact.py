@@ -5,13 +5,15 @@ next estimates clamped onto their axes, next physical states clipped) but never 
 estimate stencils or all value layers: the log-odds update is one shift per (cell, control), two
 float32 layers are kept in flight, and the result is the **first-hit map** (uint8, steps to go at
 which ``V <= tol`` first holds at each node; 255 = not within the horizon). Memory: about
-``9 bytes x states`` (two float32 layers and the map) instead of ``4 x (steps + 1) + 36 x 3`` bytes.
+``11 bytes x states`` (two float32 layers, the first-hit and the arrival-time maps) instead of ``4 x (steps + 1) + 36 x 3`` bytes.
 
-Point queries between nodes (:meth:`CompactSolution.ttl`) take the **largest** first-hit step over
-the stencil corners: every corner has reached the target by then, so the interpolated value has
-too; the answer is an upper bound (the safe side for a worst-case TTL) of the float32 TTL that
-:func:`reach.solve` would give. ``probes=`` records the float32 interpolated TTL at given points
-during the solve, to measure that difference.
+Point queries between nodes (:meth:`CompactSolution.ttl`) take by default the **largest** first-hit
+step over the stencil corners: every corner has reached the target by then, so the interpolated
+value has too; the answer is an upper bound (the safe side for a worst-case TTL) of the float32 TTL
+that :func:`reach.solve` would give. ``point_query="arrival"`` instead interpolates the corners'
+arrival times (uint16, 1/256 step: where the value crosses 0 between two steps, linearly) and
+rounds up: closer to the float32 TTL off the nodes but not a bound (README, "Three-way intent").
+``probes=`` records the float32 interpolated TTL at given points during the solve, to measure both.
 """
 from __future__ import annotations
 
@@ -44,17 +46,27 @@ class CompactSolution:
     tol: float
     stats: SolveStats
     config: dict
+    arrival: Optional[np.ndarray] = None  # (states,) uint16 arrival times, 1/256 steps (where hit)
+    point_query: str = "corner-max"  # "corner-max" (upper bound, default) | "arrival" (interpolated arrival time)
     probe_points: Optional[np.ndarray] = None  # (P, ndim)
     probe_ttl_steps: Optional[np.ndarray] = None  # (P,) float32-interpolated TTL steps (-1 never)
     system: Optional[JointSystem] = None
     query: Optional[Query] = None
     mode: str = field(default="linear")
 
-    def ttl_steps(self, z0: np.ndarray) -> np.ndarray:
-        """Steps to learn from each row of ``z0`` (upper bound over the stencil corners); -1 = never."""
+    def ttl_steps(self, z0: np.ndarray, point_query: Optional[str] = None) -> np.ndarray:
+        """Steps to learn from each row of ``z0``; -1 = never. ``point_query`` (default the solution's):
+        ``"arrival"``: ceil of the interpolated arrival times of the stencil corners; ``"corner-max"``:
+        the largest corner first-hit step (an upper bound of the float32 interpolated TTL)."""
         z0 = _rows(z0, self.grid.ndim, "z0")
         idx, w, _ = self.grid.stencil(z0, "linear")
-        k = lk.corner_max_hit(self.hit, np.ascontiguousarray(idx), np.ascontiguousarray(w), WMIN)
+        mode = point_query or self.point_query
+        if mode not in ("arrival", "corner-max"):
+            raise ValueError(f"point_query must be 'arrival' or 'corner-max', got {mode!r}")
+        if mode == "arrival" and self.arrival is not None:
+            k = lk.arrival_hit(self.hit, self.arrival, np.ascontiguousarray(idx), np.ascontiguousarray(w), WMIN)
+        else:
+            k = lk.corner_max_hit(self.hit, np.ascontiguousarray(idx), np.ascontiguousarray(w), WMIN)
         return np.where(k >= lk.NEVER, -1, k)
 
     def ttl(self, z0: np.ndarray) -> np.ndarray:
@@ -95,6 +107,8 @@ class CompactSolution:
         meta = {"grid": self.grid.to_dict(), "steps": self.steps, "dt": self.dt, "strategy": self.strategy,
                 "tol": self.tol, "stats": self.stats.to_dict(), "config": self.config}
         arrays = {"hit": self.hit, "meta": np.array(json.dumps(meta))}
+        if self.arrival is not None:
+            arrays["arrival"] = self.arrival
         if self.probe_points is not None:
             arrays.update(probe_points=self.probe_points, probe_ttl_steps=self.probe_ttl_steps)
         with open(path, "wb") as fh:
@@ -107,8 +121,10 @@ class CompactSolution:
             hit = d["hit"]
             pp = d["probe_points"] if "probe_points" in d else None
             pt = d["probe_ttl_steps"] if "probe_ttl_steps" in d else None
+            arr = d["arrival"] if "arrival" in d else None
         return cls(Grid.from_dict(meta["grid"]), hit, int(meta["steps"]), float(meta["dt"]), meta["strategy"],
-                   float(meta["tol"]), SolveStats(**meta["stats"]), meta["config"], pp, pt, system, query)
+                   float(meta["tol"]), SolveStats(**meta["stats"]), meta["config"], arr, "corner-max", pp, pt,
+                   system, query)
 
 
 def solve_compact(system: JointSystem, grid: Grid, query: Query, steps: int, *, tol: float = 0.0,
@@ -173,6 +189,7 @@ def solve_compact(system: JointSystem, grid: Grid, query: Query, steps: int, *, 
     v_a.reshape(n_x, n_e)[:] = l_e[None, :]
     hit = np.full(n_s, lk.NEVER, dtype=np.uint8)
     hit[np.tile(l_e <= tol, n_x)] = 0
+    arrival = np.zeros(n_s, dtype=np.uint16)
     pidx_, pw_, pp = None, None, None
     probe_vals = None
     if probes is not None:
@@ -186,7 +203,7 @@ def solve_compact(system: JointSystem, grid: Grid, query: Query, steps: int, *, 
         from tqdm import tqdm
         it = tqdm(it, desc="5-D backward solve", unit="step", leave=False)
     for k in it:
-        lk.backup_logodds2(v_a, l_e, v_b, hit, k, np.float32(tol), pidx, pw, shifts, nodes[0], nodes[1], lo, sp,
+        lk.backup_logodds2(v_a, l_e, v_b, hit, arrival, k, np.float32(tol), pidx, pw, shifts, nodes[0], nodes[1], lo, sp,
                            adm, maximize, clamp == "ratio")
         v_a, v_b = v_b, v_a
         if probe_vals is not None:
@@ -204,4 +221,4 @@ def solve_compact(system: JointSystem, grid: Grid, query: Query, steps: int, *, 
     if config:
         cfg["user"] = config
     return CompactSolution(grid, hit, int(steps), float(system.dt), query.strategy, float(tol), stats, cfg,
-                           pp, probe_ttl, system, query)
+                           arrival, "corner-max", pp, probe_ttl, system, query)

@@ -23,14 +23,18 @@ import numpy as np  # noqa: E402
 
 _BLOCK = 64
 NEVER = 255  # first-hit value meaning "not within the horizon" (uint8 maps: horizons <= 254)
+ARRIVAL_SCALE = 256.0  # arrival times are stored in uint16 units of 1/256 step
 
 
 @nb.njit(parallel=True, cache=True, nogil=True)
-def backup_logodds2(v_next, l_e, out, hit, k, tol, pidx, pw, shifts, e1, e2, lo, sp, adm, maximize, ratio_clamp):
+def backup_logodds2(v_next, l_e, out, hit, arrival, k, tol, pidx, pw, shifts, e1, e2, lo, sp, adm, maximize,
+                    ratio_clamp):
     """One step ``V^t = min{l, opt_{u in U(x)} V^{t+1}(f(z, u))}`` for 2 log-odds estimate axes.
 
     v_next, out: (n_x * n_e,) float32 layers; l_e: (n_e,) float32 target (depends on the estimate
     only); hit: (n_x * n_e,) uint8 first-hit steps, set to ``k`` where still NEVER and ``out <= tol``;
+    arrival: (n_x * n_e,) uint16 arrival time in 1/256 steps where ``hit`` is set: the step at which the
+    straight line through ``(k - 1, v_next - tol)`` and ``(k, out - tol)`` crosses 0 (in (k - 1, k]);
     pidx/pw: (n_x, n_u, n_c) physical stencils; shifts: (n_x, n_u, 2) log-odds shifts; e1, e2: the
     estimate axes' nodes; lo, sp: their lower ends and spacings; adm: (n_x, n_u) admissible controls.
     A cell without an admissible control cannot move and keeps ``l``. Accumulates in float64.
@@ -153,6 +157,10 @@ def backup_logodds2(v_next, l_e, out, hit, k, tol, pidx, pw, shifts, e1, e2, lo,
                 out[s0 + q] = val
                 if hit[s0 + q] == NEVER and out[s0 + q] <= tol:
                     hit[s0 + q] = k
+                    a = np.float64(v_next[s0 + q]) - tol
+                    c = np.float64(out[s0 + q]) - tol
+                    frac = 1.0 if a <= c else a / (a - c)
+                    arrival[s0 + q] = np.uint16(np.int64(np.ceil(((k - 1) + frac) * ARRIVAL_SCALE)))
 
 
 @nb.njit(cache=True)
@@ -170,4 +178,27 @@ def corner_max_hit(hit, idx, w, wmin):
                 if h > m:
                     m = h
         res[p] = m
+    return res
+
+
+@nb.njit(cache=True)
+def arrival_hit(hit, arrival, idx, w, wmin):
+    """Point TTL in steps from the arrival-time map: ``ceil`` of the multilinear interpolation of the
+    corners' arrival times (the level-set crossing of the interpolated value function, to first order);
+    NEVER if a corner with weight above ``wmin`` never arrives."""
+    n, n_c = idx.shape
+    res = np.empty(n, dtype=np.int64)
+    for p in range(n):
+        acc = 0.0
+        never = False
+        for c in range(n_c):
+            if w[p, c] > wmin:
+                if hit[idx[p, c]] == NEVER:
+                    never = True
+                    break
+                acc += w[p, c] * (arrival[idx[p, c]] / ARRIVAL_SCALE)
+        if never:
+            res[p] = NEVER
+        else:
+            res[p] = np.int64(np.ceil(acc - 1e-6))
     return res
