@@ -129,6 +129,9 @@ def cmd_plot(args) -> int:
 
     _check_unit("--prior", args.prior, open_interval=True)
     model = _model(args)
+    if model.config.solver == "compact":
+        raise ValueError(f"reach plot supports the two-goal presets; {args.preset!r} stores first-hit maps only "
+                         "(see experiments/three_way_figure.py for the three-way figure)")
     files = plot_intersection(model, Path(args.out), prior=args.prior, heading=args.heading,
                               strategy=args.strategy, threshold=args.threshold, confidence=args.confidence,
                               cache=not args.no_cache)
