@@ -250,6 +250,8 @@ class _TreeNLP:
                  # measured 12-15% less CPU per solve on this problem, same iterations and successes:
                  "fast_step_computation": "yes", "mumps_permuting_scaling": 0, "mumps_scaling": 0,
                  "mumps_pivot_order": 0}
+        if K >= 3:  # three-way trees: no gradient-based NLP scaling (planner_bench: 21 -> 16 ms, 7.5 -> 6 iterations)
+            ipopt["nlp_scaling_method"] = "none"
         ipopt.update(dict(cfg.ipopt))
         warm = dict(ipopt, max_iter=cfg.max_iter, warm_start_init_point="yes", mu_init=cfg.warm_mu_init,
                     warm_start_bound_push=1e-6, warm_start_mult_bound_push=1e-6,
