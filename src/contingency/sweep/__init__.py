@@ -23,15 +23,17 @@ from __future__ import annotations
 from contingency.sweep.cli import add_sweep_arguments, default_workers, main, spec_from_args, sweep_command
 from contingency.sweep.executors import (SCHEDULER_CONNECT_TIMEOUT_S, DaskExecutor, Executor, InlineExecutor,
                                          PoolExecutor, SweepInterrupted, make_executor)
-from contingency.sweep.expand import (Episode, check_sweep, expand, prior_b_straight, validate_episode_configs,
+from contingency.sweep.expand import (Episode, check_sweep, expand, prior_b_straight, prior_belief, validate_episode_configs,
                                       validate_names)
 from contingency.sweep.run import SweepReport, run_sweep
 from contingency.sweep.runners import (DEFAULT_EPISODE_FN, DEFAULT_WARMUP_FN, EpisodeFn, execute_episode,
                                        import_modules, resolve_episode_fn, run_real_episode, warm_real_episode)
-from contingency.sweep.spec import GOALS, NA_PRIOR, SweepSpec, apply_overrides, default_config_path, load_spec
+from contingency.sweep.spec import GOALS, GOALS_3WAY, NA_PRIOR, SweepSpec, apply_overrides, default_config_path, load_spec
 
 __all__ = [
     "GOALS",
+    "GOALS_3WAY",
+    "prior_belief",
     "NA_PRIOR",
     "DEFAULT_EPISODE_FN",
     "SweepSpec",

@@ -10,7 +10,7 @@ from contingency.store import canonical_json, config_hash
 from contingency.sweep.runners import DEFAULT_EPISODE_FN, EpisodeFn, import_modules, resolve_episode_fn
 from contingency.sweep.spec import _RESERVED, GOALS, NA_PRIOR, SweepSpec
 
-__all__ = ["Episode", "prior_b_straight", "expand", "validate_names", "check_sweep", "validate_episode_configs"]
+__all__ = ["Episode", "prior_b_straight", "prior_belief", "expand", "validate_names", "check_sweep", "validate_episode_configs"]
 
 
 # ------------------------------------------------------------------------------------ expansion
@@ -30,6 +30,15 @@ def prior_b_straight(goal: str, p_true: float) -> float:
     return p_true if goal == "straight" else 1.0 - p_true
 
 
+def prior_belief(goal: str, p_true: float | None, goals: tuple) -> list[float]:
+    """Initial belief over ``goals`` with ``p_true`` on the true goal and the rest split equally
+    (``p_true=None``: uniform), for scenes with more than two goals."""
+    n = len(goals)
+    if p_true is None:
+        return [1.0 / n] * n
+    return [p_true if g == goal else (1.0 - p_true) / (n - 1) for g in goals]
+
+
 def expand(spec: SweepSpec, salt: str = "") -> list[Episode]:
     """All episodes of ``spec`` in a fixed order (seed outermost, so any prefix covers every cell).
 
@@ -45,7 +54,11 @@ def expand(spec: SweepSpec, salt: str = "") -> list[Episode]:
                 for planner in spec.planners:
                     kinds = [(NA_PRIOR, None)] if planner in spec.prior_independent else list(spec.priors.items())
                     for kind, p_true in kinds:
-                        b = 0.5 if p_true is None else prior_b_straight(goal, p_true)
+                        scene_goals = tuple(spec.episode.get("goals", GOALS))
+                        if len(scene_goals) > 2:
+                            b = prior_belief(goal, p_true, scene_goals)[0]
+                        else:
+                            b = 0.5 if p_true is None else prior_b_straight(goal, p_true)
                         for driver in spec.drivers:
                             key: dict[str, Any] = {"planner": planner, "prior": kind, "goal": goal,
                                                    "driver": driver, "seed": seed}
@@ -55,6 +68,8 @@ def expand(spec: SweepSpec, salt: str = "") -> list[Episode]:
                                 key[fname] = lname
                                 params[fname] = value
                             params.update(spec.episode)
+                            if len(scene_goals) > 2:  # three-way: the full initial belief
+                                params["belief0"] = prior_belief(goal, p_true, scene_goals)
                             h = config_hash(params, salt=spec.salt + "|" + salt)
                             out.append(Episode(key=key, params=params, config_hash=h))
     if len({e.config_hash for e in out}) != len(out):

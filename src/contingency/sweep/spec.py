@@ -11,14 +11,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
-__all__ = ["GOALS", "NA_PRIOR", "SweepSpec", "apply_overrides", "load_spec", "default_config_path"]
+__all__ = ["GOALS", "GOALS_3WAY", "NA_PRIOR", "SweepSpec", "apply_overrides", "load_spec", "default_config_path"]
 
 GOALS = ("straight", "left")
+GOALS_3WAY = ("straight", "left", "right")  # scene.goals = [...]: three-way intent (issue 14)
 NA_PRIOR = "n/a"
 _RESERVED = ("planner", "goal", "prior", "driver", "seed")
 _TOP_KEYS = {
     "name", "description", "planners", "prior_independent", "drivers", "goals", "priors", "levels",
-    "seeds", "seed_base", "episode", "salt", "imports", "warm_by",
+    "seeds", "seed_base", "episode", "salt", "imports", "warm_by", "scene",
 }
 
 
@@ -51,9 +52,19 @@ class SweepSpec:
         planners = _names(raw.get("planners"), "planners", source)
         drivers = _names(raw.get("drivers"), "drivers", source)
         goals = _names(raw.get("goals", list(GOALS)), "goals", source)
-        bad = [g for g in goals if g not in GOALS]
+        scene = raw.get("scene", {})
+        if not isinstance(scene, Mapping) or set(scene) - {"goals"}:
+            raise ValueError(f"{source}: scene must be a table with the key 'goals' only, got {scene!r}")
+        scene_goals = GOALS
+        if "goals" in scene:  # the hypotheses of every episode; the true goal is swept over all of them
+            scene_goals = _names(scene["goals"], "scene.goals", source)
+            if scene_goals not in (GOALS, GOALS_3WAY):
+                raise ValueError(f"{source}: scene.goals must be {list(GOALS)} or {list(GOALS_3WAY)}, "
+                                 f"got {list(scene_goals)}")
+            goals = scene_goals
+        bad = [g for g in goals if g not in scene_goals]
         if bad:
-            raise ValueError(f"{source}: goals {bad} unknown; allowed: {list(GOALS)}")
+            raise ValueError(f"{source}: goals {bad} unknown; allowed: {list(scene_goals)}")
         prior_indep = _names(raw.get("prior_independent", ["safeguard-all"]), "prior_independent", source,
                              allow_empty=True)
         priors_raw = raw.get("priors", {"correct": 0.8, "incorrect": 0.2, "uniform": 0.5})
@@ -81,6 +92,10 @@ class SweepSpec:
         episode = raw.get("episode", {})
         if not isinstance(episode, Mapping):
             raise ValueError(f"{source}: episode must be a table of fixed EpisodeConfig fields")
+        if scene_goals != GOALS:
+            if "goals" in episode and tuple(episode["goals"]) != scene_goals:
+                raise ValueError(f"{source}: episode.goals contradicts scene.goals")
+            episode = {**episode, "goals": list(scene_goals)}
         clash = sorted(set(episode) & (set(_RESERVED) | set(levels)))
         if clash:
             raise ValueError(f"{source}: episode fields {clash} are sweep axes; set them in their own key")

@@ -1,0 +1,204 @@
+"""Numba kernel of the backward recurrence for a log-odds Bayes learner over 2 estimate axes (K = 3).
+
+For a log-odds Bayes learner the estimate update is ``e' = e + shift(x, u)``: one shift per
+(physical cell, control), independent of the estimate. The estimate stencil of node ``(i, j)`` is
+therefore the same offset and fractional weights for every node of a cell, except where the shifted
+coordinate is clamped at an axis end. :func:`backup_logodds2` recomputes those per-axis stencils
+(``n1 + n2`` numbers per (cell, control)) instead of reading per-node tables, so a 5-D solve needs
+only two value layers and the first-hit map in memory.
+
+Layout (as :mod:`reach.kernels`): joint node ``s = ix * n_e + i * n2 + j`` (physical cell ``ix``,
+estimate node ``(i, j)`` with ``n_e = n1 * n2``). Stencils use the same floating-point operations
+as :func:`reach.kernels.estimate_stencils` (``t = (e_i + shift - lo) / spacing``, clamped onto the
+axis, base ``min(floor(t), n - 2)``), so the tables are those of the generic path.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "passive")  # see reach.kernels
+
+import numba as nb  # noqa: E402
+import numpy as np  # noqa: E402
+
+_BLOCK = 64
+NEVER = 255  # first-hit value meaning "not within the horizon" (uint8 maps: horizons <= 254)
+ARRIVAL_SCALE = 256.0  # arrival times are stored in uint16 units of 1/256 step
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def backup_logodds2(v_next, l_e, out, hit, arrival, k, tol, pidx, pw, shifts, e1, e2, lo, sp, adm, maximize,
+                    ratio_clamp):
+    """One step ``V^t = min{l, opt_{u in U(x)} V^{t+1}(f(z, u))}`` for 2 log-odds estimate axes.
+
+    v_next, out: (n_x * n_e,) float32 layers; l_e: (n_e,) float32 target (depends on the estimate
+    only); hit: (n_x * n_e,) uint8 first-hit steps, set to ``k`` where still NEVER and ``out <= tol``;
+    arrival: (n_x * n_e,) uint16 arrival time in 1/256 steps where ``hit`` is set: the step at which the
+    straight line through ``(k - 1, v_next - tol)`` and ``(k, out - tol)`` crosses 0 (in (k - 1, k]);
+    pidx/pw: (n_x, n_u, n_c) physical stencils; shifts: (n_x, n_u, 2) log-odds shifts; e1, e2: the
+    estimate axes' nodes; lo, sp: their lower ends and spacings; adm: (n_x, n_u) admissible controls.
+    A cell without an admissible control cannot move and keeps ``l``. Accumulates in float64.
+
+    ratio_clamp: a next estimate above an axis' upper end is first moved down by the same amount in
+    both coordinates until it is inside (keeping ``e1 - e2 = log b1 / b2``, i.e. only the
+    reference hypothesis' tiny belief is raised), then clamped per axis; False: per-axis clamping
+    only (as :func:`reach.solve`), which maps every state where both hypotheses 1 and 2 dwarf the
+    reference onto the corner ``b1 = b2`` and can make a goal unlearnable on the grid.
+    """
+    n_x, n_u, n_c = pidx.shape
+    n1 = e1.shape[0]
+    n2 = e2.shape[0]
+    n_e = n1 * n2
+    n_b = (n_x + _BLOCK - 1) // _BLOCK
+    hi0 = lo[0] + (n1 - 1) * sp[0]
+    hi1 = lo[1] + (n2 - 1) * sp[1]
+    for b in nb.prange(n_b):
+        line = np.empty(n_e, dtype=np.float64)
+        best = np.empty(n_e, dtype=np.float64)
+        tmp = np.empty(n_e, dtype=np.float64)
+        cand = np.empty(n_e, dtype=np.float64)
+        b1 = np.empty(n1, dtype=np.int64)
+        w1 = np.empty(n1, dtype=np.float64)
+        b2 = np.empty(n2, dtype=np.int64)
+        w2 = np.empty(n2, dtype=np.float64)
+        for ix in range(b * _BLOCK, min(n_x, (b + 1) * _BLOCK)):
+            moved = False
+            for u in range(n_u):
+                if not adm[ix, u]:
+                    continue
+                # stage 1: the physically interpolated estimate plane W (contiguous rows)
+                c0 = 0
+                while c0 < n_c - 1 and pw[ix, u, c0] == 0.0:
+                    c0 += 1
+                r = pidx[ix, u, c0] * n_e
+                w = np.float64(pw[ix, u, c0])
+                vr = v_next[r : r + n_e]
+                for j in range(n_e):
+                    line[j] = w * vr[j]
+                for c in range(c0 + 1, n_c):
+                    w = np.float64(pw[ix, u, c])
+                    if w == 0.0:
+                        continue
+                    r = pidx[ix, u, c] * n_e
+                    vr = v_next[r : r + n_e]
+                    for j in range(n_e):
+                        line[j] += w * vr[j]
+                # stage 2: per-axis stencils of the shifted estimate (same for every node of the cell)
+                s1 = shifts[ix, u, 0]
+                s2 = shifts[ix, u, 1]
+                for i in range(n1):
+                    t = (e1[i] + s1 - lo[0]) / sp[0]
+                    t = min(max(t, 0.0), n1 - 1.0)
+                    ib = min(np.int64(np.floor(t)), n1 - 2)
+                    b1[i] = ib
+                    w1[i] = t - ib
+                for j in range(n2):
+                    t = (e2[j] + s2 - lo[1]) / sp[1]
+                    t = min(max(t, 0.0), n2 - 1.0)
+                    jb = min(np.int64(np.floor(t)), n2 - 2)
+                    b2[j] = jb
+                    w2[j] = t - jb
+                # separable multilinear gather: along axis 2 within every row, then along axis 1
+                for i in range(n1):
+                    r0 = i * n2
+                    for j in range(n2):
+                        cj = r0 + b2[j]
+                        wb = w2[j]
+                        tmp[r0 + j] = (1.0 - wb) * line[cj] + wb * line[cj + 1]
+                for i in range(n1):
+                    ra = b1[i] * n2
+                    rb = ra + n2
+                    wa = w1[i]
+                    q0 = i * n2
+                    for j in range(n2):
+                        cand[q0 + j] = (1.0 - wa) * tmp[ra + j] + wa * tmp[rb + j]
+                if ratio_clamp:  # nodes whose next estimate leaves an upper end: ratio-keeping clamp
+                    i_s = n1
+                    while i_s > 0 and e1[i_s - 1] + s1 > hi0:
+                        i_s -= 1
+                    j_s = n2
+                    while j_s > 0 and e2[j_s - 1] + s2 > hi1:
+                        j_s -= 1
+                    if i_s < n1 or j_s < n2:
+                        for i in range(n1):
+                            j0 = 0 if i >= i_s else j_s
+                            for j in range(j0, n2):
+                                x1 = e1[i] + s1
+                                x2 = e2[j] + s2
+                                m = max(x1 - hi0, x2 - hi1)
+                                if m > 0.0:
+                                    x1 -= m
+                                    x2 -= m
+                                t = min(max((x1 - lo[0]) / sp[0], 0.0), n1 - 1.0)
+                                ib = min(np.int64(np.floor(t)), n1 - 2)
+                                wa = t - ib
+                                t = min(max((x2 - lo[1]) / sp[1], 0.0), n2 - 1.0)
+                                jb = min(np.int64(np.floor(t)), n2 - 2)
+                                wb = t - jb
+                                r0 = ib * n2 + jb
+                                va = (1.0 - wb) * line[r0] + wb * line[r0 + 1]
+                                vb = (1.0 - wb) * line[r0 + n2] + wb * line[r0 + n2 + 1]
+                                cand[i * n2 + j] = (1.0 - wa) * va + wa * vb
+                if not moved:
+                    for q in range(n_e):
+                        best[q] = cand[q]
+                elif maximize:
+                    for q in range(n_e):
+                        best[q] = max(best[q], cand[q])
+                else:
+                    for q in range(n_e):
+                        best[q] = min(best[q], cand[q])
+                moved = True
+            s0 = ix * n_e
+            for q in range(n_e):
+                val = l_e[q]
+                if moved and best[q] < val:
+                    val = best[q]
+                out[s0 + q] = val
+                if hit[s0 + q] == NEVER and out[s0 + q] <= tol:
+                    hit[s0 + q] = k
+                    a = np.float64(v_next[s0 + q]) - tol
+                    c = np.float64(out[s0 + q]) - tol
+                    frac = 1.0 if a <= c else a / (a - c)
+                    arrival[s0 + q] = np.uint16(np.int64(np.ceil(((k - 1) + frac) * ARRIVAL_SCALE)))
+
+
+@nb.njit(cache=True)
+def corner_max_hit(hit, idx, w, wmin):
+    """Point TTL in steps from a first-hit map: max of ``hit`` over the stencil corners whose weight
+    exceeds ``wmin`` (NEVER if any such corner is NEVER). ``idx``, ``w``: (N, C). An upper bound of
+    the first step at which the interpolated value is ``<= tol`` (every such corner has hit then)."""
+    n, n_c = idx.shape
+    res = np.empty(n, dtype=np.int64)
+    for p in range(n):
+        m = 0
+        for c in range(n_c):
+            if w[p, c] > wmin:
+                h = np.int64(hit[idx[p, c]])
+                if h > m:
+                    m = h
+        res[p] = m
+    return res
+
+
+@nb.njit(cache=True)
+def arrival_hit(hit, arrival, idx, w, wmin):
+    """Point TTL in steps from the arrival-time map: ``ceil`` of the multilinear interpolation of the
+    corners' arrival times (the level-set crossing of the interpolated value function, to first order);
+    NEVER if a corner with weight above ``wmin`` never arrives."""
+    n, n_c = idx.shape
+    res = np.empty(n, dtype=np.int64)
+    for p in range(n):
+        acc = 0.0
+        never = False
+        for c in range(n_c):
+            if w[p, c] > wmin:
+                if hit[idx[p, c]] == NEVER:
+                    never = True
+                    break
+                acc += w[p, c] * (arrival[idx[p, c]] / ARRIVAL_SCALE)
+        if never:
+            res[p] = NEVER
+        else:
+            res[p] = np.int64(np.ceil(acc - 1e-6))
+    return res
