@@ -111,13 +111,17 @@ def cmd_ttl(args) -> int:
 
 def _exact_row(model, args, z) -> list:
     """Exact TTL (s) per goal at joint state ``z`` (``reach.exact_ttl`` of the model's own game)."""
-    from .exact import exact_ttl
+    from .exact import FrontierBudgetExceeded, exact_ttl
 
     out = []
     for k in range(len(model.goal_names)):
         q = model.query(k, args.strategy, args.threshold, args.confidence)
-        out.append(float(exact_ttl(model.system, q, z, model.config.steps, model.config.tol,
-                                   max_nodes=args.max_nodes)[0]))
+        try:
+            out.append(float(exact_ttl(model.system, q, z, model.config.steps, model.config.tol,
+                                       max_nodes=args.max_nodes)[0]))
+        except FrontierBudgetExceeded as exc:
+            raise ValueError(f"--exact: the exact search for goal {model.goal_names[k]!r} outgrew --max-nodes "
+                             f"{args.max_nodes} ({exc}); raise --max-nodes") from None
     return out
 
 
@@ -200,6 +204,12 @@ def _cmd_ttl_beliefs(args) -> int:
     sols = [model.solve(k, args.strategy, args.threshold, args.confidence, cache=not args.no_cache)
             for k in range(n)]
     rows = ttl_rows(model, sols, beliefs)
+    if args.exact:  # the exact worst case of every goal (reach.exact_ttl); the branch time is their max
+        for r, b in zip(rows, beliefs):
+            z = model.joint_state(model.config.start, np.asarray(b, dtype=float))[None]
+            ex = _exact_row(model, args, z)
+            r["ttl_exact_s"] = {g: _finite_or_none(v) for g, v in zip(model.goal_names, ex)}
+            r["branch_time_s"] = _finite_or_none(max(ex))
     out = {"preset": args.preset, "dt_s": model.dt, "steps": model.config.steps, "strategy": args.strategy,
            "threshold": args.threshold, "confidence": args.confidence, "goal_names": list(model.goal_names),
            "human_start": list(model.config.start), "results": rows, "wall_s": round(time.perf_counter() - t0, 3)}
