@@ -28,3 +28,16 @@ def test_readme_has_exactly_two_setup_commands_and_ci_runs_the_test_one():
     assert "contingency table --quick" in cmds[0]
     ci = (README.parent / ".ci" / "run").read_text()
     assert cmds[1].strip() in ci
+
+
+def test_readme_layout_names_every_module():
+    """The layout block names every module of both packages and every experiment script (a newcomer
+    finds each concept by its name)."""
+    text = README.read_text()
+    layout = text.split("## Layout", 1)[1].split("```", 2)[1]
+    root = README.parent
+    files = [p for pkg in ("src/reach", "src/contingency") for p in (root / pkg).rglob("*.py")
+             if p.name != "__init__.py"]
+    files += list((root / "experiments").glob("*.py")) + list((root / "experiments" / "benchmarks").glob("*.py"))
+    missing = sorted(str(p.relative_to(root)) for p in files if p.name not in layout)
+    assert not missing, f"README layout does not name: {missing}"
