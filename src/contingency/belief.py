@@ -198,10 +198,4 @@ class BeliefTracker:
         }
 
 
-def human_in_goal(model, x_h: np.ndarray, goal_index: int) -> bool:
-    """Whether the human state (3,) lies in the model's region of goal ``goal_index`` (False if the model
-    has no goal regions): past it the analysed model has ended and the belief is no longer updated."""
-    fn = getattr(model, "in_goal", None) or getattr(getattr(model, "human", None), "in_goal", None)
-    if fn is None:
-        return False
-    return bool(np.asarray(fn(np.asarray(x_h, dtype=float)[None], goal_index)).ravel()[0])
+from contingency.human_model import in_goal as human_in_goal  # noqa: E402  (the one goal-region test)

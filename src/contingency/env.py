@@ -10,8 +10,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from contingency.belief import human_in_goal
-from contingency.world import IntersectionWorld, WorldConfig, load_human_model, model_step_fn
+from contingency.human_model import in_goal as human_in_goal
+from contingency.human_model import load_human_model, start_pose
+from contingency.world import IntersectionWorld, WorldConfig, model_step_fn
 
 __all__ = ["IntersectionEnv"]
 
@@ -60,10 +61,8 @@ class IntersectionEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         if world_config is None:  # the human starts where the model does (as in run_episode)
-            start = getattr(self.model, "human_start", None)
-            if start is None:
-                start = getattr(getattr(self.model, "config", None), "start", None)
-            wkw = {} if start is None else {"human_start": tuple(float(v) for v in start)}
+            start = start_pose(self.model)
+            wkw = {} if start is None else {"human_start": start}
             world_config = WorldConfig(robot_speed=robot_speed, **wkw)
         base = world_config
         if abs(base.model_dt - float(self.model.dt)) > 1e-12:

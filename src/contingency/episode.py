@@ -55,7 +55,8 @@ import numpy as np
 
 from contingency.belief import BeliefTracker
 from contingency.drivers import DriverContext, available_drivers, make_driver
-from contingency.world import IntersectionWorld, WorldConfig, load_human_model, model_step_fn
+from contingency.human_model import in_goal, load_human_model, start_pose
+from contingency.world import IntersectionWorld, WorldConfig, model_step_fn
 
 __all__ = ["EpisodeConfig", "EpisodeRecord", "run_episode", "get_oracle", "TIMING_FIELDS"]
 
@@ -358,14 +359,6 @@ def _planner_belief(b: np.ndarray) -> np.ndarray:
     return clip_belief(b, BELIEF_EPS)
 
 
-def _in_goal(model, x_h: np.ndarray, goal_index: int) -> bool:
-    """Whether the human state lies in the model's region of goal ``goal_index`` (False if unknown)."""
-    fn = getattr(model, "in_goal", None) or getattr(getattr(model, "human", None), "in_goal", None)
-    if fn is None:
-        return False
-    return bool(np.asarray(fn(np.asarray(x_h, dtype=float)[None], goal_index)).ravel()[0])
-
-
 def _timing(planner, model_dt: float, n_substeps: int | None) -> tuple[int, int, bool]:
     """Control period (in model steps), simulator frames per model step, and whether the planner's own
     Euler frames coincide with the simulator's (then its plans execute exactly as predicted).
@@ -459,9 +452,7 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
     planner = _build_planner(cfg, model, oracle_factory)
     planner.reset()
     period, n_sub, exact = _timing(planner, dt, cfg.n_substeps)
-    human_start = cfg.human_start or getattr(model, "human_start", None)
-    if human_start is None:  # reach's IntersectionModel keeps it in its config
-        human_start = getattr(getattr(model, "config", None), "start", None)
+    human_start = cfg.human_start or start_pose(model)
     wkw = {} if human_start is None else {"human_start": tuple(np.asarray(human_start, float))}
     if cfg.robot_start is not None:
         wkw["robot_start"] = cfg.robot_start
@@ -576,7 +567,7 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
         min_dist = min(min_dist, step.min_distance_m)
         if conf_t is None and b_new[goal_index] >= cfg.confidence:
             conf_t = step.time_s
-        if human_goal_t is None and _in_goal(model, x_h, goal_index):
+        if human_goal_t is None and in_goal(model, x_h, goal_index):
             human_goal_t = step.time_s
         applied.append([float(v) for v in step.applied_action])
         if step.crashed:

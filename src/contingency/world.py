@@ -319,19 +319,8 @@ def highway_env_class_state() -> dict:
     return snap
 
 
-# ---- the human model -------------------------------------------------------------------------------------
-_MODELS: dict = {}
-
-
-def load_human_model(human_speed: float | None = None, preset: str = "highway"):
-    """The ``reach`` intersection model for ``preset`` (cached per process; speed in m/s, None = preset's)."""
-    key = (preset, None if human_speed is None else float(human_speed))
-    if key not in _MODELS:
-        from reach.scenarios.intersection import build_model
-
-        kw = {} if human_speed is None else {"human_speed": float(human_speed)}
-        _MODELS[key] = build_model(preset=preset, **kw)
-    return _MODELS[key]
+# ---- the human model (contingency.human_model) -------------------------------------------------------
+from contingency.human_model import load_human_model  # noqa: E402  (its one cache; re-exported here)
 
 
 def model_step_fn(model) -> StepFn:

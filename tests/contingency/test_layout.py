@@ -95,3 +95,22 @@ def test_every_executor_runs_todo_and_records_each_result():
 
 def _double_seed(params):
     return {"twice": 2 * params["seed"]}
+
+
+def test_human_model_protocol_is_the_one_boundary():
+    """reach's intersection model and the tests' stand-in both satisfy contingency.human_model.HumanModel;
+    start_pose / in_goal read either; load_human_model is one per-process cache."""
+    import numpy as np
+    from standins import StandInModel
+
+    from contingency.human_model import HumanModel, in_goal, load_human_model, start_pose
+
+    reach_model = load_human_model(None, preset="highway")
+    assert load_human_model(None, preset="highway") is reach_model
+    for m in (reach_model, StandInModel()):
+        assert isinstance(m, HumanModel)
+    assert start_pose(reach_model) == tuple(reach_model.config.start)
+    assert start_pose(StandInModel()) == StandInModel.human_start
+    assert in_goal(reach_model, np.array([-2.0, 14.0, np.pi / 2]), 0)  # inside the straight goal's region
+    assert not in_goal(reach_model, np.array([-2.0, -25.0, np.pi / 2]), 0)
+    assert not in_goal(StandInModel(), np.zeros(3), 0)  # no goal regions: never "reached"

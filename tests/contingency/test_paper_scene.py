@@ -226,3 +226,17 @@ def test_same_seeds_give_the_same_paper_table(tmp_path, monkeypatch):
     assert tables[0] == tables[1]
     assert {(r["planner"], r["branch_policy"]) for r in tables[0]} == {
         ("spline-search", "heuristic"), ("spline-search", "safeguard-all"), ("contingency", "heuristic")}
+
+
+def test_paper_branch_time_is_the_papers_grid_ttl():
+    """Table I's max-TTL branch time is the reference grid's 1.3362 s for every prior (the paper's own
+    computation); the exact worst case of the same model is one step longer at priors 0.5 and 0.8."""
+    from contingency.scenes import paper_model, paper_ttl_s
+    from reach.scenarios.intersection import ttl_oracle
+
+    for p in (0.2, 0.5, 0.8):
+        assert paper_ttl_s(p)["max"] == pytest.approx(1.3362, abs=1e-4)
+    exact = ttl_oracle(paper_model(), exact=True)
+    from contingency.scenes import PAPER
+
+    assert exact.branch_time_s(np.asarray(PAPER.human_start), np.array([0.5, 0.5])) == pytest.approx(1.4253, abs=1e-4)
