@@ -193,3 +193,24 @@ def test_highway_exact_ttl_from_the_lane_start():
     z = np.stack([model.joint_state((-1.5, -25.0, np.pi / 2), p) for p in (0.2, 0.8)])
     np.testing.assert_array_equal(reach.exact_ttl_steps(model.system, q, z, c.steps, c.tol),
                                   exact_first_hit_steps(model.system, q, z, c.steps, c.tol))
+
+
+def test_concurrent_cache_writes_do_not_collide(tmp_path):
+    """Two processes that compute the same cache entries at once (a sweep's workers) both succeed: each
+    writes its own temporary file and publishes it atomically (a shared '.tmp' name made one of them
+    fail with FileNotFoundError)."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("from reach.scenarios.intersection import build_model\n"
+            "m = build_model('reference')\n"
+            "for k in (0, 1):\n"
+            "    m.solve(k)\n")
+    env = {**os.environ, "REACH_CACHE_DIR": str(tmp_path)}
+    procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stderr=subprocess.PIPE, text=True)
+             for _ in range(3)]
+    errs = [p.communicate(timeout=600)[1] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0, 0], errs
+    assert not list(tmp_path.glob("*.tmp")), "temporary files left behind"
+    assert len(list(tmp_path.glob("intersection-V-*.npz"))) == 2

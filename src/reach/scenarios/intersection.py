@@ -297,13 +297,21 @@ class IntersectionModel:
         sol = solve(self.system, self.grid, q, self.config.steps, mode=self.config.mode, tol=self.config.tol,
                     config=user)
         if cache:
-            tmp = path.with_suffix(".tmp")
+            tmp = _unique_tmp(path)
             sol.save(tmp)
             os.replace(tmp, path)
         return sol
 
     def joint_state(self, x_h: Sequence[float], prior) -> np.ndarray:
         return np.concatenate([np.asarray(x_h, dtype=float), self.estimate(prior)])
+
+
+def _unique_tmp(path: Path) -> Path:
+    """A temporary name beside ``path`` that no other process or thread uses (processes that compute the
+    same cache entry at once each write their own file; ``os.replace`` then publishes one atomically)."""
+    import threading
+
+    return path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
 
 
 def cache_dir() -> Path:
@@ -345,7 +353,7 @@ def _cached_human(c: IntersectionConfig, axes) -> DubinsHuman:
                       stacklevel=2)
         q = None
     if q is None:
-        tmp = path.with_name(path.name + ".tmp")
+        tmp = _unique_tmp(path)
         with open(tmp, "wb") as fh:
             np.save(fh, human.q)
         os.replace(tmp, path)
@@ -505,7 +513,7 @@ def solve_margin_model(model: IntersectionModel, goal: int, strategy: str = "max
     sol = solve_margin(model.system, model.human.axes, q, c.steps, tol=c.tol,
                        config={"intersection": c.to_dict(), "goal": goal, "threshold": threshold})
     if cache:
-        tmp = path.with_suffix(".tmp")
+        tmp = _unique_tmp(path)
         sol.save(tmp)
         os.replace(tmp, path)
     return sol
