@@ -49,9 +49,9 @@ class Coast(Planner):
 
 @pytest.fixture
 def stand_in(monkeypatch):
-    import contingency.world as world
+    import contingency.human_model as human_model
 
-    monkeypatch.setitem(world._MODELS, ("highway", None), StandInModel())
+    monkeypatch.setitem(human_model._MODELS, ("highway", None), StandInModel())
     if "test-coast" not in available_planners():
         register_planner("test-coast", Coast)
 
