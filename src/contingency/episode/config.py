@@ -1,0 +1,167 @@
+"""The episode configuration (:class:`EpisodeConfig`): one validated, frozen, JSON-able record of
+everything an episode depends on. Speeds in m/s, times in s, poses (x m, y m, heading rad) in
+highway-env's intersection frame."""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from contingency.drivers import available_drivers
+
+__all__ = ["EpisodeConfig", "GOALS", "GOALS_3WAY", "EXECUTIONS", "TTL_PLANNERS"]
+
+GOALS = ("straight", "left")
+GOALS_3WAY = ("straight", "left", "right")  # EpisodeConfig(goals=GOALS_3WAY): three-way intent (issue 14)
+EXECUTIONS = ("receding", "commit")
+TTL_PLANNERS = ("max-ttl", "adaptive-ttl")
+"""Planners whose branch time is the worst-case TTL (``branch_time_used_s``, ``guarantee_held``)."""
+
+
+def _check_range(name: str, value: float, lo: float, hi: float, open_lo: bool = False) -> float:
+    br = "(" if open_lo else "["
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a number in {br}{lo}, {hi}], got {value!r}")
+    v = float(value)
+    ok = np.isfinite(v) and (v > lo if open_lo else v >= lo) and v <= hi
+    if not ok:
+        raise ValueError(f"{name} must be in {br}{lo}, {hi}], got {value!r}")
+    return v
+
+
+def _is_int(value: Any) -> bool:
+    """An integer that is not a bool (floats with an integer value are accepted, as before)."""
+    if isinstance(value, (bool, np.bool_)):
+        return False
+    if isinstance(value, (int, np.integer)):
+        return True
+    return isinstance(value, (float, np.floating)) and math.isfinite(value) and float(value).is_integer()
+
+
+@dataclass(frozen=True)
+class EpisodeConfig:
+    """One episode. Speeds in m/s, times in s; ``prior`` = b("straight") at t = 0 (open interval (0, 1)).
+
+    ``goal``: the human's true goal. ``human_speed=None``: the model preset's speed.
+    ``confidence``: belief level in the true goal whose first crossing is recorded; with ``threshold``
+    (the legal set ``U^t = {u : P(u | x, g*) >= threshold}``) it also configures the TTL oracle.
+    ``planner_options``: keyword arguments for ``make_planner`` (stored sorted, as pairs).
+    ``n_substeps``: simulator frames per model step; None = chosen so that the planner's Euler frames
+    are whole numbers of simulator frames (see ``_timing``).
+    ``human_start``: (x, y, phi) of the human; None = the model's start (``model.config.start``).
+    ``robot_start``: (x, y, heading) of the robot; None = ``WorldConfig``'s default (see
+    :data:`contingency.world.DEFAULT_ROBOT_START`).
+    ``execution``: "receding" (replan every control period, the default) or "commit" (plan once at
+    t = 0, execute the shared segment, take the argmax-belief branch at the branch time, open loop);
+    see the module docstring.
+    ``scene``: "highway" (default, this module) or "paper" (the reference's Table I scene and protocol,
+    :mod:`contingency.paper_episode`; speeds are the cars' initial speeds there).
+    """
+
+    planner: str = "max-ttl"
+    goal: str = "straight"
+    prior: float = 0.5
+    driver: str = "noisily-rational"
+    seed: int = 0
+    robot_speed: float = 6.0
+    human_speed: float | None = None
+    duration_s: float = 8.0
+    confidence: float = 0.9
+    threshold: float = 0.27
+    n_substeps: int | None = None
+    background_cars: int = 0
+    stop_at_goal: bool = True
+    human_start: tuple | None = None
+    robot_start: tuple | None = None
+    planner_options: tuple = ()
+    execution: str = "receding"
+    scene: str = "highway"
+    goals: tuple = GOALS  # the hypotheses: GOALS, or GOALS_3WAY (reach preset "highway-3way")
+    belief0: tuple | None = None  # initial belief over ``goals``; None: (prior, 1 - prior), or for three
+    #                               goals b(straight) = prior and the rest split equally
+
+    def __post_init__(self) -> None:
+        from contingency.scenes import SCENES
+
+        if self.scene not in SCENES:
+            raise ValueError(f"scene must be one of {SCENES}, got {self.scene!r}")
+        if self.execution not in EXECUTIONS:
+            raise ValueError(f"execution must be one of {EXECUTIONS}, got {self.execution!r}")
+        if not isinstance(self.planner, str) or not self.planner:
+            raise ValueError(f"planner must be a non-empty name, got {self.planner!r}")
+        goals = (self.goals,) if isinstance(self.goals, str) else tuple(str(g) for g in self.goals)
+        if goals not in (GOALS, GOALS_3WAY):
+            raise ValueError(f"goals must be {list(GOALS)} or {list(GOALS_3WAY)}, got {list(goals)!r}")
+        object.__setattr__(self, "goals", goals)
+        if self.goal not in goals:
+            raise ValueError(f"goal must be one of {goals}, got {self.goal!r}")
+        if self.belief0 is not None:
+            b0 = np.asarray(self.belief0, dtype=float).ravel()
+            if b0.shape != (len(goals),) or not np.all(np.isfinite(b0) & (b0 > 0) & (b0 < 1)) \
+                    or abs(b0.sum() - 1.0) > 1e-6:
+                raise ValueError(f"belief0 must be {len(goals)} probabilities in (0, 1) summing to 1, "
+                                 f"got {self.belief0!r}")
+            object.__setattr__(self, "belief0", tuple(float(v) for v in b0 / b0.sum()))
+            object.__setattr__(self, "prior", float(b0[0] / b0.sum()))
+        if (isinstance(self.prior, (bool, np.bool_)) or not isinstance(self.prior, (int, float, np.number))
+                or not 0.0 < float(self.prior) < 1.0):
+            raise ValueError(f"prior must lie in the open interval (0, 1), got {self.prior!r}")
+        object.__setattr__(self, "prior", float(self.prior))
+        if self.driver not in available_drivers():
+            raise ValueError(f"unknown driver {self.driver!r}; valid drivers: {', '.join(available_drivers())}")
+        if not _is_int(self.seed) or not 0 <= self.seed < 2**63:
+            raise ValueError(f"seed must be an integer in [0, 2**63), got {self.seed!r}")
+        object.__setattr__(self, "seed", int(self.seed))
+        object.__setattr__(self, "robot_speed", _check_range("robot_speed", self.robot_speed, 0.0, 20.0))
+        if self.human_speed is not None:
+            object.__setattr__(self, "human_speed", _check_range("human_speed", self.human_speed, 0.0, 20.0, True))
+        object.__setattr__(self, "duration_s", _check_range("duration_s", self.duration_s, 0.0, 120.0, True))
+        object.__setattr__(self, "confidence", _check_range("confidence", self.confidence, 0.5, 1.0, True))
+        if not self.confidence < 1.0:
+            raise ValueError(f"confidence must be in (0.5, 1), got {self.confidence!r}")
+        object.__setattr__(self, "threshold", _check_range("threshold", self.threshold, 0.0, 1.0))
+        if self.n_substeps is not None and (not _is_int(self.n_substeps) or not 1 <= self.n_substeps <= 100):
+            raise ValueError(f"n_substeps must be None (auto) or an integer in [1, 100], got {self.n_substeps!r}")
+        if not _is_int(self.background_cars) or not 0 <= self.background_cars <= 20:
+            raise ValueError(f"background_cars must be an integer in [0, 20], got {self.background_cars!r}")
+        if not isinstance(self.stop_at_goal, (bool, np.bool_)):
+            raise ValueError(f"stop_at_goal must be true or false, got {self.stop_at_goal!r}")
+        object.__setattr__(self, "stop_at_goal", bool(self.stop_at_goal))
+        for name in ("human_start", "robot_start"):
+            pose = getattr(self, name)
+            if pose is not None:
+                try:
+                    arr = np.asarray(pose, dtype=float)
+                except (TypeError, ValueError):
+                    arr = np.full(0, np.nan)
+                if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+                    raise ValueError(f"{name} must be None or a finite (x m, y m, heading rad), got {pose!r}")
+                object.__setattr__(self, name, tuple(float(v) for v in arr))
+        opts = self.planner_options
+        if isinstance(opts, Mapping):
+            opts = tuple(sorted(opts.items()))
+        try:
+            opts = tuple((str(k), v) for k, v in opts)
+        except (TypeError, ValueError):
+            raise ValueError("planner_options must be a mapping or (name, value) pairs") from None
+        object.__setattr__(self, "planner_options", opts)
+
+    def to_dict(self) -> dict:
+        """JSON-able dict of the configuration (``planner_options`` as a dict)."""
+        d = asdict(self)
+        d["planner_options"] = dict(self.planner_options)
+        if self.goals == GOALS and self.belief0 is None:  # two-goal records stay as they were
+            d.pop("goals")
+            d.pop("belief0")
+        return d
+
+    def initial_belief(self) -> np.ndarray:
+        """The belief over ``goals`` at t = 0 (see ``belief0``)."""
+        if self.belief0 is not None:
+            return np.array(self.belief0)
+        if len(self.goals) == 2:
+            return np.array([self.prior, 1.0 - self.prior])
+        rest = (1.0 - self.prior) / (len(self.goals) - 1)
+        return np.array([self.prior] + [rest] * (len(self.goals) - 1))

@@ -1,0 +1,36 @@
+"""The control schedule: the planner's period in model steps and the simulator frames per model step."""
+from __future__ import annotations
+
+__all__ = ["timing"]
+
+
+def _timing(planner, model_dt: float, n_substeps: int | None) -> tuple[int, int, bool]:
+    """Control period (in model steps), simulator frames per model step, and whether the planner's own
+    Euler frames coincide with the simulator's (then its plans execute exactly as predicted).
+
+    The planner's period and frames come from ``planner.config.dt`` / ``.substeps`` when it has them.
+    ``n_substeps=None`` picks the fewest frames per model step that also divide the planner's frame.
+    """
+    cfg = getattr(planner, "config", None)
+    p_dt = getattr(cfg, "dt", None)
+    p_sub = getattr(cfg, "substeps", None)
+    period = 1
+    if p_dt is not None:
+        r = float(p_dt) / model_dt
+        if abs(r - round(r)) < 1e-9 and round(r) >= 1:
+            period = int(round(r))
+    if n_substeps is not None:
+        n = int(n_substeps)
+    elif p_dt is None or p_sub is None:
+        n = 2
+    else:
+        frame = float(p_dt) / int(p_sub)
+        n = next((m for m in range(1, 21) if abs((f := frame / (model_dt / m)) - round(f)) < 1e-9), 2)
+    exact = False
+    if p_dt is not None and p_sub is not None:
+        exact = abs(float(p_dt) / int(p_sub) - model_dt / n) < 1e-12 and abs(period * model_dt - float(p_dt)) < 1e-9
+    return period, n, exact
+
+
+
+timing = _timing

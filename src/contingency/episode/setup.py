@@ -1,0 +1,67 @@
+"""Episode set-up: the TTL oracle (one per model and settings, per process), the planner built by name,
+and the belief handed to planners."""
+from __future__ import annotations
+
+import inspect
+from typing import Any
+
+import numpy as np
+
+from contingency.episode.config import EpisodeConfig
+
+__all__ = ["get_oracle", "build_planner", "planner_belief", "BELIEF_EPS"]
+
+# ---- the TTL oracle (built once per model and settings, per process) -------------------------------------
+_ORACLES: dict = {}
+
+
+def get_oracle(model, **kw: Any):
+    """``reach``'s TTL oracle for ``model`` (cached per process by model identity and keyword arguments)."""
+    key = (id(model), tuple(sorted(kw.items())))
+    if key not in _ORACLES:
+        from reach.scenarios.intersection import ttl_oracle
+
+        _ORACLES[key] = (model, ttl_oracle(model, **kw))
+    return _ORACLES[key][1]
+
+
+def _build_planner(cfg: EpisodeConfig, model, oracle_factory):
+    """``make_planner(cfg.planner, **options)``, adding ``oracle``/``model`` if the factory takes them."""
+    from contingency.planners.registry import _REGISTRY, available_planners, make_planner
+
+    if cfg.planner not in available_planners():
+        raise ValueError(f"unknown planner {cfg.planner!r}; valid planners: {', '.join(available_planners())}")
+    kw = dict(cfg.planner_options)
+    try:
+        params = inspect.signature(_REGISTRY[cfg.planner]).parameters
+    except (TypeError, ValueError):
+        params = {}
+    takes_kwargs = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    if len(cfg.goals) != 2 and "config" in params:  # three-way: the tree gets one branch per goal
+        c = kw.get("config") or {}
+        if isinstance(c, dict) and "hypotheses" not in c:
+            kw["config"] = {**c, "hypotheses": list(cfg.goals)}
+    if "oracle" in params and "oracle" not in kw:
+        kw["oracle"] = oracle_factory()
+    if "model" in params and "model" not in kw and not takes_kwargs:
+        kw["model"] = model
+    return make_planner(cfg.planner, **kw)
+
+
+BELIEF_EPS = 1e-9
+
+
+def _planner_belief(b: np.ndarray) -> np.ndarray:
+    """The belief handed to planners: clipped to [BELIEF_EPS, 1 - BELIEF_EPS] and renormalised.
+
+    Bayes updates with a zero-probability action saturate a float belief at exactly 0/1; the TTL
+    oracle (log-odds coordinates) rejects that, and 1e-9 changes no planner's weighting.
+    """
+    from reach.learners import clip_belief
+
+    return clip_belief(b, BELIEF_EPS)
+
+
+
+build_planner = _build_planner
+planner_belief = _planner_belief
