@@ -1,0 +1,99 @@
+"""Settings of the contingency optimiser: :class:`ContingencyConfig` and its :class:`CostWeights` (m, s, rad)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+from ...geometry import HYPOTHESES, IntersectionGeometry
+from ...robot import VEHICLE_LENGTH, VEHICLE_WIDTH, DiscFootprint
+
+
+__all__ = ["ContingencyConfig", "CostWeights"]
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """Weights of the per-branch cost J (SI units squared)."""
+
+    lateral: float = 1.0  # per m^2 of lateral offset, per step
+    speed: float = 0.2  # per (m/s)^2 of (v - v_ref), per step
+    progress: float = 1.0  # per m of route progress at the horizon's end (rewarded)
+    accel: float = 0.05  # per (m/s^2)^2
+    steer: float = 0.5  # per rad^2
+    accel_rate: float = 0.2  # per (m/s^2)^2 change between steps
+    steer_rate: float = 5.0  # per rad^2 change between steps
+    branch_reg: float = 1.0  # masked-out branch offsets D (keeps them well-posed)
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"weight {f.name} must be finite and >= 0, got {v!r}")
+
+
+@dataclass(frozen=True)
+class ContingencyConfig:
+    """Optimiser configuration. Defaults: dt 0.2 s (5 Hz replanning = 2 steps of the ``highway`` human
+    model's 0.1 s), 2 Euler frames of 0.1 s per step (the closed-loop world then integrates with the
+    very same frames, so plans execute exactly), N = 30 (6 s: at 6-8 m/s the robot covers the 20 m
+    left-turn arc plus a 20-25 m approach; the reference's 8 s would cost ~1/3 more per solve)."""
+
+    dt: float = 0.2
+    horizon_steps: int = 30
+    substeps: int = 2
+    v_max: float = 10.0
+    v_ref: float = 8.0
+    a_min: float = -5.0
+    a_max: float = 3.0
+    steer_max: float = math.pi / 4
+    discs: int = 3
+    collision: str = "capsule"  # robot discs vs human capsule | "pairs": every disc pair | "softmin" of pairs
+    softmin_tau: float = 0.25  # [m^2] softmin temperature: at most tau*log(discs^2) below the true min
+    margin: float = 0.5  # [m] beyond the covering shapes: prediction error, and highway-env flags a
+    #                      crash already when the cars would touch within one frame at their velocities
+    margin_rate: float = 0.1  # [m/s] extra clearance per second of lead time (0.6 m at 6 s)
+    corridor_margin: float = 0.0  # [m] shrinks the road-limit corridor
+    slack_penalty: float = 1e4  # per m^2 of collision-constraint slack; any slack > 1e-6 = failure
+    belief_floor: float = 1e-3  # cost weight floor of a branch (conditioning)
+    prune_belief: float = 1e-2  # hypotheses with belief below this are not planned against
+    warm_start: bool = True  # shifted previous primal solution as the initial guess
+    warm_duals: bool = True  # ... and its shifted multipliers (Ipopt warm_start_init_point)
+    warm_mu_init: float = 1e-3
+    max_iter: int = 60  # deterministic cap of warm solves (they take 3-10); failures cost at most this
+    max_iter_cold: int = 200  # cap of cold solves (first call, or warm start disabled)
+    max_wall_s: float = 10.0  # safety net only (a wall-clock limit would make episodes machine-dependent)
+    weights: CostWeights = field(default_factory=CostWeights)
+    geometry: IntersectionGeometry = field(default_factory=IntersectionGeometry)
+    hypotheses: tuple[str, ...] = HYPOTHESES
+    ipopt: tuple[tuple[str, Any], ...] = ()  # extra Ipopt options, e.g. (("mu_strategy", "adaptive"),)
+    goal_progress_m: float | None = None  # None: reward progress; else [m] route arc length of a goal:
+    #                                       cost progress * |s_N - goal| (smoothed) instead (paper scene)
+
+    def __post_init__(self) -> None:
+        def need(cond: bool, msg: str) -> None:
+            if not cond:
+                raise ValueError(msg)
+        need(np.isfinite(self.dt) and 0.01 <= self.dt <= 2.0, f"dt must be in [0.01, 2] s, got {self.dt!r}")
+        need(isinstance(self.horizon_steps, int) and 2 <= self.horizon_steps <= 200,
+             f"horizon_steps must be an integer in [2, 200], got {self.horizon_steps!r}")
+        need(isinstance(self.substeps, int) and 1 <= self.substeps <= 20,
+             f"substeps must be an integer in [1, 20], got {self.substeps!r}")
+        need(0 < self.v_max <= 40 and 0 <= self.v_ref <= self.v_max,
+             f"need 0 < v_max <= 40 and 0 <= v_ref <= v_max, got {self.v_max!r}, {self.v_ref!r}")
+        need(self.a_min < 0 < self.a_max, f"need a_min < 0 < a_max, got {self.a_min!r}, {self.a_max!r}")
+        need(0 < self.steer_max < math.pi / 2, f"steer_max must be in (0, pi/2), got {self.steer_max!r}")
+        need(self.margin >= 0 and self.corridor_margin >= 0 and self.margin_rate >= 0, "margins must be >= 0")
+        need(0 < self.belief_floor < 0.1, f"belief_floor must be in (0, 0.1), got {self.belief_floor!r}")
+        need(0 <= self.prune_belief < 0.5, f"prune_belief must be in [0, 0.5), got {self.prune_belief!r}")
+        need(isinstance(self.max_iter, int) and self.max_iter >= 1, "max_iter must be an integer >= 1")
+        need(isinstance(self.max_iter_cold, int) and self.max_iter_cold >= 1, "max_iter_cold must be an integer >= 1")
+        need(self.max_wall_s > 0, "max_wall_s must be > 0")
+        need(len(self.hypotheses) >= 1, "hypotheses must not be empty")
+        need(self.collision in ("capsule", "softmin", "pairs"),
+             f"collision must be 'capsule', 'pairs' or 'softmin', got {self.collision!r}")
+        need(0 < self.softmin_tau <= 2.0, f"softmin_tau must be in (0, 2] m^2, got {self.softmin_tau!r}")
+        DiscFootprint(VEHICLE_LENGTH, VEHICLE_WIDTH, self.discs)  # validates discs
+        self.geometry.corridor_half_width(VEHICLE_WIDTH, self.corridor_margin)  # validates the margin

@@ -1,0 +1,169 @@
+"""The contingency tree as one CasADi NLP (:class:`_TreeNLP`), built once per configuration and cached
+(:func:`_nlp_for`); every branch time only fills parameters (see :mod:`contingency.planners.contingency`)."""
+from __future__ import annotations
+
+from types import SimpleNamespace
+from typing import Any, Sequence
+
+import casadi as ca
+import numpy as np
+
+from ...robot import VEHICLE_LENGTH, VEHICLE_WIDTH, CapsuleFootprint, DiscFootprint, bicycle_step
+
+from .config import ContingencyConfig
+
+
+CASADI_OPS = SimpleNamespace(sqrt=ca.sqrt, atan2=ca.atan2, cos=ca.cos, sin=ca.sin, tan=ca.tan,
+                             atan=ca.atan, fmin=ca.fmin, fmax=ca.fmax, if_else=ca.if_else)
+_BIG = 1.0e4  # [m^2] relaxation of masked-out road-limit constraints
+_CONSTRAINT_TOL = 1.0e-6  # a solution is accepted only with max violation <= this
+
+
+class _TreeNLP:
+    """The parametric NLP, built once. Decision vector = Opti's ``x``; parameters = Opti's ``p``."""
+
+    def __init__(self, cfg: ContingencyConfig) -> None:
+        N, K, dt = cfg.horizon_steps, len(cfg.hypotheses), cfg.dt
+        w = cfg.weights
+        fp = DiscFootprint(VEHICLE_LENGTH, VEHICLE_WIDTH, cfg.discs)
+        route = cfg.geometry.robot_route()
+        hw = cfg.geometry.corridor_half_width(VEHICLE_WIDTH, cfg.corridor_margin)
+        cap = CapsuleFootprint()
+        reach_m = fp.radius + (cap.radius if cfg.collision == "capsule" else fp.radius)  # primitives' radii
+        dmin2 = (reach_m + cfg.margin) ** 2
+        # clearance grows with lead time (prediction error grows): (radii + margin + rate * t_k)^2, k = 1..N
+        dmin2_k = ca.DM((reach_m + cfg.margin + cfg.margin_rate * dt * np.arange(1, N + 1)) ** 2).T
+        opti = ca.Opti()
+        self.g_blocks: list[int] = []  # constraint rows per time step, per subject_to call, in order
+
+        def con(c: Any, rows_per_step: int) -> None:
+            opti.subject_to(c)
+            self.g_blocks.append(rows_per_step)
+        Xv = [opti.variable(4, N) for _ in range(K)]  # states 1..N per branch
+        U0 = opti.variable(2, N)
+        D = [opti.variable(2, N) for _ in range(K - 1)]
+        S = opti.variable(K, N)  # collision slack (m^2), exact L1 penalty: 0 whenever feasible
+        x0, u_prev = opti.parameter(4), opti.parameter(2)
+        pred = [opti.parameter(3, N + 1) for _ in range(K)]
+        wts = opti.parameter(K)
+        shared = opti.parameter(1, N + 1)  # 1 where state k is shared (k <= k_b)
+        m = shared[:, 1:]  # control k shared iff state k+1 is
+        U = [U0] + [U0 + ca.repmat(1 - m, 2, 1) * Dg for Dg in D]
+        X = [ca.horzcat(x0, Xg) for Xg in Xv]
+        J = 0
+        for g in range(K):
+            nxt = bicycle_step([X[g][i, :-1] for i in range(4)], [U[g][0, :], U[g][1, :]], dt,
+                               cfg.substeps, VEHICLE_LENGTH, CASADI_OPS)
+            con(Xv[g] == ca.vertcat(*nxt), 4)
+            con(opti.bounded(0.0, Xv[g][3, :], cfg.v_max), 1)
+            con(opti.bounded(cfg.a_min, U[g][0, :], cfg.a_max), 1)
+            con(opti.bounded(-cfg.steer_max, U[g][1, :], cfg.steer_max), 1)
+            s, e = route.frenet(Xv[g][0, :], Xv[g][1, :], CASADI_OPS)
+            relax = 0 if g == 0 else _BIG * m
+            con(e**2 - relax <= hw**2, 1)
+            du = ca.diff(ca.horzcat(u_prev, U[g]), 1, 1)
+            prog = (-w.progress * s[-1] if cfg.goal_progress_m is None
+                    else w.progress * ca.sqrt((s[-1] - cfg.goal_progress_m) ** 2 + 1e-2))
+            Jg = (w.lateral * ca.sumsqr(e) + w.speed * ca.sumsqr(Xv[g][3, :] - cfg.v_ref)
+                  + prog + w.accel * ca.sumsqr(U[g][0, :]) + w.steer * ca.sumsqr(U[g][1, :])
+                  + w.accel_rate * ca.sumsqr(du[0, :]) + w.steer_rate * ca.sumsqr(du[1, :]))
+            if g > 0:
+                Jg = Jg + w.branch_reg * ca.sum2(m * ca.sum1(D[g - 1] ** 2))
+            J = J + wts[g] * Jg
+        # collisions: state of branch sel(k, h) against prediction h, every disc pair
+        sk = shared[:, 1:]
+        for h in range(K):
+            rx, ry, rpsi = (sk * Xv[0][i, :] + (1 - sk) * Xv[h][i, :] for i in range(3))
+            hx, hy, hpsi = pred[h][0, 1:], pred[h][1, 1:], pred[h][2, 1:]
+            pairs = []
+            for cx, cy in fp.centres(rx, ry, rpsi, CASADI_OPS):
+                if cfg.collision == "capsule":  # robot disc to the human's capsule segment
+                    pairs.append(cap.distance2(cx, cy, hx, hy, hpsi, CASADI_OPS))
+                    continue
+                for qx, qy in fp.centres(hx, hy, hpsi, CASADI_OPS):
+                    pairs.append((cx - qx) ** 2 + (cy - qy) ** 2)
+            P = ca.vertcat(*pairs)  # (pairs, N) squared distances
+            relax = S[h, :]
+            if cfg.collision in ("pairs", "capsule"):
+                con(ca.vec(P + ca.repmat(relax, P.shape[0], 1)) >= ca.vec(ca.repmat(dmin2_k, P.shape[0], 1)),
+                    len(pairs))
+            else:  # smooth min: tau-log-sum-exp, shifted by the exact min for stability; <= min(P)
+                lo = ca.horzcat(*[ca.mmin(P[:, k]) for k in range(N)])
+                soft = lo - cfg.softmin_tau * ca.log(ca.sum1(ca.exp(-(P - ca.repmat(lo, P.shape[0], 1))
+                                                                    / cfg.softmin_tau)))
+                con(soft + relax >= dmin2_k, 1)
+        con(ca.vec(S) >= 0, K)
+        opti.minimize(J + cfg.slack_penalty * ca.sum1(ca.sum2(S)))
+
+        self.N, self.K = N, K
+        self.var_shapes = [(4, N)] * K + [(2, N)] + [(2, N)] * (K - 1) + [(K, N)]
+        self.offsets = np.cumsum([0] + [r * c for r, c in self.var_shapes])
+        pack = ca.Function("pack_x", Xv + [U0] + D + [S], [opti.x])
+        probe = pack(*[ca.DM(np.arange(o, o + r * c).reshape((r, c), order="F"))
+                       for o, (r, c) in zip(self.offsets, self.var_shapes)])
+        if not np.array_equal(np.array(probe).ravel(), np.arange(self.offsets[-1])):
+            raise RuntimeError("unexpected Opti variable layout")  # guards the slicing below
+        self.pack_p = ca.Function("pack_p", [x0, u_prev] + pred + [wts, shared], [opti.p])
+        bounds = ca.Function("bounds", [opti.p], [opti.lbg, opti.ubg])
+        lbg, ubg = bounds(np.zeros(opti.p.shape[0]))
+        self.lbg, self.ubg = np.array(lbg).ravel(), np.array(ubg).ravel()
+        # tolerances: constraint violation 5e-7 (unscaled; the planner itself rejects > 1e-6), scaled
+        # optimality 1e-5 (the last iterations only polish the objective in the 7th digit)
+        ipopt = {"print_level": 0, "sb": "yes", "max_iter": cfg.max_iter_cold, "tol": 1e-5,
+                 "constr_viol_tol": 5e-7, "acceptable_constr_viol_tol": 5e-7,
+                 "max_wall_time": cfg.max_wall_s, "linear_solver": "mumps", "mu_strategy": "adaptive",
+                 # measured 12-15% less CPU per solve on this problem, same iterations and successes:
+                 "fast_step_computation": "yes", "mumps_permuting_scaling": 0, "mumps_scaling": 0,
+                 "mumps_pivot_order": 0}
+        if K >= 3:  # three-way trees: no gradient-based NLP scaling (planner_bench: 21 -> 16 ms, 7.5 -> 6 iterations)
+            ipopt["nlp_scaling_method"] = "none"
+        ipopt.update(dict(cfg.ipopt))
+        warm = dict(ipopt, max_iter=cfg.max_iter, warm_start_init_point="yes", mu_init=cfg.warm_mu_init,
+                    warm_start_bound_push=1e-6, warm_start_mult_bound_push=1e-6,
+                    warm_start_slack_bound_push=1e-6, warm_start_bound_frac=1e-6,
+                    warm_start_slack_bound_frac=1e-6)
+        warm.update(dict(cfg.ipopt))
+        self.g_fun = ca.Function("g", [opti.x, opti.p], [opti.g])  # all constraints, for checks
+        nlp = {"x": opti.x, "p": opti.p, "f": opti.f, "g": opti.g}
+        common = {"expand": True, "print_time": False, "detect_simple_bounds": True, "calc_lam_p": False}
+        try:
+            self.solver = ca.nlpsol("contingency", "ipopt", nlp, dict(common, ipopt=ipopt))
+            self.warm_solver = ca.nlpsol("contingency_warm", "ipopt", nlp, dict(common, ipopt=warm))
+        except RuntimeError as exc:  # e.g. an unknown or ill-typed entry of cfg.ipopt
+            raise ValueError(f"ipopt options {dict(cfg.ipopt)} rejected by Ipopt: {str(exc).splitlines()[-1]}") from None
+        self.n_x, self.n_g = int(opti.x.shape[0]), int(opti.g.shape[0])
+        if sum(self.g_blocks) * N != self.n_g:
+            raise RuntimeError("unexpected Opti constraint layout")
+        self.footprint, self.dmin2, self.route = fp, dmin2, route
+
+    def unpack(self, xvec: np.ndarray) -> tuple[list[np.ndarray], np.ndarray, list[np.ndarray], np.ndarray]:
+        """(states per branch (4, N), shared controls (2, N), branch offsets (2, N) each, slack (K, N))."""
+        parts = [np.asarray(xvec[a:b]).reshape(shape, order="F")
+                 for a, b, shape in zip(self.offsets[:-1], self.offsets[1:], self.var_shapes)]
+        return parts[: self.K], parts[self.K], parts[self.K + 1:-1], parts[-1]
+
+    def shift_duals(self, lam_g: np.ndarray, lam_x: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray]:
+        """Multipliers of the previous solve moved ``j`` steps earlier (last column repeated)."""
+        def shift_blocks(vec: np.ndarray, rows: Sequence[int]) -> np.ndarray:
+            out, a = [], 0
+            for r in rows:
+                B = vec[a:a + r * self.N].reshape((r, self.N), order="F")
+                out.append(np.hstack([B[:, j:], np.repeat(B[:, -1:], j, axis=1)]).ravel(order="F"))
+                a += r * self.N
+            return np.concatenate(out)
+        return shift_blocks(lam_g, self.g_blocks), shift_blocks(lam_x, [r for r, _ in self.var_shapes])
+
+    def pack(self, Xs: Sequence[np.ndarray], U0: np.ndarray, Ds: Sequence[np.ndarray],
+             S: np.ndarray | None = None) -> np.ndarray:
+        S = np.zeros((self.K, self.N)) if S is None else S
+        return np.concatenate([np.asarray(a).ravel(order="F") for a in [*Xs, U0, *Ds, S]])
+
+
+_NLP_CACHE: dict[ContingencyConfig, _TreeNLP] = {}
+
+
+def _nlp_for(cfg: ContingencyConfig) -> _TreeNLP:
+    """The NLP for ``cfg``, built once per configuration per process (planners share it)."""
+    if cfg not in _NLP_CACHE:
+        _NLP_CACHE[cfg] = _TreeNLP(cfg)
+    return _NLP_CACHE[cfg]

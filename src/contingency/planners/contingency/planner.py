@@ -1,0 +1,261 @@
+"""The planner object (:class:`ContingencyPlanner`): predictions, branch time, initial guesses (cold and
+shifted warm start), the solve and the never-raise fallback."""
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from ...branching import BranchPolicy, SafeguardAll, steps_from_branch_time
+from ...geometry import wrap_angle
+from ...prediction import Predictor, RouteFollowingPredictor
+from ...robot import bicycle_step, collision_clearance
+from ..base import Plan, Planner, PlannerDiagnostics, PlannerInput, PlannerOutput, Trajectory
+from .config import ContingencyConfig
+from .nlp import _CONSTRAINT_TOL, _nlp_for, _TreeNLP
+
+
+@dataclass
+class _LastPlan:
+    time_s: float
+    shared_controls: np.ndarray  # (k_b, 2)
+    plan: Plan
+    hyps: tuple[str, ...]  # the hypotheses that NLP planned for
+    Xs: list[np.ndarray]
+    U0: np.ndarray
+    Ds: list[np.ndarray]
+    Us: list[np.ndarray]  # full controls (2, N) per branch
+    lam_g: np.ndarray
+    lam_x: np.ndarray
+    x: np.ndarray  # the NLP's solution vector and parameter vector (for checks)
+    p: np.ndarray
+
+
+class ContingencyPlanner(Planner):
+    """Contingency-tree optimiser with a branch-time policy (see module docstring).
+
+    policy: a :class:`~contingency.branching.BranchPolicy` (default safeguard-all);
+    predictor: a :class:`~contingency.prediction.Predictor` (default route following at ``human_speed``);
+    config: :class:`ContingencyConfig`; label: the registry name reported by :meth:`name`.
+    """
+
+    def __init__(self, policy: BranchPolicy | None = None, predictor: Predictor | None = None,
+                 config: ContingencyConfig | None = None, human_speed: float = 6.0,
+                 label: str | None = None) -> None:
+        self.config = config or ContingencyConfig()
+        if not isinstance(self.config, ContingencyConfig):
+            raise ValueError(f"config must be a ContingencyConfig, got {type(self.config).__name__}")
+        self.policy = policy or SafeguardAll()
+        self.predictor = predictor or RouteFollowingPredictor(human_speed, self.config.geometry,
+                                                              self.config.hypotheses)
+        self._label = label or f"contingency[{self.policy.name}]"
+        self._nlp = _nlp_for(self.config)  # the full tree
+        if len(self.config.hypotheses) <= 3:  # and every sub-tree, now rather than mid-episode
+            hs = self.config.hypotheses
+            for r in range(1, len(hs)):
+                for sub in itertools.combinations(hs, r):
+                    self._nlp_for(sub)
+        self.reset()
+
+    def _nlp_for(self, hyps: tuple[str, ...]) -> _TreeNLP:
+        """The NLP over the hypotheses ``hyps`` (a subset of the configured ones, order kept)."""
+        if hyps == self.config.hypotheses:
+            return self._nlp
+        return _nlp_for(replace(self.config, hypotheses=hyps))
+
+    def name(self) -> str:
+        return self._label
+
+    def reset(self) -> None:
+        self.policy.reset()
+        self._last: _LastPlan | None = None
+        self.last_tree: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._u_prev = np.zeros(2)
+
+    # ---------------------------------------------------------------- helpers
+    def _predictions(self, inp: PlannerInput) -> list[np.ndarray]:
+        cfg = self.config
+        preds = self.predictor.predict(inp.human_state, cfg.horizon_steps, cfg.dt)
+        out = []
+        for h in cfg.hypotheses:
+            if h not in preds:
+                raise ValueError(f"predictor returned no prediction for hypothesis {h!r}")
+            p = np.asarray(preds[h], dtype=float)
+            if p.shape != (cfg.horizon_steps + 1, 3) or not np.all(np.isfinite(p)):
+                raise ValueError(f"prediction for {h!r} must be finite with shape "
+                                 f"{(cfg.horizon_steps + 1, 3)}, got {p.shape}")
+            out.append(p)
+        return out
+
+    def _cold_guess(self, x0: np.ndarray, preds: list[np.ndarray], nlp: _TreeNLP):
+        """Best of a few constant-acceleration speed profiles along the route centre line: the one
+        with the most progress that keeps clear of every prediction (else the largest clearance);
+        controls zero. A feasible start is what makes Ipopt's cold solves reliable."""
+        cfg = self.config
+        N = cfg.horizon_steps
+        s0, _ = nlp.route.frenet(x0[0], x0[1])
+        v0 = min(max(x0[3], 0.0), cfg.v_max)
+        t = cfg.dt * np.arange(1, N + 1)
+        best, best_key = None, None
+        for a in (cfg.a_max / 2, 0.0, -1.0, -2.5, cfg.a_min * 0.8):
+            v = np.clip(v0 + a * t, 0.0, cfg.v_max)
+            s = float(s0) + np.cumsum(0.5 * (np.r_[v0, v[:-1]] + v) * cfg.dt)
+            poses = nlp.route.pose_at(s)
+            clear = min(self._clearance(poses, p[1:]) for p in preds)
+            key = (clear >= 0.1, s[-1] if clear >= 0.1 else clear)
+            if best_key is None or key > best_key:
+                best, best_key = (poses, v), key
+        poses, v = best
+        poses[:, 2] = x0[2] + np.unwrap(np.r_[wrap_angle(x0[2]), poses[:, 2]])[1:] - wrap_angle(x0[2])
+        X = np.vstack([poses.T, v])
+        U0 = np.zeros((2, N))
+        return [X.copy() for _ in range(nlp.K)], U0, [np.zeros_like(U0) for _ in range(nlp.K - 1)]
+
+    def _clearance(self, robot: np.ndarray, human: np.ndarray) -> float:
+        """min over steps of the collision model's clearance (m) with the base margin."""
+        cfg = self.config
+        return float(np.min(collision_clearance(robot, human, cfg.collision, cfg.discs, cfg.margin)))
+
+    def _warm_guess(self, inp: PlannerInput, hyps: tuple[str, ...]):
+        """The last solution shifted to now, restricted to ``hyps`` if hypotheses were pruned since;
+        None if it is too old or a hypothesis came back (a branch that ignored it is a bad start).
+        Returns (guess, shift, same_hypotheses)."""
+        last, cfg = self._last, self.config
+        j = int(round((inp.time_s - last.time_s) / cfg.dt))
+        if j < 1 or j >= cfg.horizon_steps or not set(hyps) <= set(last.hyps):
+            return None
+        def shift(A: np.ndarray) -> np.ndarray:
+            return np.hstack([A[:, j:], np.repeat(A[:, -1:], j, axis=1)])
+        if hyps == last.hyps:
+            X_old, U0, Ds = last.Xs, shift(last.U0), [shift(D) for D in last.Ds]
+        else:  # hypotheses were pruned: the kept branches remain feasible for their hypotheses
+            src = [last.hyps.index(h) for h in hyps]
+            X_old = [last.Xs[g] for g in src]
+            U0 = shift(last.Us[src[0]])
+            Ds = [shift(last.Us[g]) - U0 for g in src[1:]]
+        Xs = []
+        for X in X_old:
+            Xn = shift(X)
+            for k in range(cfg.horizon_steps - j, cfg.horizon_steps):  # extend by rolling out
+                Xn[:, k] = bicycle_step(Xn[:, k - 1], [0.0, U0[1, k]], cfg.dt, cfg.substeps)
+            Xn[2] += 2 * np.pi * np.round((inp.robot_state[2] - Xn[2, 0]) / (2 * np.pi))
+            Xn[3] = np.clip(Xn[3], 0.0, cfg.v_max)
+            Xs.append(Xn)
+        return (Xs, U0, Ds), j, hyps == last.hyps
+
+    def _start_in_collision(self, x0: np.ndarray, preds: list[np.ndarray]) -> bool:
+        """The covering shapes overlap now (margin not counted): row 0 of a prediction is the human now."""
+        cfg = self.config
+        return any(collision_clearance(x0[None, :3], p[:1], cfg.collision, cfg.discs)[0] < 0 for p in preds)
+
+    def _fallback(self, inp: PlannerInput, status: str, tb: float, kb: int, solve_ms: float,
+                  iters: int) -> PlannerOutput:
+        """Rest of the last plan's shared segment, else brake. (The relaxed, minimum-violation plan of an
+        infeasible problem is NOT used: its L1 optimum may drive through an obstacle it cannot avoid.)"""
+        cfg = self.config
+        last = self._last
+        if last is not None:
+            j = int(round((inp.time_s - last.time_s) / cfg.dt))
+            if 0 <= j < len(last.shared_controls):
+                a, d = last.shared_controls[j]
+                self._u_prev = np.array([a, d])
+                return PlannerOutput(float(a), float(d), last.plan, PlannerDiagnostics(
+                    solve_ms=solve_ms, status=status, success=False, iterations=iters,
+                    fallback="shared-segment", branch_time_s=tb, k_b=kb))
+        v = float(inp.robot_state[3])
+        a = max(cfg.a_min, -max(v, 0.0) / cfg.dt)
+        d = float(np.clip(self._u_prev[1], -cfg.steer_max, cfg.steer_max))
+        self._u_prev = np.array([a, d])
+        return PlannerOutput(a, d, None, PlannerDiagnostics(
+            solve_ms=solve_ms, status=status, success=False, iterations=iters, fallback="brake",
+            branch_time_s=tb, k_b=kb))
+
+    # ---------------------------------------------------------------- main
+    def compute_plan(self, inp: PlannerInput) -> PlannerOutput:
+        cfg, nlp = self.config, self._nlp
+        N, K = cfg.horizon_steps, nlp.K
+        if inp.belief.shape != (K,):
+            raise ValueError(f"belief must have {K} entries ordered {cfg.hypotheses}, got {inp.belief.shape}")
+        x0 = np.array(inp.robot_state, dtype=float)
+        x0[3] = max(x0[3], 0.0)
+        tb = inp.branch_time_s if inp.branch_time_s is not None else float(self.policy.branch_time_s(inp))
+        kb = steps_from_branch_time(tb, cfg.dt, N)
+        preds = self._predictions(inp)
+        if self._start_in_collision(x0, preds):
+            return self._fallback(inp, "start-in-collision", tb, kb, 0.0, 0)
+        shared = (np.arange(N + 1) <= kb).astype(float)
+        # hypotheses the belief has ruled out are dropped: the tree is built over the others only
+        keep = [g for g in range(K) if inp.belief[g] >= cfg.prune_belief] or list(range(K))
+        hyps = tuple(cfg.hypotheses[g] for g in keep)
+        nlp = self._nlp_for(hyps)
+        b = inp.belief[keep] / inp.belief[keep].sum()
+        w = (b + cfg.belief_floor) / (1.0 + len(keep) * cfg.belief_floor)
+        kpreds = [preds[g] for g in keep]
+        p = np.array(nlp.pack_p(x0, self._u_prev, *[q.T for q in kpreds], w, shared[None, :])).ravel()
+        warm = self._warm_guess(inp, hyps) if (cfg.warm_start and self._last is not None) else None
+        if warm is None:
+            guess, solver, duals = self._cold_guess(x0, kpreds, nlp), nlp.solver, {}
+        else:
+            guess, j, same = warm
+            solver, duals = nlp.solver, {}  # after pruning: primal guess only (other multipliers)
+            if cfg.warm_duals and same:
+                lam_g, lam_x = nlp.shift_duals(self._last.lam_g, self._last.lam_x, j)
+                solver, duals = nlp.warm_solver, {"lam_g0": lam_g, "lam_x0": lam_x}
+        t0 = time.perf_counter()
+        try:
+            res = solver(x0=nlp.pack(*guess), p=p, lbg=nlp.lbg, ubg=nlp.ubg, **duals)
+            stats = solver.stats()
+            ok = bool(stats.get("success", False))
+            status = str(stats.get("return_status", "unknown"))
+            iters = int(stats.get("iter_count", 0))
+            xopt = np.array(res["x"]).ravel()
+            g = np.array(res["g"]).ravel()
+            viol = float(max(np.max(nlp.lbg - g, initial=0.0), np.max(g - nlp.ubg, initial=0.0)))
+            slack = float(np.max(nlp.unpack(xopt)[3])) if np.all(np.isfinite(xopt)) else math.inf
+            ok = ok and bool(np.all(np.isfinite(xopt))) and viol <= _CONSTRAINT_TOL
+            if ok and slack > _CONSTRAINT_TOL:  # converged, but only by giving up clearance
+                ok = False
+                status = f"collision-infeasible (slack {slack:.2e} m^2)"
+            elif not ok and status == "Solve_Succeeded":
+                status = f"constraint-violation {viol:.2e}"
+        except RuntimeError as exc:  # CasADi evaluation errors: never propagate
+            ok, status, iters, xopt = False, f"error: {exc}", 0, None
+        solve_ms = (time.perf_counter() - t0) * 1e3
+        if not ok:
+            return self._fallback(inp, status, tb, kb, solve_ms, iters)
+        Xs, U0, Ds, _ = nlp.unpack(xopt)
+        m = shared[1:]
+        Us = [U0] + [U0 + (1 - m) * D for D in Ds]
+        times = inp.time_s + cfg.dt * np.arange(N + 1)
+        full = [np.hstack([x0[:, None], X]).T for X in Xs]  # (N+1, 4) per branch
+        plan = Plan(
+            shared=Trajectory(times[: kb + 1], full[0][: kb + 1], U0[:, :kb].T),
+            branches={h: Trajectory(times[kb:], full[g][kb:], Us[g][:, kb:].T) for g, h in enumerate(hyps)},
+            predictions={h: preds[g] for g, h in enumerate(cfg.hypotheses)},
+        )
+        out = PlannerOutput(float(U0[0, 0]), float(U0[1, 0]), plan, PlannerDiagnostics(
+            solve_ms=solve_ms, status=status, success=True, iterations=iters, fallback=None,
+            branch_time_s=tb, k_b=kb))
+        #: the whole tree of the last successful solve: hypothesis -> (states (N+1, 4), controls (N, 2))
+        self.last_tree = {h: (full[g], Us[g].T.copy()) for g, h in enumerate(hyps)}
+        self._last = _LastPlan(inp.time_s, U0[:, :kb].T.copy(), plan, hyps, Xs, U0, Ds, Us,
+                               np.array(res["lam_g"]).ravel(), np.array(res["lam_x"]).ravel(), xopt, p)
+        self._u_prev = U0[:, 0].copy()
+        return out
+
+    def last_constraint_violation(self) -> float:
+        """Largest violation of any NLP constraint (dynamics, bounds, road, collision) at the last
+        accepted solution, re-evaluated by CasADi; nan if there is none."""
+        if self._last is None:
+            return math.nan
+        nlp = self._nlp_for(self._last.hyps)
+        g = np.array(nlp.g_fun(self._last.x, self._last.p)).ravel()
+        return float(max(np.max(nlp.lbg - g, initial=0.0), np.max(g - nlp.ubg, initial=0.0)))
+
+    def with_config(self, **changes: Any) -> "ContingencyPlanner":
+        """A new planner with the same policy and predictor and ``config`` fields replaced."""
+        return ContingencyPlanner(self.policy, self.predictor, replace(self.config, **changes), label=self._label)
