@@ -281,12 +281,9 @@ def plot(result: dict, path: str | Path) -> Path:
     ax2.legend(fontsize=6.5, loc="upper left")
     ax3.set_ylabel("efficiency: distance left to the robot's goal [m]")
     ax3.set_title("cost: lower is better")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    from contingency.outputs import save_figure
+
+    return save_figure(fig, path, dpi=110)
 
 
 def to_markdown(result: dict) -> str:

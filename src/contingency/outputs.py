@@ -10,7 +10,7 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["check_output_dir", "check_output_file"]
+__all__ = ["check_output_dir", "check_output_file", "save_figure"]
 
 
 def _probe(folder: Path, flag: str, path: Path) -> None:
@@ -46,4 +46,16 @@ def check_output_file(path: str | os.PathLike, flag: str) -> Path:
     if not parent.is_dir():
         raise ValueError(f"{flag} {path}: the folder {parent} does not exist")
     _probe(parent, flag, path)
+    return path
+
+
+def save_figure(fig, path: str | os.PathLike, dpi: int = 120) -> Path:
+    """``fig.tight_layout()``, write it to ``path`` (PNG; parent folders created) and close it."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
     return path

@@ -169,9 +169,6 @@ def plot_paper_table(table: Mapping[str, Any], path: str | Path) -> Path:
     ax.set_title("paper scene: spline-search (filled), ours (open), paper Table I (large hollow, arrow -> ours)",
                  fontsize=9)
     ax.legend(fontsize=6.5, loc="center left", bbox_to_anchor=(1.01, 0.5))
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    from contingency.outputs import save_figure
+
+    return save_figure(fig, path, dpi=120)

@@ -359,12 +359,9 @@ def plot_efficiency_vs_safety(table: Mapping[str, Any], path: str | Path) -> Pat
     ax.set_ylabel("safety: min signed distance between cars [m]")
     ax.set_title("ours (filled, mean ± std) vs paper Table I (hollow)")
     ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    from contingency.outputs import save_figure
+
+    return save_figure(fig, path, dpi=120)
 
 
 def write_outputs(table: Mapping[str, Any], out: str | Path) -> dict[str, Path]:
