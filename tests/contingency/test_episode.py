@@ -380,3 +380,23 @@ def test_real_planner_commit_executes_the_planned_tree(real):
     n = min(len(got), len(want))
     assert n > kb + 3
     np.testing.assert_allclose(got[:n], want[:n], atol=1e-6)
+
+
+def test_adaptive_ttl_countdown_replans_are_recorded():
+    """adaptive-ttl's replans answered by the counted-down start TTL (the exact re-query outgrew its
+    budget) are counted in the record; other planners record None."""
+
+    class OverBudget:  # full query: 1.5 s; every budgeted re-query: over budget
+        calls = 0
+
+        def branch_time_s(self, x_h, b):
+            return 1.5
+
+        def branch_time_bounded_s(self, x_h, b, max_nodes):
+            OverBudget.calls += 1
+            return None
+
+    rec = run_episode(_cfg(planner="adaptive-ttl", duration_s=1.0, execution="receding"), model=StandInModel(),
+                      oracle=OverBudget())
+    assert OverBudget.calls > 0 and rec.ttl_countdown_replans == OverBudget.calls
+    assert run_episode(_cfg(duration_s=0.5), model=StandInModel()).ttl_countdown_replans is None

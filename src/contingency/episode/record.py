@@ -29,7 +29,9 @@ class EpisodeRecord:
     {time_s, fallback, status} per planner call that returned its own fallback (the solver status says why).
     ``human_actions`` is -1 at every step of a driver that moves freely (no model action).
     Where the guarantee holds (:class:`contingency.belief.BeliefTracker`): ``inside_ut_share``,
-    ``guarantee_held``, ``branch_time_used_s`` (module docstring); ``observed_exact_share`` (share of
+    ``guarantee_held``, ``branch_time_used_s`` (module docstring); ``ttl_countdown_replans``: adaptive-ttl's
+    replans answered by its counted-down start TTL because the exact re-query outgrew its budget (None for
+    other planners); ``observed_exact_share`` (share of
     steps a model action explains exactly), ``observation_residual_max_m`` / ``_mean_m`` /
     ``observation_residual_heading_max_rad`` (distance from the observation to the nearest model
     successor at the model's speed) and ``observed_action_likelihoods`` (``P(u_obs | x, g_true)`` per
@@ -79,6 +81,7 @@ class EpisodeRecord:
     inside_ut_share: float | None = None
     guarantee_held: bool | None = None
     branch_time_used_s: float | None = None
+    ttl_countdown_replans: int | None = None
     observed_exact_share: float | None = None
     observation_residual_max_m: float | None = None
     observation_residual_mean_m: float | None = None

@@ -242,6 +242,7 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
         inside_ut_share=obs["inside_ut_share"],
         guarantee_held=held,
         branch_time_used_s=bt_used,
+        ttl_countdown_replans=getattr(getattr(planner, "policy", None), "countdown_replans", None),
         observed_exact_share=obs["observed_exact_share"],
         observation_residual_max_m=obs["observation_residual_max_m"],
         observation_residual_mean_m=obs["observation_residual_mean_m"],
