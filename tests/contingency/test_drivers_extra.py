@@ -257,7 +257,9 @@ def test_sweep_threshold_reaches_the_oracle(monkeypatch):
 
     if "test-oracle-probe" not in available_planners():
         register_planner("test-oracle-probe", probe)
-    monkeypatch.setattr(ep, "get_oracle", lambda model, **kw: dict(kw))
+    import contingency.episode.run as ep_run
+
+    monkeypatch.setattr(ep_run, "get_oracle", lambda model, **kw: dict(kw))  # where run_episode looks it up
     raw = {"planners": ["test-oracle-probe"], "drivers": ["noisily-rational"], "goals": ["left"],
            "priors": {"uniform": 0.5}, "episode": {"duration_s": 0.5}}
     spec = SweepSpec.from_dict(apply_overrides(raw, ["episode.threshold=0.11"]))
