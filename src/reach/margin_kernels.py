@@ -4,6 +4,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from .point_kernels import point_stencil
+
 _BLOCK = 256
 
 
@@ -63,38 +65,7 @@ def margin_first_hit(h, lo, spacing, n, periodic, strides, pts, need, corner_min
     cidx = np.empty(n_c, dtype=np.int64)
     cw = np.empty(n_c)
     for j in range(m):
-        for k in range(d):
-            t = (pts[j, k] - lo[k]) / spacing[k]
-            if periodic[k]:
-                t = t % n[k]
-                f = np.floor(t)
-                a = np.int64(f) % n[k]
-                i0[k] = a
-                i1[k] = (a + 1) % n[k]
-                fr[k] = t - f
-            else:
-                if t < 0.0:
-                    t = 0.0
-                if t > n[k] - 1:
-                    t = np.float64(n[k] - 1)
-                a = np.int64(np.floor(t))
-                if a > n[k] - 2:
-                    a = n[k] - 2
-                i0[k] = a
-                i1[k] = a + 1
-                fr[k] = t - a
-        for c in range(n_c):
-            ic = 0
-            wc = 1.0
-            for k in range(d):
-                if (c >> (d - 1 - k)) & 1:
-                    ic += i1[k] * strides[k]
-                    wc *= fr[k]
-                else:
-                    ic += i0[k] * strides[k]
-                    wc *= 1.0 - fr[k]
-            cidx[c] = ic
-            cw[c] = wc
+        point_stencil(pts[j], lo, spacing, n, periodic, strides, False, i0, i1, fr, cidx, cw)
         for t_ in range(n_t):
             if corner_min:
                 v = np.inf
