@@ -297,13 +297,19 @@ class IntersectionModel:
         sol = solve(self.system, self.grid, q, self.config.steps, mode=self.config.mode, tol=self.config.tol,
                     config=user)
         if cache:
-            tmp = _unique_tmp(path)
-            sol.save(tmp)
-            os.replace(tmp, path)
+            publish(sol, path)
         return sol
 
     def joint_state(self, x_h: Sequence[float], prior) -> np.ndarray:
         return np.concatenate([np.asarray(x_h, dtype=float), self.estimate(prior)])
+
+
+def publish(solution, path: Path) -> None:
+    """Write ``solution`` (anything with ``save(path)``) to the cache entry ``path`` atomically: into a
+    temporary file of this process and thread, then ``os.replace`` (readers never see a partial file)."""
+    tmp = _unique_tmp(path)
+    solution.save(tmp)
+    os.replace(tmp, path)
 
 
 def _unique_tmp(path: Path) -> Path:
@@ -513,9 +519,7 @@ def solve_margin_model(model: IntersectionModel, goal: int, strategy: str = "max
     sol = solve_margin(model.system, model.human.axes, q, c.steps, tol=c.tol,
                        config={"intersection": c.to_dict(), "goal": goal, "threshold": threshold})
     if cache:
-        tmp = _unique_tmp(path)
-        sol.save(tmp)
-        os.replace(tmp, path)
+        publish(sol, path)
     return sol
 
 

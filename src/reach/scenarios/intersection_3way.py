@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from pathlib import Path
 from typing import Sequence
 
@@ -74,7 +73,7 @@ def _source_hash() -> str:
 def compact_solve(model, goal: int, strategy: str = "max", threshold: float = 0.27, confidence: float = 0.9,
                   cache: bool = True, progress: bool = True) -> CompactSolution:
     """The 5-D backward solve of one goal (first-hit map), cached on disk by the full configuration."""
-    from .intersection import _unique_tmp, cache_dir
+    from .intersection import cache_dir, publish
 
     c = model.config
     if c.mode != "linear" or c.belief_coords != "logodds" or len(c.goals) != 3 or c.target != "threshold":
@@ -92,9 +91,7 @@ def compact_solve(model, goal: int, strategy: str = "max", threshold: float = 0.
                         config={"intersection": c.to_dict(), "goal": goal, "threshold": threshold,
                                 "confidence": confidence})
     if cache:
-        tmp = _unique_tmp(path)
-        sol.save(tmp)
-        os.replace(tmp, path)
+        publish(sol, path)
     return sol
 
 
