@@ -92,6 +92,7 @@ def _print_text(d: dict) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from contingency.episode import EpisodeConfig, run_episode
+    from contingency.outputs import cli_error
     from contingency.planners.registry import available_planners
 
     if args.scene == "paper":
@@ -114,12 +115,8 @@ def _run(args: argparse.Namespace) -> int:
         return 2
     try:
         rec = run_episode(cfg, video=args.video)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
-        return 2
+    except (ValueError, OSError) as exc:
+        return cli_error(exc)
     except ImportError as exc:
         print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1

@@ -10,7 +10,7 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["check_output_dir", "check_output_file", "save_figure"]
+__all__ = ["check_output_dir", "check_output_file", "save_figure", "cli_error"]
 
 
 def _probe(folder: Path, flag: str, path: Path) -> None:
@@ -59,3 +59,18 @@ def save_figure(fig, path: str | os.PathLike, dpi: int = 120) -> Path:
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
+
+
+def cli_error(exc: BaseException) -> int:
+    """Print the one-line message of a CLI failure to stderr and return its exit status: bad input
+    (ValueError) and unwritable outputs (OSError) 2, an interrupted sweep (KeyboardInterrupt) 130."""
+    import sys
+
+    if isinstance(exc, KeyboardInterrupt):
+        print("interrupted: the episodes finished so far are stored; run again to resume", file=sys.stderr)
+        return 130
+    if isinstance(exc, OSError):
+        print(f"error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    print(f"error: {exc}", file=sys.stderr)
+    return 2

@@ -21,6 +21,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from contingency.outputs import cli_error
 from contingency.paper_values import PAPER_PLANNER_LABELS, paper_row
 from contingency.store import EpisodeStore, StoredEpisode, code_version
 
@@ -435,15 +436,8 @@ def table_command(args: argparse.Namespace) -> int:
         hashes = [e.config_hash for e in expand(spec, salt=identity)]
         with EpisodeStore(store_path, read_only=True) as store:
             episodes = store.episodes(hashes)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:
-        print(f"error: {e.filename or ''}: {e.strerror or e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted: the episodes finished so far are stored; run again to resume", file=sys.stderr)
-        return 130
+    except (ValueError, OSError, KeyboardInterrupt) as e:
+        return cli_error(e)
     if not episodes:
         print(f"error: the store {store_path} holds no episode of sweep {spec.name!r}", file=sys.stderr)
         return 1

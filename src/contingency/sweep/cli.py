@@ -4,7 +4,6 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing
-import sys
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -13,6 +12,7 @@ from contingency.store import EpisodeStore, canonical_json
 from contingency.sweep.expand import check_sweep
 from contingency.sweep.run import SweepReport, run_sweep
 from contingency.sweep.spec import SweepSpec, default_config_path, load_spec
+from contingency.outputs import cli_error
 
 __all__ = ["add_sweep_arguments", "spec_from_args", "default_workers", "sweep_command", "main"]
 
@@ -98,14 +98,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         _spec, store_path, report = sweep_command(args)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:
-        print(f"error: {e.filename or ''}: {e.strerror or e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted: the episodes finished so far are stored; run again to resume", file=sys.stderr)
-        return 130
+    except (ValueError, OSError, KeyboardInterrupt) as e:
+        return cli_error(e)
     print(canonical_json({**report.to_dict(), "store": str(store_path)}))
     return 0
