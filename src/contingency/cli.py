@@ -21,8 +21,17 @@ __all__ = ["main", "build_parser"]
 
 def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--planner", required=True, help="planner name (see `contingency run --list`)")
-    p.add_argument("--goal", required=True, choices=("straight", "left"), help="the human's true goal")
-    p.add_argument("--prior", required=True, type=float, help='prior b("straight"), in (0, 1)')
+    p.add_argument("--goal", required=True, choices=("straight", "left", "right"),
+                   help="the human's true goal (right: three hypotheses, see --goals)")
+    p.add_argument("--prior", type=float, default=None,
+                   help='prior b("straight"), in (0, 1) (three goals: the rest split equally); '
+                        'required unless --belief is given')
+    p.add_argument("--goals", choices=("straight,left", "straight,left,right"), default=None,
+                   help="the hypotheses (default straight,left; straight,left,right with --goal right "
+                        "or a three-number --belief)")
+    p.add_argument("--belief", default=None, metavar="B1,B2[,B3]",
+                   help="the full initial belief over --goals, comma-separated, each in (0, 1), summing to 1 "
+                        "(instead of --prior)")
     p.add_argument("--driver", required=True, help="simulated human driver name")
     p.add_argument("--seed", required=True, type=int, help="episode seed (integer >= 0)")
     p.add_argument("--robot-speed", type=float, default=6.0, help="robot initial speed, m/s (default 6)")
@@ -72,8 +81,9 @@ def _print_text(d: dict) -> None:
             "confidence_reached_s", "branch_time_s", "solve_ms_median", "solve_ms_p95", "fallbacks",
             "steps", "duration_s", "end_reason", "elapsed_s")
     c = d["config"]
-    print(f"planner {c['planner']}  driver {c['driver']}  goal {c['goal']}  prior b(straight)={c['prior']:g}"
-          f"  seed {c['seed']}")
+    belief = (f"belief {','.join(f'{v:g}' for v in c['belief0'])} over {','.join(c['goals'])}"
+              if c.get("belief0") else f"prior b(straight)={c['prior']:g}")
+    print(f"planner {c['planner']}  driver {c['driver']}  goal {c['goal']}  {belief}  seed {c['seed']}")
     for k in keys:
         print(f"  {k:22s} {fmt(d.get(k))}")
     if c.get("execution") == "commit":
@@ -90,6 +100,41 @@ def _print_text(d: dict) -> None:
         print(f'  b("straight")          {b[0]:.3f} -> {b[-1]:.3f}')
 
 
+def _hypotheses(args: argparse.Namespace) -> tuple[tuple, tuple | None, float]:
+    """``(goals, belief0, prior)`` for EpisodeConfig from --goal, --goals, --prior and --belief."""
+    from contingency.episode.config import GOALS, GOALS_3WAY
+
+    belief = None
+    if args.belief is not None:
+        try:
+            belief = tuple(float(v) for v in args.belief.split(","))
+        except ValueError:
+            raise ValueError(f"--belief must be comma-separated numbers, e.g. 0.2,0.2,0.6, got {args.belief!r}")
+        if len(belief) not in (2, 3):
+            raise ValueError(f"--belief takes 2 or 3 probabilities (one per goal), got {len(belief)}")
+    if args.goals is not None:
+        goals = tuple(args.goals.split(","))
+    elif args.goal == "right" or (belief is not None and len(belief) == 3):
+        goals = GOALS_3WAY
+    else:
+        goals = GOALS
+    if belief is not None and len(belief) != len(goals):
+        raise ValueError(f"--belief has {len(belief)} numbers but --goals names {len(goals)} goals "
+                         f"({','.join(goals)})")
+    if args.goal not in goals:
+        raise ValueError(f"--goal {args.goal} is not one of --goals {','.join(goals)}")
+    if belief is not None and args.prior is not None:
+        raise ValueError("give either --prior or --belief, not both")
+    if belief is None and args.prior is None:
+        raise ValueError('--prior (b("straight") in (0, 1)) or --belief is required')
+    if belief is not None and args.scene == "paper":
+        raise ValueError("--belief is for the highway scene; the paper scene takes --prior")
+    if len(goals) > 2 and args.scene == "paper":
+        raise ValueError("the paper scene has two goals (straight, left); three goals need --scene highway")
+    prior = belief[0] if belief is not None else args.prior
+    return goals, belief, prior
+
+
 def _run(args: argparse.Namespace) -> int:
     from contingency.episode import EpisodeConfig, run_episode
     from contingency.outputs import cli_error
@@ -103,9 +148,11 @@ def _run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     try:
-        cfg = EpisodeConfig(planner=args.planner, goal=args.goal, prior=args.prior, driver=args.driver,
+        goals, belief0, prior = _hypotheses(args)
+        cfg = EpisodeConfig(planner=args.planner, goal=args.goal, prior=prior, driver=args.driver,
                             seed=args.seed, robot_speed=args.robot_speed, human_speed=args.human_speed,
-                            duration_s=args.duration, execution=args.execution, scene=args.scene)
+                            duration_s=args.duration, execution=args.execution, scene=args.scene,
+                            goals=goals, belief0=belief0)
         if args.video is not None:
             from contingency.outputs import check_output_file
 

@@ -124,7 +124,9 @@ def aggregate(
         btu = [v for v in (_finite(r.get("branch_time_used_s")) for r in ok) if v is not None]
         e_mean, e_std = _stats(eff)
         s_mean, s_std = _stats(saf)
-        paper = paper_row(gk[0], gk[1])
+        # the paper's Table I is a two-goal experiment: no paper values beside rows with more hypotheses
+        n_goals = max((len(e.params.get("goals") or ()) for e in eps), default=0)
+        paper = paper_row(gk[0], gk[1]) if n_goals <= 2 else None
         row: dict[str, Any] = {
             "planner": gk[0], "prior": gk[1], "episodes": len(ok),
             "efficiency_mean_m": e_mean, "efficiency_std_m": e_std,

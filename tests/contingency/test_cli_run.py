@@ -160,3 +160,34 @@ def test_execution_commit_flag(stand_in, capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(args + ["--execution", "open-loop"])
     assert e.value.code == 2 and "invalid choice" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "extra, goals, belief0, prior",
+    [(["--goal", "left", "--prior", "0.3"], ("straight", "left"), None, 0.3),
+     (["--goal", "right", "--prior", "0.4"], ("straight", "left", "right"), None, 0.4),
+     (["--goal", "left", "--belief", "0.2,0.2,0.6"], ("straight", "left", "right"), (0.2, 0.2, 0.6), 0.2),
+     (["--goal", "left", "--goals", "straight,left,right", "--prior", "0.5"], ("straight", "left", "right"), None, 0.5),
+     (["--goal", "straight", "--belief", "0.7,0.3"], ("straight", "left"), (0.7, 0.3), 0.7)],
+)
+def test_run_hypotheses_from_flags(extra, goals, belief0, prior):
+    base = ["run", "--planner", "max-ttl", "--driver", "rational", "--seed", "0"]
+    args = cli.build_parser(base + extra).parse_args(base + extra)
+    assert cli._hypotheses(args) == (goals, belief0, prior)
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [(["--goal", "right", "--goals", "straight,left", "--prior", "0.5"], "--goal right is not one of --goals"),
+     (["--goal", "left", "--belief", "0.5,0.5", "--goals", "straight,left,right"], "--belief has 2 numbers"),
+     (["--goal", "left", "--belief", "0.5,x"], "--belief must be comma-separated numbers"),
+     (["--goal", "left", "--belief", "0.2,0.8", "--prior", "0.2"], "either --prior or --belief"),
+     (["--goal", "left"], "--prior"),
+     (["--goal", "left", "--belief", "0.2,0.2,0.2"], "belief0 must be 3 probabilities"),
+     (["--goal", "right", "--prior", "0.5", "--scene", "paper"], "the paper scene has two goals")],
+)
+def test_run_hypotheses_bad_input(capsys, extra, message):
+    base = ["run", "--planner", "max-ttl", "--driver", "rational", "--seed", "0"]
+    assert cli.main(base + extra) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and message in err and "Traceback" not in err

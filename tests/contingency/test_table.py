@@ -81,6 +81,17 @@ def test_aggregate_statistics_failures_and_order():
     assert all_failed["episodes"] == 0 and all_failed["efficiency_mean_m"] is None and all_failed["failures"] == 1
 
 
+def test_three_goal_rows_carry_no_paper_values():
+    # Table I is a two-goal experiment: its values are shown only beside two-goal rows
+    two = _ep("a", "max-ttl", "uniform", 1.0, 0.5, False)
+    three = _ep("b", "max-ttl", "uniform", 1.0, 0.5, False, goal="right")
+    three.params["goals"] = ["straight", "left", "right"]
+    assert aggregate([two])[0]["paper_efficiency_mean_m"] == 3.42
+    row = aggregate([three])[0]
+    assert all(row[k] is None for k in ("paper_efficiency_mean_m", "paper_efficiency_std_m",
+                                        "paper_safety_mean_m", "paper_safety_std_m"))
+
+
 def _row(planner, prior, eff, col, saf=0.5):
     return {"planner": planner, "prior": prior, "episodes": 4, "efficiency_mean_m": eff,
             "safety_mean_m": saf, "collision_rate": col}
