@@ -63,7 +63,9 @@ class CompactSolution:
         mode = point_query or self.point_query
         if mode not in ("arrival", "corner-max"):
             raise ValueError(f"point_query must be 'arrival' or 'corner-max', got {mode!r}")
-        if mode == "arrival" and self.arrival is not None:
+        if mode == "arrival" and self.arrival is not None and self.config.get("scheme") == "arrival":
+            k = lk.arrival_interp(self.arrival, np.ascontiguousarray(idx), np.ascontiguousarray(w), self.steps)
+        elif mode == "arrival" and self.arrival is not None:
             k = lk.arrival_hit(self.hit, self.arrival, np.ascontiguousarray(idx), np.ascontiguousarray(w), WMIN)
         else:
             k = lk.corner_max_hit(self.hit, np.ascontiguousarray(idx), np.ascontiguousarray(w), WMIN)
@@ -122,14 +124,16 @@ class CompactSolution:
             pp = d["probe_points"] if "probe_points" in d else None
             pt = d["probe_ttl_steps"] if "probe_ttl_steps" in d else None
             arr = d["arrival"] if "arrival" in d else None
+        pq = "arrival" if meta["config"].get("scheme") == "arrival" else "corner-max"
         return cls(Grid.from_dict(meta["grid"]), hit, int(meta["steps"]), float(meta["dt"]), meta["strategy"],
-                   float(meta["tol"]), SolveStats(**meta["stats"]), meta["config"], arr, "corner-max", pp, pt,
+                   float(meta["tol"]), SolveStats(**meta["stats"]), meta["config"], arr, pq, pp, pt,
                    system, query)
 
 
 def solve_compact(system: JointSystem, grid: Grid, query: Query, steps: int, *, tol: float = 0.0,
                   probes: Optional[np.ndarray] = None, config: Optional[dict] = None,
-                  progress: bool = False, clamp: str = "ratio") -> CompactSolution:
+                  progress: bool = False, clamp: str = "ratio", scheme: str = "value",
+                  cap: Optional[float] = None, extra_steps: int = 0) -> CompactSolution:
     """Backward solve for a log-odds :class:`BayesLearner` over 3 hypotheses (2 estimate axes),
     multilinear interpolation, target a :class:`BeliefTarget`; ``steps`` <= 254 steps of
     ``system.dt`` s. Same recurrence and stencils as :func:`reach.solve` (``out_of_grid="clip"``),
@@ -139,6 +143,10 @@ def solve_compact(system: JointSystem, grid: Grid, query: Query, steps: int, *, 
     :func:`reach.solve`."""
     if clamp not in ("ratio", "box"):
         raise ValueError(f"clamp must be 'ratio' or 'box', got {clamp!r}")
+    if scheme not in ("value", "arrival"):
+        raise ValueError(f"scheme must be 'value' or 'arrival', got {scheme!r}")
+    if scheme == "arrival" and probes is not None:
+        raise ValueError("probes= records interpolated values: it needs scheme='value'")
     learner = system.learner
     if type(learner) is not BayesLearner or learner.coords != "logodds":
         raise ValueError("solve_compact needs a BayesLearner with coords='logodds'")
@@ -184,6 +192,10 @@ def solve_compact(system: JointSystem, grid: Grid, query: Query, steps: int, *, 
     e_out = int((n_e - inside[0] * inside[1]).sum())
     t1 = time.perf_counter()
     n_s = n_x * n_e
+    if scheme == "arrival":
+        return _solve_arrival(system, grid, query, int(steps), float(tol), config, progress, clamp, cap, extra_steps, t0, t1,
+                              dict(pidx=pidx, pw=pw, pout=pout, shifts=shifts, adm=adm, l_e=l_e, nodes=nodes,
+                                   lo=lo, sp=sp, e_out=e_out, n_x=n_x, n_e=n_e))
     v_a = np.empty(n_s, dtype=np.float32)
     v_b = np.empty(n_s, dtype=np.float32)
     v_a.reshape(n_x, n_e)[:] = l_e[None, :]
@@ -222,3 +234,48 @@ def solve_compact(system: JointSystem, grid: Grid, query: Query, steps: int, *, 
         cfg["user"] = config
     return CompactSolution(grid, hit, int(steps), float(system.dt), query.strategy, float(tol), stats, cfg,
                            arrival, "corner-max", pp, probe_ttl, system, query)
+
+
+def _solve_arrival(system, grid, query, steps, tol, config, progress, clamp, cap, extra, t0, t1, p) -> CompactSolution:
+    """``scheme="arrival"`` of :func:`solve_compact`: iterate the arrival-time recurrence
+    (:func:`reach.logodds_kernels.backup_arrival2`) ``steps + extra`` times from ``tau = cap`` off the
+    target (default ``cap = steps + extra + 1``); arrival times beyond ``steps`` are kept in the map
+    (they enter the interpolation) but count as "not within the horizon"."""
+    if isinstance(extra, bool) or int(extra) != extra or not 0 <= extra <= 250 - steps:
+        raise ValueError(f"extra_steps must be an integer in [0, {250 - steps}], got {extra!r}")
+    extra = int(extra)
+    cap = float(steps + extra + 1) if cap is None else float(cap)
+    if not (np.isfinite(cap) and steps + extra < cap <= 255.0):
+        raise ValueError(f"cap must be a number in (steps + extra_steps, 255] = ({steps + extra}, 255], got {cap}")
+    n_x, n_e, l_e = p["n_x"], p["n_e"], p["l_e"]
+    n_s = n_x * n_e
+    t_a = np.empty(n_s, dtype=np.float32)
+    t_b = np.empty(n_s, dtype=np.float32)
+    t_a.reshape(n_x, n_e)[:] = np.where(l_e <= tol, np.float32(0.0), np.float32(cap))[None, :]
+    tg = query.target
+    it = range(1, steps + extra + 1)
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(it, desc="5-D arrival-time solve", unit="step", leave=False)
+    for _ in it:
+        lk.backup_arrival2(t_a, l_e, t_b, np.float64(tol), np.float64(cap), int(tg.hypothesis), float(tg.confidence),
+                           p["pidx"], p["pw"], p["shifts"], p["nodes"][0], p["nodes"][1], p["lo"], p["sp"], p["adm"],
+                           query.strategy == "max", clamp == "ratio")
+        t_a, t_b = t_b, t_a
+    del t_b
+    hit = np.empty(n_s, dtype=np.uint8)
+    arrival = np.empty(n_s, dtype=np.uint16)
+    lk.arrival_maps(t_a, steps, hit, arrival)
+    del t_a
+    t2 = time.perf_counter()
+    adm = p["adm"]
+    stats = SolveStats(solve_s=t2 - t1, precompute_s=t1 - t0, backups=(steps + extra) * int(adm.sum()) * n_e,
+                       physical_out_of_grid=int((adm & p["pout"]).sum()) * n_e, estimate_out_of_grid=p["e_out"],
+                       excluded_controls=0)
+    cfg = {"system": system.describe(), "query": query.describe(), "steps": steps, "mode": "linear",
+           "out_of_grid": "clip", "solver": "compact", "clamp": clamp, "scheme": "arrival", "cap": cap,
+           "extra_steps": extra}
+    if config:
+        cfg["user"] = config
+    return CompactSolution(grid, hit, steps, float(system.dt), query.strategy, tol, stats, cfg, arrival, "arrival",
+                           None, None, system, query)

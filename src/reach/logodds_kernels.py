@@ -202,3 +202,181 @@ def arrival_hit(hit, arrival, idx, w, wmin):
         else:
             res[p] = np.int64(np.ceil(acc - 1e-6))
     return res
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def backup_arrival2(tau_next, l_e, out, tol, cap, hyp, conf, pidx, pw, shifts, e1, e2, lo, sp, adm, maximize,
+                    ratio_clamp):
+    """One step of the **arrival-time** recurrence for 2 log-odds estimate axes (K = 3 hypotheses):
+
+    ``tau(z) = 0`` where ``l(z) <= tol``, else ``min(cap, opt_{u in U(x)} a_u(z))`` with
+    ``a_u(z) = (l(z) - tol) / (l(z) - l(z'))`` if ``z' = f(z, u)`` is in the target (``l(z') <= tol``,
+    ``l`` evaluated exactly at the unclamped next estimate) and ``1 + tau_next(z')`` (multilinearly
+    interpolated, estimates clamped as in :func:`backup_logodds2`) otherwise. For the exact dynamics
+    ``ceil(tau(z))`` is the first-hit step: the fraction is in (0, 1] and ``ceil(1 + a) = 1 + ceil(a)``.
+    ``tau`` varies smoothly along trajectories (about linearly in time), so interpolating it diffuses
+    far less than interpolating the value ``V``. ``l(e) = conf - b_hyp(e)`` with
+    ``b = softmax(e1, e2, 0)`` (:meth:`reach.BayesLearner.margin`). A cell without an admissible
+    control cannot move: ``cap``. Accumulates in float64.
+    """
+    n_x, n_u, n_c = pidx.shape
+    n1 = e1.shape[0]
+    n2 = e2.shape[0]
+    n_e = n1 * n2
+    n_b = (n_x + _BLOCK - 1) // _BLOCK
+    hi0 = lo[0] + (n1 - 1) * sp[0]
+    hi1 = lo[1] + (n2 - 1) * sp[1]
+    for b in nb.prange(n_b):
+        line = np.empty(n_e, dtype=np.float64)
+        best = np.empty(n_e, dtype=np.float64)
+        tmp = np.empty(n_e, dtype=np.float64)
+        cand = np.empty(n_e, dtype=np.float64)
+        b1 = np.empty(n1, dtype=np.int64)
+        w1 = np.empty(n1, dtype=np.float64)
+        b2 = np.empty(n2, dtype=np.int64)
+        w2 = np.empty(n2, dtype=np.float64)
+        x1e = np.empty(n1, dtype=np.float64)
+        x2e = np.empty(n2, dtype=np.float64)
+        for ix in range(b * _BLOCK, min(n_x, (b + 1) * _BLOCK)):
+            moved = False
+            for u in range(n_u):
+                if not adm[ix, u]:
+                    continue
+                c0 = 0
+                while c0 < n_c - 1 and pw[ix, u, c0] == 0.0:
+                    c0 += 1
+                r = pidx[ix, u, c0] * n_e
+                w = np.float64(pw[ix, u, c0])
+                vr = tau_next[r : r + n_e]
+                for j in range(n_e):
+                    line[j] = w * vr[j]
+                for c in range(c0 + 1, n_c):
+                    w = np.float64(pw[ix, u, c])
+                    if w == 0.0:
+                        continue
+                    r = pidx[ix, u, c] * n_e
+                    vr = tau_next[r : r + n_e]
+                    for j in range(n_e):
+                        line[j] += w * vr[j]
+                s1 = shifts[ix, u, 0]
+                s2 = shifts[ix, u, 1]
+                for i in range(n1):
+                    t = (e1[i] + s1 - lo[0]) / sp[0]
+                    t = min(max(t, 0.0), n1 - 1.0)
+                    ib = min(np.int64(np.floor(t)), n1 - 2)
+                    b1[i] = ib
+                    w1[i] = t - ib
+                    x1e[i] = np.exp(min(max(e1[i] + s1, -500.0), 500.0))
+                for j in range(n2):
+                    t = (e2[j] + s2 - lo[1]) / sp[1]
+                    t = min(max(t, 0.0), n2 - 1.0)
+                    jb = min(np.int64(np.floor(t)), n2 - 2)
+                    b2[j] = jb
+                    w2[j] = t - jb
+                    x2e[j] = np.exp(min(max(e2[j] + s2, -500.0), 500.0))
+                for i in range(n1):
+                    r0 = i * n2
+                    for j in range(n2):
+                        cj = r0 + b2[j]
+                        wb = w2[j]
+                        tmp[r0 + j] = (1.0 - wb) * line[cj] + wb * line[cj + 1]
+                for i in range(n1):
+                    ra = b1[i] * n2
+                    rb = ra + n2
+                    wa = w1[i]
+                    q0 = i * n2
+                    for j in range(n2):
+                        cand[q0 + j] = (1.0 - wa) * tmp[ra + j] + wa * tmp[rb + j]
+                if ratio_clamp:
+                    i_s = n1
+                    while i_s > 0 and e1[i_s - 1] + s1 > hi0:
+                        i_s -= 1
+                    j_s = n2
+                    while j_s > 0 and e2[j_s - 1] + s2 > hi1:
+                        j_s -= 1
+                    if i_s < n1 or j_s < n2:
+                        for i in range(n1):
+                            j0 = 0 if i >= i_s else j_s
+                            for j in range(j0, n2):
+                                x1 = e1[i] + s1
+                                x2 = e2[j] + s2
+                                m = max(x1 - hi0, x2 - hi1)
+                                if m > 0.0:
+                                    x1 -= m
+                                    x2 -= m
+                                t = min(max((x1 - lo[0]) / sp[0], 0.0), n1 - 1.0)
+                                ib = min(np.int64(np.floor(t)), n1 - 2)
+                                wa = t - ib
+                                t = min(max((x2 - lo[1]) / sp[1], 0.0), n2 - 1.0)
+                                jb = min(np.int64(np.floor(t)), n2 - 2)
+                                wb = t - jb
+                                r0 = ib * n2 + jb
+                                va = (1.0 - wb) * line[r0] + wb * line[r0 + 1]
+                                vb = (1.0 - wb) * line[r0 + n2] + wb * line[r0 + n2 + 1]
+                                cand[i * n2 + j] = (1.0 - wa) * va + wa * vb
+                # arrival candidates: the exact fraction where the next state is in the target
+                for i in range(n1):
+                    for j in range(n2):
+                        q = i * n2 + j
+                        den = x1e[i] + x2e[j] + 1.0
+                        if hyp == 0:
+                            lp = conf - x1e[i] / den
+                        elif hyp == 1:
+                            lp = conf - x2e[j] / den
+                        else:
+                            lp = conf - 1.0 / den
+                        l0 = np.float64(l_e[q])
+                        if lp <= tol and l0 > tol:
+                            cand[q] = (l0 - tol) / (l0 - lp)
+                        else:
+                            cand[q] = 1.0 + cand[q]
+                if not moved:
+                    for q in range(n_e):
+                        best[q] = cand[q]
+                elif maximize:
+                    for q in range(n_e):
+                        best[q] = max(best[q], cand[q])
+                else:
+                    for q in range(n_e):
+                        best[q] = min(best[q], cand[q])
+                moved = True
+            s0 = ix * n_e
+            for q in range(n_e):
+                if l_e[q] <= tol:
+                    out[s0 + q] = 0.0
+                elif moved:
+                    out[s0 + q] = min(cap, best[q])
+                else:
+                    out[s0 + q] = cap
+
+
+@nb.njit(parallel=True, cache=True)
+def arrival_maps(tau, steps, hit, arrival):
+    """First-hit (``ceil(tau)``, NEVER beyond ``steps``) and arrival (``ceil(256 tau)``, uint16, kept
+    beyond the horizon too) maps of an arrival-time layer ``tau``, without temporaries of its size."""
+    n = tau.shape[0]
+    for s in nb.prange(n):
+        t = np.float64(tau[s])
+        if t <= 0.0:
+            hit[s] = 0
+            arrival[s] = 0
+        else:
+            k = np.int64(np.ceil(t - 1e-6))
+            hit[s] = NEVER if k > steps else max(k, 1)
+            arrival[s] = np.uint16(min(np.int64(np.ceil(t * ARRIVAL_SCALE)), 65535))
+
+
+@nb.njit(cache=True)
+def arrival_interp(arrival, idx, w, steps):
+    """Point TTL in steps of an arrival-time solution (``scheme="arrival"``): ``ceil`` of the multilinear
+    interpolation of the arrival map over the stencil (the recurrence's own interpolation), NEVER if
+    it exceeds ``steps``."""
+    n, n_c = idx.shape
+    res = np.empty(n, dtype=np.int64)
+    for p in range(n):
+        acc = 0.0
+        for c in range(n_c):
+            acc += w[p, c] * (arrival[idx[p, c]] / ARRIVAL_SCALE)
+        k = np.int64(np.ceil(acc - 1e-6))
+        res[p] = NEVER if k > steps else k
+    return res

@@ -73,3 +73,70 @@ def test_compact_bad_input():
         solve_compact(system, grid, q, 300)
     with pytest.raises(ValueError, match="BeliefTarget"):
         solve_compact(system, grid, reach.Query(reach.BallTarget((0.0, 0.0), 1.0), reach.AllControls(), "min"), 5)
+
+
+def _starts(learner, rng, n=12):
+    xs = rng.uniform([-1.5, -1.5], [1.5, 1.5], (n, 2))
+    bs = rng.dirichlet([2.0, 2.0, 2.0], n)
+    bs = np.clip(bs, 0.05, 0.9)
+    bs /= bs.sum(axis=1, keepdims=True)
+    return np.hstack([xs, learner.from_belief(bs)])
+
+
+@pytest.mark.parametrize("strategy", ["min", "max"])
+@pytest.mark.parametrize("goal", [0, 1, 2])
+def test_arrival_scheme_within_one_step_of_exact_enumeration(strategy, goal):
+    """``scheme="arrival"`` (interpolated arrival times) against enumeration of every admissible control
+    sequence at random starts off the nodes: within one step everywhere ("never" counts as horizon + 1),
+    with ``extra_steps`` so that states learned just beyond the horizon enter the interpolation with
+    their arrival time, not the cap; and no worse in total than the value scheme on the same grid."""
+    system, grid = _three(n_e=(25, 25), lo=(-4.0, -4.0), hi=(4.0, 4.0), n=17)
+    ctrl = reach.LikelyControls(goal, 0.3) if strategy == "max" else reach.AllControls()
+    q = reach.Query(reach.BeliefTarget(goal, 0.8), ctrl, strategy, on_empty="most-likely")
+    steps = 7
+    z = _starts(system.learner, np.random.default_rng(goal + 10 * (strategy == "max")))
+    never = lambda k: np.where(k < 0, steps + 1, k)
+    exact = never(exact_first_hit_steps(system, q, z, steps))
+    arr = solve_compact(system, grid, q, steps, scheme="arrival", extra_steps=steps)
+    assert arr.point_query == "arrival" and arr.config["scheme"] == "arrival"
+    got = never(arr.ttl_steps(z))
+    val = never(solve_compact(system, grid, q, steps).ttl_steps(z))
+    assert (exact <= steps).sum() >= 2, exact
+    assert np.all(np.abs(got - exact) <= 1), (got, exact)
+    assert np.abs(got - exact).sum() <= np.abs(val - exact).sum(), (got, val, exact)
+
+
+def test_arrival_maps_and_node_semantics(tmp_path):
+    """Target nodes arrive at 0; hit = ceil(arrival); a node whose arrival is within (0, 1] (min: some
+    control lands in the target) really has such a control; the maps survive save/load."""
+    system, grid = _three()
+    q = reach.Query(reach.BeliefTarget(0, 0.8), reach.AllControls(), "min")
+    sol = solve_compact(system, grid, q, 6, scheme="arrival")
+    l = q.target(grid.points(), system)
+    assert np.all(sol.hit[l <= 0] == 0) and np.all(sol.hit[l > 0] >= 1)
+    fin = sol.hit < 255
+    assert np.all(np.ceil(sol.arrival[fin] / 256.0 - 1e-6).astype(int)[l[fin] > 0] == sol.hit[fin][l[fin] > 0])
+    pts = grid.points()
+    one = np.flatnonzero(sol.hit == 1)
+    assert one.size > 0
+    for s in one[:50]:  # exact one-step check: some successor is in the target
+        nxt = np.array([system.step(pts[s : s + 1], u)[0] for u in range(system.n_controls)])
+        assert np.any(q.target(nxt, system) <= 0)
+    sol.save(tmp_path / "a.npz")
+    back = type(sol).load(tmp_path / "a.npz")
+    assert back.point_query == "arrival" and np.array_equal(back.arrival, sol.arrival)
+    z = pts[::97] + 0.01
+    assert np.array_equal(back.ttl_steps(z), sol.ttl_steps(z))
+
+
+def test_arrival_scheme_bad_input():
+    system, grid = _three()
+    q = reach.Query(reach.BeliefTarget(0, 0.8), reach.AllControls(), "min")
+    with pytest.raises(ValueError, match="scheme"):
+        solve_compact(system, grid, q, 5, scheme="spline")
+    with pytest.raises(ValueError, match="cap"):
+        solve_compact(system, grid, q, 5, scheme="arrival", cap=3.0)
+    with pytest.raises(ValueError, match="extra_steps"):
+        solve_compact(system, grid, q, 5, scheme="arrival", extra_steps=-1)
+    with pytest.raises(ValueError, match="probes"):
+        solve_compact(system, grid, q, 5, scheme="arrival", probes=grid.points()[:3])
