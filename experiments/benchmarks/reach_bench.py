@@ -164,20 +164,24 @@ def child(shape, steps) -> dict:
 
 def child_three_way(quick: bool) -> dict:
     """Issue 14: the ``highway-3way`` 5-D solve (x, y, heading, two log-odds) of one goal by the compact
-    solver, warm (numba compiled, Q tables cached), in this process; then the generic ``reach.solve``
-    and the compact solver on a small 5-D grid (both fit in memory there) for a same-run ratio."""
+    solver with the preset's scheme (arrival times), warm (numba compiled, Q tables cached), in this
+    process; then the generic ``reach.solve`` and the compact value scheme on a small 5-D grid (both fit
+    in memory there) for a same-run ratio, and the arrival scheme's time over the value scheme's there."""
     import reach
     from reach.compact import solve_compact
     from reach.scenarios.intersection import build_model
 
     kw = dict(n_xy=(21, 23), n_heading=36, n_belief=11, steps=20, q_n_xy=None, q_n_heading=None) if quick else {}
+    from reach.scenarios.intersection_3way import SCHEMES
+
     m = build_model("highway-3way", **kw)
     q = m.query(0, "max")
-    solve_compact(m.system, m.grid, q, 2)  # compile (or load numba's cache)
+    scheme = SCHEMES[m.config.solver]
+    solve_compact(m.system, m.grid, q, 2, scheme=scheme)  # compile (or load numba's cache)
     t0 = time.perf_counter()
-    sol = solve_compact(m.system, m.grid, q, m.config.steps)
+    sol = solve_compact(m.system, m.grid, q, m.config.steps, scheme=scheme)
     wall = time.perf_counter() - t0
-    out = {"grid_shape": list(m.grid.shape), "states": int(m.grid.states), "steps": m.config.steps,
+    out = {"grid_shape": list(m.grid.shape), "states": int(m.grid.states), "steps": m.config.steps, "scheme": scheme,
            "solve_s_warm": wall, "backup_loop_s_warm": sol.stats.solve_s, "backups": sol.stats.backups,
            "backups_per_s": sol.stats.backups / sol.stats.solve_s, "peak_rss_mb": _rss_mb(),
            "hit_map_mb": sol.hit.nbytes / 2**20, "float32_all_layers_mb": 4 * (m.config.steps + 1) * m.grid.states / 2**20}
@@ -191,6 +195,10 @@ def child_three_way(quick: bool) -> dict:
     t0 = time.perf_counter()
     com = solve_compact(small.system, small.grid, qs, 12, clamp="box")
     t_com = time.perf_counter() - t0
+    solve_compact(small.system, small.grid, qs, 2, scheme="arrival")
+    t0 = time.perf_counter()
+    solve_compact(small.system, small.grid, qs, 12, scheme="arrival")
+    out["small_arrival_over_value_time"] = (time.perf_counter() - t0) / t_com
     k = reach.kernels.first_hit(gen.values, 0.0)
     out["small_grid_shape"] = list(small.grid.shape)
     out["small_generic_solve_s"] = t_gen

@@ -241,7 +241,7 @@ def cmd_plot(args) -> int:
     except OSError as e:
         raise ValueError(f"--out {out}: cannot create this folder ({e.strerror or e})") from None
     model = _model(args)
-    if model.config.solver == "compact":
+    if model.config.solver in ("compact", "compact-value"):
         raise ValueError(f"reach plot supports the two-goal presets; {args.preset!r} stores first-hit maps only "
                          "(see experiments/three_way_figure.py for the three-way figure)")
     files = plot_intersection(model, Path(args.out), prior=args.prior, heading=args.heading,

@@ -72,8 +72,25 @@ def _check(system: JointSystem, query: Query, z0, steps, tol, max_nodes) -> np.n
     return z
 
 
+SUCCESSOR_CHUNK = 262_144  # frontier rows per likelihood evaluation (bounds the temporaries of big levels)
+
+
 def _successors(system: JointSystem, query: Query, z: np.ndarray, maximize: bool):
-    """All admissible successors of the rows of ``z`` (merged), and whether some row is stuck."""
+    """All admissible successors of the rows of ``z`` (merged), and whether some row is stuck. Frontiers
+    larger than :data:`SUCCESSOR_CHUNK` rows are expanded chunk by chunk (the same rows, merged once)."""
+    if z.shape[0] > SUCCESSOR_CHUNK:
+        parts, stuck = [], False
+        for i in range(0, z.shape[0], SUCCESSOR_CHUNK):
+            nxt, st = _successor_rows(system, query, z[i : i + SUCCESSOR_CHUNK])
+            parts.append(nxt)
+            stuck |= st
+        return _merge(np.concatenate(parts, axis=0)), stuck
+    nxt, stuck = _successor_rows(system, query, z)
+    return _merge(nxt), stuck
+
+
+def _successor_rows(system: JointSystem, query: Query, z: np.ndarray):
+    """The admissible successors of the rows of ``z`` (not merged), and whether some row is stuck."""
     sd = system.state_dim
     x, e = z[:, :sd], z[:, sd:]
     adm = query.admissible(x, system)
@@ -100,7 +117,7 @@ def _successors(system: JointSystem, query: Query, z: np.ndarray, maximize: bool
     nxt = np.concatenate(parts, axis=0)
     if not np.all(np.isfinite(nxt)):
         raise ValueError("dynamics or learner returned NaN or infinite states")
-    return _merge(nxt), bool(stuck.any())
+    return nxt, bool(stuck.any())
 
 
 def _merge(rows: np.ndarray) -> np.ndarray:

@@ -68,19 +68,27 @@ def test_each_goals_rational_driver_reaches_its_exit(small):
 
 @pytest.mark.slow
 def test_three_goal_worst_case_ttl_against_exact_enumeration():
-    """The preset's grid (horizon cut to 16 steps so that enumeration is cheap) from lane-centre starts
-    before the junction: straight and left within one step of exact; the right turn (radius 9 m) is
-    up to 3 steps late on the 1 m grid (README, "Three-way intent"); never early by more than a step."""
+    """The preset's grid and solver (horizon cut to 16 steps so that enumeration is cheap) from lane-centre
+    starts before the junction: every goal within one step of exact enumeration.
+
+    Evidence that this can fail: the first version (``solver="compact-value"``, 21 x 21 log-odds nodes)
+    gave straight 9 / 5 / 4, left 5 / 3 / 3, right 14 / 11 / 5 against exact 9 / 5 / 3, 4 / 3 / 2,
+    11 / 9 / 3 (the right turn 3 steps late); the arrival-time solve on 31 x 31 gives 9 / 5 / 3,
+    4 / 3 / 2, 12 / 9 / 4. From the lane start (-2, -25) with the full horizon (40 steps; exact search,
+    ``python experiments/three_way_accuracy.py``) it is within one step too (README, "Three-way intent").
+    """
     m = build_model("highway-3way", steps=16)
+    assert m.config.solver == "compact" and m.config.n_belief == 31
     starts = [((-2.0, -16.0, np.pi / 2), (0.34, 0.33, 0.33)), ((-2.0, -14.0, np.pi / 2), (0.6, 0.2, 0.2)),
               ((-2.0, -12.0, np.pi / 2), (0.2, 0.2, 0.6))]
     z = np.array([m.joint_state(x, np.array(b)) for x, b in starts])
     for g, name in enumerate(m.goal_names):
-        grid = m.solve(g).ttl_steps(z)
+        sol = m.solve(g)
+        assert sol.point_query == "arrival"
+        grid = sol.ttl_steps(z)
         exact = exact_first_hit_steps(m.system, m.query(g), z, m.config.steps)
         assert np.all(exact >= 0) and np.all(grid >= 0), (name, grid, exact)
-        assert np.all(grid >= exact - 1), (name, grid, exact)
-        assert np.all(grid - exact <= (3 if name == "right" else 1)), (name, grid, exact)
+        assert np.all(np.abs(grid - exact) <= 1), (name, grid, exact)
 
 
 def test_parse_belief_and_cli_errors():

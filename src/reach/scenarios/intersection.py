@@ -90,7 +90,7 @@ class IntersectionConfig:
     q_n_heading: Optional[int] = None
     q_mode: Optional[str] = None  # interpolation of the Q tables (None: ``mode``)
     turn_rates: Optional[tuple[float, ...]] = None  # rad/s: explicit controls (None: (-turn_rate, 0, +turn_rate))
-    solver: str = "generic"  # "generic" (reach.solve, all layers) | "compact" (3 goals: first-hit maps)
+    solver: str = "generic"  # "generic" (reach.solve, all layers) | "compact" (3 goals: arrival-time maps) | "compact-value"
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -276,7 +276,7 @@ class IntersectionModel:
     def solve(self, goal: int, strategy: str = "max", threshold: float = 0.27, confidence: float = 0.9,
               cache: bool = True) -> Solution:
         """Backward solve for one goal, cached on disk by the full configuration."""
-        if self.config.solver == "compact":  # three goals: the memory-lean 5-D solve
+        if self.config.solver in ("compact", "compact-value"):  # three goals: the memory-lean 5-D solve
             from .intersection_3way import compact_solve
             return compact_solve(self, goal, strategy, threshold, confidence, cache)
         q = self.query(goal, strategy, threshold, confidence)

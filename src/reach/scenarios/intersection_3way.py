@@ -17,11 +17,13 @@ that is not highway-env's lane, with w = v/9 the left turn would cut inside its 
 turns match no lane from this approach.
 
 The joint grid is 5-D (x, y, heading, log(b_straight / b_right), log(b_left / b_right)):
-41 x 45 x 72 x 21 x 21 (1 m, 5 deg, 0.6 in log-odds over [-6, 6]; 58.6 M states), solved by
-:func:`reach.compact.solve_compact` (first-hit maps, two float32 layers in memory). Against exact
-enumeration near the junction (README, "Three-way intent") the belief resolution hardly matters
-(21, 31 and 61 nodes per axis give the same TTLs within one step) while the heading resolution does
-(5 deg makes the left turn exact where 10 deg was two steps late), so the states go to heading.
+41 x 45 x 72 x 31 x 31 (1 m, 5 deg, 0.4 in log-odds over [-6, 6]; 127.7 M states), solved by
+:func:`reach.compact.solve_compact` with ``scheme="arrival"`` (``solver="compact"``): the recurrence
+interpolates arrival times, which vary about linearly along trajectories, instead of the value,
+whose level set the interpolation smears. Against exact search from the lane start (-2, -25) and
+enumeration near the junction (README, "Three-way intent") all three goals are within one step;
+the value scheme on the old 21 x 21 log-odds grid (``solver="compact-value", n_belief=21``) was up
+to 3 steps late near the junction and 1-6 steps late from the lane start.
 """
 from __future__ import annotations
 
@@ -38,6 +40,9 @@ from .dubins import Goal
 LEFT_RADIUS_M = 13.0  # highway-env left-turn lane radius
 RIGHT_RADIUS_M = 9.0  # highway-env right-turn lane radius
 GOAL_NAMES = ("straight", "left", "right")
+# IntersectionConfig.solver -> reach.compact.solve_compact(scheme=...): "compact" interpolates arrival
+# times (default), "compact-value" the value function (the first version, with n_belief=21)
+SCHEMES = {"compact": "arrival", "compact-value": "value"}
 
 
 def three_way_turn_rates(speed: float) -> tuple[float, float, float]:
@@ -57,7 +62,7 @@ def highway_3way():
                Goal("left", 18.0, 2.0, 0.0, radius=2.0, heading_tol=np.pi / 6),
                Goal("right", -18.0, -2.0, np.pi, radius=2.0, heading_tol=np.pi / 6)),
         start=(-2.0, -25.0, np.pi / 2), road="fillets", block=7.0, half_road=4.0, stop_action=False,
-        mode="linear", belief_coords="logodds", n_belief=21, belief_range=(-6.0, 6.0), belief_clip=None,
+        mode="linear", belief_coords="logodds", n_belief=31, belief_range=(-6.0, 6.0), belief_clip=None,
         target="threshold", tol=0.0, off_road_reward=-300.0, q_n_xy=(81, 89), q_n_heading=72,
         turn_rates=three_way_turn_rates(speed), solver="compact")
 
@@ -78,6 +83,8 @@ def compact_solve(model, goal: int, strategy: str = "max", threshold: float = 0.
     c = model.config
     if c.mode != "linear" or c.belief_coords != "logodds" or len(c.goals) != 3 or c.target != "threshold":
         raise ValueError("solver='compact' needs 3 goals, mode='linear', belief_coords='logodds', target='threshold'")
+    if c.solver not in SCHEMES:
+        raise ValueError(f"solver must be one of {sorted(SCHEMES)} for the 5-D solve, got {c.solver!r}")
     q = model.query(goal, strategy, threshold, confidence)
     key = hashlib.sha256(json.dumps([c.key(), _source_hash(), goal, strategy, float(threshold), float(confidence)])
                          .encode()).hexdigest()[:20]
@@ -87,7 +94,7 @@ def compact_solve(model, goal: int, strategy: str = "max", threshold: float = 0.
             return CompactSolution.load(path, system=model.system, query=q)
         except Exception:  # a corrupt cache entry is recomputed
             path.unlink(missing_ok=True)
-    sol = solve_compact(model.system, model.grid, q, c.steps, tol=c.tol, progress=progress,
+    sol = solve_compact(model.system, model.grid, q, c.steps, tol=c.tol, progress=progress, scheme=SCHEMES[c.solver],
                         config={"intersection": c.to_dict(), "goal": goal, "threshold": threshold,
                                 "confidence": confidence})
     if cache:
