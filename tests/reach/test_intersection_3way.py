@@ -102,3 +102,18 @@ def test_parse_belief_and_cli_errors():
     r = subprocess.run([sys.executable, "-m", "reach.cli", "ttl", "intersection", "--preset", "highway-3way",
                         "--prior", "0.5"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "--belief" in r.stderr
+
+
+def test_exact_search_in_chunks_equals_one_piece(small, monkeypatch):
+    """reach.exact expands frontiers above SUCCESSOR_CHUNK rows chunk by chunk: same TTL and frontiers."""
+    import reach.exact as ex
+
+    z = small.joint_state((-2.0, -14.0, np.pi / 2), np.array([0.4, 0.3, 0.3]))[None]
+    ref_stats, chk_stats = ex.ExactStats([]), ex.ExactStats([])
+    for g in range(3):
+        ref = ex.exact_ttl_steps(small.system, small.query(g), z, 12, stats=ref_stats)
+        monkeypatch.setattr(ex, "SUCCESSOR_CHUNK", 3)
+        got = ex.exact_ttl_steps(small.system, small.query(g), z, 12, stats=chk_stats)
+        monkeypatch.setattr(ex, "SUCCESSOR_CHUNK", 262_144)
+        assert np.array_equal(ref, got)
+    assert ref_stats.frontier_sizes == chk_stats.frontier_sizes and max(map(max, ref_stats.frontier_sizes)) > 3
