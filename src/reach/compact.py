@@ -1,19 +1,28 @@
 """Memory-lean backward solve for a log-odds Bayes learner over three hypotheses (two estimate axes).
 
-:func:`solve_compact` solves the same recurrence as :func:`reach.solve` (multilinear interpolation,
-next estimates clamped onto their axes, next physical states clipped) but never stores per-node
-estimate stencils or all value layers: the log-odds update is one shift per (cell, control), two
-float32 layers are kept in flight, and the result is the **first-hit map** (uint8, steps to go at
-which ``V <= tol`` first holds at each node; 255 = not within the horizon). Memory: about
-``11 bytes x states`` (two float32 layers, the first-hit and the arrival-time maps) instead of ``4 x (steps + 1) + 36 x 3`` bytes.
+:func:`solve_compact` never stores per-node estimate stencils or all layers: the log-odds update is
+one shift per (cell, control) and two float32 layers are kept in flight. Two schemes:
 
-Point queries between nodes (:meth:`CompactSolution.ttl`) take by default the **largest** first-hit
-step over the stencil corners: every corner has reached the target by then, so the interpolated
-value has too; the answer is an upper bound (the safe side for a worst-case TTL) of the float32 TTL
-that :func:`reach.solve` would give. ``point_query="arrival"`` instead interpolates the corners'
-arrival times (uint16, 1/256 step: where the value crosses 0 between two steps, linearly) and
-rounds up: closer to the float32 TTL off the nodes but not a bound (README, "Three-way intent").
-``probes=`` records the float32 interpolated TTL at given points during the solve, to measure both.
+* ``scheme="value"``: the recurrence of :func:`reach.solve` (multilinear interpolation of the value,
+  next estimates clamped onto their axes, next physical states clipped); the result is the
+  **first-hit map** (uint8, steps to go at which ``V <= tol`` first holds at each node; 255 = not within
+  the horizon) and an arrival-time map (uint16). Memory about ``11 bytes x states``.
+* ``scheme="arrival"``: the recurrence interpolates the **arrival time** instead
+  (:func:`reach.logodds_kernels.backup_arrival2`): ``tau = 0`` in the target, else the worst (``max``)
+  or best (``min``) over admissible controls of the exact fraction of the step at which the target is
+  entered (when the next state is in it) or ``1 + tau(next)``; ``ceil(tau)`` is the first-hit step. It
+  varies about linearly along trajectories, so it diffuses far less than the value's level set (README,
+  "Three-way intent": within one step of exact search where the value scheme was up to 6 steps late).
+  Memory ``8 bytes x states`` while iterating, then the same two maps.
+
+Point queries between nodes (:meth:`CompactSolution.ttl`): for ``scheme="value"`` by default the
+**largest** first-hit step over the stencil corners: every corner has reached the target by then, so the
+interpolated value has too; the answer is an upper bound (the safe side for a worst-case TTL) of the
+float32 TTL that :func:`reach.solve` would give. ``point_query="arrival"`` instead interpolates the
+corners' arrival times and rounds up: closer to the float32 TTL off the nodes but not a bound. For
+``scheme="arrival"`` the default is ``"arrival"``: ``ceil`` of the interpolated arrival map, the
+recurrence's own interpolation. ``probes=`` (value scheme) records the float32 interpolated TTL at
+given points during the solve, to measure both.
 """
 from __future__ import annotations
 
