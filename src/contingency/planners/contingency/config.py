@@ -69,6 +69,7 @@ class ContingencyConfig:
     geometry: IntersectionGeometry = field(default_factory=IntersectionGeometry)
     hypotheses: tuple[str, ...] = HYPOTHESES
     ipopt: tuple[tuple[str, Any], ...] = ()  # extra Ipopt options, e.g. (("mu_strategy", "adaptive"),)
+    tree_form: str = "auto"  # "offset": U_g = U0 + (1-m) D_g | "compact" (see nlp) | "auto": compact iff >= 3 hypotheses
     goal_progress_m: float | None = None  # None: reward progress; else [m] route arc length of a goal:
     #                                       cost progress * |s_N - goal| (smoothed) instead (paper scene)
 
@@ -94,6 +95,8 @@ class ContingencyConfig:
         need(len(self.hypotheses) >= 1, "hypotheses must not be empty")
         need(self.collision in ("capsule", "softmin", "pairs"),
              f"collision must be 'capsule', 'pairs' or 'softmin', got {self.collision!r}")
+        need(self.tree_form in ("auto", "offset", "compact"),
+             f"tree_form must be 'auto', 'offset' or 'compact', got {self.tree_form!r}")
         need(0 < self.softmin_tau <= 2.0, f"softmin_tau must be in (0, 2] m^2, got {self.softmin_tau!r}")
         DiscFootprint(VEHICLE_LENGTH, VEHICLE_WIDTH, self.discs)  # validates discs
         self.geometry.corridor_half_width(VEHICLE_WIDTH, self.corridor_margin)  # validates the margin

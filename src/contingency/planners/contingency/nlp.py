@@ -39,16 +39,20 @@ class _TreeNLP:
         def con(c: Any, rows_per_step: int) -> None:
             opti.subject_to(c)
             self.g_blocks.append(rows_per_step)
+        compact = cfg.tree_form == "compact" or (cfg.tree_form == "auto" and K >= 3)
         Xv = [opti.variable(4, N) for _ in range(K)]  # states 1..N per branch
         U0 = opti.variable(2, N)
-        D = [opti.variable(2, N) for _ in range(K - 1)]
+        D = [opti.variable(2, N) for _ in range(K - 1)]  # offsets D_g ("offset") or controls V_g ("compact")
         S = opti.variable(K, N)  # collision slack (m^2), exact L1 penalty: 0 whenever feasible
         x0, u_prev = opti.parameter(4), opti.parameter(2)
         pred = [opti.parameter(3, N + 1) for _ in range(K)]
         wts = opti.parameter(K)
         shared = opti.parameter(1, N + 1)  # 1 where state k is shared (k <= k_b)
         m = shared[:, 1:]  # control k shared iff state k+1 is
-        U = [U0] + [U0 + ca.repmat(1 - m, 2, 1) * Dg for Dg in D]
+        if compact:  # U_g = m U0 + (1 - m) V_g: exactly U0 where m = 1, exactly V_g where m = 0
+            U = [U0] + [ca.repmat(m, 2, 1) * U0 + ca.repmat(1 - m, 2, 1) * Vg for Vg in D]
+        else:
+            U = [U0] + [U0 + ca.repmat(1 - m, 2, 1) * Dg for Dg in D]
         X = [ca.horzcat(x0, Xg) for Xg in Xv]
         J = 0
         for g in range(K):
@@ -56,10 +60,11 @@ class _TreeNLP:
                                cfg.substeps, VEHICLE_LENGTH, CASADI_OPS)
             con(Xv[g] == ca.vertcat(*nxt), 4)
             con(opti.bounded(0.0, Xv[g][3, :], cfg.v_max), 1)
-            con(opti.bounded(cfg.a_min, U[g][0, :], cfg.a_max), 1)
-            con(opti.bounded(-cfg.steer_max, U[g][1, :], cfg.steer_max), 1)
+            Ub = U[g] if not compact else (U0 if g == 0 else D[g - 1])  # compact: simple bounds on U0, V_g
+            con(opti.bounded(cfg.a_min, Ub[0, :], cfg.a_max), 1)
+            con(opti.bounded(-cfg.steer_max, Ub[1, :], cfg.steer_max), 1)
             s, e = route.frenet(Xv[g][0, :], Xv[g][1, :], CASADI_OPS)
-            relax = 0 if g == 0 else _BIG * m
+            relax = 0 if (g == 0 or compact) else _BIG * m
             con(e**2 - relax <= hw**2, 1)
             du = ca.diff(ca.horzcat(u_prev, U[g]), 1, 1)
             prog = (-w.progress * s[-1] if cfg.goal_progress_m is None
@@ -68,12 +73,16 @@ class _TreeNLP:
                   + prog + w.accel * ca.sumsqr(U[g][0, :]) + w.steer * ca.sumsqr(U[g][1, :])
                   + w.accel_rate * ca.sumsqr(du[0, :]) + w.steer_rate * ca.sumsqr(du[1, :]))
             if g > 0:
-                Jg = Jg + w.branch_reg * ca.sum2(m * ca.sum1(D[g - 1] ** 2))
+                Dg = D[g - 1] - U0 if compact else D[g - 1]
+                Jg = Jg + w.branch_reg * ca.sum2(m * ca.sum1(Dg ** 2))
             J = J + wts[g] * Jg
         # collisions: state of branch sel(k, h) against prediction h, every disc pair
         sk = shared[:, 1:]
         for h in range(K):
-            rx, ry, rpsi = (sk * Xv[0][i, :] + (1 - sk) * Xv[h][i, :] for i in range(3))
+            if compact:  # branch h's own copy of the shared states (merged after the solve)
+                rx, ry, rpsi = (Xv[h][i, :] for i in range(3))
+            else:
+                rx, ry, rpsi = (sk * Xv[0][i, :] + (1 - sk) * Xv[h][i, :] for i in range(3))
             hx, hy, hpsi = pred[h][0, 1:], pred[h][1, 1:], pred[h][2, 1:]
             pairs = []
             for cx, cy in fp.centres(rx, ry, rpsi, CASADI_OPS):
@@ -95,7 +104,7 @@ class _TreeNLP:
         con(ca.vec(S) >= 0, K)
         opti.minimize(J + cfg.slack_penalty * ca.sum1(ca.sum2(S)))
 
-        self.N, self.K = N, K
+        self.N, self.K, self.compact = N, K, compact
         self.var_shapes = [(4, N)] * K + [(2, N)] + [(2, N)] * (K - 1) + [(K, N)]
         self.offsets = np.cumsum([0] + [r * c for r, c in self.var_shapes])
         pack = ca.Function("pack_x", Xv + [U0] + D + [S], [opti.x])
@@ -117,6 +126,11 @@ class _TreeNLP:
                  "mumps_pivot_order": 0}
         if K >= 3:  # three-way trees: no gradient-based NLP scaling (planner_bench: 21 -> 16 ms, 7.5 -> 6 iterations)
             ipopt["nlp_scaling_method"] = "none"
+        if compact:  # LOQO's mu rule instead of the quality-function search, no second-order corrections
+            # (~10 % less CPU per warm three-branch solve, same median iterations); it stops as soon as the
+            # violation is below tolerance, so that is tightened to 2e-7 (free: the last step is superlinear)
+            # to keep the rolled-out controls within 1e-6 m of the planned states
+            ipopt.update(mu_oracle="loqo", max_soc=0, constr_viol_tol=2e-7)
         ipopt.update(dict(cfg.ipopt))
         warm = dict(ipopt, max_iter=cfg.max_iter, warm_start_init_point="yes", mu_init=cfg.warm_mu_init,
                     warm_start_bound_push=1e-6, warm_start_mult_bound_push=1e-6,
@@ -152,6 +166,28 @@ class _TreeNLP:
                 a += r * self.N
             return np.concatenate(out)
         return shift_blocks(lam_g, self.g_blocks), shift_blocks(lam_x, [r for r, _ in self.var_shapes])
+
+    def merge_shared(self, xvec: np.ndarray, kb: int) -> np.ndarray:
+        """``xvec`` with every branch's copy of the shared states 1..kb replaced by branch 0's ("compact"
+        form; the copies agree with them up to the dynamics' residuals); unchanged for "offset"."""
+        if not self.compact or kb <= 0:
+            return xvec
+        out = np.array(xvec, dtype=float)
+        a0 = self.offsets[0]
+        for g in range(1, self.K):
+            ag = self.offsets[g]
+            out[ag:ag + 4 * kb] = out[a0:a0 + 4 * kb]
+        return out
+
+    def controls(self, U0: np.ndarray, Ds: Sequence[np.ndarray], m: np.ndarray) -> list[np.ndarray]:
+        """Every branch's controls (2, N) from the decision blocks, as the NLP computes them (mask m (N,))."""
+        if self.compact:
+            return [U0] + [m * U0 + (1 - m) * V for V in Ds]
+        return [U0] + [U0 + (1 - m) * D for D in Ds]
+
+    def branch_blocks(self, U0: np.ndarray, Us: Sequence[np.ndarray]) -> list[np.ndarray]:
+        """The decision blocks of branches 1.. that give controls ``Us`` (approximately: for guesses)."""
+        return [np.array(U, dtype=float) for U in Us] if self.compact else [U - U0 for U in Us]
 
     def pack(self, Xs: Sequence[np.ndarray], U0: np.ndarray, Ds: Sequence[np.ndarray],
              S: np.ndarray | None = None) -> np.ndarray:

@@ -136,7 +136,7 @@ class ContingencyPlanner(Planner):
             src = [last.hyps.index(h) for h in hyps]
             X_old = [last.Xs[g] for g in src]
             U0 = shift(last.Us[src[0]])
-            Ds = [shift(last.Us[g]) - U0 for g in src[1:]]
+            Ds = self._nlp_for(hyps).branch_blocks(U0, [shift(last.Us[g]) for g in src[1:]])
         Xs = []
         for X in X_old:
             Xn = shift(X)
@@ -213,7 +213,11 @@ class ContingencyPlanner(Planner):
             status = str(stats.get("return_status", "unknown"))
             iters = int(stats.get("iter_count", 0))
             xopt = np.array(res["x"]).ravel()
-            g = np.array(res["g"]).ravel()
+            if nlp.compact:  # one shared segment: branch 0's states; every constraint re-checked on it
+                xopt = nlp.merge_shared(xopt, kb)
+                g = np.array(nlp.g_fun(xopt, p)).ravel()
+            else:
+                g = np.array(res["g"]).ravel()
             viol = float(max(np.max(nlp.lbg - g, initial=0.0), np.max(g - nlp.ubg, initial=0.0)))
             slack = float(np.max(nlp.unpack(xopt)[3])) if np.all(np.isfinite(xopt)) else math.inf
             ok = ok and bool(np.all(np.isfinite(xopt))) and viol <= _CONSTRAINT_TOL
@@ -229,7 +233,7 @@ class ContingencyPlanner(Planner):
             return self._fallback(inp, status, tb, kb, solve_ms, iters)
         Xs, U0, Ds, _ = nlp.unpack(xopt)
         m = shared[1:]
-        Us = [U0] + [U0 + (1 - m) * D for D in Ds]
+        Us = nlp.controls(U0, Ds, m)
         times = inp.time_s + cfg.dt * np.arange(N + 1)
         full = [np.hstack([x0[:, None], X]).T for X in Xs]  # (N+1, 4) per branch
         plan = Plan(
