@@ -78,6 +78,7 @@ class RouteFollowingPredictor:
         # dense centre-line samples for a fast local nearest-point search
         self._res = float(resolution)
         self._pts = {h: r.pose_at(np.arange(0.0, r.length, resolution))[:, :2] for h, r in self.routes.items()}
+        self._xy = {h: (p[:, 0].tolist(), p[:, 1].tolist()) for h, p in self._pts.items()}  # plain floats
 
     def predict(self, human_state: np.ndarray, steps: int, dt: float) -> dict[str, np.ndarray]:
         x0 = _check_request(human_state, steps, dt)
@@ -86,26 +87,29 @@ class RouteFollowingPredictor:
         ahead = int(round(self.lookahead / self._res))
         window = int(np.ceil(self.speed * h / self._res)) + 3
         v, wmax = self.speed, self.max_turn_rate
+        atan2, sin, cos = math.atan2, math.sin, math.cos
         for name, route in self.routes.items():
-            pts = self._pts[name]
-            n = len(pts)
+            xs, ys = self._xy[name]  # plain-float loop: ~2x faster than numpy on these short windows
+            n = len(xs)
             s0, _ = route.frenet(x0[0], x0[1])
             i = int(np.clip(round(float(s0) / self._res), 0, n - 1))
-            traj = np.empty((steps + 1, 3))
-            traj[0] = x0
             x, y, psi = float(x0[0]), float(x0[1]), float(x0[2])
+            rows = [(x, y, psi)]
             for k in range(steps):
                 for _ in range(self.substeps):
-                    lo, hi = max(i - 3, 0), min(i + window, n)
-                    seg = pts[lo:hi]
-                    i = lo + int(np.argmin((seg[:, 0] - x) ** 2 + (seg[:, 1] - y) ** 2))
-                    tx, ty = pts[min(i + ahead, n - 1)]
-                    alpha = math.atan2(ty - y, tx - x) - psi
-                    omega = min(max(2.0 * v * math.sin(alpha) / self.lookahead, -wmax), wmax)
+                    best = math.inf  # nearest centre-line sample in the window (first of equals)
+                    for q in range(max(i - 3, 0), min(i + window, n)):
+                        dx, dy = xs[q] - x, ys[q] - y
+                        d = dx * dx + dy * dy
+                        if d < best:
+                            best, i = d, q
+                    t = min(i + ahead, n - 1)
+                    alpha = atan2(ys[t] - y, xs[t] - x) - psi
+                    omega = min(max(2.0 * v * sin(alpha) / self.lookahead, -wmax), wmax)
                     mid = psi + 0.5 * omega * h  # midpoint rule for the position update
-                    x, y, psi = x + v * math.cos(mid) * h, y + v * math.sin(mid) * h, psi + omega * h
-                traj[k + 1] = (x, y, math.atan2(math.sin(psi), math.cos(psi)))
-            out[name] = traj
+                    x, y, psi = x + v * cos(mid) * h, y + v * sin(mid) * h, psi + omega * h
+                rows.append((x, y, atan2(sin(psi), cos(psi))))
+            out[name] = np.array(rows)
         return out
 
 

@@ -100,3 +100,44 @@ def test_boltzmann_predictor_with_reach_highway_model_plans():
     out = pl.plan(PlannerInput(0.0, np.array([2.0, 30.0, -math.pi / 2, 6.0]), START[None], np.array([0.5, 0.5])))
     assert out.diagnostics.success
     assert np.allclose(out.plan.predictions["left"], pred["left"])
+
+
+def _numpy_route_prediction(pred, x0, steps, dt):
+    """The route follower as first written (numpy window search): the reference for the plain-float loop."""
+    out, h = {}, dt / pred.substeps
+    ahead = int(round(pred.lookahead / pred._res))
+    window = int(np.ceil(pred.speed * h / pred._res)) + 3
+    for name, route in pred.routes.items():
+        pts = pred._pts[name]
+        n = len(pts)
+        s0, _ = route.frenet(x0[0], x0[1])
+        i = int(np.clip(round(float(s0) / pred._res), 0, n - 1))
+        traj = np.empty((steps + 1, 3))
+        traj[0] = x0
+        x, y, psi = float(x0[0]), float(x0[1]), float(x0[2])
+        for k in range(steps):
+            for _ in range(pred.substeps):
+                lo, hi = max(i - 3, 0), min(i + window, n)
+                seg = pts[lo:hi]
+                i = lo + int(np.argmin((seg[:, 0] - x) ** 2 + (seg[:, 1] - y) ** 2))
+                tx, ty = pts[min(i + ahead, n - 1)]
+                alpha = math.atan2(ty - y, tx - x) - psi
+                omega = min(max(2.0 * pred.speed * math.sin(alpha) / pred.lookahead, -pred.max_turn_rate),
+                            pred.max_turn_rate)
+                mid = psi + 0.5 * omega * h
+                x, y, psi = x + pred.speed * math.cos(mid) * h, y + pred.speed * math.sin(mid) * h, psi + omega * h
+            traj[k + 1] = (x, y, math.atan2(math.sin(psi), math.cos(psi)))
+        out[name] = traj
+    return out
+
+
+@pytest.mark.parametrize("substeps", [1, 2])
+def test_route_predictor_is_bit_identical_to_the_numpy_reference(substeps):
+    routes = IntersectionGeometry().human_routes_3way()
+    pred = RouteFollowingPredictor(6.0, hypotheses=tuple(routes), routes=routes, substeps=substeps)
+    rng = np.random.default_rng(7)
+    for _ in range(40):
+        x0 = np.array([rng.uniform(-5, 5), rng.uniform(-40, 15), rng.uniform(-math.pi, math.pi)])
+        got, ref = pred.predict(x0, 30, 0.2), _numpy_route_prediction(pred, x0, 30, 0.2)
+        for h in routes:
+            assert np.array_equal(got[h], ref[h])

@@ -155,3 +155,62 @@ def test_three_way_sweep_spec_file_expands_over_three_true_goals():
     quick = load_spec(Path(__file__).resolve().parents[2] / "experiments" / "driving_table_quick.toml",
                       ['scene.goals=["straight","left","right"]'])
     assert quick.goals == HYPOTHESES_3WAY and quick.episode["goals"] == list(HYPOTHESES_3WAY)
+
+
+@pytest.mark.parametrize("tb", [0.2, 1.0, 6.0])
+def test_compact_tree_has_the_offset_trees_optimum(tree3, tb):
+    """The compact three-branch NLP (default for >= 3 goals: branch controls m U0 + (1 - m) V_g with
+    simple bounds, collisions on each branch's own states, shared copies merged afterwards) solves the
+    same problem as the original offset form U0 + (1 - m) D_g: the same tree within 1e-3, and its
+    shared segment (states and controls) is bit-identical across branches."""
+    x0, poses = tree3
+    trees = {}
+    for form in ("offset", "compact"):
+        cfg = ContingencyConfig(hypotheses=HYPOTHESES_3WAY, tree_form=form)
+        pl = ContingencyPlanner(FixedBranchTime(tb), FixedPredictor(poses), cfg)
+        assert pl._nlp.compact == (form == "compact")
+        out = pl.plan(_inp(x0, (0.4, 0.3, 0.3)))
+        assert out.diagnostics.success and pl.last_constraint_violation() <= 1e-6
+        trees[form] = (pl.last_tree, out.diagnostics.k_b)
+    (old, kb), (new, kb2) = trees["offset"], trees["compact"]
+    assert kb == kb2
+    for h in HYPOTHESES_3WAY:
+        assert np.max(np.abs(old[h][0] - new[h][0])) <= 1e-3 and np.max(np.abs(old[h][1] - new[h][1])) <= 1e-3
+        assert np.array_equal(new[h][0][:kb + 1], new["straight"][0][:kb + 1])
+        assert np.array_equal(new[h][1][:kb], new["straight"][1][:kb])
+
+
+def test_tree_form_default_and_validation():
+    from contingency.planners.contingency import _nlp_for
+    assert _nlp_for(CFG3).compact  # "auto": compact for three hypotheses
+    assert not _nlp_for(ContingencyConfig()).compact  # ... the original form for two (README tables)
+    assert not _nlp_for(ContingencyConfig(hypotheses=HYPOTHESES_3WAY, tree_form="offset")).compact
+    with pytest.raises(ValueError, match="tree_form"):
+        ContingencyConfig(tree_form="dense")
+
+
+@pytest.mark.parametrize("hyps", [("straight", "left"), HYPOTHESES_3WAY])
+def test_parameter_packing_and_dual_shift_match_their_references(hyps):
+    """pack_params (numpy) equals CasADi's pack_p; shift_duals' gather index equals shifting every
+    (rows, N) block by j columns with the last column repeated."""
+    from contingency.planners.contingency import _nlp_for
+    rng = np.random.default_rng(3)
+    nlp = _nlp_for(ContingencyConfig(hypotheses=hyps))
+    N, K = nlp.N, nlp.K
+    x0, up, w = rng.normal(size=4), rng.normal(size=2), rng.random(K)
+    preds, shared = [rng.normal(size=(N + 1, 3)) for _ in range(K)], (np.arange(N + 1) <= 4).astype(float)
+    ref = np.array(nlp.pack_p(x0, up, *[q.T for q in preds], w, shared[None, :])).ravel()
+    assert np.array_equal(nlp.pack_params(x0, up, preds, w, shared), ref)
+
+    def shifted(vec, rows, j):
+        out, a = [], 0
+        for r in rows:
+            B = vec[a:a + r * N].reshape((r, N), order="F")
+            out.append(np.hstack([B[:, j:], np.repeat(B[:, -1:], j, axis=1)]).ravel(order="F"))
+            a += r * N
+        return np.concatenate(out)
+    lg, lx = rng.normal(size=nlp.n_g), rng.normal(size=nlp.n_x)
+    for j in (1, 3, N - 1):
+        g2, x2 = nlp.shift_duals(lg, lx, j)
+        assert np.array_equal(g2, shifted(lg, nlp.g_blocks, j))
+        assert np.array_equal(x2, shifted(lx, [r for r, _ in nlp.var_shapes], j))

@@ -39,7 +39,7 @@ class _TreeNLP:
         def con(c: Any, rows_per_step: int) -> None:
             opti.subject_to(c)
             self.g_blocks.append(rows_per_step)
-        compact = cfg.tree_form == "compact" or (cfg.tree_form == "auto" and K >= 3)
+        compact = K >= 2 and (cfg.tree_form == "compact" or (cfg.tree_form == "auto" and K >= 3))
         Xv = [opti.variable(4, N) for _ in range(K)]  # states 1..N per branch
         U0 = opti.variable(2, N)
         D = [opti.variable(2, N) for _ in range(K - 1)]  # offsets D_g ("offset") or controls V_g ("compact")
@@ -113,6 +113,12 @@ class _TreeNLP:
         if not np.array_equal(np.array(probe).ravel(), np.arange(self.offsets[-1])):
             raise RuntimeError("unexpected Opti variable layout")  # guards the slicing below
         self.pack_p = ca.Function("pack_p", [x0, u_prev] + pred + [wts, shared], [opti.p])
+        ins = [x0, u_prev] + pred + [wts, shared]  # numpy twin of pack_p (column-major blocks in order)
+        sizes = [int(a.numel()) for a in ins]
+        probe = self.pack_p(*[ca.DM(np.arange(o, o + a.numel()).reshape(a.shape, order="F"))
+                              for o, a in zip(np.cumsum([0] + sizes[:-1]), ins)])
+        self._p_numpy = np.array_equal(np.array(probe).ravel(), np.arange(sum(sizes)))  # else pack_p
+        self._shift_idx: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         bounds = ca.Function("bounds", [opti.p], [opti.lbg, opti.ubg])
         lbg, ubg = bounds(np.zeros(opti.p.shape[0]))
         self.lbg, self.ubg = np.array(lbg).ravel(), np.array(ubg).ravel()
@@ -156,16 +162,30 @@ class _TreeNLP:
                  for a, b, shape in zip(self.offsets[:-1], self.offsets[1:], self.var_shapes)]
         return parts[: self.K], parts[self.K], parts[self.K + 1:-1], parts[-1]
 
+    def pack_params(self, x0: np.ndarray, u_prev: np.ndarray, preds: Sequence[np.ndarray], w: np.ndarray,
+                    shared: np.ndarray) -> np.ndarray:
+        """The parameter vector, as ``pack_p(x0, u_prev, *[P.T for P in preds], w, shared[None])``
+        (predictions (N+1, 3) each, shared (N+1,)) without a CasADi call."""
+        if not self._p_numpy:
+            return np.array(self.pack_p(x0, u_prev, *[np.asarray(q).T for q in preds], w,
+                                        np.asarray(shared)[None, :])).ravel()
+        return np.concatenate([np.asarray(x0, float).ravel(), np.asarray(u_prev, float).ravel(),
+                               *[np.asarray(q, float).ravel() for q in preds],  # (N+1, 3) C order = (3, N+1) F
+                               np.asarray(w, float).ravel(), np.asarray(shared, float).ravel()])
+
     def shift_duals(self, lam_g: np.ndarray, lam_x: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray]:
         """Multipliers of the previous solve moved ``j`` steps earlier (last column repeated)."""
-        def shift_blocks(vec: np.ndarray, rows: Sequence[int]) -> np.ndarray:
-            out, a = [], 0
-            for r in rows:
-                B = vec[a:a + r * self.N].reshape((r, self.N), order="F")
-                out.append(np.hstack([B[:, j:], np.repeat(B[:, -1:], j, axis=1)]).ravel(order="F"))
-                a += r * self.N
-            return np.concatenate(out)
-        return shift_blocks(lam_g, self.g_blocks), shift_blocks(lam_x, [r for r, _ in self.var_shapes])
+        if j not in self._shift_idx:  # one gather index per shift: block (r, N) column c <- min(c + j, N - 1)
+            def index(rows: Sequence[int]) -> np.ndarray:
+                out, a = [], 0
+                src = np.minimum(np.arange(self.N) + j, self.N - 1)
+                for r in rows:
+                    out.append((a + np.arange(r)[:, None] + r * src[None, :]).ravel(order="F"))
+                    a += r * self.N
+                return np.concatenate(out)
+            self._shift_idx[j] = (index(self.g_blocks), index([r for r, _ in self.var_shapes]))
+        ig, ix = self._shift_idx[j]
+        return np.asarray(lam_g)[ig], np.asarray(lam_x)[ix]
 
     def merge_shared(self, xvec: np.ndarray, kb: int) -> np.ndarray:
         """``xvec`` with every branch's copy of the shared states 1..kb replaced by branch 0's ("compact"

@@ -195,7 +195,7 @@ class ContingencyPlanner(Planner):
         b = inp.belief[keep] / inp.belief[keep].sum()
         w = (b + cfg.belief_floor) / (1.0 + len(keep) * cfg.belief_floor)
         kpreds = [preds[g] for g in keep]
-        p = np.array(nlp.pack_p(x0, self._u_prev, *[q.T for q in kpreds], w, shared[None, :])).ravel()
+        p = nlp.pack_params(x0, self._u_prev, kpreds, w, shared)
         warm = self._warm_guess(inp, hyps) if (cfg.warm_start and self._last is not None) else None
         if warm is None:
             guess, solver, duals = self._cold_guess(x0, kpreds, nlp), nlp.solver, {}
