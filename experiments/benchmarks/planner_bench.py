@@ -20,6 +20,13 @@ a hypothesis, after which the planner solves a single trajectory).
     Three-way (keys three_branch_median_ms, three_branch_p95_ms, three_way): the same loop over straight /
     left / right with a fourth scenario (true goal right); --no-three-way skips it.
 
+    Same-run reference (--ref-config JSON, e.g. '{"tree_form": "offset"}' = the original tree NLP): a
+    second warm planner with those config fields replaced plans on the very same inputs each step (its
+    output is not applied); keys median_ms_tree_ref, median_cpu_ms_tree_ref, cpu_ratio_tree (this
+    planner's median CPU ms over the reference's) and three_branch_median_ms_ref,
+    three_branch_median_cpu_ms_ref, three_branch_cpu_ratio. Robust to the load other processes put on
+    the machine, unlike the absolute times.
+
     python experiments/benchmarks/planner_bench.py [--steps 60] [--policy heuristic] [--horizon 30]
 """
 
@@ -65,19 +72,26 @@ class _ConstOracle:
 
 
 def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: float = 0.05,
-        verbose: int = 0, hypotheses: tuple = HYPOTHESES, scenarios: tuple = SCENARIOS, **config) -> dict:
+        verbose: int = 0, hypotheses: tuple = HYPOTHESES, scenarios: tuple = SCENARIOS,
+        ref_config: dict | None = None, **config) -> dict:
     cfg = ContingencyConfig(horizon_steps=horizon, hypotheses=tuple(hypotheses), **config)
     pol = make_policy(policy, oracle=_ConstOracle(1.0))
     routes = IntersectionGeometry().human_routes_3way() if "right" in hypotheses else None
     pred = RouteFollowingPredictor(human_speed, hypotheses=hypotheses, routes=routes)
     warm = ContingencyPlanner(pol, pred, cfg)
     cold = ContingencyPlanner(make_policy(policy, oracle=_ConstOracle(1.0)), pred, replace(cfg, warm_start=False))
+    # same-run reference: a second warm planner with ref_config's fields replaced, timed on the same inputs
+    ref = (ContingencyPlanner(make_policy(policy, oracle=_ConstOracle(1.0)), pred, replace(cfg, **ref_config))
+           if ref_config is not None else None)
     sim_human = RouteFollowingPredictor(human_speed, hypotheses=hypotheses, routes=routes)
-    rec = {k: [] for k in ("ms", "it", "ok", "ms_c", "it_c", "ok_c", "fb", "cpu", "branches")}
+    rec = {k: [] for k in ("ms", "it", "ok", "ms_c", "it_c", "ok_c", "fb", "cpu", "branches", "ms_r", "cpu_r",
+                           "ok_r")}
     min_gap = math.inf
     for ry, rv, hy, goal in scenarios:
         warm.reset()
         cold.reset()
+        if ref is not None:
+            ref.reset()
         x = np.array([2.0, ry, -math.pi / 2, rv])
         h = np.array([-2.0, hy, math.pi / 2])
         b = np.full(len(hypotheses), 1.0 / len(hypotheses))
@@ -88,6 +102,11 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
             out = warm.plan(inp)
             rec["cpu"].append((time.process_time() - c0) * 1e3)
             oc = cold.plan(inp)
+            if ref is not None:
+                c0 = time.process_time()
+                orf = ref.plan(inp)
+                rec["cpu_r"].append((time.process_time() - c0) * 1e3)
+                rec["ms_r"].append(orf.diagnostics.wall_ms), rec["ok_r"].append(orf.diagnostics.success)
             if verbose > 1:
                 print(goal, k, len(out.plan.branches) if out.plan else 0, out.diagnostics.iterations,
                       round(out.diagnostics.wall_ms, 1), round(rec["cpu"][-1], 1), file=sys.stderr)
@@ -116,7 +135,14 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
     tree = np.array(rec["branches"]) >= len(hypotheses)  # solves of the full tree (before pruning)
     m, p95, it, ok = stats(rec["ms"], rec["it"], rec["ok"])
     mc, p95c, itc, okc = stats(rec["ms_c"], rec["it_c"], rec["ok_c"])
-    return {
+    extra = {}
+    if ref is not None and tree.any():  # the reference planner on the full-tree inputs of this planner
+        mr, cr = np.median(np.array(rec["ms_r"])[tree]), np.median(np.array(rec["cpu_r"])[tree])
+        extra = {"ref_config": ref_config, "median_ms_tree_ref": round(float(mr), 2),
+                 "median_cpu_ms_tree_ref": round(float(cr), 2),
+                 "cpu_ratio_tree": round(float(np.median(np.array(rec["cpu"])[tree])) / float(cr), 3),
+                 "success_rate_ref": round(float(np.mean(rec["ok_r"])), 4)}
+    return extra | {
         "solves": len(rec["ms"]), "median_ms": round(m, 2), "p95_ms": round(p95, 2), "median_iterations": it,
         "success_rate": round(ok, 4), "median_ms_cold": round(mc, 2), "p95_ms_cold": round(p95c, 2),
         "median_iterations_cold": itc, "success_rate_cold": round(okc, 4),
@@ -144,10 +170,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default="{}", help='JSON of ContingencyConfig fields, e.g. {"discs": 2}')
     ap.add_argument("--no-three-way", action="store_true",
                     help="skip the three-hypothesis run (keys three_branch_*)")
+    ap.add_argument("--ref-config", default=None,
+                    help='JSON of ContingencyConfig fields for a same-run reference planner timed on the same '
+                         'inputs, e.g. {"tree_form": "offset"} (keys *_ref, cpu_ratio_tree)')
     a = ap.parse_args(argv)
     config = json.loads(a.config)
-    if "ipopt" in config:
-        config["ipopt"] = tuple((str(k), v) for k, v in dict(config["ipopt"]).items())
+    ref_config = json.loads(a.ref_config) if a.ref_config is not None else None
+    for c in (config, ref_config or {}):
+        if "ipopt" in c:
+            c["ipopt"] = tuple((str(k), v) for k, v in dict(c["ipopt"]).items())
+    if ref_config is not None:
+        config["ref_config"] = ref_config
     if a.steps * len(SCENARIOS) < 50:
         ap.error("need at least 50 solves in total: --steps >= 17")
     out = run(a.steps, a.policy, a.horizon, verbose=a.verbose, **config)
@@ -158,6 +191,9 @@ def main(argv: list[str] | None = None) -> int:
                     "three_branch_solves": three["tree_solves"],
                     "three_branch_median_cpu_ms": three["median_cpu_ms_tree"],
                     "three_branch_median_iterations": three["median_iterations_tree"],
+                    **({"three_branch_median_ms_ref": three["median_ms_tree_ref"],
+                        "three_branch_median_cpu_ms_ref": three["median_cpu_ms_tree_ref"],
+                        "three_branch_cpu_ratio": three["cpu_ratio_tree"]} if "cpu_ratio_tree" in three else {}),
                     "three_way": three})
     print(json.dumps(out))
     return 0

@@ -8,6 +8,18 @@ a small penalty ``m_k |D_g[k]|^2`` so that it stays well-posed where it is maske
 is a parameter, the NLP is built ONCE per configuration and every branch time k_b in 1..N (incl. the
 whole horizon = safeguard-all) only fills parameters.
 
+Trees of three or more hypotheses use the "compact" form (``ContingencyConfig.tree_form``, "auto"; the
+form above is "offset", kept for two hypotheses, whose README tables were measured with it): branch
+controls ``U_g = m_k U_0 + (1 - m_k) V_g`` (exactly U_0 where shared, exactly V_g after), so the control
+bounds are simple bounds on U_0 and V_g instead of general rows, the penalty ``m_k |V_g - U_0|^2`` keeps
+V_g defined where masked, every branch's collision rows use its own states (its copy of the shared
+states included) and its road limits are not relaxed. After the solve the copies, which agree with
+branch 0's shared states up to the dynamics' residuals, are replaced by branch 0's, and every
+constraint is re-evaluated on that tree (accepted only within 1e-6): the shared segment is one
+trajectory, bit-identical in every branch, that clears every hypothesis. Same optimum as the offset
+form (within 1e-4 on the tests' problems), a smaller KKT system (no coupling rows between branches),
+solved with Ipopt's LOQO mu oracle, no second-order corrections and constraint tolerance 2e-7.
+
 Constraints, for k = 1..N (the state at k = 0 is measured):
 - dynamics: highway-env's kinematic bicycle (:mod:`contingency.robot`), ``substeps`` Euler frames per
   planner step, so a plan executes in the simulator exactly as predicted;
