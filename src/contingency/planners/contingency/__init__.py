@@ -18,7 +18,7 @@ branch 0's shared states up to the dynamics' residuals, are replaced by branch 0
 constraint is re-evaluated on that tree (accepted only within 1e-6): the shared segment is one
 trajectory, bit-identical in every branch, that clears every hypothesis. Same optimum as the offset
 form (within 1e-4 on the tests' problems), a smaller KKT system (no coupling rows between branches),
-solved with Ipopt's LOQO mu oracle, no second-order corrections and constraint tolerance 2e-7.
+solved without second-order corrections, constraint tolerance 2e-7 and, warm-started, Ipopt's LOQO mu oracle.
 
 Constraints, for k = 1..N (the state at k = 0 is measured):
 - dynamics: highway-env's kinematic bicycle (:mod:`contingency.robot`), ``substeps`` Euler frames per

@@ -132,16 +132,17 @@ class _TreeNLP:
                  "mumps_pivot_order": 0}
         if K >= 3:  # three-way trees: no gradient-based NLP scaling (planner_bench: 21 -> 16 ms, 7.5 -> 6 iterations)
             ipopt["nlp_scaling_method"] = "none"
-        if compact:  # LOQO's mu rule instead of the quality-function search, no second-order corrections
-            # (~10 % less CPU per warm three-branch solve, same median iterations); it stops as soon as the
-            # violation is below tolerance, so that is tightened to 2e-7 (free: the last step is superlinear)
-            # to keep the rolled-out controls within 1e-6 m of the planned states
-            ipopt.update(mu_oracle="loqo", max_soc=0, constr_viol_tol=2e-7)
+        if compact:  # no second-order corrections; constraint tolerance 2e-7 (free: the last step is
+            # superlinear) keeps the rolled-out controls within 1e-6 m of the planned states
+            ipopt.update(max_soc=0, constr_viol_tol=2e-7)
         ipopt.update(dict(cfg.ipopt))
         warm = dict(ipopt, max_iter=cfg.max_iter, warm_start_init_point="yes", mu_init=cfg.warm_mu_init,
                     warm_start_bound_push=1e-6, warm_start_mult_bound_push=1e-6,
                     warm_start_slack_bound_push=1e-6, warm_start_bound_frac=1e-6,
                     warm_start_slack_bound_frac=1e-6)
+        if compact:  # warm solves: LOQO's mu rule instead of the quality-function search (~10 % less CPU,
+            # same median iterations); not for cold solves, where it missed 2 of 240 in planner_bench
+            warm["mu_oracle"] = "loqo"
         warm.update(dict(cfg.ipopt))
         self.g_fun = ca.Function("g", [opti.x, opti.p], [opti.g])  # all constraints, for checks
         nlp = {"x": opti.x, "p": opti.p, "f": opti.f, "g": opti.g}
