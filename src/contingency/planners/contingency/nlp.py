@@ -39,16 +39,20 @@ class _TreeNLP:
         def con(c: Any, rows_per_step: int) -> None:
             opti.subject_to(c)
             self.g_blocks.append(rows_per_step)
+        compact = K >= 2 and (cfg.tree_form == "compact" or (cfg.tree_form == "auto" and K >= 3))
         Xv = [opti.variable(4, N) for _ in range(K)]  # states 1..N per branch
         U0 = opti.variable(2, N)
-        D = [opti.variable(2, N) for _ in range(K - 1)]
+        D = [opti.variable(2, N) for _ in range(K - 1)]  # offsets D_g ("offset") or controls V_g ("compact")
         S = opti.variable(K, N)  # collision slack (m^2), exact L1 penalty: 0 whenever feasible
         x0, u_prev = opti.parameter(4), opti.parameter(2)
         pred = [opti.parameter(3, N + 1) for _ in range(K)]
         wts = opti.parameter(K)
         shared = opti.parameter(1, N + 1)  # 1 where state k is shared (k <= k_b)
         m = shared[:, 1:]  # control k shared iff state k+1 is
-        U = [U0] + [U0 + ca.repmat(1 - m, 2, 1) * Dg for Dg in D]
+        if compact:  # U_g = m U0 + (1 - m) V_g: exactly U0 where m = 1, exactly V_g where m = 0
+            U = [U0] + [ca.repmat(m, 2, 1) * U0 + ca.repmat(1 - m, 2, 1) * Vg for Vg in D]
+        else:
+            U = [U0] + [U0 + ca.repmat(1 - m, 2, 1) * Dg for Dg in D]
         X = [ca.horzcat(x0, Xg) for Xg in Xv]
         J = 0
         for g in range(K):
@@ -56,10 +60,11 @@ class _TreeNLP:
                                cfg.substeps, VEHICLE_LENGTH, CASADI_OPS)
             con(Xv[g] == ca.vertcat(*nxt), 4)
             con(opti.bounded(0.0, Xv[g][3, :], cfg.v_max), 1)
-            con(opti.bounded(cfg.a_min, U[g][0, :], cfg.a_max), 1)
-            con(opti.bounded(-cfg.steer_max, U[g][1, :], cfg.steer_max), 1)
+            Ub = U[g] if not compact else (U0 if g == 0 else D[g - 1])  # compact: simple bounds on U0, V_g
+            con(opti.bounded(cfg.a_min, Ub[0, :], cfg.a_max), 1)
+            con(opti.bounded(-cfg.steer_max, Ub[1, :], cfg.steer_max), 1)
             s, e = route.frenet(Xv[g][0, :], Xv[g][1, :], CASADI_OPS)
-            relax = 0 if g == 0 else _BIG * m
+            relax = 0 if (g == 0 or compact) else _BIG * m
             con(e**2 - relax <= hw**2, 1)
             du = ca.diff(ca.horzcat(u_prev, U[g]), 1, 1)
             prog = (-w.progress * s[-1] if cfg.goal_progress_m is None
@@ -68,12 +73,16 @@ class _TreeNLP:
                   + prog + w.accel * ca.sumsqr(U[g][0, :]) + w.steer * ca.sumsqr(U[g][1, :])
                   + w.accel_rate * ca.sumsqr(du[0, :]) + w.steer_rate * ca.sumsqr(du[1, :]))
             if g > 0:
-                Jg = Jg + w.branch_reg * ca.sum2(m * ca.sum1(D[g - 1] ** 2))
+                Dg = D[g - 1] - U0 if compact else D[g - 1]
+                Jg = Jg + w.branch_reg * ca.sum2(m * ca.sum1(Dg ** 2))
             J = J + wts[g] * Jg
         # collisions: state of branch sel(k, h) against prediction h, every disc pair
         sk = shared[:, 1:]
         for h in range(K):
-            rx, ry, rpsi = (sk * Xv[0][i, :] + (1 - sk) * Xv[h][i, :] for i in range(3))
+            if compact:  # branch h's own copy of the shared states (merged after the solve)
+                rx, ry, rpsi = (Xv[h][i, :] for i in range(3))
+            else:
+                rx, ry, rpsi = (sk * Xv[0][i, :] + (1 - sk) * Xv[h][i, :] for i in range(3))
             hx, hy, hpsi = pred[h][0, 1:], pred[h][1, 1:], pred[h][2, 1:]
             pairs = []
             for cx, cy in fp.centres(rx, ry, rpsi, CASADI_OPS):
@@ -95,7 +104,7 @@ class _TreeNLP:
         con(ca.vec(S) >= 0, K)
         opti.minimize(J + cfg.slack_penalty * ca.sum1(ca.sum2(S)))
 
-        self.N, self.K = N, K
+        self.N, self.K, self.compact = N, K, compact
         self.var_shapes = [(4, N)] * K + [(2, N)] + [(2, N)] * (K - 1) + [(K, N)]
         self.offsets = np.cumsum([0] + [r * c for r, c in self.var_shapes])
         pack = ca.Function("pack_x", Xv + [U0] + D + [S], [opti.x])
@@ -104,6 +113,12 @@ class _TreeNLP:
         if not np.array_equal(np.array(probe).ravel(), np.arange(self.offsets[-1])):
             raise RuntimeError("unexpected Opti variable layout")  # guards the slicing below
         self.pack_p = ca.Function("pack_p", [x0, u_prev] + pred + [wts, shared], [opti.p])
+        ins = [x0, u_prev] + pred + [wts, shared]  # numpy twin of pack_p (column-major blocks in order)
+        sizes = [int(a.numel()) for a in ins]
+        probe = self.pack_p(*[ca.DM(np.arange(o, o + a.numel()).reshape(a.shape, order="F"))
+                              for o, a in zip(np.cumsum([0] + sizes[:-1]), ins)])
+        self._p_numpy = np.array_equal(np.array(probe).ravel(), np.arange(sum(sizes)))  # else pack_p
+        self._shift_idx: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         bounds = ca.Function("bounds", [opti.p], [opti.lbg, opti.ubg])
         lbg, ubg = bounds(np.zeros(opti.p.shape[0]))
         self.lbg, self.ubg = np.array(lbg).ravel(), np.array(ubg).ravel()
@@ -117,11 +132,17 @@ class _TreeNLP:
                  "mumps_pivot_order": 0}
         if K >= 3:  # three-way trees: no gradient-based NLP scaling (planner_bench: 21 -> 16 ms, 7.5 -> 6 iterations)
             ipopt["nlp_scaling_method"] = "none"
+        if compact:  # no second-order corrections; constraint tolerance 2e-7 (free: the last step is
+            # superlinear) keeps the rolled-out controls within 1e-6 m of the planned states
+            ipopt.update(max_soc=0, constr_viol_tol=2e-7)
         ipopt.update(dict(cfg.ipopt))
         warm = dict(ipopt, max_iter=cfg.max_iter, warm_start_init_point="yes", mu_init=cfg.warm_mu_init,
                     warm_start_bound_push=1e-6, warm_start_mult_bound_push=1e-6,
                     warm_start_slack_bound_push=1e-6, warm_start_bound_frac=1e-6,
                     warm_start_slack_bound_frac=1e-6)
+        if compact:  # warm solves: LOQO's mu rule instead of the quality-function search (~10 % less CPU,
+            # same median iterations); not for cold solves, where it missed 2 of 240 in planner_bench
+            warm["mu_oracle"] = "loqo"
         warm.update(dict(cfg.ipopt))
         self.g_fun = ca.Function("g", [opti.x, opti.p], [opti.g])  # all constraints, for checks
         nlp = {"x": opti.x, "p": opti.p, "f": opti.f, "g": opti.g}
@@ -142,16 +163,52 @@ class _TreeNLP:
                  for a, b, shape in zip(self.offsets[:-1], self.offsets[1:], self.var_shapes)]
         return parts[: self.K], parts[self.K], parts[self.K + 1:-1], parts[-1]
 
+    def pack_params(self, x0: np.ndarray, u_prev: np.ndarray, preds: Sequence[np.ndarray], w: np.ndarray,
+                    shared: np.ndarray) -> np.ndarray:
+        """The parameter vector, as ``pack_p(x0, u_prev, *[P.T for P in preds], w, shared[None])``
+        (predictions (N+1, 3) each, shared (N+1,)) without a CasADi call."""
+        if not self._p_numpy:
+            return np.array(self.pack_p(x0, u_prev, *[np.asarray(q).T for q in preds], w,
+                                        np.asarray(shared)[None, :])).ravel()
+        return np.concatenate([np.asarray(x0, float).ravel(), np.asarray(u_prev, float).ravel(),
+                               *[np.asarray(q, float).ravel() for q in preds],  # (N+1, 3) C order = (3, N+1) F
+                               np.asarray(w, float).ravel(), np.asarray(shared, float).ravel()])
+
     def shift_duals(self, lam_g: np.ndarray, lam_x: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray]:
         """Multipliers of the previous solve moved ``j`` steps earlier (last column repeated)."""
-        def shift_blocks(vec: np.ndarray, rows: Sequence[int]) -> np.ndarray:
-            out, a = [], 0
-            for r in rows:
-                B = vec[a:a + r * self.N].reshape((r, self.N), order="F")
-                out.append(np.hstack([B[:, j:], np.repeat(B[:, -1:], j, axis=1)]).ravel(order="F"))
-                a += r * self.N
-            return np.concatenate(out)
-        return shift_blocks(lam_g, self.g_blocks), shift_blocks(lam_x, [r for r, _ in self.var_shapes])
+        if j not in self._shift_idx:  # one gather index per shift: block (r, N) column c <- min(c + j, N - 1)
+            def index(rows: Sequence[int]) -> np.ndarray:
+                out, a = [], 0
+                src = np.minimum(np.arange(self.N) + j, self.N - 1)
+                for r in rows:
+                    out.append((a + np.arange(r)[:, None] + r * src[None, :]).ravel(order="F"))
+                    a += r * self.N
+                return np.concatenate(out)
+            self._shift_idx[j] = (index(self.g_blocks), index([r for r, _ in self.var_shapes]))
+        ig, ix = self._shift_idx[j]
+        return np.asarray(lam_g)[ig], np.asarray(lam_x)[ix]
+
+    def merge_shared(self, xvec: np.ndarray, kb: int) -> np.ndarray:
+        """``xvec`` with every branch's copy of the shared states 1..kb replaced by branch 0's ("compact"
+        form; the copies agree with them up to the dynamics' residuals); unchanged for "offset"."""
+        if not self.compact or kb <= 0:
+            return xvec
+        out = np.array(xvec, dtype=float)
+        a0 = self.offsets[0]
+        for g in range(1, self.K):
+            ag = self.offsets[g]
+            out[ag:ag + 4 * kb] = out[a0:a0 + 4 * kb]
+        return out
+
+    def controls(self, U0: np.ndarray, Ds: Sequence[np.ndarray], m: np.ndarray) -> list[np.ndarray]:
+        """Every branch's controls (2, N) from the decision blocks, as the NLP computes them (mask m (N,))."""
+        if self.compact:
+            return [U0] + [m * U0 + (1 - m) * V for V in Ds]
+        return [U0] + [U0 + (1 - m) * D for D in Ds]
+
+    def branch_blocks(self, U0: np.ndarray, Us: Sequence[np.ndarray]) -> list[np.ndarray]:
+        """The decision blocks of branches 1.. that give controls ``Us`` (approximately: for guesses)."""
+        return [np.array(U, dtype=float) for U in Us] if self.compact else [U - U0 for U in Us]
 
     def pack(self, Xs: Sequence[np.ndarray], U0: np.ndarray, Ds: Sequence[np.ndarray],
              S: np.ndarray | None = None) -> np.ndarray:
