@@ -4,7 +4,10 @@
 ``contingency table --scene paper`` for each variant below (spline-search heuristic + max-ttl, 108
 episodes each; each variant has its own store under DIR) and prints one JSON object: per variant,
 per row, efficiency / safety mean and std, the paper's, the difference in paper stds and whether the
-efficiency agrees (within one paper std or 1 m). ``DIR/ablations.md`` holds the same as a table.
+efficiency agrees (within one paper std or 1 m). ``DIR/ablations.md`` holds the same as a table, and
+``DIR/summary.md`` one line per variant (the six rows' efficiency means, rows agreeing, collisions).
+Each variant changes the shipped per-row set-up (``paper_table.toml``'s ``row_config``) in one respect
+(``planner_options.config`` overrides a field for both rows).
 """
 from __future__ import annotations
 
@@ -18,16 +21,27 @@ from pathlib import Path
 from contingency.cli import main as cli_main
 
 PLANNERS = "spline-search:heuristic,spline-search:max-ttl"
+_C = "episode.planner_options.config"  # changes applied on top of every row's set-up (paper_table.toml)
 VARIANTS: dict[str, list[str]] = {
+    # the shipped per-row set-up (paper_table.toml's row_config: the reference's heuristic and max-TTL runs)
     "default": [],
-    "goal-reward-last2": ['episode.planner_options={config={branch_goal_reward="last2"}}'],
-    "branch-grid-15": ["episode.planner_options={config={branch_grid=15}}"],
-    "branch-grid-35": ["episode.planner_options={config={branch_grid=35}}"],
-    "shared-grid-world-anchored": ['episode.planner_options={config={shared_anchor="world"}}'],
-    "max-ttl-2.0s": ["episode.planner_options={branch_time_s=2.0}"],
-    "observations-none": ['episode.planner_options={observations="none"}'],
-    "observations-one": ['episode.planner_options={observations="one"}'],
-    "observations-true-goal": ['episode.planner_options={observations="true-goal"}'],
+    # the set-up before issue 11b: one configuration for every row (the planner's defaults, 25 x 25 grids
+    # anchored at the start, goal term on every waypoint, exact rewards) and the reach prefilter
+    "previous-setup": ["episode.planner_options.row_config={}", f"{_C}={{reach_prefilter=true}}"],
+    "goal-reward-all": [f'{_C}={{branch_goal_reward="all"}}'],
+    "goal-reward-last2-in-branch-search": [f'{_C}={{branch_goal_reward="last2"}}'],
+    "grid-15": [f"{_C}={{shared_grid=15,branch_grid=15,prediction_grid=15,reward_grid=15}}"],
+    "grid-25": [f"{_C}={{shared_grid=25,branch_grid=25,prediction_grid=25,reward_grid=25}}"],
+    "grid-30": [f"{_C}={{shared_grid=30,branch_grid=30,prediction_grid=30,reward_grid=30}}"],
+    "prediction-grid-15": [f"{_C}={{prediction_grid=15}}"],
+    "shared-grid-start-anchored": [f'{_C}={{shared_anchor="start"}}'],
+    "exact-rewards": [f"{_C}={{reward_grid=0}}"],
+    "wrapped-heading-check": [f'{_C}={{heading_check="wrapped"}}'],
+    "reach-prefilter": [f"{_C}={{reach_prefilter=true}}"],
+    "max-ttl-2.0s": ["episode.planner_options.branch_time_s=2.0"],
+    "observations-none": ['episode.planner_options.observations="none"'],
+    "observations-one": ['episode.planner_options.observations="one"'],
+    "observations-true-goal": ['episode.planner_options.observations="true-goal"'],
 }
 KEYS = ("efficiency_mean_m", "efficiency_std_m", "safety_mean_m", "safety_std_m", "paper_efficiency_mean_m",
         "paper_safety_mean_m", "efficiency_diff_paper_std", "safety_diff_paper_std", "efficiency_agrees",
@@ -67,8 +81,23 @@ def main(argv: list[str] | None = None) -> int:
                          f"| {'-' if bc is None else f'{bc:.2f}'} |")
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / "ablations.md").write_text("\n".join(lines) + "\n")
+    order = [f"{p}/{k}" for p in ("heuristic", "max-ttl") for k in ("correct", "incorrect", "uniform")]
+    summ = ["| variant | heuristic eff. (paper 5.13 / 5.13 / 6.10) | max-TTL eff. (paper 2.33 / 5.25 / 3.42) "
+            "| heuristic safety (paper 0.19 / -1.55 / -0.76) | max-TTL safety (paper 0.58 / 0.54 / 0.55) "
+            "| rows agreeing | safety signs | collisions |", "|---|---|---|---|---|---:|---:|---:|"]
+    for n, rows in res.items():
+        def cell(pol: str, key: str) -> str:
+            v = [rows.get(f"{pol}/{k}", {}).get(key) for k in ("correct", "incorrect", "uniform")]
+            return " / ".join("-" if x is None else f"{x:.2f}" for x in v)
+        rs = [rows[k] for k in order if k in rows]
+        summ.append(f"| {n} | {cell('heuristic', 'efficiency_mean_m')} | {cell('max-ttl', 'efficiency_mean_m')} "
+                    f"| {cell('heuristic', 'safety_mean_m')} | {cell('max-ttl', 'safety_mean_m')} "
+                    f"| {sum(bool(r['efficiency_agrees']) for r in rs)} / {len(rs)} "
+                    f"| {sum(bool(r['safety_sign_agrees']) for r in rs)} / {len(rs)} "
+                    f"| {sum(int(r['collisions']) for r in rs)} / {18 * len(rs)} |")
+    (a.out / "summary.md").write_text("\n".join(summ) + "\n")
     print(json.dumps(res))
-    print("\n".join(lines), file=sys.stderr)
+    print("\n".join(lines + [""] + summ), file=sys.stderr)
     return 0
 
 

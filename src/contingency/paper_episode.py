@@ -41,7 +41,7 @@ from .scenes import (GOAL_NAMES, PAPER, HighwayFramePredictor, PaperPredictor, f
                      paper_model, paper_ttl_s, to_highway_frame)
 
 __all__ = ["run_paper_episode", "paper_efficiency", "paper_safety", "footprint_min_distance",
-           "paper_contingency_config", "OBSERVATIONS", "OURS"]
+           "paper_contingency_config", "spline_config", "OBSERVATIONS", "OURS"]
 
 OBSERVATIONS = ("model-steps", "one", "none", "true-goal")
 OURS = ("safeguard-all", "heuristic", "max-ttl")
@@ -106,11 +106,10 @@ def _planner(cfg, hv0: float, tb: float, opts: dict):
     if name.startswith("spline-search"):
         from .planners import spline_search  # noqa: F401 - registers the plug-in
 
-        kw = {"predictor": PaperPredictor(hv0)}
+        scfg = spline_config(name, opts)
+        kw = {"predictor": PaperPredictor(hv0, scfg.prediction_grid), "config": scfg}
         if math.isfinite(tb):
             kw["branch_time_s"] = tb
-        if "config" in opts:
-            kw["config"] = opts["config"]
         out = (make_planner(name, **kw), "paper")
     elif name in OURS:
         from .planners.contingency import ContingencyPlanner
@@ -130,6 +129,28 @@ def _planner(cfg, hv0: float, tb: float, opts: dict):
         _PLANNERS.clear()
     _PLANNERS[key] = out
     return out
+
+
+def spline_config(planner: str, opts: dict):
+    """The :class:`~contingency.planners.spline_search.SplineSearchConfig` of a ``spline-search:<policy>``
+    episode: the defaults, then ``planner_options`` ``row_config[<policy>]`` (the per-row set-up of
+    ``paper_table.toml``: the reference ran its heuristic rows on other grids and another cost function
+    than its max-TTL rows), then ``planner_options`` ``config`` (changes for every row, e.g. an ablation)."""
+    from .planners.spline_search import SplineSearchConfig
+
+    policy = planner.split(":", 1)[1] if ":" in planner else "max-ttl"
+    rows = opts.get("row_config", {}) or {}
+    if not isinstance(rows, dict):
+        raise ValueError(f"planner_options row_config must be a table policy = {{field = value}}, got {rows!r}")
+    bad = sorted(set(rows) - {"safeguard-all", "heuristic", "max-ttl"})
+    if bad:
+        raise ValueError(f"planner_options row_config: unknown branch policy {bad[0]!r}; valid: safeguard-all, "
+                         f"heuristic, max-ttl")
+    merged = {**dict(rows.get(policy, {}) or {}), **dict(opts.get("config", {}) or {})}
+    try:
+        return SplineSearchConfig(**merged)
+    except TypeError as e:
+        raise ValueError(f"planner_options config / row_config.{policy}: {e}") from None
 
 
 def _belief_at(cfg, path: np.ndarray, t_b: float, observations: str) -> tuple[np.ndarray, int]:
@@ -192,9 +213,12 @@ def run_paper_episode(cfg):
         if not 0.0 <= v <= PAPER.v_max:
             raise ValueError(f"{nm} must be in [0, {PAPER.v_max}] m/s in the paper scene, got {v!r}")
     tb_req = _branch_time(cfg, opts)
-    planner, frame = _planner(cfg, hv0, tb_req, {k: v for k, v in opts.items() if k != "branch_time_s"})
+    spline = cfg.planner.startswith("spline-search")
+    popts = {k: v for k, v in opts.items() if k != "branch_time_s" and (spline or k != "row_config")}
+    planner, frame = _planner(cfg, hv0, tb_req, popts)
     planner.reset()
-    preds = PaperPredictor(hv0).paths
+    # the human drives the prediction the planner was given (its grid is part of a row's set-up)
+    preds = PaperPredictor(hv0, spline_config(cfg.planner, opts).prediction_grid if spline else 15).paths
     human = np.asarray(preds[cfg.goal])  # (50, 4) paper frame
     start = np.array([*PAPER.robot_start, cfg.robot_speed], float)
     h0 = np.asarray(PAPER.human_start, float)

@@ -240,3 +240,134 @@ def test_paper_branch_time_is_the_papers_grid_ttl():
     from contingency.scenes import PAPER
 
     assert exact.branch_time_s(np.asarray(PAPER.human_start), np.array([0.5, 0.5])) == pytest.approx(1.4253, abs=1e-4)
+
+
+# ---------------------------------------------------------------- the reference's per-row set-up (issue 11)
+def test_reward_grid_interpolates_node_values_bilinearly():
+    """The reference's eval_u: node values exact, the midpoint of two nodes their mean, and an
+    obstacle's penalty leaking onto the road up to one node spacing."""
+    from contingency.planners.spline_search import Rewards
+
+    rw = Rewards(3, robot=False)  # nodes at -7.75, 0, 7.75
+    assert rw.obstacle(np.array(-7.75), np.array(-7.75)) == pytest.approx(obstacle_reward(-7.75, -7.75, False))
+    assert rw.obstacle(np.array(0.0), np.array(0.0)) == 0.0
+    # the corner node (-7.75, -7.75) is 0.25 m inside the padded block [-8, -3.4]^2 (depth -0.25), the
+    # node (0, -7.75) on the road (0): halfway between them -0.125, although the exact depth there is -0.25
+    assert obstacle_reward(-7.75, -7.75, False) == pytest.approx(-0.25)
+    assert rw.obstacle(np.array(-3.875), np.array(-7.75)) == pytest.approx(-0.125)
+    assert obstacle_reward(-3.875, -7.75, False) == pytest.approx(-0.25)
+    # on the road (x = -3.0, free) the interpolated penalty is still negative: it leaks
+    assert obstacle_reward(-3.0, -7.75, False) == 0.0
+    assert rw.obstacle(np.array(-3.0), np.array(-7.75)) == pytest.approx(-0.25 * (1 - 4.75 / 7.75))
+    g = rw.goal(np.array([0.0, 3.875]), np.array([0.0, 0.0]), (7.75, 0.0))
+    np.testing.assert_allclose(g, [1 - 7.75, 1 - 7.75 / 2])  # the cone is linear along the row of nodes
+    assert Rewards(0).obstacle(np.array(5.0), np.array(5.0)) == pytest.approx(obstacle_reward(5.0, 5.0))
+
+
+def test_unwrapped_heading_check_rejects_a_crossing_of_pi():
+    sp = {"th": np.array([[3.10, -3.10]]), "v": np.array([[1.0, 1.0]]), "omega": np.zeros((1, 2))}
+    assert feasible(sp, 0.5, 6.0, 1.0)[0]  # wrapped: 0.083 rad in 0.5 s
+    assert not feasible(sp, 0.5, 6.0, 1.0, wrap=False)[0]  # the reference's raw difference: 6.2 rad
+
+
+def test_shared_grid_is_the_references_world_grid_with_periodic_headings():
+    from contingency.planners.spline_search import shared_end_states
+
+    cfg = SplineSearchConfig(shared_grid=30, shared_anchor="world")
+    ends = shared_end_states(np.array([*PAPER.robot_start, 1.0]), 2, cfg)
+    hs = np.unique(ends[:, 2])
+    np.testing.assert_allclose(hs, -np.pi + 0.01 + (2 * np.pi - 0.01) / 20 * np.arange(20))
+    assert np.min(np.abs(hs)) == pytest.approx(0.005)  # nearly straight ahead: short segments exist
+    nodes = np.linspace(-7.75, 7.75, 30)
+    # x on the world's nodes (those east of the padded east-arm penalty region x > 3.4 are dropped)
+    np.testing.assert_allclose(np.unique(ends[:, 0]), nodes[nodes < 3.4])
+    np.testing.assert_allclose(np.unique(ends[:, 1]), nodes)
+    assert np.unique(ends[:, 3]).tolist() == [0.01, 1.01, 2.01, 3.01, 4.01, 5.01]
+
+
+def test_short_shared_segment_from_4_m_s_is_feasible_at_the_waypoints():
+    """The reference checks speed at the waypoints only: from 4 m/s the 0.33 s (3-waypoint) shared
+    segment has feasible end points 2.5-3.1 m ahead (a prefilter at v_max x 0.33 s = 1.96 m, the old
+    default, left none, and the heuristic branched late)."""
+    from contingency.planners.spline_search import shared_end_states
+
+    start = np.array([*PAPER.robot_start, 4.0])
+    cfg = SplineSearchConfig(shared_grid=30, shared_anchor="world", heading_check="unwrapped")
+    ends = shared_end_states(start, 2, cfg)
+    sp = spline(start[None], ends, PAPER.times[2], 3)
+    ok = feasible(sp, PAPER.dt, 6.0, 1.0, wrap=False)
+    assert ok.sum() == 10
+    chord = np.hypot(ends[ok, 0] - start[0], ends[ok, 1] - start[1])
+    assert np.all(chord > 6.0 * PAPER.times[2]) and np.all(sp["v"][ok] <= 6.0)
+    from contingency.planners.spline_search import _shared_candidates
+
+    assert len(_shared_candidates(start, 2, cfg, PAPER)[0]["x"]) == 10
+    assert len(_shared_candidates(start, 2, SplineSearchConfig(shared_grid=30, shared_anchor="world",
+                                                               reach_prefilter=True), PAPER)[0]["x"]) == 0
+
+
+def test_outer_last2_branch_is_the_first_collision_free_end_point_goal_added_after():
+    """NEWCOSTFUN: per shared end state the branch is the FIRST end point (x slowest, y fastest) of
+    the best obstacle + collision reward, by brute force here; its goal term (last 2 waypoints) is added
+    to the branch's value afterwards."""
+    from contingency.planners.spline_search import end_grid
+
+    far = np.full((50, 2), 100.0)  # predictions outside the world: no collisions
+    cfg = SplineSearchConfig(branch_grid=6, shared_grid=9, shared_headings=4, branch_goal_reward="outer-last2")
+    start = np.array([*PAPER.robot_start, 1.0])
+    table = build_search_table(start, {"straight": far, "left": far}, 8, cfg)
+    assert len(table.r_shared) > 0
+    pts = end_grid(6, PAPER, True)
+    assert pts[0, 0] <= pts[-1, 0] and pts[0, 1] < pts[1, 1]  # scan order: y fastest
+    nb, Tb = PAPER.waypoints - 8, PAPER.horizon_s - PAPER.times[8]
+    for i in range(0, len(table.r_shared), max(1, len(table.r_shared) // 5)):
+        s0 = np.array([table.shared[k][i, -1] for k in ("x", "y", "th", "v")])
+        vals = []
+        for p in pts:
+            sp = spline(s0, np.array([p[0], p[1], PAPER.robot_goal[2], 0.01]), Tb, nb)
+            sp["x"], sp["y"] = np.clip(sp["x"], -7.75, 7.75), np.clip(sp["y"], -7.75, 7.75)
+            ok = feasible(sp, PAPER.dt, 6.0, 1.0)
+            vals.append((np.sum(obstacle_reward(sp["x"], sp["y"], True)) if ok else -np.inf,
+                         np.sum(1 - np.hypot(sp["x"][-2:] - 1.83, sp["y"][-2:] - 6.5))))
+        r = np.array([v[0] for v in vals])
+        j = int(np.flatnonzero(r == r.max())[0])
+        assert table.arg["straight"][i] == j
+        assert table.best["straight"][i] == pytest.approx(r[j] + vals[j][1])
+
+
+def test_paper_table_rows_carry_the_references_per_row_setup():
+    """paper_table.toml: heuristic rows on the reference's 30 x 30 grids, max-TTL on 25 x 25, both with
+    NEWCOSTFUN; safeguard on the planner's defaults; `config` overrides a field for every row."""
+    from contingency.paper_episode import spline_config
+    from contingency.paper_table import default_paper_config
+
+    opts = load_spec(default_paper_config()).episode["planner_options"]
+    h, m = spline_config("spline-search:heuristic", opts), spline_config("spline-search:max-ttl", opts)
+    assert (h.shared_grid, h.branch_grid, h.prediction_grid, h.reward_grid) == (30, 30, 30, 30)
+    assert (m.shared_grid, m.branch_grid, m.prediction_grid, m.reward_grid) == (25, 25, 25, 25)
+    for c in (h, m):
+        assert (c.branch_goal_reward, c.shared_anchor, c.heading_check, c.shared_headings) == \
+            ("outer-last2", "world", "unwrapped", 20)
+    assert spline_config("spline-search:safeguard-all", opts) == SplineSearchConfig()
+    assert spline_config("spline-search:heuristic", {**opts, "config": {"branch_grid": 15}}).branch_grid == 15
+    with pytest.raises(ValueError, match="row_config"):
+        spline_config("spline-search:heuristic", {"row_config": {"fast": {}}})
+    with pytest.raises(ValueError, match="row_config.heuristic"):
+        spline_config("spline-search:heuristic", {"row_config": {"heuristic": {"grid": 3}}})
+
+
+@pytest.mark.slow
+def test_heuristic_row_episode_follows_the_reference(tmp_path, monkeypatch):
+    """With the reference's heuristic set-up a 4 m/s start branches at waypoint 2 (0.33 s) as the
+    reference did, and the human drives the 30 x 30 grid's prediction."""
+    from contingency.paper_table import default_paper_config
+
+    monkeypatch.setenv("REACH_CACHE_DIR", str(tmp_path))
+    opts = load_spec(default_paper_config()).episode["planner_options"]
+    cfg = EpisodeConfig(scene="paper", planner="spline-search:heuristic", goal="straight", prior=0.8,
+                        driver="path-follower", robot_speed=4.0, human_speed=1.0, execution="commit",
+                        planner_options=opts)
+    rec = run_episode(cfg).to_dict(traces=True)
+    assert rec["k_b"] == 2 and "moved" not in rec["planner_status"]
+    np.testing.assert_allclose(np.asarray(rec["human_states"])[:, :2], human_predictions(1.0, 30)["straight"][:, :2])
+    assert not np.allclose(human_predictions(1.0, 30)["straight"][:, :2], human_predictions(1.0)["straight"][:, :2])

@@ -9,26 +9,35 @@ Hermite curve in x and y over p in [0, 1] with both tangent lengths f = v0 + |en
 time law p(t/T) with p(0) = 0, p(1) = 1, dp/dt = v0/f at 0 and vg/f at T. Speed v = |dP/dp| dp/dt,
 turn rate omega = curvature x v, heading = atan2(dy/dp, dx/dp). Positions are clamped to the world.
 Feasible: max v <= v_max (6 m/s), max |omega| <= omega_max (1 rad/s), also for the heading change
-between waypoints / dt (the reference's finite-difference check, here with the angle wrapped).
+between waypoints / dt (the reference's finite-difference check; ``heading_check="unwrapped"``: as the
+reference computes it, on the raw atan2 headings). All checks are at the waypoints only, as the
+reference's: a 3-waypoint shared segment may cover more than v_max x its time.
 
 Rewards (summed over waypoints): the obstacle term (minus the depth inside the padded corner blocks
 and the two penalty regions), the goal term 1 - |p - goal| and -100 per waypoint at which the centre
 distance to a prediction at the same time minus 2 x 1.2 m is <= 0. End points inside an obstacle are
-skipped.
+skipped. ``reward_grid=N``: the obstacle and goal terms bilinearly interpolated from their values at the
+nodes of an N x N grid over the world (the reference's ``eval_u`` on its grid; 0 = exact).
 
 - ``safeguard-all``: one spline over the whole horizon, end points on a 15 x 15 grid over the world,
   end heading = the goal's, end speed 0.01, goal term on every waypoint, collisions with both
   predictions.
 - contingency (``heuristic``, ``max-ttl``): the branch time is snapped to the nearest waypoint k_b;
-  the shared segment (waypoints 0..k_b) ends on a grid x(25) x y(25) x 20 headings x v in
-  {0.01, 1.01, ..., 5.01} (75,000 candidates, infeasible ones dropped; spacing as the reference's,
-  15.5/24 m and 2 pi/20, but anchored at the robot's start pose: see ``_shared_candidates``) and is checked against both
-  predictions; from each shared end state, per goal g, the branch (waypoints k_b..49) is the best of a
-  25 x 25 end-point grid by its own reward (obstacles, collisions with g's prediction only, goal term
-  on every waypoint, or with ``branch_goal_reward="last2"`` on the branch's last 2 only and none on the
-  shared segment, as ``reference-setups.md`` records for the newest code); the plan maximises
-  R_shared + sum_g b_g R_g with b = the prior. If no shared segment is feasible at k_b, the branch
-  moves to the next waypoint (recorded in the status).
+  the shared segment (waypoints 0..k_b) ends on a grid x(n) x y(n) x 20 headings x v in
+  {0.01, 1.01, ..., 5.01} (:func:`shared_end_states`: the reference's grid over the world with its
+  periodic heading axis, ``shared_anchor="world"``, or the same spacings anchored at the start pose,
+  ``"start"``; infeasible ones dropped) and is checked against both predictions; from each shared end
+  state, per goal g, the branch (waypoints k_b..49) is searched over an n x n end-point grid, checked
+  against g's prediction only; the plan maximises R_shared + sum_g b_g R_g with b = the prior. The goal
+  term (``branch_goal_reward``): "all" = on every waypoint of the shared segment and of the branch
+  (the reference's commit 23bdb1d), the branch chosen by its own total; "last2" = on the branch's last 2
+  waypoints, inside the branch's own choice; "outer-last2" = the reference's "NEWCOSTFUN" (commit
+  63288ba, its Table I data): the branch is chosen on obstacles and collisions only (the first best end
+  point in the grid's order, x slowest, y fastest, as the reference scans them) and the goal term on its
+  last 2 waypoints enters the plan's total only. If no contingency plan is feasible at k_b, the branch
+  moves to the next waypoint (recorded in the status; the reference would stop with an error).
+  ``contingency table --scene paper`` runs the heuristic rows on 30 x 30 grids and the max-TTL rows on
+  25 x 25 grids with "outer-last2", as the reference did (``paper_table.toml``, ``row_config``).
 
 Registered (public registry only): ``spline-search`` (keyword ``branch_policy``: "safeguard-all",
 "heuristic" or "max-ttl") and, for sweeps, ``spline-search:<policy>`` for each policy.
@@ -47,9 +56,10 @@ from .base import Plan, Planner, PlannerDiagnostics, PlannerInput, PlannerOutput
 from .registry import register_planner
 
 __all__ = ["SplineSearchConfig", "SplineSearchPlanner", "spline", "feasible", "single_spline_search",
-           "contingency_search", "BRANCH_POLICIES"]
+           "contingency_search", "shared_end_states", "Rewards", "BRANCH_POLICIES", "GOAL_REWARDS"]
 
 BRANCH_POLICIES = ("safeguard-all", "heuristic", "max-ttl")
+GOAL_REWARDS = ("all", "last2", "outer-last2")
 COLLISION_REWARD = -100.0
 END_SPEED = 0.01
 _EPS = 1e-12
@@ -65,9 +75,17 @@ class SplineSearchConfig:
     shared_headings: int = 20
     shared_speeds: tuple = (0.01, 1.01, 2.01, 3.01, 4.01, 5.01)
     branch_goal_reward: str = "all"  # "all": goal term on every waypoint (repository commit 23bdb1d, and
-    #                                  what reproduces Table I, see README) | "last2": branches' last 2 only
+    #                                  what reproduces Table I's max-TTL rows, see README) | "last2": branches'
+    #                                  last 2 only | "outer-last2": the reference's "NEWCOSTFUN" (commit 63288ba)
     shared_anchor: str = "start"  # shared grid anchored at the start pose | "world" (linspace over the world)
     prediction_grid: int = 15  # grid of the human predictions (scene predictor)
+    heading_check: str = "wrapped"  # finite-difference heading rate: "wrapped" | "unwrapped" (the reference's raw
+    #                                 atan2 differences: a heading crossing +-pi is infeasible)
+    reward_grid: int = 0  # 0: exact rewards | N >= 2: obstacle and goal terms bilinearly interpolated from an
+    #                       N x N node grid over the world (the reference's eval_u on its g2d grid)
+    reach_prefilter: bool = False  # drop shared end points farther than v_max x the shared time (NOT the
+    #                                reference's: it checks the speed at the waypoints only, so a 3-waypoint
+    #                                shared segment may cover more than v_max x its time; True = the old default)
     chunk_points: int = 2_000_000  # waypoints evaluated per NumPy chunk (memory bound)
 
     def __post_init__(self) -> None:
@@ -77,8 +95,16 @@ class SplineSearchConfig:
                 raise ValueError(f"{name} must be an integer in [2, 200], got {v!r}")
         if self.shared_anchor not in ("start", "world"):
             raise ValueError(f"shared_anchor must be 'start' or 'world', got {self.shared_anchor!r}")
-        if self.branch_goal_reward not in ("last2", "all"):
-            raise ValueError(f"branch_goal_reward must be 'last2' or 'all', got {self.branch_goal_reward!r}")
+        if self.branch_goal_reward not in GOAL_REWARDS:
+            raise ValueError(f"branch_goal_reward must be one of {GOAL_REWARDS}, got {self.branch_goal_reward!r}")
+        if self.heading_check not in ("wrapped", "unwrapped"):
+            raise ValueError(f"heading_check must be 'wrapped' or 'unwrapped', got {self.heading_check!r}")
+        if not (isinstance(self.prediction_grid, int) and 2 <= self.prediction_grid <= 200):
+            raise ValueError(f"prediction_grid must be an integer in [2, 200], got {self.prediction_grid!r}")
+        if not (isinstance(self.reward_grid, int) and (self.reward_grid == 0 or 2 <= self.reward_grid <= 400)):
+            raise ValueError(f"reward_grid must be 0 (exact rewards) or an integer in [2, 400], got {self.reward_grid!r}")
+        if not isinstance(self.reach_prefilter, bool):
+            raise ValueError(f"reach_prefilter must be true or false, got {self.reach_prefilter!r}")
         sp = tuple(float(v) for v in self.shared_speeds)
         if not sp or any(not (0.0 <= v <= 40.0) for v in sp):
             raise ValueError(f"shared_speeds must be speeds in [0, 40] m/s, got {self.shared_speeds!r}")
@@ -119,11 +145,14 @@ def spline(start: np.ndarray, end: np.ndarray, T: float, n: int) -> dict[str, np
     return {"x": x, "y": y, "v": v, "omega": w, "th": np.arctan2(yd, xd)}
 
 
-def feasible(sp: Mapping[str, np.ndarray], dt: float, v_max: float, omega_max: float) -> np.ndarray:
+def feasible(sp: Mapping[str, np.ndarray], dt: float, v_max: float, omega_max: float,
+             wrap: bool = True) -> np.ndarray:
     """(...,) bool: max v <= v_max, max |omega| <= omega_max and max |wrapped heading change| / dt
-    <= omega_max."""
+    <= omega_max (``wrap=False``: the raw difference of the atan2 headings, as the reference computes
+    it, so that a heading crossing +-pi counts as a 2 pi jump)."""
     th = sp["th"]
-    dth = np.abs((np.diff(th, axis=-1) + np.pi) % (2 * np.pi) - np.pi) / dt
+    d = np.diff(th, axis=-1)
+    dth = np.abs((d + np.pi) % (2 * np.pi) - np.pi if wrap else d) / dt
     ok = (np.max(sp["v"], axis=-1) <= v_max) & (np.max(np.abs(sp["omega"]), axis=-1) <= omega_max)
     if th.shape[-1] > 1:
         ok &= np.max(dth, axis=-1) <= omega_max
@@ -143,9 +172,50 @@ def _collisions(x: np.ndarray, y: np.ndarray, pred: np.ndarray, scene: PaperScen
     return np.sum(np.where(d <= 0.0, COLLISION_REWARD, 0.0), axis=-1)
 
 
-def _goal_term(x: np.ndarray, y: np.ndarray, goal: tuple, last: int | None) -> np.ndarray:
-    g = 1.0 - np.hypot(x - goal[0], y - goal[1])
+def _goal_term(x: np.ndarray, y: np.ndarray, goal: tuple, last: int | None, rewards: "Rewards | None" = None) -> np.ndarray:
+    g = (1.0 - np.hypot(x - goal[0], y - goal[1])) if rewards is None else rewards.goal(x, y, goal)
     return np.sum(g if last is None else g[..., -last:], axis=-1)
+
+
+class Rewards:
+    """The obstacle and goal terms at points: exact (``grid=0``) or, as the reference's ``eval_u``,
+    bilinearly interpolated from their values at the nodes of a ``grid`` x ``grid`` grid over the world
+    (an obstacle's penalty then leaks up to one node spacing onto the road, and the goal cone's tip is
+    flattened)."""
+
+    def __init__(self, grid: int = 0, robot: bool = True, scene: PaperScene = PAPER) -> None:
+        self.grid, self.robot, self.scene = int(grid), robot, scene
+        self._goal_nodes: dict = {}
+        if self.grid:
+            self.ax = np.linspace(-scene.world, scene.world, self.grid)
+            X, Y = np.meshgrid(self.ax, self.ax, indexing="ij")
+            self.X, self.Y = X, Y
+            self._obs_nodes = obstacle_reward(X, Y, robot, scene)
+
+    def _interp(self, nodes: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        w, n = self.scene.world, self.grid
+        h = 2 * w / (n - 1)
+        fx = (np.clip(x, -w, w) + w) / h
+        fy = (np.clip(y, -w, w) + w) / h
+        i = np.clip(np.floor(fx).astype(np.int64), 0, n - 2)
+        j = np.clip(np.floor(fy).astype(np.int64), 0, n - 2)
+        tx, ty = fx - i, fy - j
+        return ((1 - tx) * (1 - ty) * nodes[i, j] + tx * (1 - ty) * nodes[i + 1, j]
+                + (1 - tx) * ty * nodes[i, j + 1] + tx * ty * nodes[i + 1, j + 1])
+
+    def obstacle(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        if not self.grid:
+            return obstacle_reward(x, y, self.robot, self.scene)
+        return self._interp(self._obs_nodes, np.asarray(x, float), np.asarray(y, float))
+
+    def goal(self, x: np.ndarray, y: np.ndarray, goal: tuple) -> np.ndarray:
+        """1 - distance to ``goal`` (m)."""
+        if not self.grid:
+            return 1.0 - np.hypot(x - goal[0], y - goal[1])
+        key = (float(goal[0]), float(goal[1]))
+        if key not in self._goal_nodes:
+            self._goal_nodes[key] = 1.0 - np.hypot(self.X - key[0], self.Y - key[1])
+        return self._interp(self._goal_nodes[key], np.asarray(x, float), np.asarray(y, float))
 
 
 def end_grid(n: int, scene: PaperScene = PAPER, robot: bool = True) -> np.ndarray:
@@ -161,18 +231,21 @@ def _as_traj(sp: dict, idx: Any = ...) -> np.ndarray:
 
 
 def single_spline_search(start: np.ndarray, goal: tuple, scene: PaperScene = PAPER, grid: int = 15,
-                         robot: bool = True, predictions: Any = ()) -> np.ndarray | None:
+                         robot: bool = True, predictions: Any = (), reward_grid: int = 0,
+                         wrap: bool = True) -> np.ndarray | None:
     """Best single spline over the horizon (see module docstring): (waypoints, 4) [x, y, th, v] or
     None if no end point is feasible. ``predictions``: poses (waypoints, >=2) to avoid;
-    ``robot=False``: corner blocks only (the human's predictor)."""
+    ``robot=False``: corner blocks only (the human's predictor); ``reward_grid``, ``wrap``: see
+    :class:`SplineSearchConfig` (``reward_grid``, ``heading_check``)."""
     n, T = scene.waypoints, scene.horizon_s
+    rw = Rewards(reward_grid, robot, scene)
     pts = end_grid(grid, scene, robot)
     ends = np.column_stack([pts, np.full(len(pts), goal[2]), np.full(len(pts), END_SPEED)])
     sp = _clamp(spline(np.asarray(start, float)[None], ends, T, n), scene)
-    ok = feasible(sp, scene.dt, scene.v_max, scene.omega_max)
+    ok = feasible(sp, scene.dt, scene.v_max, scene.omega_max, wrap)
     if not np.any(ok):
         return None
-    r = np.sum(obstacle_reward(sp["x"], sp["y"], robot, scene), axis=-1) + _goal_term(sp["x"], sp["y"], goal, None)
+    r = np.sum(rw.obstacle(sp["x"], sp["y"]), axis=-1) + _goal_term(sp["x"], sp["y"], goal, None, rw)
     for pred in predictions:
         r = r + _collisions(sp["x"], sp["y"], np.asarray(pred), scene)
     r = np.where(ok, r, -np.inf)
@@ -193,28 +266,38 @@ class SearchTable:
     candidates: int
 
 
-def _shared_candidates(start: np.ndarray, k_b: int, cfg: SplineSearchConfig, scene: PaperScene) -> dict:
+def shared_end_states(start: np.ndarray, k_b: int, cfg: SplineSearchConfig, scene: PaperScene = PAPER) -> np.ndarray:
+    """(m, 4) candidate end states [x, y, heading, speed] of the shared segment (waypoints 0..k_b),
+    those inside an obstacle dropped (and, with ``cfg.reach_prefilter``, those farther than v_max x the
+    shared time). ``shared_anchor="world"``: the reference's grid, x and y on ``shared_grid`` nodes over
+    the world, headings on the periodic axis -pi + 0.01 + k (2 pi - 0.01) / ``shared_headings`` (helperOC's
+    ``createGrid`` drops the end that duplicates the start, so one node is 0.005 rad, nearly straight
+    ahead); ``"start"``: the same spacings anchored at the start pose."""
     w = scene.world
-    step = 2 * w / (cfg.shared_grid - 1)
-    # the reference's spacing (25 nodes over the world), anchored at the start position and heading
-    # so that straight-ahead candidates exist (a world-anchored grid misses the lane centre by 0.11 m,
-    # which leaves no feasible shared segment at all for a 0.33 s branch time)
-    ax_x = start[0] + step * np.arange(-math.floor((start[0] + w) / step), math.floor((w - start[0]) / step) + 1)
-    ax_y = start[1] + step * np.arange(-math.floor((start[1] + w) / step), math.floor((w - start[1]) / step) + 1)
-    hs = start[2] + 2 * np.pi / cfg.shared_headings * np.arange(cfg.shared_headings)
-    hs = (hs + np.pi) % (2 * np.pi) - np.pi
+    start = np.asarray(start, float)
     if cfg.shared_anchor == "world":
         ax_x = ax_y = np.linspace(-w, w, cfg.shared_grid)
-        hs = np.linspace(-np.pi + 0.01, np.pi, cfg.shared_headings)
+        hs = -np.pi + 0.01 + (2 * np.pi - 0.01) / cfg.shared_headings * np.arange(cfg.shared_headings)
+    else:
+        step = 2 * w / (cfg.shared_grid - 1)
+        ax_x = start[0] + step * np.arange(-math.floor((start[0] + w) / step), math.floor((w - start[0]) / step) + 1)
+        ax_y = start[1] + step * np.arange(-math.floor((start[1] + w) / step), math.floor((w - start[1]) / step) + 1)
+        hs = start[2] + 2 * np.pi / cfg.shared_headings * np.arange(cfg.shared_headings)
+        hs = (hs + np.pi) % (2 * np.pi) - np.pi
     X, Y, H, V = np.meshgrid(ax_x, ax_y, hs, np.asarray(cfg.shared_speeds), indexing="ij")
     ends = np.stack([X.ravel(), Y.ravel(), H.ravel(), V.ravel()], axis=-1)
     ends = ends[obstacle_reward(ends[:, 0], ends[:, 1], True, scene) >= 0.0]
-    # cheap prefilter: the end point must be reachable at v_max within the shared time
-    t_s = scene.times[k_b]
-    reach = np.hypot(ends[:, 0] - start[0], ends[:, 1] - start[1]) <= scene.v_max * t_s + 1e-9
-    ends = ends[reach]
-    sp = _clamp(spline(start[None], ends, t_s, k_b + 1), scene)
-    ok = feasible(sp, scene.dt, scene.v_max, scene.omega_max)
+    if cfg.reach_prefilter:  # the end point reachable at v_max within the shared time (not the reference's)
+        reach = np.hypot(ends[:, 0] - start[0], ends[:, 1] - start[1]) <= scene.v_max * scene.times[k_b] + 1e-9
+        ends = ends[reach]
+    return ends
+
+
+def _shared_candidates(start: np.ndarray, k_b: int, cfg: SplineSearchConfig, scene: PaperScene) -> tuple[dict, int]:
+    """The feasible shared segments (spline arrays) and the number of candidates tried."""
+    ends = shared_end_states(start, k_b, cfg, scene)
+    sp = _clamp(spline(np.asarray(start, float)[None], ends, scene.times[k_b], k_b + 1), scene)
+    ok = feasible(sp, scene.dt, scene.v_max, scene.omega_max, cfg.heading_check == "wrapped")
     return {k: v[ok] for k, v in sp.items()}, len(ok)
 
 
@@ -229,9 +312,11 @@ def build_search_table(start: np.ndarray, preds: Mapping[str, np.ndarray], k_b: 
     sh, n_cand = _shared_candidates(start, k_b, cfg, scene)
     F = len(sh["x"])
     goal = scene.robot_goal
-    r_sh = np.sum(obstacle_reward(sh["x"], sh["y"], True, scene), axis=-1)
+    rw = Rewards(cfg.reward_grid, True, scene)
+    wrap = cfg.heading_check == "wrapped"
+    r_sh = np.sum(rw.obstacle(sh["x"], sh["y"]), axis=-1)
     if cfg.branch_goal_reward == "all":
-        r_sh = r_sh + _goal_term(sh["x"], sh["y"], goal, None)
+        r_sh = r_sh + _goal_term(sh["x"], sh["y"], goal, None, rw)
     for g in GOAL_NAMES:
         r_sh = r_sh + _collisions(sh["x"], sh["y"], np.asarray(preds[g])[: k_b + 1], scene)
     pts = end_grid(cfg.branch_grid, scene, True)
@@ -242,18 +327,26 @@ def build_search_table(start: np.ndarray, preds: Mapping[str, np.ndarray], k_b: 
     starts = np.stack([sh["x"][:, -1], sh["y"][:, -1], sh["th"][:, -1], sh["v"][:, -1]], axis=-1)
     best = {g: np.full(F, -np.inf) for g in GOAL_NAMES}
     arg = {g: np.zeros(F, dtype=np.int64) for g in GOAL_NAMES}
-    last = None if cfg.branch_goal_reward == "all" else 2
+    last = {"all": None, "last2": 2, "outer-last2": 2}[cfg.branch_goal_reward]
+    outer = cfg.branch_goal_reward == "outer-last2"
     chunk = max(1, cfg.chunk_points // max(1, E * nb))
     for a in range(0, F, chunk):
         b = min(F, a + chunk)
         sp = _clamp(spline(starts[a:b, None, :], ends[None, :, :], Tb, nb), scene)
-        ok = feasible(sp, scene.dt, scene.v_max, scene.omega_max)
-        base = np.sum(obstacle_reward(sp["x"], sp["y"], True, scene), axis=-1) + _goal_term(sp["x"], sp["y"], goal, last)
+        ok = feasible(sp, scene.dt, scene.v_max, scene.omega_max, wrap)
+        base = np.sum(rw.obstacle(sp["x"], sp["y"]), axis=-1)
+        goal_r = _goal_term(sp["x"], sp["y"], goal, last, rw)
+        if not outer:
+            base = base + goal_r
+        rows = np.arange(b - a)
         for g in GOAL_NAMES:
             r = base + _collisions(sp["x"], sp["y"], np.asarray(preds[g])[k_b:], scene)
             r = np.where(ok, r, -np.inf)
+            # the first best end point in the grid's order (x slowest, y fastest: the reference's scan
+            # order); with "outer-last2" the branch is chosen without the goal term (a tie among the
+            # collision-free end points is common), which then enters the plan's total only
             i = np.argmax(r, axis=1)
-            best[g][a:b] = r[np.arange(b - a), i]
+            best[g][a:b] = r[rows, i] + (goal_r[rows, i] if outer else 0.0)
             arg[g][a:b] = i
     return SearchTable(sh, r_sh, best, arg, pts, k_b, n_cand)
 
@@ -352,7 +445,8 @@ class SplineSearchPlanner(Planner):
         self.last_cache_hit = False
         if kb is None:
             traj = single_spline_search(start, sc.robot_goal, sc, cfg.safeguard_grid, True,
-                                        [preds[g] for g in GOAL_NAMES])
+                                        [preds[g] for g in GOAL_NAMES], cfg.reward_grid,
+                                        cfg.heading_check == "wrapped")
             if traj is None:
                 return self._brake(inp, "no feasible spline", t0)
             shared = _trajectory(traj, inp.time_s, sc.dt)
