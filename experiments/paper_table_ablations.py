@@ -26,8 +26,10 @@ VARIANTS: dict[str, list[str]] = {
     # the shipped per-row set-up (paper_table.toml's row_config: the reference's heuristic and max-TTL runs)
     "default": [],
     # the set-up before issue 11b: one configuration for every row (the planner's defaults, 25 x 25 grids
-    # anchored at the start, goal term on every waypoint, exact rewards) and the reach prefilter
-    "previous-setup": ["episode.planner_options.row_config={}", f"{_C}={{reach_prefilter=true}}"],
+    # anchored at the start, goal term on every waypoint, exact rewards), the reach prefilter and the
+    # belief from the path-follower's model-step actions
+    "previous-setup": ["episode.planner_options.row_config={}", f"{_C}={{reach_prefilter=true}}",
+                       'episode.planner_options.observations="model-steps"'],
     "goal-reward-all": [f'{_C}={{branch_goal_reward="all"}}'],
     "goal-reward-last2-in-branch-search": [f'{_C}={{branch_goal_reward="last2"}}'],
     "grid-15": [f"{_C}={{shared_grid=15,branch_grid=15,prediction_grid=15,reward_grid=15}}"],
@@ -39,6 +41,7 @@ VARIANTS: dict[str, list[str]] = {
     "wrapped-heading-check": [f'{_C}={{heading_check="wrapped"}}'],
     "reach-prefilter": [f"{_C}={{reach_prefilter=true}}"],
     "max-ttl-2.0s": ["episode.planner_options.branch_time_s=2.0"],
+    "observations-model-steps": ['episode.planner_options.observations="model-steps"'],
     "observations-none": ['episode.planner_options.observations="none"'],
     "observations-one": ['episode.planner_options.observations="one"'],
     "observations-true-goal": ['episode.planner_options.observations="true-goal"'],

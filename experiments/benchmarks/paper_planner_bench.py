@@ -2,7 +2,8 @@
 
 ``python experiments/benchmarks/paper_planner_bench.py [--policies heuristic max-ttl safeguard-all]``
 plans the 27 Table I cases (robot x human initial speed x prior) per branch policy with both planners,
-every plan computed from scratch (spline-search: its per-process search cache cleared before each plan;
+every plan computed from scratch (spline-search, with the table's per-row set-up from ``paper_table.toml``:
+its per-process search cache cleared before each plan;
 ours: planner.reset() before each plan, i.e. a cold Ipopt solve; the NLP is built before timing), and prints one
 JSON object: per policy and planner the median / p95 / max wall time (ms) and the ratio
 spline-search / ours of the medians (the spline search is the baseline).
@@ -23,11 +24,15 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     from contingency.episode import EpisodeConfig
     from contingency.paper_episode import _branch_time, _planner
+    from contingency.paper_table import default_paper_config
     from contingency.planners import spline_search
+    from contingency.sweep import load_spec
     from contingency.planners.base import PlannerInput
     from contingency.scenes import PAPER, to_highway_frame
 
     speeds = (0.01, 1.0, 4.0)
+    # spline-search plans with the table's per-row set-up (paper_table.toml's row_config)
+    rows = load_spec(default_paper_config()).episode.get("planner_options", {}).get("row_config", {})
     out: dict = {"cases_per_policy": 27, "policies": {}}
     for pol in a.policies:
         res = {}
@@ -39,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
                         cfg = EpisodeConfig(scene="paper", planner=name, prior=prior, driver="path-follower",
                                             robot_speed=rv, human_speed=hv, execution="commit")
                         tb = _branch_time(cfg, {})
-                        planner, frame = _planner(cfg, hv, tb, {})
+                        planner, frame = _planner(cfg, hv, tb, {"row_config": rows} if fam == "spline-search" else {})
                         planner.reset()
                         spline_search._TABLES.clear()
                         start = np.array([*PAPER.robot_start, rv])

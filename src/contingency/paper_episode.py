@@ -4,11 +4,15 @@ Protocol (``shared/reference-setups.md``, "Table I protocol"), paper frame (x ri
 the human drives its true goal's predicted path open loop (the ``path-follower`` driver); the robot
 plans ONCE at t = 0 from (-6, -1.83, 0, v0) with the prior as its belief, executes the shared
 segment, and at the branch waypoint takes the branch of the argmax posterior (first goal on a tie);
-the posterior is learnt by ``reach``'s own learner (the ``reference`` preset's Bayes learner) from the
+the posterior is learnt by ``reach``'s own learner (the ``reference`` preset's Bayes learner) as the
+reference's analysis script did (``observations="waypoints"``, the default: one update per step of
+the human's path between waypoints 0 .. k_b - 1, the control by the reference's inverse dynamics, in
+which any heading change counts as a full turn, see :func:`inverse_dynamics`), or from the
 path-follower's observed actions over every model step (0.0891 s) that ends by the branch time
-(``observations="model-steps"``), or from one step ending at the branch time (``"one"``), or not at
-all (``"none"``: the prior); ``"true-goal"`` (an ablation) takes the true goal's branch, i.e. assumes
-the belief was learnt by the branch time, which is what the TTL guarantees for a human inside U^t. Safeguard-all never branches.
+(``"model-steps"``, the default before issue 11), or from one step ending at the branch time
+(``"one"``), or not at all (``"none"``: the prior); ``"true-goal"`` (an ablation) takes the true
+goal's branch, i.e. assumes the belief was learnt by the branch time, which is what the TTL
+guarantees for a human inside U^t. Safeguard-all never branches.
 
 Planners: ``spline-search:<policy>`` (the reference's planner, :mod:`contingency.planners.spline_search`)
 and our CasADi optimiser under the names ``safeguard-all``, ``heuristic``, ``max-ttl`` (planning in
@@ -41,9 +45,9 @@ from .scenes import (GOAL_NAMES, PAPER, HighwayFramePredictor, PaperPredictor, f
                      paper_model, paper_ttl_s, to_highway_frame)
 
 __all__ = ["run_paper_episode", "paper_efficiency", "paper_safety", "footprint_min_distance",
-           "paper_contingency_config", "spline_config", "OBSERVATIONS", "OURS"]
+           "paper_contingency_config", "spline_config", "inverse_dynamics", "OBSERVATIONS", "OURS"]
 
-OBSERVATIONS = ("model-steps", "one", "none", "true-goal")
+OBSERVATIONS = ("model-steps", "one", "none", "true-goal", "waypoints")
 OURS = ("safeguard-all", "heuristic", "max-ttl")
 
 
@@ -167,6 +171,8 @@ def _belief_at(cfg, path: np.ndarray, t_b: float, observations: str) -> tuple[np
         b = np.full(len(GOAL_NAMES), 0.0)
         b[GOAL_NAMES.index(cfg.goal)] = 1.0
         return b, 0
+    if observations == "waypoints":
+        return _belief_from_waypoints(model, e, path, t_b), max(_snap(t_b) - 1, 0)
     n = int(math.floor(t_b / dt + 1e-9)) if math.isfinite(t_b) else 0
     steps = {"model-steps": range(n), "one": [max(n - 1, 0)] if n else [], "none": []}[observations]
     if observations == "one" and math.isfinite(t_b) and t_b > 0:  # one step of dt ending at t_b
@@ -183,6 +189,41 @@ def _belief_at(cfg, path: np.ndarray, t_b: float, observations: str) -> tuple[np
         e = learner.update(e, x[None], np.array([u]))
         b = learner.to_belief(e)[0]
     return learner.to_belief(e)[0], len(steps)
+
+
+def _snap(t_b: float) -> int:
+    """The waypoint nearest ``t_b`` (the reference's ``min(abs(times - branch_t))``), 0 if infinite."""
+    return int(np.argmin(np.abs(PAPER.times - t_b))) if math.isfinite(t_b) else 0
+
+
+def inverse_dynamics(model, prev: np.ndarray, nxt: np.ndarray) -> int:
+    """The reference's ``inv_dyn`` between two poses of the human's path (x, y, heading): STOP if
+    nothing changed (all < 1e-4), straight if the heading did not change (< 1e-4 rad), otherwise the
+    turn of the change's sign, however small the change (the raw difference of the path's atan2 headings,
+    not wrapped). Returns an index into ``model``'s controls (turn rates, then STOP if it has one)."""
+    rates = np.asarray(model.turn_rates, float)
+    d = np.asarray(nxt[:3], float) - np.asarray(prev[:3], float)
+    if np.all(np.abs(d) < 1e-4):
+        n_ctrl = model.learner.likelihood(np.asarray(prev[:3], float)[None]).shape[1]
+        if n_ctrl > len(rates):
+            return len(rates)  # STOP
+        return int(np.argmin(np.abs(rates)))
+    if abs(d[2]) < 1e-4:
+        return int(np.argmin(np.abs(rates)))
+    return int(np.argmax(rates) if d[2] > 0 else np.argmin(rates))
+
+
+def _belief_from_waypoints(model, e: np.ndarray, path: np.ndarray, t_b: float) -> np.ndarray:
+    """The reference's ``compute_posterior``: the branch waypoint k = nearest(t_b); one Bayes update per
+    step of the human's path between waypoints 0 .. k - 1 (k - 1 observations; the last step before the
+    branch is left out, "at the last timestep we need to commit"), the control from
+    :func:`inverse_dynamics`, the likelihood at the step's first pose."""
+    learner = model.learner
+    k = _snap(t_b)
+    for i in range(1, k):
+        x = np.array([path[i - 1, 0], path[i - 1, 1], path[i - 1, 2] % (2 * np.pi)])
+        e = learner.update(e, x[None], np.array([inverse_dynamics(model, path[i - 1], path[i])]))
+    return learner.to_belief(e)[0]
 
 
 def _brake_states(start: np.ndarray) -> np.ndarray:
@@ -203,7 +244,7 @@ def run_paper_episode(cfg):
 
     t_start = time.perf_counter()
     opts = dict(cfg.planner_options)
-    observations = str(opts.pop("observations", "model-steps"))
+    observations = str(opts.pop("observations", "waypoints"))
     if observations not in OBSERVATIONS:
         raise ValueError(f"planner_options observations must be one of {OBSERVATIONS}, got {observations!r}")
     if cfg.human_speed is None:

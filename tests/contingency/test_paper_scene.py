@@ -371,3 +371,41 @@ def test_heuristic_row_episode_follows_the_reference(tmp_path, monkeypatch):
     assert rec["k_b"] == 2 and "moved" not in rec["planner_status"]
     np.testing.assert_allclose(np.asarray(rec["human_states"])[:, :2], human_predictions(1.0, 30)["straight"][:, :2])
     assert not np.allclose(human_predictions(1.0, 30)["straight"][:, :2], human_predictions(1.0)["straight"][:, :2])
+
+
+def test_reference_inverse_dynamics_and_waypoint_belief():
+    """The reference's compute_posterior: k_b - 1 updates from the path's waypoints, the control by
+    its inv_dyn (no change: STOP; heading unchanged: straight; any heading change: the full turn of
+    its sign, the raw atan2 difference). A left-turning human is then identified by the max-TTL branch
+    (1.3 s), which the model-step observations of a smooth path were not (every step read as straight)."""
+    from contingency.paper_episode import _belief_from_waypoints, _belief_at, inverse_dynamics
+    from contingency.scenes import paper_model
+
+    m = paper_model()
+    rates = np.asarray(m.turn_rates)
+    a = np.array([0.0, 0.0, 3.0])
+    assert inverse_dynamics(m, a, a) == 3  # STOP (the model's fourth control)
+    assert rates[inverse_dynamics(m, a, a + [0.1, 0.0, 0.0])] == 0.0
+    assert rates[inverse_dynamics(m, a, a + [0.1, 0.0, 2e-4])] > 0  # a tiny left change: a full left turn
+    assert rates[inverse_dynamics(m, a, a + [0.1, 0.0, -2e-4])] < 0
+    assert rates[inverse_dynamics(m, np.array([0, 0, 3.14]), np.array([0.1, 0, -3.14]))] < 0  # not wrapped
+    # the update count and the Bayes product by hand
+    path = human_predictions(1.0, 25)["left"]
+    e0 = m.learner.from_belief(np.array([0.8, 0.2]))
+    b = np.array([0.8, 0.2])
+    for i in range(1, 8):
+        x = np.array([path[i - 1, 0], path[i - 1, 1], path[i - 1, 2] % (2 * np.pi)])
+        pu = m.learner.likelihood(x[None])[0, inverse_dynamics(m, path[i - 1], path[i])]
+        b = pu * b / np.sum(pu * b)
+        b0 = np.clip(b[0], 1 / 19, 18 / 19)  # the reference's belief axis is clipped to [1/19, 18/19]
+        b = np.array([b0, 1 - b0])
+    assert tuple(m.learner.clip) == pytest.approx((1 / 19, 18 / 19))
+    post = _belief_from_waypoints(m, e0, path, 1.3362)
+    np.testing.assert_allclose(post, b, atol=1e-6)
+    assert post[1] > 0.9  # g2 identified by waypoint 8 from a prior of 0.2
+    assert _belief_from_waypoints(m, e0, path, 2 * PAPER.dt)[1] < 0.5  # the heuristic's one update: not yet
+
+    class Cfg:
+        prior, goal, seed = 0.8, "left", 0
+    assert _belief_at(Cfg, path, float(PAPER.times[8]), "model-steps")[0][0] > 0.5  # the old default: wrong
+    assert _belief_at(Cfg, path, float(PAPER.times[8]), "waypoints") == (pytest.approx(post), 7)
