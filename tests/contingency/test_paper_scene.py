@@ -336,15 +336,15 @@ def test_outer_last2_branch_is_the_first_collision_free_end_point_goal_added_aft
 
 
 def test_paper_table_rows_carry_the_references_per_row_setup():
-    """paper_table.toml: heuristic rows on the reference's 30 x 30 grids, max-TTL on 25 x 25, both with
-    NEWCOSTFUN; safeguard on the planner's defaults; `config` overrides a field for every row."""
+    """paper_table.toml: heuristic and max-TTL rows on the reference's 30 x 30 grids with NEWCOSTFUN;
+    safeguard on the planner's defaults (15 x 15); `config` overrides a field for every row."""
     from contingency.paper_episode import spline_config
     from contingency.paper_table import default_paper_config
 
     opts = load_spec(default_paper_config()).episode["planner_options"]
     h, m = spline_config("spline-search:heuristic", opts), spline_config("spline-search:max-ttl", opts)
     assert (h.shared_grid, h.branch_grid, h.prediction_grid, h.reward_grid) == (30, 30, 30, 30)
-    assert (m.shared_grid, m.branch_grid, m.prediction_grid, m.reward_grid) == (25, 25, 25, 25)
+    assert (m.shared_grid, m.branch_grid, m.prediction_grid, m.reward_grid) == (30, 30, 30, 30)
     for c in (h, m):
         assert (c.branch_goal_reward, c.shared_anchor, c.heading_check, c.shared_headings) == \
             ("outer-last2", "world", "unwrapped", 20)

@@ -36,8 +36,8 @@ nodes of an N x N grid over the world (the reference's ``eval_u`` on its grid; 0
   point in the grid's order, x slowest, y fastest, as the reference scans them) and the goal term on its
   last 2 waypoints enters the plan's total only. If no contingency plan is feasible at k_b, the branch
   moves to the next waypoint (recorded in the status; the reference would stop with an error).
-  ``contingency table --scene paper`` runs the heuristic rows on 30 x 30 grids and the max-TTL rows on
-  25 x 25 grids with "outer-last2", as the reference did (``paper_table.toml``, ``row_config``).
+  ``contingency table --scene paper`` runs the contingency rows on 30 x 30 grids with "outer-last2",
+  as the reference did (``paper_table.toml``, ``row_config``).
 
 Registered (public registry only): ``spline-search`` (keyword ``branch_policy``: "safeguard-all",
 "heuristic" or "max-ttl") and, for sweeps, ``spline-search:<policy>`` for each policy.
@@ -334,19 +334,26 @@ def build_search_table(start: np.ndarray, preds: Mapping[str, np.ndarray], k_b: 
         b = min(F, a + chunk)
         sp = _clamp(spline(starts[a:b, None, :], ends[None, :, :], Tb, nb), scene)
         ok = feasible(sp, scene.dt, scene.v_max, scene.omega_max, wrap)
-        base = np.sum(rw.obstacle(sp["x"], sp["y"]), axis=-1)
-        goal_r = _goal_term(sp["x"], sp["y"], goal, last, rw)
+        # rewards of the feasible (shared, branch) pairs only (most branch splines are infeasible)
+        fi, fj = np.nonzero(ok)
+        x, y = sp["x"][fi, fj], sp["y"][fi, fj]
+        base = np.sum(rw.obstacle(x, y), axis=-1)
+        goal_r = _goal_term(x, y, goal, last, rw)
         if not outer:
             base = base + goal_r
         rows = np.arange(b - a)
         for g in GOAL_NAMES:
-            r = base + _collisions(sp["x"], sp["y"], np.asarray(preds[g])[k_b:], scene)
-            r = np.where(ok, r, -np.inf)
+            r = np.full(ok.shape, -np.inf)
+            r[fi, fj] = base + _collisions(x, y, np.asarray(preds[g])[k_b:], scene)
             # the first best end point in the grid's order (x slowest, y fastest: the reference's scan
             # order); with "outer-last2" the branch is chosen without the goal term (a tie among the
             # collision-free end points is common), which then enters the plan's total only
             i = np.argmax(r, axis=1)
-            best[g][a:b] = r[rows, i] + (goal_r[rows, i] if outer else 0.0)
+            best[g][a:b] = r[rows, i]
+            if outer:
+                gr = np.zeros(ok.shape)
+                gr[fi, fj] = goal_r
+                best[g][a:b] += gr[rows, i]
             arg[g][a:b] = i
     return SearchTable(sh, r_sh, best, arg, pts, k_b, n_cand)
 
