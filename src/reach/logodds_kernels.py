@@ -26,6 +26,91 @@ NEVER = 255  # first-hit value meaning "not within the horizon" (uint8 maps: hor
 ARRIVAL_SCALE = 256.0  # arrival times are stored in uint16 units of 1/256 step
 
 
+@nb.njit(cache=True, nogil=True)
+def _candidates(layer, ix, u, pidx, pw, shifts, e1, e2, lo, sp, hi0, hi1, ratio_clamp, line, tmp, cand, b1, w1,
+                b2, w2):
+    """``cand[q]`` = ``layer`` interpolated at the next state of estimate node ``q`` of physical cell
+    ``ix`` under control ``u`` (shared by both recurrences below). ``line``, ``tmp``: (n_e,) and
+    ``b1``, ``w1``, ``b2``, ``w2``: per-axis work arrays; ``hi0``, ``hi1``: the axes' upper ends."""
+    n_c = pidx.shape[2]
+    n1 = e1.shape[0]
+    n2 = e2.shape[0]
+    n_e = n1 * n2
+    # stage 1: the physically interpolated estimate plane W (contiguous rows)
+    c0 = 0
+    while c0 < n_c - 1 and pw[ix, u, c0] == 0.0:
+        c0 += 1
+    r = pidx[ix, u, c0] * n_e
+    w = np.float64(pw[ix, u, c0])
+    vr = layer[r : r + n_e]
+    for j in range(n_e):
+        line[j] = w * vr[j]
+    for c in range(c0 + 1, n_c):
+        w = np.float64(pw[ix, u, c])
+        if w == 0.0:
+            continue
+        r = pidx[ix, u, c] * n_e
+        vr = layer[r : r + n_e]
+        for j in range(n_e):
+            line[j] += w * vr[j]
+    # stage 2: per-axis stencils of the shifted estimate (same for every node of the cell)
+    s1 = shifts[ix, u, 0]
+    s2 = shifts[ix, u, 1]
+    for i in range(n1):
+        t = (e1[i] + s1 - lo[0]) / sp[0]
+        t = min(max(t, 0.0), n1 - 1.0)
+        ib = min(np.int64(np.floor(t)), n1 - 2)
+        b1[i] = ib
+        w1[i] = t - ib
+    for j in range(n2):
+        t = (e2[j] + s2 - lo[1]) / sp[1]
+        t = min(max(t, 0.0), n2 - 1.0)
+        jb = min(np.int64(np.floor(t)), n2 - 2)
+        b2[j] = jb
+        w2[j] = t - jb
+    # separable multilinear gather: along axis 2 within every row, then along axis 1
+    for i in range(n1):
+        r0 = i * n2
+        for j in range(n2):
+            cj = r0 + b2[j]
+            wb = w2[j]
+            tmp[r0 + j] = (1.0 - wb) * line[cj] + wb * line[cj + 1]
+    for i in range(n1):
+        ra = b1[i] * n2
+        rb = ra + n2
+        wa = w1[i]
+        q0 = i * n2
+        for j in range(n2):
+            cand[q0 + j] = (1.0 - wa) * tmp[ra + j] + wa * tmp[rb + j]
+    if ratio_clamp:  # nodes whose next estimate leaves an upper end: ratio-keeping clamp
+        i_s = n1
+        while i_s > 0 and e1[i_s - 1] + s1 > hi0:
+            i_s -= 1
+        j_s = n2
+        while j_s > 0 and e2[j_s - 1] + s2 > hi1:
+            j_s -= 1
+        if i_s < n1 or j_s < n2:
+            for i in range(n1):
+                j0 = 0 if i >= i_s else j_s
+                for j in range(j0, n2):
+                    x1 = e1[i] + s1
+                    x2 = e2[j] + s2
+                    m = max(x1 - hi0, x2 - hi1)
+                    if m > 0.0:
+                        x1 -= m
+                        x2 -= m
+                    t = min(max((x1 - lo[0]) / sp[0], 0.0), n1 - 1.0)
+                    ib = min(np.int64(np.floor(t)), n1 - 2)
+                    wa = t - ib
+                    t = min(max((x2 - lo[1]) / sp[1], 0.0), n2 - 1.0)
+                    jb = min(np.int64(np.floor(t)), n2 - 2)
+                    wb = t - jb
+                    r0 = ib * n2 + jb
+                    va = (1.0 - wb) * line[r0] + wb * line[r0 + 1]
+                    vb = (1.0 - wb) * line[r0 + n2] + wb * line[r0 + n2 + 1]
+                    cand[i * n2 + j] = (1.0 - wa) * va + wa * vb
+
+
 @nb.njit(parallel=True, cache=True, nogil=True)
 def backup_logodds2(v_next, l_e, out, hit, arrival, k, tol, pidx, pw, shifts, e1, e2, lo, sp, adm, maximize,
                     ratio_clamp):
@@ -66,79 +151,8 @@ def backup_logodds2(v_next, l_e, out, hit, arrival, k, tol, pidx, pw, shifts, e1
             for u in range(n_u):
                 if not adm[ix, u]:
                     continue
-                # stage 1: the physically interpolated estimate plane W (contiguous rows)
-                c0 = 0
-                while c0 < n_c - 1 and pw[ix, u, c0] == 0.0:
-                    c0 += 1
-                r = pidx[ix, u, c0] * n_e
-                w = np.float64(pw[ix, u, c0])
-                vr = v_next[r : r + n_e]
-                for j in range(n_e):
-                    line[j] = w * vr[j]
-                for c in range(c0 + 1, n_c):
-                    w = np.float64(pw[ix, u, c])
-                    if w == 0.0:
-                        continue
-                    r = pidx[ix, u, c] * n_e
-                    vr = v_next[r : r + n_e]
-                    for j in range(n_e):
-                        line[j] += w * vr[j]
-                # stage 2: per-axis stencils of the shifted estimate (same for every node of the cell)
-                s1 = shifts[ix, u, 0]
-                s2 = shifts[ix, u, 1]
-                for i in range(n1):
-                    t = (e1[i] + s1 - lo[0]) / sp[0]
-                    t = min(max(t, 0.0), n1 - 1.0)
-                    ib = min(np.int64(np.floor(t)), n1 - 2)
-                    b1[i] = ib
-                    w1[i] = t - ib
-                for j in range(n2):
-                    t = (e2[j] + s2 - lo[1]) / sp[1]
-                    t = min(max(t, 0.0), n2 - 1.0)
-                    jb = min(np.int64(np.floor(t)), n2 - 2)
-                    b2[j] = jb
-                    w2[j] = t - jb
-                # separable multilinear gather: along axis 2 within every row, then along axis 1
-                for i in range(n1):
-                    r0 = i * n2
-                    for j in range(n2):
-                        cj = r0 + b2[j]
-                        wb = w2[j]
-                        tmp[r0 + j] = (1.0 - wb) * line[cj] + wb * line[cj + 1]
-                for i in range(n1):
-                    ra = b1[i] * n2
-                    rb = ra + n2
-                    wa = w1[i]
-                    q0 = i * n2
-                    for j in range(n2):
-                        cand[q0 + j] = (1.0 - wa) * tmp[ra + j] + wa * tmp[rb + j]
-                if ratio_clamp:  # nodes whose next estimate leaves an upper end: ratio-keeping clamp
-                    i_s = n1
-                    while i_s > 0 and e1[i_s - 1] + s1 > hi0:
-                        i_s -= 1
-                    j_s = n2
-                    while j_s > 0 and e2[j_s - 1] + s2 > hi1:
-                        j_s -= 1
-                    if i_s < n1 or j_s < n2:
-                        for i in range(n1):
-                            j0 = 0 if i >= i_s else j_s
-                            for j in range(j0, n2):
-                                x1 = e1[i] + s1
-                                x2 = e2[j] + s2
-                                m = max(x1 - hi0, x2 - hi1)
-                                if m > 0.0:
-                                    x1 -= m
-                                    x2 -= m
-                                t = min(max((x1 - lo[0]) / sp[0], 0.0), n1 - 1.0)
-                                ib = min(np.int64(np.floor(t)), n1 - 2)
-                                wa = t - ib
-                                t = min(max((x2 - lo[1]) / sp[1], 0.0), n2 - 1.0)
-                                jb = min(np.int64(np.floor(t)), n2 - 2)
-                                wb = t - jb
-                                r0 = ib * n2 + jb
-                                va = (1.0 - wb) * line[r0] + wb * line[r0 + 1]
-                                vb = (1.0 - wb) * line[r0 + n2] + wb * line[r0 + n2 + 1]
-                                cand[i * n2 + j] = (1.0 - wa) * va + wa * vb
+                _candidates(v_next, ix, u, pidx, pw, shifts, e1, e2, lo, sp, hi0, hi1, ratio_clamp, line, tmp,
+                            cand, b1, w1, b2, w2)
                 if not moved:
                     for q in range(n_e):
                         best[q] = cand[q]
@@ -242,78 +256,14 @@ def backup_arrival2(tau_next, l_e, out, tol, cap, hyp, conf, pidx, pw, shifts, e
             for u in range(n_u):
                 if not adm[ix, u]:
                     continue
-                c0 = 0
-                while c0 < n_c - 1 and pw[ix, u, c0] == 0.0:
-                    c0 += 1
-                r = pidx[ix, u, c0] * n_e
-                w = np.float64(pw[ix, u, c0])
-                vr = tau_next[r : r + n_e]
-                for j in range(n_e):
-                    line[j] = w * vr[j]
-                for c in range(c0 + 1, n_c):
-                    w = np.float64(pw[ix, u, c])
-                    if w == 0.0:
-                        continue
-                    r = pidx[ix, u, c] * n_e
-                    vr = tau_next[r : r + n_e]
-                    for j in range(n_e):
-                        line[j] += w * vr[j]
+                _candidates(tau_next, ix, u, pidx, pw, shifts, e1, e2, lo, sp, hi0, hi1, ratio_clamp, line, tmp,
+                            cand, b1, w1, b2, w2)
                 s1 = shifts[ix, u, 0]
                 s2 = shifts[ix, u, 1]
                 for i in range(n1):
-                    t = (e1[i] + s1 - lo[0]) / sp[0]
-                    t = min(max(t, 0.0), n1 - 1.0)
-                    ib = min(np.int64(np.floor(t)), n1 - 2)
-                    b1[i] = ib
-                    w1[i] = t - ib
                     x1e[i] = np.exp(min(max(e1[i] + s1, -500.0), 500.0))
                 for j in range(n2):
-                    t = (e2[j] + s2 - lo[1]) / sp[1]
-                    t = min(max(t, 0.0), n2 - 1.0)
-                    jb = min(np.int64(np.floor(t)), n2 - 2)
-                    b2[j] = jb
-                    w2[j] = t - jb
                     x2e[j] = np.exp(min(max(e2[j] + s2, -500.0), 500.0))
-                for i in range(n1):
-                    r0 = i * n2
-                    for j in range(n2):
-                        cj = r0 + b2[j]
-                        wb = w2[j]
-                        tmp[r0 + j] = (1.0 - wb) * line[cj] + wb * line[cj + 1]
-                for i in range(n1):
-                    ra = b1[i] * n2
-                    rb = ra + n2
-                    wa = w1[i]
-                    q0 = i * n2
-                    for j in range(n2):
-                        cand[q0 + j] = (1.0 - wa) * tmp[ra + j] + wa * tmp[rb + j]
-                if ratio_clamp:
-                    i_s = n1
-                    while i_s > 0 and e1[i_s - 1] + s1 > hi0:
-                        i_s -= 1
-                    j_s = n2
-                    while j_s > 0 and e2[j_s - 1] + s2 > hi1:
-                        j_s -= 1
-                    if i_s < n1 or j_s < n2:
-                        for i in range(n1):
-                            j0 = 0 if i >= i_s else j_s
-                            for j in range(j0, n2):
-                                x1 = e1[i] + s1
-                                x2 = e2[j] + s2
-                                m = max(x1 - hi0, x2 - hi1)
-                                if m > 0.0:
-                                    x1 -= m
-                                    x2 -= m
-                                t = min(max((x1 - lo[0]) / sp[0], 0.0), n1 - 1.0)
-                                ib = min(np.int64(np.floor(t)), n1 - 2)
-                                wa = t - ib
-                                t = min(max((x2 - lo[1]) / sp[1], 0.0), n2 - 1.0)
-                                jb = min(np.int64(np.floor(t)), n2 - 2)
-                                wb = t - jb
-                                r0 = ib * n2 + jb
-                                va = (1.0 - wb) * line[r0] + wb * line[r0 + 1]
-                                vb = (1.0 - wb) * line[r0 + n2] + wb * line[r0 + n2 + 1]
-                                cand[i * n2 + j] = (1.0 - wa) * va + wa * vb
                 # arrival candidates: the exact fraction where the next state is in the target
                 for i in range(n1):
                     for j in range(n2):
