@@ -111,6 +111,22 @@ def _candidates(layer, ix, u, pidx, pw, shifts, e1, e2, lo, sp, hi0, hi1, ratio_
                     cand[i * n2 + j] = (1.0 - wa) * va + wa * vb
 
 
+@nb.njit(cache=True, nogil=True)
+def _combine(best, cand, first, maximize):
+    """``best = cand`` if ``first`` is False (the first admissible control), else the elementwise max
+    (``maximize``) or min of ``best`` and ``cand``."""
+    n_e = best.shape[0]
+    if not first:
+        for q in range(n_e):
+            best[q] = cand[q]
+    elif maximize:
+        for q in range(n_e):
+            best[q] = max(best[q], cand[q])
+    else:
+        for q in range(n_e):
+            best[q] = min(best[q], cand[q])
+
+
 @nb.njit(parallel=True, cache=True, nogil=True)
 def backup_logodds2(v_next, l_e, out, hit, arrival, k, tol, pidx, pw, shifts, e1, e2, lo, sp, adm, maximize,
                     ratio_clamp):
@@ -153,15 +169,7 @@ def backup_logodds2(v_next, l_e, out, hit, arrival, k, tol, pidx, pw, shifts, e1
                     continue
                 _candidates(v_next, ix, u, pidx, pw, shifts, e1, e2, lo, sp, hi0, hi1, ratio_clamp, line, tmp,
                             cand, b1, w1, b2, w2)
-                if not moved:
-                    for q in range(n_e):
-                        best[q] = cand[q]
-                elif maximize:
-                    for q in range(n_e):
-                        best[q] = max(best[q], cand[q])
-                else:
-                    for q in range(n_e):
-                        best[q] = min(best[q], cand[q])
+                _combine(best, cand, moved, maximize)
                 moved = True
             s0 = ix * n_e
             for q in range(n_e):
@@ -280,15 +288,7 @@ def backup_arrival2(tau_next, l_e, out, tol, cap, hyp, conf, pidx, pw, shifts, e
                             cand[q] = (l0 - tol) / (l0 - lp)
                         else:
                             cand[q] = 1.0 + cand[q]
-                if not moved:
-                    for q in range(n_e):
-                        best[q] = cand[q]
-                elif maximize:
-                    for q in range(n_e):
-                        best[q] = max(best[q], cand[q])
-                else:
-                    for q in range(n_e):
-                        best[q] = min(best[q], cand[q])
+                _combine(best, cand, moved, maximize)
                 moved = True
             s0 = ix * n_e
             for q in range(n_e):
