@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping, Protocol, Sequence
 
+import numba
 import numpy as np
 
 from .geometry import HYPOTHESES, IntersectionGeometry, Route, wrap_angle
@@ -78,7 +79,8 @@ class RouteFollowingPredictor:
         # dense centre-line samples for a fast local nearest-point search
         self._res = float(resolution)
         self._pts = {h: r.pose_at(np.arange(0.0, r.length, resolution))[:, :2] for h, r in self.routes.items()}
-        self._xy = {h: (p[:, 0].tolist(), p[:, 1].tolist()) for h, p in self._pts.items()}  # plain floats
+        self._pts_x = {h: np.ascontiguousarray(p[:, 0]) for h, p in self._pts.items()}
+        self._pts_y = {h: np.ascontiguousarray(p[:, 1]) for h, p in self._pts.items()}
 
     def predict(self, human_state: np.ndarray, steps: int, dt: float) -> dict[str, np.ndarray]:
         x0 = _check_request(human_state, steps, dt)
@@ -87,30 +89,41 @@ class RouteFollowingPredictor:
         ahead = int(round(self.lookahead / self._res))
         window = int(np.ceil(self.speed * h / self._res)) + 3
         v, wmax = self.speed, self.max_turn_rate
-        atan2, sin, cos = math.atan2, math.sin, math.cos
         for name, route in self.routes.items():
-            xs, ys = self._xy[name]  # plain-float loop: ~2x faster than numpy on these short windows
-            n = len(xs)
+            xs, ys = self._pts_x[name], self._pts_y[name]
             s0, _ = route.frenet(x0[0], x0[1])
-            i = int(np.clip(round(float(s0) / self._res), 0, n - 1))
-            x, y, psi = float(x0[0]), float(x0[1]), float(x0[2])
-            rows = [(x, y, psi)]
-            for k in range(steps):
-                for _ in range(self.substeps):
-                    best = math.inf  # nearest centre-line sample in the window (first of equals)
-                    for q in range(max(i - 3, 0), min(i + window, n)):
-                        dx, dy = xs[q] - x, ys[q] - y
-                        d = dx * dx + dy * dy
-                        if d < best:
-                            best, i = d, q
-                    t = min(i + ahead, n - 1)
-                    alpha = atan2(ys[t] - y, xs[t] - x) - psi
-                    omega = min(max(2.0 * v * sin(alpha) / self.lookahead, -wmax), wmax)
-                    mid = psi + 0.5 * omega * h  # midpoint rule for the position update
-                    x, y, psi = x + v * cos(mid) * h, y + v * sin(mid) * h, psi + omega * h
-                rows.append((x, y, atan2(sin(psi), cos(psi))))
-            out[name] = np.array(rows)
+            i = int(np.clip(round(float(s0) / self._res), 0, len(xs) - 1))
+            out[name] = _pursue(xs, ys, float(x0[0]), float(x0[1]), float(x0[2]), i, int(steps), self.substeps,
+                                h, ahead, window, v, wmax, self.lookahead)
         return out
+
+
+@numba.njit(cache=True)
+def _pursue(xs: np.ndarray, ys: np.ndarray, x: float, y: float, psi: float, i: int, steps: int, substeps: int,
+            h: float, ahead: int, window: int, v: float, wmax: float, lookahead: float) -> np.ndarray:
+    """Pure pursuit along the centre-line samples (xs, ys) from pose (x, y, psi) and sample i:
+    (steps + 1, 3) poses every ``substeps`` frames of ``h`` s (the loop of
+    :meth:`RouteFollowingPredictor.predict`, compiled; the same floating-point operations in the
+    same order as the plain-Python loop it replaced, so the same numbers)."""
+    n = len(xs)
+    rows = np.empty((steps + 1, 3))
+    rows[0, 0], rows[0, 1], rows[0, 2] = x, y, psi
+    for k in range(steps):
+        for _ in range(substeps):
+            best = math.inf  # nearest centre-line sample in the window (first of equals)
+            lo, hi = max(i - 3, 0), min(i + window, n)
+            for q in range(lo, hi):
+                dx, dy = xs[q] - x, ys[q] - y
+                d = dx * dx + dy * dy
+                if d < best:
+                    best, i = d, q
+            t = min(i + ahead, n - 1)
+            alpha = math.atan2(ys[t] - y, xs[t] - x) - psi
+            omega = min(max(2.0 * v * math.sin(alpha) / lookahead, -wmax), wmax)
+            mid = psi + 0.5 * omega * h  # midpoint rule for the position update
+            x, y, psi = x + v * math.cos(mid) * h, y + v * math.sin(mid) * h, psi + omega * h
+        rows[k + 1, 0], rows[k + 1, 1], rows[k + 1, 2] = x, y, math.atan2(math.sin(psi), math.cos(psi))
+    return rows
 
 
 def resample_poses(poses: np.ndarray, src_dt: float, dt: float, steps: int) -> np.ndarray:

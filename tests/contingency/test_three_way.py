@@ -214,3 +214,35 @@ def test_parameter_packing_and_dual_shift_match_their_references(hyps):
         g2, x2 = nlp.shift_duals(lg, lx, j)
         assert np.array_equal(g2, shifted(lg, nlp.g_blocks, j))
         assert np.array_equal(x2, shifted(lx, [r for r, _ in nlp.var_shapes], j))
+
+
+@pytest.mark.parametrize("hyps", [("straight", "left"), HYPOTHESES_3WAY])
+def test_buffered_solver_and_constraint_calls_equal_casadis_dict_calls(hyps, tree3):
+    """The planner calls Ipopt and the constraint check through CasADi's zero-copy buffers
+    (_Evaluator); the numbers must equal the plain ``Function(**kw)`` calls bit for bit, inputs left out
+    must take the Function's defaults, and the stats must be the buffered call's."""
+    import casadi as ca
+    from contingency.planners.contingency import _nlp_for
+    from contingency.planners.contingency.nlp import _Evaluator
+    nlp = _nlp_for(ContingencyConfig(hypotheses=hyps))
+    x0, poses = tree3
+    preds = [np.repeat(np.asarray(poses[h], float)[None], nlp.N + 1, axis=0) for h in hyps]
+    shared = (np.arange(nlp.N + 1) <= 3).astype(float)
+    p = nlp.pack_params(x0, np.zeros(2), preds, np.full(nlp.K, 1.0 / nlp.K), shared)
+    X = rollout(x0, np.zeros((nlp.N, 2)), 0.2, 2)[1:].T
+    guess = nlp.pack([X] * nlp.K, np.zeros((2, nlp.N)), [np.zeros((2, nlp.N))] * (nlp.K - 1))
+    got = nlp.cold(x0=guess, p=p, lbg=nlp.lbg, ubg=nlp.ubg)
+    ref = {k: np.array(v).ravel() for k, v in nlp.solver(x0=guess, p=p, lbg=nlp.lbg, ubg=nlp.ubg).items()}
+    assert nlp.cold.stats()["success"] and nlp.cold.stats()["iter_count"] == nlp.solver.stats()["iter_count"]
+    for k in ("x", "f", "g", "lam_g", "lam_x"):
+        assert np.array_equal(got[k], ref[k]), k
+    warm = nlp.warm(x0=got["x"], p=p, lbg=nlp.lbg, ubg=nlp.ubg, lam_g0=got["lam_g"], lam_x0=got["lam_x"])
+    wref = nlp.warm_solver(x0=got["x"], p=p, lbg=nlp.lbg, ubg=nlp.ubg, lam_g0=got["lam_g"], lam_x0=got["lam_x"])
+    assert np.array_equal(warm["x"], np.array(wref["x"]).ravel())
+    assert np.array_equal(nlp.constraints(got["x"], p), np.array(nlp.g_fun(got["x"], p)).ravel())
+    # a port left out takes the default (here lbx = -inf, ubx = +inf: the NLP has no variable bounds)
+    a, b = ca.SX.sym("a", 2), ca.SX.sym("b", 2)
+    f = ca.Function("f", [a, b], [a * b + 1], ["a", "b"], ["c"], {"default_in": [0.0, 3.0]})
+    ev = _Evaluator(f)
+    assert np.array_equal(ev(a=np.array([1.0, 2.0]))["c"], [4.0, 7.0])
+    assert np.array_equal(ev(a=np.array([1.0, 2.0]), b=np.array([0.5, 0.5]))["c"], [1.5, 2.0])

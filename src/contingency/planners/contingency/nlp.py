@@ -19,6 +19,44 @@ _BIG = 1.0e4  # [m^2] relaxation of masked-out road-limit constraints
 _CONSTRAINT_TOL = 1.0e-6  # a solution is accepted only with max violation <= this
 
 
+class _Evaluator:
+    """A CasADi Function called through its zero-copy buffer: numpy arrays in, numpy arrays out (copies),
+    inputs not given take the Function's defaults. The same numbers as ``fun(**kw)``; on the three-branch
+    NLP ~0.75 ms less per solve (the dict call converts every input and output to and from DM).
+    Falls back to the dict call where a port is not dense or the CasADi build has no buffer API."""
+
+    def __init__(self, fun: ca.Function) -> None:
+        self.fun = fun
+        self.names_in = [fun.name_in(i) for i in range(fun.n_in())]
+        self.names_out = [fun.name_out(i) for i in range(fun.n_out())]
+        dense = all(fun.sparsity_in(i).is_dense() for i in range(fun.n_in())) and \
+            all(fun.sparsity_out(i).is_dense() for i in range(fun.n_out()))
+        self._buf = None
+        if dense and hasattr(fun, "buffer"):
+            self._buf, self._trigger = fun.buffer()
+            self._defaults = [float(fun.default_in(i)) for i in range(fun.n_in())]
+            self._in = [np.zeros(fun.nnz_in(i)) for i in range(fun.n_in())]
+            self._out = [np.zeros(fun.nnz_out(i)) for i in range(fun.n_out())]
+            for i, a in enumerate(self._in):
+                self._buf.set_arg(i, memoryview(a))
+            for i, a in enumerate(self._out):
+                self._buf.set_res(i, memoryview(a))
+
+    def __call__(self, **kw: Any) -> dict[str, np.ndarray]:
+        if self._buf is None:
+            return {k: np.array(v, dtype=float).ravel(order="F") for k, v in self.fun(**kw).items()}
+        for i, name in enumerate(self.names_in):
+            if name in kw:
+                self._in[i][:] = np.asarray(kw[name], dtype=float).ravel(order="F")
+            else:
+                self._in[i][:] = self._defaults[i]
+        self._trigger()
+        return {name: a.copy() for name, a in zip(self.names_out, self._out)}
+
+    def stats(self) -> dict:
+        return self._buf.stats() if self._buf is not None else self.fun.stats()
+
+
 class _TreeNLP:
     """The parametric NLP, built once. Decision vector = Opti's ``x``; parameters = Opti's ``p``."""
 
@@ -144,7 +182,9 @@ class _TreeNLP:
             # same median iterations); not for cold solves, where it missed 2 of 240 in planner_bench
             warm["mu_oracle"] = "loqo"
         warm.update(dict(cfg.ipopt))
-        self.g_fun = ca.Function("g", [opti.x, opti.p], [opti.g])  # all constraints, for checks
+        # all constraints, for the checks after every solve: expanded to SX (~6x faster to evaluate than the MX graph)
+        self.g_fun = ca.Function("g", [opti.x, opti.p], [opti.g], ["x", "p"], ["g"]).expand()
+        self.g_eval = _Evaluator(self.g_fun)
         nlp = {"x": opti.x, "p": opti.p, "f": opti.f, "g": opti.g}
         common = {"expand": True, "print_time": False, "detect_simple_bounds": True, "calc_lam_p": False}
         try:
@@ -152,10 +192,15 @@ class _TreeNLP:
             self.warm_solver = ca.nlpsol("contingency_warm", "ipopt", nlp, dict(common, ipopt=warm))
         except RuntimeError as exc:  # e.g. an unknown or ill-typed entry of cfg.ipopt
             raise ValueError(f"ipopt options {dict(cfg.ipopt)} rejected by Ipopt: {str(exc).splitlines()[-1]}") from None
+        self.cold, self.warm = _Evaluator(self.solver), _Evaluator(self.warm_solver)  # what the planner calls
         self.n_x, self.n_g = int(opti.x.shape[0]), int(opti.g.shape[0])
         if sum(self.g_blocks) * N != self.n_g:
             raise RuntimeError("unexpected Opti constraint layout")
         self.footprint, self.dmin2, self.route = fp, dmin2, route
+
+    def constraints(self, xvec: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """Every constraint's value (n_g,) at decision vector ``xvec`` and parameters ``p``."""
+        return self.g_eval(x=xvec, p=p)["g"]
 
     def unpack(self, xvec: np.ndarray) -> tuple[list[np.ndarray], np.ndarray, list[np.ndarray], np.ndarray]:
         """(states per branch (4, N), shared controls (2, N), branch offsets (2, N) each, slack (K, N))."""

@@ -150,7 +150,9 @@ class ContingencyPlanner(Planner):
     def _start_in_collision(self, x0: np.ndarray, preds: list[np.ndarray]) -> bool:
         """The covering shapes overlap now (margin not counted): row 0 of a prediction is the human now."""
         cfg = self.config
-        return any(collision_clearance(x0[None, :3], p[:1], cfg.collision, cfg.discs)[0] < 0 for p in preds)
+        now = np.array([p[0] for p in preds])  # (K, 3): one row per hypothesis, checked in one call
+        return bool(np.any(collision_clearance(np.repeat(x0[None, :3], len(now), axis=0), now, cfg.collision,
+                                               cfg.discs) < 0))
 
     def _fallback(self, inp: PlannerInput, status: str, tb: float, kb: int, solve_ms: float,
                   iters: int) -> PlannerOutput:
@@ -198,13 +200,13 @@ class ContingencyPlanner(Planner):
         p = nlp.pack_params(x0, self._u_prev, kpreds, w, shared)
         warm = self._warm_guess(inp, hyps) if (cfg.warm_start and self._last is not None) else None
         if warm is None:
-            guess, solver, duals = self._cold_guess(x0, kpreds, nlp), nlp.solver, {}
+            guess, solver, duals = self._cold_guess(x0, kpreds, nlp), nlp.cold, {}
         else:
             guess, j, same = warm
-            solver, duals = nlp.solver, {}  # after pruning: primal guess only (other multipliers)
+            solver, duals = nlp.cold, {}  # after pruning: primal guess only (other multipliers)
             if cfg.warm_duals and same:
                 lam_g, lam_x = nlp.shift_duals(self._last.lam_g, self._last.lam_x, j)
-                solver, duals = nlp.warm_solver, {"lam_g0": lam_g, "lam_x0": lam_x}
+                solver, duals = nlp.warm, {"lam_g0": lam_g, "lam_x0": lam_x}
         t0 = time.perf_counter()
         try:
             res = solver(x0=nlp.pack(*guess), p=p, lbg=nlp.lbg, ubg=nlp.ubg, **duals)
@@ -212,12 +214,12 @@ class ContingencyPlanner(Planner):
             ok = bool(stats.get("success", False))
             status = str(stats.get("return_status", "unknown"))
             iters = int(stats.get("iter_count", 0))
-            xopt = np.array(res["x"]).ravel()
+            xopt = res["x"]
             if nlp.compact:  # one shared segment: branch 0's states; every constraint re-checked on it
                 xopt = nlp.merge_shared(xopt, kb)
-                g = np.array(nlp.g_fun(xopt, p)).ravel()
+                g = nlp.constraints(xopt, p)
             else:
-                g = np.array(res["g"]).ravel()
+                g = res["g"]
             viol = float(max(np.max(nlp.lbg - g, initial=0.0), np.max(g - nlp.ubg, initial=0.0)))
             slack = float(np.max(nlp.unpack(xopt)[3])) if np.all(np.isfinite(xopt)) else math.inf
             ok = ok and bool(np.all(np.isfinite(xopt))) and viol <= _CONSTRAINT_TOL
@@ -247,7 +249,7 @@ class ContingencyPlanner(Planner):
         #: the whole tree of the last successful solve: hypothesis -> (states (N+1, 4), controls (N, 2))
         self.last_tree = {h: (full[g], Us[g].T.copy()) for g, h in enumerate(hyps)}
         self._last = _LastPlan(inp.time_s, U0[:, :kb].T.copy(), plan, hyps, Xs, U0, Ds, Us,
-                               np.array(res["lam_g"]).ravel(), np.array(res["lam_x"]).ravel(), xopt, p)
+                               res["lam_g"], res["lam_x"], xopt, p)
         self._u_prev = U0[:, 0].copy()
         return out
 
@@ -257,7 +259,7 @@ class ContingencyPlanner(Planner):
         if self._last is None:
             return math.nan
         nlp = self._nlp_for(self._last.hyps)
-        g = np.array(nlp.g_fun(self._last.x, self._last.p)).ravel()
+        g = nlp.constraints(self._last.x, self._last.p)
         return float(max(np.max(nlp.lbg - g, initial=0.0), np.max(g - nlp.ubg, initial=0.0)))
 
     def with_config(self, **changes: Any) -> "ContingencyPlanner":
