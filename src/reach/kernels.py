@@ -30,6 +30,31 @@ import numpy as np  # noqa: E402
 _BLOCK = 128
 
 
+@nb.njit(cache=True, nogil=True)
+def physical_plane(layer, ix, u, pidx, pw, n_e, line):
+    """Stage 1 of a backup: ``line = sum_c pw_c layer[pidx_c * n_e + :]`` (float64), the value plane over
+    the estimate nodes at the physical successor of cell ``ix`` under control ``u``, from contiguous
+    rows (slices: no index wraparound); corners of weight 0 are skipped (no 0 * inf from an infinite
+    ``l``). Shared by :func:`backup` and :mod:`reach.logodds_kernels`."""
+    n_c = pidx.shape[2]
+    c0 = 0
+    while c0 < n_c - 1 and pw[ix, u, c0] == 0.0:
+        c0 += 1
+    r = pidx[ix, u, c0] * n_e
+    w = np.float64(pw[ix, u, c0])
+    vr = layer[r : r + n_e]
+    for j in range(n_e):
+        line[j] = w * vr[j]
+    for c in range(c0 + 1, n_c):
+        w = np.float64(pw[ix, u, c])
+        if w == 0.0:
+            continue
+        r = pidx[ix, u, c] * n_e
+        vr = layer[r : r + n_e]
+        for j in range(n_e):
+            line[j] += w * vr[j]
+
+
 @nb.njit(parallel=True, cache=True, nogil=True)
 def backup(v_next, l, out, pidx, pw, eidx, ew, eoff, adm, maximize):
     """One step of ``V^t = min{l, opt_{u in U(x)} V^{t+1}(f(z, u))}``; writes ``out``.
@@ -49,24 +74,7 @@ def backup(v_next, l, out, pidx, pw, eidx, ew, eoff, adm, maximize):
             for u in range(n_u):
                 if not adm[ix, u]:
                     continue
-                # stage 1: W = sum_c pw_c V[pidx_c * n_e + :], contiguous rows (slices: no index
-                # wraparound); corners of weight 0 are skipped, as before (no 0 * inf from an infinite l)
-                c0 = 0
-                while c0 < n_c - 1 and pw[ix, u, c0] == 0.0:
-                    c0 += 1
-                r = pidx[ix, u, c0] * n_e
-                w = np.float64(pw[ix, u, c0])
-                vr = v_next[r : r + n_e]
-                for j in range(n_e):
-                    line[j] = w * vr[j]
-                for c in range(c0 + 1, n_c):
-                    w = np.float64(pw[ix, u, c])
-                    if w == 0.0:
-                        continue
-                    r = pidx[ix, u, c] * n_e
-                    vr = v_next[r : r + n_e]
-                    for j in range(n_e):
-                        line[j] += w * vr[j]
+                physical_plane(v_next, ix, u, pidx, pw, n_e, line)
                 # stage 2: estimate stencils gathered from W, then min/max over the controls
                 ei = eidx[ix, u]
                 ewu = ew[ix, u]

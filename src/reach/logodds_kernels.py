@@ -21,6 +21,8 @@ os.environ.setdefault("OMP_WAIT_POLICY", "passive")  # see reach.kernels
 import numba as nb  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .kernels import physical_plane  # noqa: E402
+
 _BLOCK = 64
 NEVER = 255  # first-hit value meaning "not within the horizon" (uint8 maps: horizons <= 254)
 ARRIVAL_SCALE = 256.0  # arrival times are stored in uint16 units of 1/256 step
@@ -32,27 +34,9 @@ def _candidates(layer, ix, u, pidx, pw, shifts, e1, e2, lo, sp, hi0, hi1, ratio_
     """``cand[q]`` = ``layer`` interpolated at the next state of estimate node ``q`` of physical cell
     ``ix`` under control ``u`` (shared by both recurrences below). ``line``, ``tmp``: (n_e,) and
     ``b1``, ``w1``, ``b2``, ``w2``: per-axis work arrays; ``hi0``, ``hi1``: the axes' upper ends."""
-    n_c = pidx.shape[2]
     n1 = e1.shape[0]
     n2 = e2.shape[0]
-    n_e = n1 * n2
-    # stage 1: the physically interpolated estimate plane W (contiguous rows)
-    c0 = 0
-    while c0 < n_c - 1 and pw[ix, u, c0] == 0.0:
-        c0 += 1
-    r = pidx[ix, u, c0] * n_e
-    w = np.float64(pw[ix, u, c0])
-    vr = layer[r : r + n_e]
-    for j in range(n_e):
-        line[j] = w * vr[j]
-    for c in range(c0 + 1, n_c):
-        w = np.float64(pw[ix, u, c])
-        if w == 0.0:
-            continue
-        r = pidx[ix, u, c] * n_e
-        vr = layer[r : r + n_e]
-        for j in range(n_e):
-            line[j] += w * vr[j]
+    physical_plane(layer, ix, u, pidx, pw, n1 * n2, line)  # stage 1: the estimate plane W (as reach.kernels)
     # stage 2: per-axis stencils of the shifted estimate (same for every node of the cell)
     s1 = shifts[ix, u, 0]
     s2 = shifts[ix, u, 1]
@@ -112,6 +96,16 @@ def _candidates(layer, ix, u, pidx, pw, shifts, e1, e2, lo, sp, hi0, hi1, ratio_
 
 
 @nb.njit(cache=True, nogil=True)
+def _scratch(n1, n2):
+    """Work arrays of one parallel block: (n1 * n2,) line, best, tmp, cand; per-axis stencil bases and
+    weights b1, w1 (n1,) and b2, w2 (n2,)."""
+    n_e = n1 * n2
+    return (np.empty(n_e, dtype=np.float64), np.empty(n_e, dtype=np.float64), np.empty(n_e, dtype=np.float64),
+            np.empty(n_e, dtype=np.float64), np.empty(n1, dtype=np.int64), np.empty(n1, dtype=np.float64),
+            np.empty(n2, dtype=np.int64), np.empty(n2, dtype=np.float64))
+
+
+@nb.njit(cache=True, nogil=True)
 def _combine(best, cand, first, maximize):
     """``best = cand`` if ``first`` is False (the first admissible control), else the elementwise max
     (``maximize``) or min of ``best`` and ``cand``."""
@@ -154,14 +148,7 @@ def backup_logodds2(v_next, l_e, out, hit, arrival, k, tol, pidx, pw, shifts, e1
     hi0 = lo[0] + (n1 - 1) * sp[0]
     hi1 = lo[1] + (n2 - 1) * sp[1]
     for b in nb.prange(n_b):
-        line = np.empty(n_e, dtype=np.float64)
-        best = np.empty(n_e, dtype=np.float64)
-        tmp = np.empty(n_e, dtype=np.float64)
-        cand = np.empty(n_e, dtype=np.float64)
-        b1 = np.empty(n1, dtype=np.int64)
-        w1 = np.empty(n1, dtype=np.float64)
-        b2 = np.empty(n2, dtype=np.int64)
-        w2 = np.empty(n2, dtype=np.float64)
+        line, best, tmp, cand, b1, w1, b2, w2 = _scratch(n1, n2)
         for ix in range(b * _BLOCK, min(n_x, (b + 1) * _BLOCK)):
             moved = False
             for u in range(n_u):
@@ -249,14 +236,7 @@ def backup_arrival2(tau_next, l_e, out, tol, cap, hyp, conf, pidx, pw, shifts, e
     hi0 = lo[0] + (n1 - 1) * sp[0]
     hi1 = lo[1] + (n2 - 1) * sp[1]
     for b in nb.prange(n_b):
-        line = np.empty(n_e, dtype=np.float64)
-        best = np.empty(n_e, dtype=np.float64)
-        tmp = np.empty(n_e, dtype=np.float64)
-        cand = np.empty(n_e, dtype=np.float64)
-        b1 = np.empty(n1, dtype=np.int64)
-        w1 = np.empty(n1, dtype=np.float64)
-        b2 = np.empty(n2, dtype=np.int64)
-        w2 = np.empty(n2, dtype=np.float64)
+        line, best, tmp, cand, b1, w1, b2, w2 = _scratch(n1, n2)
         x1e = np.empty(n1, dtype=np.float64)
         x2e = np.empty(n2, dtype=np.float64)
         for ix in range(b * _BLOCK, min(n_x, (b + 1) * _BLOCK)):
