@@ -21,14 +21,51 @@ def _finite_or_none(v: float) -> Optional[float]:
     return None if not math.isfinite(v) else round(float(v), 6)
 
 
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """``--help`` that shows every option's default (unless its text already names one) and keeps the
+    descriptions' line breaks."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if ("(default" in text or "; default" in text or action.default is None
+                or action.default is argparse.SUPPRESS or isinstance(action.default, bool)
+                or not action.option_strings):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+PRESET_NAMES = ("reference", "default", "highway", "highway-3way")
+
+_INTERSECTION = """The unsignalized intersection: an oncoming human car (Dubins, fixed speed) goes straight (g1) or
+turns left (g2) (highway-3way: straight, left or right); the robot learns its goal by Bayes.
+Presets: reference = the paper's MATLAB set-up (paper frame, 30x30x20 grid, nearest snapping);
+default = the same scene with accurate numerics; highway = highway-env's intersection-v0 frame
+(x right, y down), 6 m/s human, dt 0.1 s; highway-3way = three goals (give --belief)."""
+
+
+def _scenario_parser(sub, command: str, help_text: str) -> argparse.ArgumentParser:
+    """``reach COMMAND intersection``: the one scenario, with its own --help."""
+    p = sub.add_parser(command, help=help_text, description=f"{help_text[0].upper()}{help_text[1:]}.",
+                       formatter_class=HelpFormatter)
+    scen = p.add_subparsers(dest="scenario", required=True, metavar="SCENARIO",
+                            title="scenarios (reach %s SCENARIO --help for its options)" % command)
+    q = scen.add_parser("intersection", help="the unsignalized intersection (presets: %s)" % ", ".join(PRESET_NAMES),
+                        description=f"reach {command} intersection: {help_text}.\n\n{_INTERSECTION}",
+                        formatter_class=HelpFormatter)
+    _add_common(q)
+    return q
+
+
 def _add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", choices=["intersection"], help="which scenario")
-    p.add_argument("--preset", default="reference", help="reference | default | highway | highway-3way (default: reference)")
-    p.add_argument("--threshold", type=float, default=0.27, help="control threshold delta: U = {u : P(u|x,g*) >= delta}")
-    p.add_argument("--confidence", type=float, default=0.9, help="target confidence b(g*) >= this")
+    p.add_argument("--preset", default="reference", metavar="PRESET",
+                   help=f"one of {', '.join(PRESET_NAMES)}")
+    p.add_argument("--threshold", type=float, default=0.27,
+                   help="control threshold delta in [0, 1]: U = {u : P(u|x,g*) >= delta}")
+    p.add_argument("--confidence", type=float, default=0.9, help="target confidence in (0, 1): b(g*) >= this")
     p.add_argument("--strategy", choices=["max", "min"], default="max", help="max: adversarial (worst case), min: cooperative")
-    p.add_argument("--human-speed", type=float, default=None, help="Dubins speed (m/s) override")
-    p.add_argument("--no-cache", action="store_true", help="recompute instead of using the on-disk cache")
+    p.add_argument("--human-speed", type=float, default=None,
+                   help="human car speed in (0, 20] m/s (default: the preset's)")
+    p.add_argument("--no-cache", action="store_true", help="recompute instead of using the on-disk cache ($REACH_CACHE_DIR)")
 
 
 def _check_unit(name: str, v: float, open_interval: bool = False) -> None:
@@ -86,8 +123,8 @@ def cmd_ttl(args) -> int:
         return 0
     print(f"intersection TTL ({args.preset}; {args.strategy} strategy, delta {args.threshold}, "
           f"confidence {args.confidence}; dt {model.dt:.4f} s x {model.config.steps} steps)")
-    names = ", ".join(f"{k} = {n}" for k, n in zip(keys, model.goal_names))
-    print(f"goals: {names}; human start {tuple(round(v, 3) for v in model.config.start)}")
+    print(f"goals: {_goal_labels(keys, model.goal_names)}; human start "
+          f"{tuple(round(v, 3) for v in model.config.start)}")
     fmt = lambda v: "not within horizon" if v is None else f"{v:.4f} s"
     header = f"{'prior b(g1)':>11} | " + " | ".join(f"{'TTL_' + k:>18}" for k in keys)
     if args.exact:
@@ -107,6 +144,12 @@ def cmd_ttl(args) -> int:
             line += f" | {ref['g1']:.4f} s, {ref['g2']:.4f} s"
         print(line)
     return 0
+
+
+def _goal_labels(keys: Sequence[str], names: Sequence[str]) -> str:
+    """``g1 (straight), g2 (left)``: the goals as the table's columns name them, with their meaning."""
+    meaning = {"g1": "straight", "g2": "left"}
+    return ", ".join(f"{k} ({n if n != k else meaning.get(k, k)})" for k, n in zip(keys, names))
 
 
 def _exact_row(model, args, z) -> list:
@@ -252,37 +295,72 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def cmd_cache(args) -> int:
+    """``reach cache info|clear``: the on-disk cache's folder, entries and sizes."""
+    from .cache import cache_info, clear_cache, human_bytes
+
+    if args.action == "info":
+        info = cache_info()
+        if args.json:
+            print(json.dumps(info))
+            return 0
+        print(f"cache folder {info['folder']}{'' if info['exists'] else ' (does not exist)'}: "
+              f"{info['files']} files, {human_bytes(info['total_bytes'])}")
+        for kind, v in info["kinds"].items():
+            print(f"  {kind:>4}: {v['files']:4d} files {human_bytes(v['bytes']):>9}  {v['what']}")
+        return 0
+    kinds = tuple(args.kind) if args.kind else None
+    n, size = clear_cache(kinds, dry_run=args.dry_run)
+    verb = "would remove" if args.dry_run else "removed"
+    print(f"{verb} {n} files, {human_bytes(size)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="reach", description="Time-to-learn reachability analysis of adaptive human models.")
-    sub = ap.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("ttl", help="best/worst-case time to learn each goal, per prior")
-    _add_common(p)
-    p.add_argument("--prior", type=float, nargs="+", default=None, help="prior b(g1) values (two goals; default 0.2 0.5 0.8)")
+    ap = argparse.ArgumentParser(prog="reach", description="Time-to-learn reachability analysis of adaptive human models.",
+                                 formatter_class=HelpFormatter)
+    sub = ap.add_subparsers(dest="command", required=True, metavar="{ttl,validate,plot,cache}")
+    p = _scenario_parser(sub, "ttl", "best/worst-case time to learn each goal, per prior")
+    p.add_argument("--prior", type=float, nargs="+", default=None,
+                   help="prior b(g1) values in (0, 1) (two goals; default 0.2 0.5 0.8)")
     p.add_argument("--belief", action="append", default=None, metavar="B1,B2,...",
                    help="a full belief vector over the goals (repeatable), e.g. --belief 0.6,0.2,0.2 (highway-3way)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--exact", action="store_true",
                    help="add exact TTLs (enumeration of the model's game, reach.exact_ttl) as ttl_exact_s; "
                         "branch_time_s is then their max")
-    p.add_argument("--max-nodes", type=int, default=2_000_000, help="frontier budget of the exact search")
+    p.add_argument("--max-nodes", type=int, default=2_000_000, help="frontier budget of the exact search (states)")
     p.set_defaults(func=cmd_ttl)
-    p = sub.add_parser("validate", help="grid TTL vs exact enumeration at sampled continuous states")
-    _add_common(p)
+    p = _scenario_parser(sub, "validate", "grid TTL vs exact enumeration at sampled continuous states")
     p.add_argument("--goal", default=None, help="goal name (or g1, g2); default: every goal")
-    p.add_argument("--samples", type=int, default=300, help="sampled states per goal")
+    p.add_argument("--samples", type=int, default=300, help="sampled continuous start states per goal")
     p.add_argument("--seed", type=int, default=0, help="sampling seed")
     p.add_argument("--solver", choices=["joint", "margin"], default="joint",
                    help="joint: the preset's grid solve (what reach ttl reports); margin: reach.solve_margin")
-    p.add_argument("--max-nodes", type=int, default=300_000, help="frontier budget of the exact search per state")
+    p.add_argument("--max-nodes", type=int, default=300_000, help="frontier budget of the exact search per state (states)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--out", default=None, help="folder for the error figure (PNG) and the per-sample CSV")
+    p.add_argument("--out", default=None, help="folder for the error figure (PNG) and the per-sample CSV (default: none written)")
     p.set_defaults(func=cmd_validate)
-    p = sub.add_parser("plot", help="TTL map and worst-case human trajectory figures")
-    _add_common(p)
-    p.add_argument("--prior", type=float, default=0.5, help="prior b(g1)")
+    p = _scenario_parser(sub, "plot", "TTL map and worst-case human trajectory figures")
+    p.add_argument("--prior", type=float, default=0.5, help="prior b(g1) in (0, 1)")
     p.add_argument("--heading", type=float, default=None, help="heading (rad) of the TTL map (default: the start's)")
     p.add_argument("--out", default="results/intersection", help="output folder for PNG files")
     p.set_defaults(func=cmd_plot)
+    p = sub.add_parser("cache", help="show or empty the on-disk cache ($REACH_CACHE_DIR, default ~/.cache/reach)",
+                       description="Show or empty the on-disk cache of Q tables and value functions "
+                                   "($REACH_CACHE_DIR, default ~/.cache/reach).", formatter_class=HelpFormatter)
+    acts = p.add_subparsers(dest="action", required=True, metavar="{info,clear}")
+    q = acts.add_parser("info", help="the folder, and the count and size of each kind of entry",
+                        description="The cache folder, and the count and size (bytes) of each kind of entry.",
+                        formatter_class=HelpFormatter)
+    q.add_argument("--json", action="store_true", help="print one JSON object (sizes in bytes)")
+    q = acts.add_parser("clear", help="remove cache entries (only files this project writes)",
+                        description="Remove cache entries (only files this project writes).",
+                        formatter_class=HelpFormatter)
+    q.add_argument("--kind", action="append", choices=["Q", "V", "H", "hit", "tmp"], default=None,
+                   help="only entries of this kind (repeatable; default: all kinds)")
+    q.add_argument("--dry-run", action="store_true", help="say what would be removed, remove nothing")
+    p.set_defaults(func=cmd_cache)
     return ap
 
 
