@@ -15,10 +15,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from contingency.episode import GOALS_3WAY, EpisodeConfig, run_episode  # noqa: E402
-from contingency.geometry import IntersectionGeometry  # noqa: E402
+from contingency.episode.config import GOALS_3WAY  # noqa: E402
+from contingency.episode import EpisodeConfig, run_episode
+from contingency.road.geometry import IntersectionGeometry  # noqa: E402
 from contingency.planners.base import PlannerInput  # noqa: E402
-from contingency.world import DEFAULT_ROBOT_START, load_human_model  # noqa: E402
+from contingency.sim.world import DEFAULT_ROBOT_START  # noqa: E402
+from contingency.human.model import load_human_model
 
 COLOURS = {"straight": "tab:blue", "left": "tab:orange", "right": "tab:green"}
 
@@ -29,13 +31,14 @@ def main(argv=None) -> dict:
     ap.add_argument("--goal", default="right", choices=GOALS_3WAY)
     ap.add_argument("--robot-speed", type=float, default=5.0)
     a = ap.parse_args(argv)
-    from contingency.episode import _build_planner, get_oracle
+    from contingency.episode.setup import build_planner
+    from contingency.episode import get_oracle
 
     model = load_human_model(None, preset="highway-3way")
     b0 = (1 / 3, 1 / 3, 1 / 3)
     cfg = EpisodeConfig(planner="max-ttl", goal=a.goal, goals=GOALS_3WAY, belief0=b0, driver="rational",
                         execution="commit", robot_speed=a.robot_speed, seed=0)
-    planner = _build_planner(cfg, model, lambda: get_oracle(model, threshold=cfg.threshold, confidence=cfg.confidence))
+    planner = build_planner(cfg, model, lambda: get_oracle(model, threshold=cfg.threshold, confidence=cfg.confidence))
     planner.reset()
     x_h = np.array(model.config.start)
     x_r = np.array([*DEFAULT_ROBOT_START, a.robot_speed])

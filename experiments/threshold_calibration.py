@@ -7,7 +7,7 @@ The worst-case TTL (the ``max-ttl`` branch time) is a guarantee only for humans 
    human starts at the model's human speed of 6 m/s, both true goals, priors correct / incorrect /
    uniform, one seed) at the default delta = 0.27 and pools, over every observed step before the human
    reaches its goal, ``P(u_obs | x, g_true)`` (``u_obs`` = the model action the robot's
-   :class:`contingency.belief.BeliefTracker` infers from the observed motion);
+   :class:`contingency.human.belief.BeliefTracker` infers from the observed motion);
 2. picks ``delta_95`` / ``delta_99``: the largest delta (rounded DOWN to 3 significant digits, the safe
    side) that keeps at least 95 % / 99 % of those steps inside ``U^t``;
 3. reports the worst-case TTL from the model's start at the uniform prior (the branch time) at
@@ -40,7 +40,7 @@ import numpy as np
 DEFAULT_DRIVERS = ("idm", "late-decider", "lane-drift", "beta-mismatch", "noisily-rational", "adversarial")
 BASE_DELTA = 0.27
 QUANTILES = {"delta_95": 0.95, "delta_99": 0.99}
-U_T_TOL = 1e-12  # as contingency.belief.U_T_TOL
+U_T_TOL = 1e-12  # as contingency.human.belief.U_T_TOL
 
 #: The driving table of step 1 and 3: the quick table's axes at the model's human speed.
 FULL = {
@@ -107,7 +107,7 @@ def _warm(delta: float) -> float:
     """Build (solve or load) the TTL oracle at ``delta``; returns the branch time from the model's start
     at the uniform prior (s, inf if not learnt within the horizon)."""
     from contingency.episode import get_oracle
-    from contingency.world import load_human_model
+    from contingency.human.model import load_human_model
 
     model = load_human_model(None)
     try:
@@ -173,7 +173,7 @@ def _none_if_inf(x: float) -> float | None:
 def run(drivers: tuple[str, ...] = DEFAULT_DRIVERS, table: dict = FULL, workers: int = 2,
         progress: bool = True) -> dict:
     """The whole experiment; returns the JSON-able result (see the module docstring)."""
-    from contingency.drivers import available_drivers
+    from contingency.drivers.registry import available_drivers
 
     bad = [d for d in drivers if d not in available_drivers()]
     if bad or not drivers:
@@ -281,7 +281,7 @@ def plot(result: dict, path: str | Path) -> Path:
     ax2.legend(fontsize=6.5, loc="upper left")
     ax3.set_ylabel("efficiency: distance left to the robot's goal [m]")
     ax3.set_title("cost: lower is better")
-    from contingency.outputs import save_figure
+    from contingency.report.outputs import save_figure
 
     return save_figure(fig, path, dpi=110)
 

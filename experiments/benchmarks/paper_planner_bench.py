@@ -23,12 +23,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--policies", nargs="+", default=["safeguard-all", "heuristic", "max-ttl"])
     a = p.parse_args(argv)
     from contingency.episode import EpisodeConfig
-    from contingency.paper_episode import _branch_time, _planner
-    from contingency.paper_table import default_paper_config
-    from contingency.planners import spline_search
+    from contingency.paper.protocol import _branch_time, _planner
+    from contingency.paper.table import default_paper_config
+    from contingency.paper import spline_search
     from contingency.sweep import load_spec
     from contingency.planners.base import PlannerInput
-    from contingency.scenes import PAPER, to_highway_frame
+    from contingency.paper.scene import PAPER, to_highway_frame
 
     speeds = (0.01, 1.0, 4.0)
     # spline-search plans with the table's per-row set-up (paper_table.toml's row_config)

@@ -1,7 +1,7 @@
 """Receding-horizon benchmark of the contingency optimiser on the intersection approach.
 
 Closed loop without highway-env (so that only the planner is timed): the robot starts on its
-approach lane and is moved by the kinematic bicycle (:mod:`contingency.robot`, the simulator's own
+approach lane and is moved by the kinematic bicycle (:mod:`contingency.road.bicycle`, the simulator's own
 equations) with the control the planner returns; the human drives its true route at constant speed
 (pure pursuit, :class:`RouteFollowingPredictor` as the simulator); the belief is updated every step by
 Bayes' rule with a Gaussian likelihood (sigma 0.05 rad) of the observed heading against each
@@ -42,12 +42,12 @@ from dataclasses import replace
 
 import numpy as np
 
-from contingency.branching import make_policy
-from contingency.geometry import HYPOTHESES, HYPOTHESES_3WAY, IntersectionGeometry
+from contingency.planners.branching import make_policy
+from contingency.road.geometry import HYPOTHESES, HYPOTHESES_3WAY, IntersectionGeometry
 from contingency.planners.base import PlannerInput
 from contingency.planners.contingency import ContingencyConfig, ContingencyPlanner
-from contingency.prediction import RouteFollowingPredictor
-from contingency.robot import bicycle_step
+from contingency.human.prediction import RouteFollowingPredictor
+from contingency.road.bicycle import bicycle_step
 
 SCENARIOS = (  # (robot y0 on x=+2 heading -pi/2, robot speed, human y0 on x=-2 heading +pi/2, true goal)
     (30.0, 7.0, -25.0, "straight"),

@@ -4,7 +4,7 @@
 as one JSON object (``--json``), optionally a GIF (``--video``); ``--execution receding|commit`` picks
 replanning every control period (default) or the plan-once contingency protocol
 (:mod:`contingency.episode`).
-``contingency table``: the driving results table (implemented in :mod:`contingency.table`, imported only
+``contingency table``: the driving results table (implemented in :mod:`contingency.report.table`, imported only
 when that subcommand is used).
 Bad input prints ``error: ...`` (naming the valid choices) and exits with status 2, without a traceback.
 """
@@ -63,7 +63,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     args = list(sys.argv[1:] if argv is None else argv)
     positional = [a for a in args if not a.startswith("-")]
     if positional[:1] == ["table"]:
-        from contingency.table import add_table_arguments
+        from contingency.report.table import add_table_arguments
 
         add_table_arguments(table)
     return parser
@@ -137,11 +137,11 @@ def _hypotheses(args: argparse.Namespace) -> tuple[tuple, tuple | None, float]:
 
 def _run(args: argparse.Namespace) -> int:
     from contingency.episode import EpisodeConfig, run_episode
-    from contingency.outputs import cli_error
+    from contingency.report.outputs import cli_error
     from contingency.planners.registry import available_planners
 
     if args.scene == "paper":
-        import contingency.planners.spline_search  # noqa: F401 - registers the paper's planner
+        import contingency.paper.spline_search  # noqa: F401 - registers the paper's planner
 
     if args.planner not in available_planners():
         print(f"error: unknown planner {args.planner!r}; valid planners: {', '.join(available_planners())}",
@@ -154,7 +154,7 @@ def _run(args: argparse.Namespace) -> int:
                             duration_s=args.duration, execution=args.execution, scene=args.scene,
                             goals=goals, belief0=belief0)
         if args.video is not None:
-            from contingency.outputs import check_output_file
+            from contingency.report.outputs import check_output_file
 
             check_output_file(args.video, "--video")
     except ValueError as exc:
@@ -186,7 +186,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if args.command == "run":
         return _run(args)
-    from contingency.table import table_command
+    from contingency.report.table import table_command
 
     try:
         return int(table_command(args) or 0)

@@ -22,7 +22,7 @@ import pytest
 from contingency import cli
 from contingency import sweep as sweep_mod
 from contingency.episode import EpisodeConfig
-from contingency.store import EpisodeStore, StoreError
+from contingency.sweep.store import EpisodeStore, StoreError
 
 HERE = Path(__file__).resolve().parent
 FAKE_FN = "test_sweep:fake_episode"  # a deterministic episode function of the sweep tests (no simulator)

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from contingency.belief import BeliefTracker, ObservationNoise
-from contingency.human_vehicle import observed_action
+from contingency.human.belief import BeliefTracker, ObservationNoise
+from contingency.sim.vehicle import observed_action
 
 from standins import DT, SPEED, TURN, StandInModel  # noqa: F401
 

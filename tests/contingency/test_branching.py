@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from contingency.branching import (HEURISTIC_BRANCH_TIME_S, AdaptiveTTL, FixedBranchTime, MaxTTLAtStart,
-                                   SafeguardAll, make_policy, steps_from_branch_time)
+from contingency.planners.branching import (HEURISTIC_BRANCH_TIME_S, AdaptiveTTL, FixedBranchTime, MaxTTLAtStart,
+                                            SafeguardAll, make_policy, steps_from_branch_time)
 from contingency.planners import ContingencyConfig, PlannerInput, make_planner
 
 

@@ -49,7 +49,7 @@ class Coast(Planner):
 
 @pytest.fixture
 def stand_in(monkeypatch):
-    import contingency.human_model as human_model
+    import contingency.human.model as human_model
 
     monkeypatch.setitem(human_model._MODELS, ("highway", None), StandInModel())
     if "test-coast" not in available_planners():
@@ -120,7 +120,7 @@ def test_table_subcommand_help_is_delegated(capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(["table", "--help"])
     assert e.value.code == 0
-    assert "--from-store" in capsys.readouterr().out  # contingency.table's own arguments
+    assert "--from-store" in capsys.readouterr().out  # contingency.report.table's own arguments
 
 
 class Tree(Planner):

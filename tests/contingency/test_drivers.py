@@ -3,13 +3,8 @@
 import numpy as np
 import pytest
 
-from contingency.drivers import (
-    Driver,
-    DriverContext,
-    available_drivers,
-    make_driver,
-    register_driver,
-)
+from contingency.drivers.model import Driver, DriverContext
+from contingency.drivers.registry import available_drivers, make_driver, register_driver
 
 P_STRAIGHT = np.array([0.2, 0.7, 0.1])
 P_LEFT = np.array([0.6, 0.3, 0.1])

@@ -5,14 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from contingency.drivers import DriverContext, available_drivers, make_driver
-from contingency.drivers_extra import (
-    DRIFT_AMPLITUDE_RANGE,
-    LATE_DECISION_Y_RANGE,
-    BetaMismatchDriver,
-)
-from contingency.geometry import IntersectionGeometry
-from contingency.world import highway_env_class_state
+from contingency.drivers.model import DriverContext
+from contingency.drivers.registry import available_drivers, make_driver
+from contingency.drivers.off_model import DRIFT_AMPLITUDE_RANGE, LATE_DECISION_Y_RANGE, BetaMismatchDriver
+from contingency.road.geometry import IntersectionGeometry
+from contingency.sim.world import highway_env_class_state
 
 NEW = ("idm", "late-decider", "lane-drift", "beta-mismatch", "beta-mismatch-3")
 MOTION = ("idm", "late-decider", "lane-drift")
@@ -122,7 +119,7 @@ def test_idm_stops_for_a_robot_standing_in_its_lane():
 
 
 def test_idm_parameters_drawn_per_seed_from_the_documented_ranges():
-    from contingency.drivers_extra import IDM_PARAMETER_RANGES
+    from contingency.drivers.off_model import IDM_PARAMETER_RANGES
 
     ps = [make_driver("idm", DriverContext(KinModel(), "left", s)).params for s in range(6)]
     for p in ps:
@@ -163,7 +160,7 @@ def test_beta_mismatch_samples_the_tempered_likelihood_and_is_seeded(name, beta)
 @pytest.fixture(scope="module")
 def real():
     from contingency.episode import get_oracle
-    from contingency.world import load_human_model
+    from contingency.human.model import load_human_model
 
     model = load_human_model()
     return model, get_oracle(model)
@@ -224,7 +221,7 @@ def test_non_ttl_planner_has_no_guarantee_and_noisy_human_leaves_ut(real):
 def test_gym_env_drives_a_motion_driver_and_learns_from_its_motion():
     import gymnasium as gym
 
-    import contingency.world  # noqa: F401 - registers the env
+    import contingency.sim.world  # noqa: F401 - registers the env
 
     env = gym.make("contingency/Intersection-v0", driver="lane-drift", goal="left", prior=0.5)
     obs, _ = env.reset(seed=3)
@@ -270,7 +267,7 @@ def test_sweep_threshold_reaches_the_oracle(monkeypatch):
 
 
 def test_world_plays_back_a_pose_exactly():
-    from contingency.world import IntersectionWorld, WorldConfig
+    from contingency.sim.world import IntersectionWorld, WorldConfig
 
     from standins import StandInModel
 

@@ -95,7 +95,7 @@ def test_record_fields_and_json():
         assert key in d
     assert d["solve_ms_median"] == pytest.approx(1.0)
     # min distance is the true footprint distance along the recorded trajectories (sampled at least as finely)
-    from contingency.metrics import signed_distance
+    from contingency.road.footprints import signed_distance
 
     sampled = min(signed_distance(np.array(r[:3]), np.array(h)) for r, h in zip(rec.robot_states, rec.human_states))
     assert rec.min_distance_m <= sampled + 1e-12
@@ -127,14 +127,14 @@ def test_bad_config_rejected():
 def test_timing_follows_the_planner_period_and_frames():
     from types import SimpleNamespace
 
-    from contingency.episode import _timing
+    from contingency.episode.schedule import timing
 
     p = SimpleNamespace(config=SimpleNamespace(dt=0.2, substeps=4))
-    assert _timing(p, 0.1, None) == (2, 2, True)  # 0.05 s frames: plans execute exactly
+    assert timing(p, 0.1, None) == (2, 2, True)  # 0.05 s frames: plans execute exactly
     p = SimpleNamespace(config=SimpleNamespace(dt=0.2, substeps=3))
-    assert _timing(p, 0.1, None) == (2, 3, False)  # 1/30 s frames divide both 0.1 s and 1/15 s
-    assert _timing(SimpleNamespace(), 0.1, None) == (1, 2, False)
-    assert _timing(SimpleNamespace(), 0.1, 5) == (1, 5, False)
+    assert timing(p, 0.1, None) == (2, 3, False)  # 1/30 s frames divide both 0.1 s and 1/15 s
+    assert timing(SimpleNamespace(), 0.1, None) == (1, 2, False)
+    assert timing(SimpleNamespace(), 0.1, 5) == (1, 5, False)
 
 
 class Periodic(Creep):
@@ -171,7 +171,7 @@ def test_planner_called_once_per_its_period_and_control_held():
 @pytest.fixture(scope="module")
 def real():
     from contingency.episode import get_oracle
-    from contingency.world import load_human_model
+    from contingency.human.model import load_human_model
 
     model = load_human_model()
     return model, get_oracle(model)
@@ -220,7 +220,7 @@ def test_adversary_with_max_ttl_learns_within_worst_case_ttl(real, xh, y0):
 
 @pytest.mark.slow
 def test_real_planner_same_seed_same_record_and_no_class_mutation(real):
-    from contingency.world import highway_env_class_state as _class_attributes
+    from contingency.sim.world import highway_env_class_state as _class_attributes
 
     model, oracle = real
     before = _class_attributes()
@@ -248,13 +248,13 @@ def test_real_planner_failure_is_a_recorded_fallback(real):
 
 @pytest.mark.slow
 def test_plans_execute_in_the_simulator_as_the_planner_predicted(real):
-    from contingency.episode import _timing
+    from contingency.episode.schedule import timing
     from contingency.planners import PlannerInput, make_planner
-    from contingency.world import IntersectionWorld, WorldConfig, model_step_fn
+    from contingency.sim.world import IntersectionWorld, WorldConfig, model_step_fn
 
     model, _ = real
     planner = make_planner("safeguard-all", model=model)
-    period, n_sub, exact = _timing(planner, model.dt, None)
+    period, n_sub, exact = timing(planner, model.dt, None)
     assert exact, "planner frames should coincide with the simulator's"
     world = IntersectionWorld(WorldConfig(model_dt=model.dt, n_substeps=n_sub, human_start=model.config.start),
                               model_step_fn(model), model.speed)
@@ -271,9 +271,9 @@ def test_plans_execute_in_the_simulator_as_the_planner_predicted(real):
 def test_timing_period_three_model_steps():
     from types import SimpleNamespace
 
-    from contingency.episode import _timing
+    from contingency.episode.schedule import timing
 
-    assert _timing(SimpleNamespace(config=SimpleNamespace(dt=0.3, substeps=3)), 0.1, None) == (3, 1, True)
+    assert timing(SimpleNamespace(config=SimpleNamespace(dt=0.3, substeps=3)), 0.1, None) == (3, 1, True)
 
 
 # ---- commit execution (plan once, shared segment, argmax-belief branch, open loop) ------------------------
@@ -361,7 +361,7 @@ def test_real_planner_commit_executes_the_planned_tree(real):
     """Commit mode with the real optimiser: the simulator reproduces the t = 0 plan's shared segment and
     then the chosen branch's states (plans execute exactly), and the choice is the argmax belief."""
     from contingency.planners import ContingencyConfig, PlannerInput, make_planner
-    from contingency.world import DEFAULT_ROBOT_START
+    from contingency.sim.world import DEFAULT_ROBOT_START
 
     model, oracle = real
     ccfg = ContingencyConfig(max_wall_s=60.0)  # the single t = 0 solve must not depend on machine load

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from contingency.geometry import IntersectionGeometry, wrap_angle
-from contingency.robot import DiscFootprint, bicycle_step, rollout
+from contingency.road.geometry import IntersectionGeometry, wrap_angle
+from contingency.road.footprints import DiscFootprint
+from contingency.road.bicycle import bicycle_step, rollout
 
 
 @pytest.fixture(scope="module")

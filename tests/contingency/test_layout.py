@@ -1,23 +1,21 @@
-"""Module boundaries: branch policies without an import cycle, the old import paths of moved names."""
-import subprocess
-import sys
-
-
-def _modules_after(stmt: str) -> set[str]:
-    code = f"import sys; {stmt}; print(' '.join(sorted(sys.modules)))"
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    return set(res.stdout.split())
-
-
+"""Module boundaries: branch policies without an import cycle, the sub-package layout, the sweep executors."""
 def test_branching_imports_no_planner_module():
-    mods = _modules_after("import contingency.branching")
-    assert not any(m.startswith("contingency.planners") for m in mods), sorted(m for m in mods if "planners" in m)
+    """The branch policies take a structural input, so the planners import them, never the reverse."""
+    import ast
+    from pathlib import Path
+
+    import contingency.planners.branching as branching
+
+    tree = ast.parse(Path(branching.__file__).read_text())
+    imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+    imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    assert imported and not {m for m in imported if m.startswith("contingency")}, sorted(imported)
 
 
 def test_planner_input_satisfies_the_branch_input_protocol():
     import numpy as np
 
-    from contingency.branching import AdaptiveTTL, MaxTTLAtStart
+    from contingency.planners.branching import AdaptiveTTL, MaxTTLAtStart
     from contingency.planners.base import PlannerInput
 
     class Oracle:
@@ -50,13 +48,25 @@ def test_sweep_specs_ship_as_package_data_and_experiments_links_them():
         config_path("nope")
 
 
-def test_collision_shapes_live_in_footprints_and_old_paths_still_work():
-    from contingency import footprints, metrics, robot
+OLD_MODULES = ("geometry", "footprints", "metrics", "robot", "human_model", "belief", "prediction", "world",
+               "human_vehicle", "animation", "drivers_extra", "branching", "scenes", "paper_episode",
+               "paper_table", "paper_values", "planners.spline_search", "store", "table", "env", "outputs")
 
-    for name in ("VEHICLE_LENGTH", "VEHICLE_WIDTH", "DiscFootprint", "CapsuleFootprint", "collision_clearance"):
-        assert getattr(robot, name) is getattr(footprints, name)
-    for name in ("footprint", "signed_distance", "polygon_signed_distance", "CAR_LENGTH_M", "CAR_WIDTH_M"):
-        assert getattr(metrics, name) is getattr(footprints, name)
+
+def test_old_module_paths_are_gone():
+    """One import path per name: the flat modules of the old layout no longer exist."""
+    import importlib
+
+    import pytest
+
+    for name in OLD_MODULES:
+        with pytest.raises(ModuleNotFoundError):
+            importlib.import_module(f"contingency.{name}")
+
+
+def test_car_footprint_constants_agree():
+    from contingency.road import footprints
+
     assert footprints.CAR_LENGTH_M == footprints.VEHICLE_LENGTH == 5.0
     assert footprints.CAR_WIDTH_M == footprints.VEHICLE_WIDTH == 2.0
 
@@ -79,7 +89,7 @@ def test_sweep_package_rooms_and_the_old_names():
 
 
 def test_every_executor_runs_todo_and_records_each_result():
-    from contingency.store import STATUS_OK
+    from contingency.sweep.store import STATUS_OK
     from contingency.sweep import Episode, InlineExecutor, PoolExecutor, make_executor
 
     todo = [Episode({"i": i}, {"planner": "p", "goal": "straight", "prior": 0.5, "seed": i}, f"h{i}") for i in range(4)]
@@ -98,12 +108,12 @@ def _double_seed(params):
 
 
 def test_human_model_protocol_is_the_one_boundary():
-    """reach's intersection model and the tests' stand-in both satisfy contingency.human_model.HumanModel;
+    """reach's intersection model and the tests' stand-in both satisfy contingency.human.model.HumanModel;
     start_pose / in_goal read either; load_human_model is one per-process cache."""
     import numpy as np
     from standins import StandInModel
 
-    from contingency.human_model import HumanModel, in_goal, load_human_model, start_pose
+    from contingency.human.model import HumanModel, in_goal, load_human_model, start_pose
 
     reach_model = load_human_model(None, preset="highway")
     assert load_human_model(None, preset="highway") is reach_model

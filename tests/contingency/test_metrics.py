@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
 
-from contingency.metrics import footprint, polygon_signed_distance, signed_distance
+from contingency.road.footprints import footprint, polygon_signed_distance, signed_distance
 
 
 def _oracle(a: np.ndarray, b: np.ndarray) -> float:

@@ -6,16 +6,17 @@ import math
 import numpy as np
 import pytest
 
-from contingency.drivers import DriverContext, make_driver
+from contingency.drivers.model import DriverContext
+from contingency.drivers.registry import make_driver
 from contingency.episode import EpisodeConfig, run_episode
-from contingency.paper_episode import footprint_min_distance, paper_efficiency, paper_safety
-from contingency.paper_table import paper_rows, split_planner
+from contingency.paper.protocol import footprint_min_distance, paper_efficiency, paper_safety
+from contingency.paper.table import paper_rows, split_planner
 from contingency.planners.registry import available_planners
-from contingency.planners.spline_search import (SplineSearchConfig, build_search_table, contingency_search,
-                                                feasible, single_spline_search, spline)
-from contingency.scenes import (PAPER, from_highway_frame, human_predictions, obstacle_reward, paper_geometry,
-                                to_highway_frame)
-from contingency.store import StoredEpisode
+from contingency.paper.spline_search import (SplineSearchConfig, build_search_table, contingency_search, feasible,
+                                             single_spline_search, spline)
+from contingency.paper.scene import (PAPER, from_highway_frame, human_predictions, obstacle_reward, paper_geometry,
+                                     to_highway_frame)
+from contingency.sweep.store import StoredEpisode
 from contingency.sweep import expand, load_spec
 
 
@@ -117,7 +118,7 @@ def test_registry_and_path_follower():
     names = available_planners()
     for p in ("spline-search", "spline-search:safeguard-all", "spline-search:heuristic", "spline-search:max-ttl"):
         assert p in names
-    from contingency.scenes import paper_model
+    from contingency.paper.scene import paper_model
 
     model = paper_model()
     path = human_predictions(4.0)["left"]
@@ -207,9 +208,9 @@ def test_cli_run_paper_scene(capsys):
 
 
 def test_same_seeds_give_the_same_paper_table(tmp_path, monkeypatch):
-    from contingency.store import EpisodeStore
+    from contingency.sweep.store import EpisodeStore
     from contingency.sweep import run_sweep
-    from contingency.table import build_table
+    from contingency.report.table import build_table
 
     monkeypatch.setenv("REACH_CACHE_DIR", str(tmp_path / "cache"))
     spec = load_spec("experiments/paper_table.toml", [
@@ -231,13 +232,13 @@ def test_same_seeds_give_the_same_paper_table(tmp_path, monkeypatch):
 def test_paper_branch_time_is_the_papers_grid_ttl():
     """Table I's max-TTL branch time is the reference grid's 1.3362 s for every prior (the paper's own
     computation); the exact worst case of the same model is one step longer at priors 0.5 and 0.8."""
-    from contingency.scenes import paper_model, paper_ttl_s
+    from contingency.paper.scene import paper_model, paper_ttl_s
     from reach.scenarios.intersection import ttl_oracle
 
     for p in (0.2, 0.5, 0.8):
         assert paper_ttl_s(p)["max"] == pytest.approx(1.3362, abs=1e-4)
     exact = ttl_oracle(paper_model(), exact=True)
-    from contingency.scenes import PAPER
+    from contingency.paper.scene import PAPER
 
     assert exact.branch_time_s(np.asarray(PAPER.human_start), np.array([0.5, 0.5])) == pytest.approx(1.4253, abs=1e-4)
 
@@ -246,7 +247,7 @@ def test_paper_branch_time_is_the_papers_grid_ttl():
 def test_reward_grid_interpolates_node_values_bilinearly():
     """The reference's eval_u: node values exact, the midpoint of two nodes their mean, and an
     obstacle's penalty leaking onto the road up to one node spacing."""
-    from contingency.planners.spline_search import Rewards
+    from contingency.paper.spline_search import Rewards
 
     rw = Rewards(3, robot=False)  # nodes at -7.75, 0, 7.75
     assert rw.obstacle(np.array(-7.75), np.array(-7.75)) == pytest.approx(obstacle_reward(-7.75, -7.75, False))
@@ -271,7 +272,7 @@ def test_unwrapped_heading_check_rejects_a_crossing_of_pi():
 
 
 def test_shared_grid_is_the_references_world_grid_with_periodic_headings():
-    from contingency.planners.spline_search import shared_end_states
+    from contingency.paper.spline_search import shared_end_states
 
     cfg = SplineSearchConfig(shared_grid=30, shared_anchor="world")
     ends = shared_end_states(np.array([*PAPER.robot_start, 1.0]), 2, cfg)
@@ -289,7 +290,7 @@ def test_short_shared_segment_from_4_m_s_is_feasible_at_the_waypoints():
     """The reference checks speed at the waypoints only: from 4 m/s the 0.33 s (3-waypoint) shared
     segment has feasible end points 2.5-3.1 m ahead (a prefilter at v_max x 0.33 s = 1.96 m, the old
     default, left none, and the heuristic branched late)."""
-    from contingency.planners.spline_search import shared_end_states
+    from contingency.paper.spline_search import shared_end_states
 
     start = np.array([*PAPER.robot_start, 4.0])
     cfg = SplineSearchConfig(shared_grid=30, shared_anchor="world", heading_check="unwrapped")
@@ -299,7 +300,7 @@ def test_short_shared_segment_from_4_m_s_is_feasible_at_the_waypoints():
     assert ok.sum() == 10
     chord = np.hypot(ends[ok, 0] - start[0], ends[ok, 1] - start[1])
     assert np.all(chord > 6.0 * PAPER.times[2]) and np.all(sp["v"][ok] <= 6.0)
-    from contingency.planners.spline_search import _shared_candidates
+    from contingency.paper.spline_search import _shared_candidates
 
     assert len(_shared_candidates(start, 2, cfg, PAPER)[0]["x"]) == 10
     assert len(_shared_candidates(start, 2, SplineSearchConfig(shared_grid=30, shared_anchor="world",
@@ -310,7 +311,7 @@ def test_outer_last2_branch_is_the_first_collision_free_end_point_goal_added_aft
     """NEWCOSTFUN: per shared end state the branch is the FIRST end point (x slowest, y fastest) of
     the best obstacle + collision reward, by brute force here; its goal term (last 2 waypoints) is added
     to the branch's value afterwards."""
-    from contingency.planners.spline_search import end_grid
+    from contingency.paper.spline_search import end_grid
 
     far = np.full((50, 2), 100.0)  # predictions outside the world: no collisions
     cfg = SplineSearchConfig(branch_grid=6, shared_grid=9, shared_headings=4, branch_goal_reward="outer-last2")
@@ -338,8 +339,8 @@ def test_outer_last2_branch_is_the_first_collision_free_end_point_goal_added_aft
 def test_paper_table_rows_carry_the_references_per_row_setup():
     """paper_table.toml: heuristic and max-TTL rows on the reference's 30 x 30 grids with NEWCOSTFUN;
     safeguard on the planner's defaults (15 x 15); `config` overrides a field for every row."""
-    from contingency.paper_episode import spline_config
-    from contingency.paper_table import default_paper_config
+    from contingency.paper.protocol import spline_config
+    from contingency.paper.table import default_paper_config
 
     opts = load_spec(default_paper_config()).episode["planner_options"]
     h, m = spline_config("spline-search:heuristic", opts), spline_config("spline-search:max-ttl", opts)
@@ -360,7 +361,7 @@ def test_paper_table_rows_carry_the_references_per_row_setup():
 def test_heuristic_row_episode_follows_the_reference(tmp_path, monkeypatch):
     """With the reference's heuristic set-up a 4 m/s start branches at waypoint 2 (0.33 s) as the
     reference did, and the human drives the 30 x 30 grid's prediction."""
-    from contingency.paper_table import default_paper_config
+    from contingency.paper.table import default_paper_config
 
     monkeypatch.setenv("REACH_CACHE_DIR", str(tmp_path))
     opts = load_spec(default_paper_config()).episode["planner_options"]
@@ -378,8 +379,8 @@ def test_reference_inverse_dynamics_and_waypoint_belief():
     its inv_dyn (no change: STOP; heading unchanged: straight; any heading change: the full turn of
     its sign, the raw atan2 difference). A left-turning human is then identified by the max-TTL branch
     (1.3 s), which the model-step observations of a smooth path were not (every step read as straight)."""
-    from contingency.paper_episode import _belief_from_waypoints, _belief_at, inverse_dynamics
-    from contingency.scenes import paper_model
+    from contingency.paper.protocol import _belief_from_waypoints, _belief_at, inverse_dynamics
+    from contingency.paper.scene import paper_model
 
     m = paper_model()
     rates = np.asarray(m.turn_rates)

@@ -5,10 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from contingency.branching import FixedBranchTime, SafeguardAll
-from contingency.geometry import HYPOTHESES, IntersectionGeometry
+from contingency.planners.branching import FixedBranchTime, SafeguardAll
+from contingency.road.geometry import HYPOTHESES, IntersectionGeometry
 from contingency.planners import ContingencyConfig, ContingencyPlanner, PlannerInput
-from contingency.robot import CapsuleFootprint, DiscFootprint, collision_clearance, rollout
+from contingency.road.footprints import CapsuleFootprint, DiscFootprint, collision_clearance
+from contingency.road.bicycle import rollout
 
 CFG = ContingencyConfig()
 N, DT = CFG.horizon_steps, CFG.dt

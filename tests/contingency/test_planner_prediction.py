@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from contingency.geometry import IntersectionGeometry, wrap_angle
-from contingency.prediction import BoltzmannDubinsPredictor, RouteFollowingPredictor, resample_poses
+from contingency.road.geometry import IntersectionGeometry, wrap_angle
+from contingency.human.prediction import BoltzmannDubinsPredictor, RouteFollowingPredictor, resample_poses
 
 ROUTES = IntersectionGeometry().human_routes()
 START = np.array([-2.0, -25.0, math.pi / 2])

@@ -8,7 +8,7 @@ import pytest
 from contingency.planners import (Planner, PlannerDiagnostics, PlannerInput, PlannerOutput, available_planners,
                                   make_planner, register_planner)
 from contingency.planners.registry import _REGISTRY
-from contingency.robot import rollout
+from contingency.road.bicycle import rollout
 
 
 def inp(state, t=0.0, hist=((-2.0, -25.0, math.pi / 2),)):
@@ -50,7 +50,7 @@ def test_register_a_new_planner_by_name():
 def test_constant_speed_baseline_follows_the_left_turn():
     pl = make_planner("constant-speed", speed=6.0)
     x = np.array([2.0, 30.0, -math.pi / 2, 4.0])
-    from contingency.geometry import IntersectionGeometry
+    from contingency.road.geometry import IntersectionGeometry
     route = IntersectionGeometry().robot_route()
     for k in range(60):
         out = pl.plan(inp(x, t=0.2 * k))
@@ -78,7 +78,7 @@ def test_the_documented_plugin_example_runs_as_written():
     import textwrap
 
     import contingency.planners.baselines as baselines
-    from contingency.geometry import IntersectionGeometry
+    from contingency.road.geometry import IntersectionGeometry
     from contingency.planners.baselines import pure_pursuit_steering
 
     doc = baselines.__doc__

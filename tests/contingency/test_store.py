@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from contingency.store import STATUS_FAILED, STATUS_OK, EpisodeStore, canonical_json, code_version, config_hash
+from contingency.sweep.store import STATUS_FAILED, STATUS_OK, EpisodeStore, canonical_json, code_version, config_hash
 
 
 def test_config_hash_is_order_independent_and_sensitive():
@@ -105,7 +105,7 @@ def test_code_version_of_this_checkout():
     here); outside one (an installed package) it is None."""
     import subprocess
 
-    import contingency.store as store_mod
+    import contingency.sweep.store as store_mod
 
     src = Path(store_mod.__file__).resolve().parent
     res = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=src, capture_output=True, text=True)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from contingency.store import STATUS_FAILED, EpisodeStore
+from contingency.sweep.store import STATUS_FAILED, EpisodeStore
 from contingency.sweep import (
     NA_PRIOR,
     SweepSpec,
@@ -372,7 +372,7 @@ def test_tiny_real_sweep_is_deterministic_and_resumable(tmp_path):
 
 
 def test_real_registries_reject_unknown_names_before_running(tmp_path):
-    from contingency.drivers import available_drivers
+    from contingency.drivers.registry import available_drivers
     from contingency.planners import available_planners
 
     spec = _spec(planners=["no-such-planner"], drivers=[available_drivers()[0]])

@@ -11,18 +11,10 @@ import textwrap
 import numpy as np
 import pytest
 
-from contingency.paper_values import PAPER_TABLE_I, paper_row
-from contingency.store import STATUS_FAILED, STATUS_OK, EpisodeStore, StoredEpisode
-from contingency.table import (
-    ROW_KEYS,
-    add_table_arguments,
-    aggregate,
-    build_table,
-    shape_checks,
-    table_command,
-    to_csv,
-    to_markdown,
-)
+from contingency.paper.values import PAPER_TABLE_I, paper_row
+from contingency.sweep.store import STATUS_FAILED, STATUS_OK, EpisodeStore, StoredEpisode
+from contingency.report.table import (ROW_KEYS, add_table_arguments, aggregate, build_table, shape_checks,
+                                      table_command, to_csv, to_markdown)
 
 EPISODE_FN = f"{__name__}:table_episode"  # importable the way pytest imported this module
 CONTRACT_KEYS = ("planner", "prior", "episodes", "efficiency_mean_m", "efficiency_std_m", "safety_mean_m",

@@ -1,7 +1,7 @@
 """The table shows planner failures and fallbacks per row: a planner that raises at every step must not
 look like a clean 0 %-collision row."""
-from contingency.store import StoredEpisode
-from contingency.table import ROW_KEYS, aggregate, build_table, to_csv, to_markdown
+from contingency.sweep.store import StoredEpisode
+from contingency.report.table import ROW_KEYS, aggregate, build_table, to_csv, to_markdown
 
 
 def _ep(h, planner, failures, fallbacks, collision=False):

@@ -5,11 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from contingency.branching import FixedBranchTime
-from contingency.geometry import HYPOTHESES_3WAY, IntersectionGeometry
+from contingency.planners.branching import FixedBranchTime
+from contingency.road.geometry import HYPOTHESES_3WAY, IntersectionGeometry
 from contingency.planners import ContingencyConfig, ContingencyPlanner, PlannerInput, make_planner
-from contingency.prediction import RouteFollowingPredictor
-from contingency.robot import collision_clearance, rollout
+from contingency.human.prediction import RouteFollowingPredictor
+from contingency.road.footprints import collision_clearance
+from contingency.road.bicycle import rollout
 
 CFG3 = ContingencyConfig(hypotheses=HYPOTHESES_3WAY)
 GEO = IntersectionGeometry()

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from contingency.world import IntersectionWorld, WorldConfig, make_intersection_network
+from contingency.sim.world import IntersectionWorld, WorldConfig, make_intersection_network
 from standins import StandInModel
 
 TURN = 2.0  # rad/s
@@ -18,7 +18,7 @@ def dubins_step(x: np.ndarray, u: int) -> np.ndarray:
 
 
 def _class_attributes() -> dict:
-    from contingency.world import highway_env_class_state
+    from contingency.sim.world import highway_env_class_state
 
     return highway_env_class_state()
 
@@ -83,7 +83,7 @@ def test_human_moves_exactly_by_step_function_and_substeps_are_straight():
 
 
 def test_ego_follows_highway_env_bicycle_and_robot_model():
-    from contingency.robot import rollout
+    from contingency.road.bicycle import rollout
 
     cfg = WorldConfig(n_substeps=2)
     world = IntersectionWorld(cfg, dubins_step, SPEED)
@@ -132,13 +132,13 @@ def test_gymnasium_env_passes_check_env_and_is_registered():
     import gymnasium
     from gymnasium.utils.env_checker import check_env
 
-    from contingency.env import IntersectionEnv
-    from contingency.world import ENV_ID
+    from contingency.gym_env import IntersectionEnv
+    from contingency.sim.world import ENV_ID
 
     env = IntersectionEnv(goal="left", model=StandInModel(), duration_s=3.0)
     check_env(env, skip_render_check=True)
-    # "module:id" makes gymnasium import contingency.world (which registers the id) by itself
-    env2 = gymnasium.make(f"contingency.world:{ENV_ID}", model=StandInModel(), duration_s=2.0)
+    # "module:id" makes gymnasium import contingency.sim.world (which registers the id) by itself
+    env2 = gymnasium.make(f"contingency.sim.world:{ENV_ID}", model=StandInModel(), duration_s=2.0)
     obs, info = env2.reset(seed=5)
     assert env2.observation_space.contains(obs) and info["true_goal"] in ("straight", "left")
     total = 0
@@ -179,7 +179,7 @@ def test_gymnasium_env_with_reach_model_and_adversary():
     import gymnasium
     from gymnasium.utils.env_checker import check_env
 
-    from contingency.world import ENV_ID
+    from contingency.sim.world import ENV_ID
 
     env = gymnasium.make(ENV_ID, driver="adversarial", goal="left", duration_s=4.0)
     check_env(env.unwrapped, skip_render_check=True)
@@ -210,7 +210,7 @@ def test_background_cars_are_idm_and_seeded():
 
 
 def test_env_render_rgb_array():
-    from contingency.env import IntersectionEnv
+    from contingency.gym_env import IntersectionEnv
 
     env = IntersectionEnv(goal="straight", model=StandInModel(), render_mode="rgb_array")
     env.reset(seed=0)
@@ -225,8 +225,8 @@ def test_default_starts_conflict_in_time():
     human's straight lane, so at equal speeds they arrive together; the human starts where the model does."""
     from reach.scenarios.intersection import preset_config
 
-    from contingency.geometry import IntersectionGeometry
-    from contingency.world import DEFAULT_HUMAN_START, DEFAULT_ROBOT_START
+    from contingency.road.geometry import IntersectionGeometry
+    from contingency.sim.world import DEFAULT_HUMAN_START, DEFAULT_ROBOT_START
 
     assert np.allclose(DEFAULT_HUMAN_START, preset_config("highway").start)
     cfg = WorldConfig()
@@ -242,9 +242,9 @@ def test_default_starts_conflict_in_time():
 
 
 def test_env_stops_learning_once_the_human_reached_its_goal():
-    """The gym env follows run_episode's rule (one BeliefTracker, contingency.belief): the belief is not
+    """The gym env follows run_episode's rule (one BeliefTracker, contingency.human.belief): the belief is not
     updated once the human is inside its true goal's region; before that it is."""
-    from contingency.env import IntersectionEnv
+    from contingency.gym_env import IntersectionEnv
 
     class GoalModel(StandInModel):
         def in_goal(self, x, k):  # "reached" once past y = -9 m (after the fork at y = -12 m)

@@ -49,7 +49,8 @@ def test_preset_controls_trace_highway_env_lanes(small):
 
 
 def test_each_goals_rational_driver_reaches_its_exit(small):
-    from contingency.drivers import DriverContext, make_driver
+    from contingency.drivers.model import DriverContext
+    from contingency.drivers.registry import make_driver
 
     for k, name in enumerate(small.goal_names):
         drv = make_driver("rational", DriverContext(small, name, 0))

@@ -13,7 +13,7 @@ import pytest
 
 import reach
 from reach.cli import main as reach_main
-from reach.scenarios import intersection
+from reach.scenarios import cache, intersection
 from reach.solve import Solution, SolutionFileError, solve
 
 from systems import chain_system
@@ -21,7 +21,7 @@ from systems import chain_system
 
 def test_tests_never_use_the_users_cache():
     home_cache = Path.home() / ".cache" / "reach"
-    assert Path(intersection.cache_dir()).resolve() != home_cache.resolve()
+    assert Path(cache.cache_dir()).resolve() != home_cache.resolve()
 
 
 def test_a_likelihood_whose_rows_do_not_sum_to_one_is_an_error():

@@ -9,7 +9,7 @@ Per model step (``model.dt`` s, 0.1 s for the ``highway`` preset), in this order
 2. the driver picks the human's action from the true goal (it may read the belief: the adversary does);
 3. the world advances (``n_substeps`` highway-env frames); collisions are highway-env's ``crashed`` flag;
 4. the robot observes the human's new state and updates its belief with ``model.learner`` (the very
-   learner object ``reach`` analyses) through :class:`contingency.belief.BeliefTracker`: exactly
+   learner object ``reach`` analyses) through :class:`contingency.human.belief.BeliefTracker`: exactly
    today's ``learner.update`` with the inferred action when a model action explains the move (every
    driver sampled from the model), else the likelihood of the observed motion (drivers that move
    freely: ``idm``, ``late-decider``, ``lane-drift``; they return a pose, not an action).
@@ -45,12 +45,9 @@ Frame: highway-env intersection frame (x right, y down); m, s, rad.
 
 from __future__ import annotations
 
-from contingency.episode.config import (EXECUTIONS, GOALS, GOALS_3WAY, TTL_PLANNERS, EpisodeConfig, _check_range,
-                                        _is_int)
-from contingency.episode.execution import _brake, _branch_len, _commit_tree
-from contingency.episode.record import TIMING_FIELDS, EpisodeRecord, _json_time
-from contingency.episode.run import _percentile, run_episode
-from contingency.episode.schedule import _timing
-from contingency.episode.setup import _ORACLES, BELIEF_EPS, _build_planner, _planner_belief, get_oracle
+from contingency.episode.config import EpisodeConfig
+from contingency.episode.record import TIMING_FIELDS, EpisodeRecord
+from contingency.episode.run import run_episode
+from contingency.episode.setup import get_oracle
 
 __all__ = ["EpisodeConfig", "EpisodeRecord", "run_episode", "get_oracle", "TIMING_FIELDS"]

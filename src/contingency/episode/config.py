@@ -9,7 +9,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from contingency.drivers import available_drivers
+from contingency.drivers.registry import available_drivers
 
 __all__ = ["EpisodeConfig", "GOALS", "GOALS_3WAY", "EXECUTIONS", "TTL_PLANNERS"]
 
@@ -49,15 +49,15 @@ class EpisodeConfig:
     (the legal set ``U^t = {u : P(u | x, g*) >= threshold}``) it also configures the TTL oracle.
     ``planner_options``: keyword arguments for ``make_planner`` (stored sorted, as pairs).
     ``n_substeps``: simulator frames per model step; None = chosen so that the planner's Euler frames
-    are whole numbers of simulator frames (see ``_timing``).
+    are whole numbers of simulator frames (see ``timing``).
     ``human_start``: (x, y, phi) of the human; None = the model's start (``model.config.start``).
     ``robot_start``: (x, y, heading) of the robot; None = ``WorldConfig``'s default (see
-    :data:`contingency.world.DEFAULT_ROBOT_START`).
+    :data:`contingency.sim.world.DEFAULT_ROBOT_START`).
     ``execution``: "receding" (replan every control period, the default) or "commit" (plan once at
     t = 0, execute the shared segment, take the argmax-belief branch at the branch time, open loop);
     see the module docstring.
     ``scene``: "highway" (default, this module) or "paper" (the reference's Table I scene and protocol,
-    :mod:`contingency.paper_episode`; speeds are the cars' initial speeds there).
+    :mod:`contingency.paper.protocol`; speeds are the cars' initial speeds there).
     """
 
     planner: str = "max-ttl"
@@ -83,7 +83,7 @@ class EpisodeConfig:
     #                               goals b(straight) = prior and the rest split equally
 
     def __post_init__(self) -> None:
-        from contingency.scenes import SCENES
+        from contingency.episode.scenes import SCENES
 
         if self.scene not in SCENES:
             raise ValueError(f"scene must be one of {SCENES}, got {self.scene!r}")

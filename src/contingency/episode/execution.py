@@ -6,12 +6,12 @@ import numpy as np
 __all__ = ["brake", "commit_tree"]
 
 
-def _brake(state: np.ndarray, dt: float, a_min: float) -> tuple[float, float]:
+def brake(state: np.ndarray, dt: float, a_min: float) -> tuple[float, float]:
     """Steering 0 and the strongest deceleration (>= a_min) that stops without reversing within dt."""
     return max(a_min, -max(state[3], 0.0) / dt), 0.0
 
 
-def _commit_tree(plan, control_dt: float, names: tuple) -> tuple[np.ndarray, dict]:
+def commit_tree(plan, control_dt: float, names: tuple) -> tuple[np.ndarray, dict]:
     """The controls of a contingency ``plan`` for commit execution: shared (k_b, 2) and one (n, 2) array
     per hypothesis (all branches equally long). Raises ValueError when there is no plan, a hypothesis
     has no branch, or the plan's controls are not ``control_dt`` apart (they could not be executed as
@@ -38,8 +38,4 @@ def _commit_tree(plan, control_dt: float, names: tuple) -> tuple[np.ndarray, dic
 
 def _branch_len(tree: tuple) -> int:
     return len(next(iter(tree[1].values()))) if tree[1] else 0
-
-
-
-brake = _brake
-commit_tree = _commit_tree
+commit_tree = commit_tree

@@ -28,7 +28,7 @@ class EpisodeRecord:
     ``end_reason``: "collision", "goal", "duration" or "plan-end". ``fallback_events``: one
     {time_s, fallback, status} per planner call that returned its own fallback (the solver status says why).
     ``human_actions`` is -1 at every step of a driver that moves freely (no model action).
-    Where the guarantee holds (:class:`contingency.belief.BeliefTracker`): ``inside_ut_share``,
+    Where the guarantee holds (:class:`contingency.human.belief.BeliefTracker`): ``inside_ut_share``,
     ``guarantee_held``, ``branch_time_used_s`` (module docstring); ``ttl_countdown_replans``: adaptive-ttl's
     replans answered by its counted-down start TTL because the exact re-query outgrew its budget (None for
     other planners); ``observed_exact_share`` (share of
@@ -77,7 +77,7 @@ class EpisodeRecord:
     belief_at_branch: float | None = None
     branch_taken_s: float | None = None
     applied_controls: list = field(default_factory=list)
-    # humans the analysis did not assume (contingency.belief; see the module docstring)
+    # humans the analysis did not assume (contingency.human.belief; see the module docstring)
     inside_ut_share: float | None = None
     guarantee_held: bool | None = None
     branch_time_used_s: float | None = None

@@ -6,15 +6,16 @@ import time
 
 import numpy as np
 
-from contingency.belief import BeliefTracker
-from contingency.drivers import DriverContext, make_driver
+from contingency.human.belief import BeliefTracker
+from contingency.drivers.model import DriverContext
+from contingency.drivers.registry import make_driver
 from contingency.episode.config import EpisodeConfig, TTL_PLANNERS
-from contingency.episode.execution import _brake, _branch_len, _commit_tree
+from contingency.episode.execution import brake, _branch_len, commit_tree
 from contingency.episode.record import EpisodeRecord, _json_time
-from contingency.episode.schedule import _timing
-from contingency.episode.setup import _build_planner, _planner_belief, get_oracle
-from contingency.human_model import in_goal, load_human_model, start_pose
-from contingency.world import IntersectionWorld, WorldConfig, model_step_fn
+from contingency.episode.schedule import timing
+from contingency.episode.setup import build_planner, planner_belief, get_oracle
+from contingency.human.model import in_goal, load_human_model, start_pose
+from contingency.sim.world import IntersectionWorld, WorldConfig, model_step_fn
 
 __all__ = ["run_episode"]
 
@@ -34,7 +35,7 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
     if not isinstance(cfg, EpisodeConfig):
         raise ValueError(f"cfg must be an EpisodeConfig, got {type(cfg).__name__}")
     if cfg.scene == "paper":
-        from contingency.paper_episode import run_paper_episode
+        from contingency.paper.protocol import run_paper_episode
 
         return run_paper_episode(cfg)
     t_start = time.perf_counter()
@@ -52,9 +53,9 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
             oracle_box[0] = get_oracle(model, threshold=cfg.threshold, confidence=cfg.confidence)
         return oracle_box[0]
 
-    planner = _build_planner(cfg, model, oracle_factory)
+    planner = build_planner(cfg, model, oracle_factory)
     planner.reset()
-    period, n_sub, exact = _timing(planner, dt, cfg.n_substeps)
+    period, n_sub, exact = timing(planner, dt, cfg.n_substeps)
     human_start = cfg.human_start or start_pose(model)
     wkw = {} if human_start is None else {"human_start": tuple(np.asarray(human_start, float))}
     if cfg.robot_start is not None:
@@ -105,7 +106,7 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
             braking, recorded = False, False
             try:
                 inp = PlannerInput(time_s=world.time_s, robot_state=np.concatenate([rs[:3], [max(rs[3], 0.0)]]),
-                                   human_history=np.array(history), belief=_planner_belief(b))
+                                   human_history=np.array(history), belief=planner_belief(b))
                 out = planner.plan(inp)
                 a_cmd, d_cmd = float(out.acceleration), float(out.steering)
                 if not (math.isfinite(a_cmd) and math.isfinite(d_cmd)):
@@ -125,7 +126,7 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
                     if plan is None and diag.fallback:  # the planner's own fallback: no tree to commit to
                         braking = True
                     else:
-                        tree = _commit_tree(plan, period * dt, names)
+                        tree = commit_tree(plan, period * dt, names)
             except Exception as exc:  # noqa: BLE001 - any planner failure: record it, brake, go on
                 failures.append({"time_s": world.time_s, "error": f"{type(exc).__name__}: {exc}"})
                 fallback_kinds["brake"] = fallback_kinds.get("brake", 0) + 1
@@ -141,7 +142,7 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
                 if chosen is None:  # the branch instant: argmax belief (first hypothesis on a tie)
                     chosen, b_branch, t_branch = names[int(np.argmax(b))], float(b[0]), world.time_s
                 a_cmd, d_cmd = (float(v) for v in branches_u[chosen][j - kb])
-        a, d = _brake(rs, dt, a_min) if braking else (a_cmd, d_cmd)
+        a, d = brake(rs, dt, a_min) if braking else (a_cmd, d_cmd)
         a = max(a, -max(rs[3], 0.0) / dt)  # never reverse: the planners' model keeps speed >= 0
         if video is not None:
             frames.append({"time_s": world.time_s, "robot": rs.copy(), "human": x_h.copy(),
@@ -183,7 +184,7 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
                 break
 
     if video is not None:
-        from contingency.animation import write_gif
+        from contingency.sim.animation import write_gif
 
         frames.append({"time_s": world.time_s, "robot": world.robot_state, "human": x_h.copy(), "plan": None,
                        "belief": tracker.belief})

@@ -4,7 +4,7 @@ from __future__ import annotations
 __all__ = ["timing"]
 
 
-def _timing(planner, model_dt: float, n_substeps: int | None) -> tuple[int, int, bool]:
+def timing(planner, model_dt: float, n_substeps: int | None) -> tuple[int, int, bool]:
     """Control period (in model steps), simulator frames per model step, and whether the planner's own
     Euler frames coincide with the simulator's (then its plans execute exactly as predicted).
 
@@ -30,7 +30,3 @@ def _timing(planner, model_dt: float, n_substeps: int | None) -> tuple[int, int,
     if p_dt is not None and p_sub is not None:
         exact = abs(float(p_dt) / int(p_sub) - model_dt / n) < 1e-12 and abs(period * model_dt - float(p_dt)) < 1e-9
     return period, n, exact
-
-
-
-timing = _timing

@@ -25,7 +25,7 @@ def get_oracle(model, **kw: Any):
     return _ORACLES[key][1]
 
 
-def _build_planner(cfg: EpisodeConfig, model, oracle_factory):
+def build_planner(cfg: EpisodeConfig, model, oracle_factory):
     """``make_planner(cfg.planner, **options)``, adding ``oracle``/``model`` if the factory takes them."""
     from contingency.planners.registry import _REGISTRY, available_planners, make_planner
 
@@ -51,7 +51,7 @@ def _build_planner(cfg: EpisodeConfig, model, oracle_factory):
 BELIEF_EPS = 1e-9
 
 
-def _planner_belief(b: np.ndarray) -> np.ndarray:
+def planner_belief(b: np.ndarray) -> np.ndarray:
     """The belief handed to planners: clipped to [BELIEF_EPS, 1 - BELIEF_EPS] and renormalised.
 
     Bayes updates with a zero-probability action saturate a float belief at exactly 0/1; the TTL
@@ -60,8 +60,4 @@ def _planner_belief(b: np.ndarray) -> np.ndarray:
     from reach.learners import clip_belief
 
     return clip_belief(b, BELIEF_EPS)
-
-
-
-build_planner = _build_planner
-planner_belief = _planner_belief
+planner_belief = planner_belief

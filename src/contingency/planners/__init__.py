@@ -3,7 +3,7 @@
 Registered names (``make_planner(name, **kw)``):
 
 - ``safeguard-all``, ``heuristic``, ``max-ttl``, ``adaptive-ttl``: the contingency optimiser with each
-  branch-time policy (:mod:`contingency.branching`); the last two need ``oracle=`` (an object with
+  branch-time policy (:mod:`contingency.planners.branching`); the last two need ``oracle=`` (an object with
   ``branch_time_s(x_h, b)``, e.g. ``reach.scenarios.intersection.ttl_oracle(model)``).
   Common keywords: ``model`` (``reach``'s IntersectionModel: gives the human speed, and the predictor
   when ``prediction="boltzmann"``), ``prediction`` ("route" default | "boltzmann"), ``human_speed``
@@ -17,11 +17,12 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..branching import HEURISTIC_BRANCH_TIME_S, AdaptiveTTL, FixedBranchTime, MaxTTLAtStart, SafeguardAll
-from .base import Plan, Planner, PlannerDiagnostics, PlannerInput, PlannerOutput, Trajectory
-from .baselines import ConstantSpeedPlanner, StopAndGoPlanner
-from .contingency import ContingencyConfig, ContingencyPlanner, CostWeights
-from .registry import available_planners, make_planner, register_planner
+from contingency.planners.branching import (HEURISTIC_BRANCH_TIME_S, AdaptiveTTL, FixedBranchTime, MaxTTLAtStart,
+                                            SafeguardAll)
+from contingency.planners.base import Plan, Planner, PlannerDiagnostics, PlannerInput, PlannerOutput, Trajectory
+from contingency.planners.baselines import ConstantSpeedPlanner, StopAndGoPlanner
+from contingency.planners.contingency import ContingencyConfig, ContingencyPlanner, CostWeights
+from contingency.planners.registry import available_planners, make_planner, register_planner
 
 __all__ = [
     "Planner", "PlannerInput", "PlannerOutput", "PlannerDiagnostics", "Plan", "Trajectory",
@@ -31,7 +32,7 @@ __all__ = [
 
 
 def _predictor(model: Any, prediction: str, human_speed: float | None, config: ContingencyConfig):
-    from ..prediction import BoltzmannDubinsPredictor, RouteFollowingPredictor
+    from contingency.human.prediction import BoltzmannDubinsPredictor, RouteFollowingPredictor
 
     speed = human_speed if human_speed is not None else float(getattr(model, "speed", 6.0) if model else 6.0)
     if prediction == "route":

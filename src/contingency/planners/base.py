@@ -40,7 +40,7 @@ class PlannerInput:
 
     time_s: episode time (s, >= 0). robot_state: (4,) [x, y, heading, speed] (m, m, rad, m/s).
     human_history: (k, 3) observed human poses [x, y, heading], oldest first, the last = now.
-    belief: (K,) probabilities over the hypotheses in :data:`contingency.geometry.HYPOTHESES` order.
+    belief: (K,) probabilities over the hypotheses in :data:`contingency.road.geometry.HYPOTHESES` order.
     branch_time_s: optional branch time (s, >= 0 or inf) supplied by the caller; when given it
     overrides the planner's own branch-time policy for this call.
     """

@@ -32,9 +32,9 @@ import math
 
 import numpy as np
 
-from ..geometry import IntersectionGeometry
-from ..robot import VEHICLE_LENGTH
-from .base import Planner, PlannerDiagnostics, PlannerInput, PlannerOutput
+from contingency.road.geometry import IntersectionGeometry
+from contingency.road.footprints import VEHICLE_LENGTH
+from contingency.planners.base import Planner, PlannerDiagnostics, PlannerInput, PlannerOutput
 
 STEER_LIMIT = math.pi / 4  # [rad] highway-env's ContinuousAction steering range
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import inspect
 from typing import Any, Callable
 
-from .base import Planner
+from contingency.planners.base import Planner
 
 _REGISTRY: dict[str, Callable[..., Planner]] = {}
 

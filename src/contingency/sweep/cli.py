@@ -7,12 +7,12 @@ import multiprocessing
 from pathlib import Path
 from typing import Callable, Sequence
 
-from contingency.outputs import check_output_dir
-from contingency.store import EpisodeStore, canonical_json
+from contingency.report.outputs import check_output_dir
+from contingency.sweep.store import EpisodeStore, canonical_json
 from contingency.sweep.expand import check_sweep
 from contingency.sweep.run import SweepReport, run_sweep
 from contingency.sweep.spec import SweepSpec, default_config_path, load_spec
-from contingency.outputs import cli_error
+from contingency.report.outputs import cli_error
 
 __all__ = ["add_sweep_arguments", "spec_from_args", "default_workers", "sweep_command", "main"]
 

@@ -14,7 +14,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Protocol, Sequence
 
-from contingency.store import STATUS_FAILED, STATUS_OK
+from contingency.sweep.store import STATUS_FAILED, STATUS_OK
 from contingency.sweep.expand import Episode
 from contingency.sweep.runners import EpisodeFn, execute_episode
 

@@ -6,7 +6,7 @@ import itertools
 from dataclasses import dataclass
 from typing import Any, Iterable, Sequence
 
-from contingency.store import canonical_json, config_hash
+from contingency.sweep.store import canonical_json, config_hash
 from contingency.sweep.runners import DEFAULT_EPISODE_FN, EpisodeFn, import_modules, resolve_episode_fn
 from contingency.sweep.spec import _RESERVED, GOALS, NA_PRIOR, SweepSpec
 
@@ -85,7 +85,7 @@ def _registered_planners() -> set[str]:
 
 
 def _registered_drivers() -> set[str]:
-    from contingency.drivers import available_drivers
+    from contingency.drivers.registry import available_drivers
 
     return set(available_drivers())
 

@@ -7,7 +7,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Iterable, Sequence
 
-from contingency.store import STATUS_FAILED, EpisodeStore, canonical_json, code_version
+from contingency.sweep.store import STATUS_FAILED, EpisodeStore, canonical_json, code_version
 from contingency.sweep.executors import _raise_on_sigterm, _restore_sigterm, make_executor
 from contingency.sweep.expand import Episode, check_sweep
 from contingency.sweep.runners import DEFAULT_EPISODE_FN, DEFAULT_WARMUP_FN, EpisodeFn, resolve_episode_fn

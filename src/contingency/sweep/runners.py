@@ -8,7 +8,7 @@ import time
 import traceback
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
-from contingency.store import STATUS_FAILED, STATUS_OK
+from contingency.sweep.store import STATUS_FAILED, STATUS_OK
 
 __all__ = ["DEFAULT_EPISODE_FN", "DEFAULT_WARMUP_FN", "EpisodeFn", "run_real_episode", "warm_real_episode",
            "resolve_episode_fn", "import_modules", "execute_episode"]
@@ -33,12 +33,12 @@ def warm_real_episode(params: dict[str, Any]) -> dict[str, Any]:
     """Build the human model and TTL oracle the episode ``params`` will use (reach solves them once
     and caches them on disk; this process keeps them in memory too)."""
     from contingency.episode import EpisodeConfig, get_oracle
-    from contingency.world import load_human_model
+    from contingency.human.model import load_human_model
 
     t0 = time.perf_counter()
     cfg = EpisodeConfig(**params)
     if cfg.scene == "paper":  # the paper scene's TTL model is reach's reference preset
-        from contingency.scenes import paper_ttl_s
+        from contingency.paper.scene import paper_ttl_s
 
         paper_ttl_s(cfg.prior, cfg.threshold, cfg.confidence)
         return {"scene": "paper", "warm_s": time.perf_counter() - t0}

@@ -34,7 +34,9 @@ from ..learners import BayesLearner
 from ..query import BeliefTarget, FunctionTarget, LikelyControls, Query
 from ..solve import Solution, SolutionFileError, solve
 from ..system import JointSystem
+from .cache import cache_dir, publish, unique_tmp
 from .dubins import DubinsHuman, Goal
+from .intersection_3way import LEFT_RADIUS_M, compact_solve, three_way_turn_rates
 
 def _code_version() -> str:
     """Hash of the source that determines cached results (the engine and this scenario), so that a
@@ -141,7 +143,22 @@ def _highway() -> IntersectionConfig:
         off_road_reward=-300.0, q_n_xy=(65, 89), q_n_heading=72)
 
 
-PRESETS = {"reference": _reference, "default": _default, "highway": _highway}
+def _highway_3way() -> IntersectionConfig:
+    """The ``highway-3way`` preset (:mod:`reach.scenarios.intersection_3way`)."""
+    speed = 6.0
+    return IntersectionConfig(
+        frame="highway-env", x_range=(-20.0, 20.0), y_range=(-28.0, 16.0), n_xy=(41, 45), n_heading=72,
+        speed=speed, dt=0.1, steps=40, turn_rate=speed / LEFT_RADIUS_M,
+        goals=(Goal("straight", -2.0, 14.0, np.pi / 2, radius=2.0, heading_tol=np.pi / 6),
+               Goal("left", 18.0, 2.0, 0.0, radius=2.0, heading_tol=np.pi / 6),
+               Goal("right", -18.0, -2.0, np.pi, radius=2.0, heading_tol=np.pi / 6)),
+        start=(-2.0, -25.0, np.pi / 2), road="fillets", block=7.0, half_road=4.0, stop_action=False,
+        mode="linear", belief_coords="logodds", n_belief=31, belief_range=(-6.0, 6.0), belief_clip=None,
+        target="threshold", tol=0.0, off_road_reward=-300.0, q_n_xy=(81, 89), q_n_heading=72,
+        turn_rates=three_way_turn_rates(speed), solver="compact")
+
+
+PRESETS = {"reference": _reference, "default": _default, "highway": _highway, "highway-3way": _highway_3way}
 
 
 def preset_config(preset: str = "highway", **overrides) -> IntersectionConfig:
@@ -155,7 +172,6 @@ def preset_config(preset: str = "highway", **overrides) -> IntersectionConfig:
     if "speed" in overrides and "turn_rate" not in overrides and preset == "highway":
         overrides["turn_rate"] = float(overrides["speed"]) / 13.0
     if "speed" in overrides and "turn_rates" not in overrides and preset == "highway-3way":
-        from .intersection_3way import three_way_turn_rates
         overrides["turn_rates"] = three_way_turn_rates(float(overrides["speed"]))
     cfg = dataclasses.replace(cfg, **overrides)
     _validate(cfg)
@@ -277,7 +293,6 @@ class IntersectionModel:
               cache: bool = True) -> Solution:
         """Backward solve for one goal, cached on disk by the full configuration."""
         if self.config.solver in ("compact", "compact-value"):  # three goals: the memory-lean 5-D solve
-            from .intersection_3way import compact_solve
             return compact_solve(self, goal, strategy, threshold, confidence, cache)
         q = self.query(goal, strategy, threshold, confidence)
         key = hashlib.sha256(json.dumps([self.config.key(), goal, strategy, float(threshold), float(confidence)])
@@ -302,29 +317,6 @@ class IntersectionModel:
 
     def joint_state(self, x_h: Sequence[float], prior) -> np.ndarray:
         return np.concatenate([np.asarray(x_h, dtype=float), self.estimate(prior)])
-
-
-def publish(solution, path: Path) -> None:
-    """Write ``solution`` (anything with ``save(path)``) to the cache entry ``path`` atomically: into a
-    temporary file of this process and thread, then ``os.replace`` (readers never see a partial file)."""
-    tmp = _unique_tmp(path)
-    solution.save(tmp)
-    os.replace(tmp, path)
-
-
-def _unique_tmp(path: Path) -> Path:
-    """A temporary name beside ``path`` that no other process or thread uses (processes that compute the
-    same cache entry at once each write their own file; ``os.replace`` then publishes one atomically)."""
-    import threading
-
-    return path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-
-
-def cache_dir() -> Path:
-    """On-disk cache of Q tables and value functions (``$REACH_CACHE_DIR`` or ``~/.cache/reach``)."""
-    d = Path(os.environ.get("REACH_CACHE_DIR", Path.home() / ".cache" / "reach"))
-    d.mkdir(parents=True, exist_ok=True)
-    return d
 
 
 def _cached_human(c: IntersectionConfig, axes) -> DubinsHuman:
@@ -359,7 +351,7 @@ def _cached_human(c: IntersectionConfig, axes) -> DubinsHuman:
                       stacklevel=2)
         q = None
     if q is None:
-        tmp = _unique_tmp(path)
+        tmp = unique_tmp(path)
         with open(tmp, "wb") as fh:
             np.save(fh, human.q)
         os.replace(tmp, path)
@@ -441,7 +433,7 @@ class TTLOracle:
 
     def branch_time_bounded_s(self, x_h: Sequence[float], b, max_nodes: int) -> Optional[float]:
         """Exact branch time (s) if every goal's search fits in ``max_nodes`` frontier states, else ``None``
-        (for replans that must be quick: :class:`contingency.branching.AdaptiveTTL`)."""
+        (for replans that must be quick: :class:`contingency.planners.branching.AdaptiveTTL`)."""
         if not self.exact:
             return self.branch_time_s(x_h, b)
         out = self._exact(self._z(x_h, b), int(max_nodes), False)
@@ -521,9 +513,3 @@ def solve_margin_model(model: IntersectionModel, goal: int, strategy: str = "max
     if cache:
         publish(sol, path)
     return sol
-
-
-# ---- three-way intent (issue 14): the highway-3way preset lives in intersection_3way.py ----------------
-from .intersection_3way import highway_3way as _highway_3way  # noqa: E402
-
-PRESETS["highway-3way"] = _highway_3way

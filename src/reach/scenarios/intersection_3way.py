@@ -1,6 +1,6 @@
 """Three-way intent at highway-env's intersection: the oncoming car goes straight, left or right.
 
-Preset ``highway-3way`` (registered in :data:`reach.scenarios.intersection.PRESETS`): the ``highway``
+Preset ``highway-3way`` (:data:`reach.scenarios.intersection.PRESETS`, built from this module's turn rates): the ``highway``
 scene (highway-env ``intersection-v0`` frame: x right, y down, heading clockwise on screen) widened
 to the west exit, with a third goal. The human comes from the north at (-2, -25) heading +pi/2:
 
@@ -35,7 +35,7 @@ from typing import Sequence
 import numpy as np
 
 from ..compact import CompactSolution, solve_compact
-from .dubins import Goal
+from .cache import cache_dir, publish
 
 LEFT_RADIUS_M = 13.0  # highway-env left-turn lane radius
 RIGHT_RADIUS_M = 9.0  # highway-env right-turn lane radius
@@ -50,23 +50,6 @@ def three_way_turn_rates(speed: float) -> tuple[float, float, float]:
     return (-float(speed) / LEFT_RADIUS_M, 0.0, float(speed) / RIGHT_RADIUS_M)
 
 
-def highway_3way():
-    """The ``highway-3way`` preset (see module docstring)."""
-    from .intersection import IntersectionConfig
-
-    speed = 6.0
-    return IntersectionConfig(
-        frame="highway-env", x_range=(-20.0, 20.0), y_range=(-28.0, 16.0), n_xy=(41, 45), n_heading=72,
-        speed=speed, dt=0.1, steps=40, turn_rate=speed / LEFT_RADIUS_M,
-        goals=(Goal("straight", -2.0, 14.0, np.pi / 2, radius=2.0, heading_tol=np.pi / 6),
-               Goal("left", 18.0, 2.0, 0.0, radius=2.0, heading_tol=np.pi / 6),
-               Goal("right", -18.0, -2.0, np.pi, radius=2.0, heading_tol=np.pi / 6)),
-        start=(-2.0, -25.0, np.pi / 2), road="fillets", block=7.0, half_road=4.0, stop_action=False,
-        mode="linear", belief_coords="logodds", n_belief=31, belief_range=(-6.0, 6.0), belief_clip=None,
-        target="threshold", tol=0.0, off_road_reward=-300.0, q_n_xy=(81, 89), q_n_heading=72,
-        turn_rates=three_way_turn_rates(speed), solver="compact")
-
-
 def _source_hash() -> str:
     here = Path(__file__).resolve()
     h = hashlib.sha256()
@@ -78,8 +61,6 @@ def _source_hash() -> str:
 def compact_solve(model, goal: int, strategy: str = "max", threshold: float = 0.27, confidence: float = 0.9,
                   cache: bool = True, progress: bool = True) -> CompactSolution:
     """The 5-D backward solve of one goal (first-hit map), cached on disk by the full configuration."""
-    from .intersection import cache_dir, publish
-
     c = model.config
     if c.mode != "linear" or c.belief_coords != "logodds" or len(c.goals) != 3 or c.target != "threshold":
         raise ValueError("solver='compact' needs 3 goals, mode='linear', belief_coords='logodds', target='threshold'")

@@ -21,7 +21,7 @@ form (within 1e-4 on the tests' problems), a smaller KKT system (no coupling row
 solved without second-order corrections, constraint tolerance 2e-7 and, warm-started, Ipopt's LOQO mu oracle.
 
 Constraints, for k = 1..N (the state at k = 0 is measured):
-- dynamics: highway-env's kinematic bicycle (:mod:`contingency.robot`), ``substeps`` Euler frames per
+- dynamics: highway-env's kinematic bicycle (:mod:`contingency.road.bicycle`), ``substeps`` Euler frames per
   planner step, so a plan executes in the simulator exactly as predicted;
 - 0 <= v <= v_max, a_min <= a <= a_max, |delta| <= steer_max for every branch;
 - road limits: lateral offset from the robot's route centre line |e| <= lane/2 - width/2 (one
@@ -36,7 +36,7 @@ Cost: ``sum_g w_g J(X_g, U_g)`` with ``w_g = (b_g + eps) / (1 + K eps)``; the sh
 counted once. J = lateral offset^2 + (v - v_ref)^2 + comfort (a^2, delta^2, rate of change of a and
 delta, the first against the previously applied control) - progress along the route at the end.
 
-Prediction: by default :class:`~contingency.prediction.RouteFollowingPredictor` (constant speed along
+Prediction: by default :class:`~contingency.human.prediction.RouteFollowingPredictor` (constant speed along
 each hypothesis' lane centre, pure pursuit from the observed pose), because it costs 0.5 ms per replan
 and is what the ``highway`` Dubins human does when it holds its lane's turn rate (speed / 13 m).
 ``prediction="boltzmann"`` (registry) or ``predictor=BoltzmannDubinsPredictor(model)`` plans against
@@ -62,8 +62,8 @@ construction) while it lasts, else brakes (a = max(a_min, -v / dt), steering hel
 
 from __future__ import annotations
 
-from .config import ContingencyConfig, CostWeights
-from .nlp import _BIG, _CONSTRAINT_TOL, _NLP_CACHE, CASADI_OPS, _nlp_for, _TreeNLP
-from .planner import ContingencyPlanner, _LastPlan
+from contingency.planners.contingency.config import ContingencyConfig, CostWeights
+from contingency.planners.contingency.nlp import _BIG, _CONSTRAINT_TOL, _NLP_CACHE, CASADI_OPS, _nlp_for, _TreeNLP
+from contingency.planners.contingency.planner import ContingencyPlanner, _LastPlan
 
 __all__ = ["ContingencyConfig", "CostWeights", "ContingencyPlanner"]

@@ -7,8 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from ...geometry import HYPOTHESES, IntersectionGeometry
-from ...robot import VEHICLE_LENGTH, VEHICLE_WIDTH, DiscFootprint
+from contingency.road.geometry import HYPOTHESES, IntersectionGeometry
+from contingency.road.footprints import VEHICLE_LENGTH, VEHICLE_WIDTH, DiscFootprint
 
 
 __all__ = ["ContingencyConfig", "CostWeights"]

@@ -8,9 +8,10 @@ from typing import Any, Sequence
 import casadi as ca
 import numpy as np
 
-from ...robot import VEHICLE_LENGTH, VEHICLE_WIDTH, CapsuleFootprint, DiscFootprint, bicycle_step
+from contingency.road.footprints import VEHICLE_LENGTH, VEHICLE_WIDTH, CapsuleFootprint, DiscFootprint
+from contingency.road.bicycle import bicycle_step
 
-from .config import ContingencyConfig
+from contingency.planners.contingency.config import ContingencyConfig
 
 
 CASADI_OPS = SimpleNamespace(sqrt=ca.sqrt, atan2=ca.atan2, cos=ca.cos, sin=ca.sin, tan=ca.tan,

@@ -10,13 +10,14 @@ from typing import Any
 
 import numpy as np
 
-from ...branching import BranchPolicy, SafeguardAll, steps_from_branch_time
-from ...geometry import wrap_angle
-from ...prediction import Predictor, RouteFollowingPredictor
-from ...robot import bicycle_step, collision_clearance
-from ..base import Plan, Planner, PlannerDiagnostics, PlannerInput, PlannerOutput, Trajectory
-from .config import ContingencyConfig
-from .nlp import _CONSTRAINT_TOL, _nlp_for, _TreeNLP
+from contingency.planners.branching import BranchPolicy, SafeguardAll, steps_from_branch_time
+from contingency.road.geometry import wrap_angle
+from contingency.human.prediction import Predictor, RouteFollowingPredictor
+from contingency.road.bicycle import bicycle_step
+from contingency.road.footprints import collision_clearance
+from contingency.planners.base import Plan, Planner, PlannerDiagnostics, PlannerInput, PlannerOutput, Trajectory
+from contingency.planners.contingency.config import ContingencyConfig
+from contingency.planners.contingency.nlp import _CONSTRAINT_TOL, _nlp_for, _TreeNLP
 
 
 @dataclass
@@ -38,8 +39,8 @@ class _LastPlan:
 class ContingencyPlanner(Planner):
     """Contingency-tree optimiser with a branch-time policy (see module docstring).
 
-    policy: a :class:`~contingency.branching.BranchPolicy` (default safeguard-all);
-    predictor: a :class:`~contingency.prediction.Predictor` (default route following at ``human_speed``);
+    policy: a :class:`~contingency.planners.branching.BranchPolicy` (default safeguard-all);
+    predictor: a :class:`~contingency.human.prediction.Predictor` (default route following at ``human_speed``);
     config: :class:`ContingencyConfig`; label: the registry name reported by :meth:`name`.
     """
 

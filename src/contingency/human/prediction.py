@@ -4,7 +4,7 @@ A :class:`Predictor` maps the current human pose (3,) [x, y, heading] (highway-e
 ``{hypothesis: (steps + 1, 3) poses}`` at times ``0, dt, ..., steps * dt`` (row 0 = now).
 
 - :class:`RouteFollowingPredictor`: constant speed along each hypothesis' lane centre line
-  (from :mod:`contingency.geometry`) by pure pursuit, starting at the observed pose.
+  (from :mod:`contingency.road.geometry`) by pure pursuit, starting at the observed pose.
 - :class:`BoltzmannDubinsPredictor`: the most likely action of ``reach``'s Boltzmann Dubins model
   ``P(u | x, g)`` rolled out with the model's exact Dubins step, per goal, then resampled to the
   planner's dt by linear interpolation in time (heading unwrapped first).
@@ -18,7 +18,7 @@ from typing import Any, Mapping, Protocol, Sequence
 import numba
 import numpy as np
 
-from .geometry import HYPOTHESES, IntersectionGeometry, Route, wrap_angle
+from contingency.road.geometry import HYPOTHESES, IntersectionGeometry, Route, wrap_angle
 
 
 class Predictor(Protocol):

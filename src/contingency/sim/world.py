@@ -1,4 +1,4 @@
-"""The closed-loop intersection world on highway-env (the gymnasium view is :mod:`contingency.env`).
+"""The closed-loop intersection world on highway-env (the gymnasium view is :mod:`contingency.gym_env`).
 
 Frame and geometry: highway-env's ``intersection-v0`` (see docs/CONTRACTS.md): x right, y down, heading
 from +x towards +y; lane width 4 m, lane centres +-2 m, right-turn radius 9 m, left-turn radius 13 m,
@@ -12,7 +12,7 @@ model; optional background IDM cars. Nothing here writes a highway-env class att
 Right-of-way rules: a plain ``Road`` (no rules) unless background cars are asked for; then a
 ``RegulatedRoad``, whose rules only ever stop ``ControlledVehicle``s (the IDM cars), never the scripted
 human or the ego. The robot's goal is the point ``goal_exit_distance`` (10 m) into the west exit lane,
-(-21, -2), on the left-turn route of :mod:`contingency.geometry`.
+(-21, -2), on the left-turn route of :mod:`contingency.road.geometry`.
 The world advances one human-model step (``model_dt``) per ``advance`` call, in ``n_substeps`` simulator
 frames of ``road.act(); road.step(sim_dt)``; collisions come from highway-env's ``crashed`` flags.
 """
@@ -29,17 +29,12 @@ from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
-from contingency.geometry import IntersectionGeometry
-from contingency.geometry import (
-    ACCESS_LENGTH as ACCESS_LENGTH_M,
-    LANE_WIDTH as LANE_WIDTH_M,
-    LEFT_TURN_RADIUS as LEFT_TURN_RADIUS_M,
-    OUTER_DISTANCE as OUTER_DISTANCE_M,
-    RIGHT_TURN_RADIUS as RIGHT_TURN_RADIUS_M,
-    SPEED_LIMIT as SPEED_LIMIT_MPS,
-)
-from contingency.human_vehicle import DubinsHumanVehicle, StepFn
-from contingency.metrics import signed_distance
+from contingency.road.geometry import IntersectionGeometry
+from contingency.road.geometry import (ACCESS_LENGTH as ACCESS_LENGTH_M, LANE_WIDTH as LANE_WIDTH_M,
+                                       LEFT_TURN_RADIUS as LEFT_TURN_RADIUS_M, OUTER_DISTANCE as OUTER_DISTANCE_M,
+                                       RIGHT_TURN_RADIUS as RIGHT_TURN_RADIUS_M, SPEED_LIMIT as SPEED_LIMIT_MPS)
+from contingency.sim.vehicle import DubinsHumanVehicle, StepFn
+from contingency.road.footprints import signed_distance
 
 __all__ = [
     "WorldConfig",
@@ -48,10 +43,8 @@ __all__ = [
     "DEFAULT_HUMAN_START",
     "IntersectionWorld",
     "make_intersection_network",
-    "load_human_model",
     "highway_env_class_state",
     "model_step_fn",
-    "IntersectionEnv",
     "ENV_ID",
 ]
 
@@ -319,8 +312,8 @@ def highway_env_class_state() -> dict:
     return snap
 
 
-# ---- the human model (contingency.human_model) -------------------------------------------------------
-from contingency.human_model import load_human_model  # noqa: E402  (its one cache; re-exported here)
+# ---- the human model (contingency.human.model) -------------------------------------------------------
+from contingency.human.model import load_human_model  # noqa: E402  (its one cache; re-exported here)
 
 
 def model_step_fn(model) -> StepFn:
@@ -333,13 +326,4 @@ def model_step_fn(model) -> StepFn:
 
 
 if ENV_ID not in gym.registry:
-    gym.register(id=ENV_ID, entry_point="contingency.env:IntersectionEnv")
-
-
-def __getattr__(name: str):
-    """``contingency.world.IntersectionEnv`` (moved to :mod:`contingency.env`) still resolves."""
-    if name == "IntersectionEnv":
-        from contingency.env import IntersectionEnv
-
-        return IntersectionEnv
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    gym.register(id=ENV_ID, entry_point="contingency.gym_env:IntersectionEnv")

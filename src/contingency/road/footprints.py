@@ -10,7 +10,7 @@ Cars are ``VEHICLE_LENGTH`` x ``VEHICLE_WIDTH`` rectangles (highway-env's ``Vehi
   :class:`CapsuleFootprint` (a capsule), and :func:`collision_clearance`, the numpy clearance of those
   models between pose arrays (>= 0 means the covering shapes, hence the cars, do not overlap).
 
-``contingency.metrics`` and ``contingency.robot`` re-export these names (their old home).
+``contingency.road.footprints`` and ``contingency.road.bicycle`` re-export these names (their old home).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from .geometry import NUMPY_OPS
+from contingency.road.geometry import NUMPY_OPS
 
 __all__ = [
     "VEHICLE_LENGTH", "VEHICLE_WIDTH", "CAR_LENGTH_M", "CAR_WIDTH_M", "footprint", "polygon_signed_distance",

@@ -10,7 +10,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from contingency.metrics import footprint
+from contingency.road.footprints import footprint
 
 __all__ = ["render_scene", "write_gif"]
 

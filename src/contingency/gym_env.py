@@ -1,6 +1,6 @@
 """Gymnasium view of the intersection world (``contingency/Intersection-v0``, registered by
-:mod:`contingency.world`): the agent drives the ego, a simulated human drives the other car, and the
-robot's belief is learnt by the same :class:`contingency.belief.BeliefTracker` as in
+:mod:`contingency.sim.world`): the agent drives the ego, a simulated human drives the other car, and the
+robot's belief is learnt by the same :class:`contingency.human.belief.BeliefTracker` as in
 :func:`contingency.episode.run_episode` (and, as there, no longer updated once the human is inside its
 true goal's region). Frame: highway-env's intersection frame (x right, y down); m, s, rad.
 """
@@ -10,9 +10,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from contingency.human_model import in_goal as human_in_goal
-from contingency.human_model import load_human_model, start_pose
-from contingency.world import IntersectionWorld, WorldConfig, model_step_fn
+from contingency.human.model import in_goal as human_in_goal
+from contingency.human.model import load_human_model, start_pose
+from contingency.sim.world import IntersectionWorld, WorldConfig, model_step_fn
 
 __all__ = ["IntersectionEnv"]
 
@@ -24,7 +24,7 @@ class IntersectionEnv(gym.Env):
     ``steering_range`` rad), held for one model step (``model.dt`` s).
     Observation (float32, 12): ego x, y, cos h, sin h, speed; human x, y, cos phi, sin phi, speed;
     the robot's online belief b("straight") (``model.learner`` through
-    :class:`contingency.belief.BeliefTracker`, from the observed human motion); time (s).
+    :class:`contingency.human.belief.BeliefTracker`, from the observed human motion); time (s).
     Reward: route progress of the ego this step / 10 m, minus 5 on a collision.
     Terminated on a collision or when the ego passes its goal; truncated at ``duration_s``.
     ``goal=None`` draws the human's true goal from ``np_random`` at each reset. Without ``world_config``
@@ -46,7 +46,7 @@ class IntersectionEnv(gym.Env):
         world_config: WorldConfig | None = None,
         render_mode: str | None = None,
     ) -> None:
-        from contingency.drivers import available_drivers
+        from contingency.drivers.registry import available_drivers
 
         self.model = model if model is not None else load_human_model(human_speed)
         names = tuple(self.model.goal_names)
@@ -90,7 +90,8 @@ class IntersectionEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Draw the true goal (if not fixed), seed the driver and the world from ``np_random``."""
-        from contingency.drivers import DriverContext, make_driver
+        from contingency.drivers.model import DriverContext
+        from contingency.drivers.registry import make_driver
 
         super().reset(seed=seed)
         names = tuple(self.model.goal_names)
@@ -103,7 +104,7 @@ class IntersectionEnv(gym.Env):
         ctx = DriverContext(self.model, self.true_goal, int(self.np_random.integers(2**31 - 1)), oracle)
         self._driver = make_driver(self.driver_name, ctx)
         self.world.reset(int(self.np_random.integers(2**31 - 1)))
-        from contingency.belief import BeliefTracker
+        from contingency.human.belief import BeliefTracker
 
         self._tracker = BeliefTracker(self.model, np.array([self.prior, 1.0 - self.prior]), names.index(self.true_goal),
                                       float(getattr(oracle, "threshold", 0.27)))
@@ -130,7 +131,7 @@ class IntersectionEnv(gym.Env):
             out = self.world.advance(a, d, u)
         if self._human_goal_reached:  # as run_episode: past its goal the model describes nothing
             u_seen = self._tracker.nearest_action(x_h, out.human_state)
-        else:  # the belief from the observed motion (contingency.belief)
+        else:  # the belief from the observed motion (contingency.human.belief)
             u_seen = self._tracker.observe(x_h, out.human_state).action
         self._human_goal_reached = self._human_goal_reached or human_in_goal(
             self.model, out.human_state, tuple(self.model.goal_names).index(self.true_goal))
@@ -147,7 +148,7 @@ class IntersectionEnv(gym.Env):
         """An RGB frame (H, W, 3) of the scene, drawn with matplotlib (``render_mode="rgb_array"``)."""
         if self.render_mode != "rgb_array":
             return None
-        from contingency.animation import render_scene
+        from contingency.sim.animation import render_scene
 
         b = self._tracker.belief
         return render_scene(self.world, belief=b)

@@ -2,7 +2,7 @@
 
 A specification-level reimplementation of the planner behind the paper's Table I (see
 ``shared/reference-setups.md``, "Table I protocol"), vectorised with NumPy. Frame: the PAPER frame of
-:mod:`contingency.scenes` (x right, y up), m, s, rad; it plans in the ``paper`` scene only.
+:mod:`contingency.paper.scene` (x right, y up), m, s, rad; it plans in the ``paper`` scene only.
 
 Spline (start (x0, y0, th0, v0) -> end (xg, yg, thg, vg) over ``T`` s, ``n`` waypoints): a cubic
 Hermite curve in x and y over p in [0, 1] with both tangent lengths f = v0 + |end - start|, and a cubic
@@ -51,9 +51,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..scenes import GOAL_NAMES, PAPER, PaperScene, obstacle_reward
-from .base import Plan, Planner, PlannerDiagnostics, PlannerInput, PlannerOutput, Trajectory
-from .registry import register_planner
+from contingency.paper.scene import GOAL_NAMES, PAPER, PaperScene, obstacle_reward
+from contingency.planners.base import Plan, Planner, PlannerDiagnostics, PlannerInput, PlannerOutput, Trajectory
+from contingency.planners.registry import register_planner
 
 __all__ = ["SplineSearchConfig", "SplineSearchPlanner", "spline", "feasible", "single_spline_search",
            "contingency_search", "shared_end_states", "Rewards", "BRANCH_POLICIES", "GOAL_REWARDS"]
@@ -396,7 +396,7 @@ class SplineSearchPlanner(Planner):
 
     branch_policy: "safeguard-all" | "heuristic" | "max-ttl"; branch_time_s: the branch time (s) of
     the contingency policies (heuristic default 0.3265 s; max-ttl: required, e.g. from
-    :func:`contingency.scenes.paper_ttl_s`, or give ``oracle`` with ``branch_time_s(x_h, b)``);
+    :func:`contingency.paper.scene.paper_ttl_s`, or give ``oracle`` with ``branch_time_s(x_h, b)``);
     predictor: ``predict(x_h, steps, dt) -> {goal: poses}`` (default the scene's reference
     predictions at ``human_speed`` m/s). The belief inside the plan is the input belief (the prior).
     """
@@ -422,7 +422,7 @@ class SplineSearchPlanner(Planner):
         if branch_policy == "max-ttl" and branch_time_s is None and oracle is None:
             raise ValueError("spline-search with branch_policy='max-ttl' needs branch_time_s= or oracle=")
         if predictor is None:
-            from ..scenes import PaperPredictor
+            from contingency.paper.scene import PaperPredictor
 
             predictor = PaperPredictor(0.01 if human_speed is None else human_speed, self.cfg.prediction_grid)
         self.predictor = predictor

@@ -17,18 +17,16 @@ Built in:
   and counts it in ``fallback_steps``.
 
 Humans the analysis did not assume (``idm``, ``late-decider``, ``lane-drift``, ``beta-mismatch``,
-``beta-mismatch-3``) live in :mod:`contingency.drivers_extra`, registered here on import; the first three
+``beta-mismatch-3``) live in :mod:`contingency.drivers.off_model`; the first three
 move freely (``moves_freely``: ``next_state(...)`` returns a pose instead of an action index).
-
-Add your own with ``register_driver("name", factory)``; a factory takes a :class:`DriverContext` and
-returns a :class:`Driver`.
+Both are registered by name in :mod:`contingency.drivers.registry`.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -39,9 +37,6 @@ __all__ = [
     "RationalDriver",
     "AdversarialDriver",
     "PathFollowerDriver",
-    "register_driver",
-    "make_driver",
-    "available_drivers",
 ]
 
 
@@ -197,39 +192,3 @@ class PathFollowerDriver(Driver):
         t0 = self.times[0] + step * dt
         rate = (self.pose(t0 + dt)[2] - self.pose(t0)[2]) / dt
         return int(np.argmin(np.abs(np.asarray(self.model.turn_rates, dtype=float) - rate)))
-
-
-DriverFactory = Callable[[DriverContext], Driver]
-_REGISTRY: dict[str, DriverFactory] = {}
-
-
-def register_driver(name: str, factory: DriverFactory, *, overwrite: bool = False) -> None:
-    """Make ``factory(ctx) -> Driver`` available as ``name`` (to ``make_driver``, the CLI and sweeps)."""
-    if not isinstance(name, str) or not name.strip():
-        raise ValueError(f"driver name must be a non-empty string, got {name!r}")
-    if not callable(factory):
-        raise ValueError(f"driver factory for {name!r} must be callable")
-    if name in _REGISTRY and not overwrite:
-        raise ValueError(f"driver {name!r} is already registered (pass overwrite=True to replace it)")
-    _REGISTRY[name] = factory
-
-
-def available_drivers() -> list[str]:
-    """Registered driver names, sorted."""
-    return sorted(_REGISTRY)
-
-
-def make_driver(name: str, ctx: DriverContext) -> Driver:
-    """Build the driver registered as ``name``; unknown names raise ValueError listing the valid ones."""
-    if name not in _REGISTRY:
-        raise ValueError(f"unknown driver {name!r}; valid drivers: {', '.join(available_drivers())}")
-    driver = _REGISTRY[name](ctx)
-    if not callable(getattr(driver, "act", None)):
-        raise ValueError(f"driver factory {name!r} returned {type(driver).__name__}, which has no act() method")
-    return driver
-
-
-for _cls in (NoisilyRationalDriver, RationalDriver, AdversarialDriver, PathFollowerDriver):
-    register_driver(_cls.name, _cls)
-
-from contingency import drivers_extra as _drivers_extra  # noqa: E402,F401 - registers idm, late-decider, ...

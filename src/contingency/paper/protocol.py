@@ -1,4 +1,4 @@
-"""One episode of the paper's Table I protocol in the ``paper`` scene (:mod:`contingency.scenes`).
+"""One episode of the paper's Table I protocol in the ``paper`` scene (:mod:`contingency.paper.scene`).
 
 Protocol (``shared/reference-setups.md``, "Table I protocol"), paper frame (x right, y up; m, s, rad):
 the human drives its true goal's predicted path open loop (the ``path-follower`` driver); the robot
@@ -14,9 +14,9 @@ path-follower's observed actions over every model step (0.0891 s) that ends by t
 goal's branch, i.e. assumes the belief was learnt by the branch time, which is what the TTL
 guarantees for a human inside U^t. Safeguard-all never branches.
 
-Planners: ``spline-search:<policy>`` (the reference's planner, :mod:`contingency.planners.spline_search`)
+Planners: ``spline-search:<policy>`` (the reference's planner, :mod:`contingency.paper.spline_search`)
 and our CasADi optimiser under the names ``safeguard-all``, ``heuristic``, ``max-ttl`` (planning in
-highway-env's frame on :func:`~contingency.scenes.paper_geometry`, 49 steps of 8/49 s, v <= 6 m/s, a
+highway-env's frame on :func:`~contingency.paper.scene.paper_geometry`, 49 steps of 8/49 s, v <= 6 m/s, a
 goal cost instead of open-ended progress; its steering limit is highway-env's, not the spline's
 1 rad/s). Branch times: heuristic 0.3265 s; max-ttl = max(TTL_g1, TTL_g2) of ``reach``'s ``reference``
 preset at the human start and the prior (1.3362 s at threshold 0.27); ``planner_options``
@@ -40,9 +40,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from .metrics import signed_distance
-from .scenes import (GOAL_NAMES, PAPER, HighwayFramePredictor, PaperPredictor, from_highway_frame, paper_geometry,
-                     paper_model, paper_ttl_s, to_highway_frame)
+from contingency.road.footprints import signed_distance
+from contingency.paper.scene import (GOAL_NAMES, PAPER, HighwayFramePredictor, PaperPredictor, from_highway_frame,
+                                     paper_geometry, paper_model, paper_ttl_s, to_highway_frame)
 
 __all__ = ["run_paper_episode", "paper_efficiency", "paper_safety", "footprint_min_distance",
            "paper_contingency_config", "spline_config", "inverse_dynamics", "OBSERVATIONS", "OURS"]
@@ -72,7 +72,7 @@ def footprint_min_distance(robot: np.ndarray, human: np.ndarray) -> float:
 
 def paper_contingency_config(**changes):
     """Our optimiser's configuration for the paper scene (see the module docstring)."""
-    from .planners.contingency import ContingencyConfig, CostWeights
+    from contingency.planners.contingency import ContingencyConfig, CostWeights
 
     geom = paper_geometry()
     goal_h = to_highway_frame(np.array([PAPER.robot_goal]))[0]
@@ -103,12 +103,12 @@ def _planner(cfg, hv0: float, tb: float, opts: dict):
     key = (cfg.planner, hv0, tb, tuple(sorted((k, repr(v)) for k, v in opts.items())))
     if key in _PLANNERS:
         return _PLANNERS[key]
-    from .branching import FixedBranchTime, SafeguardAll
-    from .planners.registry import make_planner
+    from contingency.planners.branching import FixedBranchTime, SafeguardAll
+    from contingency.planners.registry import make_planner
 
     name = cfg.planner
     if name.startswith("spline-search"):
-        from .planners import spline_search  # noqa: F401 - registers the plug-in
+        from contingency.paper import spline_search  # noqa: F401 - registers the plug-in
 
         scfg = spline_config(name, opts)
         kw = {"predictor": PaperPredictor(hv0, scfg.prediction_grid), "config": scfg}
@@ -116,7 +116,7 @@ def _planner(cfg, hv0: float, tb: float, opts: dict):
             kw["branch_time_s"] = tb
         out = (make_planner(name, **kw), "paper")
     elif name in OURS:
-        from .planners.contingency import ContingencyPlanner
+        from contingency.planners.contingency import ContingencyPlanner
 
         # the reference snaps the branch time to the nearest waypoint; our planner rounds up (ceil):
         # hand it the snapped waypoint time (minus round-off) so that both branch at the same waypoint
@@ -136,11 +136,11 @@ def _planner(cfg, hv0: float, tb: float, opts: dict):
 
 
 def spline_config(planner: str, opts: dict):
-    """The :class:`~contingency.planners.spline_search.SplineSearchConfig` of a ``spline-search:<policy>``
+    """The :class:`~contingency.paper.spline_search.SplineSearchConfig` of a ``spline-search:<policy>``
     episode: the defaults, then ``planner_options`` ``row_config[<policy>]`` (the per-row set-up of
     ``paper_table.toml``: the reference ran its heuristic rows on other grids and another cost function
     than its max-TTL rows), then ``planner_options`` ``config`` (changes for every row, e.g. an ablation)."""
-    from .planners.spline_search import SplineSearchConfig
+    from contingency.paper.spline_search import SplineSearchConfig
 
     policy = planner.split(":", 1)[1] if ":" in planner else "max-ttl"
     rows = opts.get("row_config", {}) or {}
@@ -159,7 +159,8 @@ def spline_config(planner: str, opts: dict):
 
 def _belief_at(cfg, path: np.ndarray, t_b: float, observations: str) -> tuple[np.ndarray, int]:
     """Posterior (K,) at the branch time from the path-follower's observed actions, and the count."""
-    from .drivers import DriverContext, make_driver
+    from contingency.drivers.model import DriverContext
+    from contingency.drivers.registry import make_driver
 
     model = paper_model()
     learner = model.learner
@@ -239,8 +240,8 @@ def _brake_states(start: np.ndarray) -> np.ndarray:
 def run_paper_episode(cfg):
     """Run one Table I episode (``cfg.scene == "paper"``) and return its
     :class:`~contingency.episode.EpisodeRecord` (see the module docstring)."""
-    from .episode import EpisodeRecord
-    from .planners.base import PlannerInput
+    from contingency.episode import EpisodeRecord
+    from contingency.planners.base import PlannerInput
 
     t_start = time.perf_counter()
     opts = dict(cfg.planner_options)

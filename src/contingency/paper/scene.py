@@ -1,19 +1,16 @@
-"""Scenes of the closed-loop experiments, selected by ``EpisodeConfig.scene``.
-
-- ``highway`` (default): highway-env's ``intersection-v0`` (:mod:`contingency.world`, y down), as before.
-- ``paper``: the reference's own intersection (``shared/reference-setups.md``, "Table I protocol"), in the
-  PAPER frame (x right, y up, heading from +x towards +y; m, s, rad): world [-7.75, 7.75]^2, four
-  4.1 m x 4.1 m corner blocks (padded 0.25 m as obstacles), roads |x| < 3.65 and |y| < 3.65, lane
-  centres at +-1.83 m (lane width 3.66 m). Robot start (-6, -1.83, 0), goal (1.83, 6.5, pi/2) (a left
-  turn into the north arm); human start (6, 1.83, pi), g1 = "straight" to (-6.5, 1.83, pi), g2 =
-  "left" to (-1.83, -6.5, -pi/2). Both cars are 1.2 m circles for the paper's metrics; plans are 8 s
-  of 50 waypoints (dt 8/49 s).
+"""The paper scene (``EpisodeConfig.scene = "paper"``): the reference's own intersection ("Table I
+protocol"), in the PAPER frame (x right, y up, heading from +x towards +y; m, s, rad): world
+[-7.75, 7.75]^2, four 4.1 m x 4.1 m corner blocks (padded 0.25 m as obstacles), roads |x| < 3.65 and
+|y| < 3.65, lane centres at +-1.83 m (lane width 3.66 m). Robot start (-6, -1.83, 0), goal
+(1.83, 6.5, pi/2) (a left turn into the north arm); human start (6, 1.83, pi), g1 = "straight" to
+(-6.5, 1.83, pi), g2 = "left" to (-1.83, -6.5, -pi/2). Both cars are 1.2 m circles for the paper's
+metrics; plans are 8 s of 50 waypoints (dt 8/49 s).
 
 The paper scene is not simulated in highway-env: the reference protocol is an open-loop playback of
 waypoints (the human drives its predicted path, the robot its committed plan), so a simulator would
 only add its own vehicle dynamics between the waypoints and change the metrics. Its road is still the
 same four-way intersection as highway-env's: :func:`paper_geometry` gives the
-:class:`~contingency.geometry.IntersectionGeometry` (highway-env's lane layout, lane width 3.66 m,
+:class:`~contingency.road.geometry.IntersectionGeometry` (highway-env's lane layout, lane width 3.66 m,
 approaches ending at the blocks) that our CasADi planner plans on, and :func:`to_highway_frame` /
 :func:`from_highway_frame` map the paper frame onto highway-env's (a reflection: x_h = -y_p,
 y_h = -x_p, heading_h = -(heading_p + pi/2)), which puts the robot on highway-env's south approach
@@ -30,15 +27,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import IntersectionGeometry
+from contingency.road.geometry import IntersectionGeometry
 
 __all__ = [
-    "SCENES", "PaperScene", "PAPER", "paper_geometry", "to_highway_frame", "from_highway_frame",
+    "PaperScene", "PAPER", "paper_geometry", "to_highway_frame", "from_highway_frame",
     "obstacle_reward", "human_prediction", "human_predictions", "paper_ttl_s", "PaperPredictor",
     "HighwayFramePredictor", "GOAL_NAMES",
 ]
 
-SCENES = ("highway", "paper")
 GOAL_NAMES = ("straight", "left")  # = the reference's g1, g2
 
 
@@ -140,7 +136,7 @@ def from_highway_frame(poses: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------- predictions and TTL
 @functools.lru_cache(maxsize=64)
 def _prediction(goal: str, human_speed: float, grid: int) -> np.ndarray:
-    from .planners.spline_search import single_spline_search
+    from contingency.paper.spline_search import single_spline_search
 
     if goal not in GOAL_NAMES:
         raise ValueError(f"goal must be one of {GOAL_NAMES}, got {goal!r}")
@@ -216,7 +212,7 @@ _MODELS: dict = {}
 
 def paper_model():
     """``reach``'s ``reference`` intersection model (paper frame), built once per process."""
-    from contingency.human_model import load_human_model
+    from contingency.human.model import load_human_model
 
     return load_human_model(None, preset="reference")
 

@@ -1,6 +1,6 @@
-"""Simulated humans the ``reach`` analysis did NOT assume (registered in :mod:`contingency.drivers`).
+"""Simulated humans the ``reach`` analysis did NOT assume (registered in :mod:`contingency.drivers.registry`).
 
-Every built-in driver of :mod:`contingency.drivers` draws its actions from the robot's own model. These
+Every driver of :mod:`contingency.drivers.model` draws its actions from the robot's own model. These
 do not:
 
 - ``idm``: highway-env's own ``IDMVehicle`` (intelligent driver model + highway-env's lane-following
@@ -30,7 +30,7 @@ do not:
 The first three move freely (``moves_freely = True``): they answer ``next_state(x_h, b, k, robot_state)``
 with the human's pose (x, y, phi) one model step later, which the world plays back
 (``IntersectionWorld.advance`` with a pose); the robot observes only that pose
-(:class:`contingency.belief.BeliefTracker`). Frame: highway-env intersection frame (x right, y down);
+(:class:`contingency.human.belief.BeliefTracker`). Frame: highway-env intersection frame (x right, y down);
 m, s, rad.
 """
 
@@ -42,7 +42,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from contingency.drivers import Driver, register_driver
+from contingency.drivers.model import Driver
 
 __all__ = [
     "MotionDriver",
@@ -105,7 +105,7 @@ class MotionDriver(Driver):
 
 # ---- path following (late-decider, lane-drift) ----------------------------------------------------------
 def _human_routes():
-    from contingency.geometry import IntersectionGeometry
+    from contingency.road.geometry import IntersectionGeometry
 
     return IntersectionGeometry().human_routes()
 
@@ -209,7 +209,7 @@ class IDMDriver(MotionDriver):
         from highway_env.vehicle.behavior import IDMVehicle
         from highway_env.vehicle.kinematics import Vehicle
 
-        from contingency.world import make_intersection_network
+        from contingency.sim.world import make_intersection_network
 
         road = Road(network=make_intersection_network(), np_random=np.random.default_rng(self.ctx.seed),
                     record_history=False)
@@ -281,11 +281,3 @@ class BetaMismatch3Driver(BetaMismatchDriver):
 
     name = "beta-mismatch-3"
     human_beta = 3.0
-
-
-def _register() -> None:
-    for cls in (IDMDriver, LateDeciderDriver, LaneDriftDriver, BetaMismatchDriver, BetaMismatch3Driver):
-        register_driver(cls.name, cls)
-
-
-_register()

@@ -21,9 +21,10 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from contingency.outputs import cli_error
-from contingency.paper_values import PAPER_PLANNER_LABELS, paper_row
-from contingency.store import EpisodeStore, StoredEpisode, code_version
+from contingency.report.outputs import cli_error
+from contingency.report.plots import plot_efficiency_vs_safety
+from contingency.paper.values import PAPER_PLANNER_LABELS, paper_row
+from contingency.sweep.store import EpisodeStore, StoredEpisode, code_version
 
 __all__ = [
     "ROW_KEYS",
@@ -34,7 +35,6 @@ __all__ = [
     "to_markdown",
     "breakdown_markdown",
     "to_csv",
-    "plot_efficiency_vs_safety",
     "write_outputs",
     "add_table_arguments",
     "table_command",
@@ -145,7 +145,7 @@ def aggregate(
             "paper_efficiency_std_m": paper.efficiency_std_m if paper else None,
             "paper_safety_mean_m": paper.safety_mean_m if paper else None,
             "paper_safety_std_m": paper.safety_std_m if paper else None,
-            # where the guarantee holds (episode records of contingency.belief; None = not recorded)
+            # where the guarantee holds (episode records of contingency.human.belief; None = not recorded)
             "inside_ut_share_mean": float(np.mean(ins)) if ins else None,
             "guarantee_held_rate": (sum(held) / len(held)) if held else None,
             "guarantee_determined": len(held),
@@ -336,37 +336,6 @@ def to_csv(table: Mapping[str, Any]) -> str:
     return buf.getvalue()
 
 
-def plot_efficiency_vs_safety(table: Mapping[str, Any], path: str | Path) -> Path:
-    """Efficiency (x) vs safety (y) per planner and prior, ours filled, the paper's hollow."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    markers = {"n/a": "s", "correct": "o", "incorrect": "v", "uniform": "D"}
-    planners = list(dict.fromkeys(r["planner"] for r in table["rows"]))
-    colors = {p: f"C{i}" for i, p in enumerate(planners)}
-    fig, ax = plt.subplots(figsize=(9, 5))
-    for r in table["rows"]:
-        c, m = colors[r["planner"]], markers.get(r["prior"], "P")
-        if r["efficiency_mean_m"] is not None:
-            ax.errorbar(r["efficiency_mean_m"], r["safety_mean_m"], xerr=r["efficiency_std_m"],
-                        yerr=r["safety_std_m"], fmt=m, color=c, ms=8, capsize=2, elinewidth=0.8,
-                        ecolor=matplotlib.colors.to_rgba(c, 0.3), label=f"{r['planner']} / {r['prior']}")
-        if r["paper_efficiency_mean_m"] is not None:
-            ax.plot(r["paper_efficiency_mean_m"], r["paper_safety_mean_m"], m, mfc="none", mec=c, ms=10, mew=1.5)
-    ax.axhline(0.0, color="k", lw=0.8, ls="--")
-    ax.set_xlim(left=0.0)
-    ax.text(0.0, 0.0, " overlap (collision) below", va="top", fontsize=8)
-    ax.set_xlabel("efficiency: final distance to the robot's goal [m] (lower is better)")
-    ax.set_ylabel("safety: min signed distance between cars [m]")
-    ax.set_title("ours (filled, mean ± std) vs paper Table I (hollow)")
-    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
-    from contingency.outputs import save_figure
-
-    return save_figure(fig, path, dpi=120)
-
-
 def write_outputs(table: Mapping[str, Any], out: str | Path) -> dict[str, Path]:
     """Write table.md, table.csv, table.json and efficiency_vs_safety.png into ``out``."""
     out = Path(out)
@@ -412,14 +381,14 @@ def table_command(args: argparse.Namespace) -> int:
 
     paper = getattr(args, "scene", "highway") == "paper"
     if paper and args.config is None:
-        from contingency.paper_table import default_paper_config
+        from contingency.paper.table import default_paper_config
 
         args.config = default_paper_config()
     default = "paper_table" if paper else ("driving_table_quick" if args.quick else "driving_table")
     out = args.out or Path("results") / default
     args.out = out
     try:
-        from contingency.outputs import check_output_dir
+        from contingency.report.outputs import check_output_dir
 
         if args.from_store:
             spec = spec_from_args(args)
@@ -451,7 +420,7 @@ def table_command(args: argparse.Namespace) -> int:
         return 2
     table["store"] = str(store_path)
     table["code_version"] = code_version()
-    if paper:  # the paper scene's rows, markdown and plot (contingency.paper_table)
+    if paper:  # the paper scene's rows, markdown and plot (contingency.paper.table)
         return _paper_outputs(table, episodes, out, args.json)
     paths = write_outputs(table, out)
     if args.json:
@@ -464,7 +433,7 @@ def table_command(args: argparse.Namespace) -> int:
 
 def _paper_outputs(table: dict, episodes: Sequence[StoredEpisode], out: Path, as_json: bool) -> int:
     """``--scene paper``: rows per (planner, branch policy, prior) with the paper's values beside ours."""
-    from contingency.paper_table import paper_markdown, paper_rows, planner_comparison, plot_paper_table
+    from contingency.paper.table import paper_markdown, paper_rows, planner_comparison, plot_paper_table
 
     table["scene"] = "paper"
     table["rows"] = paper_rows(table["rows"], episodes)

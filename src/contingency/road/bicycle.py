@@ -21,16 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from .geometry import NUMPY_OPS
-
-# the collision shapes moved to contingency.footprints; their names stay importable from here
-from .footprints import (  # noqa: F401 (re-exports)
-    VEHICLE_LENGTH,
-    VEHICLE_WIDTH,
-    CapsuleFootprint,
-    DiscFootprint,
-    collision_clearance,
-)
+from contingency.road.geometry import NUMPY_OPS
+from contingency.road.footprints import VEHICLE_LENGTH
 
 
 def bicycle_step(state: Any, control: Any, dt: float, substeps: int = 1,

@@ -15,8 +15,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .paper_values import paper_row
-from .store import StoredEpisode
+from contingency.paper.values import paper_row
+from contingency.sweep.store import StoredEpisode
 
 __all__ = ["split_planner", "paper_rows", "planner_comparison", "paper_markdown", "plot_paper_table",
            "default_paper_config", "AGREEMENT_FLOOR_M"]
@@ -169,6 +169,6 @@ def plot_paper_table(table: Mapping[str, Any], path: str | Path) -> Path:
     ax.set_title("paper scene: spline-search (filled), ours (open), paper Table I (large hollow, arrow -> ours)",
                  fontsize=9)
     ax.legend(fontsize=6.5, loc="center left", bbox_to_anchor=(1.01, 0.5))
-    from contingency.outputs import save_figure
+    from contingency.report.outputs import save_figure
 
     return save_figure(fig, path, dpi=120)

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["ObservationNoise", "Observation", "BeliefTracker", "U_T_TOL", "human_in_goal"]
+__all__ = ["ObservationNoise", "Observation", "BeliefTracker", "U_T_TOL"]
 
 U_T_TOL = 1e-12
 """Tolerance of the ``U^t`` membership test (the adversarial driver's legality check uses the same)."""
@@ -197,5 +197,3 @@ class BeliefTracker:
             "observed_action_likelihoods": [o.likelihood_true for o in obs],
         }
 
-
-from contingency.human_model import in_goal as human_in_goal  # noqa: E402  (the one goal-region test)
