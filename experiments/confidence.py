@@ -23,7 +23,7 @@ import numpy as np
 import reach
 from reach.scenarios.indoor import GridWorld, OccupancyMap, beta_likelihood, pedestrian_system
 
-#: The paper's and the reference code's numbers (see ../shared/reference-setups.md, use case B).
+#: The paper's and the reference code's numbers (see docs/reference.md, use case B).
 PAPER = {"ttl_min_s": 0.9, "ttl_max_s": 2.72, "n_map_states": 1010,
          "ttl_by_prior_reference_code": {"0.1": 1.818, "0.5": 0.9091}}
 

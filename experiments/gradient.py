@@ -22,7 +22,7 @@ import reach
 from reach.scenarios.gradient import MaxEntGradientLearner, gradient_system, reward_features, weight_q_values
 from reach.scenarios.indoor import GridWorld, OccupancyMap, greedy_path
 
-#: The paper's numbers (Sec. V-D, Fig. 6; see ../shared/reference-setups.md, use case D).
+#: The paper's numbers (Sec. V-D, Fig. 6; see docs/reference.md, use case D).
 PAPER = {"w0=0.9 -> w*=0.1 (s)": 4.7, "w0=0.25 -> any w* (s, upper bound)": 2.2, "horizon_s": 7.1605}
 REFERENCE_W_NODES = (0.0, 0.5, 0.98)
 

@@ -297,7 +297,7 @@ def cmd_plot(args) -> int:
 
 def cmd_cache(args) -> int:
     """``reach cache info|clear``: the on-disk cache's folder, entries and sizes."""
-    from .cache import cache_info, clear_cache, human_bytes
+    from .scenarios.cache import cache_info, clear_cache, human_bytes
 
     if args.action == "info":
         info = cache_info()

@@ -1,6 +1,6 @@
 """One episode of the paper's Table I protocol in the ``paper`` scene (:mod:`contingency.paper.scene`).
 
-Protocol (``shared/reference-setups.md``, "Table I protocol"), paper frame (x right, y up; m, s, rad):
+Protocol (``docs/reference.md``, "Table I protocol"), paper frame (x right, y up; m, s, rad):
 the human drives its true goal's predicted path open loop (the ``path-follower`` driver); the robot
 plans ONCE at t = 0 from (-6, -1.83, 0, v0) with the prior as its belief, executes the shared
 segment, and at the branch waypoint takes the branch of the argmax posterior (first goal on a tie);

@@ -1,7 +1,7 @@
 """``spline-search``: the reference's own planner (brute force over cubic splines) as a plug-in.
 
 A specification-level reimplementation of the planner behind the paper's Table I (see
-``shared/reference-setups.md``, "Table I protocol"), vectorised with NumPy. Frame: the PAPER frame of
+``docs/reference.md``, "Table I protocol"), vectorised with NumPy. Frame: the PAPER frame of
 :mod:`contingency.paper.scene` (x right, y up), m, s, rad; it plans in the ``paper`` scene only.
 
 Spline (start (x0, y0, th0, v0) -> end (xg, yg, thg, vg) over ``T`` s, ``n`` waypoints): a cubic

@@ -1,7 +1,7 @@
 """Table I of Bajcsy et al., "Analyzing Human Models that Adapt Online" (ICRA 2021), as data.
 
 Values are mean (std) over initial conditions and true goals, as transcribed in
-``shared/reference-setups.md`` (use case A). Efficiency is the robot's final distance to its
+``docs/reference.md`` (use case A). Efficiency is the robot's final distance to its
 goal (lower is better); safety is the minimum distance between the two cars (negative means
 the footprints overlap, i.e. a collision). The paper has no ``adaptive-ttl`` row.
 """

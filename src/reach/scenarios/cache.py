@@ -1,10 +1,11 @@
-"""The on-disk cache of Q tables and solutions: where it lives and how an entry is written atomically."""
+"""The on-disk cache of Q tables and solutions: where it lives, how an entry is written atomically, and
+what is in it (``reach cache info|clear``: only files this project writes are listed or removed)."""
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-__all__ = ["cache_dir", "publish", "unique_tmp"]
+__all__ = ["cache_dir", "publish", "unique_tmp", "KINDS", "cache_folder", "cache_entries", "cache_info", "clear_cache"]
 
 
 def publish(solution, path: Path) -> None:
@@ -28,3 +29,78 @@ def cache_dir() -> Path:
     d = Path(os.environ.get("REACH_CACHE_DIR", Path.home() / ".cache" / "reach"))
     d.mkdir(parents=True, exist_ok=True)
     return d
+
+#: Entry kinds: file-name prefix -> description. ``tmp``: partial files left by a killed writer.
+KINDS: dict[str, str] = {
+    "Q": "human-model Q tables (value iteration), intersection-Q-*.npy",
+    "V": "grid value functions, one per goal, intersection-V-*.npz",
+    "H": "belief-free margin values (solve_margin), intersection-H-*.npz",
+    "hit": "first-hit / arrival maps of the three-goal solve, intersection-hit-*.npz",
+    "tmp": "partial files of an interrupted write, intersection-*.tmp",
+}
+
+
+def cache_folder() -> Path:
+    """The cache folder (not created)."""
+    return Path(os.environ.get("REACH_CACHE_DIR", Path.home() / ".cache" / "reach"))
+
+
+def _kind(name: str) -> str | None:
+    if not name.startswith("intersection-"):
+        return None
+    if name.endswith(".tmp"):
+        return "tmp"
+    for kind, ext in (("Q", ".npy"), ("V", ".npz"), ("H", ".npz"), ("hit", ".npz")):
+        if name.startswith(f"intersection-{kind}-") and name.endswith(ext):
+            return kind
+    return None
+
+
+def cache_entries(folder: Path | None = None) -> list[tuple[str, Path, int]]:
+    """``(kind, path, size in bytes)`` of every file of this project in the cache folder."""
+    folder = cache_folder() if folder is None else Path(folder)
+    if not folder.is_dir():
+        return []
+    out = []
+    for p in sorted(folder.iterdir()):
+        kind = _kind(p.name)
+        if kind is not None and p.is_file() and not p.is_symlink():
+            out.append((kind, p, p.stat().st_size))
+    return out
+
+
+def cache_info(folder: Path | None = None) -> dict:
+    """``{"folder", "exists", "total_bytes", "files", "kinds": {kind: {"files", "bytes", "what"}}}``."""
+    folder = cache_folder() if folder is None else Path(folder)
+    kinds = {k: {"files": 0, "bytes": 0, "what": w} for k, w in KINDS.items()}
+    for kind, _p, size in cache_entries(folder):
+        kinds[kind]["files"] += 1
+        kinds[kind]["bytes"] += size
+    return {"folder": str(folder), "exists": folder.is_dir(),
+            "files": sum(v["files"] for v in kinds.values()),
+            "total_bytes": sum(v["bytes"] for v in kinds.values()), "kinds": kinds}
+
+
+def clear_cache(kinds: tuple[str, ...] | None = None, folder: Path | None = None,
+                dry_run: bool = False) -> tuple[int, int]:
+    """Remove the entries of ``kinds`` (default: all); returns (files, bytes) removed (or, with
+    ``dry_run``, that would be)."""
+    if kinds is not None:
+        bad = [k for k in kinds if k not in KINDS]
+        if bad:
+            raise ValueError(f"--kind must be one of {', '.join(KINDS)}, got {', '.join(bad)}")
+    n = size = 0
+    for kind, p, s in cache_entries(folder):
+        if kinds is None or kind in kinds:
+            if not dry_run:
+                p.unlink(missing_ok=True)
+            n, size = n + 1, size + s
+    return n, size
+
+
+def human_bytes(n: int) -> str:
+    """``n`` bytes as B / KB / MB / GB (powers of 1000, one decimal)."""
+    for unit, f in (("GB", 1e9), ("MB", 1e6), ("KB", 1e3)):
+        if n >= f:
+            return f"{n / f:.1f} {unit}"
+    return f"{n} B"

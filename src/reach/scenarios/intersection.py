@@ -52,7 +52,7 @@ def _code_version() -> str:
 
 CACHE_VERSION = _code_version()
 
-# Published worst-case TTLs (s) of the reference code, uThresh 0.27 (reference-setups.md).
+# Published worst-case TTLs (s) of the reference code, uThresh 0.27 (docs/reference.md).
 REFERENCE_TTL_S = {0.2: {"g1": 0.7126, "g2": 1.3362}, 0.5: {"g1": 0.5345, "g2": 1.3362},
                    0.8: {"g1": 0.2672, "g2": 1.3362}}
 
