@@ -25,7 +25,7 @@ _C = "episode.planner_options.config"  # changes applied on top of every row's s
 VARIANTS: dict[str, list[str]] = {
     # the shipped per-row set-up (paper_table.toml's row_config: the reference's heuristic and max-TTL runs)
     "default": [],
-    # the set-up before issue 11b: one configuration for every row (the planner's defaults, 25 x 25 grids
+    # the older set-up: one configuration for every row (the planner's defaults, 25 x 25 grids
     # anchored at the start, goal term on every waypoint, exact rewards), the reach prefilter and the
     # belief from the path-follower's model-step actions
     "previous-setup": ["episode.planner_options.row_config={}", f"{_C}={{reach_prefilter=true}}",

@@ -1,4 +1,4 @@
-"""Figure for issue 14 (three-way intent): the contingency tree of one episode at t = 0 (shared segment, one
+"""Three-way intent figure: the contingency tree of one episode at t = 0 (shared segment, one
 branch per goal: straight / left / right), the route predictions it avoids, and the human's actual path
 (rational right-turner), with the max-ttl branch time from reach's ``highway-3way`` analysis.
 

@@ -1,4 +1,4 @@
-"""Benchmark of exact point TTLs and point queries (issue 10): prints ONE JSON object.
+"""Benchmark of exact point TTLs and point queries: prints ONE JSON object.
 
 Cases: the ``highway`` preset (6 m/s human, 40 steps of 0.1 s, worst case over U^t = {u : P >= 0.27},
 target b >= 0.9), both goals, priors 0.2 / 0.5 / 0.8, from the lane start (-2, -25) and off the lane

@@ -1,4 +1,4 @@
-"""Speed benchmark of the reach backward solver (issue 2, "Speed"): prints ONE JSON object.
+"""Speed benchmark of the reach backward solver: prints ONE JSON object.
 
 Workload: a Dubins human (x, y bounded, heading periodic) watched by a log-odds Bayes learner over two
 goals with a Boltzmann likelihood, 3 turn-rate controls, 20 steps, worst case (``max``) over the
@@ -163,7 +163,7 @@ def child(shape, steps) -> dict:
 
 
 def child_three_way(quick: bool) -> dict:
-    """Issue 14: the ``highway-3way`` 5-D solve (x, y, heading, two log-odds) of one goal by the compact
+    """The ``highway-3way`` 5-D solve (x, y, heading, two log-odds) of one goal by the compact
     solver with the preset's scheme (arrival times), warm (numba compiled, Q tables cached), in this
     process; then the generic ``reach.solve`` and the compact value scheme on a small 5-D grid (both fit
     in memory there) for a same-run ratio, and the arrival scheme's time over the value scheme's there."""
@@ -330,7 +330,7 @@ def main(argv=None) -> dict:
         out["big_solve_s_cold_cached"] = bigres["solve_s"]
         out["big_backups_per_s"] = bigres["backups"] / bigres["loop_s"]
 
-    if not args.no_three_way:  # issue 14: its own process (peak RSS of the 5-D solve alone)
+    if not args.no_three_way:  # its own process (peak RSS of the 5-D solve alone)
         cmd = [sys.executable, __file__, "--child-three-way"] + (["--quick"] if args.quick else [])
         res = subprocess.run(cmd, capture_output=True, text=True, check=True)
         tw = json.loads(res.stdout.strip().splitlines()[-1])

@@ -14,7 +14,7 @@ from contingency.drivers.registry import available_drivers
 __all__ = ["EpisodeConfig", "GOALS", "GOALS_3WAY", "EXECUTIONS", "TTL_PLANNERS"]
 
 GOALS = ("straight", "left")
-GOALS_3WAY = ("straight", "left", "right")  # EpisodeConfig(goals=GOALS_3WAY): three-way intent (issue 14)
+GOALS_3WAY = ("straight", "left", "right")  # EpisodeConfig(goals=GOALS_3WAY): three-way intent
 EXECUTIONS = ("receding", "commit")
 TTL_PLANNERS = ("max-ttl", "adaptive-ttl")
 """Planners whose branch time is the worst-case TTL (``branch_time_used_s``, ``guarantee_held``)."""

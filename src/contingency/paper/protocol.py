@@ -9,7 +9,7 @@ reference's analysis script did (``observations="waypoints"``, the default: one 
 the human's path between waypoints 0 .. k_b - 1, the control by the reference's inverse dynamics, in
 which any heading change counts as a full turn, see :func:`inverse_dynamics`), or from the
 path-follower's observed actions over every model step (0.0891 s) that ends by the branch time
-(``"model-steps"``, the default before issue 11), or from one step ending at the branch time
+(``"model-steps"``), or from one step ending at the branch time
 (``"one"``), or not at all (``"none"``: the prior); ``"true-goal"`` (an ablation) takes the true
 goal's branch, i.e. assumes the belief was learnt by the branch time, which is what the TTL
 guarantees for a human inside U^t. Safeguard-all never branches.

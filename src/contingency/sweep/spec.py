@@ -14,7 +14,7 @@ from typing import Any, Iterable, Mapping
 __all__ = ["GOALS", "GOALS_3WAY", "NA_PRIOR", "SweepSpec", "apply_overrides", "load_spec", "default_config_path"]
 
 GOALS = ("straight", "left")
-GOALS_3WAY = ("straight", "left", "right")  # scene.goals = [...]: three-way intent (issue 14)
+GOALS_3WAY = ("straight", "left", "right")  # scene.goals = [...]: three-way intent
 NA_PRIOR = "n/a"
 _RESERVED = ("planner", "goal", "prior", "driver", "seed")
 _TOP_KEYS = {

@@ -468,7 +468,7 @@ def ttl_oracle(model: IntersectionModel, strategy: str = "max", threshold: float
     return TTLOracle(model, strategy, threshold, confidence, cache, exact, max_nodes)
 
 
-# ---- validation against exact enumeration (issue 10) ----------------------------------------------
+# ---- validation against exact enumeration --------------------------------------------------------
 # Where the human really drives, per preset: (x range m, y range m, heading centre rad, heading
 # half-width rad, b(g1) range). highway: the approach lane x in [-4, 0] m, 2-13 m before the junction;
 # reference/default: the approach lane of the paper's scene (y in [0, 3.66] m, westbound) near the start.
