@@ -6,6 +6,8 @@ replanning every control period (default) or the plan-once contingency protocol
 (:mod:`contingency.episode`).
 ``contingency table``: the driving results table (implemented in :mod:`contingency.report.table`, imported only
 when that subcommand is used).
+``contingency list planners|drivers|scenes``: the registered names, one line each.
+``--import MODULE`` (run, table, list) imports a plug-in first; the current folder is searched.
 Bad input prints ``error: ...`` (naming the valid choices) and exits with status 2, without a traceback.
 """
 
@@ -13,26 +15,61 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from typing import Sequence
 
-__all__ = ["main", "build_parser"]
+from reach.cli import HelpFormatter
+
+__all__ = ["main", "build_parser", "import_plugins"]
+
+SCENES = {"highway": "highway-env's intersection-v0 road (x right, y down); the default",
+          "paper": "the paper's own intersection and Table I protocol (paper frame, x right, y up)"}
 
 
-def _add_run_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--planner", required=True, help="planner name (see `contingency run --list`)")
+def _add_import_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
+                   help="import this plug-in module first (repeatable; the current folder is searched), "
+                        "e.g. --import my_planner for ./my_planner.py")
+
+
+def import_plugins(modules: Sequence[str]) -> None:
+    """Import plug-in modules by name (they register planners/drivers); the current folder is searched
+    after the installed packages. ValueError naming the module if one cannot be imported."""
+    from contingency.sweep.runners import import_modules
+
+    try:
+        import_modules(modules)
+    except ValueError as exc:
+        raise ValueError(str(exc).replace("imports: ", "--import: ", 1)) from None
+
+
+def _names(kind: str) -> str:
+    """Registered names for --help (imports the registries: only when help is asked for)."""
+    if kind == "planners":
+        from contingency.planners import available_planners
+        return ", ".join(available_planners())
+    from contingency.drivers.registry import available_drivers
+    return ", ".join(available_drivers())
+
+
+def _add_run_arguments(p: argparse.ArgumentParser, helping: bool = False) -> None:
+    planners = f": one of {_names('planners')} or a plug-in's" if helping else ""
+    drivers = f": one of {_names('drivers')} or a plug-in's" if helping else ""
+    p.add_argument("--planner", required=True,
+                   help=f"planner name{planners} (`contingency list planners`)")
     p.add_argument("--goal", required=True, choices=("straight", "left", "right"),
                    help="the human's true goal (right: three hypotheses, see --goals)")
     p.add_argument("--prior", type=float, default=None,
                    help='prior b("straight"), in (0, 1) (three goals: the rest split equally); '
                         'required unless --belief is given')
-    p.add_argument("--goals", choices=("straight,left", "straight,left,right"), default=None,
-                   help="the hypotheses (default straight,left; straight,left,right with --goal right "
-                        "or a three-number --belief)")
+    p.add_argument("--goals", choices=("straight,left", "straight,left,right"), default=None, metavar="GOALS",
+                   help="the hypotheses: straight,left or straight,left,right (default straight,left; "
+                        "straight,left,right with --goal right or a three-number --belief)")
     p.add_argument("--belief", default=None, metavar="B1,B2[,B3]",
                    help="the full initial belief over --goals, comma-separated, each in (0, 1), summing to 1 "
                         "(instead of --prior)")
-    p.add_argument("--driver", required=True, help="simulated human driver name")
+    p.add_argument("--driver", required=True, help=f"simulated human driver{drivers} (`contingency list drivers`)")
     p.add_argument("--seed", required=True, type=int, help="episode seed (integer >= 0)")
     p.add_argument("--robot-speed", type=float, default=6.0, help="robot initial speed, m/s (default 6)")
     p.add_argument("--human-speed", type=float, default=None, help="human speed, m/s (default: the model's)")
@@ -46,6 +83,7 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--video", default=None, metavar="OUT.gif", help="write an animated GIF of the episode")
     p.add_argument("--json", action="store_true", help="print the record as one JSON object")
     p.add_argument("--traces", action="store_true", help="with --json: include per-step states and actions")
+    _add_import_argument(p)
 
 
 def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
@@ -53,14 +91,23 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="contingency",
         description="Contingency planning at a highway-env intersection against simulated human drivers.",
+        formatter_class=HelpFormatter,
     )
-    sub = parser.add_subparsers(dest="command", metavar="{run,table}")
-    run = sub.add_parser("run", help="run one closed-loop episode and print its record",
-                         description="Run one closed-loop episode and print its record.")
-    _add_run_arguments(run)
-    table = sub.add_parser("table", help="run the sweep and print the driving results table",
-                           description="Run (or resume) the sweep and print the driving results table.")
+    sub = parser.add_subparsers(dest="command", metavar="{run,table,list}")
     args = list(sys.argv[1:] if argv is None else argv)
+    helping = "-h" in args or "--help" in args
+    run = sub.add_parser("run", help="run one closed-loop episode and print its record",
+                         description="Run one closed-loop episode and print its record. Frame: highway-env's "
+                                     "intersection (x right, y down); m, s, m/s.", formatter_class=HelpFormatter)
+    _add_run_arguments(run, helping=helping and args[:1] == ["run"])
+    table = sub.add_parser("table", help="run the sweep and print the driving results table",
+                           description="Run (or resume) the sweep and print the driving results table.",
+                           formatter_class=HelpFormatter)
+    lst = sub.add_parser("list", help="the registered planners, drivers or scenes, one line each",
+                         description="The registered planners, drivers or scenes, one line each "
+                                     "(with --import, a plug-in's too).", formatter_class=HelpFormatter)
+    lst.add_argument("what", choices=("planners", "drivers", "scenes"), help="what to list")
+    _add_import_argument(lst)
     positional = [a for a in args if not a.startswith("-")]
     if positional[:1] == ["table"]:
         from contingency.report.table import add_table_arguments
@@ -135,6 +182,32 @@ def _hypotheses(args: argparse.Namespace) -> tuple[tuple, tuple | None, float]:
     return goals, belief, prior
 
 
+def _list(args: argparse.Namespace) -> int:
+    """``contingency list planners|drivers|scenes``: name and one line each."""
+    if args.what == "scenes":
+        rows = list(SCENES.items())
+    elif args.what == "planners":
+        import contingency.paper.spline_search  # noqa: F401 - registers the paper's planner
+        from contingency.planners.registry import available_planners, planner_description, returns_contingency_plan
+
+        rows = [(n, planner_description(n) + ("" if returns_contingency_plan(n) is not False
+                                              else "" if "receding" in planner_description(n)
+                                              else " (no plan: receding execution only)"))
+                for n in available_planners()]
+    else:
+        from contingency.drivers.registry import available_drivers
+        from contingency.drivers.registry import _REGISTRY
+
+        def doc(n: str) -> str:
+            d = " ".join((getattr(_REGISTRY[n], "__doc__", None) or "").strip().split("\n\n", 1)[0].split())
+            return d.replace("``", "").split(". ", 1)[0].rstrip(".")  # the first sentence
+        rows = [(n, doc(n)) for n in available_drivers()]
+    width = max(len(n) for n, _ in rows)
+    for n, d in rows:
+        print(f"{n:<{width}}  {d}".rstrip())
+    return 0
+
+
 def _run(args: argparse.Namespace) -> int:
     from contingency.episode import EpisodeConfig, run_episode
     from contingency.report.outputs import cli_error
@@ -184,8 +257,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
+    try:
+        import_plugins(getattr(args, "imports", None) or [])
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     if args.command == "run":
         return _run(args)
+    if args.command == "list":
+        return _list(args)
     from contingency.report.table import table_command
 
     try:

@@ -28,7 +28,7 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
         if ("(default" in text or "; default" in text or action.default is None
-                or action.default is argparse.SUPPRESS or isinstance(action.default, bool)
+                or action.default is argparse.SUPPRESS or isinstance(action.default, bool) or action.default == []
                 or not action.option_strings):
             return text
         return f"{text} (default: %(default)s)"

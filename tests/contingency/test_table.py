@@ -119,7 +119,7 @@ def test_markdown_and_csv():
                          _ep("b", "max-ttl", "uniform", 3.0, -0.5, True),
                          _ep("c", "boom", "correct", 0, 0, False, ok=False)], missing=2)
     md = to_markdown(table)
-    assert "| max-ttl (Max TTL) | uniform | 2 | 2.00 m (1.41) | 3.42 m (3.13) | 0.00 m (0.71) " \
+    assert "| max-ttl | uniform | 2 | 2.00 m (1.41) | 3.42 m (3.13) | 0.00 m (0.71) " \
            "| 0.55 m (0.77) | 50% | 50% | 4.00 s | 0 |" in md
     assert "1 failed episode(s), 2 not run yet." in md and "RuntimeError: x" in md
     rows = list(csv.DictReader(io.StringIO(to_csv(table))))

@@ -27,10 +27,11 @@ def get_oracle(model, **kw: Any):
 
 def build_planner(cfg: EpisodeConfig, model, oracle_factory):
     """``make_planner(cfg.planner, **options)``, adding ``oracle``/``model`` if the factory takes them."""
-    from contingency.planners.registry import _REGISTRY, available_planners, make_planner
+    from contingency.planners.registry import _REGISTRY, available_planners, check_execution, make_planner
 
     if cfg.planner not in available_planners():
         raise ValueError(f"unknown planner {cfg.planner!r}; valid planners: {', '.join(available_planners())}")
+    check_execution(cfg.planner, cfg.execution)
     kw = dict(cfg.planner_options)
     try:
         params = inspect.signature(_REGISTRY[cfg.planner]).parameters
@@ -45,7 +46,12 @@ def build_planner(cfg: EpisodeConfig, model, oracle_factory):
         kw["oracle"] = oracle_factory()
     if "model" in params and "model" not in kw and not takes_kwargs:
         kw["model"] = model
-    return make_planner(cfg.planner, **kw)
+    planner = make_planner(cfg.planner, **kw)
+    if cfg.execution == "commit" and getattr(planner, "returns_contingency_plan", None) is False:
+        from contingency.planners.registry import COMMIT_NEEDS_PLAN
+
+        raise ValueError(COMMIT_NEEDS_PLAN.format(name=cfg.planner))
+    return planner
 
 
 BELIEF_EPS = 1e-9

@@ -141,7 +141,7 @@ class BoltzmannDubinsPredictor:
     """Most-likely-action rollout of ``reach``'s intersection model, per goal.
 
     ``model`` needs ``.dt`` (s), ``.goal_names``, ``.step(x (N,3), u (N,) int) -> (N,3)`` and
-    ``.likelihood(x (N,3)) -> (N, n_u, n_goals)`` (see docs/architecture.md, "Interfaces"). At each model step the
+    ``.likelihood(x (N,3)) -> (N, n_u, n_goals)`` (see docs/architecture.md, Interfaces). At each model step the
     action ``argmax_u P(u | x, g)`` is taken (ties -> lowest index), so the prediction is the
     Boltzmann-rational human's modal path under each goal, in the same dynamics ``reach`` analyses.
     """
@@ -150,7 +150,7 @@ class BoltzmannDubinsPredictor:
                  goal_index: Mapping[str, int] | None = None) -> None:
         for attr in ("dt", "step", "likelihood"):
             if not hasattr(model, attr):
-                raise ValueError(f"model must provide .{attr} (see docs/architecture.md, "Interfaces")")
+                raise ValueError(f"model must provide .{attr} (see docs/architecture.md, Interfaces)")
         self.model = model
         names = list(getattr(model, "goal_names", hypotheses))
         if goal_index is None:

@@ -401,6 +401,8 @@ class SplineSearchPlanner(Planner):
     predictions at ``human_speed`` m/s). The belief inside the plan is the input belief (the prior).
     """
 
+    returns_contingency_plan = True
+
     def __init__(self, branch_policy: str = "max-ttl", branch_time_s: float | None = None, oracle: Any = None,
                  predictor: Any = None, human_speed: float | None = None,
                  config: SplineSearchConfig | Mapping | None = None, scene: PaperScene = PAPER) -> None:
@@ -515,6 +517,8 @@ def _spline_search(branch_policy: str = "max-ttl", branch_time_s: float | None =
     return SplineSearchPlanner(branch_policy, branch_time_s, oracle, predictor, human_speed, config)
 
 
-register_planner("spline-search", _spline_search)
+register_planner("spline-search", _spline_search, returns_contingency_plan=True,
+                 description="the paper's brute-force spline search (paper scene; branch policy as an option)")
 for _p in BRANCH_POLICIES:
-    register_planner(f"spline-search:{_p}", _factory(_p))
+    register_planner(f"spline-search:{_p}", _factory(_p), returns_contingency_plan=True,
+                     description=f"the paper's spline search with the {_p} branch time (paper scene)")

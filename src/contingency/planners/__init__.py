@@ -92,9 +92,15 @@ def _adaptive_ttl(oracle: Any = None, model: Any = None, prediction: str = "rout
     return _contingency(AdaptiveTTL(oracle), "adaptive-ttl", model, prediction, human_speed, config)
 
 
-register_planner("safeguard-all", _safeguard_all)
-register_planner("heuristic", _heuristic)
-register_planner("max-ttl", _max_ttl)
-register_planner("adaptive-ttl", _adaptive_ttl)
-register_planner("constant-speed", ConstantSpeedPlanner)
-register_planner("stop-and-go", StopAndGoPlanner)
+register_planner("safeguard-all", _safeguard_all, returns_contingency_plan=True,
+                 description="contingency tree that never branches: safe against every goal to the horizon")
+register_planner("heuristic", _heuristic, returns_contingency_plan=True,
+                 description="contingency tree branching after 0.3265 s (the paper's heuristic baseline)")
+register_planner("max-ttl", _max_ttl, returns_contingency_plan=True,
+                 description="contingency tree branching at the worst-case TTL from the episode start, counted down")
+register_planner("adaptive-ttl", _adaptive_ttl, returns_contingency_plan=True,
+                 description="contingency tree branching at the worst-case TTL re-queried at every replan")
+register_planner("constant-speed", ConstantSpeedPlanner,
+                 description="hold a speed along the route, ignoring the human (no plan: receding execution only)")
+register_planner("stop-and-go", StopAndGoPlanner,
+                 description="stop before the junction until the human has cleared it (no plan: receding only)")

@@ -15,7 +15,7 @@ from __future__ import annotations
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field, replace
-from typing import Mapping
+from typing import ClassVar, Mapping
 
 import numpy as np
 
@@ -136,7 +136,11 @@ class PlannerOutput:
 
 class Planner(ABC):
     """Abstract planner. Subclasses implement :meth:`name` and :meth:`compute_plan`;
-    :meth:`reset` is called at the start of every episode."""
+    :meth:`reset` is called at the start of every episode. ``returns_contingency_plan`` declares whether
+    ``compute_plan`` returns a contingency :class:`Plan` (commit execution needs one): ``True``, ``False``
+    (commit execution refuses the planner before the episode starts) or ``None`` (not declared)."""
+
+    returns_contingency_plan: ClassVar[bool | None] = None
 
     @abstractmethod
     def name(self) -> str:

@@ -54,6 +54,8 @@ class ConstantSpeedPlanner(Planner):
     route point ``lookahead`` metres ahead.
     """
 
+    returns_contingency_plan = False  # controls only: receding execution
+
     def __init__(self, speed: float = 6.0, gain: float = 1.0, lookahead: float = 4.0,
                  a_min: float = -5.0, a_max: float = 3.0) -> None:
         for nm, val, lo, hi in (("speed", speed, 0.0, 40.0), ("gain", gain, 1e-6, 100.0),

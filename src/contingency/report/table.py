@@ -205,6 +205,23 @@ def shape_checks(rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]
     return out
 
 
+def first_errors(episodes: Sequence[StoredEpisode], rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """For each row with failures (episodes that raised, or planning calls replaced by the brake
+    fallback), the first error message: ``[{"planner", "prior", "error"}]`` in row order."""
+    first: dict[tuple, str] = {}
+    for e in sorted(episodes, key=lambda e: e.config_hash):  # deterministic: not the store's order
+        gk = (e.key["planner"], e.key["prior"])
+        if gk in first:
+            continue
+        if not e.ok:
+            first[gk] = (e.error or "unknown error").strip().splitlines()[-1][:200]
+        elif (e.record or {}).get("planner_failures"):
+            f = e.record["planner_failures"][0]
+            first[gk] = f"planner failure at {f.get('time_s', 0):.1f} s: {str(f.get('error', ''))[:200]}"
+    return [{"planner": r["planner"], "prior": r["prior"], "error": first[(r["planner"], r["prior"])]}
+            for r in rows if (r["planner"], r["prior"]) in first]
+
+
 def build_table(episodes: Sequence[StoredEpisode], planner_order: Sequence[str] = _PLANNER_ORDER,
                 missing: int = 0, name: str = "", breakdown: Sequence[str] = ("goal",)) -> dict[str, Any]:
     """The full table object: rows, shape checks, timing, bookkeeping, and for each key field in
@@ -229,6 +246,7 @@ def build_table(episodes: Sequence[StoredEpisode], planner_order: Sequence[str] 
         "failures": sum(1 for e in episodes if not e.ok),
         "missing": missing,
         "failure_messages": dict(sorted(errors.items(), key=lambda kv: -kv[1])[:10]),
+        "first_errors": first_errors(episodes, rows),
         "episode_code_versions": _count(e.code_version or "unknown" for e in episodes),
         "timing": timing,
     }
@@ -280,7 +298,7 @@ def _count_of(n: int | None, episodes: int | None) -> str:
 
 
 def _label(planner: str) -> str:
-    return f"{planner} ({PAPER_PLANNER_LABELS[planner]})" if planner in PAPER_PLANNER_LABELS else planner
+    return planner
 
 
 def to_markdown(table: Mapping[str, Any]) -> str:
@@ -309,7 +327,9 @@ def to_markdown(table: Mapping[str, Any]) -> str:
                  "Reached goal: share of episodes in which the robot reached its goal; time to goal: "
                  "mean over those. Failures: episodes that did not finish. Planner failures: planning calls "
                  "that raised or returned non-finite controls (in how many episodes); each was replaced by "
-                 "the brake fallback, as were the steps counted under fallbacks.")
+                 "the brake fallback, as were the steps counted under fallbacks. The paper's columns are its "
+                 "Table I, measured in the paper's own scene (contingency table --scene paper compares like "
+                 "with like); its names: " + ", ".join(f"{k} = {v}" for k, v in PAPER_PLANNER_LABELS.items()) + ".")
     shape = table.get("shape", {})
     if shape:
         lines.append("")
@@ -323,6 +343,11 @@ def to_markdown(table: Mapping[str, Any]) -> str:
         lines.append(f"{table.get('failures', 0)} failed episode(s), {table.get('missing', 0)} not run yet.")
         for msg, n in table.get("failure_messages", {}).items():
             lines.append(f"- {n} x `{msg}`")
+    if table.get("first_errors"):
+        lines.append("")
+        lines.append("First error of each row with failures:")
+        for e in table["first_errors"]:
+            lines.append(f"- {e['planner']}, {e['prior']}: `{e['error']}`")
     return "\n".join(lines) + "\n"
 
 
@@ -369,23 +394,25 @@ def add_table_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--json", action="store_true", help="print the table as one JSON object")
     g.add_argument("--from-store", action="store_true", help="do not run anything: rebuild from the store")
     g.add_argument("--out", type=Path, default=None,
-                   help="output folder (default results/driving_table or results/driving_table_quick)")
+                   help="output folder (default results/<config name>, e.g. results/driving_table_quick; with "
+                        "--planners/--drivers/--seeds/--set/--import a hash of them is appended)")
     g.add_argument("--scene", choices=("highway", "paper"), default="highway",
-                   help="paper: Table I in the paper's own scene and protocol (experiments/paper_table.toml, "
-                        "ours and the reference's spline-search; default output results/paper_table)")
+                   help="highway: highway-env's intersection; paper: Table I in the paper's own scene and "
+                        "protocol (paper_table.toml, ours and the reference's spline-search; output "
+                        "results/paper_table)")
 
 
 def table_command(args: argparse.Namespace) -> int:
     """Run or resume the sweep (unless ``--from-store``), then print and write the table."""
     from contingency.sweep import expand, resolve_episode_fn, spec_from_args, sweep_command
+    from contingency.sweep.cli import default_out
 
     paper = getattr(args, "scene", "highway") == "paper"
     if paper and args.config is None:
         from contingency.paper.table import default_paper_config
 
         args.config = default_paper_config()
-    default = "paper_table" if paper else ("driving_table_quick" if args.quick else "driving_table")
-    out = args.out or Path("results") / default
+    out = args.out or default_out(args)
     args.out = out
     try:
         from contingency.report.outputs import check_output_dir

@@ -1,6 +1,6 @@
 """Road geometry of highway-env's ``intersection-v0`` in its own frame (pure numpy).
 
-Frame (see docs/architecture.md, "Interfaces"): x right, y DOWN, heading measured from +x towards +y, metres / radians.
+Frame (see docs/architecture.md, Interfaces): x right, y DOWN, heading measured from +x towards +y, metres / radians.
 The numbers are those of ``highway_env/envs/intersection_env.py::_make_road``: lane width 4 m, lane
 centres at +-2 m, approach lanes end at |coord| = 11 m, right-turn radius 9 m, left-turn radius 13 m,
 approaches 100 m long, speed limit 10 m/s.

@@ -1,6 +1,6 @@
 """The closed-loop intersection world on highway-env (the gymnasium view is :mod:`contingency.gym_env`).
 
-Frame and geometry: highway-env's ``intersection-v0`` (see docs/architecture.md, "Interfaces"): x right, y down, heading
+Frame and geometry: highway-env's ``intersection-v0`` (see docs/architecture.md, Interfaces): x right, y down, heading
 from +x towards +y; lane width 4 m, lane centres +-2 m, right-turn radius 9 m, left-turn radius 13 m,
 approaches ending at |coord| = 11 m. The road network is rebuilt here with highway-env's lane classes
 (same nodes ``o{k}``/``ir{k}``/``il{k}`` and lanes as ``IntersectionEnv._make_road``) without creating

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import multiprocessing
 from pathlib import Path
@@ -13,28 +14,35 @@ from contingency.sweep.expand import check_sweep
 from contingency.sweep.run import SweepReport, run_sweep
 from contingency.sweep.spec import SweepSpec, default_config_path, load_spec
 from contingency.report.outputs import cli_error
+from reach.cli import HelpFormatter
 
-__all__ = ["add_sweep_arguments", "spec_from_args", "default_workers", "sweep_command", "main"]
+__all__ = ["add_sweep_arguments", "spec_from_args", "default_workers", "default_out", "sweep_command", "main"]
 
 
 def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments shared by ``contingency table`` and ``python -m contingency.sweep``."""
     g = parser.add_argument_group("sweep")
-    g.add_argument("--config", type=Path, default=None,
-                   help="sweep spec (TOML); default experiments/driving_table[_quick].toml")
-    g.add_argument("--quick", action="store_true", help="the small sweep (experiments/driving_table_quick.toml)")
-    g.add_argument("--seeds", type=int, default=None, help="number of seeds per cell (overrides the config)")
-    g.add_argument("--planners", default=None, help="comma-separated planner names (overrides the config)")
-    g.add_argument("--drivers", default=None, help="comma-separated driver names (overrides the config)")
+    g.add_argument("--config", type=Path, default=None, metavar="TOML",
+                   help="sweep spec (default: the shipped driving_table.toml; with --quick driving_table_quick.toml; "
+                        "with --scene paper paper_table.toml; copies in experiments/)")
+    g.add_argument("--quick", action="store_true", help="the small sweep (driving_table_quick.toml: 160 episodes)")
+    g.add_argument("--seeds", type=int, default=None, help="number of seeds per cell, >= 1 (default: the config's)")
+    g.add_argument("--planners", default=None, metavar="A,B",
+                   help="comma-separated planner names (default: the config's; see `contingency list planners`)")
+    g.add_argument("--drivers", default=None, metavar="A,B",
+                   help="comma-separated driver names (default: the config's; see `contingency list drivers`)")
     g.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override any config key, dotted, TOML value (e.g. levels.robot_speed.fast=4.0)")
     g.add_argument("--workers", type=int, default=None,
-                   help="local worker processes (default: number of CPUs; 0 = inline)")
+                   help="local worker processes, >= 0 (default: number of CPUs; 0 = inline)")
     g.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="run on this dask.distributed scheduler (e.g. tcp://host:8786) instead")
-    g.add_argument("--store", type=Path, default=None, help="episode store (sqlite); default OUT/episodes.sqlite")
+    g.add_argument("--store", type=Path, default=None, help="episode store (sqlite; default OUT/episodes.sqlite)")
     g.add_argument("--retry-failed", action="store_true", help="re-run episodes stored as failures")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
+    g.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
+                   help="import this plug-in module first, here and in every worker (repeatable; the current "
+                        "folder is searched), e.g. --import my_planner for ./my_planner.py")
     g.add_argument("--episode-fn", default=None, metavar="MODULE:FUNCTION",
                    help="function that runs one episode (default: contingency.episode.run_episode)")
 
@@ -45,6 +53,10 @@ def spec_from_args(args: argparse.Namespace) -> SweepSpec:
         raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
     path = args.config if args.config is not None else default_config_path(args.quick)
     overrides = list(args.overrides)
+    plugins = list(getattr(args, "imports", None) or [])
+    if plugins:  # --import: the spec's imports too (worker processes import them before their episodes)
+        known = list(load_spec(path, overrides).imports)
+        overrides.append(f"imports={json.dumps(known + [m for m in plugins if m not in known])}")
     if args.seeds is not None:
         overrides.append(f"seeds={args.seeds}")
     for name in ("planners", "drivers"):
@@ -53,6 +65,22 @@ def spec_from_args(args: argparse.Namespace) -> SweepSpec:
             items = [s.strip() for s in value.split(",") if s.strip()]
             overrides.append(f"{name}={json.dumps(items)}")
     return load_spec(path, overrides)
+
+
+def default_out(args: argparse.Namespace, base: str | None = None) -> Path:
+    """``results/<config name>`` (``base``, else the config file's stem), with a short hash of the
+    command-line overrides appended when there are any (``--seeds``, ``--planners``, ``--drivers``,
+    ``--set``, ``--import``, ``--episode-fn``): a variant never overwrites the plain table."""
+    if base is None:
+        base = Path(args.config if args.config is not None else default_config_path(args.quick)).stem
+    extra = {"seeds": args.seeds, "planners": args.planners, "drivers": args.drivers,
+             "set": list(args.overrides) or None, "import": list(getattr(args, "imports", None) or []) or None,
+             "episode_fn": args.episode_fn}
+    extra = {k: v for k, v in extra.items() if v is not None}
+    if not extra:
+        return Path("results") / base
+    digest = hashlib.sha256(json.dumps(extra, sort_keys=True).encode()).hexdigest()[:8]
+    return Path("results") / f"{base}-{digest}"
 
 
 def default_workers(args: argparse.Namespace) -> int:
@@ -92,7 +120,8 @@ def sweep_command(args: argparse.Namespace, default_out: Path | None = None,
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m contingency.sweep``: run or resume a sweep and print a one-line JSON summary."""
-    parser = argparse.ArgumentParser(prog="python -m contingency.sweep", description=main.__doc__)
+    parser = argparse.ArgumentParser(prog="python -m contingency.sweep", description=main.__doc__,
+                                     formatter_class=HelpFormatter)
     add_sweep_arguments(parser)
     parser.add_argument("--out", type=Path, default=None, help="folder of the default store")
     args = parser.parse_args(argv)

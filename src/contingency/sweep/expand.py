@@ -145,12 +145,19 @@ def validate_episode_configs(spec: SweepSpec, episodes: Sequence[Episode]) -> No
     ValueError naming the sweep, the episode key and the field (and how many episodes share it)."""
     from contingency.episode import EpisodeConfig
 
+    from contingency.planners.registry import COMMIT_NEEDS_PLAN, available_planners, returns_contingency_plan
+
     errors: dict[str, list[Episode]] = {}
     for ep in episodes:
         try:
-            EpisodeConfig(**ep.params)
+            cfg = EpisodeConfig(**ep.params)
         except (TypeError, ValueError) as e:
             errors.setdefault(str(e), []).append(ep)
+            continue
+        if (cfg.execution == "commit" and cfg.scene != "paper" and cfg.planner in available_planners()
+                and returns_contingency_plan(cfg.planner) is False):
+            errors.setdefault(COMMIT_NEEDS_PLAN.format(name=cfg.planner)
+                              + " (in a sweep: --set 'episode.execution=\"receding\"')", []).append(ep)
     if errors:
         msg, eps = next(iter(errors.items()))
         more = f" ({len(eps)} of {len(episodes)} episodes)" if len(eps) > 1 else ""

@@ -3,6 +3,8 @@ injected ``"module:function"``, and ``execute_episode`` (never raises: every fai
 from __future__ import annotations
 
 import importlib
+import os
+import sys
 import json
 import time
 import traceback
@@ -86,7 +88,12 @@ def _jsonable(obj: Any) -> Any:
 
 
 def import_modules(modules: Iterable[str]) -> None:
-    """Import plug-in modules (they register planners/drivers on import); ValueError if one fails."""
+    """Import plug-in modules (they register planners/drivers on import); ValueError if one fails.
+    The current folder is searched too (after the installed packages), so a plug-in file beside the
+    user needs no ``PYTHONPATH``."""
+    modules = list(modules)
+    if modules and os.getcwd() not in sys.path and "" not in sys.path:
+        sys.path.append(os.getcwd())
     for mod in modules:
         try:
             importlib.import_module(mod)

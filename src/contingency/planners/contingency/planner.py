@@ -44,6 +44,8 @@ class ContingencyPlanner(Planner):
     config: :class:`ContingencyConfig`; label: the registry name reported by :meth:`name`.
     """
 
+    returns_contingency_plan = True
+
     def __init__(self, policy: BranchPolicy | None = None, predictor: Predictor | None = None,
                  config: ContingencyConfig | None = None, human_speed: float = 6.0,
                  label: str | None = None) -> None:
