@@ -14,6 +14,7 @@ branches differ. Frame: highway-env's intersection frame (x right, y down); m, s
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -23,8 +24,16 @@ from contingency.planners.baselines import pure_pursuit_steering
 from contingency.road.bicycle import bicycle_step
 from contingency.road.geometry import HYPOTHESES_3WAY, IntersectionGeometry
 
-CONTROL_DT = 0.2   # s: the closed loop calls the planner (and commit execution applies controls) every 0.2 s
-SUBSTEPS = 2       # highway-env's two 0.1 s Euler frames per control
+
+
+@dataclass(frozen=True)
+class CrawlConfig:
+    """The closed loop reads ``config.dt`` and ``config.substeps`` of a planner: it calls the planner (and
+    commit execution applies the plan's controls) every ``dt`` s, and the simulator advances in frames of
+    ``dt / substeps`` s, the same Euler frames as :func:`bicycle_step` here, so plans execute exactly."""
+
+    dt: float = 0.2      # s, a whole number of the human model's 0.1 s steps
+    substeps: int = 2
 
 
 class CrawlPlanner(Planner):
@@ -38,9 +47,10 @@ class CrawlPlanner(Planner):
                  lookahead_m: float = 4.0) -> None:
         if not (0.0 < speed <= 10.0):
             raise ValueError(f"speed must be in (0, 10] m/s, got {speed!r}")
+        self.config = CrawlConfig()
         self.speed, self.lookahead = float(speed), float(lookahead_m)
-        self.n = int(round(horizon_s / CONTROL_DT))
-        self.k_b = min(self.n - 1, int(round(branch_s / CONTROL_DT)))
+        self.n = int(round(horizon_s / self.config.dt))
+        self.k_b = min(self.n - 1, int(round(branch_s / self.config.dt)))
         self.route = IntersectionGeometry().robot_route()
 
     def name(self) -> str:
@@ -55,19 +65,20 @@ class CrawlPlanner(Planner):
         return float(np.clip(self.speed - v, -5.0, 3.0)), steer
 
     def compute_plan(self, inp: PlannerInput) -> PlannerOutput:
+        dt, substeps = self.config.dt, self.config.substeps
         states, controls = [np.asarray(inp.robot_state, dtype=float)], []
         for _ in range(self.n):  # roll the bicycle model forward under its own controls
             u = self._control(states[-1])
             controls.append(u)
-            states.append(np.array(bicycle_step(states[-1], u, CONTROL_DT, SUBSTEPS)))
+            states.append(np.array(bicycle_step(states[-1], u, dt, substeps)))
         states, controls = np.array(states), np.array(controls)
-        times = inp.time_s + CONTROL_DT * np.arange(self.n + 1)
+        times = inp.time_s + dt * np.arange(self.n + 1)
         k = self.k_b
         shared = Trajectory(times[:k + 1], states[:k + 1], controls[:k])
         branch = Trajectory(times[k:], states[k:], controls[k:])
         hypotheses = HYPOTHESES_3WAY[:len(inp.belief)]  # ("straight", "left"[, "right"])
         plan = Plan(shared=shared, branches={h: branch for h in hypotheses})
-        diag = PlannerDiagnostics(status="ok", branch_time_s=k * CONTROL_DT, k_b=k)
+        diag = PlannerDiagnostics(status="ok", branch_time_s=k * dt, k_b=k)
         return PlannerOutput(float(controls[0, 0]), float(controls[0, 1]), plan, diag)
 
 

@@ -33,7 +33,7 @@ def register_planner(name: str, factory: Callable[..., Planner], *, overwrite: b
 
 
 def _first_line(doc: str | None) -> str:
-    return (doc or "").strip().split("\n\n", 1)[0].replace("\n", " ").strip()
+    return " ".join((doc or "").strip().split("\n\n", 1)[0].split()).replace("``", "")
 
 
 def planner_description(name: str) -> str:
