@@ -20,15 +20,27 @@ __all__ = ["IntersectionEnv"]
 class IntersectionEnv(gym.Env):
     """Gymnasium view of the world: the agent drives the ego, a simulated human drives the other car.
 
-    Action: Box[-1, 1]^2 mapped linearly to (acceleration in ``acceleration_range`` m/s^2, steering in
-    ``steering_range`` rad), held for one model step (``model.dt`` s).
-    Observation (float32, 12): ego x, y, cos h, sin h, speed; human x, y, cos phi, sin phi, speed;
-    the robot's online belief b("straight") (``model.learner`` through
-    :class:`contingency.human.belief.BeliefTracker`, from the observed human motion); time (s).
-    Reward: route progress of the ego this step / 10 m, minus 5 on a collision.
-    Terminated on a collision or when the ego passes its goal; truncated at ``duration_s``.
+    Registered as ``contingency/Intersection-v0`` (``gym.make("contingency.gym_env:contingency/Intersection-v0")``).
+    Frame: highway-env's intersection frame, x right, y down, heading from +x towards +y (clockwise on
+    screen); m, s, rad. The ego comes from the south (heading -pi/2) and turns left to the west exit; the
+    human comes from the north (heading +pi/2). One step = one human-model step (``model.dt``, 0.1 s).
+
+    Action: Box[-1, 1]^2 mapped linearly to [0] acceleration in ``acceleration_range`` (m/s^2, default
+    [-6, 3]) and [1] steering angle in ``steering_range`` (rad, default [-pi/4, pi/4]) of highway-env's
+    kinematic bicycle (length 5 m), held for one step.
+    Observation (float32, 12, clipped to the space's bounds):
+    [0] ego x (m), [1] ego y (m), [2] cos(ego heading), [3] sin(ego heading), [4] ego speed (m/s),
+    [5] human x (m), [6] human y (m), [7] cos(human heading), [8] sin(human heading), [9] human speed (m/s),
+    [10] the robot's online belief b("straight") (from the observed human motion by
+    :class:`contingency.human.belief.BeliefTracker`, the learner ``reach`` analyses), [11] time since reset (s).
+    Reward: the ego's route progress this step (m, arc length along its left-turn route) / 10, minus 5 on
+    a collision. Terminated on a collision (highway-env's crash flag) or when the ego passes its goal
+    within its lane; truncated at ``duration_s``. ``info``: true_goal, human_action (-1 for drivers that
+    move freely), observed_action, crashed, min_distance_m (signed footprint distance, m).
     ``goal=None`` draws the human's true goal from ``np_random`` at each reset. Without ``world_config``
     the human starts at the model's start (``model.human_start`` or ``model.config.start``).
+    highway-env's own ``intersection-v0`` (which gymnasium calls out of date) is never created: the road
+    is rebuilt from its lane classes (see docs/gym.md).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}

@@ -10,13 +10,14 @@ from contingency.road.bicycle import bicycle_step, rollout
 
 @pytest.fixture(scope="module")
 def network():
-    import gymnasium as gym
-    import highway_env  # noqa: F401 (registers intersection-v0)
+    from highway_env.envs.intersection_env import IntersectionEnv
     from highway_env.vehicle.behavior import IDMVehicle
 
-    # intersection-v0's reset rewrites IDMVehicle class attributes for the whole process: undo it
+    # intersection-v0's reset rewrites IDMVehicle class attributes for the whole process: undo it.
+    # The class itself, not gym.make("intersection-v0"): gymnasium would warn that v0 is out of date
+    # (v1 and v2 change the observation and action configuration, not the road).
     saved = {k: v for k, v in vars(IDMVehicle).items() if k.isupper()}
-    env = gym.make("intersection-v0")
+    env = IntersectionEnv()
     env.reset(seed=0)
     try:
         yield env.unwrapped.road

@@ -1,0 +1,140 @@
+"""The documentation's promises: the reach example runs and prints what it says; the layout names every
+module; every `reach ...` / `contingency ...` command named in the README, the docs' code blocks and the
+commands' own --help texts exists (run in-process with --help); every page is in the site's nav; no page
+names a path outside the repository."""
+from __future__ import annotations
+
+import contextlib
+import io
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+PAGES = sorted(DOCS.glob("*.md"))
+
+
+def test_reach_example_runs_and_says_what_it_claims():
+    text = (DOCS / "reach.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert blocks, "docs/reach.md has no python example"
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        exec(compile(blocks[0], "docs/reach.md", "exec"), {})
+    lines = out.getvalue().splitlines()
+    assert lines[0].startswith("delta 0.2: worst-case TTL inf s")
+    assert lines[1].startswith("delta 0.3: worst-case TTL 0.2 s")
+    assert lines[2] == "best-case TTL: 0.2 s"
+
+
+def test_layout_names_every_module():
+    """The layout block names every module of both packages and every experiment script."""
+    text = (DOCS / "architecture.md").read_text()
+    layout = text.split("## Layout", 1)[1].split("```", 2)[1]
+    files = [p for pkg in ("src/reach", "src/contingency") for p in (ROOT / pkg).rglob("*.py")
+             if p.name != "__init__.py"]
+    files += list((ROOT / "experiments").glob("*.py")) + list((ROOT / "experiments" / "benchmarks").glob("*.py"))
+    missing = sorted(str(p.relative_to(ROOT)) for p in files if p.name not in layout)
+    assert not missing, f"docs/architecture.md layout does not name: {missing}"
+
+
+def test_every_page_is_in_the_nav_and_names_nothing_outside_the_repository():
+    nav = (ROOT / "mkdocs.yml").read_text()
+    for page in PAGES:
+        assert f" {page.name}" in nav, f"{page.name} is not in mkdocs.yml's nav"
+        text = page.read_text()
+        for bad in ("shared/", "reference-setups", "/work/", "this session", "helper "):
+            assert bad not in text, f"{page.name} mentions {bad!r}"
+
+
+def _commands_in(text: str) -> list[list[str]]:
+    """Command words (up to the first option) of every line or span of ``text`` that is a ``reach ...`` or
+    ``contingency ...`` command (after an optional ``.venv/bin/`` and ``... &&``)."""
+    out = []
+    for line in text.splitlines():
+        for part in line.split("&&"):
+            part = re.sub(r"^\s*(?:\$ )?(?:\.\./)?(?:\.venv/bin/)?", "", part)
+            m = re.match(r"(reach|contingency)((?: [a-z][a-z0-9|_-]*)*)(?:\s|$)", part)
+            if m:
+                out.append([m.group(1)] + m.group(2).split())
+    return out
+
+
+def _code(text: str) -> str:
+    """Fenced code blocks and inline code spans of a markdown text."""
+    blocks = re.findall(r"```(?:bash|text)?\n(.*?)```", text, flags=re.S)
+    spans = re.findall(r"`([^`\n]+)`", re.sub(r"```.*?```", "", text, flags=re.S))
+    return "\n".join(blocks + spans)
+
+
+def _help_texts() -> str:
+    from contingency import cli as ccli
+    from reach import cli as rcli
+
+    texts = []
+    for main, argv in ((rcli.main, ["ttl", "intersection"]), (rcli.main, ["validate", "intersection"]),
+                       (rcli.main, ["plot", "intersection"]), (rcli.main, ["cache", "clear"]),
+                       (ccli.main, ["run"]), (ccli.main, ["table"]), (ccli.main, ["list"])):
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf), pytest.raises(SystemExit):
+            main(argv + ["--help"])
+        texts.append(buf.getvalue())
+    return "\n".join(texts)
+
+
+def _all_commands() -> set[tuple[str, ...]]:
+    sources = [_code(p.read_text()) for p in [*PAGES, ROOT / "README.md"]]
+    found = set()
+    for text in sources + [re.sub(r"\s+", " ", t) for t in re.findall(r"`([^`]+)`", _help_texts())]:
+        for words in _commands_in(text):
+            sub = tuple(w for w in words[1:] if "|" not in w)  # "planners|drivers|scenes": alternatives
+            alternatives = [w for w in words[1:] if "|" in w]
+            found.add((words[0], *sub))
+            for alt in alternatives:
+                for a in alt.split("|"):
+                    found.add((words[0], *sub, a))
+    return found
+
+
+def test_every_named_command_exists():
+    from contingency import cli as ccli
+    from reach import cli as rcli
+
+    commands = _all_commands()
+    assert ("contingency", "table") in commands and ("reach", "ttl", "intersection") in commands
+    assert ("contingency", "list", "planners") in commands and ("reach", "cache", "info") in commands
+    for prog, *words in sorted(commands):
+        main = rcli.main if prog == "reach" else ccli.main
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()) as err:
+            with pytest.raises(SystemExit) as e:
+                main([*words, "--help"])
+        assert e.value.code == 0, f"`{prog} {' '.join(words)} --help` failed: {err.getvalue()[-300:]}"
+
+
+def test_help_texts_name_no_missing_command():
+    text = _help_texts()
+    assert "--list" not in text  # `contingency run --list` does not exist
+    assert "straight,left,straight,left,right" not in text
+    assert text.count("(default") > 20
+
+
+def test_reach_ttl_intersection_help_differs_from_reach_ttl_help():
+    from reach.cli import main
+
+    def help_of(argv):
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf), pytest.raises(SystemExit):
+            main(argv + ["--help"])
+        return buf.getvalue()
+
+    top, scen = help_of(["ttl"]), " ".join(help_of(["ttl", "intersection"]).split())
+    assert top != scen and "--preset" in scen and "--preset" not in top and "intersection" in top
+    assert "(default: 0.27)" in scen and "(default: 0.9)" in scen
+
+
+def test_experiment_scripts_named_in_the_docs_exist():
+    for page in [*PAGES, ROOT / "README.md"]:
+        for script in re.findall(r"python (experiments/[\w/]+\.py)", page.read_text()):
+            assert (ROOT / script).exists(), f"{page.name} names {script}, which does not exist"
