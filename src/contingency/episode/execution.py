@@ -17,7 +17,8 @@ def commit_tree(plan, control_dt: float, names: tuple) -> tuple[np.ndarray, dict
     has no branch, or the plan's controls are not ``control_dt`` apart (they could not be executed as
     planned)."""
     if plan is None:
-        raise ValueError("commit execution needs a contingency plan; the planner returned plan=None")
+        raise ValueError("commit execution needs a contingency plan; the planner returned plan=None "
+                         "(use --execution receding, or return a Plan and declare returns_contingency_plan = True)")
     missing = [h for h in names if h not in plan.branches]
     if missing:
         raise ValueError(f"commit execution: the plan has no branch for hypotheses {missing}")
