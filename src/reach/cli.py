@@ -169,7 +169,7 @@ def _exact_row(model, args, z) -> list:
 
 
 def cmd_validate(args) -> int:
-    """Grid TTL vs exact enumeration at sampled continuous states (JSON keys: see the README)."""
+    """Grid TTL vs exact enumeration at sampled continuous states (JSON keys: see docs/intersection.md)."""
     from .scenarios.intersection import solve_margin_model, validation_samples
     from .validate import summarize, validate
 

@@ -11,7 +11,7 @@ one shift per (cell, control) and two float32 layers are kept in flight. Two sch
   (:func:`reach.logodds_kernels.backup_arrival2`): ``tau = 0`` in the target, else the worst (``max``)
   or best (``min``) over admissible controls of the exact fraction of the step at which the target is
   entered (when the next state is in it) or ``1 + tau(next)``; ``ceil(tau)`` is the first-hit step. It
-  varies about linearly along trajectories, so it diffuses far less than the value's level set (README,
+  varies about linearly along trajectories, so it diffuses far less than the value's level set (docs/three-way.md,
   "Three-way intent": within one step of exact search where the value scheme was up to 6 steps late).
   Memory ``8 bytes x states`` while iterating, then the same two maps.
 

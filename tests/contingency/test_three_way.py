@@ -184,7 +184,7 @@ def test_compact_tree_has_the_offset_trees_optimum(tree3, tb):
 def test_tree_form_default_and_validation():
     from contingency.planners.contingency import _nlp_for
     assert _nlp_for(CFG3).compact  # "auto": compact for three hypotheses
-    assert not _nlp_for(ContingencyConfig()).compact  # ... the original form for two (README tables)
+    assert not _nlp_for(ContingencyConfig()).compact  # ... the original form for two (documented tables)
     assert not _nlp_for(ContingencyConfig(hypotheses=HYPOTHESES_3WAY, tree_form="offset")).compact
     with pytest.raises(ValueError, match="tree_form"):
         ContingencyConfig(tree_form="dense")

@@ -44,7 +44,7 @@ def test_linear_within_one_step_of_enumeration(strategy):
     agree = np.mean(np.abs(got - want) <= 1)
     exact = np.mean(got == want)
     print(f"{strategy}: within one step {agree:.3f}, exact {exact:.3f}")
-    # README ("How we know the numbers are right"): within one step on 100 % of the 150 states,
+    # docs/reach.md ("How we know the numbers are right"): within one step on 100 % of the 150 states,
     # exactly equal on 99.3 % (min) and 93.3 % (max)
     assert agree == 1.0
     assert round(100 * exact, 1) == {"min": 99.3, "max": 93.3}[strategy]

@@ -28,7 +28,7 @@ def test_reference_preset_reproduces_published_ttls(reference):
             assert abs(published * dt - want[key]) < 1e-3
             assert abs(got - published) <= 1, (prior, key, got, published)
             exact += got == published
-    assert exact >= 5  # all but the prior-0.5 g1 case match to the step (see README)
+    assert exact >= 5  # all but the prior-0.5 g1 case match to the step (see docs/intersection.md)
 
 
 def test_reference_grid_aligned_nearest_equals_enumeration(reference):
@@ -177,7 +177,7 @@ def test_exact_oracle_is_exact_and_cached(reference):
 
 @pytest.mark.slow
 def test_highway_exact_ttl_from_the_lane_start():
-    """The README's exact worst-case TTLs of the highway preset (steps of 0.1 s), from the lane start
+    """The documented exact worst-case TTLs (docs/intersection.md) of the highway preset (steps of 0.1 s), from the lane start
     and half-way between joint-grid nodes; the independent recursion agrees on the cheap cases."""
     import reach
 

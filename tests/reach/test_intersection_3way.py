@@ -76,7 +76,7 @@ def test_three_goal_worst_case_ttl_against_exact_enumeration():
     gave straight 9 / 5 / 4, left 5 / 3 / 3, right 14 / 11 / 5 against exact 9 / 5 / 3, 4 / 3 / 2,
     11 / 9 / 3 (the right turn 3 steps late); the arrival-time solve on 31 x 31 gives 9 / 5 / 3,
     4 / 3 / 2, 12 / 9 / 4. From the lane start (-2, -25) with the full horizon (40 steps; exact search,
-    ``python experiments/three_way_accuracy.py``) it is within one step too (README, "Three-way intent").
+    ``python experiments/three_way_accuracy.py``) it is within one step too (docs/three-way.md).
     """
     m = build_model("highway-3way", steps=16)
     assert m.config.solver == "compact" and m.config.n_belief == 31

@@ -110,7 +110,7 @@ def test_the_intersection_cache_recomputes_damaged_or_swapped_entries(tmp_cache)
     start = model.joint_state(model.config.start, 0.5)[None]
     fresh = model.solve(0)
     ttl = float(fresh.ttl(start)[0])
-    # README ("Reproducing the reference"): 0.4454 s at b = 0.5, and 0.5345 s exactly from b = 9/19
+    # docs/intersection.md ("Reproduction"): 0.4454 s at b = 0.5, and 0.5345 s exactly from b = 9/19
     assert ttl == pytest.approx(0.4454, abs=5e-5)
     assert float(fresh.ttl(model.joint_state(model.config.start, 9 / 19)[None])[0]) == pytest.approx(0.5345, abs=5e-5)
     v_files = sorted(tmp_cache.glob("intersection-V-*.npz"))

@@ -75,7 +75,7 @@ class SplineSearchConfig:
     shared_headings: int = 20
     shared_speeds: tuple = (0.01, 1.01, 2.01, 3.01, 4.01, 5.01)
     branch_goal_reward: str = "all"  # "all": goal term on every waypoint (repository commit 23bdb1d, and
-    #                                  what reproduces Table I's max-TTL rows, see README) | "last2": branches'
+    #                                  what reproduces Table I's max-TTL rows, see docs/paper-table.md) | "last2": branches'
     #                                  last 2 only | "outer-last2": the reference's "NEWCOSTFUN" (commit 63288ba)
     shared_anchor: str = "start"  # shared grid anchored at the start pose | "world" (linspace over the world)
     prediction_grid: int = 15  # grid of the human predictions (scene predictor)

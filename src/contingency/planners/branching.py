@@ -20,7 +20,7 @@ its goal ambiguous; where enumeration exceeds the oracle's ``max_nodes`` it answ
 Exact queries take 2-600 ms per goal from the highway lane start; ``adaptive-ttl`` asks for them at
 later replans within a smaller frontier budget and falls back to the counted-down start TTL (see
 :class:`AdaptiveTTL`); the grid value functions are not used for branch times (validation shows them
-optimistic by 2+ steps at 12-30 % of continuous states: see the README).
+optimistic by 2+ steps at 12-30 % of continuous states: see docs/intersection.md).
 """
 
 from __future__ import annotations

@@ -273,7 +273,7 @@ class IntersectionModel:
         if not 0 <= goal < len(c.goals):
             raise ValueError(f"goal index must be in [0, {len(c.goals) - 1}], got {goal}")
         # U^t is evaluated at the nearest node of the human model's Q grid, i.e. it is part of the
-        # model and piecewise constant over its cells (see LikelyControls.snap_axes and the README)
+        # model and piecewise constant over its cells (see LikelyControls.snap_axes and docs/intersection.md)
         controls = LikelyControls(goal, threshold, inclusive=True,
                                   snap_axes=self.human.axes if c.controls_at == "node" else None)
         if c.target == "band":

@@ -21,7 +21,7 @@ The joint grid is 5-D (x, y, heading, log(b_straight / b_right), log(b_left / b_
 :func:`reach.compact.solve_compact` with ``scheme="arrival"`` (``solver="compact"``): the recurrence
 interpolates arrival times, which vary about linearly along trajectories, instead of the value,
 whose level set the interpolation smears. Against exact search from the lane start (-2, -25) and
-enumeration near the junction (README, "Three-way intent") all three goals are within one step;
+enumeration near the junction (docs/three-way.md) all three goals are within one step;
 the value scheme on the old 21 x 21 log-odds grid (``solver="compact-value", n_belief=21``) was up
 to 3 steps late near the junction and 1-6 steps late from the lane start.
 """

@@ -9,7 +9,7 @@ is a parameter, the NLP is built ONCE per configuration and every branch time k_
 whole horizon = safeguard-all) only fills parameters.
 
 Trees of three or more hypotheses use the "compact" form (``ContingencyConfig.tree_form``, "auto"; the
-form above is "offset", kept for two hypotheses, whose README tables were measured with it): branch
+form above is "offset", kept for two hypotheses, whose documented tables were measured with it): branch
 controls ``U_g = m_k U_0 + (1 - m_k) V_g`` (exactly U_0 where shared, exactly V_g after), so the control
 bounds are simple bounds on U_0 and V_g instead of general rows, the penalty ``m_k |V_g - U_0|^2`` keeps
 V_g defined where masked, every branch's collision rows use its own states (its copy of the shared
