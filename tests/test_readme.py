@@ -2,7 +2,7 @@
 
 ``python tests/test_readme.py TABLE.json`` compares the README's table with the output of a real
 ``contingency table --quick --json`` run (CI does this); the tests compare it with the recorded run in
-``tests/data/quick_table.json``."""
+``tests/data/quick_table.json`` (``python tests/test_readme.py --record TABLE.json`` refreshes it)."""
 from __future__ import annotations
 
 import json
@@ -95,7 +95,22 @@ def test_readme_is_short_and_names_nothing_outside_the_repository():
             assert (ROOT / target).exists(), target
 
 
-if __name__ == "__main__":  # python tests/test_readme.py TABLE.json
+KEPT = ("planner", "prior", "episodes", "efficiency_mean_m", "efficiency_std_m", "safety_mean_m", "safety_std_m",
+        "collision_rate", "paper_efficiency_mean_m", "paper_efficiency_std_m", "paper_safety_mean_m",
+        "paper_safety_std_m", "failures", "planner_failures_total", "fallbacks_total")
+
+
+def record(table: dict) -> dict:
+    """The fixture's content from the JSON of ``contingency table --quick --json``."""
+    return {"command": "contingency table --quick --json", "code_version": table.get("code_version"),
+            "episodes_total": table["episodes_total"], "failures": table["failures"],
+            "rows": [{k: r.get(k) for k in KEPT} for r in table["rows"]]}
+
+
+if __name__ == "__main__":  # python tests/test_readme.py [--record] TABLE.json
+    if sys.argv[1] == "--record":  # after a change of numbers: refresh the fixture (then the README's table)
+        RECORDED.write_text(json.dumps(record(json.loads(Path(sys.argv[2]).read_text())), indent=1) + "\n")
+        sys.exit(0)
     problems = table_mismatches(README.read_text(), json.loads(Path(sys.argv[1]).read_text()))
     for p in problems:
         print(f"README table differs from the run: {p}", file=sys.stderr)
