@@ -16,7 +16,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from contingency.episode.config import GOALS_3WAY  # noqa: E402
-from contingency.episode import EpisodeConfig, run_episode
+from contingency.episode.config import EpisodeConfig
+from contingency.episode.run import run_episode
 from contingency.road.geometry import IntersectionGeometry  # noqa: E402
 from contingency.planners.base import PlannerInput  # noqa: E402
 from contingency.sim.world import DEFAULT_ROBOT_START  # noqa: E402
@@ -32,7 +33,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--robot-speed", type=float, default=5.0)
     a = ap.parse_args(argv)
     from contingency.episode.setup import build_planner
-    from contingency.episode import get_oracle
+    from contingency.episode.setup import get_oracle
 
     model = load_human_model(None, preset="highway-3way")
     b0 = (1 / 3, 1 / 3, 1 / 3)

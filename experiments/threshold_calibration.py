@@ -106,7 +106,7 @@ def episode_params(driver: str, delta: float, table: dict) -> list[dict]:
 def _warm(delta: float) -> float:
     """Build (solve or load) the TTL oracle at ``delta``; returns the branch time from the model's start
     at the uniform prior (s, inf if not learnt within the horizon)."""
-    from contingency.episode import get_oracle
+    from contingency.episode.setup import get_oracle
     from contingency.human.model import load_human_model
 
     model = load_human_model(None)

@@ -24,7 +24,9 @@ print(hashlib.sha256(sol.values.tobytes()).hexdigest())
 EPISODE_CODE = """
 import json, sys
 sys.path.insert(0, {contingency_tests!r})
-from contingency.episode import TIMING_FIELDS, EpisodeConfig, run_episode
+from contingency.episode.record import TIMING_FIELDS
+from contingency.episode.config import EpisodeConfig
+from contingency.episode.run import run_episode
 from standins import StandInModel
 rec = run_episode(EpisodeConfig(planner="heuristic", goal="left", prior=0.3, seed=11, duration_s=2.0),
                   model=StandInModel()).to_dict()

@@ -22,7 +22,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--policies", nargs="+", default=["safeguard-all", "heuristic", "max-ttl"])
     a = p.parse_args(argv)
-    from contingency.episode import EpisodeConfig
+    from contingency.episode.config import EpisodeConfig
     from contingency.paper.protocol import _branch_time, _planner
     from contingency.paper.table import default_paper_config
     from contingency.paper import spline_search

@@ -136,7 +136,8 @@ def _hypotheses(args: argparse.Namespace) -> tuple[tuple, tuple | None, float]:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from contingency.episode import EpisodeConfig, run_episode
+    from contingency.episode.config import EpisodeConfig
+    from contingency.episode.run import run_episode
     from contingency.report.outputs import cli_error
     from contingency.planners.registry import available_planners
 

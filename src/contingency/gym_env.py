@@ -1,17 +1,24 @@
 """Gymnasium view of the intersection world (``contingency/Intersection-v0``, registered by
 :mod:`contingency.sim.world`): the agent drives the ego, a simulated human drives the other car, and the
 robot's belief is learnt by the same :class:`contingency.human.belief.BeliefTracker` as in
-:func:`contingency.episode.run_episode` (and, as there, no longer updated once the human is inside its
+:func:`contingency.episode.run.run_episode` (and, as there, no longer updated once the human is inside its
 true goal's region). Frame: highway-env's intersection frame (x right, y down); m, s, rad.
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from reach.scenarios.intersection import ttl_oracle
 
-from contingency.human.model import in_goal as human_in_goal
-from contingency.human.model import load_human_model, start_pose
+from contingency.drivers.model import DriverContext
+from contingency.drivers.registry import available_drivers, make_driver
+from contingency.episode.step import ClosedLoop
+from contingency.human.belief import BeliefTracker
+from contingency.human.model import DEFAULT_THRESHOLD, load_human_model, start_pose
+from contingency.sim.animation import render_scene
 from contingency.sim.world import IntersectionWorld, WorldConfig, model_step_fn
 
 __all__ = ["IntersectionEnv"]
@@ -29,6 +36,9 @@ class IntersectionEnv(gym.Env):
     Terminated on a collision or when the ego passes its goal; truncated at ``duration_s``.
     ``goal=None`` draws the human's true goal from ``np_random`` at each reset. Without ``world_config``
     the human starts at the model's start (``model.human_start`` or ``model.config.start``).
+    ``threshold``: the delta of ``U^t`` for the belief tracker and the adversarial driver (give the one
+    ``oracle`` was built with). One step is :class:`contingency.episode.step.ClosedLoop`'s, as in
+    ``run_episode``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -45,9 +55,8 @@ class IntersectionEnv(gym.Env):
         oracle=None,
         world_config: WorldConfig | None = None,
         render_mode: str | None = None,
+        threshold: float = DEFAULT_THRESHOLD,
     ) -> None:
-        from contingency.drivers.registry import available_drivers
-
         self.model = model if model is not None else load_human_model(human_speed)
         names = tuple(self.model.goal_names)
         if goal is not None and goal not in names:
@@ -66,12 +75,11 @@ class IntersectionEnv(gym.Env):
             world_config = WorldConfig(robot_speed=robot_speed, **wkw)
         base = world_config
         if abs(base.model_dt - float(self.model.dt)) > 1e-12:
-            from dataclasses import replace
-
             base = replace(base, model_dt=float(self.model.dt))
         self.world = IntersectionWorld(base, model_step_fn(self.model), float(self.model.speed))
         self.goal, self.prior, self.driver_name, self.duration_s = goal, float(prior), driver, float(duration_s)
         self.oracle = oracle
+        self.threshold = float(threshold)
         self.render_mode = render_mode
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         hi = np.array([200, 200, 1, 1, 40, 200, 200, 1, 1, 40, 1, 1e4], dtype=np.float32)
@@ -90,27 +98,20 @@ class IntersectionEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Draw the true goal (if not fixed), seed the driver and the world from ``np_random``."""
-        from contingency.drivers.model import DriverContext
-        from contingency.drivers.registry import make_driver
-
         super().reset(seed=seed)
         names = tuple(self.model.goal_names)
         self.true_goal = self.goal or names[int(self.np_random.integers(len(names)))]
         oracle = self.oracle
         if oracle is None and self.driver_name == "adversarial":
-            from reach.scenarios.intersection import ttl_oracle
-
-            oracle = self.oracle = ttl_oracle(self.model)
-        ctx = DriverContext(self.model, self.true_goal, int(self.np_random.integers(2**31 - 1)), oracle)
+            oracle = self.oracle = ttl_oracle(self.model, threshold=self.threshold)
+        ctx = DriverContext(self.model, self.true_goal, int(self.np_random.integers(2**31 - 1)), oracle,
+                            threshold=self.threshold)
         self._driver = make_driver(self.driver_name, ctx)
         self.world.reset(int(self.np_random.integers(2**31 - 1)))
-        from contingency.human.belief import BeliefTracker
-
-        self._tracker = BeliefTracker(self.model, np.array([self.prior, 1.0 - self.prior]), names.index(self.true_goal),
-                                      float(getattr(oracle, "threshold", 0.27)))
+        goal_index = names.index(self.true_goal)
+        self._tracker = BeliefTracker(self.model, np.array([self.prior, 1.0 - self.prior]), goal_index, self.threshold)
+        self._loop = ClosedLoop(self.world, self._driver, self._tracker, self.model, goal_index)
         self._s = self.world.progress()[0]
-        self._human_goal_reached = False
-        self._keep_lane = int(np.argmin(np.abs(np.asarray(self.model.turn_rates, dtype=float))))
         return self._obs(), {"true_goal": self.true_goal}
 
     def step(self, action):
@@ -120,27 +121,15 @@ class IntersectionEnv(gym.Env):
         (alo, ahi), (slo, shi) = self.world.config.acceleration_range, self.world.config.steering_range
         a = alo + (act[0] + 1.0) / 2.0 * (ahi - alo)
         d = slo + (act[1] + 1.0) / 2.0 * (shi - slo)
-        x_h = self.world.human_state
-        b = self._tracker.belief
-        if getattr(self._driver, "moves_freely", False):  # idm, late-decider, lane-drift: a pose, not an action
-            target = self._driver.next_state(x_h, b, self.world.steps, self.world.robot_state)
-            out = self.world.advance(a, d, target)
-            u = -1
-        else:
-            u = self._keep_lane if self._human_goal_reached else self._driver.act(x_h, b, self.world.steps)
-            out = self.world.advance(a, d, u)
-        if self._human_goal_reached:  # as run_episode: past its goal the model describes nothing
-            u_seen = self._tracker.nearest_action(x_h, out.human_state)
-        else:  # the belief from the observed motion (contingency.human.belief)
-            u_seen = self._tracker.observe(x_h, out.human_state).action
-        self._human_goal_reached = self._human_goal_reached or human_in_goal(
-            self.model, out.human_state, tuple(self.model.goal_names).index(self.true_goal))
+        step = self._loop.step(a, d)  # the closed-loop step of run_episode (contingency.episode.step)
+        out = step.world
         s = self.world.progress()[0]
         reward = (s - self._s) / 10.0 - 5.0 * float(out.crashed)
         self._s = s
         terminated = bool(out.crashed or self.world.reached_goal())
         truncated = bool(self.world.time_s >= self.duration_s - 1e-9)
-        info = {"true_goal": self.true_goal, "human_action": u, "observed_action": int(u_seen), "crashed": out.crashed,
+        info = {"true_goal": self.true_goal, "human_action": step.human_action, "observed_action": step.observed_action,
+                "crashed": out.crashed,
                 "min_distance_m": out.min_distance_m}
         return self._obs(), float(reward), terminated, truncated, info
 
@@ -148,7 +137,5 @@ class IntersectionEnv(gym.Env):
         """An RGB frame (H, W, 3) of the scene, drawn with matplotlib (``render_mode="rgb_array"``)."""
         if self.render_mode != "rgb_array":
             return None
-        from contingency.sim.animation import render_scene
-
         b = self._tracker.belief
         return render_scene(self.world, belief=b)

@@ -21,7 +21,7 @@ import pytest
 
 from contingency import cli
 from contingency import sweep as sweep_mod
-from contingency.episode import EpisodeConfig
+from contingency.episode.config import EpisodeConfig
 from contingency.sweep.store import EpisodeStore, StoreError
 
 HERE = Path(__file__).resolve().parent
@@ -115,7 +115,7 @@ def test_table_output_that_cannot_be_written_fails_before_the_sweep(tmp_path, ca
 
 @pytest.mark.parametrize("video", ["/proc/no-such-folder/e.gif", "{tmp}/no-such-folder/e.gif", "{tmp}"])
 def test_run_video_that_cannot_be_written_fails_before_the_episode(tmp_path, capsys, monkeypatch, video):
-    import contingency.episode as episode
+    import contingency.episode.run as episode
 
     ran = []
     monkeypatch.setattr(episode, "run_episode", lambda *a, **k: ran.append(1))

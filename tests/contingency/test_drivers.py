@@ -68,8 +68,11 @@ def test_adversarial_reads_oracle_and_falls_back_rationally():
     acts = [d.act(X0, B0, k) for k in range(8)]
     # action 2 has P = 0.1 < 0.27 under "straight": illegal, so the most likely action (1) is taken
     assert acts == [1] * 8 and d.fallback_steps == 8
-    oracle.threshold = 0.05  # now action 2 is inside U^t
+    oracle.threshold = 0.05  # the driver does not read the oracle's threshold: delta comes with the context
     d = make_driver("adversarial", DriverContext(FakeModel(), "straight", oracle=oracle))
+    assert [d.act(X0, B0, k) for k in range(2)] == [1, 1]
+    oracle.calls.clear()
+    d = make_driver("adversarial", DriverContext(FakeModel(), "straight", oracle=oracle, threshold=0.05))
     acts = [d.act(X0, B0, k) for k in range(8)]
     assert acts == [2] * 5 + [1] * 3  # past the oracle's answers (None): the most likely action
     assert d.fallback_steps == 3 and len(built) == 1

@@ -159,7 +159,7 @@ def test_beta_mismatch_samples_the_tempered_likelihood_and_is_seeded(name, beta)
 # ---- closed loop with reach's real highway model --------------------------------------------------------
 @pytest.fixture(scope="module")
 def real():
-    from contingency.episode import get_oracle
+    from contingency.episode.setup import get_oracle
     from contingency.human.model import load_human_model
 
     model = load_human_model()
@@ -170,7 +170,8 @@ def real():
 @pytest.mark.parametrize("driver", ["idm", "lane-drift"])
 @pytest.mark.parametrize("goal", ["straight", "left"])
 def test_belief_from_observed_motion_moves_towards_the_true_goal(real, driver, goal):
-    from contingency.episode import EpisodeConfig, run_episode
+    from contingency.episode.config import EpisodeConfig
+    from contingency.episode.run import run_episode
 
     model, oracle = real
     before = highway_env_class_state()
@@ -189,7 +190,8 @@ def test_belief_from_observed_motion_moves_towards_the_true_goal(real, driver, g
 @pytest.mark.slow
 @pytest.mark.parametrize("goal", ["straight", "left"])
 def test_adversary_is_always_inside_ut_and_guarantee_fields(real, goal):
-    from contingency.episode import EpisodeConfig, run_episode
+    from contingency.episode.config import EpisodeConfig
+    from contingency.episode.run import run_episode
 
     model, oracle = real
     rec = run_episode(EpisodeConfig(planner="max-ttl", driver="adversarial", goal=goal, prior=0.2, seed=0,
@@ -208,7 +210,8 @@ def test_adversary_is_always_inside_ut_and_guarantee_fields(real, goal):
 
 @pytest.mark.slow
 def test_non_ttl_planner_has_no_guarantee_and_noisy_human_leaves_ut(real):
-    from contingency.episode import EpisodeConfig, run_episode
+    from contingency.episode.config import EpisodeConfig
+    from contingency.episode.run import run_episode
 
     model, oracle = real
     rec = run_episode(EpisodeConfig(planner="safeguard-all", driver="beta-mismatch", goal="left", prior=0.5,
@@ -235,7 +238,7 @@ def test_gym_env_drives_a_motion_driver_and_learns_from_its_motion():
 
 def test_sweep_threshold_reaches_the_oracle(monkeypatch):
     """``episode.threshold`` of a sweep config is the oracle's delta (and the driver's U^t)."""
-    import contingency.episode as ep
+    from contingency.episode.config import EpisodeConfig
     from contingency.planners.registry import available_planners, register_planner
     from contingency.sweep import SweepSpec, apply_overrides, expand
 
@@ -254,15 +257,16 @@ def test_sweep_threshold_reaches_the_oracle(monkeypatch):
 
     if "test-oracle-probe" not in available_planners():
         register_planner("test-oracle-probe", probe)
+    import contingency.episode.highway as highway
     import contingency.episode.run as ep_run
 
-    monkeypatch.setattr(ep_run, "get_oracle", lambda model, **kw: dict(kw))  # where run_episode looks it up
+    monkeypatch.setattr(highway, "get_oracle", lambda model, **kw: dict(kw))  # where the episode looks it up
     raw = {"planners": ["test-oracle-probe"], "drivers": ["noisily-rational"], "goals": ["left"],
            "priors": {"uniform": 0.5}, "episode": {"duration_s": 0.5}}
     spec = SweepSpec.from_dict(apply_overrides(raw, ["episode.threshold=0.11"]))
     (e,) = expand(spec)
     assert e.params["threshold"] == 0.11
-    ep.run_episode(ep.EpisodeConfig(**e.params), model=StandInModel())
+    ep_run.run_episode(EpisodeConfig(**e.params), model=StandInModel())
     assert seen["oracle"] == {"threshold": 0.11, "confidence": 0.9}
 
 

@@ -5,7 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from contingency.episode import TIMING_FIELDS, EpisodeConfig, run_episode
+from contingency.episode.record import TIMING_FIELDS
+from contingency.episode.config import EpisodeConfig
+from contingency.episode.run import run_episode
 from contingency.planners.base import Planner, PlannerDiagnostics, PlannerOutput
 from contingency.planners.registry import available_planners, register_planner
 
@@ -170,7 +172,7 @@ def test_planner_called_once_per_its_period_and_control_held():
 
 @pytest.fixture(scope="module")
 def real():
-    from contingency.episode import get_oracle
+    from contingency.episode.setup import get_oracle
     from contingency.human.model import load_human_model
 
     model = load_human_model()

@@ -8,14 +8,15 @@ import pytest
 
 from contingency.drivers.model import DriverContext
 from contingency.drivers.registry import make_driver
-from contingency.episode import EpisodeConfig, run_episode
+from contingency.episode.config import EpisodeConfig
+from contingency.episode.run import run_episode
 from contingency.paper.protocol import footprint_min_distance, paper_efficiency, paper_safety
 from contingency.paper.table import paper_rows, split_planner
 from contingency.planners.registry import available_planners
-from contingency.paper.spline_search import (SplineSearchConfig, build_search_table, contingency_search, feasible,
-                                             single_spline_search, spline)
-from contingency.paper.scene import (PAPER, from_highway_frame, human_predictions, obstacle_reward, paper_geometry,
-                                     to_highway_frame)
+from contingency.paper.splines import (SplineSearchConfig, build_search_table, contingency_search, feasible,
+                                       single_spline_search, spline)
+from contingency.paper.scene import PAPER, from_highway_frame, obstacle_reward, paper_geometry, to_highway_frame
+from contingency.paper.prediction import human_predictions
 from contingency.sweep.store import StoredEpisode
 from contingency.sweep import expand, load_spec
 
@@ -118,7 +119,7 @@ def test_registry_and_path_follower():
     names = available_planners()
     for p in ("spline-search", "spline-search:safeguard-all", "spline-search:heuristic", "spline-search:max-ttl"):
         assert p in names
-    from contingency.paper.scene import paper_model
+    from contingency.paper.prediction import paper_model
 
     model = paper_model()
     path = human_predictions(4.0)["left"]
@@ -232,7 +233,7 @@ def test_same_seeds_give_the_same_paper_table(tmp_path, monkeypatch):
 def test_paper_branch_time_is_the_papers_grid_ttl():
     """Table I's max-TTL branch time is the reference grid's 1.3362 s for every prior (the paper's own
     computation); the exact worst case of the same model is one step longer at priors 0.5 and 0.8."""
-    from contingency.paper.scene import paper_model, paper_ttl_s
+    from contingency.paper.prediction import paper_model, paper_ttl_s
     from reach.scenarios.intersection import ttl_oracle
 
     for p in (0.2, 0.5, 0.8):
@@ -247,7 +248,7 @@ def test_paper_branch_time_is_the_papers_grid_ttl():
 def test_reward_grid_interpolates_node_values_bilinearly():
     """The reference's eval_u: node values exact, the midpoint of two nodes their mean, and an
     obstacle's penalty leaking onto the road up to one node spacing."""
-    from contingency.paper.spline_search import Rewards
+    from contingency.paper.splines import Rewards
 
     rw = Rewards(3, robot=False)  # nodes at -7.75, 0, 7.75
     assert rw.obstacle(np.array(-7.75), np.array(-7.75)) == pytest.approx(obstacle_reward(-7.75, -7.75, False))
@@ -272,7 +273,7 @@ def test_unwrapped_heading_check_rejects_a_crossing_of_pi():
 
 
 def test_shared_grid_is_the_references_world_grid_with_periodic_headings():
-    from contingency.paper.spline_search import shared_end_states
+    from contingency.paper.splines import shared_end_states
 
     cfg = SplineSearchConfig(shared_grid=30, shared_anchor="world")
     ends = shared_end_states(np.array([*PAPER.robot_start, 1.0]), 2, cfg)
@@ -290,7 +291,7 @@ def test_short_shared_segment_from_4_m_s_is_feasible_at_the_waypoints():
     """The reference checks speed at the waypoints only: from 4 m/s the 0.33 s (3-waypoint) shared
     segment has feasible end points 2.5-3.1 m ahead (a prefilter at v_max x 0.33 s = 1.96 m, the old
     default, left none, and the heuristic branched late)."""
-    from contingency.paper.spline_search import shared_end_states
+    from contingency.paper.splines import shared_end_states
 
     start = np.array([*PAPER.robot_start, 4.0])
     cfg = SplineSearchConfig(shared_grid=30, shared_anchor="world", heading_check="unwrapped")
@@ -300,7 +301,7 @@ def test_short_shared_segment_from_4_m_s_is_feasible_at_the_waypoints():
     assert ok.sum() == 10
     chord = np.hypot(ends[ok, 0] - start[0], ends[ok, 1] - start[1])
     assert np.all(chord > 6.0 * PAPER.times[2]) and np.all(sp["v"][ok] <= 6.0)
-    from contingency.paper.spline_search import _shared_candidates
+    from contingency.paper.splines import _shared_candidates
 
     assert len(_shared_candidates(start, 2, cfg, PAPER)[0]["x"]) == 10
     assert len(_shared_candidates(start, 2, SplineSearchConfig(shared_grid=30, shared_anchor="world",
@@ -311,7 +312,7 @@ def test_outer_last2_branch_is_the_first_collision_free_end_point_goal_added_aft
     """NEWCOSTFUN: per shared end state the branch is the FIRST end point (x slowest, y fastest) of
     the best obstacle + collision reward, by brute force here; its goal term (last 2 waypoints) is added
     to the branch's value afterwards."""
-    from contingency.paper.spline_search import end_grid
+    from contingency.paper.splines import end_grid
 
     far = np.full((50, 2), 100.0)  # predictions outside the world: no collisions
     cfg = SplineSearchConfig(branch_grid=6, shared_grid=9, shared_headings=4, branch_goal_reward="outer-last2")
@@ -380,7 +381,7 @@ def test_reference_inverse_dynamics_and_waypoint_belief():
     its sign, the raw atan2 difference). A left-turning human is then identified by the max-TTL branch
     (1.3 s), which the model-step observations of a smooth path were not (every step read as straight)."""
     from contingency.paper.protocol import _belief_from_waypoints, _belief_at, inverse_dynamics
-    from contingency.paper.scene import paper_model
+    from contingency.paper.prediction import paper_model
 
     m = paper_model()
     rates = np.asarray(m.turn_rates)

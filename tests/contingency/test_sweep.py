@@ -336,7 +336,7 @@ def test_warmup_runs_once_per_group_before_episodes(tmp_path, workers, capsys):
 # ------------------------------------------------------------------------------ the real episode
 @pytest.mark.slow
 def test_tiny_real_sweep_is_deterministic_and_resumable(tmp_path):
-    from contingency.episode import TIMING_FIELDS
+    from contingency.episode.record import TIMING_FIELDS
 
     spec = SweepSpec.from_dict({
         "name": "tiny-real", "planners": ["safeguard-all", "max-ttl"], "drivers": ["noisily-rational"],

@@ -106,7 +106,7 @@ def test_route_predictor_follows_the_right_turn():
 
 
 def test_three_goal_episode_config_and_sweep_switch():
-    from contingency.episode import EpisodeConfig
+    from contingency.episode.config import EpisodeConfig
     from contingency.sweep import SweepSpec, expand
 
     c = EpisodeConfig(goal="right", goals=("straight", "left", "right"), belief0=(0.2, 0.2, 0.6))
@@ -136,7 +136,8 @@ def test_three_goal_episode_config_and_sweep_switch():
 
 def test_three_goal_commit_episode_takes_one_of_three_branches():
     """A real three-goal episode (heuristic branch time: no TTL solve needed) with a rational right-turner."""
-    from contingency.episode import EpisodeConfig, run_episode
+    from contingency.episode.config import EpisodeConfig
+    from contingency.episode.run import run_episode
 
     rec = run_episode(EpisodeConfig(planner="heuristic", goal="right", goals=HYPOTHESES_3WAY, driver="rational",
                                     belief0=(0.4, 0.3, 0.3), execution="commit", seed=0, duration_s=6.0))

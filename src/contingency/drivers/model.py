@@ -29,6 +29,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from reach.learners import clip_belief
+
+from contingency.human.model import DEFAULT_THRESHOLD
 
 __all__ = [
     "Driver",
@@ -42,7 +45,8 @@ __all__ = [
 
 @dataclass(frozen=True)
 class DriverContext:
-    """What a driver may use: the ``reach`` human model, the true goal name, a seed, and the TTL oracle.
+    """What a driver may use: the ``reach`` human model, the true goal name, a seed, the TTL oracle and
+    the delta of the legal set ``U^t`` (the same ``threshold`` the oracle was built with).
 
     ``oracle`` is either an oracle object or a zero-argument callable building one (built on first use,
     since a backward solve can be expensive and most drivers never need it).
@@ -53,6 +57,7 @@ class DriverContext:
     seed: int = 0
     oracle: Any = None
     path: Any = None  # (times (n,) s, poses (n, >=3)): the path a ``path-follower`` driver drives
+    threshold: float = DEFAULT_THRESHOLD  # delta of U^t (the adversary stays inside it)
 
     def __post_init__(self) -> None:
         names = tuple(getattr(self.model, "goal_names", ()))
@@ -138,14 +143,12 @@ class AdversarialDriver(Driver):
 
     @property
     def threshold(self) -> float:
-        """The legality threshold of ``U^t`` (the oracle's ``threshold``, else 0.27)."""
-        return float(getattr(self.oracle, "threshold", 0.27))
+        """The legality threshold of ``U^t`` (``DriverContext.threshold``)."""
+        return float(self.ctx.threshold)
 
     def act(self, x_h: np.ndarray, belief: np.ndarray, step: int) -> int:
         x = np.asarray(x_h, dtype=float)
         # the oracle takes beliefs strictly inside (0, 1): a saturated float belief is nudged inside
-        from reach.learners import clip_belief
-
         b = clip_belief(belief, 1e-12, 1.0)
         u = self.oracle.best_action(self.goal_index, x, b, int(step))
         p = self.probabilities(x)

@@ -1,5 +1,8 @@
 """One closed-loop episode: planner vs simulated human in the highway-env world, belief learnt online.
 
+Modules: :mod:`~contingency.episode.config` (:class:`EpisodeConfig`), :mod:`~contingency.episode.run`
+(:func:`run_episode`), :mod:`~contingency.episode.record` (:class:`EpisodeRecord`), the rest below.
+
 Per model step (``model.dt`` s, 0.1 s for the ``highway`` preset), in this order:
 1. at the start of each control period (the planner's ``config.dt`` when it is a multiple of the model
    step, else every model step) the planner gets the robot state, the observed human history and the
@@ -42,12 +45,3 @@ goal (``stop_at_goal``), or at ``duration_s`` (``end_reason``: "collision", "goa
 "plan-end" in commit mode).
 Frame: highway-env intersection frame (x right, y down); m, s, rad.
 """
-
-from __future__ import annotations
-
-from contingency.episode.config import EpisodeConfig
-from contingency.episode.record import TIMING_FIELDS, EpisodeRecord
-from contingency.episode.run import run_episode
-from contingency.episode.setup import get_oracle
-
-__all__ = ["EpisodeConfig", "EpisodeRecord", "run_episode", "get_oracle", "TIMING_FIELDS"]

@@ -10,12 +10,15 @@ from typing import Any, Mapping
 import numpy as np
 
 from contingency.drivers.registry import available_drivers
+from contingency.human.model import DEFAULT_CONFIDENCE, DEFAULT_THRESHOLD
 
-__all__ = ["EpisodeConfig", "GOALS", "GOALS_3WAY", "EXECUTIONS", "TTL_PLANNERS"]
+__all__ = ["EpisodeConfig", "GOALS", "GOALS_3WAY", "EXECUTIONS", "TTL_PLANNERS", "SCENE_NAMES"]
 
 GOALS = ("straight", "left")
 GOALS_3WAY = ("straight", "left", "right")  # EpisodeConfig(goals=GOALS_3WAY): three-way intent (issue 14)
 EXECUTIONS = ("receding", "commit")
+SCENE_NAMES = ("highway", "paper")
+"""The scenes (:data:`contingency.episode.scenes.SCENES` runs each by name)."""
 TTL_PLANNERS = ("max-ttl", "adaptive-ttl")
 """Planners whose branch time is the worst-case TTL (``branch_time_used_s``, ``guarantee_held``)."""
 
@@ -68,8 +71,8 @@ class EpisodeConfig:
     robot_speed: float = 6.0
     human_speed: float | None = None
     duration_s: float = 8.0
-    confidence: float = 0.9
-    threshold: float = 0.27
+    confidence: float = DEFAULT_CONFIDENCE
+    threshold: float = DEFAULT_THRESHOLD
     n_substeps: int | None = None
     background_cars: int = 0
     stop_at_goal: bool = True
@@ -83,10 +86,8 @@ class EpisodeConfig:
     #                               goals b(straight) = prior and the rest split equally
 
     def __post_init__(self) -> None:
-        from contingency.episode.scenes import SCENES
-
-        if self.scene not in SCENES:
-            raise ValueError(f"scene must be one of {SCENES}, got {self.scene!r}")
+        if self.scene not in SCENE_NAMES:
+            raise ValueError(f"scene must be one of {SCENE_NAMES}, got {self.scene!r}")
         if self.execution not in EXECUTIONS:
             raise ValueError(f"execution must be one of {EXECUTIONS}, got {self.execution!r}")
         if not isinstance(self.planner, str) or not self.planner:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["brake", "commit_tree"]
+__all__ = ["brake", "commit_tree", "branch_len"]
 
 
 def brake(state: np.ndarray, dt: float, a_min: float) -> tuple[float, float]:
@@ -36,6 +36,6 @@ def commit_tree(plan, control_dt: float, names: tuple) -> tuple[np.ndarray, dict
     return shared, branches
 
 
-def _branch_len(tree: tuple) -> int:
+def branch_len(tree: tuple) -> int:
     return len(next(iter(tree[1].values()))) if tree[1] else 0
 commit_tree = commit_tree

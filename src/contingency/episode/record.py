@@ -4,14 +4,22 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-__all__ = ["EpisodeRecord", "TIMING_FIELDS"]
+import numpy as np
+
+__all__ = ["EpisodeRecord", "PaperEpisodeRecord", "TIMING_FIELDS", "json_time", "percentile"]
 
 TIMING_FIELDS = ("solve_ms_median", "solve_ms_p95", "solve_ms_max", "wall_ms_median", "elapsed_s")
 """Record fields that measure wall time (they differ between otherwise identical runs)."""
 
 
-def _json_time(t: float | None) -> float | None:
+def json_time(t: float | None) -> float | None:
+    """``t`` (s) as JSON: None for a missing or infinite time."""
     return None if t is None or not math.isfinite(t) else float(t)
+
+
+def percentile(xs: list, q: float) -> float | None:
+    """The ``q``-th percentile of ``xs``, None when empty."""
+    return float(np.percentile(xs, q)) if xs else None
 
 
 @dataclass
@@ -98,3 +106,28 @@ class EpisodeRecord:
                       "applied_controls"):
                 d.pop(k)
         return d
+
+
+@dataclass
+class PaperEpisodeRecord(EpisodeRecord):
+    """An episode of the paper scene's Table I protocol (:mod:`contingency.paper.protocol`): the record
+    plus the paper's metrics. ``paper_efficiency_m`` / ``paper_safety_m``: the reference's metrics (m);
+    ``footprint_min_distance_m``: the exact footprints' minimum signed distance (m); ``k_b``: the branch
+    waypoint (None: no plan); ``requested_branch_time_s``: the branch time asked of the planner (None:
+    never branch); ``observations`` / ``observations_used``: how the belief at the branch was learnt and
+    from how many observations; ``plan_ms``: the planner call's wall time; ``chosen_is_true_goal``: None
+    when the plan never branched."""
+
+    scene: str = "paper"
+    paper_efficiency_m: float | None = None
+    paper_safety_m: float | None = None
+    footprint_min_distance_m: float | None = None
+    footprint_collision: bool | None = None
+    k_b: int | None = None
+    requested_branch_time_s: float | None = None
+    observations: str | None = None
+    observations_used: int = 0
+    plan_ms: float | None = None
+    plan_cache_hit: bool = False
+    planner_status: str = ""
+    chosen_is_true_goal: bool | None = None

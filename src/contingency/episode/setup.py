@@ -60,4 +60,3 @@ def planner_belief(b: np.ndarray) -> np.ndarray:
     from reach.learners import clip_belief
 
     return clip_belief(b, BELIEF_EPS)
-planner_belief = planner_belief

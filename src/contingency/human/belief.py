@@ -34,6 +34,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from contingency.human.model import DEFAULT_THRESHOLD
+
 __all__ = ["ObservationNoise", "Observation", "BeliefTracker", "U_T_TOL"]
 
 U_T_TOL = 1e-12
@@ -93,7 +95,7 @@ class BeliefTracker:
     model: object
     prior: object
     true_goal: int | None = None
-    threshold: float = 0.27
+    threshold: float = DEFAULT_THRESHOLD
     noise: ObservationNoise = field(default_factory=ObservationNoise)
     observations: list = field(init=False, default_factory=list)
 

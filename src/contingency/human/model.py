@@ -12,8 +12,14 @@ from __future__ import annotations
 from typing import Any, Optional, Protocol, Sequence, runtime_checkable
 
 import numpy as np
+from reach.scenarios.intersection import build_model
 
-__all__ = ["HumanModel", "load_human_model", "start_pose", "in_goal"]
+__all__ = ["HumanModel", "load_human_model", "start_pose", "in_goal", "DEFAULT_THRESHOLD", "DEFAULT_CONFIDENCE"]
+
+DEFAULT_THRESHOLD = 0.27
+"""delta: the legal set ``U^t = {u : P(u | x, g_true) >= delta}`` (the paper's 0.27); every default uses it."""
+DEFAULT_CONFIDENCE = 0.9
+"""The belief on the true goal that counts as learnt (the TTL target); every default uses it."""
 
 
 @runtime_checkable
@@ -42,8 +48,6 @@ def load_human_model(human_speed: Optional[float] = None, preset: str = "highway
     """The ``reach`` intersection model for ``preset`` (cached per process; speed in m/s, None = preset's)."""
     key = (preset, None if human_speed is None else float(human_speed))
     if key not in _MODELS:
-        from reach.scenarios.intersection import build_model
-
         kw = {} if human_speed is None else {"human_speed": float(human_speed)}
         _MODELS[key] = build_model(preset=preset, **kw)
     return _MODELS[key]

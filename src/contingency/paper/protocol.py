@@ -1,6 +1,6 @@
 """One episode of the paper's Table I protocol in the ``paper`` scene (:mod:`contingency.paper.scene`).
 
-Protocol (``shared/reference-setups.md``, "Table I protocol"), paper frame (x right, y up; m, s, rad):
+Protocol ("Table I protocol"), paper frame (x right, y up; m, s, rad):
 the human drives its true goal's predicted path open loop (the ``path-follower`` driver); the robot
 plans ONCE at t = 0 from (-6, -1.83, 0, v0) with the prior as its belief, executes the shared
 segment, and at the branch waypoint takes the branch of the argmax posterior (first goal on a tie);
@@ -25,9 +25,9 @@ preset at the human start and the prior (1.3362 s at threshold 0.27); ``planner_
 Metrics at the 50 time-aligned waypoints: efficiency = |robot(8 s) - (1.83, 6.5)|; safety = min centre
 distance - 2 x 1.2 m (negative = the circles overlap = ``collision``); ``footprint_min_distance_m`` =
 min signed distance of highway-env's 5 m x 2 m footprints at the same waypoints; ``reached_goal`` =
-within the reference's 1 m goal radius at 8 s. The record is an
-:class:`~contingency.episode.EpisodeRecord` (``goal_distance_m`` = efficiency, ``min_distance_m`` =
-safety) with these extra keys: ``scene``, ``paper_efficiency_m``, ``paper_safety_m``,
+within the reference's 1 m goal radius at 8 s. The record is a
+:class:`~contingency.episode.record.PaperEpisodeRecord` (``goal_distance_m`` = efficiency, ``min_distance_m`` =
+safety) with these declared extra fields: ``scene``, ``paper_efficiency_m``, ``paper_safety_m``,
 ``footprint_min_distance_m``, ``footprint_collision``, ``k_b``, ``requested_branch_time_s``,
 ``observations``, ``observations_used``, ``plan_ms``, ``plan_cache_hit``, ``planner_status``,
 ``chosen_is_true_goal``.
@@ -41,8 +41,18 @@ from dataclasses import replace
 import numpy as np
 
 from contingency.road.footprints import signed_distance
-from contingency.paper.scene import (GOAL_NAMES, PAPER, HighwayFramePredictor, PaperPredictor, from_highway_frame,
-                                     paper_geometry, paper_model, paper_ttl_s, to_highway_frame)
+from contingency.paper.scene import GOAL_NAMES, PAPER, from_highway_frame, paper_geometry, to_highway_frame
+from contingency.drivers.model import DriverContext
+from contingency.drivers.registry import make_driver
+from contingency.episode.config import EpisodeConfig
+from contingency.episode.record import PaperEpisodeRecord, json_time
+from contingency.paper.prediction import HighwayFramePredictor, PaperPredictor, paper_model, paper_ttl_s
+from contingency.paper.spline_search import BRANCH_POLICIES  # (importing it registers the spline-search planners)
+from contingency.paper.splines import SplineSearchConfig
+from contingency.planners.base import PlannerInput, PlannerOutput
+from contingency.planners.branching import FixedBranchTime, SafeguardAll
+from contingency.planners.contingency import ContingencyConfig, ContingencyPlanner, CostWeights
+from contingency.planners.registry import make_planner
 
 __all__ = ["run_paper_episode", "paper_efficiency", "paper_safety", "footprint_min_distance",
            "paper_contingency_config", "spline_config", "inverse_dynamics", "OBSERVATIONS", "OURS"]
@@ -72,8 +82,6 @@ def footprint_min_distance(robot: np.ndarray, human: np.ndarray) -> float:
 
 def paper_contingency_config(**changes):
     """Our optimiser's configuration for the paper scene (see the module docstring)."""
-    from contingency.planners.contingency import ContingencyConfig, CostWeights
-
     geom = paper_geometry()
     goal_h = to_highway_frame(np.array([PAPER.robot_goal]))[0]
     s_goal, _ = geom.robot_route().frenet(goal_h[0], goal_h[1])
@@ -103,21 +111,14 @@ def _planner(cfg, hv0: float, tb: float, opts: dict):
     key = (cfg.planner, hv0, tb, tuple(sorted((k, repr(v)) for k, v in opts.items())))
     if key in _PLANNERS:
         return _PLANNERS[key]
-    from contingency.planners.branching import FixedBranchTime, SafeguardAll
-    from contingency.planners.registry import make_planner
-
     name = cfg.planner
     if name.startswith("spline-search"):
-        from contingency.paper import spline_search  # noqa: F401 - registers the plug-in
-
         scfg = spline_config(name, opts)
         kw = {"predictor": PaperPredictor(hv0, scfg.prediction_grid), "config": scfg}
         if math.isfinite(tb):
             kw["branch_time_s"] = tb
         out = (make_planner(name, **kw), "paper")
     elif name in OURS:
-        from contingency.planners.contingency import ContingencyPlanner
-
         # the reference snaps the branch time to the nearest waypoint; our planner rounds up (ceil):
         # hand it the snapped waypoint time (minus round-off) so that both branch at the same waypoint
         if math.isfinite(tb):
@@ -136,20 +137,18 @@ def _planner(cfg, hv0: float, tb: float, opts: dict):
 
 
 def spline_config(planner: str, opts: dict):
-    """The :class:`~contingency.paper.spline_search.SplineSearchConfig` of a ``spline-search:<policy>``
+    """The :class:`~contingency.paper.splines.SplineSearchConfig` of a ``spline-search:<policy>``
     episode: the defaults, then ``planner_options`` ``row_config[<policy>]`` (the per-row set-up of
     ``paper_table.toml``: the reference ran its heuristic rows on other grids and another cost function
     than its max-TTL rows), then ``planner_options`` ``config`` (changes for every row, e.g. an ablation)."""
-    from contingency.paper.spline_search import SplineSearchConfig
-
     policy = planner.split(":", 1)[1] if ":" in planner else "max-ttl"
     rows = opts.get("row_config", {}) or {}
     if not isinstance(rows, dict):
         raise ValueError(f"planner_options row_config must be a table policy = {{field = value}}, got {rows!r}")
-    bad = sorted(set(rows) - {"safeguard-all", "heuristic", "max-ttl"})
+    bad = sorted(set(rows) - set(BRANCH_POLICIES))
     if bad:
-        raise ValueError(f"planner_options row_config: unknown branch policy {bad[0]!r}; valid: safeguard-all, "
-                         f"heuristic, max-ttl")
+        raise ValueError(f"planner_options row_config: unknown branch policy {bad[0]!r}; valid: "
+                         f"{', '.join(BRANCH_POLICIES)}")
     merged = {**dict(rows.get(policy, {}) or {}), **dict(opts.get("config", {}) or {})}
     try:
         return SplineSearchConfig(**merged)
@@ -159,9 +158,6 @@ def spline_config(planner: str, opts: dict):
 
 def _belief_at(cfg, path: np.ndarray, t_b: float, observations: str) -> tuple[np.ndarray, int]:
     """Posterior (K,) at the branch time from the path-follower's observed actions, and the count."""
-    from contingency.drivers.model import DriverContext
-    from contingency.drivers.registry import make_driver
-
     model = paper_model()
     learner = model.learner
     e = learner.from_belief(np.array([cfg.prior, 1.0 - cfg.prior]))
@@ -237,23 +233,59 @@ def _brake_states(start: np.ndarray) -> np.ndarray:
                             np.full_like(t, start[2]), np.maximum(v0 - 5.0 * ts, 0.0)])
 
 
-def run_paper_episode(cfg):
-    """Run one Table I episode (``cfg.scene == "paper"``) and return its
-    :class:`~contingency.episode.EpisodeRecord` (see the module docstring)."""
-    from contingency.episode import EpisodeRecord
-    from contingency.planners.base import PlannerInput
+def warm_paper_episode(cfg: EpisodeConfig) -> dict:
+    """Build the paper scene's TTL model for the episode (``reach``'s ``reference`` preset, cached)."""
+    paper_ttl_s(cfg.prior, cfg.threshold, cfg.confidence)
+    return {"scene": "paper"}
 
-    t_start = time.perf_counter()
-    opts = dict(cfg.planner_options)
+
+def _check(cfg: EpisodeConfig, opts: dict) -> str:
+    """The ``observations`` option; bad speeds or options raise ValueError."""
     observations = str(opts.pop("observations", "waypoints"))
     if observations not in OBSERVATIONS:
         raise ValueError(f"planner_options observations must be one of {OBSERVATIONS}, got {observations!r}")
     if cfg.human_speed is None:
         raise ValueError("the paper scene needs human_speed (the human's initial speed, m/s)")
-    hv0 = float(cfg.human_speed)
-    for nm, v in (("robot_speed", cfg.robot_speed), ("human_speed", hv0)):
+    for nm, v in (("robot_speed", cfg.robot_speed), ("human_speed", float(cfg.human_speed))):
         if not 0.0 <= v <= PAPER.v_max:
             raise ValueError(f"{nm} must be in [0, {PAPER.v_max}] m/s in the paper scene, got {v!r}")
+    return observations
+
+
+def _execute(cfg: EpisodeConfig, out: PlannerOutput, frame: str, start: np.ndarray, human: np.ndarray,
+             observations: str):
+    """The robot's 50 waypoints from the plan: the shared segment, then the argmax-posterior branch;
+    (robot, k_b, chosen, b("straight") at the branch, branch time, observations used, failures)."""
+    plan, failures = out.plan, []
+    chosen, b_branch, t_branch, n_obs = None, None, None, 0
+    if plan is None:
+        failures.append({"time_s": 0.0, "error": f"no plan: {out.diagnostics.status}"})
+        return _brake_states(start), None, chosen, b_branch, t_branch, n_obs, failures
+    conv = (lambda s: from_highway_frame(s)) if frame == "highway" else (lambda s: np.asarray(s, float))
+    shared = conv(plan.shared.states)
+    kb = len(shared) - 1
+    if kb >= PAPER.waypoints - 1:
+        robot = shared[: PAPER.waypoints]
+    else:
+        t_branch = float(PAPER.times[kb])
+        post, n_obs = _belief_at(cfg, human, t_branch, observations)
+        chosen = GOAL_NAMES[int(np.argmax(post))]
+        b_branch = float(post[0])
+        robot = np.vstack([shared, conv(plan.branches[chosen].states)[1:]])
+    if len(robot) != PAPER.waypoints:
+        raise ValueError(f"plan has {len(robot)} waypoints, expected {PAPER.waypoints}")
+    return robot, kb, chosen, b_branch, t_branch, n_obs, failures
+
+
+def run_paper_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, oracle=None) -> PaperEpisodeRecord:
+    """Run one Table I episode (``cfg.scene == "paper"``) and return its record (see the module
+    docstring). ``video``, ``model`` and ``oracle`` are the highway scene's: none applies here."""
+    if video is not None or model is not None or oracle is not None:
+        raise ValueError("the paper scene takes no video, model or oracle (it plays back the reference protocol)")
+    t_start = time.perf_counter()
+    opts = dict(cfg.planner_options)
+    observations = _check(cfg, opts)
+    hv0 = float(cfg.human_speed)
     tb_req = _branch_time(cfg, opts)
     spline = cfg.planner.startswith("spline-search")
     popts = {k: v for k, v in opts.items() if k != "branch_time_s" and (spline or k != "row_config")}
@@ -270,28 +302,16 @@ def run_paper_episode(cfg):
     else:
         inp = PlannerInput(0.0, start, h0[None], belief0)
     out = planner.plan(inp)
+    robot, kb, chosen, b_branch, t_branch, n_obs, failures = _execute(cfg, out, frame, start, human, observations)
+    return _paper_record(cfg, out, robot, human, failures, (kb, chosen, b_branch, t_branch, n_obs), tb_req,
+                         observations, bool(getattr(planner, "last_cache_hit", False)), time.perf_counter() - t_start)
+
+
+def _paper_record(cfg: EpisodeConfig, out: PlannerOutput, robot: np.ndarray, human: np.ndarray, failures: list,
+                  branch: tuple, tb_req: float, observations: str, cache_hit: bool,
+                  elapsed_s: float) -> PaperEpisodeRecord:
+    kb, chosen, b_branch, t_branch, n_obs = branch
     diag = out.diagnostics
-    plan = out.plan
-    failures = []
-    chosen, b_branch, t_branch, n_obs = None, None, None, 0
-    if plan is None:
-        failures.append({"time_s": 0.0, "error": f"no plan: {diag.status}"})
-        robot = _brake_states(start)
-        kb = None
-    else:
-        conv = (lambda s: from_highway_frame(s)) if frame == "highway" else (lambda s: np.asarray(s, float))
-        shared = conv(plan.shared.states)
-        kb = len(shared) - 1
-        if kb >= PAPER.waypoints - 1:
-            robot = shared[: PAPER.waypoints]
-        else:
-            t_branch = float(PAPER.times[kb])
-            post, n_obs = _belief_at(cfg, human, t_branch, observations)
-            chosen = GOAL_NAMES[int(np.argmax(post))]
-            b_branch = float(post[0])
-            robot = np.vstack([shared, conv(plan.branches[chosen].states)[1:]])
-        if len(robot) != PAPER.waypoints:
-            raise ValueError(f"plan has {len(robot)} waypoints, expected {PAPER.waypoints}")
     eff = paper_efficiency(robot[:, :2])
     saf = paper_safety(robot[:, :2], human[:, :2])
     foot = footprint_min_distance(robot, human)
@@ -299,30 +319,24 @@ def run_paper_episode(cfg):
     coll_idx = np.flatnonzero(d < 0)
     times = PAPER.times.tolist()
     ms = float(diag.solve_ms)
-    rec = EpisodeRecord(
-        config=cfg.to_dict(), collision=bool(coll_idx.size), collision_time_s=float(times[coll_idx[0]]) if coll_idx.size else None,
+    tb = None if not math.isfinite(diag.branch_time_s) else float(diag.branch_time_s)
+    return PaperEpisodeRecord(
+        config=cfg.to_dict(), collision=bool(coll_idx.size),
+        collision_time_s=float(times[coll_idx[0]]) if coll_idx.size else None,
         min_distance_m=saf, goal_distance_m=eff, reached_goal=eff <= 1.0,
-        time_to_goal_s=None, confidence_reached_s=None,
-        branch_time_s=None if not math.isfinite(diag.branch_time_s) else float(diag.branch_time_s),
-        branch_times_s=[None if not math.isfinite(diag.branch_time_s) else float(diag.branch_time_s)],
+        time_to_goal_s=None, confidence_reached_s=None, branch_time_s=tb, branch_times_s=[tb],
         solve_ms_median=ms, solve_ms_p95=ms, solve_ms_max=ms, wall_ms_median=float(diag.wall_ms),
         solver_successes=int(bool(diag.success)), fallbacks=int(diag.fallback is not None),
         fallback_kinds={str(diag.fallback): 1} if diag.fallback else {}, fallback_events=[],
         planner_failures=failures, driver_fallback_steps=0, human_goal_reached_s=None,
         steps=PAPER.waypoints - 1, duration_s=PAPER.horizon_s, sim_dt_s=PAPER.dt, control_period_s=PAPER.dt,
-        plan_exact_execution=True, times_s=times, belief=[float(cfg.prior)] + ([b_branch] if b_branch is not None else []),
+        plan_exact_execution=True, times_s=times,
+        belief=[float(cfg.prior)] + ([b_branch] if b_branch is not None else []),
         human_actions=[], observed_actions=[], robot_states=robot.tolist(), human_states=human.tolist(),
-        elapsed_s=time.perf_counter() - t_start, execution="commit", end_reason="plan-end",
+        elapsed_s=elapsed_s, execution="commit", end_reason="plan-end",
         chosen_branch=chosen, belief_at_branch=b_branch, branch_taken_s=t_branch,
+        scene="paper", paper_efficiency_m=eff, paper_safety_m=saf, footprint_min_distance_m=foot,
+        footprint_collision=bool(foot < 0), k_b=kb, requested_branch_time_s=json_time(tb_req),
+        observations=observations, observations_used=n_obs, plan_ms=float(diag.wall_ms), plan_cache_hit=cache_hit,
+        planner_status=str(diag.status), chosen_is_true_goal=None if chosen is None else chosen == cfg.goal,
     )
-    extra = {  # extra record fields (to_dict includes every attribute)
-        "scene": "paper", "paper_efficiency_m": eff, "paper_safety_m": saf, "footprint_min_distance_m": foot,
-        "footprint_collision": bool(foot < 0), "k_b": kb, "requested_branch_time_s":
-            None if not math.isfinite(tb_req) else float(tb_req),
-        "observations": observations, "observations_used": n_obs, "plan_ms": float(diag.wall_ms),
-        "plan_cache_hit": bool(getattr(planner, "last_cache_hit", False)),
-        "planner_status": str(diag.status), "chosen_is_true_goal": None if chosen is None else chosen == cfg.goal,
-    }
-    for k, v in extra.items():
-        setattr(rec, k, v)
-    return rec

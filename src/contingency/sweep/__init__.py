@@ -9,7 +9,7 @@ dask.distributed cluster, storing each result the moment it arrives, in the pare
 Results depend only on the episode parameters, never on the backend or the order of completion.
 
 The function that runs ONE episode is injectable (a callable or ``"module:function"``); the default
-builds ``contingency.episode.EpisodeConfig(**params)`` and returns ``run_episode(cfg).to_dict(traces=False)``.
+builds ``contingency.episode.config.EpisodeConfig(**params)`` and returns ``run_episode(cfg).to_dict(traces=False)``.
 Plug-in modules listed in the spec's ``imports`` are imported in the parent and in every worker.
 
 Layout: :mod:`~contingency.sweep.spec` (the spec), :mod:`~contingency.sweep.expand` (episodes and the

@@ -36,7 +36,7 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--retry-failed", action="store_true", help="re-run episodes stored as failures")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.add_argument("--episode-fn", default=None, metavar="MODULE:FUNCTION",
-                   help="function that runs one episode (default: contingency.episode.run_episode)")
+                   help="function that runs one episode (default: contingency.episode.run.run_episode)")
 
 
 def spec_from_args(args: argparse.Namespace) -> SweepSpec:

@@ -93,7 +93,7 @@ def _registered_drivers() -> set[str]:
 def _episode_fields() -> set[str] | None:
     import dataclasses
 
-    from contingency.episode import EpisodeConfig
+    from contingency.episode.config import EpisodeConfig
 
     return {f.name for f in dataclasses.fields(EpisodeConfig)}
 
@@ -143,7 +143,7 @@ def check_sweep(spec: SweepSpec, *, episode_fn: EpisodeFn | str | None = None,
 def validate_episode_configs(spec: SweepSpec, episodes: Sequence[Episode]) -> None:
     """Build every episode's ``EpisodeConfig`` before anything runs; the first invalid one is a
     ValueError naming the sweep, the episode key and the field (and how many episodes share it)."""
-    from contingency.episode import EpisodeConfig
+    from contingency.episode.config import EpisodeConfig
 
     errors: dict[str, list[Episode]] = {}
     for ep in episodes:

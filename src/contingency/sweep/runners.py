@@ -8,6 +8,9 @@ import time
 import traceback
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
+from contingency.episode.config import EpisodeConfig
+from contingency.episode.run import run_episode
+from contingency.episode.scenes import SCENES
 from contingency.sweep.store import STATUS_FAILED, STATUS_OK
 
 __all__ = ["DEFAULT_EPISODE_FN", "DEFAULT_WARMUP_FN", "EpisodeFn", "run_real_episode", "warm_real_episode",
@@ -24,27 +27,15 @@ def run_real_episode(params: dict[str, Any]) -> dict[str, Any]:
 
     The stored record keeps the belief trace but not the per-step state trajectories.
     """
-    from contingency.episode import EpisodeConfig, run_episode
-
     return run_episode(EpisodeConfig(**params)).to_dict(traces=False)
 
 
 def warm_real_episode(params: dict[str, Any]) -> dict[str, Any]:
     """Build the human model and TTL oracle the episode ``params`` will use (reach solves them once
     and caches them on disk; this process keeps them in memory too)."""
-    from contingency.episode import EpisodeConfig, get_oracle
-    from contingency.human.model import load_human_model
-
     t0 = time.perf_counter()
     cfg = EpisodeConfig(**params)
-    if cfg.scene == "paper":  # the paper scene's TTL model is reach's reference preset
-        from contingency.paper.scene import paper_ttl_s
-
-        paper_ttl_s(cfg.prior, cfg.threshold, cfg.confidence)
-        return {"scene": "paper", "warm_s": time.perf_counter() - t0}
-    preset = "highway" if len(cfg.goals) == 2 else "highway-3way"  # three-way intent: the 5-D analysis
-    get_oracle(load_human_model(cfg.human_speed, preset=preset), threshold=cfg.threshold, confidence=cfg.confidence)
-    return {"human_speed": cfg.human_speed, "warm_s": time.perf_counter() - t0}
+    return {**SCENES[cfg.scene].warm(cfg), "warm_s": time.perf_counter() - t0}
 
 
 def resolve_episode_fn(fn: EpisodeFn | str | None) -> tuple[EpisodeFn | str, str]:
