@@ -154,3 +154,32 @@ def test_the_checker_finds_a_cycle_through_a_function_level_import(tmp_path):
     assert cycles == [["pkg.a", "pkg.sub.b", "pkg.c", "pkg.a"]]  # the shortest way round
     assert find_cycles({"x": {"x": 1}}) == [["x", "x"]]
     assert find_cycles({"x": {"y": 1}, "y": {}}) == []
+
+
+#: Libraries that may be imported inside a function (heavy, needed only to draw or for a dask cluster).
+LATE_OK = ("matplotlib", "imageio", "distributed")
+
+
+def late_imports(src: Path = SRC, package: str = "contingency") -> list[tuple[str, int, str]]:
+    """(module, line, imported module) of every import inside a function of ``package``."""
+    out = []
+    for m, path in module_names(src).items():
+        if m.split(".")[0] != package:
+            continue
+        for fn in ast.walk(ast.parse(path.read_text())):
+            if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                for n in ast.walk(fn):
+                    if isinstance(n, ast.Import):
+                        out += [(m, n.lineno, a.name) for a in n.names]
+                    elif isinstance(n, ast.ImportFrom):
+                        out.append((m, n.lineno, "." * n.level + (n.module or "")))
+    return sorted(set(out))
+
+
+def test_contingency_imports_late_only_heavy_libraries():
+    """A late import never dodges a cycle: inside functions only the heavy drawing / cluster libraries,
+    and the command line's subcommands (``contingency --help`` stays instant; see cli.py)."""
+    bad = [f"{m}:{line} imports {target}" for m, line, target in late_imports()
+           if target.split(".")[0] not in LATE_OK and m != "contingency.cli"]
+    assert not bad, "late imports:\n" + "\n".join(bad)
+    assert any(m == "contingency.sim.animation" for m, _, _ in late_imports())  # the walk sees them

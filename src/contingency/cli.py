@@ -136,13 +136,12 @@ def _hypotheses(args: argparse.Namespace) -> tuple[tuple, tuple | None, float]:
 
 
 def _run(args: argparse.Namespace) -> int:
+    # the subcommands import the planning stack (CasADi, highway-env, numba: ~2 s) when they run, so that
+    # --help and argument errors answer at once; nothing here dodges an import cycle (tests/test_import_graph.py)
     from contingency.episode.config import EpisodeConfig
     from contingency.episode.run import run_episode
     from contingency.report.outputs import cli_error
     from contingency.planners.registry import available_planners
-
-    if args.scene == "paper":
-        import contingency.paper.spline_search  # noqa: F401 - registers the paper's planner
 
     if args.planner not in available_planners():
         print(f"error: unknown planner {args.planner!r}; valid planners: {', '.join(available_planners())}",

@@ -41,8 +41,13 @@ from abc import abstractmethod
 from typing import Any, Callable
 
 import numpy as np
+from highway_env.road.road import Road
+from highway_env.vehicle.behavior import IDMVehicle
+from highway_env.vehicle.kinematics import Vehicle
 
 from contingency.drivers.model import Driver
+from contingency.road.geometry import IntersectionGeometry
+from contingency.sim.world import make_intersection_network
 
 __all__ = [
     "MotionDriver",
@@ -105,8 +110,6 @@ class MotionDriver(Driver):
 
 # ---- path following (late-decider, lane-drift) ----------------------------------------------------------
 def _human_routes():
-    from contingency.road.geometry import IntersectionGeometry
-
     return IntersectionGeometry().human_routes()
 
 
@@ -205,12 +208,6 @@ class IDMDriver(MotionDriver):
         self._proxy = None
 
     def _build(self, x: np.ndarray, robot_state: np.ndarray | None) -> None:
-        from highway_env.road.road import Road
-        from highway_env.vehicle.behavior import IDMVehicle
-        from highway_env.vehicle.kinematics import Vehicle
-
-        from contingency.sim.world import make_intersection_network
-
         road = Road(network=make_intersection_network(), np_random=np.random.default_rng(self.ctx.seed),
                     record_history=False)
         v0 = float(self.model.speed)

@@ -6,8 +6,11 @@ import inspect
 from typing import Any
 
 import numpy as np
+from reach.learners import clip_belief
+from reach.scenarios.intersection import ttl_oracle
 
 from contingency.episode.config import EpisodeConfig
+from contingency.planners.registry import _REGISTRY, available_planners, make_planner
 
 __all__ = ["get_oracle", "build_planner", "planner_belief", "BELIEF_EPS"]
 
@@ -19,16 +22,12 @@ def get_oracle(model, **kw: Any):
     """``reach``'s TTL oracle for ``model`` (cached per process by model identity and keyword arguments)."""
     key = (id(model), tuple(sorted(kw.items())))
     if key not in _ORACLES:
-        from reach.scenarios.intersection import ttl_oracle
-
         _ORACLES[key] = (model, ttl_oracle(model, **kw))
     return _ORACLES[key][1]
 
 
 def build_planner(cfg: EpisodeConfig, model, oracle_factory):
     """``make_planner(cfg.planner, **options)``, adding ``oracle``/``model`` if the factory takes them."""
-    from contingency.planners.registry import _REGISTRY, available_planners, make_planner
-
     if cfg.planner not in available_planners():
         raise ValueError(f"unknown planner {cfg.planner!r}; valid planners: {', '.join(available_planners())}")
     kw = dict(cfg.planner_options)
@@ -57,6 +56,4 @@ def planner_belief(b: np.ndarray) -> np.ndarray:
     Bayes updates with a zero-probability action saturate a float belief at exactly 0/1; the TTL
     oracle (log-odds coordinates) rejects that, and 1e-9 changes no planner's weighting.
     """
-    from reach.learners import clip_belief
-
     return clip_belief(b, BELIEF_EPS)

@@ -17,6 +17,8 @@ import numpy as np
 
 from contingency.paper.values import paper_row
 from contingency.sweep.store import StoredEpisode
+from contingency.configs import config_path
+from contingency.report.outputs import save_figure
 
 __all__ = ["split_planner", "paper_rows", "planner_comparison", "paper_markdown", "plot_paper_table",
            "default_paper_config", "AGREEMENT_FLOOR_M"]
@@ -26,8 +28,6 @@ AGREEMENT_FLOOR_M = 1.0
 
 def default_paper_config() -> Path:
     """The shipped ``paper_table.toml`` (package data; ``experiments/paper_table.toml`` links to it)."""
-    from contingency.configs import config_path
-
     return config_path("paper_table")
 
 
@@ -141,7 +141,7 @@ def paper_markdown(table: Mapping[str, Any]) -> str:
 def plot_paper_table(table: Mapping[str, Any], path: str | Path) -> Path:
     """efficiency_vs_safety.png for the paper scene: ours filled (one colour per planner and policy),
     the paper's hollow, marker = prior kind."""
-    import matplotlib
+    import matplotlib  # late: a heavy library, loaded only when a figure is drawn
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
@@ -169,6 +169,5 @@ def plot_paper_table(table: Mapping[str, Any], path: str | Path) -> Path:
     ax.set_title("paper scene: spline-search (filled), ours (open), paper Table I (large hollow, arrow -> ours)",
                  fontsize=9)
     ax.legend(fontsize=6.5, loc="center left", bbox_to_anchor=(1.01, 0.5))
-    from contingency.report.outputs import save_figure
 
     return save_figure(fig, path, dpi=120)

@@ -23,6 +23,7 @@ from contingency.planners.base import Plan, Planner, PlannerDiagnostics, Planner
 from contingency.planners.baselines import ConstantSpeedPlanner, StopAndGoPlanner
 from contingency.planners.contingency import ContingencyConfig, ContingencyPlanner, CostWeights
 from contingency.planners.registry import available_planners, make_planner, register_planner
+from contingency.human.prediction import BoltzmannDubinsPredictor, RouteFollowingPredictor
 
 __all__ = [
     "Planner", "PlannerInput", "PlannerOutput", "PlannerDiagnostics", "Plan", "Trajectory",
@@ -32,8 +33,6 @@ __all__ = [
 
 
 def _predictor(model: Any, prediction: str, human_speed: float | None, config: ContingencyConfig):
-    from contingency.human.prediction import BoltzmannDubinsPredictor, RouteFollowingPredictor
-
     speed = human_speed if human_speed is not None else float(getattr(model, "speed", 6.0) if model else 6.0)
     if prediction == "route":
         routes = config.geometry.human_routes_3way() if "right" in config.hypotheses else None  # three-way

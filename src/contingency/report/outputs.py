@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
+import sys
 
 __all__ = ["check_output_dir", "check_output_file", "save_figure", "cli_error"]
 
@@ -51,7 +52,7 @@ def check_output_file(path: str | os.PathLike, flag: str) -> Path:
 
 def save_figure(fig, path: str | os.PathLike, dpi: int = 120) -> Path:
     """``fig.tight_layout()``, write it to ``path`` (PNG; parent folders created) and close it."""
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # late: a heavy library, loaded only when a figure is drawn
 
     fig.tight_layout()
     path = Path(path)
@@ -64,8 +65,6 @@ def save_figure(fig, path: str | os.PathLike, dpi: int = 120) -> Path:
 def cli_error(exc: BaseException) -> int:
     """Print the one-line message of a CLI failure to stderr and return its exit status: bad input
     (ValueError) and unwritable outputs (OSError) 2, an interrupted sweep (KeyboardInterrupt) 130."""
-    import sys
-
     if isinstance(exc, KeyboardInterrupt):
         print("interrupted: the episodes finished so far are stored; run again to resume", file=sys.stderr)
         return 130

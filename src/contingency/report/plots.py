@@ -4,12 +4,14 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Mapping
 
+from contingency.report.outputs import save_figure
+
 __all__ = ["plot_efficiency_vs_safety"]
 
 
 def plot_efficiency_vs_safety(table: Mapping[str, Any], path: str | Path) -> Path:
     """Efficiency (x) vs safety (y) per planner and prior, ours filled, the paper's hollow."""
-    import matplotlib
+    import matplotlib  # late: a heavy library, loaded only when a figure is drawn
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
@@ -33,6 +35,5 @@ def plot_efficiency_vs_safety(table: Mapping[str, Any], path: str | Path) -> Pat
     ax.set_ylabel("safety: min signed distance between cars [m]")
     ax.set_title("ours (filled, mean ± std) vs paper Table I (hollow)")
     ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
-    from contingency.report.outputs import save_figure
 
     return save_figure(fig, path, dpi=120)

@@ -21,10 +21,13 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from contingency.report.outputs import cli_error
+from contingency.report.outputs import check_output_dir, cli_error
 from contingency.report.plots import plot_efficiency_vs_safety
 from contingency.paper.values import PAPER_PLANNER_LABELS, paper_row
 from contingency.sweep.store import EpisodeStore, StoredEpisode, code_version
+from contingency.paper.table import (default_paper_config, paper_markdown, paper_rows, planner_comparison,
+                                     plot_paper_table)
+from contingency.sweep import add_sweep_arguments, expand, resolve_episode_fn, spec_from_args, sweep_command
 
 __all__ = [
     "ROW_KEYS",
@@ -362,8 +365,6 @@ def write_outputs(table: Mapping[str, Any], out: str | Path) -> dict[str, Path]:
 # ------------------------------------------------------------------------------------------ CLI
 def add_table_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``contingency table`` (the sweep's own plus output options)."""
-    from contingency.sweep import add_sweep_arguments
-
     add_sweep_arguments(parser)
     g = parser.add_argument_group("table")
     g.add_argument("--json", action="store_true", help="print the table as one JSON object")
@@ -377,19 +378,13 @@ def add_table_arguments(parser: argparse.ArgumentParser) -> None:
 
 def table_command(args: argparse.Namespace) -> int:
     """Run or resume the sweep (unless ``--from-store``), then print and write the table."""
-    from contingency.sweep import expand, resolve_episode_fn, spec_from_args, sweep_command
-
     paper = getattr(args, "scene", "highway") == "paper"
     if paper and args.config is None:
-        from contingency.paper.table import default_paper_config
-
         args.config = default_paper_config()
     default = "paper_table" if paper else ("driving_table_quick" if args.quick else "driving_table")
     out = args.out or Path("results") / default
     args.out = out
     try:
-        from contingency.report.outputs import check_output_dir
-
         if args.from_store:
             spec = spec_from_args(args)
             store_path = args.store or Path(out) / "episodes.sqlite"
@@ -433,8 +428,6 @@ def table_command(args: argparse.Namespace) -> int:
 
 def _paper_outputs(table: dict, episodes: Sequence[StoredEpisode], out: Path, as_json: bool) -> int:
     """``--scene paper``: rows per (planner, branch policy, prior) with the paper's values beside ours."""
-    from contingency.paper.table import paper_markdown, paper_rows, planner_comparison, plot_paper_table
-
     table["scene"] = "paper"
     table["rows"] = paper_rows(table["rows"], episodes)
     table["planner_comparison"] = planner_comparison(episodes)

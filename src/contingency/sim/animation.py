@@ -32,7 +32,7 @@ def _road_polygons(network) -> list[np.ndarray]:
 
 
 def _draw_scene(ax, world, robot: np.ndarray, human: np.ndarray, plan: Any = None) -> None:
-    import matplotlib.patches as mpatches
+    import matplotlib.patches as mpatches  # late: a heavy library, loaded only when a figure is drawn
 
     if not hasattr(world, "_road_polys_cache"):
         world._road_polys_cache = _road_polygons(world.network)
@@ -78,7 +78,7 @@ def _draw_belief(ax, times: Sequence[float], beliefs: Sequence[float], t_now: fl
 
 def render_scene(world, belief: np.ndarray | None = None, plan: Any = None, dpi: int = 80) -> np.ndarray:
     """RGB image (H, W, 3) uint8 of the world's current scene (and the belief as a bar, if given)."""
-    import matplotlib
+    import matplotlib  # late: a heavy library, loaded only when a figure is drawn
 
     matplotlib.use("Agg", force=False)
     from matplotlib.figure import Figure
@@ -92,7 +92,7 @@ def render_scene(world, belief: np.ndarray | None = None, plan: Any = None, dpi:
 
 
 def _to_rgb(fig) -> np.ndarray:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # late: a heavy library, loaded only when a figure is drawn
 
     canvas = FigureCanvasAgg(fig)
     canvas.draw()
@@ -102,7 +102,7 @@ def _to_rgb(fig) -> np.ndarray:
 def write_gif(path: str, frames: list[dict], world, beliefs: tuple[Sequence[float], Sequence[float]],
               goal: str | None = None, confidence: float | None = 0.9, fps: int = 10, dpi: int = 70) -> str:
     """Write an animated GIF of ``frames`` (dicts with time_s, robot, human, plan, belief) to ``path``."""
-    import imageio.v2 as imageio
+    import imageio.v2 as imageio  # late: heavy libraries, loaded only when a GIF is written
     from matplotlib.figure import Figure
 
     if not frames:

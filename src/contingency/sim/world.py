@@ -19,6 +19,7 @@ frames of ``road.act(); road.step(sim_dt)``; collisions come from highway-env's 
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -28,11 +29,14 @@ from highway_env.road.regulation import RegulatedRoad
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
+from highway_env.road import lane as hw_lane, regulation as hw_regulation, road as hw_road
+from highway_env.vehicle import (behavior as hw_behavior, controller as hw_controller, kinematics as hw_kinematics,
+                                 objects as hw_objects)
 
-from contingency.road.geometry import IntersectionGeometry
-from contingency.road.geometry import (ACCESS_LENGTH as ACCESS_LENGTH_M, LANE_WIDTH as LANE_WIDTH_M,
-                                       LEFT_TURN_RADIUS as LEFT_TURN_RADIUS_M, OUTER_DISTANCE as OUTER_DISTANCE_M,
-                                       RIGHT_TURN_RADIUS as RIGHT_TURN_RADIUS_M, SPEED_LIMIT as SPEED_LIMIT_MPS)
+from contingency.road.geometry import (ACCESS_LENGTH as ACCESS_LENGTH_M, IntersectionGeometry,
+                                       LANE_WIDTH as LANE_WIDTH_M, LEFT_TURN_RADIUS as LEFT_TURN_RADIUS_M,
+                                       OUTER_DISTANCE as OUTER_DISTANCE_M, RIGHT_TURN_RADIUS as RIGHT_TURN_RADIUS_M,
+                                       SPEED_LIMIT as SPEED_LIMIT_MPS)
 from contingency.sim.vehicle import DubinsHumanVehicle, StepFn
 from contingency.road.footprints import signed_distance
 
@@ -290,18 +294,8 @@ class IntersectionWorld:
 def highway_env_class_state() -> dict:
     """Snapshot {(class, attribute): repr} of every plain class attribute of highway-env's road and
     vehicle classes, to check that nothing here (or elsewhere) rewrote them."""
-    import inspect
-
-    import highway_env.road.lane as lane
-    import highway_env.road.regulation as regulation
-    import highway_env.road.road as road
-    import highway_env.vehicle.behavior as behavior
-    import highway_env.vehicle.controller as controller
-    import highway_env.vehicle.kinematics as kinematics
-    import highway_env.vehicle.objects as objects
-
     snap = {}
-    for mod in (behavior, controller, kinematics, objects, road, regulation, lane):
+    for mod in (hw_behavior, hw_controller, hw_kinematics, hw_objects, hw_road, hw_regulation, hw_lane):
         for cname, cls in inspect.getmembers(mod, inspect.isclass):
             if not cls.__module__.startswith("highway_env"):
                 continue

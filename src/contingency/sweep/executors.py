@@ -13,6 +13,8 @@ import sys
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Protocol, Sequence
+import signal
+import threading
 
 from contingency.sweep.store import STATUS_FAILED, STATUS_OK
 from contingency.sweep.expand import Episode
@@ -91,9 +93,6 @@ class SweepInterrupted(KeyboardInterrupt):
 def _raise_on_sigterm() -> Any:
     """In the main thread: make SIGTERM raise :class:`SweepInterrupted` (so that the worker processes
     are ended on the way out); returns the previous handler (``None`` outside the main thread)."""
-    import signal
-    import threading
-
     if threading.current_thread() is not threading.main_thread():
         return None
 
@@ -104,8 +103,6 @@ def _raise_on_sigterm() -> Any:
 
 
 def _restore_sigterm(old: Any) -> None:
-    import signal
-
     if old is not None:
         signal.signal(signal.SIGTERM, old)
 
@@ -207,7 +204,7 @@ def _pool_results(futures: Sequence[cf.Future]) -> list[tuple]:
 def _run_dask(fn: EpisodeFn | str, imports: Sequence[str], todo: Sequence[Episode], scheduler: Any,
               record: Callable[[Episode, tuple], None], warmup: tuple = (None, [])) -> None:
     """Submit every episode to a dask.distributed cluster; store results as they complete."""
-    from distributed import Client, as_completed
+    from distributed import Client, as_completed  # late: dask is heavy and only needed with --scheduler
 
     own = not isinstance(scheduler, Client)
     try:

@@ -2,6 +2,7 @@
 check made before anything runs: registered names, episode fields, each episode's ``EpisodeConfig``."""
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from dataclasses import dataclass
 from typing import Any, Iterable, Sequence
@@ -9,6 +10,9 @@ from typing import Any, Iterable, Sequence
 from contingency.sweep.store import canonical_json, config_hash
 from contingency.sweep.runners import DEFAULT_EPISODE_FN, EpisodeFn, import_modules, resolve_episode_fn
 from contingency.sweep.spec import _RESERVED, GOALS, NA_PRIOR, SweepSpec
+from contingency.drivers.registry import available_drivers
+from contingency.episode.config import EpisodeConfig
+from contingency.planners import available_planners
 
 __all__ = ["Episode", "prior_b_straight", "prior_belief", "expand", "validate_names", "check_sweep", "validate_episode_configs"]
 
@@ -79,22 +83,14 @@ def expand(spec: SweepSpec, salt: str = "") -> list[Episode]:
 
 # ----------------------------------------------------------------------------------- validation
 def _registered_planners() -> set[str]:
-    from contingency.planners import available_planners
-
     return set(available_planners())
 
 
 def _registered_drivers() -> set[str]:
-    from contingency.drivers.registry import available_drivers
-
     return set(available_drivers())
 
 
 def _episode_fields() -> set[str] | None:
-    import dataclasses
-
-    from contingency.episode.config import EpisodeConfig
-
     return {f.name for f in dataclasses.fields(EpisodeConfig)}
 
 
@@ -143,8 +139,6 @@ def check_sweep(spec: SweepSpec, *, episode_fn: EpisodeFn | str | None = None,
 def validate_episode_configs(spec: SweepSpec, episodes: Sequence[Episode]) -> None:
     """Build every episode's ``EpisodeConfig`` before anything runs; the first invalid one is a
     ValueError naming the sweep, the episode key and the field (and how many episodes share it)."""
-    from contingency.episode.config import EpisodeConfig
-
     errors: dict[str, list[Episode]] = {}
     for ep in episodes:
         try:

@@ -7,6 +7,8 @@ import time
 from dataclasses import dataclass
 from typing import Any, Iterable, Sequence
 
+from tqdm.auto import tqdm
+
 from contingency.sweep.store import STATUS_FAILED, EpisodeStore, canonical_json, code_version
 from contingency.sweep.executors import _raise_on_sigterm, _restore_sigterm, make_executor
 from contingency.sweep.expand import Episode, check_sweep
@@ -116,7 +118,5 @@ def _warm_groups(todo: Sequence[Episode], fields: Sequence[str]) -> list[dict[st
 
 
 def _progress(name: str, total: int, initial: int, enabled: bool):
-    from tqdm.auto import tqdm
-
     return tqdm(total=total, initial=initial, desc=name, unit="ep", disable=not enabled,
                 file=sys.stderr, dynamic_ncols=True, smoothing=0.1)

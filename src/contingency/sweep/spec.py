@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
+from contingency.configs import config_path
+
 __all__ = ["GOALS", "GOALS_3WAY", "NA_PRIOR", "SweepSpec", "apply_overrides", "load_spec", "default_config_path"]
 
 GOALS = ("straight", "left")
@@ -204,6 +206,4 @@ def load_spec(path: str | Path, overrides: Iterable[str] = ()) -> SweepSpec:
 def default_config_path(quick: bool = False) -> Path:
     """The shipped ``driving_table[_quick].toml`` (package data in :mod:`contingency.configs`; a source
     checkout links them as ``experiments/driving_table[_quick].toml``)."""
-    from contingency.configs import config_path
-
     return config_path("driving_table_quick" if quick else "driving_table")

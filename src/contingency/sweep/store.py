@@ -16,6 +16,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping
+import fcntl
+import subprocess
 
 __all__ = ["STATUS_OK", "STATUS_FAILED", "StoredEpisode", "EpisodeStore", "StoreError", "config_hash",
            "canonical_json", "code_version"]
@@ -53,8 +55,6 @@ def canonical_json(obj: Any) -> str:
 
 def code_version() -> str | None:
     """``git describe --always --dirty`` of this source checkout, or None outside a git checkout."""
-    import subprocess
-
     try:
         out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=Path(__file__).resolve().parent,
                              capture_output=True, text=True, timeout=10)
@@ -165,7 +165,6 @@ class EpisodeStore:
         self._writable()
         if str(self.path) == ":memory:" or self._lock_fh is not None:
             return
-        import fcntl
 
         lock_path = self.path.with_name(self.path.name + ".lock")
         try:
