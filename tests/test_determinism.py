@@ -12,9 +12,9 @@ HERE = Path(__file__).resolve().parent
 
 REACH_CODE = """
 import hashlib, sys
-sys.path.insert(0, {reach_tests!r})
+sys.path.insert(0, {root!r})
 import reach
-from systems import point_goal_system, point_grid
+from tests.helpers.systems import point_goal_system, point_grid
 system, grid = point_goal_system(), point_grid()
 q = reach.Query(reach.BeliefTarget(0, 0.9), reach.LikelyControls(0, 0.3), "max", on_empty="most-likely")
 sol = reach.solve(system, grid, q, 5, mode="linear")
@@ -23,11 +23,11 @@ print(hashlib.sha256(sol.values.tobytes()).hexdigest())
 
 EPISODE_CODE = """
 import json, sys
-sys.path.insert(0, {contingency_tests!r})
+sys.path.insert(0, {root!r})
 from contingency.episode.record import TIMING_FIELDS
 from contingency.episode.config import EpisodeConfig
 from contingency.episode.run import run_episode
-from standins import StandInModel
+from tests.helpers.standins import StandInModel
 rec = run_episode(EpisodeConfig(planner="heuristic", goal="left", prior=0.3, seed=11, duration_s=2.0),
                   model=StandInModel()).to_dict()
 for f in TIMING_FIELDS:
@@ -44,13 +44,13 @@ def _run(code: str) -> str:
 
 
 def test_value_function_is_identical_in_two_processes():
-    code = REACH_CODE.format(reach_tests=str(HERE / "reach"))
+    code = REACH_CODE.format(root=str(HERE.parent))
     a, b = _run(code), _run(code)
     assert len(a) == 64 and a == b
 
 
 def test_episode_record_is_identical_in_two_processes():
-    code = EPISODE_CODE.format(contingency_tests=str(HERE / "contingency"))
+    code = EPISODE_CODE.format(root=str(HERE.parent))
     a, b = _run(code), _run(code)
     rec = json.loads(a)
     assert rec["steps"] > 0 and rec["human_actions"]

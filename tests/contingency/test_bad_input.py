@@ -24,8 +24,8 @@ from contingency import sweep as sweep_mod
 from contingency.episode.config import EpisodeConfig
 from contingency.sweep.store import EpisodeStore, StoreError
 
-HERE = Path(__file__).resolve().parent
-FAKE_FN = "test_sweep:fake_episode"  # a deterministic episode function of the sweep tests (no simulator)
+ROOT = Path(__file__).resolve().parents[2]  # on a subprocess's path, tests.helpers imports
+FAKE_FN = "tests.helpers.episodes:fake_episode"  # a deterministic episode function (no simulator)
 
 
 def _digest(path: Path) -> str:
@@ -194,7 +194,7 @@ def _sweep_proc(tmp_path: Path, store: Path, delay: float) -> subprocess.Popen:
         [episode]
         delay_s = {delay}
     """))
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(HERE), *sys.path])}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), *sys.path])}
     cmd = [sys.executable, "-m", "contingency.sweep", "--config", str(cfg), "--episode-fn", FAKE_FN,
            "--no-progress", "--store", str(store), "--workers", "2"]
     return subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE,

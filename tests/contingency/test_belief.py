@@ -6,7 +6,7 @@ import pytest
 from contingency.human.belief import BeliefTracker, ObservationNoise
 from contingency.sim.vehicle import observed_action
 
-from standins import DT, SPEED, TURN, StandInModel  # noqa: F401
+from tests.helpers.standins import DT, SPEED, TURN, StandInModel  # noqa: F401
 
 
 def _trajectory(model, x0, actions):

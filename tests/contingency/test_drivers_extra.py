@@ -242,8 +242,8 @@ def test_sweep_threshold_reaches_the_oracle(monkeypatch):
     from contingency.planners.registry import available_planners, register_planner
     from contingency.sweep import SweepSpec, apply_overrides, expand
 
-    from standins import StandInModel
-    from test_episode import Creep
+    from tests.helpers.standins import StandInModel
+    from tests.helpers.planners import Creep
 
     seen = {}
 
@@ -273,7 +273,7 @@ def test_sweep_threshold_reaches_the_oracle(monkeypatch):
 def test_world_plays_back_a_pose_exactly():
     from contingency.sim.world import IntersectionWorld, WorldConfig
 
-    from standins import StandInModel
+    from tests.helpers.standins import StandInModel
 
     model = StandInModel()
     world = IntersectionWorld(WorldConfig(n_substeps=4), lambda x, u: model.step(x[None], u)[0], 6.0)

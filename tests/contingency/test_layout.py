@@ -71,21 +71,24 @@ def test_car_footprint_constants_agree():
     assert footprints.CAR_WIDTH_M == footprints.VEHICLE_WIDTH == 2.0
 
 
-def test_sweep_package_rooms_and_the_old_names():
-    import importlib
+def test_sweep_package_exports_exactly_its_all_and_keeps_the_episode_fn_identity():
+    """``contingency.sweep``'s public names are exactly ``__all__`` (no stale entry, no unlisted name),
+    each defined in one of its modules; the default episode function's identity string (part of every
+    stored episode's hash) still resolves to the real episode function."""
+    import types
 
     import contingency.sweep as sweep
-    from contingency.sweep import cli, run, runners, spec
+    from contingency.sweep import runners
 
-    expand = importlib.import_module("contingency.sweep.expand")  # the attribute is the function expand()
-    assert sweep.SweepSpec is spec.SweepSpec and sweep.expand is expand.expand
-    assert sweep.run_sweep is run.run_sweep and sweep.main is cli.main
-    assert sweep.execute_episode is runners.execute_episode
-    # the default episode function's identity (part of every stored episode's hash) is unchanged
+    public = {n for n, v in vars(sweep).items() if not n.startswith("_") and not isinstance(v, types.ModuleType)
+              and n != "annotations"}
+    assert public == set(sweep.__all__)
+    for name in sweep.__all__:  # functions and classes are defined in the package's modules
+        obj = getattr(sweep, name)
+        if isinstance(obj, type) or isinstance(obj, types.FunctionType):
+            assert obj.__module__.startswith("contingency.sweep."), (name, obj.__module__)
     assert sweep.DEFAULT_EPISODE_FN == "contingency.sweep:run_real_episode"
     assert runners._import_fn(sweep.DEFAULT_EPISODE_FN) is runners.run_real_episode
-    for name in sweep.__all__:
-        assert hasattr(sweep, name), name
 
 
 def test_every_executor_runs_todo_and_records_each_result():
@@ -93,7 +96,7 @@ def test_every_executor_runs_todo_and_records_each_result():
     from contingency.sweep import Episode, InlineExecutor, PoolExecutor, make_executor
 
     todo = [Episode({"i": i}, {"planner": "p", "goal": "straight", "prior": 0.5, "seed": i}, f"h{i}") for i in range(4)]
-    for executor in (InlineExecutor(_double_seed), PoolExecutor("test_layout:_double_seed", workers=2),
+    for executor in (InlineExecutor(_double_seed), PoolExecutor(f"{__name__}:_double_seed", workers=2),
                      make_executor(_double_seed, workers=0)):
         got = {}
         executor.run(todo, lambda ep, res: got.__setitem__(ep.config_hash, res))
@@ -111,7 +114,7 @@ def test_human_model_protocol_is_the_one_boundary():
     """reach's intersection model and the tests' stand-in both satisfy contingency.human.model.HumanModel;
     start_pose / in_goal read either; load_human_model is one per-process cache."""
     import numpy as np
-    from standins import StandInModel
+    from tests.helpers.standins import StandInModel
 
     from contingency.human.model import HumanModel, in_goal, load_human_model, start_pose
 

@@ -1,5 +1,6 @@
 """Tests of the embedded episode store (sqlite3)."""
 import math
+import os
 import sqlite3
 from pathlib import Path
 
@@ -100,17 +101,25 @@ def test_code_version_is_stored_and_v1_stores_are_migrated(tmp_path):
         assert st.get("h2").code_version == "v"
 
 
-def test_code_version_of_this_checkout():
-    """In a git checkout it is ``git describe --always --dirty`` of the source (asked independently
-    here); outside one (an installed package) it is None."""
+def test_code_version_names_the_commit_and_a_dirty_tree(tmp_path):
+    """A repository made here, with a known tag: clean -> the tag, an edited file -> tag-dirty, a folder
+    outside any repository -> None."""
+    import shutil
     import subprocess
 
-    import contingency.sweep.store as store_mod
-
-    src = Path(store_mod.__file__).resolve().parent
-    res = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=src, capture_output=True, text=True)
-    v = code_version()
-    if res.returncode == 0:
-        assert isinstance(v, str) and v == res.stdout.strip() and len(v) >= 7
-    else:
-        assert v is None
+    if shutil.which("git") is None:
+        pytest.skip("git is not installed")
+    repo = tmp_path / "repo"
+    (repo / "pkg").mkdir(parents=True)
+    (repo / "pkg" / "m.py").write_text("x = 1\n")
+    env = {"GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "GIT_COMMITTER_NAME": "t", "GIT_COMMITTER_EMAIL": "t@t",
+           "GIT_CONFIG_GLOBAL": "/dev/null", "GIT_CONFIG_NOSYSTEM": "1", "PATH": os.environ["PATH"]}
+    for cmd in (["init", "-q"], ["add", "."], ["commit", "-qm", "one"], ["tag", "-a", "v9.9", "-m", "v9.9"]):
+        subprocess.run(["git", *cmd], cwd=repo, env=env, check=True, capture_output=True)
+    assert code_version(repo / "pkg") == "v9.9"
+    (repo / "pkg" / "m.py").write_text("x = 2\n")
+    assert code_version(repo / "pkg") == "v9.9-dirty"
+    outside = tmp_path / "plain"
+    outside.mkdir()
+    assert code_version(outside) is None
+    assert code_version() is None or len(code_version()) >= 7  # this source: a checkout or an installed copy

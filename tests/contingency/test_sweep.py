@@ -1,9 +1,9 @@
 """Tests of the sweep machinery: spec validation, expansion, backends, resume after a kill, failures.
 
-The episode function here is a small real one of our own: a deterministic pure function of the
-episode parameters (seeded by them) that raises for planner "boom" and kills its own worker process
-for planner "crash". Workers import it by module name (this directory is on sys.path under pytest,
-and spawn workers inherit sys.path).
+The episode function is a small real one of our own (:func:`tests.helpers.episodes.fake_episode`): a
+deterministic pure function of the episode parameters (seeded by them) that raises for planner "boom"
+and kills its own worker process for planner "crash". Workers import it by module name (the repository
+root is on sys.path under pytest, and spawn workers inherit sys.path).
 """
 from __future__ import annotations
 
@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 
 from contingency.sweep.store import STATUS_FAILED, EpisodeStore
+from tests.helpers.episodes import fake_episode, imports_probe
 from contingency.sweep import (
     NA_PRIOR,
     SweepSpec,
@@ -31,28 +32,9 @@ from contingency.sweep import (
     run_sweep,
 )
 
-HERE = Path(__file__).resolve().parent
+ROOT = Path(__file__).resolve().parents[2]  # on a subprocess's path, tests.helpers imports
 PLANNERS = ("safeguard-all", "heuristic", "max-ttl", "adaptive-ttl", "boom", "crash")
 DRIVERS = ("noisily-rational", "rational")
-
-
-def fake_episode(params: dict) -> dict:
-    """Deterministic in the parameters; 'boom' raises, 'crash' kills the worker process."""
-    time.sleep(float(params.get("delay_s", 0.0)))
-    if params["planner"] == "boom":
-        raise RuntimeError("planner boom raised on purpose")
-    if params["planner"] == "crash":
-        os._exit(3)
-    rng = random.Random(json.dumps(params, sort_keys=True))
-    return {
-        "collision": rng.random() < 0.25,
-        "min_distance_m": rng.gauss(0.8, 0.6),
-        "goal_distance_m": rng.uniform(0.0, 8.0),
-        "confidence_reached_s": None if rng.random() < 0.3 else rng.uniform(0.2, 2.0),
-        "branch_time_s": rng.uniform(0.0, 1.5),
-        "fallbacks": rng.randrange(3),
-        "prior_seen": params["prior"],
-    }
 
 
 def _raw(**kw) -> dict:
@@ -272,7 +254,7 @@ def test_killed_sweep_resumes_to_the_same_records(tmp_path):
     ref_path, run_path = tmp_path / "ref.sqlite", tmp_path / "run.sqlite"
     common = ["--config", str(cfg), "--episode-fn", f"{fake_episode.__module__}:fake_episode", "--no-progress"]
     assert main(common + ["--store", str(ref_path), "--workers", "2"]) == 0
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(HERE), *sys.path])}  # this module, as pytest imports it
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), *sys.path])}
     cmd = [sys.executable, "-m", "contingency.sweep", *common, "--store", str(run_path), "--workers", "2"]
     proc = subprocess.Popen(cmd, env=env, start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -386,13 +368,8 @@ def test_real_registries_reject_unknown_names_before_running(tmp_path):
         assert len(st) == 0
 
 
-def imports_probe(params: dict) -> dict:
-    """Reports whether the spec's plug-in module was imported in this (worker) process."""
-    return {"imported": "test_store" in sys.modules, **fake_episode(params)}
-
-
 def test_plugin_imports_reach_the_workers(tmp_path):
-    spec = _spec(planners=["max-ttl"], seeds=1, imports=["test_store"])
+    spec = _spec(planners=["max-ttl"], seeds=1, imports=["tests.helpers.plugin"])
     _, snap = _run(spec, tmp_path / "s.sqlite", workers=2, episode_fn=imports_probe)
     assert snap and all(s[4]["imported"] for s in snap)
     with pytest.raises(ValueError, match="cannot import plug-in module 'no_such_plugin_xyz'"):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from contingency.sim.world import IntersectionWorld, WorldConfig, make_intersection_network
-from standins import StandInModel
+from tests.helpers.standins import StandInModel
 
 TURN = 2.0  # rad/s
 DT = 0.1

@@ -1,7 +1,7 @@
 """Gradient-learning analysis: the update against finite differences, forward reach against enumeration."""
 import numpy as np
 import pytest
-from experiment_modules import load_experiment
+from tests.helpers.experiments import load_experiment
 
 import reach
 from reach.scenarios.indoor import boltzmann

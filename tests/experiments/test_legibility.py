@@ -1,8 +1,8 @@
 """Legible/deceptive analysis: TTLs of the living-room model against exact enumeration."""
 import numpy as np
 import pytest
-from experiment_modules import load_experiment
-from oracle import exact_ttl_steps as exact_steps
+from tests.helpers.experiments import load_experiment
+from tests.helpers.oracle import exact_ttl_steps as exact_steps
 
 import reach
 

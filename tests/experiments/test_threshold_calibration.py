@@ -3,7 +3,7 @@ import json
 
 import numpy as np
 import pytest
-from experiment_modules import load_experiment
+from tests.helpers.experiments import load_experiment
 
 cal = load_experiment("threshold_calibration")
 

@@ -5,8 +5,8 @@ import pytest
 
 import reach
 from reach.compact import solve_compact
-from oracle import exact_first_hit_steps
-from systems import point_goal_system, point_grid
+from tests.helpers.oracle import exact_first_hit_steps
+from tests.helpers.systems import point_goal_system, point_grid
 
 
 def _three(n_e=(13, 11), lo=(-3.0, -2.5), hi=(3.0, 2.0), n=9):

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 import reach
-from systems import chain_system
+from tests.helpers.systems import chain_system
 
 
 def test_axis_errors():

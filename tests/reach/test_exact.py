@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 
 import reach
-from oracle import exact_ttl_steps
-from systems import LOG2, chain_system, point_goal_system, point_grid
+from tests.helpers.oracle import exact_ttl_steps
+from tests.helpers.systems import LOG2, chain_system, point_goal_system, point_grid
 
 
 @pytest.mark.parametrize("strategy", ["min", "max"])

@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from oracle import exact_first_hit_steps, exact_ttl_steps
+from tests.helpers.oracle import exact_first_hit_steps, exact_ttl_steps
 from reach.cli import main
 from reach.scenarios.intersection import REFERENCE_TTL_S, build_model
 
@@ -57,7 +57,7 @@ def test_reference_grid_aligned_nearest_equals_enumeration(reference):
 
 
 def test_first_hit_oracle_equals_level_oracle():
-    from systems import point_goal_system
+    from tests.helpers.systems import point_goal_system
 
     import reach
 

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from oracle import exact_first_hit_steps
+from tests.helpers.oracle import exact_first_hit_steps
 from reach.scenarios.intersection import PRESETS, build_model, preset_config
 from reach.scenarios.intersection_3way import parse_belief, three_way_turn_rates
 

@@ -20,7 +20,7 @@ import pytest
 
 import reach
 from reach import kernels
-from systems import point_goal_system, point_grid
+from tests.helpers.systems import point_goal_system, point_grid
 
 ROOT = Path(__file__).resolve().parents[2]
 BENCH = ROOT / "experiments" / "benchmarks" / "reach_bench.py"
@@ -176,11 +176,11 @@ def test_numba_cache_is_used_by_a_second_process():
     reach.solve(system, grid, reach.Query(reach.BeliefTarget(0, 0.8)), 1)  # compiled (or loaded) here
     code = (
         "import json, numpy as np, sys; sys.path.insert(0, %r)\n"
-        "import reach; from reach import kernels; from systems import point_goal_system, point_grid\n"
+        "import reach; from reach import kernels; from tests.helpers.systems import point_goal_system, point_grid\n"
         "reach.solve(point_goal_system(), point_grid(5, 5), reach.Query(reach.BeliefTarget(0, 0.8)), 1)\n"
         "f = [kernels.backup, kernels.estimate_stencils]\n"
         "print(json.dumps([[sum(k.stats.cache_hits.values()), sum(k.stats.cache_misses.values())] for k in f]))\n"
-    ) % str(Path(__file__).parent)
+    ) % str(Path(__file__).resolve().parents[2])
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=dict(os.environ), check=True)
     stats = json.loads(res.stdout.strip().splitlines()[-1])
     assert all(hits >= 1 and misses == 0 for hits, misses in stats), stats

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 
 import reach
-from oracle import exact_ttl_steps as oracle_steps
-from systems import LOG2, chain_system, point_goal_system
+from tests.helpers.oracle import exact_ttl_steps as oracle_steps
+from tests.helpers.systems import LOG2, chain_system, point_goal_system
 
 
 @pytest.mark.parametrize("strategy", ["min", "max"])

@@ -7,7 +7,7 @@ import pytest
 
 import reach
 from reach import kernels
-from systems import chain_system, point_goal_system, point_grid
+from tests.helpers.systems import chain_system, point_goal_system, point_grid
 
 BENCH = Path(__file__).resolve().parents[2] / "experiments" / "benchmarks" / "reach_bench.py"
 

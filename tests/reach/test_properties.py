@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 import reach
-from systems import point_goal_system, point_grid
+from tests.helpers.systems import point_goal_system, point_grid
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ from reach.cli import main as reach_main
 from reach.scenarios import cache, intersection
 from reach.solve import Solution, SolutionFileError, solve
 
-from systems import chain_system
+from tests.helpers.systems import chain_system
 
 
 def test_tests_never_use_the_users_cache():

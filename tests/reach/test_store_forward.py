@@ -4,7 +4,7 @@ import itertools
 import numpy as np
 
 import reach
-from systems import chain_system
+from tests.helpers.systems import chain_system
 
 
 def test_save_load_roundtrip(tmp_path):

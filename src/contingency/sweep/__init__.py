@@ -15,8 +15,8 @@ Plug-in modules listed in the spec's ``imports`` are imported in the parent and 
 Layout: :mod:`~contingency.sweep.spec` (the spec), :mod:`~contingency.sweep.expand` (episodes and the
 checks before a run), :mod:`~contingency.sweep.runners` (one episode), :mod:`~contingency.sweep.executors`
 (inline / process pool / dask behind ``run(todo, record)``), :mod:`~contingency.sweep.run` (``run_sweep``),
-:mod:`~contingency.sweep.cli` (arguments and ``python -m contingency.sweep``). Every name is importable
-from ``contingency.sweep`` as before.
+:mod:`~contingency.sweep.cli` (arguments and ``python -m contingency.sweep``), :mod:`~contingency.sweep.store`
+(the episode store). The names in ``__all__`` are the package's public interface, importable from here.
 """
 from __future__ import annotations
 
@@ -36,6 +36,12 @@ __all__ = [
     "prior_belief",
     "NA_PRIOR",
     "DEFAULT_EPISODE_FN",
+    "DEFAULT_WARMUP_FN",
+    "EpisodeFn",
+    "SCHEDULER_CONNECT_TIMEOUT_S",
+    "default_workers",
+    "prior_b_straight",
+    "warm_real_episode",
     "SweepSpec",
     "Episode",
     "SweepReport",

@@ -53,10 +53,12 @@ def canonical_json(obj: Any) -> str:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=True)
 
 
-def code_version() -> str | None:
-    """``git describe --always --dirty`` of this source checkout, or None outside a git checkout."""
+def code_version(path: str | Path | None = None) -> str | None:
+    """``git describe --always --dirty`` of the checkout holding ``path`` (default: this source), or None
+    outside a git checkout."""
     try:
-        out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=Path(__file__).resolve().parent,
+        out = subprocess.run(["git", "describe", "--always", "--dirty"],
+                             cwd=Path(__file__).resolve().parent if path is None else Path(path),
                              capture_output=True, text=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
         return None

@@ -4,7 +4,6 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "tests" / "reach"))  # the exact-enumeration oracle lives there
 
 
 def load_experiment(name: str):
