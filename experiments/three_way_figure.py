@@ -15,7 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from contingency.episode.config import GOALS_3WAY  # noqa: E402
+from contingency.road.geometry import HYPOTHESES_3WAY  # noqa: E402
 from contingency.episode.config import EpisodeConfig
 from contingency.episode.run import run_episode
 from contingency.road.geometry import IntersectionGeometry  # noqa: E402
@@ -29,7 +29,7 @@ COLOURS = {"straight": "tab:blue", "left": "tab:orange", "right": "tab:green"}
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="docs/figures/three_way_branches.png")
-    ap.add_argument("--goal", default="right", choices=GOALS_3WAY)
+    ap.add_argument("--goal", default="right", choices=HYPOTHESES_3WAY)
     ap.add_argument("--robot-speed", type=float, default=5.0)
     a = ap.parse_args(argv)
     from contingency.episode.setup import build_planner
@@ -37,7 +37,7 @@ def main(argv=None) -> dict:
 
     model = load_human_model(None, preset="highway-3way")
     b0 = (1 / 3, 1 / 3, 1 / 3)
-    cfg = EpisodeConfig(planner="max-ttl", goal=a.goal, goals=GOALS_3WAY, belief0=b0, driver="rational",
+    cfg = EpisodeConfig(planner="max-ttl", goal=a.goal, goals=HYPOTHESES_3WAY, belief0=b0, driver="rational",
                         execution="commit", robot_speed=a.robot_speed, seed=0)
     planner = build_planner(cfg, model, lambda: get_oracle(model, threshold=cfg.threshold, confidence=cfg.confidence))
     planner.reset()

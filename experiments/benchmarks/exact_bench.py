@@ -4,7 +4,7 @@ Cases: the ``highway`` preset (6 m/s human, 40 steps of 0.1 s, worst case over U
 target b >= 0.9), both goals, priors 0.2 / 0.5 / 0.8, from the lane start (-2, -25) and off the lane
 centre (-1.5, -25). ``exact_ttl`` (forward frontier search, merged levels) against a plain NumPy
 recursion over the game tree (``T(z) = 0`` in the target, else ``1 + max_u T(f(z, u))``, vectorised over
-the siblings of each level, no merging: the style of ``tests/reach/oracle.py``), run in the same process
+the siblings of each level, no merging: the style of ``tests/helpers/oracle.py``), run in the same process
 on the cases whose exact search never holds more than ``--baseline-max-frontier`` states in one level
 (the tree the baseline walks grows with that frontier: 2,097 states took it 19 s, so larger cases would
 take many minutes). Point queries: ``Solution.ttl`` (joint grid),

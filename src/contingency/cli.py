@@ -16,12 +16,14 @@ import json
 import sys
 from typing import Sequence
 
+from contingency.road.geometry import HYPOTHESES, HYPOTHESES_3WAY  # light: numpy only
+
 __all__ = ["main", "build_parser"]
 
 
 def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--planner", required=True, help="planner name (see `contingency run --list`)")
-    p.add_argument("--goal", required=True, choices=("straight", "left", "right"),
+    p.add_argument("--goal", required=True, choices=HYPOTHESES_3WAY,
                    help="the human's true goal (right: three hypotheses, see --goals)")
     p.add_argument("--prior", type=float, default=None,
                    help='prior b("straight"), in (0, 1) (three goals: the rest split equally); '
@@ -102,8 +104,6 @@ def _print_text(d: dict) -> None:
 
 def _hypotheses(args: argparse.Namespace) -> tuple[tuple, tuple | None, float]:
     """``(goals, belief0, prior)`` for EpisodeConfig from --goal, --goals, --prior and --belief."""
-    from contingency.episode.config import GOALS, GOALS_3WAY
-
     belief = None
     if args.belief is not None:
         try:
@@ -115,9 +115,9 @@ def _hypotheses(args: argparse.Namespace) -> tuple[tuple, tuple | None, float]:
     if args.goals is not None:
         goals = tuple(args.goals.split(","))
     elif args.goal == "right" or (belief is not None and len(belief) == 3):
-        goals = GOALS_3WAY
+        goals = HYPOTHESES_3WAY
     else:
-        goals = GOALS
+        goals = HYPOTHESES
     if belief is not None and len(belief) != len(goals):
         raise ValueError(f"--belief has {len(belief)} numbers but --goals names {len(goals)} goals "
                          f"({','.join(goals)})")

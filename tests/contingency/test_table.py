@@ -195,3 +195,29 @@ def test_table_command_errors(tmp_path, cfg, capsys):
                    "--store", str(tmp_path / "o" / "x.sqlite")])
     assert table_command(args) == 1
     assert "holds no episode" in capsys.readouterr().err
+
+
+def test_a_table_expands_its_sweep_once(tmp_path, cfg, capsys, monkeypatch):
+    """Running the table expands the sweep once (checked, run and read back from that one list);
+    rebuilding from the store expands it once too."""
+    import importlib
+
+    import contingency.report.table as table_mod
+
+    expand_mod = importlib.import_module("contingency.sweep.expand")  # contingency.sweep.expand is the function
+
+    calls = []
+    real = expand_mod.expand
+
+    def counting(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(expand_mod, "expand", counting)
+    monkeypatch.setattr(table_mod, "expand", counting)
+    common = ["--config", str(cfg), "--episode-fn", EPISODE_FN, "--no-progress", "--out", str(tmp_path / "o"), "--json"]
+    assert table_command(_parse(common + ["--workers", "0"])) == 0
+    assert len(calls) == 1 and json.loads(capsys.readouterr().out)["missing"] == 0
+    calls.clear()
+    assert table_command(_parse(common + ["--from-store"])) == 0
+    assert len(calls) == 1 and json.loads(capsys.readouterr().out)["missing"] == 0

@@ -11,11 +11,10 @@ import numpy as np
 
 from contingency.drivers.registry import available_drivers
 from contingency.human.model import DEFAULT_CONFIDENCE, DEFAULT_THRESHOLD
+from contingency.road.geometry import HYPOTHESES, HYPOTHESES_3WAY
 
-__all__ = ["EpisodeConfig", "GOALS", "GOALS_3WAY", "EXECUTIONS", "TTL_PLANNERS", "SCENE_NAMES"]
+__all__ = ["EpisodeConfig", "EXECUTIONS", "TTL_PLANNERS", "SCENE_NAMES"]
 
-GOALS = ("straight", "left")
-GOALS_3WAY = ("straight", "left", "right")  # EpisodeConfig(goals=GOALS_3WAY): three-way intent (issue 14)
 EXECUTIONS = ("receding", "commit")
 SCENE_NAMES = ("highway", "paper")
 """The scenes (:data:`contingency.episode.scenes.SCENES` runs each by name)."""
@@ -81,7 +80,7 @@ class EpisodeConfig:
     planner_options: tuple = ()
     execution: str = "receding"
     scene: str = "highway"
-    goals: tuple = GOALS  # the hypotheses: GOALS, or GOALS_3WAY (reach preset "highway-3way")
+    goals: tuple = HYPOTHESES  # the hypotheses: HYPOTHESES, or HYPOTHESES_3WAY (reach preset "highway-3way")
     belief0: tuple | None = None  # initial belief over ``goals``; None: (prior, 1 - prior), or for three
     #                               goals b(straight) = prior and the rest split equally
 
@@ -93,8 +92,8 @@ class EpisodeConfig:
         if not isinstance(self.planner, str) or not self.planner:
             raise ValueError(f"planner must be a non-empty name, got {self.planner!r}")
         goals = (self.goals,) if isinstance(self.goals, str) else tuple(str(g) for g in self.goals)
-        if goals not in (GOALS, GOALS_3WAY):
-            raise ValueError(f"goals must be {list(GOALS)} or {list(GOALS_3WAY)}, got {list(goals)!r}")
+        if goals not in (HYPOTHESES, HYPOTHESES_3WAY):
+            raise ValueError(f"goals must be {list(HYPOTHESES)} or {list(HYPOTHESES_3WAY)}, got {list(goals)!r}")
         object.__setattr__(self, "goals", goals)
         if self.goal not in goals:
             raise ValueError(f"goal must be one of {goals}, got {self.goal!r}")
@@ -153,7 +152,7 @@ class EpisodeConfig:
         """JSON-able dict of the configuration (``planner_options`` as a dict)."""
         d = asdict(self)
         d["planner_options"] = dict(self.planner_options)
-        if self.goals == GOALS and self.belief0 is None:  # two-goal records stay as they were
+        if self.goals == HYPOTHESES and self.belief0 is None:  # two-goal records stay as they were
             d.pop("goals")
             d.pop("belief0")
         return d

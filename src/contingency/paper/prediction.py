@@ -12,7 +12,8 @@ import numpy as np
 from reach.scenarios.intersection import ttl_oracle
 
 from contingency.human.model import DEFAULT_CONFIDENCE, DEFAULT_THRESHOLD, load_human_model
-from contingency.paper.scene import GOAL_NAMES, PAPER, from_highway_frame, to_highway_frame
+from contingency.road.geometry import HYPOTHESES
+from contingency.paper.scene import PAPER, from_highway_frame, to_highway_frame
 from contingency.paper.splines import single_spline_search
 
 __all__ = ["human_prediction", "human_predictions", "paper_model", "paper_ttl_s", "PaperPredictor",
@@ -21,9 +22,9 @@ __all__ = ["human_prediction", "human_predictions", "paper_model", "paper_ttl_s"
 
 @functools.lru_cache(maxsize=64)
 def _prediction(goal: str, human_speed: float, grid: int) -> np.ndarray:
-    if goal not in GOAL_NAMES:
-        raise ValueError(f"goal must be one of {GOAL_NAMES}, got {goal!r}")
-    g = PAPER.goals[GOAL_NAMES.index(goal)]
+    if goal not in HYPOTHESES:
+        raise ValueError(f"goal must be one of {HYPOTHESES}, got {goal!r}")
+    g = PAPER.goals[HYPOTHESES.index(goal)]
     start = np.array([*PAPER.human_start, human_speed])
     traj = single_spline_search(start, g, PAPER, grid=grid, robot=False, predictions=())
     if traj is None:
@@ -45,7 +46,7 @@ def human_prediction(goal: str, human_speed: float, grid: int = 15) -> np.ndarra
 
 def human_predictions(human_speed: float, grid: int = 15) -> dict[str, np.ndarray]:
     """Both goals' predictions (see :func:`human_prediction`)."""
-    return {g: human_prediction(g, human_speed, grid) for g in GOAL_NAMES}
+    return {g: human_prediction(g, human_speed, grid) for g in HYPOTHESES}
 
 
 def _resample(path: np.ndarray, steps: int, dt: float) -> np.ndarray:

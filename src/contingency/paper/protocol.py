@@ -41,7 +41,8 @@ from dataclasses import replace
 import numpy as np
 
 from contingency.road.footprints import signed_distance
-from contingency.paper.scene import GOAL_NAMES, PAPER, from_highway_frame, paper_geometry, to_highway_frame
+from contingency.road.geometry import HYPOTHESES
+from contingency.paper.scene import PAPER, from_highway_frame, paper_geometry, to_highway_frame
 from contingency.drivers.model import DriverContext
 from contingency.drivers.registry import make_driver
 from contingency.episode.config import EpisodeConfig
@@ -161,12 +162,12 @@ def _belief_at(cfg, path: np.ndarray, t_b: float, observations: str) -> tuple[np
     model = paper_model()
     learner = model.learner
     e = learner.from_belief(np.array([cfg.prior, 1.0 - cfg.prior]))
-    gname = model.goal_names[GOAL_NAMES.index(cfg.goal)]
+    gname = model.goal_names[HYPOTHESES.index(cfg.goal)]
     driver = make_driver("path-follower", DriverContext(model, gname, cfg.seed, path=(PAPER.times, path)))
     dt = float(model.dt)
     if observations == "true-goal":
-        b = np.full(len(GOAL_NAMES), 0.0)
-        b[GOAL_NAMES.index(cfg.goal)] = 1.0
+        b = np.full(len(HYPOTHESES), 0.0)
+        b[HYPOTHESES.index(cfg.goal)] = 1.0
         return b, 0
     if observations == "waypoints":
         return _belief_from_waypoints(model, e, path, t_b), max(_snap(t_b) - 1, 0)
@@ -269,7 +270,7 @@ def _execute(cfg: EpisodeConfig, out: PlannerOutput, frame: str, start: np.ndarr
     else:
         t_branch = float(PAPER.times[kb])
         post, n_obs = _belief_at(cfg, human, t_branch, observations)
-        chosen = GOAL_NAMES[int(np.argmax(post))]
+        chosen = HYPOTHESES[int(np.argmax(post))]
         b_branch = float(post[0])
         robot = np.vstack([shared, conv(plan.branches[chosen].states)[1:]])
     if len(robot) != PAPER.waypoints:

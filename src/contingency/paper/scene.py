@@ -26,12 +26,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from contingency.planners.branching import HEURISTIC_BRANCH_TIME_S
-from contingency.road.geometry import IntersectionGeometry
+from contingency.road.geometry import HYPOTHESES, IntersectionGeometry  # the goals g1, g2 (straight, left)
 
-__all__ = ["PaperScene", "PAPER", "paper_geometry", "to_highway_frame", "from_highway_frame", "obstacle_reward",
-           "GOAL_NAMES"]
+__all__ = ["PaperScene", "PAPER", "paper_geometry", "to_highway_frame", "from_highway_frame", "obstacle_reward"]
 
-GOAL_NAMES = ("straight", "left")  # = the reference's g1, g2
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from contingency.paper.prediction import PaperPredictor
-from contingency.paper.scene import GOAL_NAMES, PAPER, PaperScene
+from contingency.road.geometry import HYPOTHESES
+from contingency.paper.scene import PAPER, PaperScene
 from contingency.paper.splines import (SearchTable, SplineSearchConfig, build_search_table, contingency_search,
                                        single_spline_search)
 from contingency.planners.base import Plan, Planner, PlannerDiagnostics, PlannerInput, PlannerOutput, Trajectory
@@ -99,13 +100,13 @@ class SplineSearchPlanner(Planner):
         self.last_cache_hit = False
         if kb is None:
             traj = single_spline_search(start, sc.robot_goal, sc, cfg.safeguard_grid, True,
-                                        [preds[g] for g in GOAL_NAMES], cfg.reward_grid,
+                                        [preds[g] for g in HYPOTHESES], cfg.reward_grid,
                                         cfg.heading_check == "wrapped")
             if traj is None:
                 return self._brake(inp, "no feasible spline", t0)
             shared = _trajectory(traj, inp.time_s, sc.dt)
             tree = Plan(shared=shared, branches={g: _trajectory(traj[-1:], inp.time_s + sc.horizon_s, sc.dt)
-                                                 for g in GOAL_NAMES}, predictions=preds)
+                                                 for g in HYPOTHESES}, predictions=preds)
             tb = math.inf
         else:
             kb0, res = kb, None
@@ -120,7 +121,7 @@ class SplineSearchPlanner(Planner):
             shared = _trajectory(res["shared"], inp.time_s, sc.dt)
             tb = float(sc.times[kb])
             tree = Plan(shared=shared,
-                        branches={g: _trajectory(res[g], inp.time_s + tb, sc.dt) for g in GOAL_NAMES},
+                        branches={g: _trajectory(res[g], inp.time_s + tb, sc.dt) for g in HYPOTHESES},
                         predictions=preds)
             status = f"ok ({table.candidates} shared candidates, {len(table.r_shared)} feasible)"
             if kb != kb0:
@@ -133,7 +134,7 @@ class SplineSearchPlanner(Planner):
     def _table(self, start: np.ndarray, preds: Mapping, kb: int) -> SearchTable:
         """The search table, cached per process (it does not depend on the belief)."""
         key = (tuple(np.round(start, 9)), kb, self.cfg, self.scene,
-               tuple(np.asarray(preds[g]).round(9).tobytes() for g in GOAL_NAMES))
+               tuple(np.asarray(preds[g]).round(9).tobytes() for g in HYPOTHESES))
         table = _TABLES.get(key)
         self.last_cache_hit = table is not None
         if table is None:

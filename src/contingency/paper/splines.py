@@ -47,7 +47,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from contingency.paper.scene import GOAL_NAMES, PAPER, PaperScene, obstacle_reward
+from contingency.road.geometry import HYPOTHESES
+from contingency.paper.scene import PAPER, PaperScene, obstacle_reward
 
 __all__ = ["SplineSearchConfig", "spline", "feasible", "single_spline_search", "build_search_table",
            "contingency_search", "shared_end_states", "end_grid", "Rewards", "SearchTable", "GOAL_REWARDS"]
@@ -310,7 +311,7 @@ def build_search_table(start: np.ndarray, preds: Mapping[str, np.ndarray], k_b: 
     r_sh = np.sum(rw.obstacle(sh["x"], sh["y"]), axis=-1)
     if cfg.branch_goal_reward == "all":
         r_sh = r_sh + _goal_term(sh["x"], sh["y"], goal, None, rw)
-    for g in GOAL_NAMES:
+    for g in HYPOTHESES:
         r_sh = r_sh + _collisions(sh["x"], sh["y"], np.asarray(preds[g])[: k_b + 1], scene)
     pts = end_grid(cfg.branch_grid, scene, True)
     E = len(pts)
@@ -318,8 +319,8 @@ def build_search_table(start: np.ndarray, preds: Mapping[str, np.ndarray], k_b: 
     nb = n - k_b
     Tb = scene.horizon_s - scene.times[k_b]
     starts = np.stack([sh["x"][:, -1], sh["y"][:, -1], sh["th"][:, -1], sh["v"][:, -1]], axis=-1)
-    best = {g: np.full(F, -np.inf) for g in GOAL_NAMES}
-    arg = {g: np.zeros(F, dtype=np.int64) for g in GOAL_NAMES}
+    best = {g: np.full(F, -np.inf) for g in HYPOTHESES}
+    arg = {g: np.zeros(F, dtype=np.int64) for g in HYPOTHESES}
     last = {"all": None, "last2": 2, "outer-last2": 2}[cfg.branch_goal_reward]
     outer = cfg.branch_goal_reward == "outer-last2"
     chunk = max(1, cfg.chunk_points // max(1, E * nb))
@@ -335,7 +336,7 @@ def build_search_table(start: np.ndarray, preds: Mapping[str, np.ndarray], k_b: 
         if not outer:
             base = base + goal_r
         rows = np.arange(b - a)
-        for g in GOAL_NAMES:
+        for g in HYPOTHESES:
             r = np.full(ok.shape, -np.inf)
             r[fi, fj] = base + _collisions(x, y, np.asarray(preds[g])[k_b:], scene)
             # the first best end point in the grid's order (x slowest, y fastest: the reference's scan
@@ -355,7 +356,7 @@ def contingency_search(table: SearchTable, belief: np.ndarray, scene: PaperScene
     """The plan maximising R_shared + sum_g b_g R_g over ``table``: {"shared": (k_b+1, 4),
     goal: (waypoints - k_b, 4) per goal, "reward": float}; None if no candidate has feasible branches."""
     b = np.asarray(belief, float)
-    total = table.r_shared + sum(b[i] * table.best[g] for i, g in enumerate(GOAL_NAMES))
+    total = table.r_shared + sum(b[i] * table.best[g] for i, g in enumerate(HYPOTHESES))
     if len(total) == 0 or not np.any(np.isfinite(total)):
         return None
     i = int(np.argmax(np.where(np.isfinite(total), total, -np.inf)))
@@ -364,7 +365,7 @@ def contingency_search(table: SearchTable, belief: np.ndarray, scene: PaperScene
     start = out["shared"][-1]
     nb = scene.waypoints - table.k_b
     Tb = scene.horizon_s - scene.times[table.k_b]
-    for g in GOAL_NAMES:
+    for g in HYPOTHESES:
         e = table.ends[table.arg[g][i]]
         sp = _clamp(spline(start, np.array([e[0], e[1], scene.robot_goal[2], END_SPEED]), Tb, nb), scene)
         out[g] = _as_traj(sp)

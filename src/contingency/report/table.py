@@ -393,13 +393,14 @@ def table_command(args: argparse.Namespace) -> int:
             with EpisodeStore(store_path, read_only=True):
                 pass  # a store we can read, before the output folder is made
             check_output_dir(out, "--out")
+            _fn, identity = resolve_episode_fn(args.episode_fn)
+            hashes = [e.config_hash for e in expand(spec, salt=identity)]
         else:
             spec, store_path, report = sweep_command(args, default_out=out,
                                                      check_outputs=lambda: check_output_dir(out, "--out"))
             print(f"sweep {spec.name}: {report.ran} run, {report.skipped} already stored, "
                   f"{report.failed} failed, {report.elapsed_s:.1f} s", file=sys.stderr)
-        _fn, identity = resolve_episode_fn(args.episode_fn)
-        hashes = [e.config_hash for e in expand(spec, salt=identity)]
+            hashes = list(report.hashes)  # the sweep's episodes, expanded and checked once
         with EpisodeStore(store_path, read_only=True) as store:
             episodes = store.episodes(hashes)
     except (ValueError, OSError, KeyboardInterrupt) as e:

@@ -257,11 +257,3 @@ class IntersectionGeometry:
         cx, cy = -R + c, R - c
         dy = np.sqrt(R**2 - (-c - cx) ** 2)
         return (-c, float(cy - dy))
-
-
-def route_poses(route: Route, s0: float, speed: float, steps: int, dt: float) -> np.ndarray:
-    """(steps+1, 3) poses at constant ``speed`` (m/s) along ``route`` from arc length ``s0`` (m)."""
-    if steps < 0 or dt <= 0 or not np.isfinite(speed):
-        raise ValueError(f"need steps >= 0, dt > 0 and a finite speed, got {steps}, {dt}, {speed}")
-    return route.pose_at(s0 + speed * dt * np.arange(steps + 1))
-

@@ -71,7 +71,7 @@ def sweep_command(args: argparse.Namespace, default_out: Path | None = None,
     Everything is checked before anything is written: the spec, every episode (``check_sweep``), the
     workers, then ``check_outputs`` (the caller's output paths), then the store."""
     spec = spec_from_args(args)
-    check_sweep(spec, episode_fn=args.episode_fn)
+    episodes = check_sweep(spec, episode_fn=args.episode_fn)
     default_workers(args)
     store_path = args.store
     if store_path is not None and (Path(store_path).exists() or Path(store_path).is_symlink()):
@@ -86,7 +86,7 @@ def sweep_command(args: argparse.Namespace, default_out: Path | None = None,
     with EpisodeStore(store_path) as store:
         report = run_sweep(spec, store, episode_fn=args.episode_fn, workers=default_workers(args),
                            scheduler=args.scheduler, progress=not args.no_progress,
-                           retry_failed=args.retry_failed)
+                           retry_failed=args.retry_failed, checked=episodes)
     return spec, store_path, report
 
 

@@ -9,7 +9,8 @@ from typing import Any, Iterable, Sequence
 
 from contingency.sweep.store import canonical_json, config_hash
 from contingency.sweep.runners import DEFAULT_EPISODE_FN, EpisodeFn, import_modules, resolve_episode_fn
-from contingency.sweep.spec import _RESERVED, GOALS, NA_PRIOR, SweepSpec
+from contingency.sweep.spec import _RESERVED, NA_PRIOR, SweepSpec
+from contingency.road.geometry import HYPOTHESES
 from contingency.drivers.registry import available_drivers
 from contingency.episode.config import EpisodeConfig
 from contingency.planners import available_planners
@@ -29,8 +30,8 @@ class Episode:
 
 def prior_b_straight(goal: str, p_true: float) -> float:
     """b("straight") of a prior that puts ``p_true`` on the true goal ``goal``."""
-    if goal not in GOALS:
-        raise ValueError(f"goal must be one of {list(GOALS)}, got {goal!r}")
+    if goal not in HYPOTHESES:
+        raise ValueError(f"goal must be one of {list(HYPOTHESES)}, got {goal!r}")
     return p_true if goal == "straight" else 1.0 - p_true
 
 
@@ -58,7 +59,7 @@ def expand(spec: SweepSpec, salt: str = "") -> list[Episode]:
                 for planner in spec.planners:
                     kinds = [(NA_PRIOR, None)] if planner in spec.prior_independent else list(spec.priors.items())
                     for kind, p_true in kinds:
-                        scene_goals = tuple(spec.episode.get("goals", GOALS))
+                        scene_goals = tuple(spec.episode.get("goals", HYPOTHESES))
                         if len(scene_goals) > 2:
                             b = prior_belief(goal, p_true, scene_goals)[0]
                         else:

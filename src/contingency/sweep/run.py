@@ -49,6 +49,7 @@ def run_sweep(
     known_drivers: Iterable[str] | None = None,
     known_fields: Iterable[str] | None = None,
     warmup_fn: EpisodeFn | str | None = None,
+    checked: Sequence[Episode] | None = None,
 ) -> SweepReport:
     """Run (or resume) the sweep: every episode of ``spec`` whose hash is not yet in ``store``.
 
@@ -56,6 +57,8 @@ def run_sweep(
     scheduler address (or a ``distributed.Client``); when given, the episodes run on that cluster.
     With the default episode function, planner/driver names and episode fields are checked against
     the registries before anything runs; with an injected function, against ``known_*`` if given.
+    ``checked``: the episodes ``check_sweep`` returned for this spec and episode function (a caller
+    that checked them already; the sweep is then not expanded and checked a second time).
 
     Before the episodes, ``warmup_fn`` (default with the default episode function: build the TTL
     analysis) runs once per distinct value of the ``spec.warm_by`` fields among the episodes to
@@ -68,8 +71,9 @@ def run_sweep(
     if warmup_fn is None and identity == DEFAULT_EPISODE_FN:
         warmup_fn = DEFAULT_WARMUP_FN
     warm = resolve_episode_fn(warmup_fn)[0] if warmup_fn is not None else None
-    episodes = check_sweep(spec, episode_fn=episode_fn, known_planners=known_planners,
-                           known_drivers=known_drivers, known_fields=known_fields)
+    episodes = list(checked) if checked is not None else check_sweep(
+        spec, episode_fn=episode_fn, known_planners=known_planners, known_drivers=known_drivers,
+        known_fields=known_fields)
     store.lock()
     if retry_failed:
         failed_before = store.hashes(STATUS_FAILED)

@@ -12,11 +12,10 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 from contingency.configs import config_path
+from contingency.road.geometry import HYPOTHESES, HYPOTHESES_3WAY
 
-__all__ = ["GOALS", "GOALS_3WAY", "NA_PRIOR", "SweepSpec", "apply_overrides", "load_spec", "default_config_path"]
+__all__ = ["NA_PRIOR", "SweepSpec", "apply_overrides", "load_spec", "default_config_path"]
 
-GOALS = ("straight", "left")
-GOALS_3WAY = ("straight", "left", "right")  # scene.goals = [...]: three-way intent (issue 14)
 NA_PRIOR = "n/a"
 _RESERVED = ("planner", "goal", "prior", "driver", "seed")
 _TOP_KEYS = {
@@ -53,15 +52,15 @@ class SweepSpec:
         name = _string(raw.get("name", "sweep"), "name", source)
         planners = _names(raw.get("planners"), "planners", source)
         drivers = _names(raw.get("drivers"), "drivers", source)
-        goals = _names(raw.get("goals", list(GOALS)), "goals", source)
+        goals = _names(raw.get("goals", list(HYPOTHESES)), "goals", source)
         scene = raw.get("scene", {})
         if not isinstance(scene, Mapping) or set(scene) - {"goals"}:
             raise ValueError(f"{source}: scene must be a table with the key 'goals' only, got {scene!r}")
-        scene_goals = GOALS
+        scene_goals = HYPOTHESES
         if "goals" in scene:  # the hypotheses of every episode; the true goal is swept over all of them
             scene_goals = _names(scene["goals"], "scene.goals", source)
-            if scene_goals not in (GOALS, GOALS_3WAY):
-                raise ValueError(f"{source}: scene.goals must be {list(GOALS)} or {list(GOALS_3WAY)}, "
+            if scene_goals not in (HYPOTHESES, HYPOTHESES_3WAY):
+                raise ValueError(f"{source}: scene.goals must be {list(HYPOTHESES)} or {list(HYPOTHESES_3WAY)}, "
                                  f"got {list(scene_goals)}")
             goals = scene_goals
         bad = [g for g in goals if g not in scene_goals]
@@ -94,7 +93,7 @@ class SweepSpec:
         episode = raw.get("episode", {})
         if not isinstance(episode, Mapping):
             raise ValueError(f"{source}: episode must be a table of fixed EpisodeConfig fields")
-        if scene_goals != GOALS:
+        if scene_goals != HYPOTHESES:
             if "goals" in episode and tuple(episode["goals"]) != scene_goals:
                 raise ValueError(f"{source}: episode.goals contradicts scene.goals")
             episode = {**episode, "goals": list(scene_goals)}
