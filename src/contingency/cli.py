@@ -21,6 +21,8 @@ from typing import Sequence
 
 from reach.cli import HelpFormatter
 
+from contingency.road.geometry import HYPOTHESES, HYPOTHESES_3WAY  # light: numpy only
+
 __all__ = ["main", "build_parser", "import_plugins"]
 
 SCENES = {"highway": "highway-env's intersection-v0 road (x right, y down); the default",
@@ -58,7 +60,7 @@ def _add_run_arguments(p: argparse.ArgumentParser, helping: bool = False) -> Non
     drivers = f": one of {_names('drivers')} or a plug-in's" if helping else ""
     p.add_argument("--planner", required=True,
                    help=f"planner name{planners} (`contingency list planners`)")
-    p.add_argument("--goal", required=True, choices=("straight", "left", "right"),
+    p.add_argument("--goal", required=True, choices=HYPOTHESES_3WAY,
                    help="the human's true goal (right: three hypotheses, see --goals)")
     p.add_argument("--prior", type=float, default=None,
                    help='prior b("straight"), in (0, 1) (three goals: the rest split equally); '
@@ -149,8 +151,6 @@ def _print_text(d: dict) -> None:
 
 def _hypotheses(args: argparse.Namespace) -> tuple[tuple, tuple | None, float]:
     """``(goals, belief0, prior)`` for EpisodeConfig from --goal, --goals, --prior and --belief."""
-    from contingency.episode.config import GOALS, GOALS_3WAY
-
     belief = None
     if args.belief is not None:
         try:
@@ -162,9 +162,9 @@ def _hypotheses(args: argparse.Namespace) -> tuple[tuple, tuple | None, float]:
     if args.goals is not None:
         goals = tuple(args.goals.split(","))
     elif args.goal == "right" or (belief is not None and len(belief) == 3):
-        goals = GOALS_3WAY
+        goals = HYPOTHESES_3WAY
     else:
-        goals = GOALS
+        goals = HYPOTHESES
     if belief is not None and len(belief) != len(goals):
         raise ValueError(f"--belief has {len(belief)} numbers but --goals names {len(goals)} goals "
                          f"({','.join(goals)})")
@@ -209,12 +209,12 @@ def _list(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from contingency.episode import EpisodeConfig, run_episode
+    # the subcommands import the planning stack (CasADi, highway-env, numba: ~2 s) when they run, so that
+    # --help and argument errors answer at once; nothing here dodges an import cycle (tests/test_import_graph.py)
+    from contingency.episode.config import EpisodeConfig
+    from contingency.episode.run import run_episode
     from contingency.report.outputs import cli_error
     from contingency.planners.registry import available_planners
-
-    if args.scene == "paper":
-        import contingency.paper.spline_search  # noqa: F401 - registers the paper's planner
 
     if args.planner not in available_planners():
         print(f"error: unknown planner {args.planner!r}; valid planners: {', '.join(available_planners())}",

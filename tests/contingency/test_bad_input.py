@@ -21,11 +21,11 @@ import pytest
 
 from contingency import cli
 from contingency import sweep as sweep_mod
-from contingency.episode import EpisodeConfig
+from contingency.episode.config import EpisodeConfig
 from contingency.sweep.store import EpisodeStore, StoreError
 
-HERE = Path(__file__).resolve().parent
-FAKE_FN = "test_sweep:fake_episode"  # a deterministic episode function of the sweep tests (no simulator)
+ROOT = Path(__file__).resolve().parents[2]  # on a subprocess's path, tests.helpers imports
+FAKE_FN = "tests.helpers.episodes:fake_episode"  # a deterministic episode function (no simulator)
 
 
 def _digest(path: Path) -> str:
@@ -115,7 +115,7 @@ def test_table_output_that_cannot_be_written_fails_before_the_sweep(tmp_path, ca
 
 @pytest.mark.parametrize("video", ["/proc/no-such-folder/e.gif", "{tmp}/no-such-folder/e.gif", "{tmp}"])
 def test_run_video_that_cannot_be_written_fails_before_the_episode(tmp_path, capsys, monkeypatch, video):
-    import contingency.episode as episode
+    import contingency.episode.run as episode
 
     ran = []
     monkeypatch.setattr(episode, "run_episode", lambda *a, **k: ran.append(1))
@@ -194,7 +194,7 @@ def _sweep_proc(tmp_path: Path, store: Path, delay: float) -> subprocess.Popen:
         [episode]
         delay_s = {delay}
     """))
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(HERE), *sys.path])}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), *sys.path])}
     cmd = [sys.executable, "-m", "contingency.sweep", "--config", str(cfg), "--episode-fn", FAKE_FN,
            "--no-progress", "--store", str(store), "--workers", "2"]
     return subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE,

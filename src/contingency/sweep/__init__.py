@@ -9,14 +9,14 @@ dask.distributed cluster, storing each result the moment it arrives, in the pare
 Results depend only on the episode parameters, never on the backend or the order of completion.
 
 The function that runs ONE episode is injectable (a callable or ``"module:function"``); the default
-builds ``contingency.episode.EpisodeConfig(**params)`` and returns ``run_episode(cfg).to_dict(traces=False)``.
+builds ``contingency.episode.config.EpisodeConfig(**params)`` and returns ``run_episode(cfg).to_dict(traces=False)``.
 Plug-in modules listed in the spec's ``imports`` are imported in the parent and in every worker.
 
 Layout: :mod:`~contingency.sweep.spec` (the spec), :mod:`~contingency.sweep.expand` (episodes and the
 checks before a run), :mod:`~contingency.sweep.runners` (one episode), :mod:`~contingency.sweep.executors`
 (inline / process pool / dask behind ``run(todo, record)``), :mod:`~contingency.sweep.run` (``run_sweep``),
-:mod:`~contingency.sweep.cli` (arguments and ``python -m contingency.sweep``). Every name is importable
-from ``contingency.sweep`` as before.
+:mod:`~contingency.sweep.cli` (arguments and ``python -m contingency.sweep``), :mod:`~contingency.sweep.store`
+(the episode store). The names in ``__all__`` are the package's public interface, importable from here.
 """
 from __future__ import annotations
 
@@ -28,14 +28,18 @@ from contingency.sweep.expand import (Episode, check_sweep, expand, prior_b_stra
 from contingency.sweep.run import SweepReport, run_sweep
 from contingency.sweep.runners import (DEFAULT_EPISODE_FN, DEFAULT_WARMUP_FN, EpisodeFn, execute_episode,
                                        import_modules, resolve_episode_fn, run_real_episode, warm_real_episode)
-from contingency.sweep.spec import GOALS, GOALS_3WAY, NA_PRIOR, SweepSpec, apply_overrides, default_config_path, load_spec
+from contingency.sweep.spec import NA_PRIOR, SweepSpec, apply_overrides, default_config_path, load_spec
 
 __all__ = [
-    "GOALS",
-    "GOALS_3WAY",
     "prior_belief",
     "NA_PRIOR",
     "DEFAULT_EPISODE_FN",
+    "DEFAULT_WARMUP_FN",
+    "EpisodeFn",
+    "SCHEDULER_CONNECT_TIMEOUT_S",
+    "default_workers",
+    "prior_b_straight",
+    "warm_real_episode",
     "SweepSpec",
     "Episode",
     "SweepReport",

@@ -2,13 +2,19 @@
 check made before anything runs: registered names, episode fields, each episode's ``EpisodeConfig``."""
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from dataclasses import dataclass
 from typing import Any, Iterable, Sequence
 
 from contingency.sweep.store import canonical_json, config_hash
 from contingency.sweep.runners import DEFAULT_EPISODE_FN, EpisodeFn, import_modules, resolve_episode_fn
-from contingency.sweep.spec import _RESERVED, GOALS, NA_PRIOR, SweepSpec
+from contingency.sweep.spec import _RESERVED, NA_PRIOR, SweepSpec
+from contingency.road.geometry import HYPOTHESES
+from contingency.drivers.registry import available_drivers
+from contingency.episode.config import EpisodeConfig
+from contingency.planners import available_planners
+from contingency.planners.registry import COMMIT_NEEDS_PLAN, returns_contingency_plan
 
 __all__ = ["Episode", "prior_b_straight", "prior_belief", "expand", "validate_names", "check_sweep", "validate_episode_configs"]
 
@@ -25,8 +31,8 @@ class Episode:
 
 def prior_b_straight(goal: str, p_true: float) -> float:
     """b("straight") of a prior that puts ``p_true`` on the true goal ``goal``."""
-    if goal not in GOALS:
-        raise ValueError(f"goal must be one of {list(GOALS)}, got {goal!r}")
+    if goal not in HYPOTHESES:
+        raise ValueError(f"goal must be one of {list(HYPOTHESES)}, got {goal!r}")
     return p_true if goal == "straight" else 1.0 - p_true
 
 
@@ -54,7 +60,7 @@ def expand(spec: SweepSpec, salt: str = "") -> list[Episode]:
                 for planner in spec.planners:
                     kinds = [(NA_PRIOR, None)] if planner in spec.prior_independent else list(spec.priors.items())
                     for kind, p_true in kinds:
-                        scene_goals = tuple(spec.episode.get("goals", GOALS))
+                        scene_goals = tuple(spec.episode.get("goals", HYPOTHESES))
                         if len(scene_goals) > 2:
                             b = prior_belief(goal, p_true, scene_goals)[0]
                         else:
@@ -79,22 +85,14 @@ def expand(spec: SweepSpec, salt: str = "") -> list[Episode]:
 
 # ----------------------------------------------------------------------------------- validation
 def _registered_planners() -> set[str]:
-    from contingency.planners import available_planners
-
     return set(available_planners())
 
 
 def _registered_drivers() -> set[str]:
-    from contingency.drivers.registry import available_drivers
-
     return set(available_drivers())
 
 
 def _episode_fields() -> set[str] | None:
-    import dataclasses
-
-    from contingency.episode import EpisodeConfig
-
     return {f.name for f in dataclasses.fields(EpisodeConfig)}
 
 
@@ -143,10 +141,6 @@ def check_sweep(spec: SweepSpec, *, episode_fn: EpisodeFn | str | None = None,
 def validate_episode_configs(spec: SweepSpec, episodes: Sequence[Episode]) -> None:
     """Build every episode's ``EpisodeConfig`` before anything runs; the first invalid one is a
     ValueError naming the sweep, the episode key and the field (and how many episodes share it)."""
-    from contingency.episode import EpisodeConfig
-
-    from contingency.planners.registry import COMMIT_NEEDS_PLAN, available_planners, returns_contingency_plan
-
     errors: dict[str, list[Episode]] = {}
     for ep in episodes:
         try:

@@ -16,6 +16,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping
+import fcntl
+import subprocess
 
 __all__ = ["STATUS_OK", "STATUS_FAILED", "StoredEpisode", "EpisodeStore", "StoreError", "config_hash",
            "canonical_json", "code_version"]
@@ -51,12 +53,12 @@ def canonical_json(obj: Any) -> str:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=True)
 
 
-def code_version() -> str | None:
-    """``git describe --always --dirty`` of this source checkout, or None outside a git checkout."""
-    import subprocess
-
+def code_version(path: str | Path | None = None) -> str | None:
+    """``git describe --always --dirty`` of the checkout holding ``path`` (default: this source), or None
+    outside a git checkout."""
     try:
-        out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=Path(__file__).resolve().parent,
+        out = subprocess.run(["git", "describe", "--always", "--dirty"],
+                             cwd=Path(__file__).resolve().parent if path is None else Path(path),
                              capture_output=True, text=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
         return None
@@ -165,7 +167,6 @@ class EpisodeStore:
         self._writable()
         if str(self.path) == ":memory:" or self._lock_fh is not None:
             return
-        import fcntl
 
         lock_path = self.path.with_name(self.path.name + ".lock")
         try:
