@@ -10,7 +10,8 @@ from reach.learners import clip_belief
 from reach.scenarios.intersection import ttl_oracle
 
 from contingency.episode.config import EpisodeConfig
-from contingency.planners.registry import _REGISTRY, available_planners, check_execution, make_planner
+from contingency.planners.registry import (_REGISTRY, COMMIT_NEEDS_PLAN, available_planners, check_execution,
+                                          make_planner)
 
 __all__ = ["get_oracle", "build_planner", "planner_belief", "BELIEF_EPS"]
 
@@ -47,8 +48,6 @@ def build_planner(cfg: EpisodeConfig, model, oracle_factory):
         kw["model"] = model
     planner = make_planner(cfg.planner, **kw)
     if cfg.execution == "commit" and getattr(planner, "returns_contingency_plan", None) is False:
-        from contingency.planners.registry import COMMIT_NEEDS_PLAN
-
         raise ValueError(COMMIT_NEEDS_PLAN.format(name=cfg.planner))
     return planner
 
