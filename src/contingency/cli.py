@@ -156,12 +156,21 @@ def _run(args: argparse.Namespace) -> int:
         if args.video is not None:
             from contingency.outputs import check_output_file
 
+            if not str(args.video).lower().endswith(".gif"):
+                raise ValueError(f"--video {args.video}: the file name must end in .gif (an animated GIF)")
             check_output_file(args.video, "--video")
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    from contingency import interrupts
+
     try:
-        rec = run_episode(cfg, video=args.video)
+        with interrupts.handling():
+            rec = run_episode(cfg, video=args.video)
+            interrupts.check()
+    except KeyboardInterrupt:
+        print("interrupted; the episode was not finished and nothing was recorded", file=sys.stderr)
+        return interrupts.INTERRUPT_EXIT
     except (ValueError, OSError) as exc:
         return cli_error(exc)
     except ImportError as exc:

@@ -67,8 +67,11 @@ def cli_error(exc: BaseException) -> int:
     import sys
 
     if isinstance(exc, KeyboardInterrupt):
-        print("interrupted: the episodes finished so far are stored; run again to resume", file=sys.stderr)
-        return 130
+        from contingency.interrupts import INTERRUPT_EXIT
+
+        msg = str(exc) if str(exc).startswith("interrupted;") else "interrupted; run again to resume"
+        print(msg, file=sys.stderr)
+        return INTERRUPT_EXIT
     if isinstance(exc, OSError):
         print(f"error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
         return 2

@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 
+from contingency import interrupts
 from contingency.belief import BeliefTracker
 from contingency.drivers import DriverContext, make_driver
 from contingency.episode.config import EpisodeConfig, TTL_PLANNERS
@@ -17,6 +18,11 @@ from contingency.human_model import in_goal, load_human_model, start_pose
 from contingency.world import IntersectionWorld, WorldConfig, model_step_fn
 
 __all__ = ["run_episode"]
+
+
+def _status(out) -> str | None:
+    """The solver status of a planner output (None if there is none)."""
+    return getattr(getattr(out, "diagnostics", None), "status", None)
 
 
 def _percentile(xs: list, q: float) -> float | None:
@@ -102,7 +108,7 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
             end_reason = "plan-end"
             break
         if k % period == 0 and (not commit or k == 0):
-            braking, recorded = False, False
+            braking, recorded, out = False, False, None
             try:
                 inp = PlannerInput(time_s=world.time_s, robot_state=np.concatenate([rs[:3], [max(rs[3], 0.0)]]),
                                    human_history=np.array(history), belief=_planner_belief(b))
@@ -126,12 +132,19 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
                         braking = True
                     else:
                         tree = _commit_tree(plan, period * dt, names)
-            except Exception as exc:  # noqa: BLE001 - any planner failure: record it, brake, go on
-                failures.append({"time_s": world.time_s, "error": f"{type(exc).__name__}: {exc}"})
+            except BaseException as exc:  # noqa: BLE001 - any planner failure: record it, brake, go on
+                if interrupts.is_interrupt(exc):  # SIGINT/SIGTERM, also as CasADi's SystemError: not a failure
+                    raise interrupts.Interrupted(interrupts.requested()) from None
+                msg = f"{type(exc).__name__}: {exc}"
+                if not isinstance(exc, Exception):  # SystemExit & co. of a plug-in planner
+                    msg = f"{type(exc).__name__}: planner {cfg.planner!r} raised {type(exc).__name__}({exc})"
+                failures.append({"time_s": world.time_s, "error": msg})
                 fallback_kinds["brake"] = fallback_kinds.get("brake", 0) + 1
                 if not recorded:
                     branch_times.append(None)
                 braking = True
+            if interrupts.requested() is not None or interrupts.is_interrupt(status=_status(out)):
+                raise interrupts.Interrupted(interrupts.requested())  # a solve stopped by an interrupt
         if commit and tree is not None and not braking:
             shared_u, branches_u = tree
             kb = len(shared_u)

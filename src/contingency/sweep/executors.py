@@ -3,17 +3,21 @@
 
 ``InlineExecutor`` (this process), ``PoolExecutor`` (a spawn-context process pool that survives dying
 workers) and ``DaskExecutor`` (a dask.distributed cluster); :func:`make_executor` picks one. A signal
-that ends the sweep (SIGINT, or SIGTERM via :func:`_raise_on_sigterm`) ends the pool's workers too.
+that ends the sweep (SIGINT or SIGTERM, see :mod:`contingency.interrupts`) ends the pool's workers too, and
+the workers end by themselves when the main process dies (SIGKILL included).
 """
 from __future__ import annotations
 
 import concurrent.futures as cf
 import multiprocessing
+import os
 import sys
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Protocol, Sequence
 
+from contingency import interrupts
+from contingency.interrupts import Interrupted
 from contingency.store import STATUS_FAILED, STATUS_OK
 from contingency.sweep.expand import Episode
 from contingency.sweep.runners import EpisodeFn, execute_episode
@@ -84,30 +88,51 @@ def make_executor(fn: EpisodeFn | str, imports: Sequence[str] = (), *, workers: 
     return PoolExecutor(fn, imports, workers, warmup)
 
 
-class SweepInterrupted(KeyboardInterrupt):
-    """SIGTERM (or SIGINT) reached the sweep's main process; its workers have been ended."""
+class SweepInterrupted(Interrupted):
+    """SIGINT/SIGTERM ended the sweep (its workers have been ended, the running episodes dropped);
+    ``stored``: how many of the sweep's episodes are in the store, ``total``: the sweep's size."""
+
+    def __init__(self, signum: int | None = None, stored: int | None = None, total: int | None = None) -> None:
+        self.stored, self.total = stored, total
+        n = "?" if stored is None else str(stored)
+        super().__init__(signum, f"interrupted; {n} episodes stored, run again to resume")
+
+    def __reduce__(self):
+        return (SweepInterrupted, (self.signum, self.stored, self.total))
 
 
-def _raise_on_sigterm() -> Any:
-    """In the main thread: make SIGTERM raise :class:`SweepInterrupted` (so that the worker processes
-    are ended on the way out); returns the previous handler (``None`` outside the main thread)."""
+PARENT_POLL_S = 0.25
+"""How often a pool worker checks that the sweep's main process is still alive (s)."""
+
+
+def _worker_init(parent_pid: int) -> None:
+    """In each pool worker: die with the sweep's main process (``PR_SET_PDEATHSIG`` on Linux, and a
+    thread polling the parent id everywhere: a SIGKILLed sweep leaves no orphans), and turn SIGINT into
+    an interrupt that CasADi cannot swallow (:mod:`contingency.interrupts`). SIGTERM keeps its default
+    (the worker dies; the pool retries its episode)."""
+    import os
     import signal
     import threading
 
-    if threading.current_thread() is not threading.main_thread():
-        return None
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
 
-    def handler(signum, frame):
-        raise SweepInterrupted(f"signal {signum}")
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:  # the parent died before the death signal was armed
+        os._exit(1)
 
-    return signal.signal(signal.SIGTERM, handler)
+    def watch() -> None:
+        while True:
+            time.sleep(PARENT_POLL_S)
+            if os.getppid() != parent_pid:
+                os._exit(1)
 
-
-def _restore_sigterm(old: Any) -> None:
-    import signal
-
-    if old is not None:
-        signal.signal(signal.SIGTERM, old)
+    threading.Thread(target=watch, name="parent-death-watch", daemon=True).start()
+    signal.signal(signal.SIGINT, interrupts._handler)
 
 
 def _end_workers(pool: cf.ProcessPoolExecutor) -> None:
@@ -143,7 +168,8 @@ def _run_pool(fn: EpisodeFn | str, imports: Sequence[str], todo: Sequence[Episod
     queue = list(reversed(todo))  # pop() from the end = original order
     suspects: list[Episode] = []
     while queue or suspects:
-        pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+        pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                                      initargs=(os.getpid(),))
         in_flight: dict[cf.Future, Episode] = {}
         broken = False
         try:
@@ -220,14 +246,23 @@ def _run_dask(fn: EpisodeFn | str, imports: Sequence[str], todo: Sequence[Episod
             wf = [client.submit(execute_episode, warm, p, imports, pure=False) for p in warm_params]
             _report_warm(_pool_results(wf))
         futures = {client.submit(execute_episode, fn, ep.params, imports, pure=False): ep for ep in todo}
-        for fut in as_completed(futures):
-            ep = futures[fut]
+        try:
+            for fut in as_completed(futures):
+                ep = futures[fut]
+                try:
+                    result = fut.result()
+                except KeyboardInterrupt:  # a worker was interrupted: an interrupt, not a result
+                    raise
+                except Exception as e:  # noqa: BLE001 - a killed worker is a failed episode, not a dead sweep
+                    result = (STATUS_FAILED, None, f"{type(e).__name__} on the cluster: {e}", 0.0)
+                record(ep, result)
+                fut.release()
+        except BaseException:  # interrupted: nothing more runs on the cluster for this sweep
             try:
-                result = fut.result()
-            except Exception as e:  # noqa: BLE001 - a killed worker is a failed episode, not a dead sweep
-                result = (STATUS_FAILED, None, f"{type(e).__name__} on the cluster: {e}", 0.0)
-            record(ep, result)
-            fut.release()
+                client.cancel(list(futures))
+            except Exception:  # noqa: BLE001 - best effort on the way out
+                pass
+            raise
     finally:
         if own:
             client.close()

@@ -8,7 +8,8 @@ from dataclasses import dataclass
 from typing import Any, Iterable, Sequence
 
 from contingency.store import STATUS_FAILED, EpisodeStore, canonical_json, code_version
-from contingency.sweep.executors import _raise_on_sigterm, _restore_sigterm, make_executor
+from contingency import interrupts
+from contingency.sweep.executors import SweepInterrupted, make_executor
 from contingency.sweep.expand import Episode, check_sweep
 from contingency.sweep.runners import DEFAULT_EPISODE_FN, DEFAULT_WARMUP_FN, EpisodeFn, resolve_episode_fn
 from contingency.sweep.spec import SweepSpec
@@ -94,12 +95,17 @@ def run_sweep(
     if todo and warm_params:
         bar.set_postfix_str(f"warm-up: {len(warm_params)} analysis(es)")
     executor = make_executor(fn, spec.imports, workers=workers, scheduler=scheduler, warmup=(warm, warm_params))
-    old_term = _raise_on_sigterm()
     try:
-        if todo:
-            executor.run(todo, record)
+        with interrupts.handling():
+            if todo:
+                executor.run(todo, record)
+            interrupts.check()
+    except KeyboardInterrupt as e:  # SIGINT/SIGTERM: what is stored is complete; nothing running was stored
+        bar.close()
+        wanted = {ep.config_hash for ep in episodes}
+        stored = len(wanted & store.hashes())
+        raise SweepInterrupted(getattr(e, "signum", None), stored, len(episodes)) from None
     finally:
-        _restore_sigterm(old_term)
         bar.close()
     return SweepReport(spec.name, len(episodes), len(episodes) - len(todo), len(todo), failed,
                        time.perf_counter() - t0, tuple(e.config_hash for e in episodes))

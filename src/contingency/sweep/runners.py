@@ -99,19 +99,26 @@ def execute_episode(fn: EpisodeFn | str, params: dict[str, Any],
     """Run one episode and never raise: ``(status, record, error, elapsed_s)``.
 
     Runs in worker processes (after importing the spec's plug-in modules there); any exception
-    from the episode becomes a ``"failed"`` result.
+    from the episode, ``SystemExit`` included, becomes a ``"failed"`` result. An interrupt (SIGINT or
+    SIGTERM, also one that CasADi swallowed or turned into another exception) is never a result: it
+    raises :class:`contingency.interrupts.Interrupted`.
     """
+    from contingency import interrupts
+
     t0 = time.perf_counter()
     try:
         import_modules(imports)
         f = _import_fn(fn) if isinstance(fn, str) else fn
         record = f(dict(params))
+        interrupts.check()
         if hasattr(record, "to_dict") and not isinstance(record, Mapping):
             record = record.to_dict()
         if not isinstance(record, Mapping):
             raise TypeError(f"episode function returned {type(record).__name__}, expected a mapping")
         record = json.loads(json.dumps(dict(record), default=_jsonable))
         return STATUS_OK, record, None, time.perf_counter() - t0
-    except Exception as e:  # noqa: BLE001 - every episode failure is data, not a crash of the sweep
+    except BaseException as e:  # noqa: BLE001 - every episode failure is data, not a crash of the sweep
+        if interrupts.is_interrupt(e):
+            raise interrupts.Interrupted(interrupts.requested()) from None
         err = f"{type(e).__name__}: {e}\n{traceback.format_exc(limit=8)}"
         return STATUS_FAILED, None, err, time.perf_counter() - t0

@@ -1,0 +1,123 @@
+"""Interrupts (SIGINT, SIGTERM) are never results.
+
+CasADi/Ipopt catch a ``KeyboardInterrupt`` raised while they iterate and hand back something else: a
+``SystemError: ... returned a result with an exception set``, the return status
+``User_Requested_Stop``, or nothing at all (the interrupt swallowed). Without care such a solve is
+recorded as a planner failure and the episode (and the sweep) goes on. So the signal handler installed
+by :func:`handling` first sets a process-wide flag, then raises :class:`Interrupted`; every place that
+turns an exception or a fallback into data (the episode loop, :func:`contingency.sweep.execute_episode`)
+asks :func:`check` first, and an interrupted episode is never stored.
+
+While an interrupt is being handled, CasADi's own ``WARNING("KeyboardInterruptException")`` lines are
+dropped from ``sys.stderr`` (the command prints one line of its own).
+"""
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from contextlib import contextmanager
+from typing import Iterator
+
+__all__ = ["Interrupted", "INTERRUPT_EXIT", "handling", "requested", "check", "clear", "note",
+           "is_interrupt", "IPOPT_INTERRUPT_STATUS"]
+
+INTERRUPT_EXIT = 130
+"""Exit status of a command ended by SIGINT/SIGTERM (128 + SIGINT, the shell's convention)."""
+IPOPT_INTERRUPT_STATUS = "User_Requested_Stop"
+"""Ipopt's return status when CasADi stopped it for a pending interrupt."""
+
+_flag: list[int] = []  # the signal numbers received since the last clear()
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM reached this process (``signum``); the work in progress is abandoned."""
+
+    def __init__(self, signum: int | None = None, message: str | None = None) -> None:
+        self.signum = signum
+        super().__init__(message or (f"signal {signum}" if signum is not None else "interrupted"))
+
+    def __reduce__(self):
+        return (type(self), (self.signum, str(self)))
+
+
+def note(signum: int) -> None:
+    """Record that ``signum`` arrived (what the handler does before it raises)."""
+    _flag.append(int(signum))
+    _quiet_casadi()
+
+
+def requested() -> int | None:
+    """The first interrupting signal received since :func:`clear` (None if none)."""
+    return _flag[0] if _flag else None
+
+
+def clear() -> None:
+    """Forget received interrupts (at the start of a run)."""
+    _flag.clear()
+
+
+def check() -> None:
+    """Raise :class:`Interrupted` if an interrupt arrived (even if a library swallowed it)."""
+    if _flag:
+        raise Interrupted(_flag[0])
+
+
+def is_interrupt(exc: BaseException | None = None, status: str | None = None) -> bool:
+    """Whether ``exc`` (or a solver return ``status``) is an interrupt in disguise: the flag is set, or
+    ``exc`` is a ``KeyboardInterrupt`` or was caused by one (CasADi's ``SystemError``), or ``status`` is
+    Ipopt's ``User_Requested_Stop``."""
+    if _flag or status == IPOPT_INTERRUPT_STATUS:
+        return True
+    seen = 0
+    while exc is not None and seen < 16:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        exc = exc.__cause__ or exc.__context__
+        seen += 1
+    return False
+
+
+def _handler(signum, frame):  # noqa: ARG001 - the signal module's signature
+    note(signum)
+    raise Interrupted(signum)
+
+
+@contextmanager
+def handling(signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)) -> Iterator[None]:
+    """Within the block (main thread only; elsewhere a no-op): ``signals`` set the flag and raise
+    :class:`Interrupted`; the flag is cleared on entry, the previous handlers and ``sys.stderr`` are
+    restored on exit."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    clear()
+    old = {s: signal.signal(s, _handler) for s in signals}
+    stderr = sys.stderr
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        if isinstance(sys.stderr, _DropCasadiInterruptWarnings):
+            sys.stderr = stderr
+
+
+class _DropCasadiInterruptWarnings:
+    """A ``sys.stderr`` wrapper that drops CasADi's ``WARNING("KeyboardInterruptException")`` lines."""
+
+    def __init__(self, stream) -> None:
+        self._stream = stream
+
+    def write(self, s: str) -> int:
+        if "KeyboardInterruptException" in s:
+            return len(s)
+        return self._stream.write(s)
+
+    def __getattr__(self, name: str):
+        return getattr(self._stream, name)
+
+
+def _quiet_casadi() -> None:
+    if not isinstance(sys.stderr, _DropCasadiInterruptWarnings) and sys.stderr is not None:
+        sys.stderr = _DropCasadiInterruptWarnings(sys.stderr)

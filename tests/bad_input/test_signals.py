@@ -1,0 +1,170 @@
+"""Signals: an interrupt is never a result, and a killed sweep leaves no process behind.
+
+SIGINT/SIGTERM land *inside* a real CasADi/Ipopt solve (a timer thread signals this process a few ms
+into a chosen solve): the sweep ends with :class:`SweepInterrupted`, only finished episodes are stored,
+each identical to an uninterrupted run, and resuming gives the uninterrupted store. The orphan test
+is one of the few that need a real process (SIGKILL of a sweep's main process).
+"""
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+import threading
+import time
+
+import pytest
+
+from bad_input_util import alive, children, cmdline, one_line, sweep_proc
+from contingency import cli, interrupts
+from contingency.episode import TIMING_FIELDS
+from contingency.store import EpisodeStore
+from contingency.sweep import SweepInterrupted, SweepSpec, run_sweep
+
+SPEC = {"name": "intr", "planners": ["safeguard-all"], "drivers": ["noisily-rational"], "goals": ["left"],
+        "priors": {"incorrect": 0.2}, "levels": {"robot_speed": {"fast": 5.0}}, "seeds": 3,
+        "episode": {"duration_s": 1.0, "execution": "receding"}}
+
+
+def _snapshot(store: EpisodeStore) -> list[tuple]:
+    return [(e.config_hash, e.key, e.status, {k: v for k, v in (e.record or {}).items() if k not in TIMING_FIELDS})
+            for e in store.episodes()]
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    spec = SweepSpec.from_dict(SPEC)
+    with EpisodeStore(tmp_path_factory.mktemp("ref") / "ref.sqlite") as st:
+        run_sweep(spec, st, workers=0, progress=False)
+        snap = _snapshot(st)
+    assert len(snap) == 3 and all(s[2] == "ok" and not s[3]["planner_failures"] for s in snap)
+    return spec, snap
+
+
+def _signal_during_solve(monkeypatch, nth: int, sig: int, delay_s: float = 0.003) -> list[int]:
+    """Signal this process ``delay_s`` into the ``nth`` call of any CasADi function of the planner."""
+    from contingency.planners.contingency import nlp
+
+    calls = [0]
+    real = nlp._Evaluator.__call__
+
+    def call(self, **kw):
+        calls[0] += 1
+        if calls[0] == nth:
+            threading.Timer(delay_s, os.kill, (os.getpid(), sig)).start()
+        return real(self, **kw)
+
+    monkeypatch.setattr(nlp._Evaluator, "__call__", call)
+    return calls
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_an_inline_sweep_interrupted_mid_solve_stores_only_finished_episodes(tmp_path, monkeypatch, reference, sig):
+    spec, ref = reference
+    calls = _signal_during_solve(monkeypatch, nth=14, sig=sig)  # episode 2 of 3 (each ~ 10 CasADi calls)
+    store = tmp_path / "s.sqlite"
+    with EpisodeStore(store) as st:
+        with pytest.raises(SweepInterrupted) as e:
+            run_sweep(spec, st, workers=0, progress=False)
+        partial = _snapshot(st)
+    assert calls[0] >= 14
+    assert str(e.value) == f"interrupted; {len(partial)} episodes stored, run again to resume"
+    assert 1 <= len(partial) < 3 and all(p in ref for p in partial), partial  # never a planner failure
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
+    assert interrupts.requested() is not None
+    monkeypatch.undo()
+    with EpisodeStore(store) as st:
+        report = run_sweep(spec, st, workers=0, progress=False)
+        assert report.skipped == len(partial) and _snapshot(st) == ref
+
+
+def test_a_pool_sweep_whose_workers_get_sigint_mid_solve_is_interrupted(tmp_path, reference):
+    spec, ref = reference
+    spec = SweepSpec.from_dict({**SPEC, "seeds": 4})
+    store = tmp_path / "s.sqlite"
+    fired = []
+
+    def ctrl_c_to_workers():  # what a terminal's Ctrl-C does to the workers (the parent is signalled too)
+        deadline = time.time() + 120
+        while time.time() < deadline and not fired:
+            if store.exists():
+                with EpisodeStore(store, read_only=True) as st:
+                    if len(st) >= 1:
+                        time.sleep(0.3)  # the workers are inside the solves of their next episodes
+                        for p in multiprocessing.active_children():
+                            if "resource_tracker" not in p.name:
+                                os.kill(p.pid, signal.SIGINT)
+                        fired.append(1)
+            time.sleep(0.05)
+
+    t = threading.Thread(target=ctrl_c_to_workers, daemon=True)
+    t.start()
+    with EpisodeStore(store) as st:
+        with pytest.raises(SweepInterrupted):
+            run_sweep(spec, st, workers=2, progress=False)
+        partial = _snapshot(st)
+    t.join(5)
+    assert fired and 1 <= len(partial) < 4
+    assert all(p in ref for p in partial) or all(p[2] == "ok" and not p[3]["planner_failures"] for p in partial)
+
+
+def test_contingency_run_interrupted_mid_solve_is_one_line_and_exit_130(monkeypatch, capsys):
+    _signal_during_solve(monkeypatch, nth=6, sig=signal.SIGINT)
+    rc = cli.main(["run", "--planner", "safeguard-all", "--goal", "left", "--prior", "0.2", "--driver",
+                   "noisily-rational", "--seed", "0", "--duration", "2", "--json"])
+    out, err = capsys.readouterr()
+    assert rc == 130 and out == ""
+    assert err.strip() == "interrupted; the episode was not finished and nothing was recorded", err
+
+
+def test_a_sigkilled_sweep_leaves_no_worker_behind(tmp_path):
+    proc = sweep_proc(tmp_path, tmp_path / "s.sqlite", delay=60.0)
+    kids: list[int] = []
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline and proc.poll() is None:
+            kids = children(proc.pid)
+            if len([k for k in kids if "resource_tracker" not in cmdline(k)]) >= 2:
+                break
+            time.sleep(0.1)
+        assert len([k for k in kids if "resource_tracker" not in cmdline(k)]) >= 2, "the workers did not start"
+        time.sleep(0.5)
+        proc.kill()  # SIGKILL: no handler runs in the main process
+        proc.wait(10)
+        t0 = time.time()
+        while time.time() - t0 < 5.0 and any(alive(k) for k in kids):
+            time.sleep(0.05)
+        assert not any(alive(k) for k in kids), [cmdline(k) for k in kids if alive(k)]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        for k in kids:  # orphans (if the test failed) belong to init now: end them by their ids
+            if alive(k) and "multiprocessing" in cmdline(k):
+                os.kill(k, signal.SIGKILL)
+
+
+def test_sigterm_to_the_main_process_ends_it_and_its_workers(tmp_path):
+    proc = sweep_proc(tmp_path, tmp_path / "s.sqlite", delay=60.0)
+    try:
+        deadline = time.time() + 60
+        workers: list[int] = []
+        while time.time() < deadline and proc.poll() is None:
+            workers = [c for c in children(proc.pid) if "resource_tracker" not in cmdline(c)]
+            if len(workers) >= 2:
+                break
+            time.sleep(0.1)
+        assert len(workers) >= 2
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+        assert proc.returncode == 130, err
+        assert one_line(err).startswith("interrupted; 0 episodes stored, run again to resume"), err
+        t0 = time.time()
+        while time.time() - t0 < 5.0 and any(alive(w) for w in workers):
+            time.sleep(0.05)
+        assert not any(alive(w) for w in workers)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
