@@ -21,6 +21,29 @@ def _finite_or_none(v: float) -> Optional[float]:
     return None if not math.isfinite(v) else round(float(v), 6)
 
 
+def _strict(obj):
+    """``obj`` with every non-finite float (NaN, inf) replaced by None: strict JSON (RFC 8259)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _strict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_strict(v) for v in obj]
+    return obj
+
+
+def _print_json(obj) -> None:
+    """Print one strict JSON object (NaN and infinities as null)."""
+    print(json.dumps(_strict(obj), allow_nan=False))
+
+
+def _fmt(v, spec: str = ".3f") -> str:
+    """A number for the text output; ``-`` for a missing one (None or NaN)."""
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    return format(v, spec)
+
+
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", choices=["intersection"], help="which scenario")
     p.add_argument("--preset", default="reference", help="reference | default | highway | highway-3way (default: reference)")
@@ -45,7 +68,7 @@ def _model(args):
     if args.human_speed is not None and not (math.isfinite(args.human_speed)
                                              and 0 < args.human_speed <= MAX_HUMAN_SPEED):
         raise ValueError(f"--human-speed must be in (0, {MAX_HUMAN_SPEED:g}] m/s, got {args.human_speed}")
-    return build_model(args.preset, human_speed=args.human_speed)
+    return build_model(args.preset, human_speed=args.human_speed, cache=not args.no_cache)
 
 
 def cmd_ttl(args) -> int:
@@ -82,7 +105,7 @@ def cmd_ttl(args) -> int:
            "out_of_grid": {k: s.stats.physical_out_of_grid for k, s in zip(keys, sols)},
            "wall_s": round(time.perf_counter() - t0, 3)}
     if args.json:
-        print(json.dumps(out))
+        _print_json(out)
         return 0
     print(f"intersection TTL ({args.preset}; {args.strategy} strategy, delta {args.threshold}, "
           f"confidence {args.confidence}; dt {model.dt:.4f} s x {model.config.steps} steps)")
@@ -142,6 +165,10 @@ def cmd_validate(args) -> int:
         raise ValueError(f"--goal must be one of {names + keys}, got {args.goal!r}")
     if args.samples < 1:
         raise ValueError(f"--samples must be a positive integer, got {args.samples}")
+    if args.max_nodes < 1:
+        raise ValueError(f"--max-nodes must be a positive integer, got {args.max_nodes}")
+    if args.out is not None:  # checked before the computation
+        _check_out(args.out)
     z = validation_samples(model, args.preset, args.samples, args.seed)
     by_goal, errs, results, undetermined = {}, [], {}, {}
     for k in goals:
@@ -173,13 +200,13 @@ def cmd_validate(args) -> int:
                     fh.write(f"{name},{zi[0]:.6f},{zi[1]:.6f},{zi[2]:.6f},{zi[3]:.6f},{gi},{ei}\n")
         out["csv"] = str(csv)
     if args.json:
-        print(json.dumps(out))
+        _print_json(out)
         return 0
     print(f"intersection validation ({args.preset}, {args.strategy}, {args.solver} solver): grid TTL - exact TTL "
           f"at {args.samples} sampled states per goal")
     for name, s in [("all", out)] + list(by_goal.items()):
-        print(f"  {name:>10}: equal {s['exact_equal']:.3f}, within one step {s['within1']:.3f}, optimistic by >= 2 "
-              f"{s['optimistic_by_2plus']:.3f}, max optimistic {s['max_optimistic_steps']} / pessimistic "
+        print(f"  {name:>10}: equal {_fmt(s['exact_equal'])}, within one step {_fmt(s['within1'])}, optimistic by >= 2 "
+              f"{_fmt(s['optimistic_by_2plus'])}, max optimistic {s['max_optimistic_steps']} / pessimistic "
               f"{s['max_pessimistic_steps']} steps ({s['samples']} states)")
     if out.get("figure"):
         print(out["figure"])
@@ -214,7 +241,7 @@ def _cmd_ttl_beliefs(args) -> int:
            "threshold": args.threshold, "confidence": args.confidence, "goal_names": list(model.goal_names),
            "human_start": list(model.config.start), "results": rows, "wall_s": round(time.perf_counter() - t0, 3)}
     if args.json:
-        print(json.dumps(out))
+        _print_json(out)
         return 0
     print(f"intersection TTL ({args.preset}; {args.strategy} strategy, delta {args.threshold}, "
           f"confidence {args.confidence}; dt {model.dt:.4f} s x {model.config.steps} steps)")
@@ -233,13 +260,7 @@ def cmd_plot(args) -> int:
     _check_unit("--prior", args.prior, open_interval=True)
     if args.heading is not None and not math.isfinite(args.heading):
         raise ValueError(f"--heading must be a finite angle in rad, got {args.heading}")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out}: exists and is not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ValueError(f"--out {out}: cannot create this folder ({e.strerror or e})") from None
+    _check_out(args.out)
     model = _model(args)
     if model.config.solver in ("compact", "compact-value"):
         raise ValueError(f"reach plot supports the two-goal presets; {args.preset!r} stores first-hit maps only "
@@ -250,6 +271,29 @@ def cmd_plot(args) -> int:
     for f in files:
         print(f)
     return 0
+
+
+def _check_out(text: str) -> Path:
+    """``--out``: a folder that exists or can be made, and that can be written (before any solve)."""
+    if not str(text).strip():
+        raise ValueError("--out must name a folder, got an empty string")
+    out = Path(text)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"--out {out}: cannot create this folder ({e.strerror or e})") from None
+    import os
+    import tempfile
+
+    try:
+        fd, name = tempfile.mkstemp(dir=out, prefix=".write-probe-")
+        os.close(fd)
+        os.unlink(name)
+    except OSError as e:
+        raise ValueError(f"--out {out}: cannot write into this folder ({e.strerror or e})") from None
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -290,6 +334,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
+    except KeyboardInterrupt:  # Ctrl-C / SIGINT: cache entries are written atomically, nothing partial stays
+        print("reach: interrupted; nothing partial was cached, run again to resume", file=sys.stderr)
+        return 130
     except ValueError as exc:
         print(f"reach: error: {exc}", file=sys.stderr)
         return 2

@@ -105,7 +105,9 @@ class BayesLearner(Learner):
         if self.n_hypotheses == 2:
             if self.coords == "prob":
                 return (confidence - e[:, 0]) if k == 0 else (e[:, 0] - (1.0 - confidence))
-            logit = np.log(confidence) - np.log1p(-confidence) if 0 < confidence < 1 else np.sign(confidence - 0.5) * np.inf
+            if not 0 < confidence < 1:  # b >= 0 always holds, b >= 1 never (finite log-odds): finite margins
+                return np.full(e.shape[0], -1.0 if confidence <= 0 else 1.0)
+            logit = np.log(confidence) - np.log1p(-confidence)
             return (logit - e[:, 0]) if k == 0 else (e[:, 0] + logit)
         return confidence - self.to_belief(e)[:, k]
 

@@ -343,6 +343,7 @@ class Solution:
                 "tol": self.tol, "stats": self.stats.to_dict(), "config": self.config}
         meta = json.loads(json.dumps(meta))
         meta["config_hash"] = solution_config_hash(meta)
+        meta["values_sha256"] = values_checksum(self.values)
         with open(path, "wb") as fh:
             np.savez(fh, values=self.values, meta=np.array(json.dumps(meta)))
 
@@ -353,10 +354,12 @@ class Solution:
 
         Checked: the file is a readable ``.npz`` with ``values`` and ``meta``; the stored configuration
         hash matches the stored configuration; ``values`` is a finite float array of shape
-        ``(steps + 1, grid.states)``; and every entry of ``expect`` equals the stored one (keys
+        ``(steps + 1, grid.states)`` matching its stored SHA-256 checksum (``meta["values_sha256"]``:
+        values overwritten with the meta intact are refused); ``query`` (if given) describes the same
+        question as the stored one; and every entry of ``expect`` equals the stored one (keys
         ``strategy``, ``dt``, ``tol``, ``mode``, or any key of the solution's ``config``, e.g.
-        ``{"user": ..., "steps": 20}``), compared as canonical JSON. A swapped or damaged file never
-        answers.
+        ``{"user": ..., "steps": 20}``), compared as canonical JSON; a mismatch names both. A swapped
+        or damaged file never answers.
         """
         path_s = str(path)
         if Path(path_s).is_dir():
@@ -386,17 +389,37 @@ class Solution:
                                     f"({'steps' if steps is None else int(steps)} + 1, {grid.states})")
         if values.dtype.kind != "f" or not np.all(np.isfinite(values)):
             raise SolutionFileError(f"solution file {path_s}: values are not all finite numbers")
-        if expect:
-            stored = {"strategy": sol.strategy, "dt": sol.dt, "tol": sol.tol, "mode": sol.mode, **sol.config}
-            for k, v in expect.items():
-                if _canonical(stored.get(k)) != _canonical(v):
-                    raise SolutionFileError(f"solution file {path_s}: stored {k} does not match the requested one")
+        if meta.get("values_sha256") is None:
+            raise SolutionFileError(f"solution file {path_s}: has no checksum of its values (older format)")
+        if values_checksum(values) != meta["values_sha256"]:
+            raise SolutionFileError(f"solution file {path_s}: damaged (its values do not match their checksum)")
+        wanted = dict(expect or {})
+        if query is not None:
+            wanted["query"] = query.describe()
+        stored = {"strategy": sol.strategy, "dt": sol.dt, "tol": sol.tol, "mode": sol.mode, **sol.config}
+        for k, v in wanted.items():
+            if _canonical(stored.get(k)) != _canonical(v):
+                raise SolutionFileError(f"solution file {path_s}: stored {k} {_short(stored.get(k))} does not match "
+                                        f"the requested one {_short(v)}")
         return sol
 
 
 class SolutionFileError(ValueError):
     """A saved solution is damaged (truncated, empty, no meta, a directory in its place) or was computed
     for another configuration than the one requested."""
+
+
+def values_checksum(values: np.ndarray) -> str:
+    """SHA-256 (hex) of a value array's dtype, shape and bytes (C order)."""
+    v = np.ascontiguousarray(values)
+    h = hashlib.sha256(f"{v.dtype.str}{v.shape}".encode())
+    h.update(v.tobytes())
+    return h.hexdigest()
+
+
+def _short(obj, n: int = 160) -> str:
+    text = _canonical(obj)
+    return text if len(text) <= n else text[: n - 3] + "..."
 
 
 def _canonical(obj) -> str:

@@ -131,12 +131,16 @@ def test_the_intersection_cache_recomputes_damaged_or_swapped_entries(tmp_cache)
     v_files[0].mkdir()
     with pytest.raises(ValueError, match="is a directory"):
         model.solve(0)
-    q_file = next(tmp_cache.glob("intersection-Q-*.npy"))
+    q_file = next(tmp_cache.glob("intersection-Q-*.npz"))
     q_file.write_bytes(b"not a numpy file")
     with pytest.warns(UserWarning, match="Q-table cache entry .* is damaged"):
         m2 = intersection.build_model("reference")
     assert np.array_equal(m2.human.q, model.human.q)
-    np.save(q_file, np.full((2, 7, 3), 0.5))  # a readable array of the wrong shape
+    with np.load(q_file) as d:
+        meta = str(d["meta"])
+    with open(q_file, "wb") as fh:  # a readable array of the wrong shape (its checksum is recomputed)
+        q = np.full((2, 7, 3), 0.5)
+        np.savez(fh, q=q, meta=np.array(meta.replace(json.loads(meta)["sha256"], intersection.q_table_checksum(q))))
     with pytest.warns(UserWarning, match="expected"):
         m3 = intersection.build_model("reference")
     assert np.array_equal(m3.human.q, model.human.q)

@@ -197,7 +197,7 @@ def off_road_fn(c: IntersectionConfig):
 class IntersectionModel:
     """The oncoming human as a Dubins car, its Boltzmann likelihood, and the robot's Bayes learner."""
 
-    def __init__(self, config: IntersectionConfig):
+    def __init__(self, config: IntersectionConfig, cache: bool = True):
         self.config = c = config
         ax = (Axis(c.x_range[0], c.x_range[1], c.n_xy[0], name="x"),
               Axis(c.y_range[0], c.y_range[1], c.n_xy[1], name="y"),
@@ -205,7 +205,7 @@ class IntersectionModel:
         q_ax = (Axis(c.x_range[0], c.x_range[1], (c.q_n_xy or c.n_xy)[0], name="x"),
                 Axis(c.y_range[0], c.y_range[1], (c.q_n_xy or c.n_xy)[1], name="y"),
                 Axis(0.0, 2 * np.pi, c.q_n_heading or c.n_heading, periodic=True, name="heading"))
-        self.human = _cached_human(c, q_ax)
+        self.human = _cached_human(c, q_ax, cache)
         self.learner = BayesLearner(self.human.likelihood, len(c.goals), c.belief_coords,
                                     clip=c.belief_clip)
         if len(c.goals) != 2 and c.belief_coords == "prob":
@@ -308,8 +308,12 @@ def publish(solution, path: Path) -> None:
     """Write ``solution`` (anything with ``save(path)``) to the cache entry ``path`` atomically: into a
     temporary file of this process and thread, then ``os.replace`` (readers never see a partial file)."""
     tmp = _unique_tmp(path)
-    solution.save(tmp)
-    os.replace(tmp, path)
+    try:
+        solution.save(tmp)
+        os.replace(tmp, path)
+    except BaseException:  # an interrupt or a full disk: no partial file stays behind
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def _unique_tmp(path: Path) -> Path:
@@ -321,14 +325,47 @@ def _unique_tmp(path: Path) -> Path:
 
 
 def cache_dir() -> Path:
-    """On-disk cache of Q tables and value functions (``$REACH_CACHE_DIR`` or ``~/.cache/reach``)."""
-    d = Path(os.environ.get("REACH_CACHE_DIR", Path.home() / ".cache" / "reach"))
+    """On-disk cache of Q tables and value functions (``$REACH_CACHE_DIR`` or ``~/.cache/reach``); an
+    empty ``$REACH_CACHE_DIR`` is an error (it would name the current folder)."""
+    env = os.environ.get("REACH_CACHE_DIR")
+    if env is not None and not env.strip():
+        raise ValueError("REACH_CACHE_DIR is set but empty; unset it (default ~/.cache/reach) or name a folder")
+    d = Path(env) if env is not None else Path.home() / ".cache" / "reach"
+    if d.exists() and not d.is_dir():
+        raise ValueError(f"REACH_CACHE_DIR {d}: exists and is not a folder")
     d.mkdir(parents=True, exist_ok=True)
     return d
 
 
-def _cached_human(c: IntersectionConfig, axes) -> DubinsHuman:
-    """The Dubins human; its Q tables (value iteration) are cached on disk by the physical config."""
+def q_table_checksum(q: np.ndarray) -> str:
+    """SHA-256 (hex) of a Q table's dtype, shape and bytes (C order)."""
+    q = np.ascontiguousarray(q)
+    h = hashlib.sha256(f"{q.dtype.str}{q.shape}".encode())
+    h.update(q.tobytes())
+    return h.hexdigest()
+
+
+def _load_q(path: Path, config_hash: str) -> np.ndarray:
+    """A cached Q table, checked: the configuration hash it was computed for and its content checksum
+    (ValueError naming what is wrong: another configuration's table, edited or truncated content)."""
+    with np.load(path, allow_pickle=False) as data:
+        if "q" not in data.files or "meta" not in data.files:
+            raise ValueError("lacks the table or its metadata")
+        meta = json.loads(str(data["meta"]))
+        q = data["q"]
+    if meta.get("config_hash") != config_hash:
+        raise ValueError("computed for another configuration")
+    if q.dtype.kind != "f" or q.ndim != 3 or np.isnan(q).any():  # -inf marks unavailable controls
+        raise ValueError(f"a {q.dtype} array of shape {q.shape} with NaNs or not a Q table")
+    if q_table_checksum(q) != meta.get("sha256"):
+        raise ValueError("content does not match its checksum")
+    return q
+
+
+def _cached_human(c: IntersectionConfig, axes, cache: bool = True) -> DubinsHuman:
+    """The Dubins human; its Q tables (value iteration) are cached on disk by the physical config, with
+    that configuration's hash and a content checksum (an entry that fails either is recomputed with a
+    warning). ``cache=False``: neither read nor written."""
     rates = tuple(c.turn_rates) if c.turn_rates is not None else (-c.turn_rate, 0.0, c.turn_rate)
     kw = dict(axes=axes, speed=c.speed, turn_rates=rates, dt=c.dt, goals=c.goals,
               off_road=off_road_fn(c), stop_action=c.stop_action, beta=c.beta, gamma=c.gamma, mode=c.q_mode or c.mode,
@@ -339,17 +376,17 @@ def _cached_human(c: IntersectionConfig, axes) -> DubinsHuman:
         phys.pop("mode", None)
     phys = {k: v for k, v in phys.items()
             if k not in ("steps", "belief_coords", "n_belief", "belief_range", "belief_clip", "target", "tol", "start")}
-    key = hashlib.sha256(json.dumps({"v": CACHE_VERSION, **phys}, sort_keys=True, default=float).encode()).hexdigest()[:20]
-    path = cache_dir() / f"intersection-Q-{key}.npy"
+    full = hashlib.sha256(json.dumps({"v": CACHE_VERSION, **phys}, sort_keys=True, default=float).encode()).hexdigest()
+    if not cache:
+        return DubinsHuman(**kw)
+    path = cache_dir() / f"intersection-Q-{full[:20]}.npz"
     q = None
     if path.is_dir():
         raise ValueError(f"cache entry {path} is a directory; remove it (cache folder: $REACH_CACHE_DIR)")
     if path.exists():
         try:
-            q = np.load(path, allow_pickle=False)
-            if q.dtype.kind != "f" or q.ndim != 3 or np.isnan(q).any():  # -inf marks unavailable controls
-                raise ValueError(f"a {q.dtype} array of shape {q.shape} with NaNs or not a Q table")
-        except Exception as e:  # noqa: BLE001 - damaged entry (truncated, empty, wrong content): recompute
+            q = _load_q(path, full)
+        except Exception as e:  # noqa: BLE001 - damaged or swapped entry (truncated, edited, another config): recompute
             warnings.warn(f"Q-table cache entry {path} is damaged ({type(e).__name__}: {e}); recomputing it",
                           stacklevel=2)
             q = None
@@ -359,18 +396,25 @@ def _cached_human(c: IntersectionConfig, axes) -> DubinsHuman:
                       stacklevel=2)
         q = None
     if q is None:
+        meta = {"config_hash": full, "sha256": q_table_checksum(human.q), "shape": list(human.q.shape)}
         tmp = _unique_tmp(path)
-        with open(tmp, "wb") as fh:
-            np.save(fh, human.q)
-        os.replace(tmp, path)
+        try:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, q=human.q, meta=np.array(json.dumps(meta)))
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
     return human
 
 
-def build_model(preset: str = "highway", human_speed: Optional[float] = None, **overrides) -> IntersectionModel:
-    """An :class:`IntersectionModel` of a preset (``human_speed`` in m/s overrides the Dubins speed)."""
+def build_model(preset: str = "highway", human_speed: Optional[float] = None, cache: bool = True,
+                **overrides) -> IntersectionModel:
+    """An :class:`IntersectionModel` of a preset (``human_speed`` in m/s overrides the Dubins speed;
+    ``cache=False``: the Q tables are neither read from nor written to the on-disk cache)."""
     if human_speed is not None:
         overrides["speed"] = float(human_speed)
-    return IntersectionModel(preset_config(preset, **overrides))
+    return IntersectionModel(preset_config(preset, **overrides), cache=cache)
 
 
 @dataclass
