@@ -142,12 +142,23 @@ class EpisodeStore:
                     raise StoreError(
                         f"store {self.path}: schema version {row[0]!r}, this code reads {_SCHEMA_VERSION!r}"
                     )
+            if not memory:  # a read-only file or folder is found now, not after the first episode
+                try:
+                    with self._conn:
+                        self._conn.execute("INSERT OR REPLACE INTO meta VALUES ('write_probe', '1')")
+                        self._conn.execute("DELETE FROM meta WHERE name = 'write_probe'")
+                except sqlite3.Error as e:
+                    raise StoreError(f"store {self.path}: cannot be written ({e}); make it writable, or read it "
+                                     f"with --from-store, or use another --store") from None
         except (sqlite3.Error, StoreError) as e:
             conn = getattr(self, "_conn", None)
             if conn is not None:
                 conn.close()
             if isinstance(e, StoreError):
                 raise
+            if "readonly" in str(e):
+                raise StoreError(f"store {self.path}: cannot be written ({e}); make it writable, or read it "
+                                 f"with --from-store, or use another --store") from None
             raise StoreError(f"store {self.path}: not a readable episode store ({e})") from None
 
     def _writable(self) -> None:
@@ -204,6 +215,12 @@ class EpisodeStore:
             raise ValueError(f"status must be 'ok' or 'failed', got {status!r}")
         if status == STATUS_OK and record is None:
             raise ValueError("record is required when status is 'ok'")
+        try:
+            self._insert(config_hash, key, params, status, record, error, elapsed_s, code_version)
+        except sqlite3.Error as e:  # e.g. the disk filled up: a one-line error, the episodes before it stay
+            raise StoreError(f"store {self.path}: cannot store an episode ({e})") from None
+
+    def _insert(self, config_hash, key, params, status, record, error, elapsed_s, code_version) -> None:
         with self._conn:
             self._conn.execute(
                 "INSERT OR REPLACE INTO episodes (config_hash, key_json, params_json, status, record_json, error, "

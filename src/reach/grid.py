@@ -17,6 +17,9 @@ from typing import Sequence
 import numpy as np
 
 MODES = ("linear", "nearest")
+MAX_GRID_NODES = 500_000_000
+"""Largest grid (joint nodes) built: ~4x the ``highway-3way`` preset's 127.7 M; one float32 value layer
+of it is 2 GB. A larger grid is refused when it is declared, before anything is allocated."""
 
 
 def _check_mode(mode: str) -> str:
@@ -89,6 +92,17 @@ class Axis:
         return {"lo": self.lo, "hi": self.hi, "n": self.n, "periodic": self.periodic, "name": self.name}
 
 
+def check_grid_size(shape: Sequence[int], what: str = "grid") -> int:
+    """The node count of a grid of ``shape``; ValueError with the estimate above :data:`MAX_GRID_NODES`."""
+    import math
+
+    n = math.prod(int(k) for k in shape)
+    if n > MAX_GRID_NODES:
+        raise ValueError(f"{what} of shape {tuple(int(k) for k in shape)} has {n:,} nodes ({4 * n / 1e9:,.1f} GB per "
+                         f"float32 value layer), more than the limit of {MAX_GRID_NODES:,} (reach.grid.MAX_GRID_NODES)")
+    return n
+
+
 @dataclass(frozen=True)
 class Grid:
     """Product grid; ``axes[:state_dim]`` physical, the rest the learner's estimate."""
@@ -104,6 +118,7 @@ class Grid:
             raise ValueError(
                 f"grid.state_dim must be in [1, {len(self.axes) - 1}] (at least one estimate axis), got {self.state_dim}"
             )
+        check_grid_size([a.n for a in self.axes], "grid")
 
     @classmethod
     def from_axes(cls, state_axes: Sequence[Axis], estimate_axes: Sequence[Axis]) -> "Grid":

@@ -11,10 +11,14 @@ from contingency.outputs import check_output_dir
 from contingency.store import EpisodeStore, canonical_json
 from contingency.sweep.expand import check_sweep
 from contingency.sweep.run import SweepReport, run_sweep
-from contingency.sweep.spec import SweepSpec, default_config_path, load_spec
+from contingency.sweep.spec import MAX_EPISODES, SweepSpec, default_config_path, load_spec
 from contingency.outputs import cli_error
 
 __all__ = ["add_sweep_arguments", "spec_from_args", "default_workers", "sweep_command", "main"]
+
+
+MAX_WORKERS = 256
+"""Largest ``--workers`` (local processes; each holds ~300 MB once its planner is built)."""
 
 
 def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
@@ -35,6 +39,8 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--store", type=Path, default=None, help="episode store (sqlite); default OUT/episodes.sqlite")
     g.add_argument("--retry-failed", action="store_true", help="re-run episodes stored as failures")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
+    g.add_argument("--max-episodes", type=int, default=None, metavar="N",
+                   help=f"refuse a sweep of more than N episodes (default {MAX_EPISODES:,}), checked before anything runs")
     g.add_argument("--episode-fn", default=None, metavar="MODULE:FUNCTION",
                    help="function that runs one episode (default: contingency.episode.run_episode)")
 
@@ -52,14 +58,14 @@ def spec_from_args(args: argparse.Namespace) -> SweepSpec:
         if value is not None:
             items = [s.strip() for s in value.split(",") if s.strip()]
             overrides.append(f"{name}={json.dumps(items)}")
-    return load_spec(path, overrides)
+    return load_spec(path, overrides, max_episodes=getattr(args, "max_episodes", None))
 
 
 def default_workers(args: argparse.Namespace) -> int:
     """``--workers`` or the CPU count."""
     if args.workers is not None:
-        if args.workers < 0:
-            raise ValueError(f"--workers must be >= 0, got {args.workers}")
+        if not 0 <= args.workers <= MAX_WORKERS:
+            raise ValueError(f"--workers must be in [0, {MAX_WORKERS}] (0 = inline), got {args.workers}")
         return args.workers
     return max(1, multiprocessing.cpu_count())
 

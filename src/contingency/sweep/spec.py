@@ -11,12 +11,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
-__all__ = ["GOALS", "GOALS_3WAY", "NA_PRIOR", "SweepSpec", "apply_overrides", "load_spec", "default_config_path"]
+__all__ = ["GOALS", "GOALS_3WAY", "NA_PRIOR", "MAX_EPISODES", "SweepSpec", "apply_overrides", "load_spec", "default_config_path"]
 
 GOALS = ("straight", "left")
 GOALS_3WAY = ("straight", "left", "right")  # scene.goals = [...]: three-way intent (issue 14)
 NA_PRIOR = "n/a"
 _RESERVED = ("planner", "goal", "prior", "driver", "seed")
+MAX_EPISODES = 100_000
+"""Largest sweep (episodes) run without ``--max-episodes``: the full driving table has 1,200; a sweep
+above it is refused before anything is allocated (each episode holds ~1 kB before it runs)."""
+MAX_CONFIG_BYTES = 1_000_000
+"""Largest sweep spec file read (bytes); the shipped specs are ~2 kB."""
 _TOP_KEYS = {
     "name", "description", "planners", "prior_independent", "drivers", "goals", "priors", "levels",
     "seeds", "seed_base", "episode", "salt", "imports", "warm_by", "scene",
@@ -43,8 +48,11 @@ class SweepSpec:
     warm_by: tuple[str, ...] = ("human_speed", "threshold", "confidence")
 
     @classmethod
-    def from_dict(cls, raw: Mapping[str, Any], source: str = "sweep config") -> "SweepSpec":
-        """Validate a raw mapping (parsed TOML); every problem is a ValueError naming the field."""
+    def from_dict(cls, raw: Mapping[str, Any], source: str = "sweep config",
+                  max_episodes: int | None = None) -> "SweepSpec":
+        """Validate a raw mapping (parsed TOML); every problem is a ValueError naming the field. A sweep
+        of more than ``max_episodes`` (default :data:`MAX_EPISODES`) episodes is refused before any
+        episode (or seed list) is built."""
         unknown = sorted(set(raw) - _TOP_KEYS)
         if unknown:
             raise ValueError(f"{source}: unknown key(s) {unknown}; allowed: {sorted(_TOP_KEYS)}")
@@ -88,6 +96,7 @@ class SweepSpec:
             if not isinstance(lv, Mapping) or not lv:
                 raise ValueError(f"{source}: levels.{fname} must be a non-empty table level_name = number or [numbers]")
             levels[str(fname)] = {str(k): _level(v, f"levels.{fname}.{k}", source) for k, v in lv.items()}
+        _check_size(raw.get("seeds", 1), levels, goals, planners, prior_indep, priors, drivers, source, max_episodes)
         seeds = _seeds(raw.get("seeds", 1), raw.get("seed_base", 0), source)
         episode = raw.get("episode", {})
         if not isinstance(episode, Mapping):
@@ -108,6 +117,29 @@ class SweepSpec:
             warm_by=_names(raw.get("warm_by", ["human_speed", "threshold", "confidence"]), "warm_by", source,
                            allow_empty=True),
         )
+
+
+def _check_size(seeds: Any, levels: Mapping[str, Mapping], goals: tuple, planners: tuple, prior_indep: tuple,
+                priors: Mapping, drivers: tuple, source: str, max_episodes: int | None) -> int:
+    """The number of episodes the spec expands to, computed from the axis sizes alone (nothing is
+    allocated); ValueError with the estimate if it exceeds ``max_episodes``."""
+    limit = MAX_EPISODES if max_episodes is None else max_episodes
+    if isinstance(limit, bool) or not isinstance(limit, int) or limit < 1:
+        raise ValueError(f"--max-episodes must be a positive integer, got {limit!r}")
+    if isinstance(seeds, int) and not isinstance(seeds, bool):
+        n_seeds = max(seeds, 0)
+    elif isinstance(seeds, (list, tuple)):
+        n_seeds = len(seeds)
+    else:
+        return 0  # _seeds names the problem
+    n_levels = math.prod(len(v) for v in levels.values())
+    per_goal = sum(1 if p in prior_indep else len(priors) for p in planners) * len(drivers)
+    n = n_seeds * n_levels * len(goals) * per_goal
+    if n > limit:
+        raise ValueError(f"{source}: the sweep would have {n:,} episodes ({n_seeds:,} seeds x {n_levels:,} level "
+                         f"combinations x {len(goals)} goals x {per_goal} planner/prior/driver combinations), "
+                         f"more than the limit of {limit:,}; pass --max-episodes {n} to run it anyway")
+    return n
 
 
 def _string(v: Any, name: str, source: str) -> str:
@@ -189,16 +221,36 @@ def apply_overrides(raw: Mapping[str, Any], overrides: Iterable[str]) -> dict[st
     return out
 
 
-def load_spec(path: str | Path, overrides: Iterable[str] = ()) -> SweepSpec:
-    """Read a TOML sweep spec, apply overrides, validate."""
+def load_spec(path: str | Path, overrides: Iterable[str] = (), max_episodes: int | None = None) -> SweepSpec:
+    """Read a TOML sweep spec, apply overrides, validate (see :meth:`SweepSpec.from_dict`). Only a
+    regular file of at most :data:`MAX_CONFIG_BYTES` is read (a FIFO would block, ``/dev/zero`` never
+    ends)."""
     path = Path(path)
+    import os
+    import stat
+
     try:
-        raw = tomllib.loads(path.read_text())
+        st = os.stat(path)
     except FileNotFoundError:
         raise ValueError(f"sweep config {path} does not exist") from None
+    except OSError as e:
+        raise ValueError(f"sweep config {path}: cannot be read ({e.strerror or e})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise ValueError(f"sweep config {path} is a folder, expected a TOML file")
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(f"sweep config {path} is not a regular file (a device, FIFO or socket); expected a TOML file")
+    if st.st_size > MAX_CONFIG_BYTES:
+        raise ValueError(f"sweep config {path} has {st.st_size:,} bytes, more than {MAX_CONFIG_BYTES:,}; "
+                         f"not a sweep spec")
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise ValueError(f"sweep config {path} is not UTF-8 text") from None
+    except OSError as e:
+        raise ValueError(f"sweep config {path}: cannot be read ({e.strerror or e})") from None
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"sweep config {path} is not valid TOML: {e}") from None
-    return SweepSpec.from_dict(apply_overrides(raw, overrides), source=str(path))
+    return SweepSpec.from_dict(apply_overrides(raw, overrides), source=str(path), max_episodes=max_episodes)
 
 
 def default_config_path(quick: bool = False) -> Path:

@@ -198,7 +198,13 @@ class IntersectionModel:
     """The oncoming human as a Dubins car, its Boltzmann likelihood, and the robot's Bayes learner."""
 
     def __init__(self, config: IntersectionConfig, cache: bool = True):
+        from ..grid import check_grid_size
+
         self.config = c = config
+        n_e = len(c.goals) - 1  # sizes refused before the Q tables or the grid are allocated
+        check_grid_size((*c.n_xy, c.n_heading, *([c.n_belief] * n_e)), "intersection grid (n_xy, n_heading, n_belief)")
+        check_grid_size((*(c.q_n_xy or c.n_xy), c.q_n_heading or c.n_heading, 3 * len(c.goals)),
+                        "Q-table grid (q_n_xy, q_n_heading, controls x goals)")
         ax = (Axis(c.x_range[0], c.x_range[1], c.n_xy[0], name="x"),
               Axis(c.y_range[0], c.y_range[1], c.n_xy[1], name="y"),
               Axis(0.0, 2 * np.pi, c.n_heading, periodic=True, name="heading"))
