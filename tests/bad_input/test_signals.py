@@ -18,7 +18,7 @@ import pytest
 from bad_input_util import alive, children, cmdline, one_line, sweep_proc
 from contingency import cli, interrupts
 from contingency.episode import TIMING_FIELDS
-from contingency.store import EpisodeStore
+from contingency.sweep.store import EpisodeStore
 from contingency.sweep import SweepInterrupted, SweepSpec, run_sweep
 
 SPEC = {"name": "intr", "planners": ["safeguard-all"], "drivers": ["noisily-rational"], "goals": ["left"],

@@ -18,7 +18,7 @@ from typing import Any, Callable, Iterable, Protocol, Sequence
 
 from contingency import interrupts
 from contingency.interrupts import Interrupted
-from contingency.store import STATUS_FAILED, STATUS_OK
+from contingency.sweep.store import STATUS_FAILED, STATUS_OK
 from contingency.sweep.expand import Episode
 from contingency.sweep.runners import EpisodeFn, execute_episode
 

@@ -7,7 +7,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Iterable, Sequence
 
-from contingency.store import STATUS_FAILED, EpisodeStore, canonical_json, code_version
+from contingency.sweep.store import STATUS_FAILED, EpisodeStore, canonical_json, code_version
 from contingency import interrupts
 from contingency.sweep.executors import SweepInterrupted, make_executor
 from contingency.sweep.expand import Episode, check_sweep
