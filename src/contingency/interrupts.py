@@ -8,7 +8,7 @@ by :func:`handling` first sets a process-wide flag, then raises :class:`Interrup
 turns an exception or a fallback into data (the episode loop, :func:`contingency.sweep.execute_episode`)
 asks :func:`check` first, and an interrupted episode is never stored.
 
-While an interrupt is being handled, CasADi's own ``WARNING("KeyboardInterruptException")`` lines are
+Once an interrupt has arrived, CasADi's own ``WARNING(...)`` lines about the stopped Ipopt solve are
 dropped from ``sys.stderr`` (the command prints one line of its own).
 """
 from __future__ import annotations
@@ -83,6 +83,27 @@ def _handler(signum, frame):  # noqa: ARG001 - the signal module's signature
     raise Interrupted(signum)
 
 
+_running: list[int] = [0]  # > 0 while this process runs an episode (see running())
+
+
+def worker_handler(signum, frame):  # noqa: ARG001
+    """A pool worker's SIGINT handler: note it; raise only inside an episode (an idle worker keeps its
+    loop, and refuses its next episode through :func:`check`)."""
+    note(signum)
+    if _running[0]:
+        raise Interrupted(signum)
+
+
+@contextmanager
+def running() -> Iterator[None]:
+    """Mark the block as running an episode (for :func:`worker_handler`)."""
+    _running[0] += 1
+    try:
+        yield
+    finally:
+        _running[0] -= 1
+
+
 @contextmanager
 def handling(signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)) -> Iterator[None]:
     """Within the block (main thread only; elsewhere a no-op): ``signals`` set the flag and raise
@@ -100,6 +121,7 @@ def handling(signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)) -> Iter
         for s, h in old.items():
             signal.signal(s, h)
         if isinstance(sys.stderr, _DropCasadiInterruptWarnings):
+            sys.stderr.flush()
             sys.stderr = stderr
 
 
@@ -108,11 +130,25 @@ class _DropCasadiInterruptWarnings:
 
     def __init__(self, stream) -> None:
         self._stream = stream
+        self._line = ""
 
-    def write(self, s: str) -> int:
-        if "KeyboardInterruptException" in s:
-            return len(s)
-        return self._stream.write(s)
+    @staticmethod
+    def _casadi(line: str) -> bool:
+        return "KeyboardInterruptException" in line or ("CasADi" in line and "WARNING(" in line)
+
+    def write(self, s: str) -> int:  # CasADi writes a warning in pieces: filter whole lines
+        self._line += s
+        while "\n" in self._line:
+            line, self._line = self._line.split("\n", 1)
+            if not self._casadi(line):
+                self._stream.write(line + "\n")
+        return len(s)
+
+    def flush(self) -> None:
+        if self._line and not self._casadi(self._line) and not self._line.startswith("CasADi"):
+            self._stream.write(self._line)
+            self._line = ""
+        self._stream.flush()
 
     def __getattr__(self, name: str):
         return getattr(self._stream, name)

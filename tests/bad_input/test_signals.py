@@ -80,32 +80,25 @@ def test_an_inline_sweep_interrupted_mid_solve_stores_only_finished_episodes(tmp
 
 def test_a_pool_sweep_whose_workers_get_sigint_mid_solve_is_interrupted(tmp_path, reference):
     spec, ref = reference
-    spec = SweepSpec.from_dict({**SPEC, "seeds": 4})
+    spec = SweepSpec.from_dict({**SPEC, "seeds": 8})
     store = tmp_path / "s.sqlite"
     fired = []
 
-    def ctrl_c_to_workers():  # what a terminal's Ctrl-C does to the workers (the parent is signalled too)
-        deadline = time.time() + 120
-        while time.time() < deadline and not fired:
-            if store.exists():
-                with EpisodeStore(store, read_only=True) as st:
-                    if len(st) >= 1:
-                        time.sleep(0.3)  # the workers are inside the solves of their next episodes
-                        for p in multiprocessing.active_children():
-                            if "resource_tracker" not in p.name:
-                                os.kill(p.pid, signal.SIGINT)
-                        fired.append(1)
-            time.sleep(0.05)
+    def record(*a, real=EpisodeStore.put, **kw):  # the first stored episode: Ctrl-C to the workers, mid-solve
+        real(*a, **kw)
+        if not fired:
+            fired.append(1)
+            threading.Timer(0.3, lambda: [os.kill(p.pid, signal.SIGINT) for p in multiprocessing.active_children()
+                                          if "Process" in p.name or "SpawnProcess" in p.name]).start()
 
-    t = threading.Thread(target=ctrl_c_to_workers, daemon=True)
-    t.start()
     with EpisodeStore(store) as st:
+        st.put = record.__get__(st)
         with pytest.raises(SweepInterrupted):
             run_sweep(spec, st, workers=2, progress=False)
         partial = _snapshot(st)
-    t.join(5)
-    assert fired and 1 <= len(partial) < 4
-    assert all(p in ref for p in partial) or all(p[2] == "ok" and not p[3]["planner_failures"] for p in partial)
+    assert fired and 1 <= len(partial) < 8
+    assert all(p[2] == "ok" and not p[3]["planner_failures"] for p in partial), partial
+    assert [p for p in partial if p[0] in {r[0] for r in ref}] == [p for p in ref if p[0] in {q[0] for q in partial}]
 
 
 def test_contingency_run_interrupted_mid_solve_is_one_line_and_exit_130(monkeypatch, capsys):

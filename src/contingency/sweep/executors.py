@@ -132,7 +132,7 @@ def _worker_init(parent_pid: int) -> None:
                 os._exit(1)
 
     threading.Thread(target=watch, name="parent-death-watch", daemon=True).start()
-    signal.signal(signal.SIGINT, interrupts._handler)
+    signal.signal(signal.SIGINT, interrupts.worker_handler)
 
 
 def _end_workers(pool: cf.ProcessPoolExecutor) -> None:

@@ -107,9 +107,11 @@ def execute_episode(fn: EpisodeFn | str, params: dict[str, Any],
 
     t0 = time.perf_counter()
     try:
+        interrupts.check()
         import_modules(imports)
         f = _import_fn(fn) if isinstance(fn, str) else fn
-        record = f(dict(params))
+        with interrupts.running():
+            record = f(dict(params))
         interrupts.check()
         if hasattr(record, "to_dict") and not isinstance(record, Mapping):
             record = record.to_dict()
