@@ -153,6 +153,9 @@ def _run(args: argparse.Namespace) -> int:
                             seed=args.seed, robot_speed=args.robot_speed, human_speed=args.human_speed,
                             duration_s=args.duration, execution=args.execution, scene=args.scene,
                             goals=goals, belief0=belief0)
+        from contingency.episode.setup import check_planner
+
+        check_planner(cfg)
         if args.video is not None:
             from contingency.report.outputs import check_output_file
 
@@ -178,7 +181,9 @@ def _run(args: argparse.Namespace) -> int:
         return 1
     d = rec.to_dict(traces=args.traces)
     if args.json:
-        print(json.dumps(d, allow_nan=False))
+        from contingency.report.outputs import strict_json
+
+        print(strict_json(d))
     else:
         _print_text(d)
         if args.video:

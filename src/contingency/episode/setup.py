@@ -9,7 +9,7 @@ import numpy as np
 
 from contingency.episode.config import EpisodeConfig
 
-__all__ = ["get_oracle", "build_planner", "planner_belief", "BELIEF_EPS"]
+__all__ = ["get_oracle", "build_planner", "check_planner", "planner_belief", "BELIEF_EPS"]
 
 # ---- the TTL oracle (built once per model and settings, per process) -------------------------------------
 _ORACLES: dict = {}
@@ -46,6 +46,66 @@ def build_planner(cfg: EpisodeConfig, model, oracle_factory):
     if "model" in params and "model" not in kw and not takes_kwargs:
         kw["model"] = model
     return make_planner(cfg.planner, **kw)
+
+
+def check_planner(cfg: EpisodeConfig) -> None:
+    """Before any episode runs: ``cfg.planner_options`` bind to the planner factory's keywords (a
+    built-in contingency planner's ``config`` builds, ``prediction`` is known), and a plug-in factory
+    called with them returns a :class:`~contingency.planners.base.Planner` (if it fails for want of
+    the model or oracle, the episode reports that). ValueError naming ``planner_options``."""
+    from contingency import interrupts
+    from contingency.planners.base import Planner
+    from contingency.planners.registry import _REGISTRY
+
+    factory = _REGISTRY.get(cfg.planner)
+    if factory is None or cfg.scene == "paper":  # unknown names are refused elsewhere; the paper scene checks its own
+        return
+    where = f"planner_options of planner {cfg.planner!r}"
+    kw = dict(cfg.planner_options)
+    try:
+        sig = inspect.signature(factory)
+    except (TypeError, ValueError):
+        return
+    params = sig.parameters
+    for name in ("oracle", "model"):
+        if name in params and name not in kw:
+            kw[name] = None
+    try:
+        sig.bind(**kw)
+    except TypeError as exc:
+        raise ValueError(f"{where}: {exc}; accepted keywords: {', '.join(params) or 'none'}") from None
+    builtin = getattr(factory, "__module__", "") == "contingency.planners"
+    if builtin:
+        from contingency.planners import _as_config
+
+        if kw.get("config") is not None:
+            c = kw["config"]
+            if len(cfg.goals) != 2 and isinstance(c, dict) and "hypotheses" not in c:
+                c = {**c, "hypotheses": list(cfg.goals)}
+            try:
+                _as_config(c)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"{where}: {exc}") from None
+        if kw.get("prediction", "route") not in ("route", "boltzmann"):
+            raise ValueError(f"{where}: prediction must be 'route' or 'boltzmann', got {kw['prediction']!r}")
+        if "branch_time_s" in kw:
+            from contingency.planners.branching import FixedBranchTime
+
+            try:
+                FixedBranchTime(kw["branch_time_s"])
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"{where}: branch_time_s: {exc}") from None
+        return
+    try:  # a plug-in: build it once (cheap for a rule-based planner) to see what the factory returns
+        with interrupts.running():
+            obj = factory(**kw)
+    except KeyboardInterrupt:
+        raise
+    except BaseException:  # noqa: BLE001 - it may need the real model/oracle: the episode will report it
+        return
+    if not isinstance(obj, Planner):
+        raise ValueError(f"planner {cfg.planner!r}: its factory returned {type(obj).__name__}, not a Planner "
+                         f"(subclass contingency.planners.base.Planner)")
 
 
 BELIEF_EPS = 1e-9

@@ -103,8 +103,15 @@ def planner_comparison(episodes: Sequence[StoredEpisode]) -> list[dict[str, Any]
     return out
 
 
+def _num(v, spec: str) -> str:
+    """``v`` formatted, or ``-`` for a missing value (None or NaN)."""
+    if v is None or (isinstance(v, float) and v != v):
+        return "-"
+    return format(v, spec)
+
+
 def _ms(m, s) -> str:
-    return "-" if m is None else f"{m:.2f} ({s:.2f})"
+    return "-" if m is None else f"{_num(m, '.2f')} ({_num(s, '.2f')})"
 
 
 def paper_markdown(table: Mapping[str, Any]) -> str:
@@ -114,8 +121,8 @@ def paper_markdown(table: Mapping[str, Any]) -> str:
              "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in table["rows"]:
         def d(v):
-            return "-" if v is None else f"{v:+.2f}"
-        pm = "-" if r["plan_ms_median"] is None else f"{r['plan_ms_median']:.0f}"
+            return _num(v, "+.2f")
+        pm = _num(r["plan_ms_median"], ".0f")
         lines.append(
             f"| {r['planner']} | {r['branch_policy']} | {r['prior']} | {r['episodes']} "
             f"| {_ms(r['efficiency_mean_m'], r['efficiency_std_m'])} "
@@ -133,8 +140,10 @@ def paper_markdown(table: Mapping[str, Any]) -> str:
         lines += ["", "| planner | episodes | plan ms median | plan ms p95 | efficiency mean [m] | safety mean [m] "
                       "| collision rate |", "|---|---:|---:|---:|---:|---:|---:|"]
         for c in comp:
-            lines.append(f"| {c['planner']} | {c['episodes']} | {c['plan_ms_median']:.0f} | {c['plan_ms_p95']:.0f} "
-                         f"| {c['efficiency_mean_m']:.2f} | {c['safety_mean_m']:.2f} | {100 * c['collision_rate']:.0f}% |")
+            rate = None if c.get("collision_rate") is None else 100 * c["collision_rate"]
+            lines.append(f"| {c['planner']} | {c['episodes']} | {_num(c['plan_ms_median'], '.0f')} "
+                         f"| {_num(c['plan_ms_p95'], '.0f')} | {_num(c['efficiency_mean_m'], '.2f')} "
+                         f"| {_num(c['safety_mean_m'], '.2f')} | {_num(rate, '.0f')}% |")
     return "\n".join(lines) + "\n"
 
 

@@ -36,9 +36,17 @@ def make_planner(name: str, **kw: Any) -> Planner:
     try:
         sig = inspect.signature(factory)
     except (TypeError, ValueError):  # builtins without a signature: let the call decide
-        return factory(**kw)
+        return _checked(name, factory(**kw))
     try:
         sig.bind(**kw)
     except TypeError as exc:
         raise ValueError(f"planner {name!r}: {exc}; accepted keywords: {', '.join(sig.parameters) or 'none'}") from None
-    return factory(**kw)
+    return _checked(name, factory(**kw))
+
+
+def _checked(name: str, obj: Any) -> Planner:
+    """``obj`` if it is a :class:`Planner`, else a ValueError naming the planner and what its factory returned."""
+    if not isinstance(obj, Planner):
+        raise ValueError(f"planner {name!r}: its factory returned {type(obj).__name__}, not a Planner "
+                         f"(subclass contingency.planners.base.Planner)")
+    return obj

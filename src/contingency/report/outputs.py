@@ -6,11 +6,14 @@ sweep runs, instead of an ``OSError`` traceback after it.
 """
 from __future__ import annotations
 
+import json
+import math
 import os
 import tempfile
 from pathlib import Path
+from typing import Any, Mapping
 
-__all__ = ["check_output_dir", "check_output_file", "save_figure", "cli_error"]
+__all__ = ["check_output_dir", "check_output_file", "save_figure", "cli_error", "strict_json", "finite_or_none"]
 
 
 def _probe(folder: Path, flag: str, path: Path) -> None:
@@ -21,6 +24,23 @@ def _probe(folder: Path, flag: str, path: Path) -> None:
         os.unlink(name)
     except OSError as e:
         raise ValueError(f"{flag} {path}: cannot write into {folder} ({e.strerror or e})") from None
+
+
+def finite_or_none(obj: Any) -> Any:
+    """``obj`` (nested dicts/lists of JSON data) with every NaN and infinity replaced by None."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Mapping):
+        return {k: finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_or_none(v) for v in obj]
+    return obj
+
+
+def strict_json(obj: Any, **kw: Any) -> str:
+    """Strict JSON (RFC 8259) of ``obj``: NaN and infinities (a stored record may hold one) are written
+    as ``null``, never as the invalid tokens ``NaN``/``Infinity``."""
+    return json.dumps(finite_or_none(obj), allow_nan=False, **kw)
 
 
 def check_output_dir(path: str | os.PathLike, flag: str = "--out") -> Path:

@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import json
 import math
 import sys
 from pathlib import Path
@@ -21,7 +20,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from contingency.report.outputs import cli_error
+from contingency.report.outputs import cli_error, strict_json
 from contingency.report.plots import plot_efficiency_vs_safety
 from contingency.paper.values import PAPER_PLANNER_LABELS, paper_row
 from contingency.sweep.store import EpisodeStore, StoredEpisode, code_version
@@ -261,16 +260,22 @@ def _count(items: Iterable[str]) -> dict[str, int]:
     return dict(sorted(out.items()))
 
 
+def _missing(v: Any) -> bool:
+    return v is None or (isinstance(v, float) and not math.isfinite(v))
+
+
 def _ms(mean: float | None, std: float | None) -> str:
-    return "-" if mean is None else f"{mean:.2f} m ({std:.2f})"
+    if _missing(mean):
+        return "-"
+    return f"{mean:.2f} m ({'-' if _missing(std) else f'{std:.2f}'})"
 
 
 def _sec(v: float | None) -> str:
-    return "-" if v is None else f"{v:.2f} s"
+    return "-" if _missing(v) else f"{v:.2f} s"
 
 
 def _rate(v: float | None) -> str:
-    return "-" if v is None else f"{100 * v:.0f}%"
+    return "-" if _missing(v) else f"{100 * v:.0f}%"
 
 
 def _count_of(n: int | None, episodes: int | None) -> str:
@@ -354,7 +359,7 @@ def write_outputs(table: Mapping[str, Any], out: str | Path) -> dict[str, Path]:
             parts.append(f"\n## By {k[len('rows_by_'):]}\n\n" + breakdown_markdown(rows, k[len("rows_by_"):]))
     paths["markdown"].write_text("\n".join(parts))
     paths["csv"].write_text(to_csv(table))
-    paths["json"].write_text(json.dumps(table, indent=1) + "\n")
+    paths["json"].write_text(strict_json(table, indent=1) + "\n")
     plot_efficiency_vs_safety(table, paths["plot"])
     return paths
 
@@ -424,7 +429,7 @@ def table_command(args: argparse.Namespace) -> int:
         return _paper_outputs(table, episodes, out, args.json)
     paths = write_outputs(table, out)
     if args.json:
-        print(json.dumps(table))
+        print(strict_json(table))
     else:
         print(to_markdown(table))
         print("written: " + ", ".join(str(p) for p in paths.values()), file=sys.stderr)
@@ -442,7 +447,7 @@ def _paper_outputs(table: dict, episodes: Sequence[StoredEpisode], out: Path, as
     out.mkdir(parents=True, exist_ok=True)
     md = paper_markdown(table)
     (out / "table.md").write_text(f"# Table I in the paper's scene: {table.get('sweep', '')}\n\n" + md)
-    (out / "table.json").write_text(json.dumps(table, indent=1) + "\n")
+    (out / "table.json").write_text(strict_json(table, indent=1) + "\n")
     keys = list(dict.fromkeys(["planner", "branch_policy", *ROW_KEYS, "footprint_safety_mean_m",
                                "footprint_safety_std_m", "efficiency_diff_paper_std", "safety_diff_paper_std",
                                "efficiency_agrees", "safety_sign_agrees", "plan_ms_median", "plan_ms_p95"]))
@@ -454,7 +459,7 @@ def _paper_outputs(table: dict, episodes: Sequence[StoredEpisode], out: Path, as
     (out / "table.csv").write_text(buf.getvalue())
     plot = plot_paper_table(table, out / "efficiency_vs_safety.png")
     if as_json:
-        print(json.dumps(table))
+        print(strict_json(table))
     else:
         print(md)
         print(f"written: {out / 'table.md'}, {out / 'table.csv'}, {out / 'table.json'}, {plot}", file=sys.stderr)

@@ -145,10 +145,17 @@ def validate_episode_configs(spec: SweepSpec, episodes: Sequence[Episode]) -> No
     ValueError naming the sweep, the episode key and the field (and how many episodes share it)."""
     from contingency.episode import EpisodeConfig
 
+    from contingency.episode.setup import check_planner
+
     errors: dict[str, list[Episode]] = {}
+    planners_seen: set[str] = set()
     for ep in episodes:
         try:
-            EpisodeConfig(**ep.params)
+            cfg = EpisodeConfig(**ep.params)
+            once = canonical_json([cfg.planner, dict(cfg.planner_options), list(cfg.goals), cfg.scene])
+            if once not in planners_seen:  # options and factory checked once per distinct planner set-up
+                planners_seen.add(once)
+                check_planner(cfg)
         except (TypeError, ValueError) as e:
             errors.setdefault(str(e), []).append(ep)
     if errors:

@@ -95,8 +95,8 @@ def parse_belief(text: str, n_goals: int) -> list[float]:
     if not all(np.isfinite(v) and 0 < v < 1 for v in b):
         raise ValueError(f"--belief entries must lie in (0, 1), got {text!r}")
     s = sum(b)
-    if abs(s - 1.0) > 1e-2:
-        raise ValueError(f"--belief entries must sum to 1, got {s:.6g} in {text!r}")
+    if abs(s - 1.0) > 1e-6:
+        raise ValueError(f"--belief entries must sum to 1 (within 1e-6), got {s:.9g} in {text!r}")
     return [v / s for v in b]
 
 
