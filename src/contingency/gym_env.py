@@ -52,11 +52,13 @@ class IntersectionEnv(gym.Env):
         names = tuple(self.model.goal_names)
         if goal is not None and goal not in names:
             raise ValueError(f"goal must be one of {names} or None, got {goal!r}")
-        if not (np.isfinite(prior) and 0 < prior < 1):
+        if isinstance(prior, (bool, np.bool_)) or not isinstance(prior, (int, float, np.number)) \
+                or not (np.isfinite(prior) and 0 < prior < 1):
             raise ValueError(f"prior must lie in the open interval (0, 1), got {prior}")
         if driver not in available_drivers():
             raise ValueError(f"unknown driver {driver!r}; valid drivers: {', '.join(available_drivers())}")
-        if not (np.isfinite(duration_s) and 0 < duration_s <= 120):
+        if isinstance(duration_s, (bool, np.bool_)) or not isinstance(duration_s, (int, float, np.number)) \
+                or not (np.isfinite(duration_s) and 0 < duration_s <= 120):
             raise ValueError(f"duration_s must be in (0, 120] s, got {duration_s}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
@@ -116,7 +118,13 @@ class IntersectionEnv(gym.Env):
     def step(self, action):
         if self._driver is None:
             raise RuntimeError("reset() must be called before step()")
-        act = np.clip(np.asarray(action, dtype=float).reshape(2), -1.0, 1.0)
+        try:
+            act = np.asarray(action, dtype=float)
+        except (TypeError, ValueError):
+            act = np.full(0, np.nan)
+        if act.size != 2 or not np.all(np.isfinite(act)):
+            raise ValueError(f"action must be 2 finite numbers in [-1, 1] (acceleration, steering), got {action!r}")
+        act = np.clip(act.reshape(2), -1.0, 1.0)
         (alo, ahi), (slo, shi) = self.world.config.acceleration_range, self.world.config.steering_range
         a = alo + (act[0] + 1.0) / 2.0 * (ahi - alo)
         d = slo + (act[1] + 1.0) / 2.0 * (shi - slo)

@@ -18,6 +18,8 @@ FAKE_FN = "bad_input_util:fake_episode"
 def fake_episode(params: dict) -> dict:
     """A deterministic stand-in episode (no simulator): a pure function of the parameters; ``delay_s``
     sleeps first, planner ``nan`` returns a NaN, planner ``exit`` calls ``sys.exit(3)``."""
+    if params.get("marker_dir"):  # tell the test that this episode has started (and in which process)
+        (Path(params["marker_dir"]) / f"started-{os.getpid()}-{params['planner']}-{params['seed']}").touch()
     time.sleep(float(params.get("delay_s", 0.0)))
     if params["planner"] == "exit":
         sys.exit(3)
@@ -56,7 +58,8 @@ def digest(path: Path) -> str:
 
 # ----------------------------------------------------------------------------------------- processes
 def sweep_proc(tmp_path: Path, store: Path, delay: float) -> subprocess.Popen:
-    """``python -m contingency.sweep`` of 8 fake episodes of ``delay`` s each on 2 workers, own session."""
+    """``python -m contingency.sweep`` of 8 fake episodes of ``delay`` s each on 2 workers, own session;
+    each episode touches ``tmp_path/started-<pid>-...`` when it starts (see :func:`wait_started`)."""
     cfg = tmp_path / "slow.toml"
     cfg.write_text(textwrap.dedent(f"""
         name = "slow"
@@ -70,6 +73,7 @@ def sweep_proc(tmp_path: Path, store: Path, delay: float) -> subprocess.Popen:
         slow = 2.0
         [episode]
         delay_s = {delay}
+        marker_dir = "{tmp_path}"
     """))
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(HERE), *sys.path])}
     cmd = [sys.executable, "-m", "contingency.sweep", "--config", str(cfg), "--episode-fn", FAKE_FN,
@@ -111,3 +115,14 @@ def alive(pid: int) -> bool:
             return fh.read().split(") ")[-1].split()[0] != "Z"
     except OSError:
         return False
+
+
+def wait_started(proc: subprocess.Popen, folder: Path, n: int, timeout_s: float = 60.0) -> list[int]:
+    """Wait until ``n`` episodes have started (marker files in ``folder``); their worker process ids."""
+    deadline = time.time() + timeout_s
+    while time.time() < deadline and proc.poll() is None:
+        pids = sorted({int(p.name.split("-")[1]) for p in Path(folder).glob("started-*")})
+        if len(pids) >= n:
+            return pids
+        time.sleep(0.02)
+    raise AssertionError(f"{n} episodes did not start within {timeout_s} s (exit status {proc.poll()})")

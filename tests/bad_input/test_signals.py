@@ -15,7 +15,7 @@ import time
 
 import pytest
 
-from bad_input_util import alive, children, cmdline, one_line, sweep_proc
+from bad_input_util import alive, children, cmdline, sweep_proc, wait_started
 from contingency import cli, interrupts
 from contingency.episode import TIMING_FIELDS
 from contingency.sweep.store import EpisodeStore
@@ -114,14 +114,9 @@ def test_a_sigkilled_sweep_leaves_no_worker_behind(tmp_path):
     proc = sweep_proc(tmp_path, tmp_path / "s.sqlite", delay=60.0)
     kids: list[int] = []
     try:
-        deadline = time.time() + 60
-        while time.time() < deadline and proc.poll() is None:
-            kids = children(proc.pid)
-            if len([k for k in kids if "resource_tracker" not in cmdline(k)]) >= 2:
-                break
-            time.sleep(0.1)
-        assert len([k for k in kids if "resource_tracker" not in cmdline(k)]) >= 2, "the workers did not start"
-        time.sleep(0.5)
+        wait_started(proc, tmp_path, 2)  # both workers inside their (60 s) episodes
+        kids = children(proc.pid)  # the workers and the resource tracker
+        assert len(kids) >= 3, [cmdline(k) for k in kids]
         proc.kill()  # SIGKILL: no handler runs in the main process
         proc.wait(10)
         t0 = time.time()
@@ -135,29 +130,3 @@ def test_a_sigkilled_sweep_leaves_no_worker_behind(tmp_path):
         for k in kids:  # orphans (if the test failed) belong to init now: end them by their ids
             if alive(k) and "multiprocessing" in cmdline(k):
                 os.kill(k, signal.SIGKILL)
-
-
-def test_sigterm_to_the_main_process_ends_it_and_its_workers(tmp_path):
-    proc = sweep_proc(tmp_path, tmp_path / "s.sqlite", delay=60.0)
-    try:
-        deadline = time.time() + 60
-        workers: list[int] = []
-        while time.time() < deadline and proc.poll() is None:
-            workers = [c for c in children(proc.pid) if "resource_tracker" not in cmdline(c)]
-            if len(workers) >= 2:
-                break
-            time.sleep(0.1)
-        assert len(workers) >= 2
-        time.sleep(0.5)
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=30)
-        assert proc.returncode == 130, err
-        assert one_line(err).startswith("interrupted; 0 episodes stored, run again to resume"), err
-        t0 = time.time()
-        while time.time() - t0 < 5.0 and any(alive(w) for w in workers):
-            time.sleep(0.05)
-        assert not any(alive(w) for w in workers)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()

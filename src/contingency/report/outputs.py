@@ -13,7 +13,7 @@ import tempfile
 from pathlib import Path
 from typing import Any, Mapping
 
-__all__ = ["check_output_dir", "check_output_file", "save_figure", "cli_error", "strict_json", "finite_or_none"]
+__all__ = ["check_output_dir", "check_output_file", "save_figure", "cli_error", "strict_json", "finite_or_none", "path_arg"]
 
 
 def _probe(folder: Path, flag: str, path: Path) -> None:
@@ -24,6 +24,16 @@ def _probe(folder: Path, flag: str, path: Path) -> None:
         os.unlink(name)
     except OSError as e:
         raise ValueError(f"{flag} {path}: cannot write into {folder} ({e.strerror or e})") from None
+
+
+def path_arg(text: str) -> Path:
+    """argparse ``type=`` of a path flag: an empty string is an error (``Path("")`` would silently
+    name the current folder)."""
+    import argparse
+
+    if not str(text).strip():
+        raise argparse.ArgumentTypeError("must name a path, got an empty string")
+    return Path(text)
 
 
 def finite_or_none(obj: Any) -> Any:

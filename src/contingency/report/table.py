@@ -20,7 +20,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from contingency.report.outputs import cli_error, strict_json
+from contingency.report.outputs import cli_error, path_arg, strict_json
 from contingency.report.plots import plot_efficiency_vs_safety
 from contingency.paper.values import PAPER_PLANNER_LABELS, paper_row
 from contingency.sweep.store import EpisodeStore, StoredEpisode, code_version
@@ -373,7 +373,7 @@ def add_table_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("table")
     g.add_argument("--json", action="store_true", help="print the table as one JSON object")
     g.add_argument("--from-store", action="store_true", help="do not run anything: rebuild from the store")
-    g.add_argument("--out", type=Path, default=None,
+    g.add_argument("--out", type=path_arg, default=None,
                    help="output folder (default results/driving_table or results/driving_table_quick)")
     g.add_argument("--scene", choices=("highway", "paper"), default="highway",
                    help="paper: Table I in the paper's own scene and protocol (experiments/paper_table.toml, "

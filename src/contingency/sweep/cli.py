@@ -7,7 +7,7 @@ import multiprocessing
 from pathlib import Path
 from typing import Callable, Sequence
 
-from contingency.report.outputs import check_output_dir
+from contingency.report.outputs import check_output_dir, path_arg
 from contingency.sweep.store import EpisodeStore, canonical_json
 from contingency.sweep.expand import check_sweep
 from contingency.sweep.run import SweepReport, run_sweep
@@ -24,7 +24,7 @@ MAX_WORKERS = 256
 def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments shared by ``contingency table`` and ``python -m contingency.sweep``."""
     g = parser.add_argument_group("sweep")
-    g.add_argument("--config", type=Path, default=None,
+    g.add_argument("--config", type=path_arg, default=None,
                    help="sweep spec (TOML); default experiments/driving_table[_quick].toml")
     g.add_argument("--quick", action="store_true", help="the small sweep (experiments/driving_table_quick.toml)")
     g.add_argument("--seeds", type=int, default=None, help="number of seeds per cell (overrides the config)")
@@ -36,7 +36,7 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
                    help="local worker processes (default: number of CPUs; 0 = inline)")
     g.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="run on this dask.distributed scheduler (e.g. tcp://host:8786) instead")
-    g.add_argument("--store", type=Path, default=None, help="episode store (sqlite); default OUT/episodes.sqlite")
+    g.add_argument("--store", type=path_arg, default=None, help="episode store (sqlite); default OUT/episodes.sqlite")
     g.add_argument("--retry-failed", action="store_true", help="re-run episodes stored as failures")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.add_argument("--max-episodes", type=int, default=None, metavar="N",
@@ -100,7 +100,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """``python -m contingency.sweep``: run or resume a sweep and print a one-line JSON summary."""
     parser = argparse.ArgumentParser(prog="python -m contingency.sweep", description=main.__doc__)
     add_sweep_arguments(parser)
-    parser.add_argument("--out", type=Path, default=None, help="folder of the default store")
+    parser.add_argument("--out", type=path_arg, default=None, help="folder of the default store")
     args = parser.parse_args(argv)
     try:
         _spec, store_path, report = sweep_command(args)

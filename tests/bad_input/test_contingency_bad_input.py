@@ -3,7 +3,8 @@ traceback, nothing written, and files we did not create never modified.
 
 One test (or parametrised test) per family: stores that are not episode stores, outputs that cannot
 be written, sweep episodes that are invalid, non-boolean booleans and unnamed-field messages, an
-unreachable scheduler, signals to the main process, and two sweeps on one store.
+unreachable scheduler, signals to the main process (waiting for the workers' episodes to start, not
+for a fixed time), and two sweeps on one store.
 """
 from __future__ import annotations
 
@@ -11,9 +12,7 @@ import hashlib
 import os
 import signal
 import sqlite3
-import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
@@ -23,6 +22,8 @@ from contingency import cli
 from contingency import sweep as sweep_mod
 from contingency.episode import EpisodeConfig
 from contingency.sweep.store import EpisodeStore, StoreError
+
+from bad_input_util import alive, one_line, sweep_proc, wait_started
 
 HERE = Path(__file__).resolve().parent
 FAKE_FN = "test_sweep:fake_episode"  # a deterministic episode function of the sweep tests (no simulator)
@@ -179,81 +180,19 @@ def test_unreachable_scheduler_fails_within_seconds(tmp_path, capsys):
 
 
 # ------------------------------------------------------------------------------------------- processes
-def _sweep_proc(tmp_path: Path, store: Path, delay: float) -> subprocess.Popen:
-    cfg = tmp_path / "slow.toml"
-    cfg.write_text(textwrap.dedent(f"""
-        name = "slow"
-        planners = ["safeguard-all", "max-ttl"]
-        drivers = ["noisily-rational"]
-        goals = ["straight"]
-        seeds = 4
-        [priors]
-        uniform = 0.5
-        [levels.robot_speed]
-        slow = 2.0
-        [episode]
-        delay_s = {delay}
-    """))
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(HERE), *sys.path])}
-    cmd = [sys.executable, "-m", "contingency.sweep", "--config", str(cfg), "--episode-fn", FAKE_FN,
-           "--no-progress", "--store", str(store), "--workers", "2"]
-    return subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
-
-
-def _children(pid: int) -> list[int]:
-    """Child process ids of ``pid`` (from /proc: field 4 of /proc/<child>/stat is the parent's id)."""
-    kids = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(") ", 1)[1].split()
-        except (OSError, IndexError):
-            continue
-        if int(fields[1]) == pid:
-            kids.append(int(stat.parent.name))
-    return kids
-
-
-def _cmdline(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_text(errors="replace")
-    except OSError:
-        return ""
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie (exited, not yet reaped by init) counts as gone
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().split(") ")[-1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_signal_to_the_main_process_ends_its_workers(tmp_path, sig):
-    proc = _sweep_proc(tmp_path, tmp_path / "s.sqlite", delay=30.0)
+    proc = sweep_proc(tmp_path, tmp_path / "s.sqlite", delay=30.0)
     try:
-        deadline = time.time() + 60
-        workers: list[int] = []
-        while time.time() < deadline and proc.poll() is None:
-            workers = [c for c in _children(proc.pid) if "resource_tracker" not in _cmdline(c)]
-            if len(workers) >= 2:
-                break
-            time.sleep(0.1)
-        assert len(workers) >= 2, "the pool's workers did not start"
-        time.sleep(1.0)  # the workers are now inside their (30 s) episodes
+        workers = wait_started(proc, tmp_path, 2)  # both workers are inside their (30 s) episodes
         proc.send_signal(sig)  # to the main process only, not its group
-        _, err = proc.communicate(timeout=20)
+        _, err = proc.communicate(timeout=30)
         assert proc.returncode == 130, err
-        assert "interrupted" in err and "Traceback" not in err, err
+        assert one_line(err) == "interrupted; 0 episodes stored, run again to resume", err
         deadline = time.time() + 10
-        while time.time() < deadline and any(_alive(w) for w in workers):
-            time.sleep(0.1)
-        assert not any(_alive(w) for w in workers), "workers outlived the sweep"
+        while time.time() < deadline and any(alive(w) for w in workers):
+            time.sleep(0.05)
+        assert not any(alive(w) for w in workers), "workers outlived the sweep"
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
@@ -262,13 +201,13 @@ def test_signal_to_the_main_process_ends_its_workers(tmp_path, sig):
 
 def test_two_sweeps_on_one_store_do_not_both_run(tmp_path):
     store = tmp_path / "s.sqlite"
-    first = _sweep_proc(tmp_path, store, delay=0.5)
+    first = sweep_proc(tmp_path, store, delay=0.5)
     try:
         deadline = time.time() + 60
         while time.time() < deadline and not (tmp_path / "s.sqlite.lock").exists():
             time.sleep(0.05)
         time.sleep(0.5)
-        second = _sweep_proc(tmp_path, store, delay=0.5)
+        second = sweep_proc(tmp_path, store, delay=0.5)
         _, err = second.communicate(timeout=60)
         assert second.returncode == 2
         _one_line_error(err, "in use by another sweep", str(store))
@@ -281,6 +220,6 @@ def test_two_sweeps_on_one_store_do_not_both_run(tmp_path):
                 os.killpg(p.pid, signal.SIGKILL)
                 p.wait()
     # the lock goes with its holder: a third sweep runs (and finds everything stored)
-    third = _sweep_proc(tmp_path, store, delay=0.5)
+    third = sweep_proc(tmp_path, store, delay=0.5)
     out, err = third.communicate(timeout=60)
     assert third.returncode == 0 and '"skipped":8' in out, err
