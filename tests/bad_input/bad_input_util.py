@@ -126,3 +126,30 @@ def wait_started(proc: subprocess.Popen, folder: Path, n: int, timeout_s: float 
             return pids
         time.sleep(0.02)
     raise AssertionError(f"{n} episodes did not start within {timeout_s} s (exit status {proc.poll()})")
+
+
+# ------------------------------------------------------------------------------------------ in process
+def run_main(main, argv, capsys) -> tuple[int, str, str]:
+    """Call a CLI ``main(argv)`` in this process: (exit status, stdout, stderr); argparse's SystemExit
+    counts as a return."""
+    try:
+        rc = main(list(argv))
+    except SystemExit as e:
+        rc = e.code if isinstance(e.code, int) else 1
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def assert_refused(rc: int, err: str, *needles: str, usage: bool = False, prefix: str = "error: ") -> None:
+    """Exit status 2, no traceback; our errors are one line starting ``prefix``; argparse errors
+    (``usage=True``) end in one ``...: error: ...`` line after the usage. Each needle is in that line."""
+    assert rc == 2, (rc, err)
+    assert "Traceback" not in err, err
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert lines, "no message"
+    if usage:
+        assert lines[0].startswith("usage:") and ": error: " in lines[-1], err
+    else:
+        assert len(lines) == 1 and lines[0].startswith(prefix), err
+    for n in needles:
+        assert n in lines[-1], (n, err)

@@ -13,7 +13,7 @@ import tempfile
 from pathlib import Path
 from typing import Any, Mapping
 
-__all__ = ["check_output_dir", "check_output_file", "save_figure", "cli_error", "strict_json", "finite_or_none", "path_arg"]
+__all__ = ["check_output_dir", "check_output_file", "save_figure", "cli_error", "strict_json", "finite_or_none", "path_arg", "check_creatable"]
 
 
 def _probe(folder: Path, flag: str, path: Path) -> None:
@@ -63,6 +63,23 @@ def check_output_dir(path: str | os.PathLike, flag: str = "--out") -> Path:
     except OSError as e:
         raise ValueError(f"{flag} {path}: cannot create this folder ({e.strerror or e})") from None
     _probe(path, flag, path)
+    return path
+
+
+def check_creatable(path: str | os.PathLike, flag: str) -> Path:
+    """Make sure the file ``path`` exists or can be created (its nearest existing folder is writable;
+    missing folders would be made); creates nothing. ValueError naming ``flag``."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{flag} {path}: is a folder, expected a file name")
+    if path.exists():
+        return path
+    folder = path.parent if str(path.parent) else Path(".")
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        raise ValueError(f"{flag} {path}: {folder} is not a folder")
+    _probe(folder, flag, path)
     return path
 
 

@@ -7,7 +7,7 @@ import multiprocessing
 from pathlib import Path
 from typing import Callable, Sequence
 
-from contingency.report.outputs import check_output_dir, path_arg
+from contingency.report.outputs import check_creatable, check_output_dir, path_arg
 from contingency.sweep.store import EpisodeStore, canonical_json
 from contingency.sweep.expand import check_sweep
 from contingency.sweep.run import SweepReport, run_sweep
@@ -83,6 +83,8 @@ def sweep_command(args: argparse.Namespace, default_out: Path | None = None,
     if store_path is not None and (Path(store_path).exists() or Path(store_path).is_symlink()):
         with EpisodeStore(store_path, read_only=True):
             pass  # an existing file must be an episode store before anything is created
+    elif store_path is not None:
+        check_creatable(store_path, "--store")  # before the output folder is made
     if store_path is None:
         out = getattr(args, "out", None) or default_out or Path("results") / spec.name
         check_output_dir(out, "--out")
