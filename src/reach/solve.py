@@ -399,8 +399,9 @@ class Solution:
         stored = {"strategy": sol.strategy, "dt": sol.dt, "tol": sol.tol, "mode": sol.mode, **sol.config}
         for k, v in wanted.items():
             if _canonical(stored.get(k)) != _canonical(v):
-                raise SolutionFileError(f"solution file {path_s}: stored {k} {_short(stored.get(k))} does not match "
-                                        f"the requested one {_short(v)}")
+                diff = "; ".join(_differences(json.loads(_canonical(stored.get(k))), json.loads(_canonical(v)), k))
+                raise SolutionFileError(f"solution file {path_s}: stored {k} does not match the requested one "
+                                        f"({diff})")
         return sol
 
 
@@ -415,6 +416,19 @@ def values_checksum(values: np.ndarray) -> str:
     h = hashlib.sha256(f"{v.dtype.str}{v.shape}".encode())
     h.update(v.tobytes())
     return h.hexdigest()
+
+
+def _differences(stored, wanted, path: str, limit: int = 4) -> list[str]:
+    """Where two JSON values differ: ``"path: stored X, requested Y"`` for (at most ``limit``) leaves."""
+    if isinstance(stored, dict) and isinstance(wanted, dict):
+        out: list[str] = []
+        for key in sorted(set(stored) | set(wanted), key=str):
+            if _canonical(stored.get(key)) != _canonical(wanted.get(key)):
+                out += _differences(stored.get(key), wanted.get(key), f"{path}.{key}", limit - len(out))
+            if len(out) >= limit:
+                break
+        return out[:limit]
+    return [f"{path}: stored {_short(stored, 80)}, requested {_short(wanted, 80)}"]
 
 
 def _short(obj, n: int = 160) -> str:

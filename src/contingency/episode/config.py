@@ -98,7 +98,11 @@ class EpisodeConfig:
         if self.goal not in goals:
             raise ValueError(f"goal must be one of {goals}, got {self.goal!r}")
         if self.belief0 is not None:
-            b0 = np.asarray(self.belief0, dtype=float).ravel()
+            try:
+                b0 = np.asarray(self.belief0, dtype=float).ravel()
+            except (TypeError, ValueError):
+                raise ValueError(f"belief0 must be {len(goals)} probabilities in (0, 1) summing to 1, "
+                                 f"got {self.belief0!r}") from None
             if b0.shape != (len(goals),) or not np.all(np.isfinite(b0) & (b0 > 0) & (b0 < 1)) \
                     or abs(b0.sum() - 1.0) > 1e-6:
                 raise ValueError(f"belief0 must be {len(goals)} probabilities in (0, 1) summing to 1, "

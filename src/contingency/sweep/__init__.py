@@ -28,13 +28,14 @@ from contingency.sweep.expand import (Episode, check_sweep, expand, prior_b_stra
 from contingency.sweep.run import SweepReport, run_sweep
 from contingency.sweep.runners import (DEFAULT_EPISODE_FN, DEFAULT_WARMUP_FN, EpisodeFn, execute_episode,
                                        import_modules, resolve_episode_fn, run_real_episode, warm_real_episode)
-from contingency.sweep.spec import GOALS, GOALS_3WAY, NA_PRIOR, SweepSpec, apply_overrides, default_config_path, load_spec
+from contingency.sweep.spec import GOALS, GOALS_3WAY, MAX_EPISODES, NA_PRIOR, SweepSpec, apply_overrides, default_config_path, load_spec
 
 __all__ = [
     "GOALS",
     "GOALS_3WAY",
     "prior_belief",
     "NA_PRIOR",
+    "MAX_EPISODES",
     "DEFAULT_EPISODE_FN",
     "SweepSpec",
     "Episode",

@@ -122,5 +122,8 @@ def execute_episode(fn: EpisodeFn | str, params: dict[str, Any],
     except BaseException as e:  # noqa: BLE001 - every episode failure is data, not a crash of the sweep
         if interrupts.is_interrupt(e):
             raise interrupts.Interrupted(interrupts.requested()) from None
-        err = f"{type(e).__name__}: {e}\n{traceback.format_exc(limit=8)}"
+        err = f"{type(e).__name__}: {e}"
+        if not isinstance(e, Exception):  # SystemExit & co. (a plug-in): name the planner of the episode
+            err += f" (raised while running planner {params.get('planner')!r})"
+        err += f"\n{traceback.format_exc(limit=8)}"
         return STATUS_FAILED, None, err, time.perf_counter() - t0

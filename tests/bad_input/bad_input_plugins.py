@@ -1,0 +1,47 @@
+"""Plug-in planners that misbehave (imported by sweeps through ``imports = ["bad_input_plugins"]``)."""
+from __future__ import annotations
+
+import sys
+
+from contingency.planners.base import Planner, PlannerDiagnostics, PlannerOutput
+from contingency.planners.registry import available_planners, register_planner
+
+
+class ExitPlanner(Planner):
+    """Calls ``sys.exit(3)`` from ``compute_plan``."""
+
+    def name(self) -> str:
+        return "bi-exit"
+
+    def compute_plan(self, inp):
+        sys.exit(3)
+
+
+class RaisePlanner(Planner):
+    """Raises a ``KeyError`` from ``compute_plan``."""
+
+    def name(self) -> str:
+        return "bi-raise"
+
+    def compute_plan(self, inp):
+        raise KeyError("no such lane")
+
+
+class CoastPlanner(Planner):
+    """Keeps its speed (a well-behaved plug-in)."""
+
+    def name(self) -> str:
+        return "bi-coast"
+
+    def compute_plan(self, inp):
+        return PlannerOutput(0.0, 0.0, None, PlannerDiagnostics())
+
+
+def _exit_factory():
+    sys.exit(4)
+
+
+for _name, _factory in [("bi-exit", ExitPlanner), ("bi-raise", RaisePlanner), ("bi-coast", CoastPlanner),
+                        ("bi-int", lambda: 42), ("bi-none", lambda: None), ("bi-exit-factory", _exit_factory)]:
+    if _name not in available_planners():
+        register_planner(_name, _factory)
