@@ -130,3 +130,55 @@ def test_a_sigkilled_sweep_leaves_no_worker_behind(tmp_path):
         for k in kids:  # orphans (if the test failed) belong to init now: end them by their ids
             if alive(k) and "multiprocessing" in cmdline(k):
                 os.kill(k, signal.SIGKILL)
+
+
+def test_a_dask_sweep_interrupted_stores_only_finished_episodes(tmp_path):
+    import distributed
+
+    from bad_input_util import FAKE_FN
+
+    spec = SweepSpec.from_dict({"name": "dask-intr", "planners": ["a", "b"], "drivers": ["d"], "goals": ["left"],
+                                "priors": {"uniform": 0.5}, "seeds": 6, "episode": {"delay_s": 0.3}})
+    with EpisodeStore(tmp_path / "ref.sqlite") as st:
+        run_sweep(spec, st, workers=0, episode_fn=FAKE_FN, progress=False)
+        ref = _snapshot(st)
+    fired = []
+
+    def record(*a, real=EpisodeStore.put, **kw):
+        real(*a, **kw)
+        if not fired:  # Ctrl-C to the main process after the first stored episode
+            fired.append(1)
+            threading.Timer(0.05, os.kill, (os.getpid(), signal.SIGINT)).start()
+
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None,
+                                  silence_logs=40) as cluster:
+        with EpisodeStore(tmp_path / "s.sqlite") as st:
+            st.put = record.__get__(st)
+            with pytest.raises(SweepInterrupted) as e:
+                run_sweep(spec, st, scheduler=cluster.scheduler_address, episode_fn=FAKE_FN, progress=False)
+            partial = _snapshot(st)
+    assert e.value.stored == len(partial) and 1 <= len(partial) < len(ref)
+    assert all(p in ref for p in partial)
+
+
+def test_a_cold_reach_ttl_interrupted_is_one_line_and_leaves_no_partial_cache(tmp_path, monkeypatch, capsys):
+    from reach.cli import main as reach_main
+    from reach.scenarios import intersection
+
+    monkeypatch.setenv("REACH_CACHE_DIR", str(tmp_path / "cache"))
+    real = intersection.IntersectionModel.solve
+
+    def solve(self, *a, **k):  # Ctrl-C while the (cold) analysis runs
+        threading.Timer(0.01, os.kill, (os.getpid(), signal.SIGINT)).start()
+        sol = real(self, *a, **k)
+        time.sleep(1.0)  # the signal lands here at the latest
+        return sol
+
+    monkeypatch.setattr(intersection.IntersectionModel, "solve", solve)
+    monkeypatch.setattr(intersection, "preset_config", lambda preset, _real=intersection.preset_config, **kw:
+                        _real(preset, **{"n_xy": (12, 12), "n_heading": 8, "steps": 6, **kw}))
+    rc = reach_main(["ttl", "intersection", "--prior", "0.5"])
+    out, err = capsys.readouterr()
+    assert rc == 130 and out == ""
+    assert err.strip() == "reach: interrupted; nothing partial was cached, run again to resume", err
+    assert not list((tmp_path / "cache").glob("*.tmp"))
