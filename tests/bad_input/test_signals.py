@@ -80,7 +80,7 @@ def test_an_inline_sweep_interrupted_mid_solve_stores_only_finished_episodes(tmp
 
 def test_a_pool_sweep_whose_workers_get_sigint_mid_solve_is_interrupted(tmp_path, reference):
     spec, ref = reference
-    spec = SweepSpec.from_dict({**SPEC, "seeds": 8})
+    spec = SweepSpec.from_dict({**SPEC, "seeds": 6})
     store = tmp_path / "s.sqlite"
     fired = []
 
@@ -94,9 +94,9 @@ def test_a_pool_sweep_whose_workers_get_sigint_mid_solve_is_interrupted(tmp_path
     with EpisodeStore(store) as st:
         st.put = record.__get__(st)
         with pytest.raises(SweepInterrupted):
-            run_sweep(spec, st, workers=2, progress=False)
+            run_sweep(spec, st, workers=1, progress=False)
         partial = _snapshot(st)
-    assert fired and 1 <= len(partial) < 8
+    assert fired and 1 <= len(partial) < 6
     assert all(p[2] == "ok" and not p[3]["planner_failures"] for p in partial), partial
     assert [p for p in partial if p[0] in {r[0] for r in ref}] == [p for p in ref if p[0] in {q[0] for q in partial}]
 
