@@ -122,17 +122,28 @@ class CompactSolution:
             arrays["arrival"] = self.arrival
         if self.probe_points is not None:
             arrays.update(probe_points=self.probe_points, probe_ttl_steps=self.probe_ttl_steps)
+        from .solve import sealed_meta
+
+        data = {k: v for k, v in arrays.items() if k != "meta"}
+        arrays["meta"] = np.array(json.dumps(sealed_meta(meta, data)))
         with open(path, "wb") as fh:
             np.savez(fh, **arrays)
 
     @classmethod
     def load(cls, path, system: Optional[JointSystem] = None, query: Optional[Query] = None) -> "CompactSolution":
-        with np.load(path, allow_pickle=False) as d:
-            meta = json.loads(str(d["meta"]))
-            hit = d["hit"]
-            pp = d["probe_points"] if "probe_points" in d else None
-            pt = d["probe_ttl_steps"] if "probe_ttl_steps" in d else None
-            arr = d["arrival"] if "arrival" in d else None
+        """Load a saved solution; :class:`reach.solve.SolutionFileError` if it is damaged (configuration
+        hash, array checksums) or was computed for another ``query``."""
+        from .solve import SolutionFileError, check_sealed
+
+        try:
+            with np.load(path, allow_pickle=False) as d:
+                meta = json.loads(str(d["meta"]))
+                data = {k: d[k] for k in d.files if k != "meta"}
+        except Exception as e:  # noqa: BLE001 - truncated, empty, not an npz
+            raise SolutionFileError(f"solution file {path}: damaged ({type(e).__name__}: {e})") from None
+        check_sealed(str(path), meta, data, query)
+        hit, arr = data["hit"], data.get("arrival")
+        pp, pt = data.get("probe_points"), data.get("probe_ttl_steps")
         pq = "arrival" if meta["config"].get("scheme") == "arrival" else "corner-max"
         return cls(Grid.from_dict(meta["grid"]), hit, int(meta["steps"]), float(meta["dt"]), meta["strategy"],
                    float(meta["tol"]), SolveStats(**meta["stats"]), meta["config"], arr, pq, pp, pt,

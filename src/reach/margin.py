@@ -206,14 +206,25 @@ class MarginSolution:
         meta = {"axes": [a.to_dict() for a in self.axes], "sign": self.sign, "dt": self.dt,
                 "strategy": self.strategy, "tol": self.tol, "corner_min": self.corner_min,
                 "stats": self.stats.to_dict(), "config": self.config}
+        from .solve import sealed_meta
+
+        meta = sealed_meta(meta, {"values": self.values})
         with open(path, "wb") as fh:
             np.savez(fh, values=self.values, meta=np.array(json.dumps(meta)))
 
     @classmethod
     def load(cls, path, system: Optional[JointSystem] = None, query: Optional[Query] = None) -> "MarginSolution":
-        with np.load(path, allow_pickle=False) as data:
-            meta = json.loads(str(data["meta"]))
-            values = data["values"]
+        """Load a saved solution; :class:`reach.solve.SolutionFileError` if it is damaged (configuration
+        hash, array checksum) or was computed for another ``query``."""
+        from .solve import SolutionFileError, check_sealed
+
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                meta = json.loads(str(data["meta"]))
+                values = data["values"]
+        except Exception as e:  # noqa: BLE001 - truncated, empty, not an npz
+            raise SolutionFileError(f"solution file {path}: damaged ({type(e).__name__}: {e})") from None
+        check_sealed(str(path), meta, {"values": values}, query)
         return cls(tuple(Axis(**a) for a in meta["axes"]), values, int(meta["sign"]), float(meta["dt"]),
                    meta["strategy"], float(meta["tol"]), bool(meta["corner_min"]), SolveStats(**meta["stats"]),
                    meta["config"], system, query)

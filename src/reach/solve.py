@@ -410,6 +410,34 @@ class SolutionFileError(ValueError):
     for another configuration than the one requested."""
 
 
+def sealed_meta(meta: dict, arrays: dict) -> dict:
+    """``meta`` (JSON data) with ``config_hash`` (SHA-256 of everything but the timing stats) and
+    ``array_sha256`` (one :func:`values_checksum` per array), for :func:`check_sealed`."""
+    meta = json.loads(json.dumps(meta))
+    meta["config_hash"] = hashlib.sha256(_canonical({k: v for k, v in meta.items() if k != "stats"}).encode()).hexdigest()
+    meta["array_sha256"] = {k: values_checksum(v) for k, v in arrays.items()}
+    return meta
+
+
+def check_sealed(path_s: str, meta: dict, arrays: dict, query: Optional[Query] = None) -> None:
+    """SolutionFileError unless ``meta`` (from :func:`sealed_meta`) matches its own hash, every array
+    its checksum, and ``query`` (if given) the stored ``config["query"]``."""
+    stored_hash, sums = meta.get("config_hash"), meta.get("array_sha256")
+    if stored_hash is None or sums is None:
+        raise SolutionFileError(f"solution file {path_s}: has no configuration hash or checksums (older format)")
+    body = {k: v for k, v in meta.items() if k not in ("stats", "config_hash", "array_sha256")}
+    if hashlib.sha256(_canonical(body).encode()).hexdigest() != stored_hash:
+        raise SolutionFileError(f"solution file {path_s}: damaged (its configuration does not match its hash)")
+    if set(sums) != set(arrays) or any(values_checksum(arrays[k]) != sums[k] for k in arrays):
+        raise SolutionFileError(f"solution file {path_s}: damaged (its arrays do not match their checksums)")
+    if query is not None:
+        stored = meta.get("config", {}).get("query")
+        if _canonical(stored) != _canonical(query.describe()):
+            diff = "; ".join(_differences(json.loads(_canonical(stored)), json.loads(_canonical(query.describe())),
+                                          "query"))
+            raise SolutionFileError(f"solution file {path_s}: stored query does not match the requested one ({diff})")
+
+
 def values_checksum(values: np.ndarray) -> str:
     """SHA-256 (hex) of a value array's dtype, shape and bytes (C order)."""
     v = np.ascontiguousarray(values)

@@ -535,3 +535,41 @@ def test_gym_env_step_before_reset(env):
 
     with pytest.raises(RuntimeError, match=r"reset\(\) must be called before step\(\)"):
         IntersectionEnv(model=env.model).step([0.0, 0.0])
+
+
+# --------------------------------------------------------------------------------------- margin files
+def _margin(tmp_path):
+    system, grid = chain_system()
+    q = reach.Query(reach.BeliefTarget(0, 0.85), reach.LikelyControls(0, 0.3), "max")
+    path = tmp_path / "margin.npz"
+    reach.solve_margin(system, grid.state_axes, q, 5).save(path)
+    return path, q, reach.Query(reach.BeliefTarget(0, 0.9), reach.LikelyControls(0, 0.3), "max")
+
+
+@pytest.mark.parametrize("damage", ["edited array", "another query", "truncated", "no checksums"])
+def test_margin_files_that_do_not_answer_are_refused(tmp_path, damage):
+    """(The same checks of the three-goal first-hit files: tests/reach/test_compact.py.)"""
+    path, q, other = _margin(tmp_path)
+    reach.MarginSolution.load(path, query=q)  # the honest file loads
+    ask = q
+    if damage in ("edited array", "no checksums"):
+        with np.load(path) as d:
+            arrays = {k: d[k].copy() for k in d.files}
+        if damage == "edited array":
+            arrays["values"].flat[0] += 1
+            needle = "arrays do not match their checksums"
+        else:
+            meta = json.loads(str(arrays["meta"]))
+            meta.pop("array_sha256")
+            arrays["meta"] = np.array(json.dumps(meta))
+            needle = "older format"
+        with open(path, "wb") as fh:
+            np.savez(fh, **arrays)
+    elif damage == "another query":
+        ask, needle = other, "stored query does not match the requested one (query.target.confidence: stored 0.85"
+    else:
+        path.write_bytes(path.read_bytes()[:300])
+        needle = "damaged"
+    with pytest.raises(SolutionFileError) as e:
+        reach.MarginSolution.load(path, query=ask)
+    assert needle in str(e.value) and str(path) in str(e.value)

@@ -140,3 +140,35 @@ def test_arrival_scheme_bad_input():
         solve_compact(system, grid, q, 5, scheme="arrival", extra_steps=-1)
     with pytest.raises(ValueError, match="probes"):
         solve_compact(system, grid, q, 5, scheme="arrival", probes=grid.points()[:3])
+
+
+def test_a_saved_first_hit_map_that_does_not_answer_is_refused(tmp_path):
+    """Configuration hash, array checksums and the query are checked on load (a wrong file never answers)."""
+    import json
+
+    from reach.solve import SolutionFileError
+
+    system, grid = _three()
+    q = reach.Query(reach.BeliefTarget(0, 0.8), reach.AllControls(), "min")
+    path = tmp_path / "c.npz"
+    solve_compact(system, grid, q, 4).save(path)
+    reach.compact.CompactSolution.load(path, query=q)  # the honest file loads
+    with pytest.raises(SolutionFileError, match=r"stored query does not match the requested one \(query.target.hypothesis"):
+        reach.compact.CompactSolution.load(path, query=reach.Query(reach.BeliefTarget(1, 0.8), reach.AllControls(), "min"))
+    with np.load(path) as d:
+        arrays = {k: d[k].copy() for k in d.files}
+    arrays["hit"].flat[0] ^= 1
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+    with pytest.raises(SolutionFileError, match="arrays do not match their checksums"):
+        reach.compact.CompactSolution.load(path, query=q)
+    meta = json.loads(str(arrays["meta"]))
+    meta["steps"] = 5
+    arrays["meta"] = np.array(json.dumps(meta))
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+    with pytest.raises(SolutionFileError, match="configuration does not match its hash"):
+        reach.compact.CompactSolution.load(path)
+    path.write_bytes(b"")
+    with pytest.raises(SolutionFileError, match="damaged"):
+        reach.compact.CompactSolution.load(path)

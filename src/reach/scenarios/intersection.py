@@ -546,7 +546,8 @@ def solve_margin_model(model: IntersectionModel, goal: int, strategy: str = "max
     if cache and path.exists():
         try:
             return MarginSolution.load(path, system=model.system, query=q)
-        except Exception:  # a corrupt cache entry is recomputed
+        except Exception as e:  # noqa: BLE001 - a damaged or swapped cache entry is recomputed
+            warnings.warn(f"cache entry {path} does not answer ({e}); recomputing it", stacklevel=2)
             path.unlink(missing_ok=True)
     sol = solve_margin(model.system, model.human.axes, q, c.steps, tol=c.tol,
                        config={"intersection": c.to_dict(), "goal": goal, "threshold": threshold})

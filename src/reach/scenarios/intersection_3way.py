@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import warnings
 from pathlib import Path
 from typing import Sequence
 
@@ -73,7 +74,8 @@ def compact_solve(model, goal: int, strategy: str = "max", threshold: float = 0.
     if cache and path.exists():
         try:
             return CompactSolution.load(path, system=model.system, query=q)
-        except Exception:  # a corrupt cache entry is recomputed
+        except Exception as e:  # noqa: BLE001 - a damaged or swapped cache entry is recomputed
+            warnings.warn(f"cache entry {path} does not answer ({e}); recomputing it", stacklevel=2)
             path.unlink(missing_ok=True)
     sol = solve_compact(model.system, model.grid, q, c.steps, tol=c.tol, progress=progress, scheme=SCHEMES[c.solver],
                         config={"intersection": c.to_dict(), "goal": goal, "threshold": threshold,
