@@ -107,8 +107,8 @@ def running() -> Iterator[None]:
 @contextmanager
 def handling(signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)) -> Iterator[None]:
     """Within the block (main thread only; elsewhere a no-op): ``signals`` set the flag and raise
-    :class:`Interrupted`; the flag is cleared on entry, the previous handlers and ``sys.stderr`` are
-    restored on exit."""
+    :class:`Interrupted`; the flag is cleared on entry and on exit (no stale interrupt outlives the
+    run), the previous handlers and ``sys.stderr`` are restored on exit."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -120,6 +120,7 @@ def handling(signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)) -> Iter
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        clear()
         if isinstance(sys.stderr, _DropCasadiInterruptWarnings):
             sys.stderr.flush()
             sys.stderr = stderr

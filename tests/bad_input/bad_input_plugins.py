@@ -37,11 +37,22 @@ class CoastPlanner(Planner):
         return PlannerOutput(0.0, 0.0, None, PlannerDiagnostics())
 
 
+class StoppedPlanner(Planner):
+    """Reports Ipopt's ``User_Requested_Stop`` (what a solve stopped by a swallowed interrupt returns)."""
+
+    def name(self) -> str:
+        return "bi-stopped"
+
+    def compute_plan(self, inp):
+        return PlannerOutput(0.0, 0.0, None, PlannerDiagnostics(status="User_Requested_Stop", success=False,
+                                                                fallback="brake"))
+
+
 def _exit_factory():
     sys.exit(4)
 
 
-for _name, _factory in [("bi-exit", ExitPlanner), ("bi-raise", RaisePlanner), ("bi-coast", CoastPlanner),
+for _name, _factory in [("bi-exit", ExitPlanner), ("bi-raise", RaisePlanner), ("bi-coast", CoastPlanner), ("bi-stopped", StoppedPlanner),
                         ("bi-int", lambda: 42), ("bi-none", lambda: None), ("bi-exit-factory", _exit_factory)]:
     if _name not in available_planners():
         register_planner(_name, _factory)

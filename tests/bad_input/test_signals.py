@@ -71,7 +71,7 @@ def test_an_inline_sweep_interrupted_mid_solve_stores_only_finished_episodes(tmp
     assert str(e.value) == f"interrupted; {len(partial)} episodes stored, run again to resume"
     assert 1 <= len(partial) < 3 and all(p in ref for p in partial), partial  # never a planner failure
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
-    assert interrupts.requested() is not None
+    assert interrupts.requested() is None  # no stale interrupt outlives the run
     monkeypatch.undo()
     with EpisodeStore(store) as st:
         report = run_sweep(spec, st, workers=0, progress=False)
@@ -182,3 +182,38 @@ def test_a_cold_reach_ttl_interrupted_is_one_line_and_leaves_no_partial_cache(tm
     assert rc == 130 and out == ""
     assert err.strip() == "reach: interrupted; nothing partial was cached, run again to resume", err
     assert not list((tmp_path / "cache").glob("*.tmp"))
+
+
+def test_interrupts_in_disguise_are_recognised():
+    try:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as ki:
+            raise SystemError("<built-in function _function_buffer_eval> returned a result with an exception set") from ki
+    except SystemError as e:
+        assert interrupts.is_interrupt(e)
+    assert interrupts.is_interrupt(status="User_Requested_Stop")
+    assert not interrupts.is_interrupt(ValueError("x")) and not interrupts.is_interrupt(status="Solve_Succeeded")
+    interrupts.note(signal.SIGTERM)
+    try:
+        assert interrupts.is_interrupt(RuntimeError("anything")) and interrupts.requested() == signal.SIGTERM
+        with pytest.raises(interrupts.Interrupted):
+            interrupts.check()
+    finally:
+        interrupts.clear()
+        import sys
+
+        if isinstance(sys.stderr, interrupts._DropCasadiInterruptWarnings):
+            sys.stderr = sys.stderr._stream
+
+
+def test_a_solve_stopped_by_the_user_is_an_interrupt_not_a_fallback(tmp_path):
+    import bad_input_plugins  # noqa: F401
+
+    spec = SweepSpec.from_dict({"name": "stopped", "planners": ["bi-stopped"], "prior_independent": ["bi-stopped"],
+                                "drivers": ["noisily-rational"], "goals": ["left"], "imports": ["bad_input_plugins"],
+                                "episode": {"duration_s": 0.4}})
+    with EpisodeStore(tmp_path / "s.sqlite") as st:
+        with pytest.raises(SweepInterrupted) as e:
+            run_sweep(spec, st, workers=0, progress=False)
+        assert len(st) == 0 and e.value.stored == 0
