@@ -174,6 +174,9 @@ def _run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("interrupted; the episode was not finished and nothing was recorded", file=sys.stderr)
         return interrupts.INTERRUPT_EXIT
+    except SystemExit as exc:  # a plug-in's sys.exit() while the planner was built: a failed episode
+        print(f"error: the episode failed: planner {args.planner!r} raised SystemExit({exc.code})", file=sys.stderr)
+        return 1
     except (ValueError, OSError) as exc:
         return cli_error(exc)
     except ImportError as exc:

@@ -573,3 +573,12 @@ def test_margin_files_that_do_not_answer_are_refused(tmp_path, damage):
     with pytest.raises(SolutionFileError) as e:
         reach.MarginSolution.load(path, query=ask)
     assert needle in str(e.value) and str(path) in str(e.value)
+
+
+def test_contingency_run_of_a_plugin_factory_calling_sys_exit_is_one_line(capsys):
+    import bad_input_plugins  # noqa: F401
+
+    rc, out, err = run_main(cli.main, ["run", "--planner", "bi-exit-factory", "--goal", "left", "--prior", "0.5",
+                                       "--driver", "noisily-rational", "--seed", "0", "--duration", "0.4"], capsys)
+    assert rc == 1 and out == ""
+    assert err.strip() == "error: the episode failed: planner 'bi-exit-factory' raised SystemExit(4)", err
