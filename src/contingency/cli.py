@@ -12,7 +12,6 @@ Bad input prints ``error: ...`` (naming the valid choices) and exits with status
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from typing import Sequence
 
