@@ -226,15 +226,30 @@ def _run(args: argparse.Namespace) -> int:
                             seed=args.seed, robot_speed=args.robot_speed, human_speed=args.human_speed,
                             duration_s=args.duration, execution=args.execution, scene=args.scene,
                             goals=goals, belief0=belief0)
+        from contingency.episode.setup import check_planner
+
+        check_planner(cfg)
         if args.video is not None:
             from contingency.report.outputs import check_output_file
 
+            if not str(args.video).lower().endswith(".gif"):
+                raise ValueError(f"--video {args.video}: the file name must end in .gif (an animated GIF)")
             check_output_file(args.video, "--video")
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    from contingency import interrupts
+
     try:
-        rec = run_episode(cfg, video=args.video)
+        with interrupts.handling():
+            rec = run_episode(cfg, video=args.video)
+            interrupts.check()
+    except KeyboardInterrupt:
+        print("interrupted; the episode was not finished and nothing was recorded", file=sys.stderr)
+        return interrupts.INTERRUPT_EXIT
+    except SystemExit as exc:  # a plug-in's sys.exit() while the planner was built: a failed episode
+        print(f"error: the episode failed: planner {args.planner!r} raised SystemExit({exc.code})", file=sys.stderr)
+        return 1
     except (ValueError, OSError) as exc:
         return cli_error(exc)
     except ImportError as exc:
@@ -242,7 +257,9 @@ def _run(args: argparse.Namespace) -> int:
         return 1
     d = rec.to_dict(traces=args.traces)
     if args.json:
-        print(json.dumps(d, allow_nan=False))
+        from contingency.report.outputs import strict_json
+
+        print(strict_json(d))
     else:
         _print_text(d)
         if args.video:

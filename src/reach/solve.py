@@ -343,6 +343,7 @@ class Solution:
                 "tol": self.tol, "stats": self.stats.to_dict(), "config": self.config}
         meta = json.loads(json.dumps(meta))
         meta["config_hash"] = solution_config_hash(meta)
+        meta["values_sha256"] = values_checksum(self.values)
         with open(path, "wb") as fh:
             np.savez(fh, values=self.values, meta=np.array(json.dumps(meta)))
 
@@ -353,10 +354,12 @@ class Solution:
 
         Checked: the file is a readable ``.npz`` with ``values`` and ``meta``; the stored configuration
         hash matches the stored configuration; ``values`` is a finite float array of shape
-        ``(steps + 1, grid.states)``; and every entry of ``expect`` equals the stored one (keys
+        ``(steps + 1, grid.states)`` matching its stored SHA-256 checksum (``meta["values_sha256"]``:
+        values overwritten with the meta intact are refused); ``query`` (if given) describes the same
+        question as the stored one; and every entry of ``expect`` equals the stored one (keys
         ``strategy``, ``dt``, ``tol``, ``mode``, or any key of the solution's ``config``, e.g.
-        ``{"user": ..., "steps": 20}``), compared as canonical JSON. A swapped or damaged file never
-        answers.
+        ``{"user": ..., "steps": 20}``), compared as canonical JSON; a mismatch names both. A swapped
+        or damaged file never answers.
         """
         path_s = str(path)
         if Path(path_s).is_dir():
@@ -386,17 +389,79 @@ class Solution:
                                     f"({'steps' if steps is None else int(steps)} + 1, {grid.states})")
         if values.dtype.kind != "f" or not np.all(np.isfinite(values)):
             raise SolutionFileError(f"solution file {path_s}: values are not all finite numbers")
-        if expect:
-            stored = {"strategy": sol.strategy, "dt": sol.dt, "tol": sol.tol, "mode": sol.mode, **sol.config}
-            for k, v in expect.items():
-                if _canonical(stored.get(k)) != _canonical(v):
-                    raise SolutionFileError(f"solution file {path_s}: stored {k} does not match the requested one")
+        if meta.get("values_sha256") is None:
+            raise SolutionFileError(f"solution file {path_s}: has no checksum of its values (older format)")
+        if values_checksum(values) != meta["values_sha256"]:
+            raise SolutionFileError(f"solution file {path_s}: damaged (its values do not match their checksum)")
+        wanted = dict(expect or {})
+        if query is not None:
+            wanted["query"] = query.describe()
+        stored = {"strategy": sol.strategy, "dt": sol.dt, "tol": sol.tol, "mode": sol.mode, **sol.config}
+        for k, v in wanted.items():
+            if _canonical(stored.get(k)) != _canonical(v):
+                diff = "; ".join(_differences(json.loads(_canonical(stored.get(k))), json.loads(_canonical(v)), k))
+                raise SolutionFileError(f"solution file {path_s}: stored {k} does not match the requested one "
+                                        f"({diff})")
         return sol
 
 
 class SolutionFileError(ValueError):
     """A saved solution is damaged (truncated, empty, no meta, a directory in its place) or was computed
     for another configuration than the one requested."""
+
+
+def sealed_meta(meta: dict, arrays: dict) -> dict:
+    """``meta`` (JSON data) with ``config_hash`` (SHA-256 of everything but the timing stats) and
+    ``array_sha256`` (one :func:`values_checksum` per array), for :func:`check_sealed`."""
+    meta = json.loads(json.dumps(meta))
+    meta["config_hash"] = hashlib.sha256(_canonical({k: v for k, v in meta.items() if k != "stats"}).encode()).hexdigest()
+    meta["array_sha256"] = {k: values_checksum(v) for k, v in arrays.items()}
+    return meta
+
+
+def check_sealed(path_s: str, meta: dict, arrays: dict, query: Optional[Query] = None) -> None:
+    """SolutionFileError unless ``meta`` (from :func:`sealed_meta`) matches its own hash, every array
+    its checksum, and ``query`` (if given) the stored ``config["query"]``."""
+    stored_hash, sums = meta.get("config_hash"), meta.get("array_sha256")
+    if stored_hash is None or sums is None:
+        raise SolutionFileError(f"solution file {path_s}: has no configuration hash or checksums (older format)")
+    body = {k: v for k, v in meta.items() if k not in ("stats", "config_hash", "array_sha256")}
+    if hashlib.sha256(_canonical(body).encode()).hexdigest() != stored_hash:
+        raise SolutionFileError(f"solution file {path_s}: damaged (its configuration does not match its hash)")
+    if set(sums) != set(arrays) or any(values_checksum(arrays[k]) != sums[k] for k in arrays):
+        raise SolutionFileError(f"solution file {path_s}: damaged (its arrays do not match their checksums)")
+    if query is not None:
+        stored = meta.get("config", {}).get("query")
+        if _canonical(stored) != _canonical(query.describe()):
+            diff = "; ".join(_differences(json.loads(_canonical(stored)), json.loads(_canonical(query.describe())),
+                                          "query"))
+            raise SolutionFileError(f"solution file {path_s}: stored query does not match the requested one ({diff})")
+
+
+def values_checksum(values: np.ndarray) -> str:
+    """SHA-256 (hex) of a value array's dtype, shape and bytes (C order)."""
+    v = np.ascontiguousarray(values)
+    h = hashlib.sha256(f"{v.dtype.str}{v.shape}".encode())
+    h.update(v.tobytes())
+    return h.hexdigest()
+
+
+def _differences(stored, wanted, path: str, limit: int = 4) -> list[str]:
+    """Where two JSON values differ: ``"path: stored X, requested Y"`` for (at most ``limit``) leaves."""
+    if isinstance(stored, dict) and isinstance(wanted, dict):
+        out: list[str] = []
+        for key in sorted(set(stored) | set(wanted), key=str):
+            if _canonical(stored.get(key)) != _canonical(wanted.get(key)):
+                out += _differences(stored.get(key), wanted.get(key), f"{path}.{key}", limit - len(out))
+            if len(out) >= limit:
+                break
+        return out[:limit]
+    return [f"{path}: stored {_short(stored, 80)}, requested {_short(wanted, 80)}"]
+
+
+def _short(obj, n: int = 160) -> str:
+    text = _canonical(obj)
+    return text if len(text) <= n else text[: n - 3] + "..."
 
 
 def _canonical(obj) -> str:

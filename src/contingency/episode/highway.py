@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from contingency import interrupts
 from contingency.drivers.model import DriverContext
 from contingency.drivers.registry import make_driver
 from contingency.episode.config import TTL_PLANNERS, EpisodeConfig
@@ -28,6 +29,11 @@ from contingency.sim.animation import write_gif
 from contingency.sim.world import IntersectionWorld, WorldConfig, model_step_fn
 
 __all__ = ["run_highway_episode", "warm_highway_episode", "Controller", "Trace"]
+
+
+def _status(out) -> str | None:
+    """The solver status of a planner output (None if there is none)."""
+    return getattr(getattr(out, "diagnostics", None), "status", None)
 
 
 def episode_model(cfg: EpisodeConfig) -> HumanModel:
@@ -49,7 +55,7 @@ class Controller:
     def __init__(self, planner: Planner, cfg: EpisodeConfig, period: int, dt: float, names: tuple,
                  a_min: float) -> None:
         self.planner, self.period, self.dt, self.names, self.a_min = planner, period, dt, names, a_min
-        self.commit = cfg.execution == "commit"
+        self.commit, self.planner_name = cfg.execution == "commit", cfg.planner
         self.a_cmd, self.d_cmd, self.braking = 0.0, 0.0, False
         self.tree = None  # commit: (shared controls (k_b, 2), {hypothesis: branch controls (n, 2)})
         self.chosen, self.b_branch, self.t_branch = None, None, None
@@ -68,7 +74,7 @@ class Controller:
         """Call the planner if step ``k`` starts a control period (commit: only at k = 0); the plan or None."""
         if k % self.period or (self.commit and k):
             return None
-        self.braking, recorded, plan = False, False, None
+        self.braking, recorded, plan, out = False, False, None, None
         rs = world.robot_state
         try:
             inp = PlannerInput(time_s=world.time_s, robot_state=np.concatenate([rs[:3], [max(rs[3], 0.0)]]),
@@ -92,12 +98,19 @@ class Controller:
                     self.braking = True
                 else:
                     self.tree = commit_tree(plan, self.period * self.dt, self.names)
-        except Exception as exc:  # noqa: BLE001 - any planner failure: record it, brake, go on
-            self.failures.append({"time_s": world.time_s, "error": f"{type(exc).__name__}: {exc}"})
+        except BaseException as exc:  # noqa: BLE001 - any planner failure: record it, brake, go on
+            if interrupts.is_interrupt(exc):  # SIGINT/SIGTERM, also as CasADi's SystemError: not a failure
+                raise interrupts.Interrupted(interrupts.requested()) from None
+            msg = f"{type(exc).__name__}: {exc}"
+            if not isinstance(exc, Exception):  # SystemExit & co. of a plug-in planner
+                msg = f"{type(exc).__name__}: planner {self.planner_name!r} raised {type(exc).__name__}({exc})"
+            self.failures.append({"time_s": world.time_s, "error": msg})
             self.fallback_kinds["brake"] = self.fallback_kinds.get("brake", 0) + 1
             if not recorded:
                 self.branch_times.append(None)
             self.braking = True
+        if interrupts.requested() is not None or interrupts.is_interrupt(status=_status(out)):
+            raise interrupts.Interrupted(interrupts.requested())  # a solve stopped by an interrupt
         return plan
 
     def act(self, k: int, rs: np.ndarray, b: np.ndarray, time_s: float) -> tuple[float, float]:

@@ -6,12 +6,15 @@ sweep runs, instead of an ``OSError`` traceback after it.
 """
 from __future__ import annotations
 
+import json
+import math
 import os
 import tempfile
 from pathlib import Path
 import sys
+from typing import Any, Mapping
 
-__all__ = ["check_output_dir", "check_output_file", "save_figure", "cli_error"]
+__all__ = ["check_output_dir", "check_output_file", "save_figure", "cli_error", "strict_json", "finite_or_none", "path_arg", "check_creatable"]
 
 
 def _probe(folder: Path, flag: str, path: Path) -> None:
@@ -24,6 +27,33 @@ def _probe(folder: Path, flag: str, path: Path) -> None:
         raise ValueError(f"{flag} {path}: cannot write into {folder} ({e.strerror or e})") from None
 
 
+def path_arg(text: str) -> Path:
+    """argparse ``type=`` of a path flag: an empty string is an error (``Path("")`` would silently
+    name the current folder)."""
+    import argparse
+
+    if not str(text).strip():
+        raise argparse.ArgumentTypeError("must name a path, got an empty string")
+    return Path(text)
+
+
+def finite_or_none(obj: Any) -> Any:
+    """``obj`` (nested dicts/lists of JSON data) with every NaN and infinity replaced by None."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Mapping):
+        return {k: finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_or_none(v) for v in obj]
+    return obj
+
+
+def strict_json(obj: Any, **kw: Any) -> str:
+    """Strict JSON (RFC 8259) of ``obj``: NaN and infinities (a stored record may hold one) are written
+    as ``null``, never as the invalid tokens ``NaN``/``Infinity``."""
+    return json.dumps(finite_or_none(obj), allow_nan=False, **kw)
+
+
 def check_output_dir(path: str | os.PathLike, flag: str = "--out") -> Path:
     """Make sure ``path`` is (or can be made) a writable folder; creates it. ValueError naming ``flag``."""
     path = Path(path)
@@ -34,6 +64,23 @@ def check_output_dir(path: str | os.PathLike, flag: str = "--out") -> Path:
     except OSError as e:
         raise ValueError(f"{flag} {path}: cannot create this folder ({e.strerror or e})") from None
     _probe(path, flag, path)
+    return path
+
+
+def check_creatable(path: str | os.PathLike, flag: str) -> Path:
+    """Make sure the file ``path`` exists or can be created (its nearest existing folder is writable;
+    missing folders would be made); creates nothing. ValueError naming ``flag``."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{flag} {path}: is a folder, expected a file name")
+    if path.exists():
+        return path
+    folder = path.parent if str(path.parent) else Path(".")
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        raise ValueError(f"{flag} {path}: {folder} is not a folder")
+    _probe(folder, flag, path)
     return path
 
 
@@ -66,8 +113,11 @@ def cli_error(exc: BaseException) -> int:
     """Print the one-line message of a CLI failure to stderr and return its exit status: bad input
     (ValueError) and unwritable outputs (OSError) 2, an interrupted sweep (KeyboardInterrupt) 130."""
     if isinstance(exc, KeyboardInterrupt):
-        print("interrupted: the episodes finished so far are stored; run again to resume", file=sys.stderr)
-        return 130
+        from contingency.interrupts import INTERRUPT_EXIT
+
+        msg = str(exc) if str(exc).startswith("interrupted;") else "interrupted; run again to resume"
+        print(msg, file=sys.stderr)
+        return INTERRUPT_EXIT
     if isinstance(exc, OSError):
         print(f"error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
         return 2

@@ -8,21 +8,25 @@ import multiprocessing
 from pathlib import Path
 from typing import Callable, Sequence
 
-from contingency.report.outputs import check_output_dir
+from contingency.report.outputs import check_creatable, check_output_dir, path_arg
 from contingency.sweep.store import EpisodeStore, canonical_json
 from contingency.sweep.expand import check_sweep
 from contingency.sweep.run import SweepReport, run_sweep
-from contingency.sweep.spec import SweepSpec, default_config_path, load_spec
+from contingency.sweep.spec import MAX_EPISODES, SweepSpec, default_config_path, load_spec
 from contingency.report.outputs import cli_error
 from reach.cli import HelpFormatter
 
 __all__ = ["add_sweep_arguments", "spec_from_args", "default_workers", "default_out", "sweep_command", "main"]
 
 
+MAX_WORKERS = 256
+"""Largest ``--workers`` (local processes; each holds ~300 MB once its planner is built)."""
+
+
 def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments shared by ``contingency table`` and ``python -m contingency.sweep``."""
     g = parser.add_argument_group("sweep")
-    g.add_argument("--config", type=Path, default=None, metavar="TOML",
+    g.add_argument("--config", type=path_arg, default=None, metavar="TOML",
                    help="sweep spec (default: the shipped driving_table.toml; with --quick driving_table_quick.toml; "
                         "with --scene paper paper_table.toml; copies in experiments/)")
     g.add_argument("--quick", action="store_true", help="the small sweep (driving_table_quick.toml: 160 episodes)")
@@ -37,12 +41,14 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
                    help="local worker processes, >= 0 (default: number of CPUs; 0 = inline)")
     g.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="run on this dask.distributed scheduler (e.g. tcp://host:8786) instead")
-    g.add_argument("--store", type=Path, default=None, help="episode store (sqlite; default OUT/episodes.sqlite)")
+    g.add_argument("--store", type=path_arg, default=None, help="episode store (sqlite; default OUT/episodes.sqlite)")
     g.add_argument("--retry-failed", action="store_true", help="re-run episodes stored as failures")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
                    help="import this plug-in module first, here and in every worker (repeatable; the current "
                         "folder is searched), e.g. --import my_planner for ./my_planner.py")
+    g.add_argument("--max-episodes", type=int, default=None, metavar="N",
+                   help=f"refuse a sweep of more than N episodes (default {MAX_EPISODES:,}), checked before anything runs")
     g.add_argument("--episode-fn", default=None, metavar="MODULE:FUNCTION",
                    help="function that runs one episode (default: contingency.episode.run.run_episode)")
 
@@ -64,7 +70,7 @@ def spec_from_args(args: argparse.Namespace) -> SweepSpec:
         if value is not None:
             items = [s.strip() for s in value.split(",") if s.strip()]
             overrides.append(f"{name}={json.dumps(items)}")
-    return load_spec(path, overrides)
+    return load_spec(path, overrides, max_episodes=getattr(args, "max_episodes", None))
 
 
 def default_out(args: argparse.Namespace, base: str | None = None) -> Path:
@@ -86,8 +92,8 @@ def default_out(args: argparse.Namespace, base: str | None = None) -> Path:
 def default_workers(args: argparse.Namespace) -> int:
     """``--workers`` or the CPU count."""
     if args.workers is not None:
-        if args.workers < 0:
-            raise ValueError(f"--workers must be >= 0, got {args.workers}")
+        if not 0 <= args.workers <= MAX_WORKERS:
+            raise ValueError(f"--workers must be in [0, {MAX_WORKERS}] (0 = inline), got {args.workers}")
         return args.workers
     return max(1, multiprocessing.cpu_count())
 
@@ -105,6 +111,8 @@ def sweep_command(args: argparse.Namespace, default_out: Path | None = None,
     if store_path is not None and (Path(store_path).exists() or Path(store_path).is_symlink()):
         with EpisodeStore(store_path, read_only=True):
             pass  # an existing file must be an episode store before anything is created
+    elif store_path is not None:
+        check_creatable(store_path, "--store")  # before the output folder is made
     if store_path is None:
         out = getattr(args, "out", None) or default_out or Path("results") / spec.name
         check_output_dir(out, "--out")
@@ -123,7 +131,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m contingency.sweep", description=main.__doc__,
                                      formatter_class=HelpFormatter)
     add_sweep_arguments(parser)
-    parser.add_argument("--out", type=Path, default=None, help="folder of the default store")
+    parser.add_argument("--out", type=path_arg, default=None, help="folder of the default store")
     args = parser.parse_args(argv)
     try:
         _spec, store_path, report = sweep_command(args)

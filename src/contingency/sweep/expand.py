@@ -15,6 +15,7 @@ from contingency.drivers.registry import available_drivers
 from contingency.episode.config import EpisodeConfig
 from contingency.planners import available_planners
 from contingency.planners.registry import COMMIT_NEEDS_PLAN, returns_contingency_plan
+from contingency.episode.setup import check_planner
 
 __all__ = ["Episode", "prior_b_straight", "prior_belief", "expand", "validate_names", "check_sweep", "validate_episode_configs"]
 
@@ -142,9 +143,14 @@ def validate_episode_configs(spec: SweepSpec, episodes: Sequence[Episode]) -> No
     """Build every episode's ``EpisodeConfig`` before anything runs; the first invalid one is a
     ValueError naming the sweep, the episode key and the field (and how many episodes share it)."""
     errors: dict[str, list[Episode]] = {}
+    planners_seen: set[str] = set()
     for ep in episodes:
         try:
             cfg = EpisodeConfig(**ep.params)
+            once = canonical_json([cfg.planner, dict(cfg.planner_options), list(cfg.goals), cfg.scene])
+            if once not in planners_seen:  # options and factory checked once per distinct planner set-up
+                planners_seen.add(once)
+                check_planner(cfg)
         except (TypeError, ValueError) as e:
             errors.setdefault(str(e), []).append(ep)
             continue

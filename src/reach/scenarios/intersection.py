@@ -213,15 +213,21 @@ def off_road_fn(c: IntersectionConfig):
 class IntersectionModel:
     """The oncoming human as a Dubins car, its Boltzmann likelihood, and the robot's Bayes learner."""
 
-    def __init__(self, config: IntersectionConfig):
+    def __init__(self, config: IntersectionConfig, cache: bool = True):
+        from ..grid import check_grid_size
+
         self.config = c = config
+        n_e = len(c.goals) - 1  # sizes refused before the Q tables or the grid are allocated
+        check_grid_size((*c.n_xy, c.n_heading, *([c.n_belief] * n_e)), "intersection grid (n_xy, n_heading, n_belief)")
+        check_grid_size((*(c.q_n_xy or c.n_xy), c.q_n_heading or c.n_heading, 3 * len(c.goals)),
+                        "Q-table grid (q_n_xy, q_n_heading, controls x goals)")
         ax = (Axis(c.x_range[0], c.x_range[1], c.n_xy[0], name="x"),
               Axis(c.y_range[0], c.y_range[1], c.n_xy[1], name="y"),
               Axis(0.0, 2 * np.pi, c.n_heading, periodic=True, name="heading"))
         q_ax = (Axis(c.x_range[0], c.x_range[1], (c.q_n_xy or c.n_xy)[0], name="x"),
                 Axis(c.y_range[0], c.y_range[1], (c.q_n_xy or c.n_xy)[1], name="y"),
                 Axis(0.0, 2 * np.pi, c.q_n_heading or c.n_heading, periodic=True, name="heading"))
-        self.human = _cached_human(c, q_ax)
+        self.human = _cached_human(c, q_ax, cache)
         self.learner = BayesLearner(self.human.likelihood, len(c.goals), c.belief_coords,
                                     clip=c.belief_clip)
         if len(c.goals) != 2 and c.belief_coords == "prob":
@@ -319,8 +325,35 @@ class IntersectionModel:
         return np.concatenate([np.asarray(x_h, dtype=float), self.estimate(prior)])
 
 
-def _cached_human(c: IntersectionConfig, axes) -> DubinsHuman:
-    """The Dubins human; its Q tables (value iteration) are cached on disk by the physical config."""
+def q_table_checksum(q: np.ndarray) -> str:
+    """SHA-256 (hex) of a Q table's dtype, shape and bytes (C order)."""
+    q = np.ascontiguousarray(q)
+    h = hashlib.sha256(f"{q.dtype.str}{q.shape}".encode())
+    h.update(q.tobytes())
+    return h.hexdigest()
+
+
+def _load_q(path: Path, config_hash: str) -> np.ndarray:
+    """A cached Q table, checked: the configuration hash it was computed for and its content checksum
+    (ValueError naming what is wrong: another configuration's table, edited or truncated content)."""
+    with np.load(path, allow_pickle=False) as data:
+        if "q" not in data.files or "meta" not in data.files:
+            raise ValueError("lacks the table or its metadata")
+        meta = json.loads(str(data["meta"]))
+        q = data["q"]
+    if meta.get("config_hash") != config_hash:
+        raise ValueError("computed for another configuration")
+    if q.dtype.kind != "f" or q.ndim != 3 or np.isnan(q).any():  # -inf marks unavailable controls
+        raise ValueError(f"a {q.dtype} array of shape {q.shape} with NaNs or not a Q table")
+    if q_table_checksum(q) != meta.get("sha256"):
+        raise ValueError("content does not match its checksum")
+    return q
+
+
+def _cached_human(c: IntersectionConfig, axes, cache: bool = True) -> DubinsHuman:
+    """The Dubins human; its Q tables (value iteration) are cached on disk by the physical config, with
+    that configuration's hash and a content checksum (an entry that fails either is recomputed with a
+    warning). ``cache=False``: neither read nor written."""
     rates = tuple(c.turn_rates) if c.turn_rates is not None else (-c.turn_rate, 0.0, c.turn_rate)
     kw = dict(axes=axes, speed=c.speed, turn_rates=rates, dt=c.dt, goals=c.goals,
               off_road=off_road_fn(c), stop_action=c.stop_action, beta=c.beta, gamma=c.gamma, mode=c.q_mode or c.mode,
@@ -331,17 +364,17 @@ def _cached_human(c: IntersectionConfig, axes) -> DubinsHuman:
         phys.pop("mode", None)
     phys = {k: v for k, v in phys.items()
             if k not in ("steps", "belief_coords", "n_belief", "belief_range", "belief_clip", "target", "tol", "start")}
-    key = hashlib.sha256(json.dumps({"v": CACHE_VERSION, **phys}, sort_keys=True, default=float).encode()).hexdigest()[:20]
-    path = cache_dir() / f"intersection-Q-{key}.npy"
+    full = hashlib.sha256(json.dumps({"v": CACHE_VERSION, **phys}, sort_keys=True, default=float).encode()).hexdigest()
+    if not cache:
+        return DubinsHuman(**kw)
+    path = cache_dir() / f"intersection-Q-{full[:20]}.npz"
     q = None
     if path.is_dir():
         raise ValueError(f"cache entry {path} is a directory; remove it (cache folder: $REACH_CACHE_DIR)")
     if path.exists():
         try:
-            q = np.load(path, allow_pickle=False)
-            if q.dtype.kind != "f" or q.ndim != 3 or np.isnan(q).any():  # -inf marks unavailable controls
-                raise ValueError(f"a {q.dtype} array of shape {q.shape} with NaNs or not a Q table")
-        except Exception as e:  # noqa: BLE001 - damaged entry (truncated, empty, wrong content): recompute
+            q = _load_q(path, full)
+        except Exception as e:  # noqa: BLE001 - damaged or swapped entry (truncated, edited, another config): recompute
             warnings.warn(f"Q-table cache entry {path} is damaged ({type(e).__name__}: {e}); recomputing it",
                           stacklevel=2)
             q = None
@@ -351,18 +384,25 @@ def _cached_human(c: IntersectionConfig, axes) -> DubinsHuman:
                       stacklevel=2)
         q = None
     if q is None:
+        meta = {"config_hash": full, "sha256": q_table_checksum(human.q), "shape": list(human.q.shape)}
         tmp = unique_tmp(path)
-        with open(tmp, "wb") as fh:
-            np.save(fh, human.q)
-        os.replace(tmp, path)
+        try:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, q=human.q, meta=np.array(json.dumps(meta)))
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
     return human
 
 
-def build_model(preset: str = "highway", human_speed: Optional[float] = None, **overrides) -> IntersectionModel:
-    """An :class:`IntersectionModel` of a preset (``human_speed`` in m/s overrides the Dubins speed)."""
+def build_model(preset: str = "highway", human_speed: Optional[float] = None, cache: bool = True,
+                **overrides) -> IntersectionModel:
+    """An :class:`IntersectionModel` of a preset (``human_speed`` in m/s overrides the Dubins speed;
+    ``cache=False``: the Q tables are neither read from nor written to the on-disk cache)."""
     if human_speed is not None:
         overrides["speed"] = float(human_speed)
-    return IntersectionModel(preset_config(preset, **overrides))
+    return IntersectionModel(preset_config(preset, **overrides), cache=cache)
 
 
 @dataclass
@@ -506,7 +546,8 @@ def solve_margin_model(model: IntersectionModel, goal: int, strategy: str = "max
     if cache and path.exists():
         try:
             return MarginSolution.load(path, system=model.system, query=q)
-        except Exception:  # a corrupt cache entry is recomputed
+        except Exception as e:  # noqa: BLE001 - a damaged or swapped cache entry is recomputed
+            warnings.warn(f"cache entry {path} does not answer ({e}); recomputing it", stacklevel=2)
             path.unlink(missing_ok=True)
     sol = solve_margin(model.system, model.human.axes, q, c.steps, tol=c.tol,
                        config={"intersection": c.to_dict(), "goal": goal, "threshold": threshold})
