@@ -21,14 +21,14 @@ import numpy as np
 import pytest
 
 import reach
-from bad_input_util import FAKE_FN, assert_refused, digest, listing, run_main
+from tests.helpers.bad_input import FAKE_FN, assert_refused, digest, listing, run_main
 from contingency import cli
 from contingency.sweep.store import EpisodeStore, StoreError
 from reach.cli import main as reach_main
 from reach.scenarios import intersection
 from reach.solve import Solution, SolutionFileError
 
-from systems import chain_system
+from tests.helpers.systems import chain_system
 
 SMALL = dict(n_xy=(12, 12), n_heading=8, steps=6)  # a small reference-preset analysis: ~0.5 s cold
 
@@ -354,7 +354,7 @@ def test_reach_validate_out_is_checked_before_the_computation(cache, capsys, mon
     ("goals", ("left", "straight", "up"), "goals must be"),
 ])
 def test_episode_config_names_the_field(field, value, needle):
-    from contingency.episode import EpisodeConfig
+    from contingency.episode.config import EpisodeConfig
 
     with pytest.raises(ValueError) as e:
         EpisodeConfig(**{field: value})
@@ -428,7 +428,7 @@ def test_sweep_spec_size_is_refused_from_the_api_too():
     (lambda r: r.make_planner("bi-none"), "its factory returned NoneType, not a Planner"),
 ])
 def test_planner_registry_misuse(call, needle):
-    import bad_input_plugins  # noqa: F401 - registers the bi-* planners
+    import tests.helpers.bad_input_plugins  # noqa: F401 - registers the bi-* planners
     from contingency.planners import registry
 
     with pytest.raises(ValueError) as e:
@@ -440,7 +440,7 @@ def _plugin_sweep(tmp_path, planner: str, **episode) -> list[str]:
     cfg = tmp_path / "plug.toml"
     ep = "\n".join(f"{k} = {json.dumps(v)}" for k, v in {"duration_s": 0.4, **episode}.items())
     cfg.write_text(f'name = "plug"\nplanners = ["{planner}"]\ndrivers = ["noisily-rational"]\ngoals = ["left"]\n'
-                   f'imports = ["bad_input_plugins"]\nprior_independent = ["{planner}"]\n[episode]\n{ep}\n')
+                   f'imports = ["tests.helpers.bad_input_plugins"]\nprior_independent = ["{planner}"]\n[episode]\n{ep}\n')
     return ["table", "--config", str(cfg), "--no-progress", "--workers", "0", "--out", str(tmp_path / "out")]
 
 
@@ -484,8 +484,8 @@ def test_an_episode_function_calling_sys_exit_is_a_failed_episode(tmp_path):
 
 
 def test_contingency_run_with_bad_planner_options_module_is_refused(capsys, monkeypatch):
-    import bad_input_plugins  # noqa: F401
-    import contingency.episode as episode
+    import tests.helpers.bad_input_plugins  # noqa: F401
+    import contingency.episode.run as episode
 
     monkeypatch.setattr(episode, "run_episode", lambda *a, **k: pytest.fail("ran"))
     rc, _, err = run_main(cli.main, ["run", "--planner", "bi-int", "--goal", "left", "--prior", "0.5", "--driver",
@@ -576,7 +576,7 @@ def test_margin_files_that_do_not_answer_are_refused(tmp_path, damage):
 
 
 def test_contingency_run_of_a_plugin_factory_calling_sys_exit_is_one_line(capsys):
-    import bad_input_plugins  # noqa: F401
+    import tests.helpers.bad_input_plugins  # noqa: F401
 
     rc, out, err = run_main(cli.main, ["run", "--planner", "bi-exit-factory", "--goal", "left", "--prior", "0.5",
                                        "--driver", "noisily-rational", "--seed", "0", "--duration", "0.4"], capsys)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from bad_input_util import FAKE_FN, assert_refused, listing, run_main
+from tests.helpers.bad_input import FAKE_FN, assert_refused, listing, run_main
 from contingency import cli
 from contingency import sweep as sweep_mod
 from reach.cli import main as reach_main
@@ -24,7 +24,7 @@ RUN = ["run", "--planner", "constant-speed", "--goal", "left", "--driver", "nois
 @pytest.fixture
 def sandbox(tmp_path, monkeypatch):
     """Work in ``tmp_path``; anything that would run an episode, a sweep or a reach solve fails the test."""
-    import contingency.episode as episode
+    import contingency.episode.run as episode
     import reach.scenarios.intersection as inter
 
     def never(*a, **k):

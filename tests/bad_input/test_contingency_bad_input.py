@@ -23,10 +23,9 @@ from contingency import sweep as sweep_mod
 from contingency.episode.config import EpisodeConfig
 from contingency.sweep.store import EpisodeStore, StoreError
 
-from bad_input_util import alive, one_line, sweep_proc, wait_started
+from tests.helpers.bad_input import alive, one_line, sweep_proc, wait_started
 
-HERE = Path(__file__).resolve().parent
-FAKE_FN = "test_sweep:fake_episode"  # a deterministic episode function of the sweep tests (no simulator)
+FAKE_FN = "tests.helpers.episodes:fake_episode"  # a deterministic episode function (no simulator)
 
 
 def _digest(path: Path) -> str:

@@ -15,9 +15,9 @@ import time
 
 import pytest
 
-from bad_input_util import alive, children, cmdline, sweep_proc, wait_started
+from tests.helpers.bad_input import alive, children, cmdline, sweep_proc, wait_started
 from contingency import cli, interrupts
-from contingency.episode import TIMING_FIELDS
+from contingency.episode.record import TIMING_FIELDS
 from contingency.sweep.store import EpisodeStore
 from contingency.sweep import SweepInterrupted, SweepSpec, run_sweep
 
@@ -135,7 +135,7 @@ def test_a_sigkilled_sweep_leaves_no_worker_behind(tmp_path):
 def test_a_dask_sweep_interrupted_stores_only_finished_episodes(tmp_path):
     import distributed
 
-    from bad_input_util import FAKE_FN
+    from tests.helpers.bad_input import FAKE_FN
 
     spec = SweepSpec.from_dict({"name": "dask-intr", "planners": ["a", "b"], "drivers": ["d"], "goals": ["left"],
                                 "priors": {"uniform": 0.5}, "seeds": 6, "episode": {"delay_s": 0.3}})
@@ -208,10 +208,10 @@ def test_interrupts_in_disguise_are_recognised():
 
 
 def test_a_solve_stopped_by_the_user_is_an_interrupt_not_a_fallback(tmp_path):
-    import bad_input_plugins  # noqa: F401
+    import tests.helpers.bad_input_plugins  # noqa: F401
 
     spec = SweepSpec.from_dict({"name": "stopped", "planners": ["bi-stopped"], "prior_independent": ["bi-stopped"],
-                                "drivers": ["noisily-rational"], "goals": ["left"], "imports": ["bad_input_plugins"],
+                                "drivers": ["noisily-rational"], "goals": ["left"], "imports": ["tests.helpers.bad_input_plugins"],
                                 "episode": {"duration_s": 0.4}})
     with EpisodeStore(tmp_path / "s.sqlite") as st:
         with pytest.raises(SweepInterrupted) as e:

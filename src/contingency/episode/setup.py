@@ -12,6 +12,10 @@ from reach.scenarios.intersection import ttl_oracle
 from contingency.episode.config import EpisodeConfig
 from contingency.planners.registry import (_REGISTRY, COMMIT_NEEDS_PLAN, available_planners, check_execution,
                                           make_planner)
+from contingency import interrupts
+from contingency.planners.base import Planner
+from contingency.planners import _as_config
+from contingency.planners.branching import FixedBranchTime
 
 __all__ = ["get_oracle", "build_planner", "check_planner", "planner_belief", "BELIEF_EPS"]
 
@@ -57,10 +61,6 @@ def check_planner(cfg: EpisodeConfig) -> None:
     built-in contingency planner's ``config`` builds, ``prediction`` is known), and a plug-in factory
     called with them returns a :class:`~contingency.planners.base.Planner` (if it fails for want of
     the model or oracle, the episode reports that). ValueError naming ``planner_options``."""
-    from contingency import interrupts
-    from contingency.planners.base import Planner
-    from contingency.planners.registry import _REGISTRY
-
     factory = _REGISTRY.get(cfg.planner)
     if factory is None or cfg.scene == "paper":  # unknown names are refused elsewhere; the paper scene checks its own
         return
@@ -80,8 +80,6 @@ def check_planner(cfg: EpisodeConfig) -> None:
         raise ValueError(f"{where}: {exc}; accepted keywords: {', '.join(params) or 'none'}") from None
     builtin = getattr(factory, "__module__", "") == "contingency.planners"
     if builtin:
-        from contingency.planners import _as_config
-
         if kw.get("config") is not None:
             c = kw["config"]
             if len(cfg.goals) != 2 and isinstance(c, dict) and "hypotheses" not in c:
@@ -93,8 +91,6 @@ def check_planner(cfg: EpisodeConfig) -> None:
         if kw.get("prediction", "route") not in ("route", "boltzmann"):
             raise ValueError(f"{where}: prediction must be 'route' or 'boltzmann', got {kw['prediction']!r}")
         if "branch_time_s" in kw:
-            from contingency.planners.branching import FixedBranchTime
-
             try:
                 FixedBranchTime(kw["branch_time_s"])
             except (TypeError, ValueError) as exc:

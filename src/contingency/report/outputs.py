@@ -13,6 +13,8 @@ import tempfile
 from pathlib import Path
 import sys
 from typing import Any, Mapping
+import argparse
+from contingency.interrupts import INTERRUPT_EXIT
 
 __all__ = ["check_output_dir", "check_output_file", "save_figure", "cli_error", "strict_json", "finite_or_none", "path_arg", "check_creatable"]
 
@@ -30,8 +32,6 @@ def _probe(folder: Path, flag: str, path: Path) -> None:
 def path_arg(text: str) -> Path:
     """argparse ``type=`` of a path flag: an empty string is an error (``Path("")`` would silently
     name the current folder)."""
-    import argparse
-
     if not str(text).strip():
         raise argparse.ArgumentTypeError("must name a path, got an empty string")
     return Path(text)
@@ -113,8 +113,6 @@ def cli_error(exc: BaseException) -> int:
     """Print the one-line message of a CLI failure to stderr and return its exit status: bad input
     (ValueError) and unwritable outputs (OSError) 2, an interrupted sweep (KeyboardInterrupt) 130."""
     if isinstance(exc, KeyboardInterrupt):
-        from contingency.interrupts import INTERRUPT_EXIT
-
         msg = str(exc) if str(exc).startswith("interrupted;") else "interrupted; run again to resume"
         print(msg, file=sys.stderr)
         return INTERRUPT_EXIT

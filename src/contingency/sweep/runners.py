@@ -14,6 +14,7 @@ from contingency.episode.config import EpisodeConfig
 from contingency.episode.run import run_episode
 from contingency.episode.scenes import SCENES
 from contingency.sweep.store import STATUS_FAILED, STATUS_OK
+from contingency import interrupts
 
 __all__ = ["DEFAULT_EPISODE_FN", "DEFAULT_WARMUP_FN", "EpisodeFn", "run_real_episode", "warm_real_episode",
            "resolve_episode_fn", "import_modules", "execute_episode"]
@@ -101,8 +102,6 @@ def execute_episode(fn: EpisodeFn | str, params: dict[str, Any],
     SIGTERM, also one that CasADi swallowed or turned into another exception) is never a result: it
     raises :class:`contingency.interrupts.Interrupted`.
     """
-    from contingency import interrupts
-
     t0 = time.perf_counter()
     try:
         interrupts.check()

@@ -13,6 +13,8 @@ from typing import Any, Iterable, Mapping
 
 from contingency.configs import config_path
 from contingency.road.geometry import HYPOTHESES, HYPOTHESES_3WAY
+import os
+import stat
 
 __all__ = ["NA_PRIOR", "MAX_EPISODES", "SweepSpec", "apply_overrides", "load_spec", "default_config_path"]
 
@@ -227,8 +229,6 @@ def load_spec(path: str | Path, overrides: Iterable[str] = (), max_episodes: int
     regular file of at most :data:`MAX_CONFIG_BYTES` is read (a FIFO would block, ``/dev/zero`` never
     ends)."""
     path = Path(path)
-    import os
-    import stat
 
     try:
         st = os.stat(path)

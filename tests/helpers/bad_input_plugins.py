@@ -1,4 +1,4 @@
-"""Plug-in planners that misbehave (imported by sweeps through ``imports = ["bad_input_plugins"]``)."""
+"""Plug-in planners that misbehave (imported by sweeps through ``imports = ["tests.helpers.bad_input_plugins"]``)."""
 from __future__ import annotations
 
 import sys

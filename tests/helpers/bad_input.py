@@ -11,8 +11,8 @@ import textwrap
 import time
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
-FAKE_FN = "bad_input_util:fake_episode"
+ROOT = Path(__file__).resolve().parents[2]  # on a subprocess's path, tests.helpers imports
+FAKE_FN = "tests.helpers.bad_input:fake_episode"
 
 
 def fake_episode(params: dict) -> dict:
@@ -75,7 +75,7 @@ def sweep_proc(tmp_path: Path, store: Path, delay: float) -> subprocess.Popen:
         delay_s = {delay}
         marker_dir = "{tmp_path}"
     """))
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(HERE), *sys.path])}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), *sys.path])}
     cmd = [sys.executable, "-m", "contingency.sweep", "--config", str(cfg), "--episode-fn", FAKE_FN,
            "--no-progress", "--store", str(store), "--workers", "2"]
     return subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
