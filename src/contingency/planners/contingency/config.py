@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -72,6 +72,12 @@ class ContingencyConfig:
     tree_form: str = "auto"  # "offset": U_g = U0 + (1-m) D_g | "compact" (see nlp) | "auto": compact iff >= 3 hypotheses
     goal_progress_m: float | None = None  # None: reward progress; else [m] route arc length of a goal:
     #                                       cost progress * |s_N - goal| (smoothed) instead (paper scene)
+    solver: str = "ipopt"  # "ipopt": the tree NLP to convergence | "rti": real-time iterations (see .rti)
+    rti_iterations: int = 3  # at most this many Gauss-Newton SQP steps per warm replan ("rti"): stops at the
+    #                         first plan within rti_tol (one step, mostly)
+    rti_cold_iterations: int = 8  # at most this many of a cold plan (from the tracking guess): until converged
+    rti_tol: float = 1e-3  # a plan violating any constraint by more than this (m, m^2, m/s, rad) -> Ipopt
+    rti_qp: str = "hpipm"  # QP solver behind CasADi's conic: "hpipm" (Riccati IPM on the chain) | "osqp"
 
     def __post_init__(self) -> None:
         def need(cond: bool, msg: str) -> None:
@@ -98,5 +104,17 @@ class ContingencyConfig:
         need(self.tree_form in ("auto", "offset", "compact"),
              f"tree_form must be 'auto', 'offset' or 'compact', got {self.tree_form!r}")
         need(0 < self.softmin_tau <= 2.0, f"softmin_tau must be in (0, 2] m^2, got {self.softmin_tau!r}")
+        need(self.solver in ("ipopt", "rti"), f"solver must be 'ipopt' or 'rti', got {self.solver!r}")
+        need(isinstance(self.rti_iterations, int) and 1 <= self.rti_iterations <= 50,
+             f"rti_iterations must be an integer in [1, 50], got {self.rti_iterations!r}")
+        need(isinstance(self.rti_cold_iterations, int) and 1 <= self.rti_cold_iterations <= 200,
+             f"rti_cold_iterations must be an integer in [1, 200], got {self.rti_cold_iterations!r}")
+        need(np.isfinite(self.rti_tol) and 1e-9 <= self.rti_tol <= 1e-1,
+             f"rti_tol must be in [1e-9, 0.1], got {self.rti_tol!r}")
+        need(self.rti_qp in ("hpipm", "osqp"), f"rti_qp must be 'hpipm' or 'osqp', got {self.rti_qp!r}")
         DiscFootprint(VEHICLE_LENGTH, VEHICLE_WIDTH, self.discs)  # validates discs
         self.geometry.corridor_half_width(VEHICLE_WIDTH, self.corridor_margin)  # validates the margin
+
+    def nlp_key(self) -> "ContingencyConfig":
+        """This configuration with the solver fields at their defaults: what the tree NLP depends on."""
+        return replace(self, solver="ipopt", rti_iterations=3, rti_cold_iterations=8, rti_tol=1e-3, rti_qp="hpipm")

@@ -266,6 +266,7 @@ _NLP_CACHE: dict[ContingencyConfig, _TreeNLP] = {}
 
 def _nlp_for(cfg: ContingencyConfig) -> _TreeNLP:
     """The NLP for ``cfg``, built once per configuration per process (planners share it)."""
+    cfg = cfg.nlp_key()
     if cfg not in _NLP_CACHE:
         _NLP_CACHE[cfg] = _TreeNLP(cfg)
     return _NLP_CACHE[cfg]

@@ -17,6 +17,7 @@ from ...robot import bicycle_step, collision_clearance
 from ..base import Plan, Planner, PlannerDiagnostics, PlannerInput, PlannerOutput, Trajectory
 from .config import ContingencyConfig
 from .nlp import _CONSTRAINT_TOL, _nlp_for, _TreeNLP
+from .rti import _RTI, _rti_for, tracking_controls
 
 
 @dataclass
@@ -29,8 +30,8 @@ class _LastPlan:
     U0: np.ndarray
     Ds: list[np.ndarray]
     Us: list[np.ndarray]  # full controls (2, N) per branch
-    lam_g: np.ndarray
-    lam_x: np.ndarray
+    lam_g: np.ndarray | None  # None after an RTI plan (no NLP multipliers)
+    lam_x: np.ndarray | None
     x: np.ndarray  # the NLP's solution vector and parameter vector (for checks)
     p: np.ndarray
 
@@ -54,11 +55,17 @@ class ContingencyPlanner(Planner):
                                                               self.config.hypotheses)
         self._label = label or f"contingency[{self.policy.name}]"
         self._nlp = _nlp_for(self.config)  # the full tree
+        self.rti_solves = 0  #: plans attempted by real-time iterations (solver "rti"), since construction
+        self.rti_fallbacks = 0  #: ... of which were replaced by Ipopt's (constraint check or QP failure)
         if len(self.config.hypotheses) <= 3:  # and every sub-tree, now rather than mid-episode
             hs = self.config.hypotheses
             for r in range(1, len(hs)):
                 for sub in itertools.combinations(hs, r):
                     self._nlp_for(sub)
+                    if self.config.solver == "rti":
+                        self._rti_for(self._nlp_for(sub))
+        if self.config.solver == "rti":
+            self._rti_for(self._nlp)
         self.reset()
 
     def _nlp_for(self, hyps: tuple[str, ...]) -> _TreeNLP:
@@ -199,15 +206,35 @@ class ContingencyPlanner(Planner):
         kpreds = [preds[g] for g in keep]
         p = nlp.pack_params(x0, self._u_prev, kpreds, w, shared)
         warm = self._warm_guess(inp, hyps) if (cfg.warm_start and self._last is not None) else None
-        if warm is None:
-            guess, solver, duals = self._cold_guess(x0, kpreds, nlp), nlp.cold, {}
+        if cfg.solver == "rti":
+            t0 = time.perf_counter()
+            ok, status, iters, xopt, lams = self._solve_rti(nlp, p, kb, x0, kpreds, warm)
         else:
-            guess, j, same = warm
-            solver, duals = nlp.cold, {}  # after pruning: primal guess only (other multipliers)
-            if cfg.warm_duals and same:
-                lam_g, lam_x = nlp.shift_duals(self._last.lam_g, self._last.lam_x, j)
-                solver, duals = nlp.warm, {"lam_g0": lam_g, "lam_x0": lam_x}
-        t0 = time.perf_counter()
+            start = self._ipopt_start(nlp, x0, kpreds, warm)
+            t0 = time.perf_counter()
+            ok, status, iters, xopt, lams = self._solve_ipopt(nlp, p, kb, start)
+        solve_ms = (time.perf_counter() - t0) * 1e3
+        if not ok:
+            return self._fallback(inp, status, tb, kb, solve_ms, iters)
+        return self._accept(inp, nlp, hyps, preds, xopt, p, lams, shared, kb, tb, x0,
+                            PlannerDiagnostics(solve_ms=solve_ms, status=status, success=True, iterations=iters,
+                                               fallback=None, branch_time_s=tb, k_b=kb))
+
+    def _ipopt_start(self, nlp: _TreeNLP, x0: np.ndarray, kpreds: list[np.ndarray], warm: Any):
+        """(initial guess blocks, Ipopt solver, dual warm start) for the tree NLP."""
+        if warm is None:
+            return self._cold_guess(x0, kpreds, nlp), nlp.cold, {}
+        guess, j, same = warm
+        solver, duals = nlp.cold, {}  # after pruning: primal guess only (other multipliers)
+        if self.config.warm_duals and same and self._last.lam_g is not None:
+            lam_g, lam_x = nlp.shift_duals(self._last.lam_g, self._last.lam_x, j)
+            solver, duals = nlp.warm, {"lam_g0": lam_g, "lam_x0": lam_x}
+        return guess, solver, duals
+
+    def _solve_ipopt(self, nlp: _TreeNLP, p: np.ndarray, kb: int, start: tuple) -> tuple[bool, str, int, Any, Any]:
+        """The tree NLP by Ipopt from ``start`` = (guess, solver, duals): (ok, status, iterations, solution
+        vector, (lam_g, lam_x))."""
+        guess, solver, duals = start
         try:
             res = solver(x0=nlp.pack(*guess), p=p, lbg=nlp.lbg, ubg=nlp.ubg, **duals)
             stats = solver.stats()
@@ -229,10 +256,40 @@ class ContingencyPlanner(Planner):
             elif not ok and status == "Solve_Succeeded":
                 status = f"constraint-violation {viol:.2e}"
         except RuntimeError as exc:  # CasADi evaluation errors: never propagate
-            ok, status, iters, xopt = False, f"error: {exc}", 0, None
-        solve_ms = (time.perf_counter() - t0) * 1e3
-        if not ok:
-            return self._fallback(inp, status, tb, kb, solve_ms, iters)
+            return False, f"error: {exc}", 0, None, None
+        return ok, status, iters, xopt, (res["lam_g"], res["lam_x"])
+
+    def _rti_for(self, nlp: _TreeNLP) -> _RTI:
+        """The real-time-iteration solver of a tree NLP (built once per planner and NLP)."""
+        return _rti_for(self.config, nlp)
+
+    def _solve_rti(self, nlp: _TreeNLP, p: np.ndarray, kb: int, x0: np.ndarray, kpreds: list[np.ndarray],
+                   warm: Any) -> tuple[bool, str, int, Any, Any]:
+        """Real-time iterations from the shifted last plan (or, cold, from the tracking guess); a plan that
+        violates a constraint by more than ``rti_tol`` is replaced by Ipopt's from the same guess."""
+        cfg, rti = self.config, self._rti_for(nlp)
+        if warm is not None:
+            (_, U0, Ds), _, _ = warm
+            w0, iters, conv = rti.start_from_blocks(U0, Ds, p), cfg.rti_iterations, None
+        else:
+            Xs, _, _ = self._cold_guess(x0, kpreds, nlp)
+            U = tracking_controls(x0, np.asarray(Xs[0][:3].T), np.asarray(Xs[0][3]), cfg)
+            w0 = rti.chain.from_controls(U, [U] * (nlp.K - 1), p)
+            iters, conv = cfg.rti_cold_iterations, 1e-3
+        self.rti_solves += 1
+        ok, status, steps, xvec = rti.solve(w0, p, kb, iters, cfg.rti_tol, conv)
+        if ok:
+            return True, status, steps, xvec, None
+        self.rti_fallbacks += 1
+        ok, st, it, xopt, lams = self._solve_ipopt(nlp, p, kb, self._ipopt_start(nlp, x0, kpreds, warm))
+        return ok, f"{status}; ipopt: {st}", steps + it, xopt, lams
+
+    def _accept(self, inp: PlannerInput, nlp: _TreeNLP, hyps: tuple[str, ...], preds: list[np.ndarray],
+                xopt: np.ndarray, p: np.ndarray, lams: Any, shared: np.ndarray, kb: int, tb: float,
+                x0: np.ndarray, diag: PlannerDiagnostics) -> PlannerOutput:
+        """The plan of an accepted solution; remembered for the next warm start."""
+        cfg = self.config
+        N = cfg.horizon_steps
         Xs, U0, Ds, _ = nlp.unpack(xopt)
         m = shared[1:]
         Us = nlp.controls(U0, Ds, m)
@@ -243,13 +300,12 @@ class ContingencyPlanner(Planner):
             branches={h: Trajectory(times[kb:], full[g][kb:], Us[g][:, kb:].T) for g, h in enumerate(hyps)},
             predictions={h: preds[g] for g, h in enumerate(cfg.hypotheses)},
         )
-        out = PlannerOutput(float(U0[0, 0]), float(U0[1, 0]), plan, PlannerDiagnostics(
-            solve_ms=solve_ms, status=status, success=True, iterations=iters, fallback=None,
-            branch_time_s=tb, k_b=kb))
+        out = PlannerOutput(float(U0[0, 0]), float(U0[1, 0]), plan, diag)
         #: the whole tree of the last successful solve: hypothesis -> (states (N+1, 4), controls (N, 2))
         self.last_tree = {h: (full[g], Us[g].T.copy()) for g, h in enumerate(hyps)}
+        lam_g, lam_x = lams if lams is not None else (None, None)
         self._last = _LastPlan(inp.time_s, U0[:, :kb].T.copy(), plan, hyps, Xs, U0, Ds, Us,
-                               res["lam_g"], res["lam_x"], xopt, p)
+                               lam_g, lam_x, xopt, p)
         self._u_prev = U0[:, 0].copy()
         return out
 

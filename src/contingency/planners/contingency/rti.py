@@ -1,0 +1,370 @@
+"""Real-time iterations (``ContingencyConfig.solver = "rti"``): the contingency tree as a stage-wise chain,
+solved by Gauss-Newton SQP steps whose QPs go to a structure-exploiting solver (HPIPM's Riccati IPM
+through CasADi's ``conic``).
+
+Chain (stages k = 0..N, the same problem as the "compact" tree NLP of :mod:`.nlp`): the stage state
+``z_k`` stacks every branch's robot state X_g[k] (4 each), the collision slacks s[k] (one per hypothesis)
+and every branch's previous control up_g[k] (2 each: makes the control-rate cost stage-wise); the stage
+control ``c_k`` = (U0[k], V_1[k].., sigma[k]) with branch controls ``U_g = m_k U0 + (1 - m_k) V_g``
+(exactly U0 on the shared steps, so every copy of the shared states is the same trajectory), and
+``s[k+1] = sigma[k]``, ``up_g[k+1] = U_g[k]``. Per stage k >= 1: road limits of every branch, and the
+collision rows of branch h against hypothesis h; bounds on speed, slack and controls. The branch time
+only fills the mask parameter, so one chain serves every k_b, and the parameter vector is the tree
+NLP's (``_TreeNLP.pack_params``).
+
+One SQP step (:meth:`_ChainQP.step`): linearise at w, QP with the Gauss-Newton Hessian of the cost
+(exact for its least-squares terms; the goal term's convex outer curvature kept; constraint curvature
+dropped, so the QP is convex) plus a 1e-6 proximal term, then the controls are rolled out through the
+nonlinear bicycle from the measured state: the states are always exactly the dynamics' (a plan
+executes as predicted), only clearance and road rows carry linearisation error, and the planner
+re-checks them on the tree NLP.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ...robot import VEHICLE_LENGTH, VEHICLE_WIDTH, CapsuleFootprint, bicycle_step
+
+from .config import ContingencyConfig
+from .nlp import CASADI_OPS, _TreeNLP
+
+_DEBUG = None
+_PROX = 1e-6  # proximal regularisation of the QP Hessian (does not move SQP fixed points)
+
+
+class _BufferCall:
+    """A CasADi Function called through its zero-copy buffer with nonzero vectors (sparse ports: nnz)."""
+
+    def __init__(self, fun: ca.Function, fresh: bool = False) -> None:
+        self.fun, self.fresh = fun, fresh
+        self._in = [np.zeros(fun.nnz_in(i)) for i in range(fun.n_in())]
+        self._out = [np.zeros(fun.nnz_out(i)) for i in range(fun.n_out())]
+        self._bind()
+
+    def _bind(self) -> None:
+        self._buf, self._trigger = self.fun.buffer()
+        for i, a in enumerate(self._in):
+            self._buf.set_arg(i, memoryview(a))
+        for i, a in enumerate(self._out):
+            self._buf.set_res(i, memoryview(a))
+
+    def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
+        for a, v in zip(self._in, args):
+            a[:] = v
+        for a in self._out:  # CasADi's HPIPM interface adds its solution into the output buffer
+            a[:] = 0.0
+        if self.fresh:  # a conic's buffer solves only on its first call: a new one each time
+            self._bind()
+        self._trigger()
+        return self._out  # views: copy what must outlive the next call
+
+    def stats(self) -> dict:
+        return self._buf.stats()
+
+
+class _ChainQP:
+    """The chain, its QP data function, the conic solver and the rollout (built once per tree NLP)."""
+
+    def __init__(self, cfg: ContingencyConfig, nlp: _TreeNLP, qp_solver: str = "hpipm") -> None:
+        self.cfg, self.nlp = cfg, nlp
+        N, K = cfg.horizon_steps, nlp.K
+        self.N, self.K = N, K
+        self.nz, self.nc = 6 * K, 2 * K
+        self.stage = self.nz + self.nc  # stride of stage k's [z_k, c_k] in w
+        self.n_w = (N + 1) * self.nz + N * self.nc
+        self.n_p = 6 + 3 * K * (N + 1) + K + (N + 1)
+        w, p = ca.SX.sym("w", self.n_w), ca.SX.sym("p", self.n_p)
+        self._index_maps()
+        z = [w[self._z(k)] for k in range(N + 1)]
+        c = [w[self._c(k)] for k in range(N)]
+        par = self._params(p)
+        gaps, stage_rows, lb, ub = self._constraints(z, c, par)
+        f, H = self._cost(w, z, c, par)
+        self.lbw, self.ubw = self._bounds()
+        g = ca.vertcat(*gaps)
+        self.lbg, self.ubg = np.concatenate(lb), np.concatenate(ub)
+        A = ca.jacobian(g, w)
+        grad = ca.gradient(f, w)
+        Hs = ca.sparsify(H)
+        self.h_sp, self.a_sp = Hs.sparsity(), A.sparsity()
+        self.qp_data = _BufferCall(ca.Function("rti_qp_data", [w, p], [Hs, grad, A, g]))
+        self._stage_rows = stage_rows
+        self.qp = self._conic(qp_solver)
+        self.roll = _BufferCall(self._rollout_fun(par, p))
+        self.f_fun = ca.Function("rti_f", [w, p], [f])
+
+    # ------------------------------------------------------------------ layout
+    def _z(self, k: int) -> slice:
+        a = k * self.stage
+        return slice(a, a + self.nz)
+
+    def _c(self, k: int) -> slice:
+        a = k * self.stage + self.nz
+        return slice(a, a + self.nc)
+
+    def _index_maps(self) -> None:
+        """Gather indices: w -> the tree NLP's blocks (states 1..N per branch, U0, V_g, slack)."""
+        N, K, st = self.N, self.K, self.stage
+        ks = np.arange(1, N + 1)
+        self.ix_X = [(ks[None, :] * st + 4 * g + np.arange(4)[:, None]) for g in range(K)]  # (4, N)
+        kc = np.arange(N)
+        self.ix_U = [(kc[None, :] * st + self.nz + 2 * g + np.arange(2)[:, None]) for g in range(K)]  # U0, V_g
+
+    def _params(self, p: ca.SX) -> dict[str, Any]:
+        N, K = self.N, self.K
+        o = 6
+        preds = []
+        for _ in range(K):
+            preds.append(ca.reshape(p[o:o + 3 * (N + 1)], 3, N + 1))
+            o += 3 * (N + 1)
+        wts = p[o:o + K]
+        shared = p[o + K:o + K + N + 1]
+        return {"x0": p[0:4], "u_prev": p[4:6], "pred": preds, "w": wts, "m": shared[1:]}
+
+    def _branch_controls(self, ck: ca.SX, mk: Any) -> list[ca.SX]:
+        K = self.K
+        U0 = ck[0:2]
+        return [U0] + [mk * U0 + (1 - mk) * ck[2 * g:2 * g + 2] for g in range(1, K)]
+
+    def _step(self, zk: ca.SX, ck: ca.SX, mk: Any) -> ca.SX:
+        """z_{k+1} as a function of (z_k, c_k): bicycle per branch, slack and previous-control copies."""
+        K, cfg = self.K, self.cfg
+        Us = self._branch_controls(ck, mk)
+        X = [ca.vertcat(*bicycle_step([zk[4 * g + i] for i in range(4)], [Us[g][0], Us[g][1]], cfg.dt,
+                                      cfg.substeps, VEHICLE_LENGTH, CASADI_OPS)) for g in range(K)]
+        return ca.vertcat(*X, *Us)
+
+    # ------------------------------------------------------------------ constraints and cost
+    def _collision_rows(self, zk: ca.SX, k: int, par: dict) -> tuple[list, list, list]:
+        """Stage k >= 1: branch h's discs vs hypothesis h (the tree NLP's rows, slack added)."""
+        cfg, nlp, K = self.cfg, self.nlp, self.K
+        fp, cap = nlp.footprint, CapsuleFootprint()
+        reach_m = fp.radius + (cap.radius if cfg.collision == "capsule" else fp.radius)
+        d2 = (reach_m + cfg.margin + cfg.margin_rate * cfg.dt * k) ** 2
+        rows, lb, ub = [], [], []
+        for h in range(K):
+            rx, ry, rpsi = zk[4 * h], zk[4 * h + 1], zk[4 * h + 2]
+            hx, hy, hpsi = par["pred"][h][0, k], par["pred"][h][1, k], par["pred"][h][2, k]
+            pairs = []
+            for cx, cy in fp.centres(rx, ry, rpsi, CASADI_OPS):
+                if cfg.collision == "capsule":
+                    pairs.append(cap.distance2(cx, cy, hx, hy, hpsi, CASADI_OPS))
+                    continue
+                for qx, qy in fp.centres(hx, hy, hpsi, CASADI_OPS):
+                    pairs.append((cx - qx) ** 2 + (cy - qy) ** 2)
+            if cfg.collision == "softmin":
+                P = ca.vertcat(*pairs)
+                lo = ca.mmin(P)
+                pairs = [lo - cfg.softmin_tau * ca.log(ca.sum1(ca.exp(-(P - lo) / cfg.softmin_tau)))]
+            rows += pairs
+            lb += [d2] * len(pairs)
+            ub += [np.inf] * len(pairs)
+        return rows, lb, ub
+
+    def _constraints(self, z: list, c: list, par: dict):
+        """[gap_0, gap_1, rows_1, ..., gap_{N-1}, rows_{N-1}, rows_N] (HPIPM's order: gap_k, then stage k's rows)."""
+        N, K, cfg = self.N, self.K, self.cfg
+        hw2 = cfg.geometry.corridor_half_width(VEHICLE_WIDTH, cfg.corridor_margin) ** 2
+        route = self.nlp.route
+        gaps, lb, ub, stage_rows = [], [], [], [0]
+        for k in range(N + 1):
+            if k < N:
+                gaps.append(self._step(z[k], c[k], par["m"][k]) - z[k + 1])
+                lb.append(np.zeros(self.nz))
+                ub.append(np.zeros(self.nz))
+            if k >= 1:
+                rows, lo, hi = [], [], []
+                for g in range(K):
+                    _, e = route.frenet(z[k][4 * g], z[k][4 * g + 1], CASADI_OPS)
+                    rows.append(e ** 2)
+                    lo.append(-np.inf)
+                    hi.append(hw2)
+                r2, l2, h2 = self._collision_rows(z[k], k, par)
+                gaps += rows + r2
+                lb.append(np.array(lo + l2))
+                ub.append(np.array(hi + h2))
+                stage_rows.append(len(rows) + len(r2))
+        return gaps, stage_rows, lb, ub
+
+    def _cost(self, w: ca.SX, z: list, c: list, par: dict) -> tuple[ca.SX, ca.SX]:
+        """The tree NLP's objective f(w) and its (generalised) Gauss-Newton Hessian (+ proximal term)."""
+        N, K, cfg, wt = self.N, self.K, self.cfg, self.cfg.weights
+        route = self.nlp.route
+        res, f_other, H_other = [], 0, ca.SX(self.n_w, self.n_w)
+        for g in range(K):
+            sw = ca.sqrt(par["w"][g])
+            for k in range(N):
+                zk, ck, m = z[k], c[k], par["m"][k]
+                U = self._branch_controls(ck, m)[g]
+                up = zk[4 * K + 2 * g:4 * K + 2 * g + 2]
+                res += [sw * np.sqrt(wt.accel) * U[0], sw * np.sqrt(wt.steer) * U[1],
+                        sw * np.sqrt(wt.accel_rate) * (U[0] - up[0]), sw * np.sqrt(wt.steer_rate) * (U[1] - up[1])]
+                if g > 0:
+                    d = ck[2 * g:2 * g + 2] - ck[0:2]
+                    res += [sw * ca.sqrt(wt.branch_reg * m) * d[0], sw * ca.sqrt(wt.branch_reg * m) * d[1]]
+                zn = z[k + 1]
+                s, e = route.frenet(zn[4 * g], zn[4 * g + 1], CASADI_OPS)
+                res += [sw * np.sqrt(wt.lateral) * e, sw * np.sqrt(wt.speed) * (zn[4 * g + 3] - cfg.v_ref)]
+            s_end = route.frenet(z[N][4 * g], z[N][4 * g + 1], CASADI_OPS)[0]
+            if cfg.goal_progress_m is None:
+                f_other = f_other - par["w"][g] * wt.progress * s_end
+            else:
+                r = s_end - cfg.goal_progress_m
+                f_other = f_other + par["w"][g] * wt.progress * ca.sqrt(r ** 2 + 1e-2)
+                curv = par["w"][g] * wt.progress * 1e-2 / (r ** 2 + 1e-2) ** 1.5
+                gr = ca.jacobian(s_end, w)
+                H_other = H_other + curv * ca.mtimes(gr.T, gr)
+        r = ca.vertcat(*res)
+        f = ca.sumsqr(r) + f_other
+        Jr = ca.jacobian(r, w)
+        H = 2 * ca.mtimes(Jr.T, Jr) + H_other + _PROX * ca.SX.eye(self.n_w)
+        return f, H
+
+    def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Simple bounds on w (z_0 is fixed by the caller: its entries get lb = ub = the measured state)."""
+        cfg, K = self.cfg, self.K
+        lz = np.r_[np.tile([-np.inf, -np.inf, -np.inf, 0.0], K), np.full(2 * K, -np.inf)]
+        uz = np.r_[np.tile([np.inf, np.inf, np.inf, cfg.v_max], K), np.full(2 * K, np.inf)]
+        lc = np.tile([cfg.a_min, -cfg.steer_max], K)
+        uc = np.tile([cfg.a_max, cfg.steer_max], K)
+        lb = np.r_[np.tile(np.r_[lz, lc], self.N), lz]
+        ub = np.r_[np.tile(np.r_[uz, uc], self.N), uz]
+        return lb, ub
+
+    def _conic(self, name: str) -> _BufferCall:
+        opts: dict[str, Any] = {"error_on_fail": False, "print_time": False}
+        if name == "hpipm":
+            opts.update(N=self.N, nx=[self.nz] * (self.N + 1), nu=[self.nc] * self.N + [0], ng=self._stage_rows,
+                        inf=1e4, hpipm={"mode": "speed", "iter_max": 50})
+        elif name == "osqp":
+            opts.update(osqp={"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 20000,
+                              "polish": True})
+        elif name == "qpoases":
+            opts.update(printLevel="none", sparse=True)
+        self._qp_fun = ca.conic("rti_qp", name, {"h": self.h_sp, "a": self.a_sp}, opts)
+        return _BufferCall(self._qp_fun, fresh=True)
+
+    def _rollout_fun(self, par: dict, p: ca.SX) -> ca.Function:
+        """w -> w with every state rolled out from the measured x0 with w's controls."""
+        wi = ca.SX.sym("wi", self.n_w)
+        N, K = self.N, self.K
+        zk = ca.vertcat(ca.repmat(par["x0"], K, 1), ca.repmat(par["u_prev"], K, 1))
+        parts = []
+        for k in range(N):
+            ck = wi[self._c(k)]
+            parts += [zk, ck]
+            zk = self._step(zk, ck, par["m"][k])
+        parts.append(zk)
+        return ca.Function("rti_roll", [wi, p], [ca.vertcat(*parts)])
+
+    # ------------------------------------------------------------------ numeric
+    def step(self, w: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, bool, int]:
+        """One Gauss-Newton SQP step from ``w`` (states consistent with the controls): the new w (rolled
+        out), whether the QP solver reported success, its iterations."""
+        H, grad, A, g = self.qp_data(w, p)
+        lbx, ubx = self.lbw - w, self.ubw - w
+        z0 = self._z(0)
+        lbx[z0] = 0.0
+        ubx[z0] = 0.0
+        out = self.qp(H, grad, A, self.lbg - g, self.ubg - g, lbx, ubx)
+        dw = out[0].copy()
+        st = self.qp.stats()
+        ok = bool(st.get("success", False)) and bool(np.all(np.isfinite(dw)))
+        if not ok and _DEBUG is not None:
+            _DEBUG.append((H.copy(), grad.copy(), A.copy(), (self.lbg - g).copy(), (self.ubg - g).copy(), lbx.copy(), ubx.copy(), dict(st)))
+        if not ok:
+            return w, False, int(st.get("iter_count", 0))
+        return self.roll(w + dw, p)[0].copy(), True, int(st.get("iter_count", 0))
+
+    def from_controls(self, U0: np.ndarray, Vs: list[np.ndarray], p: np.ndarray) -> np.ndarray:
+        """A chain point from controls U0 and V_g (2, N) each: states rolled out."""
+        w = np.zeros(self.n_w)
+        for g, U in enumerate([U0, *Vs]):
+            w[self.ix_U[g]] = U
+        return self.roll(w, p)[0].copy()
+
+    def to_tree(self, w: np.ndarray) -> tuple[list, np.ndarray, list, np.ndarray]:
+        """(states (4, N) per branch, U0, V_g (2, N) each, slack (K, N)) of chain point ``w``."""
+        Xs = [w[ix] for ix in self.ix_X]
+        Us = [w[ix] for ix in self.ix_U]
+        return Xs, Us[0], Us[1:], np.zeros((self.K, self.N))
+
+
+class _RTI:
+    """SQP iterations on the chain of one tree NLP, and the map of their result to the NLP's vector."""
+
+    def __init__(self, cfg: ContingencyConfig, nlp: _TreeNLP) -> None:
+        self.cfg, self.nlp = cfg, nlp
+        self.chain = _ChainQP(cfg, nlp, cfg.rti_qp)
+
+    def start_from_blocks(self, U0: np.ndarray, Ds: list[np.ndarray], p: np.ndarray) -> np.ndarray:
+        """A chain point from the tree NLP's control blocks (U0, D_g or V_g), states rolled out."""
+        Vs = [np.asarray(D, float) if self.nlp.compact else U0 + D for D in Ds]
+        return self.chain.from_controls(np.asarray(U0, float), Vs, p)
+
+    def to_nlp(self, w: np.ndarray, p: np.ndarray, kb: int) -> np.ndarray:
+        """The tree NLP's decision vector of chain point ``w`` (slack 0, shared copies merged)."""
+        nlp, N = self.nlp, self.cfg.horizon_steps
+        Xs, U0, Vs, S = self.chain.to_tree(w)
+        if nlp.compact:
+            Ds = Vs
+        else:
+            m = p[-N:]  # the mask of the controls (shared[1:])
+            Ds = [(1 - m) * (V - U0) for V in Vs]
+        return nlp.merge_shared(nlp.pack(Xs, U0, Ds, S), kb)
+
+    def violation(self, xvec: np.ndarray, p: np.ndarray) -> float:
+        """Largest violation of any tree-NLP constraint at ``xvec`` (slack 0: the true clearances)."""
+        g = self.nlp.constraints(xvec, p)
+        return float(max(np.max(self.nlp.lbg - g, initial=0.0), np.max(g - self.nlp.ubg, initial=0.0)))
+
+    def solve(self, w: np.ndarray, p: np.ndarray, kb: int, iterations: int, tol: float,
+              converge: float | None = None) -> tuple[bool, str, int, np.ndarray | None]:
+        """At most ``iterations`` SQP steps from ``w``; stops at the first rolled-out plan that meets every
+        constraint within ``tol`` (and, if ``converge`` is given, whose step moved no entry by more than
+        it). Returns (accepted, status, steps, NLP vector); after the last step a plan within ``tol`` is
+        accepted even if not converged."""
+        viol = np.inf
+        for done in range(1, iterations + 1):
+            wn, ok, _ = self.chain.step(w, p)
+            if not ok:
+                return False, "rti-qp-failed", done, None
+            moved = float(np.max(np.abs(wn - w)))
+            w = wn
+            if not np.all(np.isfinite(w)):
+                return False, "rti-nonfinite", done, None
+            xvec = self.to_nlp(w, p, kb)
+            viol = self.violation(xvec, p)
+            if viol <= tol and (converge is None or moved <= converge or done == iterations):
+                return True, "rti", done, xvec
+        return False, f"rti-violation {viol:.2e}", iterations, None
+
+
+def _rti_for(cfg: ContingencyConfig, nlp: _TreeNLP) -> _RTI:
+    """The real-time-iteration solver of tree NLP ``nlp`` with QP solver ``cfg.rti_qp`` (built once per
+    process: kept on the cached NLP)."""
+    cache = nlp.__dict__.setdefault("_rti_cache", {})
+    if cfg.rti_qp not in cache:
+        cache[cfg.rti_qp] = _RTI(cfg, nlp)
+    return cache[cfg.rti_qp]
+
+
+def tracking_controls(x0: np.ndarray, poses: np.ndarray, v: np.ndarray, cfg: ContingencyConfig) -> np.ndarray:
+    """(2, N) controls that make the bicycle follow a guess path (poses (N, 3), speeds (N,)) from x0: pure
+    pursuit two steps ahead, acceleration to the next step's speed; a dynamically consistent cold start."""
+    N, L = cfg.horizon_steps, VEHICLE_LENGTH
+    x = np.array(x0, dtype=float)
+    U = np.zeros((2, N))
+    for k in range(N):
+        tx, ty = poses[min(k + 1, N - 1), :2]
+        ld = max(float(np.hypot(tx - x[0], ty - x[1])), 1e-3)
+        alpha = np.arctan2(ty - x[1], tx - x[0]) - x[2]
+        alpha = (alpha + np.pi) % (2 * np.pi) - np.pi
+        d = float(np.clip(np.arctan(2 * L * np.sin(alpha) / max(ld, 2.0)), -cfg.steer_max, cfg.steer_max))
+        a = float(np.clip((v[k] - x[3]) / cfg.dt, cfg.a_min, cfg.a_max))
+        U[:, k] = (a, d)
+        x = np.array(bicycle_step(x, (a, d), cfg.dt, cfg.substeps))
+    return U
