@@ -13,6 +13,8 @@ from ...robot import VEHICLE_LENGTH, VEHICLE_WIDTH, DiscFootprint
 
 __all__ = ["ContingencyConfig", "CostWeights"]
 
+_SOLVER_FIELDS = ("solver", "rti_iterations", "rti_cold_iterations", "rti_tol", "rti_qp")  # not the NLP's
+
 
 @dataclass(frozen=True)
 class CostWeights:
@@ -75,7 +77,7 @@ class ContingencyConfig:
     solver: str = "ipopt"  # "ipopt": the tree NLP to convergence | "rti": real-time iterations (see .rti)
     rti_iterations: int = 3  # at most this many Gauss-Newton SQP steps per warm replan ("rti"): stops at the
     #                         first plan within rti_tol (one step, mostly)
-    rti_cold_iterations: int = 8  # at most this many of a cold plan (from the tracking guess): until converged
+    rti_cold_iterations: int = 15  # at most this many of a cold plan (from the tracking guess): until converged
     rti_tol: float = 1e-3  # a plan violating any constraint by more than this (m, m^2, m/s, rad) -> Ipopt
     rti_qp: str = "hpipm"  # QP solver behind CasADi's conic: "hpipm" (Riccati IPM on the chain) | "osqp"
 
@@ -117,4 +119,4 @@ class ContingencyConfig:
 
     def nlp_key(self) -> "ContingencyConfig":
         """This configuration with the solver fields at their defaults: what the tree NLP depends on."""
-        return replace(self, solver="ipopt", rti_iterations=3, rti_cold_iterations=8, rti_tol=1e-3, rti_qp="hpipm")
+        return replace(self, **{f.name: f.default for f in fields(self) if f.name in _SOLVER_FIELDS})

@@ -61,97 +61,135 @@ class _TreeNLP:
     """The parametric NLP, built once. Decision vector = Opti's ``x``; parameters = Opti's ``p``."""
 
     def __init__(self, cfg: ContingencyConfig) -> None:
-        N, K, dt = cfg.horizon_steps, len(cfg.hypotheses), cfg.dt
-        w = cfg.weights
-        fp = DiscFootprint(VEHICLE_LENGTH, VEHICLE_WIDTH, cfg.discs)
-        route = cfg.geometry.robot_route()
-        hw = cfg.geometry.corridor_half_width(VEHICLE_WIDTH, cfg.corridor_margin)
-        cap = CapsuleFootprint()
-        reach_m = fp.radius + (cap.radius if cfg.collision == "capsule" else fp.radius)  # primitives' radii
-        dmin2 = (reach_m + cfg.margin) ** 2
-        # clearance grows with lead time (prediction error grows): (radii + margin + rate * t_k)^2, k = 1..N
-        dmin2_k = ca.DM((reach_m + cfg.margin + cfg.margin_rate * dt * np.arange(1, N + 1)) ** 2).T
-        opti = ca.Opti()
-        self.g_blocks: list[int] = []  # constraint rows per time step, per subject_to call, in order
-
-        def con(c: Any, rows_per_step: int) -> None:
-            opti.subject_to(c)
-            self.g_blocks.append(rows_per_step)
-        compact = K >= 2 and (cfg.tree_form == "compact" or (cfg.tree_form == "auto" and K >= 3))
-        Xv = [opti.variable(4, N) for _ in range(K)]  # states 1..N per branch
-        U0 = opti.variable(2, N)
-        D = [opti.variable(2, N) for _ in range(K - 1)]  # offsets D_g ("offset") or controls V_g ("compact")
-        S = opti.variable(K, N)  # collision slack (m^2), exact L1 penalty: 0 whenever feasible
-        x0, u_prev = opti.parameter(4), opti.parameter(2)
-        pred = [opti.parameter(3, N + 1) for _ in range(K)]
-        wts = opti.parameter(K)
-        shared = opti.parameter(1, N + 1)  # 1 where state k is shared (k <= k_b)
-        m = shared[:, 1:]  # control k shared iff state k+1 is
-        if compact:  # U_g = m U0 + (1 - m) V_g: exactly U0 where m = 1, exactly V_g where m = 0
-            U = [U0] + [ca.repmat(m, 2, 1) * U0 + ca.repmat(1 - m, 2, 1) * Vg for Vg in D]
-        else:
-            U = [U0] + [U0 + ca.repmat(1 - m, 2, 1) * Dg for Dg in D]
-        X = [ca.horzcat(x0, Xg) for Xg in Xv]
+        self._variables(cfg)
         J = 0
-        for g in range(K):
-            nxt = bicycle_step([X[g][i, :-1] for i in range(4)], [U[g][0, :], U[g][1, :]], dt,
-                               cfg.substeps, VEHICLE_LENGTH, CASADI_OPS)
-            con(Xv[g] == ca.vertcat(*nxt), 4)
-            con(opti.bounded(0.0, Xv[g][3, :], cfg.v_max), 1)
-            Ub = U[g] if not compact else (U0 if g == 0 else D[g - 1])  # compact: simple bounds on U0, V_g
-            con(opti.bounded(cfg.a_min, Ub[0, :], cfg.a_max), 1)
-            con(opti.bounded(-cfg.steer_max, Ub[1, :], cfg.steer_max), 1)
-            s, e = route.frenet(Xv[g][0, :], Xv[g][1, :], CASADI_OPS)
-            relax = 0 if (g == 0 or compact) else _BIG * m
-            con(e**2 - relax <= hw**2, 1)
-            du = ca.diff(ca.horzcat(u_prev, U[g]), 1, 1)
-            prog = (-w.progress * s[-1] if cfg.goal_progress_m is None
-                    else w.progress * ca.sqrt((s[-1] - cfg.goal_progress_m) ** 2 + 1e-2))
-            Jg = (w.lateral * ca.sumsqr(e) + w.speed * ca.sumsqr(Xv[g][3, :] - cfg.v_ref)
-                  + prog + w.accel * ca.sumsqr(U[g][0, :]) + w.steer * ca.sumsqr(U[g][1, :])
-                  + w.accel_rate * ca.sumsqr(du[0, :]) + w.steer_rate * ca.sumsqr(du[1, :]))
-            if g > 0:
-                Dg = D[g - 1] - U0 if compact else D[g - 1]
-                Jg = Jg + w.branch_reg * ca.sum2(m * ca.sum1(Dg ** 2))
-            J = J + wts[g] * Jg
-        # collisions: state of branch sel(k, h) against prediction h, every disc pair
-        sk = shared[:, 1:]
-        for h in range(K):
-            if compact:  # branch h's own copy of the shared states (merged after the solve)
-                rx, ry, rpsi = (Xv[h][i, :] for i in range(3))
+        for g in range(self.K):
+            self._dynamics(cfg, g)
+            self._bounds(cfg, g)
+            s, e = self._road(cfg, g)
+            J = J + self._w.wts[g] * self._branch_cost(cfg, g, s, e)
+        self._collisions(cfg)
+        v = self._w
+        self._con(ca.vec(v.S) >= 0, self.K)
+        v.opti.minimize(J + cfg.slack_penalty * ca.sum1(ca.sum2(v.S)))
+        self._layout()
+        self._solvers(cfg)
+
+    # ------------------------------------------------------------------ building blocks (in Opti order)
+    def _con(self, c: Any, rows_per_step: int) -> None:
+        self._w.opti.subject_to(c)
+        self.g_blocks.append(rows_per_step)
+
+    def _variables(self, cfg: ContingencyConfig) -> None:
+        """Opti, decision blocks (states, U0, D_g / V_g, slack), parameters and every branch's controls."""
+        N, K = cfg.horizon_steps, len(cfg.hypotheses)
+        v = self._w = SimpleNamespace()
+        v.fp = DiscFootprint(VEHICLE_LENGTH, VEHICLE_WIDTH, cfg.discs)
+        v.route = cfg.geometry.robot_route()
+        v.hw = cfg.geometry.corridor_half_width(VEHICLE_WIDTH, cfg.corridor_margin)
+        v.cap = CapsuleFootprint()
+        reach_m = v.fp.radius + (v.cap.radius if cfg.collision == "capsule" else v.fp.radius)  # primitives' radii
+        v.dmin2 = (reach_m + cfg.margin) ** 2
+        # clearance grows with lead time (prediction error grows): (radii + margin + rate * t_k)^2, k = 1..N
+        v.dmin2_k = ca.DM((reach_m + cfg.margin + cfg.margin_rate * cfg.dt * np.arange(1, N + 1)) ** 2).T
+        opti = v.opti = ca.Opti()
+        self.g_blocks: list[int] = []  # constraint rows per time step, per subject_to call, in order
+        self.N, self.K = N, K
+        self.compact = K >= 2 and (cfg.tree_form == "compact" or (cfg.tree_form == "auto" and K >= 3))
+        v.Xv = [opti.variable(4, N) for _ in range(K)]  # states 1..N per branch
+        v.U0 = opti.variable(2, N)
+        v.D = [opti.variable(2, N) for _ in range(K - 1)]  # offsets D_g ("offset") or controls V_g ("compact")
+        v.S = opti.variable(K, N)  # collision slack (m^2), exact L1 penalty: 0 whenever feasible
+        v.x0, v.u_prev = opti.parameter(4), opti.parameter(2)
+        v.pred = [opti.parameter(3, N + 1) for _ in range(K)]
+        v.wts = opti.parameter(K)
+        v.shared = opti.parameter(1, N + 1)  # 1 where state k is shared (k <= k_b)
+        m = v.m = v.shared[:, 1:]  # control k shared iff state k+1 is
+        if self.compact:  # U_g = m U0 + (1 - m) V_g: exactly U0 where m = 1, exactly V_g where m = 0
+            v.U = [v.U0] + [ca.repmat(m, 2, 1) * v.U0 + ca.repmat(1 - m, 2, 1) * Vg for Vg in v.D]
+        else:
+            v.U = [v.U0] + [v.U0 + ca.repmat(1 - m, 2, 1) * Dg for Dg in v.D]
+        v.X = [ca.horzcat(v.x0, Xg) for Xg in v.Xv]
+
+    def _dynamics(self, cfg: ContingencyConfig, g: int) -> None:
+        """Branch g's states follow the bicycle under its controls (4 rows per step)."""
+        v = self._w
+        nxt = bicycle_step([v.X[g][i, :-1] for i in range(4)], [v.U[g][0, :], v.U[g][1, :]], cfg.dt,
+                           cfg.substeps, VEHICLE_LENGTH, CASADI_OPS)
+        self._con(v.Xv[g] == ca.vertcat(*nxt), 4)
+
+    def _bounds(self, cfg: ContingencyConfig, g: int) -> None:
+        """Speed, acceleration and steering bounds of branch g (compact: simple bounds on U0 and V_g)."""
+        v = self._w
+        self._con(v.opti.bounded(0.0, v.Xv[g][3, :], cfg.v_max), 1)
+        Ub = v.U[g] if not self.compact else (v.U0 if g == 0 else v.D[g - 1])
+        self._con(v.opti.bounded(cfg.a_min, Ub[0, :], cfg.a_max), 1)
+        self._con(v.opti.bounded(-cfg.steer_max, Ub[1, :], cfg.steer_max), 1)
+
+    def _road(self, cfg: ContingencyConfig, g: int) -> tuple[Any, Any]:
+        """Road limits |e| <= corridor half width of branch g; returns its route (s, e) for the cost."""
+        v = self._w
+        s, e = v.route.frenet(v.Xv[g][0, :], v.Xv[g][1, :], CASADI_OPS)
+        relax = 0 if (g == 0 or self.compact) else _BIG * v.m
+        self._con(e**2 - relax <= v.hw**2, 1)
+        return s, e
+
+    def _branch_cost(self, cfg: ContingencyConfig, g: int, s: Any, e: Any) -> Any:
+        """J of branch g (lateral, speed, progress, comfort and rates; the masked-branch penalty)."""
+        v, w = self._w, cfg.weights
+        U = v.U[g]
+        du = ca.diff(ca.horzcat(v.u_prev, U), 1, 1)
+        prog = (-w.progress * s[-1] if cfg.goal_progress_m is None
+                else w.progress * ca.sqrt((s[-1] - cfg.goal_progress_m) ** 2 + 1e-2))
+        Jg = (w.lateral * ca.sumsqr(e) + w.speed * ca.sumsqr(v.Xv[g][3, :] - cfg.v_ref)
+              + prog + w.accel * ca.sumsqr(U[0, :]) + w.steer * ca.sumsqr(U[1, :])
+              + w.accel_rate * ca.sumsqr(du[0, :]) + w.steer_rate * ca.sumsqr(du[1, :]))
+        if g > 0:
+            Dg = v.D[g - 1] - v.U0 if self.compact else v.D[g - 1]
+            Jg = Jg + w.branch_reg * ca.sum2(v.m * ca.sum1(Dg ** 2))
+        return Jg
+
+    def _collisions(self, cfg: ContingencyConfig) -> None:
+        """State of branch sel(k, h) against prediction h, every disc (capsule / pairs / softmin rows)."""
+        v, N = self._w, self.N
+        sk = v.shared[:, 1:]
+        for h in range(self.K):
+            if self.compact:  # branch h's own copy of the shared states (merged after the solve)
+                rx, ry, rpsi = (v.Xv[h][i, :] for i in range(3))
             else:
-                rx, ry, rpsi = (sk * Xv[0][i, :] + (1 - sk) * Xv[h][i, :] for i in range(3))
-            hx, hy, hpsi = pred[h][0, 1:], pred[h][1, 1:], pred[h][2, 1:]
+                rx, ry, rpsi = (sk * v.Xv[0][i, :] + (1 - sk) * v.Xv[h][i, :] for i in range(3))
+            hx, hy, hpsi = v.pred[h][0, 1:], v.pred[h][1, 1:], v.pred[h][2, 1:]
             pairs = []
-            for cx, cy in fp.centres(rx, ry, rpsi, CASADI_OPS):
+            for cx, cy in v.fp.centres(rx, ry, rpsi, CASADI_OPS):
                 if cfg.collision == "capsule":  # robot disc to the human's capsule segment
-                    pairs.append(cap.distance2(cx, cy, hx, hy, hpsi, CASADI_OPS))
+                    pairs.append(v.cap.distance2(cx, cy, hx, hy, hpsi, CASADI_OPS))
                     continue
-                for qx, qy in fp.centres(hx, hy, hpsi, CASADI_OPS):
+                for qx, qy in v.fp.centres(hx, hy, hpsi, CASADI_OPS):
                     pairs.append((cx - qx) ** 2 + (cy - qy) ** 2)
             P = ca.vertcat(*pairs)  # (pairs, N) squared distances
-            relax = S[h, :]
+            relax = v.S[h, :]
             if cfg.collision in ("pairs", "capsule"):
-                con(ca.vec(P + ca.repmat(relax, P.shape[0], 1)) >= ca.vec(ca.repmat(dmin2_k, P.shape[0], 1)),
-                    len(pairs))
+                self._con(ca.vec(P + ca.repmat(relax, P.shape[0], 1))
+                          >= ca.vec(ca.repmat(v.dmin2_k, P.shape[0], 1)), len(pairs))
             else:  # smooth min: tau-log-sum-exp, shifted by the exact min for stability; <= min(P)
                 lo = ca.horzcat(*[ca.mmin(P[:, k]) for k in range(N)])
                 soft = lo - cfg.softmin_tau * ca.log(ca.sum1(ca.exp(-(P - ca.repmat(lo, P.shape[0], 1))
                                                                     / cfg.softmin_tau)))
-                con(soft + relax >= dmin2_k, 1)
-        con(ca.vec(S) >= 0, K)
-        opti.minimize(J + cfg.slack_penalty * ca.sum1(ca.sum2(S)))
+                self._con(soft + relax >= v.dmin2_k, 1)
 
-        self.N, self.K, self.compact = N, K, compact
+    def _layout(self) -> None:
+        """Variable and parameter layouts (checked against Opti's), the constant constraint bounds."""
+        v, N, K = self._w, self.N, self.K
+        opti = v.opti
         self.var_shapes = [(4, N)] * K + [(2, N)] + [(2, N)] * (K - 1) + [(K, N)]
         self.offsets = np.cumsum([0] + [r * c for r, c in self.var_shapes])
-        pack = ca.Function("pack_x", Xv + [U0] + D + [S], [opti.x])
+        pack = ca.Function("pack_x", v.Xv + [v.U0] + v.D + [v.S], [opti.x])
         probe = pack(*[ca.DM(np.arange(o, o + r * c).reshape((r, c), order="F"))
                        for o, (r, c) in zip(self.offsets, self.var_shapes)])
         if not np.array_equal(np.array(probe).ravel(), np.arange(self.offsets[-1])):
             raise RuntimeError("unexpected Opti variable layout")  # guards the slicing below
-        self.pack_p = ca.Function("pack_p", [x0, u_prev] + pred + [wts, shared], [opti.p])
-        ins = [x0, u_prev] + pred + [wts, shared]  # numpy twin of pack_p (column-major blocks in order)
+        ins = [v.x0, v.u_prev] + v.pred + [v.wts, v.shared]  # numpy twin of pack_p (column-major blocks in order)
+        self.pack_p = ca.Function("pack_p", ins, [opti.p])
         sizes = [int(a.numel()) for a in ins]
         probe = self.pack_p(*[ca.DM(np.arange(o, o + a.numel()).reshape(a.shape, order="F"))
                               for o, a in zip(np.cumsum([0] + sizes[:-1]), ins)])
@@ -160,6 +198,10 @@ class _TreeNLP:
         bounds = ca.Function("bounds", [opti.p], [opti.lbg, opti.ubg])
         lbg, ubg = bounds(np.zeros(opti.p.shape[0]))
         self.lbg, self.ubg = np.array(lbg).ravel(), np.array(ubg).ravel()
+        self.footprint, self.dmin2, self.route = v.fp, v.dmin2, v.route
+
+    def _ipopt_options(self, cfg: ContingencyConfig) -> tuple[dict, dict]:
+        """Ipopt options of cold and warm solves."""
         # tolerances: constraint violation 5e-7 (unscaled; the planner itself rejects > 1e-6), scaled
         # optimality 1e-5 (the last iterations only polish the objective in the 7th digit)
         ipopt = {"print_level": 0, "sb": "yes", "max_iter": cfg.max_iter_cold, "tol": 1e-5,
@@ -168,9 +210,9 @@ class _TreeNLP:
                  # measured 12-15% less CPU per solve on this problem, same iterations and successes:
                  "fast_step_computation": "yes", "mumps_permuting_scaling": 0, "mumps_scaling": 0,
                  "mumps_pivot_order": 0}
-        if K >= 3:  # three-way trees: no gradient-based NLP scaling (planner_bench: 21 -> 16 ms, 7.5 -> 6 iterations)
+        if self.K >= 3:  # three-way trees: no gradient-based NLP scaling (planner_bench: 21 -> 16 ms, 7.5 -> 6 iterations)
             ipopt["nlp_scaling_method"] = "none"
-        if compact:  # no second-order corrections; constraint tolerance 2e-7 (free: the last step is
+        if self.compact:  # no second-order corrections; constraint tolerance 2e-7 (free: the last step is
             # superlinear) keeps the rolled-out controls within 1e-6 m of the planned states
             ipopt.update(max_soc=0, constr_viol_tol=2e-7)
         ipopt.update(dict(cfg.ipopt))
@@ -178,13 +220,20 @@ class _TreeNLP:
                     warm_start_bound_push=1e-6, warm_start_mult_bound_push=1e-6,
                     warm_start_slack_bound_push=1e-6, warm_start_bound_frac=1e-6,
                     warm_start_slack_bound_frac=1e-6)
-        if compact:  # warm solves: LOQO's mu rule instead of the quality-function search (~10 % less CPU,
+        if self.compact:  # warm solves: LOQO's mu rule instead of the quality-function search (~10 % less CPU,
             # same median iterations); not for cold solves, where it missed 2 of 240 in planner_bench
             warm["mu_oracle"] = "loqo"
         warm.update(dict(cfg.ipopt))
+        return ipopt, warm
+
+    def _solvers(self, cfg: ContingencyConfig) -> None:
+        """The constraint and objective evaluators and the two Ipopt solvers."""
+        opti = self._w.opti
+        ipopt, warm = self._ipopt_options(cfg)
         # all constraints, for the checks after every solve: expanded to SX (~6x faster to evaluate than the MX graph)
         self.g_fun = ca.Function("g", [opti.x, opti.p], [opti.g], ["x", "p"], ["g"]).expand()
         self.g_eval = _Evaluator(self.g_fun)
+        self.f_fun = ca.Function("f", [opti.x, opti.p], [opti.f], ["x", "p"], ["f"]).expand()  # the objective
         nlp = {"x": opti.x, "p": opti.p, "f": opti.f, "g": opti.g}
         common = {"expand": True, "print_time": False, "detect_simple_bounds": True, "calc_lam_p": False}
         try:
@@ -194,9 +243,9 @@ class _TreeNLP:
             raise ValueError(f"ipopt options {dict(cfg.ipopt)} rejected by Ipopt: {str(exc).splitlines()[-1]}") from None
         self.cold, self.warm = _Evaluator(self.solver), _Evaluator(self.warm_solver)  # what the planner calls
         self.n_x, self.n_g = int(opti.x.shape[0]), int(opti.g.shape[0])
-        if sum(self.g_blocks) * N != self.n_g:
+        if sum(self.g_blocks) * self.N != self.n_g:
             raise RuntimeError("unexpected Opti constraint layout")
-        self.footprint, self.dmin2, self.route = fp, dmin2, route
+        del self._w  # the symbols are no longer needed
 
     def constraints(self, xvec: np.ndarray, p: np.ndarray) -> np.ndarray:
         """Every constraint's value (n_g,) at decision vector ``xvec`` and parameters ``p``."""

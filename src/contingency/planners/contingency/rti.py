@@ -238,7 +238,7 @@ class _ChainQP:
         opts: dict[str, Any] = {"error_on_fail": False, "print_time": False}
         if name == "hpipm":
             opts.update(N=self.N, nx=[self.nz] * (self.N + 1), nu=[self.nc] * self.N + [0], ng=self._stage_rows,
-                        inf=1e4, hpipm={"mode": "speed", "iter_max": 50})
+                        inf=1e4, hpipm={"mode": "speed", "iter_max": 100})
         elif name == "osqp":
             opts.update(osqp={"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 20000,
                               "polish": True})
@@ -261,9 +261,9 @@ class _ChainQP:
         return ca.Function("rti_roll", [wi, p], [ca.vertcat(*parts)])
 
     # ------------------------------------------------------------------ numeric
-    def step(self, w: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, bool, int]:
-        """One Gauss-Newton SQP step from ``w`` (states consistent with the controls): the new w (rolled
-        out), whether the QP solver reported success, its iterations."""
+    def step(self, w: np.ndarray, p: np.ndarray, roll: bool = True) -> tuple[np.ndarray, bool, int]:
+        """One Gauss-Newton SQP step from ``w``: the new w (states rolled out through the bicycle if
+        ``roll``, else the QP's: a multiple-shooting step), whether the QP solver succeeded, its iterations."""
         H, grad, A, g = self.qp_data(w, p)
         lbx, ubx = self.lbw - w, self.ubw - w
         z0 = self._z(0)
@@ -277,7 +277,8 @@ class _ChainQP:
             _DEBUG.append((H.copy(), grad.copy(), A.copy(), (self.lbg - g).copy(), (self.ubg - g).copy(), lbx.copy(), ubx.copy(), dict(st)))
         if not ok:
             return w, False, int(st.get("iter_count", 0))
-        return self.roll(w + dw, p)[0].copy(), True, int(st.get("iter_count", 0))
+        wn = self.roll(w + dw, p)[0].copy() if roll else w + dw
+        return wn, True, int(st.get("iter_count", 0))
 
     def from_controls(self, U0: np.ndarray, Vs: list[np.ndarray], p: np.ndarray) -> np.ndarray:
         """A chain point from controls U0 and V_g (2, N) each: states rolled out."""
