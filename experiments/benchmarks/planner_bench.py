@@ -33,6 +33,7 @@ a hypothesis, after which the planner solves a single trajectory).
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
 import os
@@ -71,9 +72,53 @@ class _ConstOracle:
         return self.seconds
 
 
+def _cost_gap(pl: ContingencyPlanner) -> tuple[float, float]:
+    """(relative, absolute) cost difference of the planner's last plan to Ipopt's optimum of the very same
+    problem (solved from that plan; the tree NLP's objective): (f_plan - f_opt) / max(|f_opt|, 1)."""
+    last = pl._last
+    nlp = pl._nlp_for(last.hyps)
+    f_plan = float(nlp.f_fun(last.x, last.p))
+    res = nlp.cold(x0=last.x, p=last.p, lbg=nlp.lbg, ubg=nlp.ubg)
+    if not nlp.cold.stats().get("success", False):
+        return math.nan, math.nan
+    f_opt = float(nlp.f_fun(res["x"], last.p))
+    return (f_plan - f_opt) / max(abs(f_opt), 1.0), f_plan - f_opt
+
+
+def _time_rti(pl: ContingencyPlanner, inp: PlannerInput, rec: dict) -> None:
+    """One RTI plan on ``inp``: wall and CPU ms, branches, success and (if RTI's own plan) the cost gap."""
+    c0 = time.process_time()
+    o = pl.plan(inp)
+    rec["cpu_rti"].append((time.process_time() - c0) * 1e3)
+    rec["ms_rti"].append(o.diagnostics.wall_ms)
+    rec["br_rti"].append(len(o.plan.branches) if o.plan is not None else 0)
+    rec["ok_rti"].append(o.diagnostics.success)
+    gap = _cost_gap(pl) if o.diagnostics.success and o.diagnostics.status == "rti" else (math.nan, math.nan)
+    rec["gap"].append(gap[0]), rec["gap_abs"].append(gap[1])
+
+
+def _rti_keys(rec: dict, tree: np.ndarray, pl: ContingencyPlanner, K: int) -> dict:
+    """The rti_* keys of one run (tree: the full-tree solves of the RTI planner itself)."""
+    t = np.array(rec["br_rti"]) >= K
+    ms, cpu = np.array(rec["ms_rti"]), np.array(rec["cpu_rti"])
+    gap, gap_abs = np.array(rec["gap"]), np.array(rec["gap_abs"])
+    ipopt_tree = float(np.median(np.array(rec["ms"])[tree])) if tree.any() else math.nan
+    med = float(np.median(ms[t])) if t.any() else math.nan
+    return {"rti_tree_solves": int(t.sum()), "rti_tree_median_ms": round(med, 3),
+            "rti_tree_p95_ms": round(float(np.percentile(ms[t], 95)), 3) if t.any() else None,
+            "rti_tree_median_cpu_ms": round(float(np.median(cpu[t])), 3) if t.any() else None,
+            "rti_median_ms": round(float(np.median(ms)), 3), "rti_p95_ms": round(float(np.percentile(ms, 95)), 3),
+            "rti_fallbacks": pl.rti_fallbacks, "rti_fallback_rate": round(pl.rti_fallbacks / max(pl.rti_solves, 1), 4),
+            "rti_success_rate": round(float(np.mean(rec["ok_rti"])), 4),
+            "rti_cost_gap_median": round(float(np.nanmedian(gap)), 6) if np.isfinite(gap).any() else None,
+            "rti_cost_gap_p95": round(float(np.nanpercentile(gap, 95)), 6) if np.isfinite(gap).any() else None,
+            "rti_cost_gap_abs_median": round(float(np.nanmedian(gap_abs)), 6) if np.isfinite(gap).any() else None,
+            "speedup_vs_ipopt_tree": round(ipopt_tree / med, 2) if t.any() and tree.any() else None}
+
+
 def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: float = 0.05,
         verbose: int = 0, hypotheses: tuple = HYPOTHESES, scenarios: tuple = SCENARIOS,
-        ref_config: dict | None = None, **config) -> dict:
+        ref_config: dict | None = None, rti: bool = True, **config) -> dict:
     cfg = ContingencyConfig(horizon_steps=horizon, hypotheses=tuple(hypotheses), **config)
     pol = make_policy(policy, oracle=_ConstOracle(1.0))
     routes = IntersectionGeometry().human_routes_3way() if "right" in hypotheses else None
@@ -83,15 +128,20 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
     # same-run reference: a second warm planner with ref_config's fields replaced, timed on the same inputs
     ref = (ContingencyPlanner(make_policy(policy, oracle=_ConstOracle(1.0)), pred, replace(cfg, **ref_config))
            if ref_config is not None else None)
+    # same-run real-time iterations: a warm planner with solver "rti" planning on the very same inputs
+    rti_pl = (ContingencyPlanner(make_policy(policy, oracle=_ConstOracle(1.0)), pred, replace(cfg, solver="rti"))
+              if rti else None)
     sim_human = RouteFollowingPredictor(human_speed, hypotheses=hypotheses, routes=routes)
     rec = {k: [] for k in ("ms", "it", "ok", "ms_c", "it_c", "ok_c", "fb", "cpu", "branches", "ms_r", "cpu_r",
-                           "ok_r")}
+                           "ok_r", "ms_rti", "cpu_rti", "br_rti", "ok_rti", "gap", "gap_abs")}
     min_gap = math.inf
     for ry, rv, hy, goal in scenarios:
         warm.reset()
         cold.reset()
         if ref is not None:
             ref.reset()
+        if rti_pl is not None:
+            rti_pl.reset()
         x = np.array([2.0, ry, -math.pi / 2, rv])
         h = np.array([-2.0, hy, math.pi / 2])
         b = np.full(len(hypotheses), 1.0 / len(hypotheses))
@@ -102,6 +152,8 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
             out = warm.plan(inp)
             rec["cpu"].append((time.process_time() - c0) * 1e3)
             oc = cold.plan(inp)
+            if rti_pl is not None:
+                _time_rti(rti_pl, inp, rec)
             if ref is not None:
                 c0 = time.process_time()
                 orf = ref.plan(inp)
@@ -142,6 +194,8 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
                  "median_cpu_ms_tree_ref": round(float(cr), 2),
                  "cpu_ratio_tree": round(float(np.median(np.array(rec["cpu"])[tree])) / float(cr), 3),
                  "success_rate_ref": round(float(np.mean(rec["ok_r"])), 4)}
+    if rti_pl is not None:
+        extra |= _rti_keys(rec, tree, rti_pl, len(hypotheses))
     return extra | {
         "solves": len(rec["ms"]), "median_ms": round(m, 2), "p95_ms": round(p95, 2), "median_iterations": it,
         "success_rate": round(ok, 4), "median_ms_cold": round(mc, 2), "p95_ms_cold": round(p95c, 2),
@@ -173,7 +227,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ref-config", default=None,
                     help='JSON of ContingencyConfig fields for a same-run reference planner timed on the same '
                          'inputs, e.g. {"tree_form": "offset"} (keys *_ref, cpu_ratio_tree)')
+    ap.add_argument("--no-rti", action="store_true", help="skip the same-run real-time-iteration planner (rti_* keys)")
+    ap.add_argument("--peer", choices=["do-mpc"], default=None,
+                    help="also time a peer on the same recorded problems (optional; needs the peer installed)")
     a = ap.parse_args(argv)
+    if a.peer == "do-mpc" and importlib.util.find_spec("do_mpc") is None:
+        ap.error("--peer do-mpc needs the do-mpc package (pip install do-mpc); it is not a dependency of this project")
+    if a.peer == "do-mpc":
+        ap.error("--peer do-mpc: the multi-stage MPC comparison is not implemented in this benchmark yet")
     config = json.loads(a.config)
     ref_config = json.loads(a.ref_config) if a.ref_config is not None else None
     for c in (config, ref_config or {}):
@@ -183,10 +244,11 @@ def main(argv: list[str] | None = None) -> int:
         config["ref_config"] = ref_config
     if a.steps * len(SCENARIOS) < 50:
         ap.error("need at least 50 solves in total: --steps >= 17")
-    out = run(a.steps, a.policy, a.horizon, verbose=a.verbose, **config)
+    load0 = os.getloadavg()
+    out = run(a.steps, a.policy, a.horizon, verbose=a.verbose, rti=not a.no_rti, **config)
     if not a.no_three_way:  # the same closed loop with straight / left / right: one branch per goal
         three = run(a.steps, a.policy, a.horizon, verbose=a.verbose, hypotheses=HYPOTHESES_3WAY,
-                    scenarios=SCENARIOS_3WAY, **config)
+                    scenarios=SCENARIOS_3WAY, rti=not a.no_rti, **config)
         out.update({"three_branch_median_ms": three["median_ms_tree"], "three_branch_p95_ms": three["p95_ms_tree"],
                     "three_branch_solves": three["tree_solves"],
                     "three_branch_median_cpu_ms": three["median_cpu_ms_tree"],
@@ -194,7 +256,14 @@ def main(argv: list[str] | None = None) -> int:
                     **({"three_branch_median_ms_ref": three["median_ms_tree_ref"],
                         "three_branch_median_cpu_ms_ref": three["median_cpu_ms_tree_ref"],
                         "three_branch_cpu_ratio": three["cpu_ratio_tree"]} if "cpu_ratio_tree" in three else {}),
+                    **({"rti_three_branch_median_ms": three["rti_tree_median_ms"],
+                        "rti_three_branch_p95_ms": three["rti_tree_p95_ms"],
+                        "rti_three_branch_median_cpu_ms": three["rti_tree_median_cpu_ms"],
+                        "rti_three_branch_fallback_rate": three["rti_fallback_rate"],
+                        "rti_three_branch_cost_gap_median": three["rti_cost_gap_median"],
+                        "speedup_vs_ipopt_three_branch": three["speedup_vs_ipopt_tree"]} if not a.no_rti else {}),
                     "three_way": three})
+    out["load_avg_1min"] = [round(load0[0], 2), round(os.getloadavg()[0], 2)]  # at start and end (2 cores)
     print(json.dumps(out))
     return 0
 

@@ -56,8 +56,9 @@ class _BufferCall:
             a[:] = v
         for a in self._out:  # CasADi's HPIPM interface adds its solution into the output buffer
             a[:] = 0.0
-        if self.fresh:  # a conic's buffer solves only on its first call: a new one each time
-            self._bind()
+        if self.fresh:  # a conic's buffer writes its results only on its first call: re-point them
+            for i, a in enumerate(self._out):
+                self._buf.set_res(i, memoryview(a))
         self._trigger()
         return self._out  # views: copy what must outlive the next call
 
