@@ -32,6 +32,9 @@ from .config import ContingencyConfig
 from .nlp import CASADI_OPS, _TreeNLP
 
 _DEBUG = None
+_BACKOFF = 0.02  # [m^2] the QP's clearance and road rows are tightened by this: absorbs the linearisation
+#                  error of one step, so that the plan meets the true rows after one step (mostly)
+_HPIPM = {"mode": "speed", "iter_max": 100}
 _PROX = 1e-6  # proximal regularisation of the QP Hessian (does not move SQP fixed points)
 
 
@@ -161,7 +164,7 @@ class _ChainQP:
                 lo = ca.mmin(P)
                 pairs = [lo - cfg.softmin_tau * ca.log(ca.sum1(ca.exp(-(P - lo) / cfg.softmin_tau)))]
             rows += pairs
-            lb += [d2] * len(pairs)
+            lb += [d2 + _BACKOFF] * len(pairs)
             ub += [np.inf] * len(pairs)
         return rows, lb, ub
 
@@ -182,7 +185,7 @@ class _ChainQP:
                     _, e = route.frenet(z[k][4 * g], z[k][4 * g + 1], CASADI_OPS)
                     rows.append(e ** 2)
                     lo.append(-np.inf)
-                    hi.append(hw2)
+                    hi.append(hw2 - _BACKOFF)
                 r2, l2, h2 = self._collision_rows(z[k], k, par)
                 gaps += rows + r2
                 lb.append(np.array(lo + l2))
@@ -239,7 +242,7 @@ class _ChainQP:
         opts: dict[str, Any] = {"error_on_fail": False, "print_time": False}
         if name == "hpipm":
             opts.update(N=self.N, nx=[self.nz] * (self.N + 1), nu=[self.nc] * self.N + [0], ng=self._stage_rows,
-                        inf=1e4, hpipm={"mode": "speed", "iter_max": 100})
+                        inf=1e4, hpipm=dict(_HPIPM))
         elif name == "osqp":
             opts.update(osqp={"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 20000,
                               "polish": True})
