@@ -113,6 +113,8 @@ def _rti_keys(rec: dict, tree: np.ndarray, pl: ContingencyPlanner, K: int) -> di
             "rti_cost_gap_median": round(float(np.nanmedian(gap)), 6) if np.isfinite(gap).any() else None,
             "rti_cost_gap_p95": round(float(np.nanpercentile(gap, 95)), 6) if np.isfinite(gap).any() else None,
             "rti_cost_gap_abs_median": round(float(np.nanmedian(gap_abs)), 6) if np.isfinite(gap).any() else None,
+            "rti_tree_cost_gap_median": round(float(np.nanmedian(gap[t])), 6) if np.isfinite(gap[t]).any() else None,
+            "rti_tree_cost_gap_p95": round(float(np.nanpercentile(gap[t], 95)), 6) if np.isfinite(gap[t]).any() else None,
             "speedup_vs_ipopt_tree": round(ipopt_tree / med, 2) if t.any() and tree.any() else None}
 
 
@@ -261,6 +263,7 @@ def main(argv: list[str] | None = None) -> int:
                         "rti_three_branch_median_cpu_ms": three["rti_tree_median_cpu_ms"],
                         "rti_three_branch_fallback_rate": three["rti_fallback_rate"],
                         "rti_three_branch_cost_gap_median": three["rti_cost_gap_median"],
+                        "rti_three_branch_tree_cost_gap_median": three["rti_tree_cost_gap_median"],
                         "speedup_vs_ipopt_three_branch": three["speedup_vs_ipopt_tree"]} if not a.no_rti else {}),
                     "three_way": three})
     out["load_avg_1min"] = [round(load0[0], 2), round(os.getloadavg()[0], 2)]  # at start and end (2 cores)
