@@ -9,11 +9,12 @@ import math
 import numpy as np
 import pytest
 
-from contingency.geometry import HYPOTHESES_3WAY, IntersectionGeometry
+from contingency.human.prediction import RouteFollowingPredictor
 from contingency.planners.base import PlannerInput
 from contingency.planners.contingency import ContingencyConfig, ContingencyPlanner
-from contingency.prediction import RouteFollowingPredictor
-from contingency.robot import VEHICLE_WIDTH, bicycle_step, collision_clearance, rollout
+from contingency.road.bicycle import bicycle_step, rollout
+from contingency.road.footprints import VEHICLE_WIDTH, collision_clearance
+from contingency.road.geometry import HYPOTHESES_3WAY, IntersectionGeometry
 
 
 def _closed_loop(planner: ContingencyPlanner, steps: int, goal: str, hyps: tuple[str, ...],

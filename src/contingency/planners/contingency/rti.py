@@ -26,10 +26,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ...robot import VEHICLE_LENGTH, VEHICLE_WIDTH, CapsuleFootprint, bicycle_step
-
-from .config import ContingencyConfig
-from .nlp import CASADI_OPS, _TreeNLP
+from contingency.road.footprints import VEHICLE_LENGTH, VEHICLE_WIDTH, CapsuleFootprint
+from contingency.road.bicycle import bicycle_step
+from contingency.planners.contingency.config import ContingencyConfig
+from contingency.planners.contingency.nlp import CASADI_OPS, _TreeNLP
 
 _DEBUG = None
 _BACKOFF = 0.02  # [m^2] the QP's clearance and road rows are tightened by this: absorbs the linearisation
