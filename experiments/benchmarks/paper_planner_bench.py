@@ -4,14 +4,17 @@
 plans the 27 Table I cases (robot x human initial speed x prior) per branch policy with both planners,
 every plan computed from scratch (spline-search, with the table's per-row set-up from ``paper_table.toml``:
 its per-process search cache cleared before each plan;
-ours: planner.reset() before each plan, i.e. a cold Ipopt solve; the NLP is built before timing), and prints one
-JSON object: per policy and planner the median / p95 / max wall time (ms) and the ratio
-spline-search / ours of the medians (the spline search is the baseline).
+ours: planner.reset() before each plan, i.e. a cold solve; the NLP is built before timing), and prints one
+JSON object: per policy and planner ("contingency": Ipopt; "contingency-rti": solver "rti", a cold plan by
+Gauss-Newton SQP from the route-tracking guess, Ipopt where it misses the constraints) the median / p95 /
+max wall time (ms), the successes, and the ratios spline-search / ours of the medians (the spline search
+is the baseline).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 
@@ -36,15 +39,17 @@ def main(argv: list[str] | None = None) -> int:
     out: dict = {"cases_per_policy": 27, "policies": {}}
     for pol in a.policies:
         res = {}
-        for fam, name in (("contingency", pol), ("spline-search", f"spline-search:{pol}")):
-            times = []
+        fams = (("contingency", pol, {}), ("contingency-rti", pol, {"config": {"solver": "rti"}}),
+                ("spline-search", f"spline-search:{pol}", {"row_config": rows}))
+        for fam, name, opts in fams:
+            times, rti_plans, ok = [], 0, 0
             for rv in speeds:
                 for hv in speeds:
                     for prior in (0.2, 0.5, 0.8):
                         cfg = EpisodeConfig(scene="paper", planner=name, prior=prior, driver="path-follower",
                                             robot_speed=rv, human_speed=hv, execution="commit")
                         tb = _branch_time(cfg, {})
-                        planner, frame = _planner(cfg, hv, tb, {"row_config": rows} if fam == "spline-search" else {})
+                        planner, frame = _planner(cfg, hv, tb, opts)
                         planner.reset()
                         spline_search._TABLES.clear()
                         start = np.array([*PAPER.robot_start, rv])
@@ -53,12 +58,18 @@ def main(argv: list[str] | None = None) -> int:
                         inp = (PlannerInput(0.0, to_highway_frame(start[None])[0], to_highway_frame(h0[None]), b)
                                if frame == "highway" else PlannerInput(0.0, start, h0[None], b))
                         t0 = time.perf_counter()
-                        planner.plan(inp)
+                        o = planner.plan(inp)
                         times.append((time.perf_counter() - t0) * 1e3)
+                        rti_plans += o.diagnostics.status == "rti"
+                        ok += bool(o.diagnostics.success)
             res[fam] = {"median_ms": float(np.median(times)), "p95_ms": float(np.percentile(times, 95)),
-                        "max_ms": float(np.max(times))}
+                        "max_ms": float(np.max(times)), "success": ok}
+            if fam == "contingency-rti":
+                res[fam]["rti_plans"] = rti_plans  # the rest fell back to Ipopt
         res["ratio_spline_over_ours_median"] = res["spline-search"]["median_ms"] / res["contingency"]["median_ms"]
+        res["ratio_spline_over_rti_median"] = res["spline-search"]["median_ms"] / res["contingency-rti"]["median_ms"]
         out["policies"][pol] = res
+    out["load_avg_1min"] = round(os.getloadavg()[0], 2)  # at the end (2 cores)
     print(json.dumps(out))
     return 0
 

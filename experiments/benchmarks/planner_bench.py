@@ -118,6 +118,46 @@ def _rti_keys(rec: dict, tree: np.ndarray, pl: ContingencyPlanner, K: int) -> di
             "speedup_vs_ipopt_tree": round(ipopt_tree / med, 2) if t.any() and tree.any() else None}
 
 
+def _plan_step(planners: tuple, inp: PlannerInput, rec: dict, verbose: int, where: tuple):
+    """Every planner (warm, cold, reference, RTI; None = absent) on ``inp``, recorded; the warm one's output."""
+    warm, cold, ref, rti_pl = planners
+    c0 = time.process_time()
+    out = warm.plan(inp)
+    rec["cpu"].append((time.process_time() - c0) * 1e3)
+    oc = cold.plan(inp)
+    if rti_pl is not None:
+        _time_rti(rti_pl, inp, rec)
+    if ref is not None:
+        c0 = time.process_time()
+        orf = ref.plan(inp)
+        rec["cpu_r"].append((time.process_time() - c0) * 1e3)
+        rec["ms_r"].append(orf.diagnostics.wall_ms), rec["ok_r"].append(orf.diagnostics.success)
+    goal, k, x, h, b = where
+    if verbose > 1:
+        print(goal, k, len(out.plan.branches) if out.plan else 0, out.diagnostics.iterations,
+              round(out.diagnostics.wall_ms, 1), round(rec["cpu"][-1], 1), file=sys.stderr)
+    if verbose and not out.diagnostics.success:
+        print(goal, k, out.diagnostics.status, out.diagnostics.fallback, np.round(x, 2), np.round(h, 2),
+              np.round(b, 4), file=sys.stderr)
+    d, dc = out.diagnostics, oc.diagnostics
+    rec["ms"].append(d.wall_ms), rec["it"].append(d.iterations), rec["ok"].append(d.success)
+    rec["ms_c"].append(dc.wall_ms), rec["it_c"].append(dc.iterations), rec["ok_c"].append(dc.success)
+    rec["fb"].append(d.fallback)
+    rec["branches"].append(len(out.plan.branches) if out.plan is not None else 0)
+    return out
+
+
+def _advance(x, h, b, out, cfg, pred, sim_human, goal: str, sigma: float):
+    """World step: robot by the bicycle with the applied control, human along its true route, Bayes belief."""
+    x = np.array(bicycle_step(x, [out.acceleration, out.steering], cfg.dt, cfg.substeps))
+    x[3] = max(x[3], 0.0)
+    one = pred.predict(h, 1, cfg.dt)
+    h = sim_human.predict(h, 1, cfg.dt)[goal][1]
+    like = np.array([math.exp(-0.5 * (wrap(one[g][1, 2] - h[2]) / sigma) ** 2) for g in cfg.hypotheses])
+    b = np.clip(b * like / max(float(np.sum(b * like)), 1e-300), 1e-9, 1.0)
+    return x, h, b / b.sum()
+
+
 def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: float = 0.05,
         verbose: int = 0, hypotheses: tuple = HYPOTHESES, scenarios: tuple = SCENARIOS,
         ref_config: dict | None = None, rti: bool = True, **config) -> dict:
@@ -150,36 +190,8 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
         hist = [h]
         for k in range(steps):
             inp = PlannerInput(k * cfg.dt, x, np.array(hist[-10:]), b)
-            c0 = time.process_time()
-            out = warm.plan(inp)
-            rec["cpu"].append((time.process_time() - c0) * 1e3)
-            oc = cold.plan(inp)
-            if rti_pl is not None:
-                _time_rti(rti_pl, inp, rec)
-            if ref is not None:
-                c0 = time.process_time()
-                orf = ref.plan(inp)
-                rec["cpu_r"].append((time.process_time() - c0) * 1e3)
-                rec["ms_r"].append(orf.diagnostics.wall_ms), rec["ok_r"].append(orf.diagnostics.success)
-            if verbose > 1:
-                print(goal, k, len(out.plan.branches) if out.plan else 0, out.diagnostics.iterations,
-                      round(out.diagnostics.wall_ms, 1), round(rec["cpu"][-1], 1), file=sys.stderr)
-            if verbose and not out.diagnostics.success:
-                print(goal, k, out.diagnostics.status, out.diagnostics.fallback, np.round(x, 2), np.round(h, 2),
-                      np.round(b, 4), file=sys.stderr)
-            d, dc = out.diagnostics, oc.diagnostics
-            rec["ms"].append(d.wall_ms), rec["it"].append(d.iterations), rec["ok"].append(d.success)
-            rec["ms_c"].append(dc.wall_ms), rec["it_c"].append(dc.iterations), rec["ok_c"].append(dc.success)
-            rec["fb"].append(d.fallback)
-            rec["branches"].append(len(out.plan.branches) if out.plan is not None else 0)
-            # world step: robot by the bicycle with the applied control, human along its true route
-            x = np.array(bicycle_step(x, [out.acceleration, out.steering], cfg.dt, cfg.substeps))
-            x[3] = max(x[3], 0.0)
-            one = pred.predict(h, 1, cfg.dt)
-            h = sim_human.predict(h, 1, cfg.dt)[goal][1]
-            like = np.array([math.exp(-0.5 * (wrap(one[g][1, 2] - h[2]) / sigma) ** 2) for g in hypotheses])
-            b = np.clip(b * like / max(float(np.sum(b * like)), 1e-300), 1e-9, 1.0)
-            b = b / b.sum()
+            out = _plan_step((warm, cold, ref, rti_pl), inp, rec, verbose, (goal, k, x, h, b))
+            x, h, b = _advance(x, h, b, out, cfg, pred, sim_human, goal, sigma)
             hist.append(h)
             min_gap = min(min_gap, float(np.hypot(*(x[:2] - h[:2]))))
 

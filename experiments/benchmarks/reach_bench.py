@@ -16,6 +16,7 @@ Keys are described in ``experiments/benchmarks/README.md``.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import platform
@@ -40,12 +41,16 @@ LOOKAHEAD = 1.5  # m: Q(x, u; g) = -|position + LOOKAHEAD * heading after u - g|
 GOALS = np.array([[-6.5, 1.83], [-1.83, -6.5]])
 LOGODDS = 6.0  # estimate axis: log(b0 / b1) in [-LOGODDS, LOGODDS]
 CONFIDENCE = 0.9
-DELTA = 0.1  # admissible controls: P(u | x; goal 0) >= DELTA
+DELTA = 0.3  # admissible controls: P(u | x; goal 0) >= DELTA (the worst-case TTL is finite at ~98 % of the
+#              nodes; 0.1, the "original" workload, admits a control that does not move the belief towards
+#              goal 0 at almost every node, so the target set never grows)
+DELTA_ORIGINAL = 0.1
 
 
 # ---- the workload (plain numpy; no dependency on the driving code) ---------------------------------
-def workload(shape=SHAPE):
-    """``(system, grid, query)`` of the benchmark on a grid of ``shape`` = (n_x, n_y, n_heading, n_belief)."""
+def workload(shape=SHAPE, delta: float = DELTA):
+    """``(system, grid, query)`` of the benchmark on a grid of ``shape`` = (n_x, n_y, n_heading, n_belief),
+    admissible controls P(u | x; goal 0) >= ``delta``."""
     import reach
 
     nx, ny, nphi, ne = shape
@@ -73,7 +78,7 @@ def workload(shape=SHAPE):
 
     learner = reach.BayesLearner(likelihood, 2, "logodds")
     system = reach.JointSystem(dynamics, learner, 3, 3, likelihood=likelihood, dt=dt, name="dubins-bench")
-    query = reach.Query(reach.BeliefTarget(0, CONFIDENCE), reach.LikelyControls(0, DELTA), "max",
+    query = reach.Query(reach.BeliefTarget(0, CONFIDENCE), reach.LikelyControls(0, delta), "max",
                         on_empty="most-likely")
     return system, grid, query
 
@@ -148,12 +153,12 @@ def _numba_info() -> dict:
             "threading_layer": layer}
 
 
-def child(shape, steps) -> dict:
+def child(shape, steps, delta: float = DELTA) -> dict:
     """One solve in this (fresh) process: time of the first ``reach.solve`` and peak RSS."""
     t0 = time.perf_counter()
     import reach
 
-    system, grid, query = workload(shape)
+    system, grid, query = workload(shape, delta)
     t1 = time.perf_counter()
     sol = reach.solve(system, grid, query, steps)
     t2 = time.perf_counter()
@@ -208,17 +213,18 @@ def child_three_way(quick: bool) -> dict:
     return out
 
 
-def run_child(shape, steps, cache_dir=None) -> dict:
+def run_child(shape, steps, cache_dir=None, delta: float = DELTA) -> dict:
     """Run :func:`child` in a fresh interpreter (``cache_dir``: its ``NUMBA_CACHE_DIR``)."""
     env = dict(os.environ) if cache_dir is None else dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
-    cmd = [sys.executable, os.path.abspath(__file__), "--child", ",".join(map(str, shape)), "--steps", str(steps)]
+    cmd = [sys.executable, os.path.abspath(__file__), "--child", ",".join(map(str, shape)), "--steps", str(steps),
+           "--delta", repr(delta)]
     res = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     if res.returncode != 0:
         raise RuntimeError(f"benchmark child failed ({res.returncode}):\n{res.stderr[-4000:]}")
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def main(argv=None) -> dict:
+def _args(argv):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small grids and few repeats (a smoke run, seconds)")
     ap.add_argument("--json-out", help="also write the JSON object to this file")
@@ -230,34 +236,27 @@ def main(argv=None) -> dict:
     ap.add_argument("--baseline-steps", type=int, default=None,
                     help="steps the scipy baseline solves (default 2, quick 2); its rate is per backup")
     ap.add_argument("--no-three-way", action="store_true", help="skip the highway-3way 5-D case (key three_way)")
+    ap.add_argument("--workload", choices=["informative", "original"], default="informative",
+                    help=f"admissible controls P(u|x;g0) >= {DELTA} (informative: the worst-case TTL is finite at "
+                         f"most nodes) or >= {DELTA_ORIGINAL} (original: the target set hardly grows)")
+    ap.add_argument("--peer", choices=["hj"], default=None,
+                    help="also solve with a peer on the same grid (optional; needs the peer installed)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
+    ap.add_argument("--delta", type=float, default=DELTA, help=argparse.SUPPRESS)
     ap.add_argument("--child-three-way", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
-    if args.child_three_way:
-        print(json.dumps(child_three_way(args.quick)))
-        return {}
-    if args.child:
-        print(json.dumps(child(tuple(int(s) for s in args.child.split(",")), args.steps)))
-        return {}
+    if args.peer == "hj" and importlib.util.find_spec("hj_reachability") is None:
+        ap.error("--peer hj needs the hj_reachability package (and jax); it is not a dependency of this project")
+    if args.peer == "hj":
+        ap.error("--peer hj: the hj_reachability comparison is not implemented in this benchmark yet")
+    return args
 
-    import numba
-    import reach
 
-    shape = tuple(int(s) for s in args.shape.split(",")) if args.shape else (QUICK_SHAPE if args.quick else SHAPE)
-    big = tuple(int(s) for s in args.big_shape.split(",")) if args.big_shape else (
-        QUICK_BIG_SHAPE if args.quick else BIG_SHAPE)
-    repeats = args.repeats or (3 if args.quick else 7)
-    b_steps = min(args.steps, args.baseline_steps or 2)
-    steps = args.steps
-    out = {"grid_shape": list(shape), "states": int(np.prod(shape)), "controls": 3, "steps": steps,
-           "workload": "Dubins (x, y bounded, heading periodic) + log-odds Bayes belief over 2 goals, "
-                       "Boltzmann likelihood, strategy max over {u: P(u|x;g0) >= 0.1}, multilinear"}
-    load0 = os.getloadavg()[0]
-
-    # cold: fresh processes, first with an empty numba cache (compiles), then with the cache it wrote
+def _cold(out: dict, shape, steps, delta: float) -> None:
+    """Fresh processes, first with an empty numba cache (compiles), then with the cache it wrote."""
     with tempfile.TemporaryDirectory(prefix="reach-bench-numba-") as cache_dir:
-        cold = run_child(shape, steps, cache_dir)
-        cached = run_child(shape, steps, cache_dir)
+        cold = run_child(shape, steps, cache_dir, delta)
+        cached = run_child(shape, steps, cache_dir, delta)
     out["solve_s_cold"] = cold["solve_s"]
     out["solve_s_cold_compile"] = cold["solve_s"]
     out["solve_s_cold_cached"] = cached["solve_s"]
@@ -266,12 +265,15 @@ def main(argv=None) -> dict:
     out["import_s_cold_cached"] = cached["import_and_setup_s"]
     out["peak_rss_mb"] = cached["peak_rss_mb"]
 
-    # warm: this process, after one solve; median of repeats
-    system, grid, query = workload(shape)
+
+def _warm(out: dict, system, grid, query, steps: int, repeats: int):
+    """This process, after one solve: medians of ``repeats`` solves, and the loop on one thread."""
+    import numba
+    import reach
+
     sol = reach.solve(system, grid, query, steps)
-    walls, loops, pres = [], [], []
+    walls, loops, pres, loop_cpu = [], [], [], []
     cpu0 = _cpu_s()
-    loop_cpu = []
     for _ in range(repeats):
         c1 = _cpu_s()
         t0 = time.perf_counter()
@@ -280,7 +282,6 @@ def main(argv=None) -> dict:
         loops.append(sol.stats.solve_s)
         loop_cpu.append(_cpu_s() - c1)
         pres.append(sol.stats.precompute_s)
-    cpu_per_wall = (_cpu_s() - cpu0) / float(np.sum(walls))
     backups = sol.stats.backups
     out["admissible_fraction"] = backups / (steps * grid.states * system.n_controls)
     out["backups"] = backups
@@ -291,17 +292,39 @@ def main(argv=None) -> dict:
     out["backups_per_s"] = backups / out["backup_loop_s_warm"]
     out["backups_per_s_incl_precompute"] = backups / out["solve_s_warm"]
     out["repeats"] = repeats
-    out["cpu_s_per_wall_s_warm"] = cpu_per_wall  # 2.0 = both cores ours; less = shared with other work
+    out["cpu_s_per_wall_s_warm"] = (_cpu_s() - cpu0) / float(np.sum(walls))  # 2.0 = both cores ours
+    out["backups_per_cpu_s_incl_precompute"] = backups / float(np.median(loop_cpu))
     # the same backups on one thread (how much the second core adds on this machine right now)
     tr = reach.build_transitions(system, grid)
     threads = numba.get_num_threads()
     numba.set_num_threads(1)
     one = [reach.solve(system, grid, query, steps, transitions=tr).stats.solve_s for _ in range(max(2, repeats // 2))]
     numba.set_num_threads(threads)
-    del tr
     out["backups_per_s_1_thread"] = backups / float(np.median(one))
+    return sol
 
-    # baseline on the same grid, fewer steps; compared per backup
+
+def _informativeness(out: dict, sol, grid) -> None:
+    """How much the answer says: share of nodes whose value the backups changed, and the worst-case TTL
+    (first step whose value is <= 0, i.e. the target is reached) over the nodes."""
+    from reach import kernels
+
+    k = kernels.first_hit(np.asarray(sol.values, dtype=np.float64), 0.0)
+    steps = sol.values.shape[0] - 1
+    finite = k >= 0
+    out["value_changed_share"] = float(np.mean(sol.values[-1] != sol.values[0]))
+    out["ttl_finite_share"] = float(np.mean(finite))
+    out["ttl_in_target_share"] = float(np.mean(k == 0))
+    out["ttl_finite_share_outside_target"] = float(np.sum(k > 0) / max(int(np.sum(k != 0)), 1))
+    out["ttl_steps_histogram"] = np.bincount(k[finite], minlength=steps + 1).tolist()  # index = steps; then inf
+    out["ttl_inf_nodes"] = int(np.sum(~finite))
+    out["ttl_steps_quantiles_finite_outside_target"] = (
+        {q: float(np.percentile(k[k > 0], q)) for q in (10, 50, 90)} if np.any(k > 0) else None)
+
+
+def _baseline(out: dict, system, grid, query, sol, steps: int, b_steps: int) -> None:
+    """The scipy baseline on the same grid, fewer steps; compared per backup."""
+    backups = out["backups"]
     bvals, b_s, b_cpu = baseline_solve(system, grid, query, b_steps)
     b_backups = backups * b_steps / steps
     out["baseline"] = "numpy + scipy.interpolate.RegularGridInterpolator (linear, 4D, exact next states precomputed)"
@@ -314,22 +337,20 @@ def main(argv=None) -> dict:
     out["speedup_vs_baseline_incl_precompute"] = out["backups_per_s_incl_precompute"] / out["baseline_backups_per_s"]
     # per CPU second (less sensitive to how much of the shared machine each phase got): the engine's
     # CPU includes its precompute; the baseline's only its steps
-    out["backups_per_cpu_s_incl_precompute"] = backups / float(np.median(loop_cpu))
     out["baseline_backups_per_cpu_s"] = b_backups / b_cpu
     out["speedup_vs_baseline_per_cpu_s_incl_precompute"] = out["backups_per_cpu_s_incl_precompute"] / out["baseline_backups_per_cpu_s"]
     out["max_abs_diff_vs_baseline"] = float(np.max(np.abs(bvals - sol.values[: b_steps + 1])))
     out["max_abs_value"] = float(np.max(np.abs(sol.values[: b_steps + 1])))
-    del bvals, sol
 
-    # big run: its own process, so peak RSS is its own (numba cache already warm)
-    if not args.no_big:
-        bigres = run_child(big, steps)
+
+def _big_and_three_way(out: dict, args, big, steps: int, delta: float) -> None:
+    if not args.no_big:  # big run: its own process, so peak RSS is its own (numba cache already warm)
+        bigres = run_child(big, steps, delta=delta)
         out["big_grid_shape"] = list(big)
         out["big_states"] = bigres["states"]
         out["big_peak_rss_mb"] = bigres["peak_rss_mb"]
         out["big_solve_s_cold_cached"] = bigres["solve_s"]
         out["big_backups_per_s"] = bigres["backups"] / bigres["loop_s"]
-
     if not args.no_three_way:  # issue 14: its own process (peak RSS of the 5-D solve alone)
         cmd = [sys.executable, __file__, "--child-three-way"] + (["--quick"] if args.quick else [])
         res = subprocess.run(cmd, capture_output=True, text=True, check=True)
@@ -337,6 +358,34 @@ def main(argv=None) -> dict:
         out["three_way"] = {k: tw[k] for k in ("states", "solve_s_warm", "peak_rss_mb", "backups_per_s")}
         out["three_way_detail"] = tw
 
+
+def main(argv=None) -> dict:
+    args = _args(argv)
+    if args.child_three_way:
+        print(json.dumps(child_three_way(args.quick)))
+        return {}
+    if args.child:
+        print(json.dumps(child(tuple(int(s) for s in args.child.split(",")), args.steps, args.delta)))
+        return {}
+    import numba
+
+    shape = tuple(int(s) for s in args.shape.split(",")) if args.shape else (QUICK_SHAPE if args.quick else SHAPE)
+    big = tuple(int(s) for s in args.big_shape.split(",")) if args.big_shape else (
+        QUICK_BIG_SHAPE if args.quick else BIG_SHAPE)
+    repeats = args.repeats or (3 if args.quick else 7)
+    steps = args.steps
+    delta = DELTA if args.workload == "informative" else DELTA_ORIGINAL
+    out = {"grid_shape": list(shape), "states": int(np.prod(shape)), "controls": 3, "steps": steps,
+           "workload": f"{args.workload}: Dubins (x, y bounded, heading periodic) + log-odds Bayes belief over 2 "
+                       f"goals, Boltzmann likelihood, strategy max over {{u: P(u|x;g0) >= {delta}}}, multilinear"}
+    load0 = os.getloadavg()[0]
+    _cold(out, shape, steps, delta)
+    system, grid, query = workload(shape, delta)
+    sol = _warm(out, system, grid, query, steps, repeats)
+    _informativeness(out, sol, grid)
+    _baseline(out, system, grid, query, sol, steps, min(steps, args.baseline_steps or 2))
+    del sol
+    _big_and_three_way(out, args, big, steps, delta)
     out["targets"] = {"backups_per_s >= 60e6": out["backups_per_s"] >= 60e6,
                       "speedup_vs_baseline >= 30": out["speedup_vs_baseline"] >= 30,
                       "big_peak_rss_mb < 2048": (out.get("big_peak_rss_mb", np.inf) < 2048) if not args.no_big else None}
