@@ -32,7 +32,7 @@ from contingency.planners.contingency.config import ContingencyConfig
 from contingency.planners.contingency.nlp import CASADI_OPS, _TreeNLP
 
 _DEBUG = None
-_BACKOFF = 0.02  # [m^2] the QP's clearance and road rows are tightened by this: absorbs the linearisation
+_BACKOFF = 0.005  # [m^2] the QP's clearance and road rows are tightened by this: absorbs the linearisation
 #                  error of one step, so that the plan meets the true rows after one step (mostly)
 _HPIPM = {"mode": "speed", "iter_max": 100}
 _PROX = 1e-6  # proximal regularisation of the QP Hessian (does not move SQP fixed points)
