@@ -2,22 +2,23 @@
 solved by Gauss-Newton SQP steps whose QPs go to a structure-exploiting solver (HPIPM's Riccati IPM
 through CasADi's ``conic``).
 
-Chain (stages k = 0..N, the same problem as the "compact" tree NLP of :mod:`.nlp`): the stage state
-``z_k`` stacks every branch's robot state X_g[k] (4 each), the collision slacks s[k] (one per hypothesis)
-and every branch's previous control up_g[k] (2 each: makes the control-rate cost stage-wise); the stage
-control ``c_k`` = (U0[k], V_1[k].., sigma[k]) with branch controls ``U_g = m_k U0 + (1 - m_k) V_g``
-(exactly U0 on the shared steps, so every copy of the shared states is the same trajectory), and
-``s[k+1] = sigma[k]``, ``up_g[k+1] = U_g[k]``. Per stage k >= 1: road limits of every branch, and the
-collision rows of branch h against hypothesis h; bounds on speed, slack and controls. The branch time
-only fills the mask parameter, so one chain serves every k_b, and the parameter vector is the tree
-NLP's (``_TreeNLP.pack_params``).
+Chain (stages k = 0..N; the problem of the "compact" tree NLP of :mod:`.nlp`, without its collision
+slack): the stage state ``z_k`` stacks every branch's robot state X_g[k] (4 each) and every branch's
+previous control up_g[k] (2 each: makes the control-rate cost stage-wise); the stage control ``c_k`` =
+(U0[k], V_1[k], ...) with branch controls ``U_g = m_k U0 + (1 - m_k) V_g`` (exactly U0 on the shared
+steps, so every copy of the shared states is the same trajectory, bit for bit) and ``up_g[k+1] =
+U_g[k]``. Per stage k >= 1: the road limit of every branch and the clearance rows of branch h against
+hypothesis h; bounds on speed and controls. The branch time only fills the mask parameter, so one chain
+serves every k_b, and the parameter vector is the tree NLP's (``_TreeNLP.pack_params``).
 
-One SQP step (:meth:`_ChainQP.step`): linearise at w, QP with the Gauss-Newton Hessian of the cost
+One SQP step (:meth:`_ChainQP.step`): linearise at w; QP with the Gauss-Newton Hessian of the cost
 (exact for its least-squares terms; the goal term's convex outer curvature kept; constraint curvature
-dropped, so the QP is convex) plus a 1e-6 proximal term, then the controls are rolled out through the
-nonlinear bicycle from the measured state: the states are always exactly the dynamics' (a plan
-executes as predicted), only clearance and road rows carry linearisation error, and the planner
-re-checks them on the tree NLP.
+dropped, so the QP is convex, as HPIPM's Riccati recursion needs) plus a 1e-6 proximal term, its
+clearance and road rows tightened by ``_BACKOFF``; then the controls are rolled out through the
+nonlinear bicycle from the measured state: the states are always exactly the dynamics' (a plan executes
+as predicted), only clearance and road rows carry linearisation error, and the planner re-checks every
+row on the tree NLP (:meth:`_RTI.solve`). Without slack a QP can be infeasible: the planner then falls
+back to Ipopt, whose slack recognises infeasible problems.
 """
 from __future__ import annotations
 
@@ -31,9 +32,9 @@ from contingency.road.bicycle import bicycle_step
 from contingency.planners.contingency.config import ContingencyConfig
 from contingency.planners.contingency.nlp import CASADI_OPS, _TreeNLP
 
-_DEBUG = None
 _BACKOFF = 0.005  # [m^2] the QP's clearance and road rows are tightened by this: absorbs the linearisation
-#                  error of one step, so that the plan meets the true rows after one step (mostly)
+#                   error of one step, so that the plan meets the true rows after one step (mostly; 0.02
+#                   measured 0.35 % median cost gap on full trees, 0.005 0.05 %, both without fallbacks)
 _HPIPM = {"mode": "speed", "iter_max": 100}
 _PROX = 1e-6  # proximal regularisation of the QP Hessian (does not move SQP fixed points)
 
@@ -110,7 +111,7 @@ class _ChainQP:
         return slice(a, a + self.nc)
 
     def _index_maps(self) -> None:
-        """Gather indices: w -> the tree NLP's blocks (states 1..N per branch, U0, V_g, slack)."""
+        """Gather indices: w -> the tree NLP's blocks (states 1..N per branch, U0, V_g)."""
         N, K, st = self.N, self.K, self.stage
         ks = np.arange(1, N + 1)
         self.ix_X = [(ks[None, :] * st + 4 * g + np.arange(4)[:, None]) for g in range(K)]  # (4, N)
@@ -134,7 +135,7 @@ class _ChainQP:
         return [U0] + [mk * U0 + (1 - mk) * ck[2 * g:2 * g + 2] for g in range(1, K)]
 
     def _step(self, zk: ca.SX, ck: ca.SX, mk: Any) -> ca.SX:
-        """z_{k+1} as a function of (z_k, c_k): bicycle per branch, slack and previous-control copies."""
+        """z_{k+1} as a function of (z_k, c_k): bicycle per branch, previous-control copies."""
         K, cfg = self.K, self.cfg
         Us = self._branch_controls(ck, mk)
         X = [ca.vertcat(*bicycle_step([zk[4 * g + i] for i in range(4)], [Us[g][0], Us[g][1]], cfg.dt,
@@ -143,7 +144,7 @@ class _ChainQP:
 
     # ------------------------------------------------------------------ constraints and cost
     def _collision_rows(self, zk: ca.SX, k: int, par: dict) -> tuple[list, list, list]:
-        """Stage k >= 1: branch h's discs vs hypothesis h (the tree NLP's rows, slack added)."""
+        """Stage k >= 1: branch h's discs vs hypothesis h (the tree NLP's rows, tightened by _BACKOFF)."""
         cfg, nlp, K = self.cfg, self.nlp, self.K
         fp, cap = nlp.footprint, CapsuleFootprint()
         reach_m = fp.radius + (cap.radius if cfg.collision == "capsule" else fp.radius)
@@ -239,6 +240,9 @@ class _ChainQP:
         return lb, ub
 
     def _conic(self, name: str) -> _BufferCall:
+        """The QP solver. HPIPM box-bounds every variable: infinite bounds become +-1e4 (CasADi's default
+        1e8 made its IPM stall at the iteration limit on half of the QPs); "osqp" is the general sparse
+        alternative (~40x slower on these QPs)."""
         opts: dict[str, Any] = {"error_on_fail": False, "print_time": False}
         if name == "hpipm":
             opts.update(N=self.N, nx=[self.nz] * (self.N + 1), nu=[self.nc] * self.N + [0], ng=self._stage_rows,
@@ -246,8 +250,6 @@ class _ChainQP:
         elif name == "osqp":
             opts.update(osqp={"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 20000,
                               "polish": True})
-        elif name == "qpoases":
-            opts.update(printLevel="none", sparse=True)
         self._qp_fun = ca.conic("rti_qp", name, {"h": self.h_sp, "a": self.a_sp}, opts)
         return _BufferCall(self._qp_fun, fresh=True)
 
@@ -265,9 +267,9 @@ class _ChainQP:
         return ca.Function("rti_roll", [wi, p], [ca.vertcat(*parts)])
 
     # ------------------------------------------------------------------ numeric
-    def step(self, w: np.ndarray, p: np.ndarray, roll: bool = True) -> tuple[np.ndarray, bool, int]:
-        """One Gauss-Newton SQP step from ``w``: the new w (states rolled out through the bicycle if
-        ``roll``, else the QP's: a multiple-shooting step), whether the QP solver succeeded, its iterations."""
+    def step(self, w: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, bool, int]:
+        """One Gauss-Newton SQP step from ``w``: the new w (states rolled out through the bicycle), whether
+        the QP solver succeeded, its iterations."""
         H, grad, A, g = self.qp_data(w, p)
         lbx, ubx = self.lbw - w, self.ubw - w
         z0 = self._z(0)
@@ -277,12 +279,9 @@ class _ChainQP:
         dw = out[0].copy()
         st = self.qp.stats()
         ok = bool(st.get("success", False)) and bool(np.all(np.isfinite(dw)))
-        if not ok and _DEBUG is not None:
-            _DEBUG.append((H.copy(), grad.copy(), A.copy(), (self.lbg - g).copy(), (self.ubg - g).copy(), lbx.copy(), ubx.copy(), dict(st)))
         if not ok:
             return w, False, int(st.get("iter_count", 0))
-        wn = self.roll(w + dw, p)[0].copy() if roll else w + dw
-        return wn, True, int(st.get("iter_count", 0))
+        return self.roll(w + dw, p)[0].copy(), True, int(st.get("iter_count", 0))
 
     def from_controls(self, U0: np.ndarray, Vs: list[np.ndarray], p: np.ndarray) -> np.ndarray:
         """A chain point from controls U0 and V_g (2, N) each: states rolled out."""
@@ -292,7 +291,7 @@ class _ChainQP:
         return self.roll(w, p)[0].copy()
 
     def to_tree(self, w: np.ndarray) -> tuple[list, np.ndarray, list, np.ndarray]:
-        """(states (4, N) per branch, U0, V_g (2, N) each, slack (K, N)) of chain point ``w``."""
+        """(states (4, N) per branch, U0, V_g (2, N) each, zero slack (K, N)) of chain point ``w``."""
         Xs = [w[ix] for ix in self.ix_X]
         Us = [w[ix] for ix in self.ix_U]
         return Xs, Us[0], Us[1:], np.zeros((self.K, self.N))
