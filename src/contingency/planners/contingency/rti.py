@@ -36,6 +36,7 @@ _BACKOFF = 0.005  # [m^2] the QP's clearance and road rows are tightened by this
 #                   error of one step, so that the plan meets the true rows after one step (mostly; 0.02
 #                   measured 0.35 % median cost gap on full trees, 0.005 0.05 %, both without fallbacks)
 _HPIPM = {"mode": "speed", "iter_max": 100}
+_HPIPM_ROBUST = {"mode": "robust", "iter_max": 200}
 _PROX = 1e-6  # proximal regularisation of the QP Hessian (does not move SQP fixed points)
 
 
@@ -98,6 +99,7 @@ class _ChainQP:
         self.qp_data = _BufferCall(ca.Function("rti_qp_data", [w, p], [Hs, grad, A, g]))
         self._stage_rows = stage_rows
         self.qp = self._conic(qp_solver)
+        self.qp_robust = self._conic(qp_solver, robust=True) if qp_solver == "hpipm" else None
         self.roll = _BufferCall(self._rollout_fun(par, p))
         self.f_fun = ca.Function("rti_f", [w, p], [f])
 
@@ -239,14 +241,14 @@ class _ChainQP:
         ub = np.r_[np.tile(np.r_[uz, uc], self.N), uz]
         return lb, ub
 
-    def _conic(self, name: str) -> _BufferCall:
+    def _conic(self, name: str, robust: bool = False) -> _BufferCall:
         """The QP solver. HPIPM box-bounds every variable: infinite bounds become +-1e4 (CasADi's default
         1e8 made its IPM stall at the iteration limit on half of the QPs); "osqp" is the general sparse
         alternative (~40x slower on these QPs)."""
         opts: dict[str, Any] = {"error_on_fail": False, "print_time": False}
         if name == "hpipm":
             opts.update(N=self.N, nx=[self.nz] * (self.N + 1), nu=[self.nc] * self.N + [0], ng=self._stage_rows,
-                        inf=1e4, hpipm=dict(_HPIPM))
+                        inf=1e4, hpipm=dict(_HPIPM_ROBUST if robust else _HPIPM))
         elif name == "osqp":
             opts.update(osqp={"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 20000,
                               "polish": True})
@@ -275,10 +277,13 @@ class _ChainQP:
         z0 = self._z(0)
         lbx[z0] = 0.0
         ubx[z0] = 0.0
-        out = self.qp(H, grad, A, self.lbg - g, self.ubg - g, lbx, ubx)
-        dw = out[0].copy()
-        st = self.qp.stats()
-        ok = bool(st.get("success", False)) and bool(np.all(np.isfinite(dw)))
+        qps = [self.qp] + ([self.qp_robust] if self.qp_robust is not None else [])
+        for qp in qps:  # HPIPM's "speed" mode, and where it fails its "robust" mode
+            dw = qp(H, grad, A, self.lbg - g, self.ubg - g, lbx, ubx)[0].copy()
+            st = qp.stats()
+            ok = bool(st.get("success", False)) and bool(np.all(np.isfinite(dw)))
+            if ok:
+                break
         if not ok:
             return w, False, int(st.get("iter_count", 0))
         return self.roll(w + dw, p)[0].copy(), True, int(st.get("iter_count", 0))
