@@ -53,6 +53,12 @@ always has a feasible point and recognises infeasible problems in few iterations
 elapsed steps (Ipopt ``warm_start_init_point``, mu_init 1e-3, adaptive mu); cold start: the best of a
 few constant-acceleration speed profiles along the route that clears the predictions.
 
+Real-time iterations (``ContingencyConfig.solver = "rti"``, :mod:`.rti`; the default stays "ipopt"): the
+same tree as a stage-wise chain, Gauss-Newton SQP steps from the shifted last plan with HPIPM's Riccati
+IPM through CasADi's ``conic``, the controls rolled out through the bicycle; every plan is re-checked on
+this NLP's constraints and one that misses them by more than ``rti_tol`` is replaced by Ipopt's solve
+from the same guess (counted in ``ContingencyPlanner.rti_fallbacks``).
+
 Failure handling (never raises on solver failure): if Ipopt fails, the problem is infeasible (the
 solve needed collision slack), or the start is already in collision with a prediction, the planner
 applies the next control of the last successful plan's shared segment (safe for every hypothesis by

@@ -261,7 +261,7 @@ class ContingencyPlanner(Planner):
         return ok, status, iters, xopt, (res["lam_g"], res["lam_x"])
 
     def _rti_for(self, nlp: _TreeNLP) -> _RTI:
-        """The real-time-iteration solver of a tree NLP (built once per planner and NLP)."""
+        """The real-time-iteration solver of a tree NLP (built once per process, kept on the cached NLP)."""
         return _rti_for(self.config, nlp)
 
     def _solve_rti(self, nlp: _TreeNLP, p: np.ndarray, kb: int, x0: np.ndarray, kpreds: list[np.ndarray],
