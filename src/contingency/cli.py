@@ -190,7 +190,7 @@ def _list(args: argparse.Namespace) -> int:
         import contingency.paper.spline_search  # noqa: F401 - registers the paper's planner
         from contingency.planners.registry import available_planners, planner_description, returns_contingency_plan
 
-        rows = [(n, planner_description(n) + ("" if returns_contingency_plan(n) is not False
+        rows = [(n, (planner_description(n) or "(no description)") + ("" if returns_contingency_plan(n) is not False
                                               else "" if "receding" in planner_description(n)
                                               else " (no plan: receding execution only)"))
                 for n in available_planners()]
@@ -200,7 +200,7 @@ def _list(args: argparse.Namespace) -> int:
 
         def doc(n: str) -> str:
             d = " ".join((getattr(_REGISTRY[n], "__doc__", None) or "").strip().split("\n\n", 1)[0].split())
-            return d.replace("``", "").split(". ", 1)[0].rstrip(".")  # the first sentence
+            return d.replace("``", "").split(". ", 1)[0].rstrip(".") or "(no description)"  # the first sentence
         rows = [(n, doc(n)) for n in available_drivers()]
     width = max(len(n) for n, _ in rows)
     for n, d in rows:
