@@ -51,8 +51,7 @@ from contingency.paper.prediction import HighwayFramePredictor, PaperPredictor, 
 from contingency.paper.spline_search import BRANCH_POLICIES  # (importing it registers the spline-search planners)
 from contingency.paper.splines import SplineSearchConfig
 from contingency.planners.base import PlannerInput, PlannerOutput
-from contingency.planners.branching import FixedBranchTime, SafeguardAll
-from contingency.planners.contingency import ContingencyConfig, ContingencyPlanner, CostWeights
+from contingency.planners.contingency import ContingencyConfig, CostWeights
 from contingency.planners.registry import make_planner
 
 __all__ = ["run_paper_episode", "paper_efficiency", "paper_safety", "footprint_min_distance",
@@ -107,6 +106,16 @@ def _branch_time(cfg, opts: dict) -> float:
 _PLANNERS: dict = {}
 
 
+class _StartTTL:
+    """The paper scene's branch time as a TTL oracle (the protocol plans once, at the human start)."""
+
+    def __init__(self, seconds: float) -> None:
+        self.seconds = float(seconds)
+
+    def branch_time_s(self, x_h: np.ndarray, b: np.ndarray) -> float:
+        return self.seconds
+
+
 def _planner(cfg, hv0: float, tb: float, opts: dict):
     """(planner, frame) for the episode; built once per (name, speed, branch time, options) per process."""
     key = (cfg.planner, hv0, tb, tuple(sorted((k, repr(v)) for k, v in opts.items())))
@@ -125,9 +134,14 @@ def _planner(cfg, hv0: float, tb: float, opts: dict):
         if math.isfinite(tb):
             k = int(np.clip(np.argmin(np.abs(PAPER.times - tb)), 1, PAPER.waypoints - 2))
             tb = float(PAPER.times[k]) - 1e-9
-        policy = SafeguardAll() if not math.isfinite(tb) else FixedBranchTime(tb)
-        ccfg = paper_contingency_config(**dict(opts.get("config", {})))
-        out = (ContingencyPlanner(policy, HighwayFramePredictor(PaperPredictor(hv0)), ccfg, label=name), "highway")
+        kw = {"predictor": HighwayFramePredictor(PaperPredictor(hv0)),
+              "config": paper_contingency_config(**dict(opts.get("config", {})))}
+        if not math.isfinite(tb):
+            out = (make_planner("safeguard-all", **kw), "highway")
+        elif name == "max-ttl":  # the paper's TTL at the start, as the oracle the registry's max-ttl asks
+            out = (make_planner("max-ttl", oracle=_StartTTL(tb), **kw), "highway")
+        else:
+            out = (make_planner("heuristic", branch_time_s=tb, **kw), "highway")
     else:
         raise ValueError(f"planner {name!r} does not run in the paper scene; valid: {', '.join(OURS)}, "
                          f"spline-search:<safeguard-all|heuristic|max-ttl>")

@@ -8,7 +8,8 @@ Registered names (``make_planner(name, **kw)``):
   Common keywords: ``model`` (``reach``'s IntersectionModel: gives the human speed, and the predictor
   when ``prediction="boltzmann"``), ``prediction`` ("route" default | "boltzmann"), ``human_speed``
   (m/s, default ``model.speed`` or 6), ``config`` (:class:`ContingencyConfig` or a dict of its fields,
-  e.g. ``{"horizon_steps": 25, "ipopt": {"print_level": 0}}``); ``heuristic`` also
+  e.g. ``{"horizon_steps": 25, "ipopt": {"print_level": 0}}``), ``predictor`` (any object with
+  ``predict(x_h, steps, dt)``, instead of ``prediction``); ``heuristic`` also
   takes ``branch_time_s`` (default 0.3265).
 - ``constant-speed``, ``stop-and-go``: rule-based baselines (:mod:`contingency.planners.baselines`).
 """
@@ -65,30 +66,34 @@ def _as_config(config: Any) -> ContingencyConfig:
     raise ValueError(f"config must be a ContingencyConfig or a dict of its fields, got {type(config).__name__}")
 
 
-def _contingency(policy, label: str, model, prediction, human_speed, config) -> ContingencyPlanner:
+def _contingency(policy, label: str, model, prediction, human_speed, config, predictor) -> ContingencyPlanner:
     config = _as_config(config)
-    return ContingencyPlanner(policy, _predictor(model, prediction, human_speed, config), config, label=label)
+    if predictor is None:
+        predictor = _predictor(model, prediction, human_speed, config)
+    return ContingencyPlanner(policy, predictor, config, label=label)
 
 
 def _safeguard_all(model: Any = None, prediction: str = "route", human_speed: float | None = None,
-                   config: ContingencyConfig | None = None) -> ContingencyPlanner:
-    return _contingency(SafeguardAll(), "safeguard-all", model, prediction, human_speed, config)
+                   config: ContingencyConfig | None = None, predictor: Any = None) -> ContingencyPlanner:
+    return _contingency(SafeguardAll(), "safeguard-all", model, prediction, human_speed, config, predictor)
 
 
 def _heuristic(model: Any = None, prediction: str = "route", human_speed: float | None = None,
                config: ContingencyConfig | None = None,
-               branch_time_s: float = HEURISTIC_BRANCH_TIME_S) -> ContingencyPlanner:
-    return _contingency(FixedBranchTime(branch_time_s), "heuristic", model, prediction, human_speed, config)
+               branch_time_s: float = HEURISTIC_BRANCH_TIME_S, predictor: Any = None) -> ContingencyPlanner:
+    return _contingency(FixedBranchTime(branch_time_s), "heuristic", model, prediction, human_speed, config,
+                        predictor)
 
 
 def _max_ttl(oracle: Any = None, model: Any = None, prediction: str = "route", human_speed: float | None = None,
-             config: ContingencyConfig | None = None) -> ContingencyPlanner:
-    return _contingency(MaxTTLAtStart(oracle), "max-ttl", model, prediction, human_speed, config)
+             config: ContingencyConfig | None = None, predictor: Any = None) -> ContingencyPlanner:
+    return _contingency(MaxTTLAtStart(oracle), "max-ttl", model, prediction, human_speed, config, predictor)
 
 
 def _adaptive_ttl(oracle: Any = None, model: Any = None, prediction: str = "route",
-                  human_speed: float | None = None, config: ContingencyConfig | None = None) -> ContingencyPlanner:
-    return _contingency(AdaptiveTTL(oracle), "adaptive-ttl", model, prediction, human_speed, config)
+                  human_speed: float | None = None, config: ContingencyConfig | None = None,
+                  predictor: Any = None) -> ContingencyPlanner:
+    return _contingency(AdaptiveTTL(oracle), "adaptive-ttl", model, prediction, human_speed, config, predictor)
 
 
 register_planner("safeguard-all", _safeguard_all)
