@@ -29,15 +29,47 @@ def test_reach_example_runs_and_says_what_it_claims():
     assert lines[2] == "best-case TTL: 0.2 s"
 
 
+def layout_paths(layout: str) -> set[str]:
+    """Every ``*.py`` path the layout block names: a line starting at column 0 sets the root folder
+    (``src/reach/``), ``name/ (...)`` opens a sub-folder, other parentheses are descriptions."""
+    paths, root = set(), ""
+    stack: list[str | None] = []
+    for line in layout.splitlines():
+        if line and not line[0].isspace():
+            root, line, stack = line.split()[0], line[len(line.split()[0]):], []
+        for m in re.finditer(r"(\w+)/ \(|\(|\)|([\w.]+\.py)\b", line):
+            if m.group(1):
+                stack.append(m.group(1))
+            elif m.group(0) == "(":
+                stack.append(None)
+            elif m.group(0) == ")":
+                stack.pop()
+            else:
+                paths.add(root + "".join(d + "/" for d in stack if d) + m.group(2))
+    return paths
+
+
+def test_layout_paths_reads_folders_and_descriptions():
+    block = "src/p/   a.py (desc (x.py is not in a folder))  sub/ (b.py: more (c), deep/ (d.py))\n" \
+            "         e.py\nother/   f.py"
+    assert layout_paths(block) == {"src/p/a.py", "src/p/x.py", "src/p/sub/b.py", "src/p/sub/deep/d.py",
+                                   "src/p/e.py", "other/f.py"}
+
+
 def test_layout_names_every_module():
-    """The layout block names every module of both packages and every experiment script."""
+    """The layout block names every module of both packages and every experiment script, each in its
+    folder (a newcomer finds each concept by its name), and nothing that does not exist."""
     text = (DOCS / "architecture.md").read_text()
     layout = text.split("## Layout", 1)[1].split("```", 2)[1]
     files = [p for pkg in ("src/reach", "src/contingency") for p in (ROOT / pkg).rglob("*.py")
              if p.name != "__init__.py"]
     files += list((ROOT / "experiments").glob("*.py")) + list((ROOT / "experiments" / "benchmarks").glob("*.py"))
-    missing = sorted(str(p.relative_to(ROOT)) for p in files if p.name not in layout)
+    named = layout_paths(layout)
+    missing = sorted(str(p.relative_to(ROOT)) for p in files if str(p.relative_to(ROOT)) not in named)
     assert not missing, f"docs/architecture.md layout does not name: {missing}"
+    stale = sorted(p for p in named if p.startswith(("src/", "experiments/", "tests/", "examples/"))
+                   and not (ROOT / p).exists())
+    assert not stale, f"docs/architecture.md layout names files that do not exist: {stale}"
 
 
 def test_every_page_is_in_the_nav_and_names_nothing_outside_the_repository():
