@@ -16,6 +16,10 @@ Built in:
   ``U^t`` there (the grid evaluates ``U^t`` at its nearest node), the driver takes the most likely action
   and counts it in ``fallback_steps``.
 
+- ``worst-case``: the human who realises the exact worst-case TTL of its true goal: inside ``U^t`` (the
+  model's own set, delta = ``DriverContext.threshold``), the action whose successor keeps the remaining
+  exact TTL largest (:mod:`contingency.worst_case`).
+
 Humans the analysis did not assume (``idm``, ``late-decider``, ``lane-drift``, ``beta-mismatch``,
 ``beta-mismatch-3``) live in :mod:`contingency.drivers_extra`, registered here on import; the first three
 move freely (``moves_freely``: ``next_state(...)`` returns a pose instead of an action index).
@@ -58,8 +62,14 @@ class DriverContext:
     seed: int = 0
     oracle: Any = None
     path: Any = None  # (times (n,) s, poses (n, >=3)): the path a ``path-follower`` driver drives
+    threshold: float = 0.27  # delta of U^t = {u : P(u | x; g*) >= delta} (the episode's ``threshold``)
+    confidence: float = 0.9  # belief in the true goal the analysis calls learnt (the episode's ``confidence``)
 
     def __post_init__(self) -> None:
+        for name, lo in (("threshold", 0.0), ("confidence", 0.5)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not lo <= float(v) <= 1.0:
+                raise ValueError(f"{name} must be a number in [{lo}, 1], got {v!r}")
         names = tuple(getattr(self.model, "goal_names", ()))
         if self.goal not in names:
             raise ValueError(f"goal must be one of {names}, got {self.goal!r}")
@@ -143,8 +153,8 @@ class AdversarialDriver(Driver):
 
     @property
     def threshold(self) -> float:
-        """The legality threshold of ``U^t`` (the oracle's ``threshold``, else 0.27)."""
-        return float(getattr(self.oracle, "threshold", 0.27))
+        """The legality threshold delta of ``U^t`` (the context's, i.e. the episode's ``threshold``)."""
+        return float(self.ctx.threshold)
 
     def act(self, x_h: np.ndarray, belief: np.ndarray, step: int) -> int:
         x = np.asarray(x_h, dtype=float)
@@ -233,3 +243,6 @@ for _cls in (NoisilyRationalDriver, RationalDriver, AdversarialDriver, PathFollo
     register_driver(_cls.name, _cls)
 
 from contingency import drivers_extra as _drivers_extra  # noqa: E402,F401 - registers idm, late-decider, ...
+from contingency import worst_case as _worst_case  # noqa: E402
+
+register_driver(_worst_case.WorstCaseDriver.name, _worst_case.WorstCaseDriver)

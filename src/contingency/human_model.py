@@ -38,13 +38,20 @@ class HumanModel(Protocol):
 _MODELS: dict = {}
 
 
-def load_human_model(human_speed: Optional[float] = None, preset: str = "highway") -> HumanModel:
-    """The ``reach`` intersection model for ``preset`` (cached per process; speed in m/s, None = preset's)."""
-    key = (preset, None if human_speed is None else float(human_speed))
-    if key not in _MODELS:
-        from reach.scenarios.intersection import build_model
+def load_human_model(human_speed: Optional[float] = None, preset: str = "highway",
+                     controls_at: Optional[str] = None) -> HumanModel:
+    """The ``reach`` intersection model for ``preset`` (cached per process; speed in m/s, None = preset's).
 
-        kw = {} if human_speed is None else {"human_speed": float(human_speed)}
+    ``controls_at``: where its ``U^t`` evaluates the likelihood, "state" or "node" (None: the preset's)."""
+    from reach.scenarios.intersection import build_model, preset_config
+
+    if controls_at is not None and controls_at == preset_config(preset).controls_at:
+        controls_at = None  # the preset's own: one model
+    key = (preset, None if human_speed is None else float(human_speed), controls_at)
+    if key not in _MODELS:
+        kw: dict = {} if human_speed is None else {"human_speed": float(human_speed)}
+        if controls_at is not None:
+            kw["controls_at"] = controls_at
         _MODELS[key] = build_model(preset=preset, **kw)
     return _MODELS[key]
 

@@ -73,8 +73,11 @@ def test_adversarial_reads_oracle_and_falls_back_rationally():
     acts = [d.act(X0, B0, k) for k in range(8)]
     # action 2 has P = 0.1 < 0.27 under "straight": illegal, so the most likely action (1) is taken
     assert acts == [1] * 8 and d.fallback_steps == 8
-    oracle.threshold = 0.05  # now action 2 is inside U^t
+    oracle.threshold = 0.05  # the oracle's own threshold is not the episode's delta: still illegal
     d = make_driver("adversarial", DriverContext(FakeModel(), "straight", oracle=oracle))
+    assert [d.act(X0, B0, k) for k in range(3)] == [1] * 3
+    # delta comes from the context (the episode's threshold): now action 2 is inside U^t
+    d = make_driver("adversarial", DriverContext(FakeModel(), "straight", oracle=oracle, threshold=0.05))
     acts = [d.act(X0, B0, k) for k in range(8)]
     assert acts == [2] * 5 + [1] * 3  # past the oracle's answers (None): the most likely action
     assert d.fallback_steps == 3 and len(built) == 1

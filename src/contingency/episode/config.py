@@ -11,11 +11,13 @@ import numpy as np
 
 from contingency.drivers import available_drivers
 
-__all__ = ["EpisodeConfig", "GOALS", "GOALS_3WAY", "EXECUTIONS", "TTL_PLANNERS"]
+__all__ = ["EpisodeConfig", "GOALS", "GOALS_3WAY", "EXECUTIONS", "TTL_PLANNERS", "ADMISSIBLE"]
 
 GOALS = ("straight", "left")
 GOALS_3WAY = ("straight", "left", "right")  # EpisodeConfig(goals=GOALS_3WAY): three-way intent (issue 14)
 EXECUTIONS = ("receding", "commit")
+ADMISSIBLE = ("state", "node")
+"""Where ``U^t`` evaluates ``P(u | x; g*)``: at the human's exact state, or at the nearest Q-grid node."""
 TTL_PLANNERS = ("max-ttl", "adaptive-ttl")
 """Planners whose branch time is the worst-case TTL (``branch_time_used_s``, ``guarantee_held``)."""
 
@@ -56,6 +58,11 @@ class EpisodeConfig:
     ``execution``: "receding" (replan every control period, the default) or "commit" (plan once at
     t = 0, execute the shared segment, take the argmax-belief branch at the branch time, open loop);
     see the module docstring.
+    ``admissible``: the analysis' admissible set ``U^t = {u : P(u | x; g*) >= threshold}`` (branch times,
+    the ``adversarial`` and ``worst-case`` drivers): "state" (``P`` at the human's exact state, the
+    likelihood the robot's learner uses), "node" (at the nearest Q-grid node, as before) or None (the
+    model preset's ``controls_at``). ``inside_ut_share`` and ``guarantee_held`` always test the human
+    against the exact-state set (the human the robot observes).
     ``scene``: "highway" (default, this module) or "paper" (the reference's Table I scene and protocol,
     :mod:`contingency.paper_episode`; speeds are the cars' initial speeds there).
     """
@@ -81,12 +88,17 @@ class EpisodeConfig:
     goals: tuple = GOALS  # the hypotheses: GOALS, or GOALS_3WAY (reach preset "highway-3way")
     belief0: tuple | None = None  # initial belief over ``goals``; None: (prior, 1 - prior), or for three
     #                               goals b(straight) = prior and the rest split equally
+    admissible: str | None = None  # "state" | "node" | None (the preset's): see the class docstring
 
     def __post_init__(self) -> None:
         from contingency.scenes import SCENES
 
         if self.scene not in SCENES:
             raise ValueError(f"scene must be one of {SCENES}, got {self.scene!r}")
+        if self.admissible is not None and self.admissible not in ADMISSIBLE:
+            raise ValueError(f"admissible must be one of {ADMISSIBLE} or None (the preset's), got {self.admissible!r}")
+        if self.admissible is not None and self.scene == "paper":
+            raise ValueError("admissible is for the highway scene (the paper scene's reference model snaps to nodes)")
         if self.execution not in EXECUTIONS:
             raise ValueError(f"execution must be one of {EXECUTIONS}, got {self.execution!r}")
         if not isinstance(self.planner, str) or not self.planner:
@@ -155,6 +167,8 @@ class EpisodeConfig:
         if self.goals == GOALS and self.belief0 is None:  # two-goal records stay as they were
             d.pop("goals")
             d.pop("belief0")
+        if self.admissible is None:  # records of the preset's set stay as they were
+            d.pop("admissible")
         return d
 
     def initial_belief(self) -> np.ndarray:

@@ -29,7 +29,10 @@ class EpisodeRecord:
     {time_s, fallback, status} per planner call that returned its own fallback (the solver status says why).
     ``human_actions`` is -1 at every step of a driver that moves freely (no model action).
     Where the guarantee holds (:class:`contingency.belief.BeliefTracker`): ``inside_ut_share``,
-    ``guarantee_held``, ``branch_time_used_s`` (module docstring); ``ttl_countdown_replans``: adaptive-ttl's
+    ``guarantee_held``, ``branch_time_used_s`` (module docstring); ``ttl_true_goal_s``: the exact worst-case
+    TTL of the true goal from the start (None: infinite, i.e. not learnt within the horizon, or beyond the
+    exact search's budget; ``confidence_reached_s`` is when the belief got there); ``admissible``: where the
+    analysis' ``U^t`` evaluates ``P`` ("state" | "node"); ``ttl_countdown_replans``: adaptive-ttl's
     replans answered by its counted-down start TTL because the exact re-query outgrew its budget (None for
     other planners); ``observed_exact_share`` (share of
     steps a model action explains exactly), ``observation_residual_max_m`` / ``_mean_m`` /
@@ -82,6 +85,8 @@ class EpisodeRecord:
     guarantee_held: bool | None = None
     branch_time_used_s: float | None = None
     ttl_countdown_replans: int | None = None
+    ttl_true_goal_s: float | None = None
+    admissible: str | None = None
     observed_exact_share: float | None = None
     observation_residual_max_m: float | None = None
     observation_residual_mean_m: float | None = None

@@ -12,8 +12,9 @@ from contingency.episode.config import EpisodeConfig, TTL_PLANNERS
 from contingency.episode.execution import _brake, _branch_len, _commit_tree
 from contingency.episode.record import EpisodeRecord, _json_time
 from contingency.episode.schedule import _timing
-from contingency.episode.setup import _build_planner, _planner_belief, get_oracle
-from contingency.human_model import in_goal, load_human_model, start_pose
+from contingency.episode.setup import (_build_planner, _planner_belief, admissible_of, episode_model, get_oracle,
+                                       true_goal_ttl_s)
+from contingency.human_model import in_goal, start_pose
 from contingency.world import IntersectionWorld, WorldConfig, model_step_fn
 
 __all__ = ["run_episode"]
@@ -39,8 +40,7 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
         return run_paper_episode(cfg)
     t_start = time.perf_counter()
     if model is None:
-        model = load_human_model(cfg.human_speed) if len(cfg.goals) == 2 else \
-            load_human_model(cfg.human_speed, preset="highway-3way")
+        model = episode_model(cfg)
     if tuple(model.goal_names) != cfg.goals and len(cfg.goals) != 2:
         raise ValueError(f"goals {list(cfg.goals)} do not match the model's goals {list(model.goal_names)}")
     dt = float(model.dt)
@@ -63,9 +63,11 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
                        background_cars=cfg.background_cars, **wkw)
     world = IntersectionWorld(wcfg, model_step_fn(model), float(model.speed))
     world.reset(cfg.seed)
-    driver = make_driver(cfg.driver, DriverContext(model, cfg.goal, cfg.seed, oracle_factory))
+    driver = make_driver(cfg.driver, DriverContext(model, cfg.goal, cfg.seed, oracle_factory,
+                                                   threshold=cfg.threshold, confidence=cfg.confidence))
 
     b0 = cfg.initial_belief()
+    ttl_true = true_goal_ttl_s(model, oracle_factory, world.human_state, b0, goal_index)
     tracker = BeliefTracker(model, b0, goal_index, cfg.threshold)
     free = bool(getattr(driver, "moves_freely", False))
     x_h = world.human_state
@@ -241,6 +243,8 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
         applied_controls=applied,
         inside_ut_share=obs["inside_ut_share"],
         guarantee_held=held,
+        ttl_true_goal_s=_json_time(ttl_true),
+        admissible=admissible_of(model),
         branch_time_used_s=bt_used,
         ttl_countdown_replans=getattr(getattr(planner, "policy", None), "countdown_replans", None),
         observed_exact_share=obs["observed_exact_share"],

@@ -9,7 +9,8 @@ import numpy as np
 
 from contingency.episode.config import EpisodeConfig
 
-__all__ = ["get_oracle", "build_planner", "planner_belief", "BELIEF_EPS"]
+__all__ = ["get_oracle", "build_planner", "planner_belief", "BELIEF_EPS", "episode_model", "admissible_of",
+           "true_goal_ttl_s"]
 
 # ---- the TTL oracle (built once per model and settings, per process) -------------------------------------
 _ORACLES: dict = {}
@@ -23,6 +24,31 @@ def get_oracle(model, **kw: Any):
 
         _ORACLES[key] = (model, ttl_oracle(model, **kw))
     return _ORACLES[key][1]
+
+
+def episode_model(cfg: EpisodeConfig):
+    """The ``reach`` human model of an episode: the ``highway`` preset (``highway-3way`` for three goals) at
+    ``cfg.human_speed``, its ``U^t`` evaluated where ``cfg.admissible`` says (None: the preset's)."""
+    from contingency.human_model import load_human_model
+
+    preset = "highway" if len(cfg.goals) == 2 else "highway-3way"
+    return load_human_model(cfg.human_speed, preset=preset, controls_at=cfg.admissible)
+
+
+def admissible_of(model) -> str | None:
+    """Where the model's ``U^t`` evaluates the likelihood ("state" | "node"; None: not a reach model)."""
+    return getattr(getattr(model, "config", None), "controls_at", None)
+
+
+def true_goal_ttl_s(model, oracle_factory, x_h, b0, goal_index: int) -> float | None:
+    """Exact worst-case TTL (s) of the true goal from the episode's start (``inf``: not learnt within the
+    horizon, or the exact search outgrew the oracle's budget); None for a model without the ``reach``
+    analysis (``query``). The oracle memoises it: the ``max-ttl`` branch time at t = 0 asks the same."""
+    if not callable(getattr(model, "query", None)):
+        return None
+    oracle = oracle_factory()
+    return float(oracle.exact_ttl_s(np.asarray(x_h, dtype=float), _planner_belief(np.asarray(b0, dtype=float)))
+                 [tuple(model.goal_names)[goal_index]])
 
 
 def _build_planner(cfg: EpisodeConfig, model, oracle_factory):
