@@ -29,7 +29,7 @@ def get_oracle(model, **kw: Any):
 def episode_model(cfg: EpisodeConfig):
     """The ``reach`` human model of an episode: the ``highway`` preset (``highway-3way`` for three goals) at
     ``cfg.human_speed``, its ``U^t`` evaluated where ``cfg.admissible`` says (None: the preset's)."""
-    from contingency.human_model import load_human_model
+    from contingency.human.model import load_human_model
 
     preset = "highway" if len(cfg.goals) == 2 else "highway-3way"
     return load_human_model(cfg.human_speed, preset=preset, controls_at=cfg.admissible)
@@ -47,11 +47,11 @@ def true_goal_ttl_s(model, oracle_factory, x_h, b0, goal_index: int) -> float | 
     if not callable(getattr(model, "query", None)):
         return None
     oracle = oracle_factory()
-    return float(oracle.exact_ttl_s(np.asarray(x_h, dtype=float), _planner_belief(np.asarray(b0, dtype=float)))
+    return float(oracle.exact_ttl_s(np.asarray(x_h, dtype=float), planner_belief(np.asarray(b0, dtype=float)))
                  [tuple(model.goal_names)[goal_index]])
 
 
-def _build_planner(cfg: EpisodeConfig, model, oracle_factory):
+def build_planner(cfg: EpisodeConfig, model, oracle_factory):
     """``make_planner(cfg.planner, **options)``, adding ``oracle``/``model`` if the factory takes them."""
     from contingency.planners.registry import _REGISTRY, available_planners, make_planner
 
@@ -77,7 +77,7 @@ def _build_planner(cfg: EpisodeConfig, model, oracle_factory):
 BELIEF_EPS = 1e-9
 
 
-def _planner_belief(b: np.ndarray) -> np.ndarray:
+def planner_belief(b: np.ndarray) -> np.ndarray:
     """The belief handed to planners: clipped to [BELIEF_EPS, 1 - BELIEF_EPS] and renormalised.
 
     Bayes updates with a zero-probability action saturate a float belief at exactly 0/1; the TTL
@@ -86,8 +86,4 @@ def _planner_belief(b: np.ndarray) -> np.ndarray:
     from reach.learners import clip_belief
 
     return clip_belief(b, BELIEF_EPS)
-
-
-
-build_planner = _build_planner
-planner_belief = _planner_belief
+planner_belief = planner_belief

@@ -206,7 +206,7 @@ def _tree(model, query, z: np.ndarray, steps: int, tol: float, max_nodes: int, k
     return tree
 
 
-from contingency.drivers import Driver  # noqa: E402  (contingency.drivers registers this module's driver)
+from contingency.drivers.model import Driver  # noqa: E402
 
 
 class WorstCaseDriver(Driver):
