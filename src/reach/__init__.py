@@ -4,6 +4,7 @@ Discrete-time Hamilton-Jacobi reachability on a grid over the joint state z = [x
 what can a robot that learns online learn about a human, and how fast (best/worst-case TTL)?
 This package knows nothing of driving simulators or optimisers.
 """
+from .bounds import TTLBounds, ttl_bounds
 from .exact import ExactStats, FrontierBudgetExceeded, exact_ttl, exact_ttl_steps
 from .forward import ForwardReach, forward_reachable
 from .grid import Axis, Grid
@@ -20,6 +21,6 @@ __all__ = [
     "Target", "BeliefTarget", "BallTarget", "FunctionTarget", "ControlSet", "AllControls", "LikelyControls",
     "MaskControls", "Query", "solve", "Solution", "SolveStats", "Trajectory", "Transitions",
     "build_transitions", "conservative_ttl", "forward_reachable", "ForwardReach",
-    "exact_ttl", "exact_ttl_steps", "ExactStats", "FrontierBudgetExceeded", "solve_margin", "MarginSolution", "validate", "Validation",
+    "exact_ttl", "exact_ttl_steps", "ttl_bounds", "TTLBounds", "ExactStats", "FrontierBudgetExceeded", "solve_margin", "MarginSolution", "validate", "Validation",
 ]
 __version__ = "0.1.0"

@@ -29,6 +29,9 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--strategy", choices=["max", "min"], default="max", help="max: adversarial (worst case), min: cooperative")
     p.add_argument("--human-speed", type=float, default=None, help="Dubins speed (m/s) override")
     p.add_argument("--no-cache", action="store_true", help="recompute instead of using the on-disk cache")
+    p.add_argument("--admissible", choices=["node", "state"], default=None,
+                   help="where U^t = {u : P(u|x,g*) >= delta} is evaluated: the nearest Q-grid node or the exact "
+                        "state (default: the preset's; state for highway, default and highway-3way)")
 
 
 def _check_unit(name: str, v: float, open_interval: bool = False) -> None:
@@ -45,7 +48,36 @@ def _model(args):
     if args.human_speed is not None and not (math.isfinite(args.human_speed)
                                              and 0 < args.human_speed <= MAX_HUMAN_SPEED):
         raise ValueError(f"--human-speed must be in (0, {MAX_HUMAN_SPEED:g}] m/s, got {args.human_speed}")
-    return build_model(args.preset, human_speed=args.human_speed)
+    overrides = {}
+    if getattr(args, "admissible", None) is not None:
+        overrides["controls_at"] = args.admissible
+    return build_model(args.preset, human_speed=args.human_speed, **overrides)
+
+
+def parse_state(text: str) -> list[float]:
+    """``"X,Y,HEADING"`` (m, m, rad; the preset's frame) -> three finite floats; ValueError naming ``--state``."""
+    try:
+        v = [float(t) for t in str(text).split(",")]
+    except ValueError:
+        raise ValueError(f"--state must be X,Y,HEADING (three numbers: m, m, rad), got {text!r}") from None
+    if len(v) != 3 or not all(math.isfinite(t) for t in v):
+        raise ValueError(f"--state must be X,Y,HEADING (three finite numbers: m, m, rad), got {text!r}")
+    return v
+
+
+def _states(args, model) -> list[list[float]]:
+    """The human states of ``--state`` (default: the preset's start), checked against the model's grid."""
+    if not args.state:
+        return [list(map(float, model.config.start))]
+    out = []
+    c = model.config
+    for text in args.state:
+        x = parse_state(text)
+        for name, v, (lo, hi) in (("X", x[0], c.x_range), ("Y", x[1], c.y_range)):
+            if not lo <= v <= hi:
+                raise ValueError(f"--state {text}: {name} = {v:g} m lies outside the model's grid [{lo:g}, {hi:g}] m")
+        out.append(x)
+    return out
 
 
 def cmd_ttl(args) -> int:
@@ -57,27 +89,29 @@ def cmd_ttl(args) -> int:
         args.prior = [0.2, 0.5, 0.8]
     for p in args.prior:
         _check_unit("--prior", p, open_interval=True)
+    _check_exact_args(args)
     t0 = time.perf_counter()
     model = _model(args)
+    states = _states(args, model)
     sols = [model.solve(k, args.strategy, args.threshold, args.confidence, cache=not args.no_cache)
             for k in range(len(model.goal_names))]
     keys = [f"g{k + 1}" for k in range(len(sols))]
     results = []
-    for p in args.prior:
-        z = model.joint_state(model.config.start, p)[None]
-        ttl = {k: float(s.ttl(z)[0]) for k, s in zip(keys, sols)}
-        row = {"prior": p, "ttl_s": {k: _finite_or_none(v) for k, v in ttl.items()},
-               "branch_time_s": _finite_or_none(max(ttl.values()))}
-        if args.exact:
-            ex = _exact_row(model, args, z)
-            row["ttl_exact_s"] = {k: _finite_or_none(v) for k, v in zip(keys, ex)}
-            row["branch_time_s"] = _finite_or_none(max(ex))
-        if (args.preset == "reference" and p in REFERENCE_TTL_S and args.strategy == "max" and args.threshold == 0.27
-                and args.human_speed is None and args.confidence == 0.9):
-            row["reference_ttl_s"] = REFERENCE_TTL_S[p]
-        results.append(row)
+    for x in states:
+        for p in args.prior:
+            z = model.joint_state(x, p)[None]
+            ttl = {k: float(s.ttl(z)[0]) for k, s in zip(keys, sols)}
+            row = {"state": x, "prior": p, "ttl_s": {k: _finite_or_none(v) for k, v in ttl.items()},
+                   "branch_time_s": _finite_or_none(max(ttl.values()))}
+            if args.exact:
+                row.update(_exact_row(model, args, z))
+            if (args.preset == "reference" and p in REFERENCE_TTL_S and args.strategy == "max" and args.threshold == 0.27
+                    and args.human_speed is None and args.confidence == 0.9 and not args.state):
+                row["reference_ttl_s"] = REFERENCE_TTL_S[p]
+            results.append(row)
     out = {"preset": args.preset, "dt_s": model.dt, "steps": model.config.steps, "strategy": args.strategy,
            "threshold": args.threshold, "confidence": args.confidence, "goal_names": dict(zip(keys, model.goal_names)),
+           "admissible": model.config.controls_at,
            "human_start": list(model.config.start), "results": results,
            "out_of_grid": {k: s.stats.physical_out_of_grid for k, s in zip(keys, sols)},
            "wall_s": round(time.perf_counter() - t0, 3)}
@@ -89,7 +123,7 @@ def cmd_ttl(args) -> int:
     names = ", ".join(f"{k} = {n}" for k, n in zip(keys, model.goal_names))
     print(f"goals: {names}; human start {tuple(round(v, 3) for v in model.config.start)}")
     fmt = lambda v: "not within horizon" if v is None else f"{v:.4f} s"
-    header = f"{'prior b(g1)':>11} | " + " | ".join(f"{'TTL_' + k:>18}" for k in keys)
+    header = f"{'state':>22} | {'prior b(g1)':>11} | " + " | ".join(f"{'TTL_' + k:>18}" for k in keys)
     if args.exact:
         header += " | " + " | ".join(f"{'exact TTL_' + k:>18}" for k in keys)
     header += f" | {'branch time':>18}"
@@ -98,9 +132,10 @@ def cmd_ttl(args) -> int:
     print(header)
     print("-" * len(header))
     for r in results:
-        line = f"{r['prior']:>11} | " + " | ".join(f"{fmt(r['ttl_s'][k]):>18}" for k in keys)
+        st = ",".join(f"{v:.3f}" for v in r["state"])
+        line = f"{st:>22} | {r['prior']:>11} | " + " | ".join(f"{fmt(r['ttl_s'][k]):>18}" for k in keys)
         if args.exact:
-            line += " | " + " | ".join(f"{fmt(r['ttl_exact_s'][k]):>18}" for k in keys)
+            line += " | " + " | ".join(f"{_fmt_bounds(r, n):>18}" for n in model.goal_names)
         line += f" | {fmt(r['branch_time_s']):>18}"
         if "reference_ttl_s" in r:
             ref = r["reference_ttl_s"]
@@ -109,20 +144,37 @@ def cmd_ttl(args) -> int:
     return 0
 
 
-def _exact_row(model, args, z) -> list:
-    """Exact TTL (s) per goal at joint state ``z`` (``reach.exact_ttl`` of the model's own game)."""
-    from .exact import FrontierBudgetExceeded, exact_ttl
+def _check_exact_args(args) -> None:
+    if isinstance(args.max_nodes, bool) or args.max_nodes < 1:
+        raise ValueError(f"--max-nodes must be a positive integer, got {args.max_nodes}")
+    tb = args.time_budget
+    if tb is not None and not (math.isfinite(tb) and tb > 0):
+        raise ValueError(f"--time-budget must be a positive number of seconds, got {tb}")
 
-    out = []
-    for k in range(len(model.goal_names)):
+
+def _exact_row(model, args, z) -> dict:
+    """Certified TTL bounds (s) per goal name at joint state ``z`` (:func:`reach.ttl_bounds` of the model's
+    own game): ``ttl_exact_s`` (null where the exact search did not finish, or not within the horizon),
+    ``ttl_upper_s``, ``ttl_lower_s`` (null = inf), ``exact`` per goal, ``branch_time_s`` = max upper."""
+    from .bounds import ttl_bounds
+
+    ex, up, lo, fin = {}, {}, {}, {}
+    for k, name in enumerate(model.goal_names):
         q = model.query(k, args.strategy, args.threshold, args.confidence)
-        try:
-            out.append(float(exact_ttl(model.system, q, z, model.config.steps, model.config.tol,
-                                       max_nodes=args.max_nodes)[0]))
-        except FrontierBudgetExceeded as exc:
-            raise ValueError(f"--exact: the exact search for goal {model.goal_names[k]!r} outgrew --max-nodes "
-                             f"{args.max_nodes} ({exc}); raise --max-nodes") from None
-    return out
+        b = ttl_bounds(model.system, q, z, model.config.steps, model.config.tol, max_nodes=args.max_nodes,
+                       time_budget_s=args.time_budget)
+        ex[name] = _finite_or_none(b.lower_s) if b.exact else None
+        up[name], lo[name], fin[name] = _finite_or_none(b.upper_s), _finite_or_none(b.lower_s), bool(b.exact)
+    uppers = [math.inf if v is None else v for v in up.values()]
+    return {"ttl_exact_s": ex, "ttl_upper_s": up, "ttl_lower_s": lo, "exact": fin,
+            "branch_time_s": _finite_or_none(max(uppers))}
+
+
+def _fmt_bounds(r: dict, name: str) -> str:
+    fmt = lambda v: "never" if v is None else f"{v:.2f}"
+    if r["exact"][name]:
+        return "not within horizon" if r["ttl_exact_s"][name] is None else f"{r['ttl_exact_s'][name]:.4f} s"
+    return f"[{fmt(r['ttl_lower_s'][name])}, {fmt(r['ttl_upper_s'][name])}] s"
 
 
 def cmd_validate(args) -> int:
@@ -158,7 +210,7 @@ def cmd_validate(args) -> int:
         results[names[k]] = v
     all_err = np.concatenate(errs)
     out = {"preset": args.preset, **summarize(all_err), "by_goal": by_goal, "strategy": args.strategy,
-           "solver": args.solver, "seed": args.seed, "samples_per_goal": args.samples,
+           "solver": args.solver, "admissible": model.config.controls_at, "seed": args.seed, "samples_per_goal": args.samples,
            "undetermined": int(sum(undetermined.values())), "dt_s": model.dt, "steps": model.config.steps,
            "wall_s": round(time.perf_counter() - t0, 1)}
     if args.out:
@@ -195,23 +247,26 @@ def _cmd_ttl_beliefs(args) -> int:
                          "belief vectors, e.g. --belief 0.34,0.33,0.33")
     from .scenarios.intersection import preset_config
 
+    _check_exact_args(args)
     t0 = time.perf_counter()
     n = len(preset_config(args.preset).goals)
     texts = args.belief or ([",".join([f"{1 / n:.6f}"] * n)] + [",".join("0.6" if j == k else f"{0.4 / (n - 1):.6g}"
                                                                      for j in range(n)) for k in range(n)])
     beliefs = [parse_belief(t, n) for t in texts]  # bad input fails before any solve
     model = _model(args)
+    states = _states(args, model)
     sols = [model.solve(k, args.strategy, args.threshold, args.confidence, cache=not args.no_cache)
             for k in range(n)]
-    rows = ttl_rows(model, sols, beliefs)
-    if args.exact:  # the exact worst case of every goal (reach.exact_ttl); the branch time is their max
-        for r, b in zip(rows, beliefs):
-            z = model.joint_state(model.config.start, np.asarray(b, dtype=float))[None]
-            ex = _exact_row(model, args, z)
-            r["ttl_exact_s"] = {g: _finite_or_none(v) for g, v in zip(model.goal_names, ex)}
-            r["branch_time_s"] = _finite_or_none(max(ex))
+    rows = []
+    for x in states:
+        for r, b in zip(ttl_rows(model, sols, beliefs, x_h=x), beliefs):
+            r = {"state": x, **r}
+            if args.exact:  # certified bounds per goal (reach.ttl_bounds); the branch time is the max upper
+                r.update(_exact_row(model, args, model.joint_state(x, np.asarray(b, dtype=float))[None]))
+            rows.append(r)
     out = {"preset": args.preset, "dt_s": model.dt, "steps": model.config.steps, "strategy": args.strategy,
            "threshold": args.threshold, "confidence": args.confidence, "goal_names": list(model.goal_names),
+           "admissible": model.config.controls_at,
            "human_start": list(model.config.start), "results": rows, "wall_s": round(time.perf_counter() - t0, 3)}
     if args.json:
         print(json.dumps(out))
@@ -219,11 +274,13 @@ def _cmd_ttl_beliefs(args) -> int:
     print(f"intersection TTL ({args.preset}; {args.strategy} strategy, delta {args.threshold}, "
           f"confidence {args.confidence}; dt {model.dt:.4f} s x {model.config.steps} steps)")
     fmt = lambda v: "never" if v is None else f"{v:.2f} s"
-    print("belief (" + ", ".join(model.goal_names) + ") | " + " | ".join(f"TTL_{g}" for g in model.goal_names)
-          + " | branch time")
+    print("state | belief (" + ", ".join(model.goal_names) + ") | " + " | ".join(f"TTL_{g}" for g in model.goal_names)
+          + (" | " + " | ".join(f"exact TTL_{g}" for g in model.goal_names) if args.exact else "") + " | branch time")
     for r in rows:
-        print(", ".join(f"{v:.3f}" for v in r["belief"]) + " | "
-              + " | ".join(fmt(r["ttl_s"][g]) for g in model.goal_names) + f" | {fmt(r['branch_time_s'])}")
+        print(",".join(f"{v:.3f}" for v in r["state"]) + " | " + ", ".join(f"{v:.3f}" for v in r["belief"]) + " | "
+              + " | ".join(fmt(r["ttl_s"][g]) for g in model.goal_names)
+              + (" | " + " | ".join(_fmt_bounds(r, g) for g in model.goal_names) if args.exact else "")
+              + f" | {fmt(r['branch_time_s'])}")
     return 0
 
 
@@ -261,10 +318,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--belief", action="append", default=None, metavar="B1,B2,...",
                    help="a full belief vector over the goals (repeatable), e.g. --belief 0.6,0.2,0.2 (highway-3way)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--state", action="append", default=None, metavar="X,Y,HEADING",
+                   help="human state (m, m, rad; repeatable; write --state=X,Y,HEADING so that a negative X is "
+                        "not read as a flag); default: the preset's start")
     p.add_argument("--exact", action="store_true",
-                   help="add exact TTLs (enumeration of the model's game, reach.exact_ttl) as ttl_exact_s; "
-                        "branch_time_s is then their max")
-    p.add_argument("--max-nodes", type=int, default=2_000_000, help="frontier budget of the exact search")
+                   help="add certified TTLs (reach.ttl_bounds: exact search, sound bounds where it does not "
+                        "finish) as ttl_exact_s / ttl_upper_s / ttl_lower_s; branch_time_s is then the max upper")
+    p.add_argument("--max-nodes", type=int, default=2_000_000,
+                   help="largest exact frontier (states) before the sound bound takes over")
+    p.add_argument("--time-budget", type=float, default=None,
+                   help="seconds of exact search per goal before the sound bound takes over (default: none)")
     p.set_defaults(func=cmd_ttl)
     p = sub.add_parser("validate", help="grid TTL vs exact enumeration at sampled continuous states")
     _add_common(p)

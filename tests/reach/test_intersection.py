@@ -70,7 +70,14 @@ def test_first_hit_oracle_equals_level_oracle():
 
 @pytest.mark.slow
 def test_default_preset_within_one_step_of_exact_enumeration():
-    model = build_model("default")
+    # the grid's own game: U^t on the Q-grid nodes. With the preset's exact-state set the left-turn
+    # adversary hides on slivers where P(straight | x, g2) is just above delta and is never identified
+    # (exact TTL inf, asserted below): the grid, which sees U^t only at nodes, cannot know that.
+    state = build_model("default")
+    q = state.query(1, "max", 0.27, 0.9)
+    z0 = state.joint_state(state.config.start, 0.5)[None]
+    assert exact_first_hit_steps(state.system, q, z0, state.config.steps)[0] == -1
+    model = build_model("default", controls_at="node")
     for k in (0, 1):
         sol = model.solve(k, "max", 0.27, 0.9)
         q = model.query(k, "max", 0.27, 0.9)
@@ -126,14 +133,17 @@ def test_cli_exact_adds_exact_ttls_and_branch_time_is_their_max(capsys, referenc
     import reach
 
     for r in out["results"]:
-        assert set(r["ttl_exact_s"]) == set(r["ttl_s"]) == {"g1", "g2"}
+        assert set(r["ttl_s"]) == {"g1", "g2"}
+        assert set(r["ttl_exact_s"]) == set(r["ttl_upper_s"]) == set(r["ttl_lower_s"]) == set(reference.goal_names)
+        assert r["state"] == list(reference.config.start)
         z = reference.joint_state(reference.config.start, r["prior"])[None]
-        for k, key in enumerate(("g1", "g2")):
+        for k, key in enumerate(reference.goal_names):
             want = reach.exact_ttl(reference.system, reference.query(k), z, reference.config.steps,
                                    reference.config.tol)[0]
             got = r["ttl_exact_s"][key]
             assert (got is None and np.isinf(want)) or got == pytest.approx(want)
-        vals = [np.inf if v is None else v for v in r["ttl_exact_s"].values()]
+        assert all(r["exact"].values())
+        vals = [np.inf if v is None else v for v in r["ttl_upper_s"].values()]
         assert (r["branch_time_s"] is None and np.isinf(max(vals))) or r["branch_time_s"] == pytest.approx(max(vals))
 
 
@@ -170,9 +180,9 @@ def test_exact_oracle_is_exact_and_cached(reference):
         want = reach.exact_ttl(reference.system, reference.query(k), z, reference.config.steps, reference.config.tol)[0]
         assert got[name] == want
     assert oracle.branch_time_s(x0, 0.2) == max(got.values())
-    assert len(oracle._memo) == 1 and oracle._solutions is None  # no grid solve needed for exact answers
+    assert len(oracle._bounds_memo) == 1 and oracle._solutions is None  # no grid solve needed for exact answers
     oracle.ttl_s(x0, 0.2)
-    assert len(oracle._memo) == 1
+    assert len(oracle._bounds_memo) == 1 and oracle.bounded_answers == 0
 
 
 @pytest.mark.slow
@@ -183,7 +193,7 @@ def test_highway_exact_ttl_from_the_lane_start():
 
     model = build_model("highway")
     c = model.config
-    want = {0: (14, 10, 4), 1: (21, 23, 24)}
+    want = {0: (14, 10, 4), 1: (19, 22, 23)}  # U^t at the exact state (node snapping: left 21 / 23 / 24)
     for k in (0, 1):
         q = model.query(k, "max")
         z = np.stack([model.joint_state(c.start, p) for p in (0.2, 0.5, 0.8)])

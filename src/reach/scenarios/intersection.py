@@ -14,6 +14,10 @@ Presets (see :data:`PRESETS`):
   The human comes from the north (x = -2, heading +pi/2); g1 = straight to the south exit, g2 = left
   turn to the east exit. Turn rate = speed / 13 m, so holding it traces highway-env's left-turn lane
   (radius 13 m) and holding 0 traces the straight lane; dt 0.1 s (the simulator's observation rate).
+
+``U^t = {u : P(u | x; g*) >= delta}`` is evaluated with ``P`` at the exact state (``controls_at="state"``,
+the likelihood the robot's Bayes learner uses) in ``default``, ``highway`` and ``highway-3way``;
+``reference`` keeps the nearest-node evaluation (``"node"``), as its likelihood is snapped anyway.
 """
 from __future__ import annotations
 
@@ -118,7 +122,7 @@ def _default() -> IntersectionConfig:
     cell = 15.5 / 29
     return dataclasses.replace(
         ref, n_xy=(59, 59), n_heading=40, mode="linear", belief_coords="logodds", n_belief=61,
-        belief_range=(-6.0, 6.0), belief_clip=None, target="threshold", tol=0.0,
+        belief_range=(-6.0, 6.0), belief_clip=None, target="threshold", tol=0.0, controls_at="state",
         goals=tuple(dataclasses.replace(g, radius=cell, heading_tol=np.pi / 10) for g in ref.goals))
 
 
@@ -131,7 +135,7 @@ def _highway() -> IntersectionConfig:
                Goal("left", 18.0, 2.0, 0.0, radius=2.0, heading_tol=np.pi / 6)),
         start=(-2.0, -25.0, np.pi / 2), road="fillets", block=7.0, half_road=4.0, stop_action=False,
         mode="linear", belief_coords="logodds", n_belief=41, belief_range=(-8.0, 8.0), belief_clip=None,
-        target="threshold", tol=0.0,
+        target="threshold", tol=0.0, controls_at="state",
         # Q on a finer grid (0.5 m, 5 deg) than the joint grid, and a bounded off-road reward: with
         # multilinear interpolation a -1e9 reward leaks into every stencil that touches a dead end
         # and makes the likelihood degenerate (all-or-nothing). It must still beat discounting: a
@@ -256,8 +260,9 @@ class IntersectionModel:
         c = self.config
         if not 0 <= goal < len(c.goals):
             raise ValueError(f"goal index must be in [0, {len(c.goals) - 1}], got {goal}")
-        # U^t is evaluated at the nearest node of the human model's Q grid, i.e. it is part of the
-        # model and piecewise constant over its cells (see LikelyControls.snap_axes and the README)
+        # U^t = {u : P(u | x; g*) >= delta} with P at the exact state (controls_at="state": the likelihood
+        # the robot's learner uses) or at the nearest node of the human model's Q grid ("node": piecewise
+        # constant over its cells, the reference's node-only computation; see LikelyControls.snap_axes)
         controls = LikelyControls(goal, threshold, inclusive=True,
                                   snap_axes=self.human.axes if c.controls_at == "node" else None)
         if c.target == "band":
@@ -377,12 +382,15 @@ def build_model(preset: str = "highway", human_speed: Optional[float] = None, **
 class TTLOracle:
     """Worst-case (or best-case) TTL per goal, for branch times.
 
-    ``exact=True`` (default): :func:`reach.exact_ttl` of the model's own game at the queried state
-    (exact dynamics, learner and admissible sets; cached by state and belief), so a ``max`` branch
-    time is never shorter than the time an adversary inside ``U^t`` can keep the goal ambiguous.
-    Where enumeration exceeds ``max_nodes`` frontier states the answer is ``inf`` (never branch:
-    safe, counted in ``exact_overflows``). ``exact=False``: the stored grid value functions.
-    The grid solutions are built on first use (``best_action``, or ``exact=False``).
+    ``exact=True`` (default): :func:`reach.ttl_bounds` of the model's own game at the queried state
+    (exact dynamics, learner and admissible sets, the preset's ``U^t``; cached by state and belief): the
+    exact TTL where the search finishes within ``max_nodes`` frontier states (and ``time_budget_s``),
+    otherwise a sound upper bound (``max``; a lower bound for ``min``) that covers every admissible
+    sequence. So a ``max`` branch time is never shorter than the time an adversary inside ``U^t`` can
+    keep the goal ambiguous. ``bounded_answers`` counts the per-goal answers served that were bounds, not
+    exact values (each call counts, cached or not); ``exact_overflows`` the calls with at least one.
+    ``exact=False``: the stored grid value functions. The grid solutions are built on first use
+    (``best_action``, or ``exact=False``).
     """
 
     model: IntersectionModel
@@ -392,9 +400,12 @@ class TTLOracle:
     cache: bool = True
     exact: bool = True
     max_nodes: int = 200_000
+    time_budget_s: Optional[float] = None
     exact_overflows: int = field(init=False, default=0)
+    bounded_answers: int = field(init=False, default=0)
     _solutions: Optional[list] = field(init=False, default=None, repr=False)
     _memo: dict = field(init=False, default_factory=dict, repr=False)
+    _bounds_memo: dict = field(init=False, default_factory=dict, repr=False)
 
     @property
     def solutions(self) -> list:
@@ -432,12 +443,29 @@ class TTLOracle:
             self._memo[key] = out
         return dict(self._memo[key])
 
+    def ttl_bounds_s(self, x_h: Sequence[float], b) -> dict:
+        """:class:`reach.TTLBounds` per goal name at human state ``x_h`` and belief ``b`` (cached)."""
+        from ..bounds import ttl_bounds
+
+        z = self._z(x_h, b)
+        key = tuple(float(v) for v in z[0])
+        if key not in self._bounds_memo:
+            c = self.model.config
+            self._bounds_memo[key] = {
+                name: ttl_bounds(self.model.system, self.model.query(k, self.strategy, self.threshold, self.confidence),
+                                 z, c.steps, c.tol, max_nodes=self.max_nodes, time_budget_s=self.time_budget_s)
+                for k, name in enumerate(self.model.goal_names)}
+        out = self._bounds_memo[key]
+        n = sum(not v.exact for v in out.values())
+        self.bounded_answers += n
+        self.exact_overflows += int(n > 0)
+        return dict(out)
+
     def exact_ttl_s(self, x_h: Sequence[float], b) -> dict:
-        """Exact TTL (s) per goal name (``inf``: not within the horizon, or beyond ``max_nodes``)."""
-        out = self._exact(self._z(x_h, b), self.max_nodes, True)
-        if any(v is None for v in out.values()):
-            self.exact_overflows += 1
-        return {k: (math.inf if v is None else v) for k, v in out.items()}
+        """Certified TTL (s) per goal name: exact where the search finishes, else the sound bound on the safe
+        side (upper for ``max``, lower for ``min``); ``inf``: not learned within the horizon."""
+        pick = (lambda t: t.upper_s) if self.strategy == "max" else (lambda t: t.lower_s)
+        return {k: pick(v) for k, v in self.ttl_bounds_s(x_h, b).items()}
 
     def branch_time_bounded_s(self, x_h: Sequence[float], b, max_nodes: int) -> Optional[float]:
         """Exact branch time (s) if every goal's search fits in ``max_nodes`` frontier states, else ``None``
@@ -471,9 +499,9 @@ class TTLOracle:
 
 def ttl_oracle(model: IntersectionModel, strategy: str = "max", threshold: float = 0.27,
                confidence: float = 0.9, cache: bool = True, exact: bool = True,
-               max_nodes: int = 200_000) -> TTLOracle:
+               max_nodes: int = 200_000, time_budget_s: Optional[float] = None) -> TTLOracle:
     """The TTL oracle of the contingency planner's branch times (exact by default, see :class:`TTLOracle`)."""
-    return TTLOracle(model, strategy, threshold, confidence, cache, exact, max_nodes)
+    return TTLOracle(model, strategy, threshold, confidence, cache, exact, max_nodes, time_budget_s)
 
 
 # ---- validation against exact enumeration (issue 10) ----------------------------------------------

@@ -64,7 +64,7 @@ def highway_3way():
         start=(-2.0, -25.0, np.pi / 2), road="fillets", block=7.0, half_road=4.0, stop_action=False,
         mode="linear", belief_coords="logodds", n_belief=31, belief_range=(-6.0, 6.0), belief_clip=None,
         target="threshold", tol=0.0, off_road_reward=-300.0, q_n_xy=(81, 89), q_n_heading=72,
-        turn_rates=three_way_turn_rates(speed), solver="compact")
+        turn_rates=three_way_turn_rates(speed), solver="compact", controls_at="state")
 
 
 def _source_hash() -> str:
