@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from typing import Sequence
 
@@ -37,6 +38,13 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot-speed", type=float, default=6.0, help="robot initial speed, m/s (default 6)")
     p.add_argument("--human-speed", type=float, default=None, help="human speed, m/s (default: the model's)")
     p.add_argument("--duration", type=float, default=8.0, help="episode length limit, s (default 8)")
+    p.add_argument("--human-start", default=None, metavar="X,Y,HEADING",
+                   help="the human's start pose (x m, y m, heading rad, intersection frame); write it with '=' "
+                        "(--human-start=-2,-25,1.5708) since a value starting with '-' is otherwise read as a flag "
+                        "(default: the model's start)")
+    p.add_argument("--admissible", choices=("state", "node"), default=None,
+                   help="where the analysis' U^t evaluates P(u | x; g*): the human's exact state or the nearest "
+                        "Q-grid node (default: the model preset's, state)")
     p.add_argument("--execution", choices=("receding", "commit"), default="receding",
                    help="receding: replan every control period (default); commit: plan once at t=0, execute the "
                         "shared segment, take the most likely hypothesis' branch at the branch time, open loop")
@@ -135,6 +143,26 @@ def _hypotheses(args: argparse.Namespace) -> tuple[tuple, tuple | None, float]:
     return goals, belief, prior
 
 
+def _human_start(text: str | None, goals: tuple) -> tuple | None:
+    """``--human-start X,Y,HEADING`` as a pose, checked against the human model's grid (ValueError)."""
+    if text is None:
+        return None
+    try:
+        pose = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        pose = ()
+    if len(pose) != 3 or not all(math.isfinite(v) for v in pose):
+        raise ValueError(f"--human-start must be three finite numbers X,Y,HEADING (m, m, rad), e.g. "
+                         f"--human-start=-2,-25,1.5708; got {text!r}")
+    from reach.scenarios.intersection import preset_config
+
+    c = preset_config("highway" if len(goals) == 2 else "highway-3way")
+    for name, v, (lo, hi) in (("x", pose[0], c.x_range), ("y", pose[1], c.y_range)):
+        if not lo <= v <= hi:
+            raise ValueError(f"--human-start {name} must be in [{lo:g}, {hi:g}] m (the human model's grid), got {v:g}")
+    return pose
+
+
 def _run(args: argparse.Namespace) -> int:
     from contingency.episode import EpisodeConfig, run_episode
     from contingency.report.outputs import cli_error
@@ -149,10 +177,14 @@ def _run(args: argparse.Namespace) -> int:
         return 2
     try:
         goals, belief0, prior = _hypotheses(args)
+        if args.scene == "paper" and (args.human_start is not None or args.admissible is not None):
+            raise ValueError("--human-start and --admissible are for the highway scene (the paper scene has its own "
+                             "starts and the reference model)")
         cfg = EpisodeConfig(planner=args.planner, goal=args.goal, prior=prior, driver=args.driver,
                             seed=args.seed, robot_speed=args.robot_speed, human_speed=args.human_speed,
                             duration_s=args.duration, execution=args.execution, scene=args.scene,
-                            goals=goals, belief0=belief0)
+                            goals=goals, belief0=belief0, human_start=_human_start(args.human_start, goals),
+                            admissible=args.admissible)
         if args.video is not None:
             from contingency.report.outputs import check_output_file
 

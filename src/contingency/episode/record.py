@@ -30,8 +30,10 @@ class EpisodeRecord:
     ``human_actions`` is -1 at every step of a driver that moves freely (no model action).
     Where the guarantee holds (:class:`contingency.human.belief.BeliefTracker`): ``inside_ut_share``,
     ``guarantee_held``, ``branch_time_used_s`` (module docstring); ``ttl_true_goal_s``: the exact worst-case
-    TTL of the true goal from the start (None: infinite, i.e. not learnt within the horizon, or beyond the
-    exact search's budget; ``confidence_reached_s`` is when the belief got there); ``admissible``: where the
+    TTL of the true goal from the start (None: infinite, i.e. not learnt within the horizon, or the exact
+    search did not finish: ``ttl_true_goal_exact`` false; ``confidence_reached_s`` is when the belief got
+    there); ``ttl_bounded_answers``: the branch-time answers of this episode that were the oracle's sound
+    upper bound instead of the exact search's value (None: no TTL oracle was used); ``admissible``: where the
     analysis' ``U^t`` evaluates ``P`` ("state" | "node"); ``ttl_countdown_replans``: adaptive-ttl's
     replans answered by its counted-down start TTL because the exact re-query outgrew its budget (None for
     other planners); ``observed_exact_share`` (share of
@@ -86,6 +88,8 @@ class EpisodeRecord:
     branch_time_used_s: float | None = None
     ttl_countdown_replans: int | None = None
     ttl_true_goal_s: float | None = None
+    ttl_true_goal_exact: bool | None = None
+    ttl_bounded_answers: int | None = None
     admissible: str | None = None
     observed_exact_share: float | None = None
     observation_residual_max_m: float | None = None

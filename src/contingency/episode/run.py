@@ -13,7 +13,8 @@ from contingency.episode.config import EpisodeConfig, TTL_PLANNERS
 from contingency.episode.execution import brake, _branch_len, commit_tree
 from contingency.episode.record import EpisodeRecord, _json_time
 from contingency.episode.schedule import timing
-from contingency.episode.setup import admissible_of, build_planner, episode_model, get_oracle, planner_belief, true_goal_ttl_s
+from contingency.episode.setup import (admissible_of, bounded_answers, build_planner, episode_model, get_oracle,
+                                       planner_belief, true_goal_ttl_s)
 from contingency.human.model import in_goal, start_pose
 from contingency.sim.world import IntersectionWorld, WorldConfig, model_step_fn
 
@@ -22,6 +23,12 @@ __all__ = ["run_episode"]
 
 def _percentile(xs: list, q: float) -> float | None:
     return float(np.percentile(xs, q)) if xs else None
+
+
+def _bounded_delta(before: int | None, after: int | None) -> int | None:
+    if after is None:
+        return None
+    return after - (before or 0)
 
 
 def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, oracle=None) -> EpisodeRecord:
@@ -67,7 +74,8 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
                                                    threshold=cfg.threshold, confidence=cfg.confidence))
 
     b0 = cfg.initial_belief()
-    ttl_true = true_goal_ttl_s(model, oracle_factory, world.human_state, b0, goal_index)
+    ttl_true, ttl_true_exact = true_goal_ttl_s(model, oracle_factory, world.human_state, b0, goal_index)
+    bounded0 = bounded_answers(oracle_box)
     tracker = BeliefTracker(model, b0, goal_index, cfg.threshold)
     free = bool(getattr(driver, "moves_freely", False))
     x_h = world.human_state
@@ -244,6 +252,8 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
         inside_ut_share=obs["inside_ut_share"],
         guarantee_held=held,
         ttl_true_goal_s=_json_time(ttl_true),
+        ttl_true_goal_exact=ttl_true_exact,
+        ttl_bounded_answers=_bounded_delta(bounded0, bounded_answers(oracle_box)),
         admissible=admissible_of(model),
         branch_time_used_s=bt_used,
         ttl_countdown_replans=getattr(getattr(planner, "policy", None), "countdown_replans", None),

@@ -10,7 +10,7 @@ import numpy as np
 from contingency.episode.config import EpisodeConfig
 
 __all__ = ["get_oracle", "build_planner", "planner_belief", "BELIEF_EPS", "episode_model", "admissible_of",
-           "true_goal_ttl_s"]
+           "true_goal_ttl_s", "bounded_answers"]
 
 # ---- the TTL oracle (built once per model and settings, per process) -------------------------------------
 _ORACLES: dict = {}
@@ -40,15 +40,27 @@ def admissible_of(model) -> str | None:
     return getattr(getattr(model, "config", None), "controls_at", None)
 
 
-def true_goal_ttl_s(model, oracle_factory, x_h, b0, goal_index: int) -> float | None:
-    """Exact worst-case TTL (s) of the true goal from the episode's start (``inf``: not learnt within the
-    horizon, or the exact search outgrew the oracle's budget); None for a model without the ``reach``
-    analysis (``query``). The oracle memoises it: the ``max-ttl`` branch time at t = 0 asks the same."""
+def true_goal_ttl_s(model, oracle_factory, x_h, b0, goal_index: int) -> tuple[float | None, bool | None]:
+    """(exact worst-case TTL (s) of the true goal from the episode's start, whether the oracle's search
+    finished): the TTL is ``inf`` where it is not learnt within the horizon and None where the search did
+    not finish (the oracle then answers branch times with a sound upper bound). (None, None) for a model
+    or oracle without the ``reach`` analysis. The oracle caches the answer: the branch time at t = 0
+    asks the same question."""
     if not callable(getattr(model, "query", None)):
-        return None
+        return None, None
     oracle = oracle_factory()
-    return float(oracle.exact_ttl_s(np.asarray(x_h, dtype=float), planner_belief(np.asarray(b0, dtype=float)))
-                 [tuple(model.goal_names)[goal_index]])
+    if not callable(getattr(oracle, "ttl_bounds_s", None)):
+        return None, None
+    b = planner_belief(np.asarray(b0, dtype=float))
+    tb = oracle.ttl_bounds_s(np.asarray(x_h, dtype=float), b)[tuple(model.goal_names)[goal_index]]
+    return (float(tb.lower_s) if tb.exact else None), bool(tb.exact)
+
+
+def bounded_answers(oracle_box: list) -> int | None:
+    """The oracle's count of branch-time answers that were bounds, not exact values (None: no oracle, or
+    one that does not count them)."""
+    n = getattr(oracle_box[0], "bounded_answers", None) if oracle_box[0] is not None else None
+    return None if n is None else int(n)
 
 
 def build_planner(cfg: EpisodeConfig, model, oracle_factory):

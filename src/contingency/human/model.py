@@ -47,7 +47,9 @@ def load_human_model(human_speed: Optional[float] = None, preset: str = "highway
 
     if controls_at is not None and controls_at == preset_config(preset).controls_at:
         controls_at = None  # the preset's own: one model
-    key = (preset, None if human_speed is None else float(human_speed), controls_at)
+    key = (preset, None if human_speed is None else float(human_speed))
+    if controls_at is not None:
+        key = (*key, controls_at)
     if key not in _MODELS:
         kw: dict = {} if human_speed is None else {"human_speed": float(human_speed)}
         if controls_at is not None:
