@@ -29,6 +29,8 @@ class IntersectionEnv(gym.Env):
     Terminated on a collision or when the ego passes its goal; truncated at ``duration_s``.
     ``goal=None`` draws the human's true goal from ``np_random`` at each reset. Without ``world_config``
     the human starts at the model's start (``model.human_start`` or ``model.config.start``).
+    ``threshold``: delta of ``U^t = {u : P(u | x; g*) >= delta}`` (the adversarial driver's legality and the
+    tracker's ``inside_ut`` test).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -45,6 +47,7 @@ class IntersectionEnv(gym.Env):
         oracle=None,
         world_config: WorldConfig | None = None,
         render_mode: str | None = None,
+        threshold: float = 0.27,
     ) -> None:
         from contingency.drivers.registry import available_drivers
 
@@ -72,6 +75,9 @@ class IntersectionEnv(gym.Env):
         self.world = IntersectionWorld(base, model_step_fn(self.model), float(self.model.speed))
         self.goal, self.prior, self.driver_name, self.duration_s = goal, float(prior), driver, float(duration_s)
         self.oracle = oracle
+        if isinstance(threshold, bool) or not isinstance(threshold, (int, float)) or not 0.0 <= threshold <= 1.0:
+            raise ValueError(f"threshold must be a number in [0, 1], got {threshold!r}")
+        self.threshold = float(threshold)
         self.render_mode = render_mode
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         hi = np.array([200, 200, 1, 1, 40, 200, 200, 1, 1, 40, 1, 1e4], dtype=np.float32)
@@ -100,14 +106,15 @@ class IntersectionEnv(gym.Env):
         if oracle is None and self.driver_name == "adversarial":
             from reach.scenarios.intersection import ttl_oracle
 
-            oracle = self.oracle = ttl_oracle(self.model)
-        ctx = DriverContext(self.model, self.true_goal, int(self.np_random.integers(2**31 - 1)), oracle)
+            oracle = self.oracle = ttl_oracle(self.model, threshold=self.threshold)
+        ctx = DriverContext(self.model, self.true_goal, int(self.np_random.integers(2**31 - 1)), oracle,
+                            threshold=self.threshold)
         self._driver = make_driver(self.driver_name, ctx)
         self.world.reset(int(self.np_random.integers(2**31 - 1)))
         from contingency.human.belief import BeliefTracker
 
         self._tracker = BeliefTracker(self.model, np.array([self.prior, 1.0 - self.prior]), names.index(self.true_goal),
-                                      float(getattr(oracle, "threshold", 0.27)))
+                                      self.threshold)
         self._s = self.world.progress()[0]
         self._human_goal_reached = False
         self._keep_lane = int(np.argmin(np.abs(np.asarray(self.model.turn_rates, dtype=float))))

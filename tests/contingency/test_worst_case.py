@@ -206,3 +206,23 @@ def test_admissible_config_field():
     assert "admissible" not in EpisodeConfig().to_dict()
     with pytest.raises(ValueError, match="admissible must be one of"):
         EpisodeConfig(admissible="grid")
+
+
+def test_driver_over_budget_plays_the_most_likely_action(monkeypatch):
+    """A tree that outgrows max_nodes: the most likely action, counted, retried after 1, 2, 4 ... steps."""
+    from contingency.drivers import worst_case
+    from contingency.human.model import load_human_model
+
+    model = load_human_model(None)
+    monkeypatch.setattr(worst_case.WorstCaseDriver, "max_nodes", 3)
+    monkeypatch.setattr(worst_case, "_TREES", {})
+    d = make_driver("worst-case", DriverContext(model, "left", threshold=0.27, confidence=0.9))
+    x, b = np.array(LANE), np.array([0.8, 0.2])
+    p = np.asarray(model.likelihood(x[None]))[0, :, 1]
+    assert d.act(x, b, 0) == int(np.argmax(p)) and d.fallback_steps == 1 and d.tree_builds == 0
+    assert len(worst_case._TREES) == 1  # the overflow is remembered for this start
+    monkeypatch.setattr(worst_case.WorstCaseDriver, "max_nodes", 10**6)
+    d.reset()
+    u = d.act(x, b, 0)
+    assert d.fallback_steps == 0 and d.tree_builds == 1 and d.tree_states > 1000
+    assert p[u] >= 0.27  # inside the exact-state U^t

@@ -189,7 +189,7 @@ class WorstCaseTree:
 
 # ---- the driver ------------------------------------------------------------------------------------------
 _TREES: dict = {}  # process cache of recent trees: the driver's path does not depend on the robot
-_TREE_CACHE_SIZE = 2
+_TREE_CACHE_SIZE = 4  # trees (or the knowledge that one outgrew max_nodes) of recent states
 MATCH_ATOL = 1e-9
 """How far (abs., per joint-state entry) the observed state may be from the tree's state it is read as."""
 
@@ -198,11 +198,20 @@ def _tree(model, query, z: np.ndarray, steps: int, tol: float, max_nodes: int, k
     full = (id(model), *key, z.tobytes(), int(steps), float(tol), int(max_nodes))
     hit = _TREES.get(full)
     if hit is not None and hit[0] is model:
+        if isinstance(hit[1], ValueError):
+            raise hit[1]  # this start's tree is known to outgrow max_nodes
         return hit[1]
-    tree = WorstCaseTree(model.system, query, z, steps, tol, max_nodes=max_nodes)
+    try:
+        tree = WorstCaseTree(model.system, query, z, steps, tol, max_nodes=max_nodes)
+    except ValueError as exc:
+        if "max_nodes" not in str(exc):
+            raise
+        tree = exc
     while len(_TREES) >= _TREE_CACHE_SIZE:
         _TREES.pop(next(iter(_TREES)))
     _TREES[full] = (model, tree)
+    if isinstance(tree, ValueError):
+        raise tree
     return tree
 
 
