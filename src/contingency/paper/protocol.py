@@ -19,7 +19,9 @@ and our CasADi optimiser under the names ``safeguard-all``, ``heuristic``, ``max
 highway-env's frame on :func:`~contingency.paper.scene.paper_geometry`, 49 steps of 8/49 s, v <= 6 m/s, a
 goal cost instead of open-ended progress; its steering limit is highway-env's, not the spline's
 1 rad/s). Branch times: heuristic 0.3265 s; max-ttl = max(TTL_g1, TTL_g2) of ``reach``'s ``reference``
-preset at the human start and the prior (1.3362 s at threshold 0.27); ``planner_options``
+preset at the human start and the prior (1.3362 s at threshold 0.27, the reference's grid);
+``max-ttl-exact`` = the same from the exact search of the same model (``exact_ttl``: 1.4253 s at priors
+0.5 and 0.8, 1.3362 s at 0.2), snapped to a waypoint as the others; ``planner_options``
 ``branch_time_s`` overrides it (the 2.0 s ablation).
 
 Metrics at the 50 time-aligned waypoints: efficiency = |robot(8 s) - (1.83, 6.5)|; safety = min centre
@@ -48,7 +50,7 @@ __all__ = ["run_paper_episode", "paper_efficiency", "paper_safety", "footprint_m
            "paper_contingency_config", "spline_config", "inverse_dynamics", "OBSERVATIONS", "OURS"]
 
 OBSERVATIONS = ("model-steps", "one", "none", "true-goal", "waypoints")
-OURS = ("safeguard-all", "heuristic", "max-ttl")
+OURS = ("safeguard-all", "heuristic", "max-ttl", "max-ttl-exact")
 
 
 def paper_efficiency(robot_xy: np.ndarray, goal: tuple = PAPER.robot_goal) -> float:
@@ -92,6 +94,8 @@ def _branch_time(cfg, opts: dict) -> float:
         return PAPER.heuristic_branch_s
     if name == "max-ttl":
         return paper_ttl_s(cfg.prior, cfg.threshold, cfg.confidence)["max"]
+    if name == "max-ttl-exact":
+        return paper_ttl_s(cfg.prior, cfg.threshold, cfg.confidence, exact=True)["max"]
     return math.inf
 
 
@@ -128,7 +132,7 @@ def _planner(cfg, hv0: float, tb: float, opts: dict):
         out = (ContingencyPlanner(policy, HighwayFramePredictor(PaperPredictor(hv0)), ccfg, label=name), "highway")
     else:
         raise ValueError(f"planner {name!r} does not run in the paper scene; valid: {', '.join(OURS)}, "
-                         f"spline-search:<safeguard-all|heuristic|max-ttl>")
+                         f"spline-search:<safeguard-all|heuristic|max-ttl|max-ttl-exact>")
     if len(_PLANNERS) > 32:
         _PLANNERS.clear()
     _PLANNERS[key] = out
@@ -146,10 +150,10 @@ def spline_config(planner: str, opts: dict):
     rows = opts.get("row_config", {}) or {}
     if not isinstance(rows, dict):
         raise ValueError(f"planner_options row_config must be a table policy = {{field = value}}, got {rows!r}")
-    bad = sorted(set(rows) - {"safeguard-all", "heuristic", "max-ttl"})
+    bad = sorted(set(rows) - {"safeguard-all", "heuristic", "max-ttl", "max-ttl-exact"})
     if bad:
         raise ValueError(f"planner_options row_config: unknown branch policy {bad[0]!r}; valid: safeguard-all, "
-                         f"heuristic, max-ttl")
+                         f"heuristic, max-ttl, max-ttl-exact")
     merged = {**dict(rows.get(policy, {}) or {}), **dict(opts.get("config", {}) or {})}
     try:
         return SplineSearchConfig(**merged)

@@ -217,19 +217,21 @@ def paper_model():
     return load_human_model(None, preset="reference")
 
 
-def paper_ttl_s(prior: float, threshold: float = 0.27, confidence: float = 0.9) -> dict[str, float]:
+def paper_ttl_s(prior: float, threshold: float = 0.27, confidence: float = 0.9,
+                exact: bool = False) -> dict[str, float]:
     """Worst-case TTL (s) per goal at the human start for prior b(g1) = ``prior``, from ``reach``'s
     ``reference`` preset (``ttl_oracle``); keys "g1", "g2" and "max" (the max-TTL branch time:
     1.3362 s at threshold 0.27 for every prior of Table I).
 
     This is the paper's own computation, the reference grid (``exact=False``): Table I's protocol. The
     exact worst case of the same model (``reach ttl intersection --preset reference --exact``) is one
-    step longer for priors 0.5 and 0.8 (1.4253 s): the paper's grid was one step optimistic there."""
-    key = ("oracle", float(threshold), float(confidence))
+    step longer for priors 0.5 and 0.8 (1.4253 s): the paper's grid was one step optimistic there.
+    ``exact=True`` answers with that exact worst case (the ``max-ttl-exact`` rows)."""
+    key = ("oracle", float(threshold), float(confidence), bool(exact))
     if key not in _MODELS:
         from reach.scenarios.intersection import ttl_oracle
 
-        _MODELS[key] = ttl_oracle(paper_model(), threshold=threshold, confidence=confidence, exact=False)
+        _MODELS[key] = ttl_oracle(paper_model(), threshold=threshold, confidence=confidence, exact=bool(exact))
     o = _MODELS[key]
     ttl = o.ttl_s(np.asarray(PAPER.human_start), np.array([prior, 1.0 - prior]))
     return {**ttl, "max": max(ttl.values())}

@@ -58,7 +58,7 @@ from contingency.planners.registry import register_planner
 __all__ = ["SplineSearchConfig", "SplineSearchPlanner", "spline", "feasible", "single_spline_search",
            "contingency_search", "shared_end_states", "Rewards", "BRANCH_POLICIES", "GOAL_REWARDS"]
 
-BRANCH_POLICIES = ("safeguard-all", "heuristic", "max-ttl")
+BRANCH_POLICIES = ("safeguard-all", "heuristic", "max-ttl", "max-ttl-exact")
 GOAL_REWARDS = ("all", "last2", "outer-last2")
 COLLISION_REWARD = -100.0
 END_SPEED = 0.01
@@ -394,8 +394,9 @@ def _trajectory(traj: np.ndarray, t0: float, dt: float) -> Trajectory:
 class SplineSearchPlanner(Planner):
     """The reference's brute-force spline planner (see module docstring), paper frame.
 
-    branch_policy: "safeguard-all" | "heuristic" | "max-ttl"; branch_time_s: the branch time (s) of
-    the contingency policies (heuristic default 0.3265 s; max-ttl: required, e.g. from
+    branch_policy: "safeguard-all" | "heuristic" | "max-ttl" | "max-ttl-exact" (max-ttl with the exact
+    worst-case TTL as branch time); branch_time_s: the branch time (s) of
+    the contingency policies (heuristic default 0.3265 s; max-ttl(-exact): required, e.g. from
     :func:`contingency.paper.scene.paper_ttl_s`, or give ``oracle`` with ``branch_time_s(x_h, b)``);
     predictor: ``predict(x_h, steps, dt) -> {goal: poses}`` (default the scene's reference
     predictions at ``human_speed`` m/s). The belief inside the plan is the input belief (the prior).
@@ -419,8 +420,8 @@ class SplineSearchPlanner(Planner):
                 raise ValueError(f"branch_time_s must be a finite time > 0 s, got {branch_time_s!r}")
         self.branch_time = branch_time_s
         self.oracle = oracle
-        if branch_policy == "max-ttl" and branch_time_s is None and oracle is None:
-            raise ValueError("spline-search with branch_policy='max-ttl' needs branch_time_s= or oracle=")
+        if branch_policy.startswith("max-ttl") and branch_time_s is None and oracle is None:
+            raise ValueError(f"spline-search with branch_policy={branch_policy!r} needs branch_time_s= or oracle=")
         if predictor is None:
             from contingency.paper.scene import PaperPredictor
 
@@ -518,3 +519,13 @@ def _spline_search(branch_policy: str = "max-ttl", branch_time_s: float | None =
 register_planner("spline-search", _spline_search)
 for _p in BRANCH_POLICIES:
     register_planner(f"spline-search:{_p}", _factory(_p))
+
+
+def _paper_scene_only(**_kw: Any):
+    raise ValueError("planner 'max-ttl-exact' is a row of the paper scene (scene = \"paper\"); in the highway "
+                     "scene max-ttl's branch time is already the exact worst case")
+
+
+# our optimiser with the exact worst-case TTL of the reference model as branch time (paper scene only:
+# contingency.paper.protocol builds it; the registry entry makes the name known to sweeps and the CLI)
+register_planner("max-ttl-exact", _paper_scene_only)

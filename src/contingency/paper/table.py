@@ -147,7 +147,7 @@ def plot_paper_table(table: Mapping[str, Any], path: str | Path) -> Path:
     import matplotlib.pyplot as plt
 
     markers = {"n/a": "s", "correct": "o", "incorrect": "v", "uniform": "D"}
-    pols = ["safeguard-all", "heuristic", "max-ttl"]
+    pols = ["safeguard-all", "heuristic", "max-ttl", "max-ttl-exact"]
     fig, ax = plt.subplots(figsize=(9.5, 5.5))
     for r in table["rows"]:
         c = f"C{pols.index(r['branch_policy']) if r['branch_policy'] in pols else 3}"
