@@ -137,7 +137,7 @@ def test_pooling_of_priors_and_row_keys():
     by_row: dict = {}
     for e in eps:
         by_row.setdefault((e.key["planner"], e.key["prior"]), []).append(e)
-    assert all(len(v) == 18 for v in by_row.values()) and len(by_row) == 14
+    assert all(len(v) == 18 for v in by_row.values()) and len(by_row) == 20  # 2 safeguard + 6 x 3 priors
     for e in by_row[("max-ttl", "correct")]:  # correct: argmax of b(g1) is the true goal
         assert (e.params["prior"] > 0.5) == (e.params["goal"] == "straight")
         assert min(abs(e.params["prior"] - 0.2), abs(e.params["prior"] - 0.8)) < 1e-12
