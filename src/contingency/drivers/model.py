@@ -8,14 +8,13 @@ Built in:
 - ``noisily-rational``: samples ``u ~ P(u | x_h, g_true)`` (the model's Boltzmann likelihood) with its own
   ``numpy.random.Generator`` seeded from the context seed;
 - ``rational``: the most likely action ``argmax_u P(u | x_h, g_true)`` (lowest index on ties);
-- ``adversarial``: adversarial-but-legal: inside ``U^t = {u : P(u | x_h, g_true) >= threshold}``, the action
-  that delays the robot's learning most, read from the ``reach`` TTL oracle (``oracle.best_action``), i.e.
-  the worst case the time-to-learn bounds (``oracle.best_action(goal_index, x_h, b, k)``, k = steps since
-  the start, i.e. into the oracle's horizon). Legality is checked at the exact state against the
-  likelihood the robot's learner uses; where the oracle has no answer (``None``) or its action is not in
-  ``U^t`` there (the grid evaluates ``U^t`` at its nearest node), the driver takes the most likely action
+- ``adversarial``: adversarial-but-legal: inside ``U^t = {u : P(u | x_h, g_true) >= delta}`` (delta =
+  ``DriverContext.threshold``, the episode's ``threshold``), the action that delays the robot's learning
+  most, read from the ``reach`` TTL oracle's grid solution (``oracle.best_action(goal_index, x_h, b, k)``,
+  k = steps since the start, i.e. into the oracle's horizon). Legality is checked at the exact state
+  against the likelihood the robot's learner uses; where the oracle has no answer (``None``) or its
+  action is not in ``U^t`` there (the grid answers at its nodes), the driver takes the most likely action
   and counts it in ``fallback_steps``.
-
 - ``worst-case``: the human who realises the exact worst-case TTL of its true goal: inside ``U^t`` (the
   model's own set, delta = ``DriverContext.threshold``), the action whose successor keeps the remaining
   exact TTL largest (:mod:`contingency.drivers.worst_case`).
