@@ -22,13 +22,18 @@ from typing import Optional
 
 import numpy as np
 
-__all__ = ["WorstCaseTree", "WorstCaseDriver", "INF_STEPS", "DEFAULT_MAX_NODES", "unique_rows"]
+__all__ = ["WorstCaseTree", "WorstCaseDriver", "TreeBudgetExceeded", "INF_STEPS", "DEFAULT_MAX_NODES",
+           "unique_rows"]
 
 INF_STEPS = np.iinfo(np.int64).max // 4
 """Value of a state that can avoid the target until the horizon (``V = inf``)."""
 DEFAULT_MAX_NODES = 2_000_000
 """Most distinct states one level may hold (a clear ValueError beyond it)."""
 _TARGET, _BARRED = -1, -2  # successor codes: entered the target / control not admissible
+
+
+class TreeBudgetExceeded(ValueError):
+    """A level of the worst-case tree outgrew ``max_nodes`` states."""
 
 
 def unique_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -80,7 +85,7 @@ class WorstCaseTree:
             if front.shape[0] == 0:
                 break
             if front.shape[0] > max_nodes:
-                raise ValueError(f"worst-case tree: level {j + 1} of {self.steps} has {front.shape[0]} states, more "
+                raise TreeBudgetExceeded(f"worst-case tree: level {j + 1} of {self.steps} has {front.shape[0]} states, more "
                                  f"than max_nodes={max_nodes}; shorten the horizon or raise max_nodes")
         else:  # states outside the target remain at the horizon: V = inf there
             self.levels.append(front)
@@ -198,19 +203,17 @@ def _tree(model, query, z: np.ndarray, steps: int, tol: float, max_nodes: int, k
     full = (id(model), *key, z.tobytes(), int(steps), float(tol), int(max_nodes))
     hit = _TREES.get(full)
     if hit is not None and hit[0] is model:
-        if isinstance(hit[1], ValueError):
+        if isinstance(hit[1], TreeBudgetExceeded):
             raise hit[1]  # this start's tree is known to outgrow max_nodes
         return hit[1]
     try:
         tree = WorstCaseTree(model.system, query, z, steps, tol, max_nodes=max_nodes)
-    except ValueError as exc:
-        if "max_nodes" not in str(exc):
-            raise
+    except TreeBudgetExceeded as exc:
         tree = exc
     while len(_TREES) >= _TREE_CACHE_SIZE:
         _TREES.pop(next(iter(_TREES)))
     _TREES[full] = (model, tree)
-    if isinstance(tree, ValueError):
+    if isinstance(tree, TreeBudgetExceeded):
         raise tree
     return tree
 
@@ -226,8 +229,9 @@ class WorstCaseDriver(Driver):
     node-snapped as the model's ``controls_at`` says) whose successor keeps the remaining exact
     worst-case TTL of its true goal largest (:class:`WorstCaseTree` from the current joint state over
     the steps left of the model's horizon; ties: the more likely control, then the lower index). The
-    tree is built once and followed (rebuilt only if the observed state leaves it: ``tree_builds``). Once the robot's belief in the true goal has reached ``confidence`` (the game is
-    over), or past the horizon, it plays the most likely control. If a level of the tree exceeds
+    tree is built once and followed (rebuilt only if the observed state leaves it: ``tree_builds``).
+    Once the robot's belief in the true goal has reached ``confidence`` (the game is over), or past the
+    horizon, it plays the most likely control. If a level of the tree exceeds
     ``max_nodes`` states it plays the most likely control (counted in ``fallback_steps``) and tries
     again after 1, 2, 4, ... steps.
 
@@ -285,9 +289,7 @@ class WorstCaseDriver(Driver):
                 key = (self.goal_index, float(self.ctx.threshold), float(self.ctx.confidence))
                 self._tree = _tree(self.model, query, z, horizon - int(step), float(self.model.config.tol),
                                    self.max_nodes, key)
-            except ValueError as exc:
-                if "max_nodes" not in str(exc):
-                    raise
+            except TreeBudgetExceeded:
                 self._tree, self._at = None, None
                 self._retry_at, self._backoff = int(step) + self._backoff, 2 * self._backoff
                 self.fallback_steps += 1
