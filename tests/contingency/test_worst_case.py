@@ -226,3 +226,15 @@ def test_driver_over_budget_plays_the_most_likely_action(monkeypatch):
     u = d.act(x, b, 0)
     assert d.fallback_steps == 0 and d.tree_builds == 1 and d.tree_states > 1000
     assert p[u] >= 0.27  # inside the exact-state U^t
+
+
+def test_true_goal_ttl_is_the_same_with_and_without_the_oracle():
+    """ttl_true_goal_s: read from the TTL oracle (max-ttl asks it anyway) or from the true goal's own
+    exact search (other planners): the same number; and it is what the worst-case driver attains."""
+    for goal, prior in (("left", 0.8), ("straight", 0.2)):
+        kw = dict(goal=goal, prior=prior, driver="rational", execution="commit", duration_s=0.5)
+        a = run_episode(EpisodeConfig(planner="max-ttl", **kw))
+        b = run_episode(EpisodeConfig(planner="heuristic", **kw))
+        assert a.ttl_true_goal_exact and b.ttl_true_goal_exact
+        assert a.ttl_true_goal_s == b.ttl_true_goal_s and a.ttl_true_goal_s > 0
+        assert b.ttl_bounded_answers is None  # no TTL oracle asked

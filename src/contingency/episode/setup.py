@@ -3,6 +3,7 @@ and the belief handed to planners."""
 from __future__ import annotations
 
 import inspect
+import math
 from typing import Any
 
 import numpy as np
@@ -40,20 +41,45 @@ def admissible_of(model) -> str | None:
     return getattr(getattr(model, "config", None), "controls_at", None)
 
 
-def true_goal_ttl_s(model, oracle_factory, x_h, b0, goal_index: int) -> tuple[float | None, bool | None]:
-    """(exact worst-case TTL (s) of the true goal from the episode's start, whether the oracle's search
+TRUE_GOAL_MAX_NODES = 200_000
+"""Frontier budget of the exact search behind ``ttl_true_goal_s`` (the TTL oracle's default)."""
+_TRUE_GOAL_TTL: dict = {}
+
+
+def true_goal_ttl_s(model, oracle_factory, x_h, b0, goal_index: int, *, shared: bool, threshold: float = 0.27,
+                    confidence: float = 0.9) -> tuple[float | None, bool | None]:
+    """(exact worst-case TTL (s) of the true goal from the episode's start, whether the exact search
     finished): the TTL is ``inf`` where it is not learnt within the horizon and None where the search did
-    not finish (the oracle then answers branch times with a sound upper bound). (None, None) for a model
-    or oracle without the ``reach`` analysis. The oracle caches the answer: the branch time at t = 0
-    asks the same question."""
+    not finish within :data:`TRUE_GOAL_MAX_NODES` frontier states. ``shared``: the episode's planner asks
+    the TTL oracle at t = 0 anyway, so its (cached) answer is read; otherwise only the true goal's exact
+    search runs (cached per process). (None, None) for a model without the ``reach`` analysis."""
     if not callable(getattr(model, "query", None)):
         return None, None
-    oracle = oracle_factory()
-    if not callable(getattr(oracle, "ttl_bounds_s", None)):
-        return None, None
     b = planner_belief(np.asarray(b0, dtype=float))
-    tb = oracle.ttl_bounds_s(np.asarray(x_h, dtype=float), b)[tuple(model.goal_names)[goal_index]]
-    return (float(tb.lower_s) if tb.exact else None), bool(tb.exact)
+    if shared:
+        oracle = oracle_factory()
+        if not callable(getattr(oracle, "ttl_bounds_s", None)):
+            return None, None
+        tb = oracle.ttl_bounds_s(np.asarray(x_h, dtype=float), b)[tuple(model.goal_names)[goal_index]]
+        return (float(tb.lower_s) if tb.exact else None), bool(tb.exact)
+    from reach.exact import FrontierBudgetExceeded, exact_ttl_steps
+
+    bb = np.clip(b, 1e-12, 1 - 1e-12)  # as the oracle reads a belief
+    z = np.asarray(model.joint_state(np.asarray(x_h, dtype=float), bb / bb.sum()), dtype=float)
+    key = (id(model), z.tobytes(), int(goal_index), float(threshold), float(confidence))
+    hit = _TRUE_GOAL_TTL.get(key)
+    if hit is None or hit[0] is not model:
+        q = model.query(int(goal_index), "max", float(threshold), float(confidence))
+        try:
+            k = int(exact_ttl_steps(model.system, q, z, int(model.config.steps), float(model.config.tol),
+                                    max_nodes=TRUE_GOAL_MAX_NODES, witness_expansions=0)[0])
+            out = (math.inf if k < 0 else k * float(model.dt), True)
+        except FrontierBudgetExceeded:
+            out = (None, False)
+        if len(_TRUE_GOAL_TTL) > 256:
+            _TRUE_GOAL_TTL.clear()
+        _TRUE_GOAL_TTL[key] = hit = (model, out)
+    return hit[1]
 
 
 def bounded_answers(oracle_box: list) -> int | None:
