@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Optional, Sequence
+from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
@@ -25,6 +25,9 @@ class JointSystem:
     available(x): optional ``(N, n_controls)`` bool mask of physically allowed controls
       (e.g. STOP only at the goal). Default: every control everywhere.
     dt: seconds per step (TTLs are reported in seconds).
+    box_model: optional interval extension of ``dynamics`` and ``likelihood`` over boxes of physical states
+      (:class:`reach.abstraction.BoxModel`), which lets :func:`reach.ttl_bounds` bound the TTL soundly
+      where the exact search does not finish.
     """
 
     dynamics: DynamicsFn
@@ -36,6 +39,7 @@ class JointSystem:
     control_values: Optional[Sequence[float]] = None
     dt: float = 1.0
     name: str = "system"
+    box_model: Optional[Any] = None  # interval extension of dynamics and likelihood (reach.abstraction.BoxModel)
 
     def __post_init__(self) -> None:
         if int(self.n_controls) != self.n_controls or self.n_controls < 1:

@@ -52,3 +52,52 @@ def point_goal_system(speed=0.5, beta=2.0, dt=1.0):
 def point_grid(n=41, n_e=81):
     return reach.Grid.from_axes([reach.Axis(-3, 5, n, name="x"), reach.Axis(-4, 4, n, name="y")],
                                 [reach.Axis(-6, 6, n_e, name="logodds")])
+
+
+class _TranslationBoxModel:
+    """Interval extension of :func:`random_softmax_system` (independent of the system's own code paths
+    except the Q interpolation it bounds)."""
+
+    def __init__(self, steps, axes, q_at, beta):
+        self.steps, self.axes, self.q_at, self.beta = steps, axes, q_at, beta
+        self.periods = (None, None)
+        self.resolution = tuple(a.spacing for a in axes)
+
+    def step_box(self, lo, hi, u):
+        return lo + self.steps[u], hi + self.steps[u]
+
+    def log_likelihood_box(self, lo, hi):
+        from reach.abstraction import softmax_log_likelihood_box
+
+        return softmax_log_likelihood_box(self.q_at, self.axes, lo, hi, self.beta)
+
+
+def random_softmax_system(seed: int, n_hyp: int = 2, n_u: int = 3, beta: float = 1.5, dt: float = 0.5):
+    """Planar point with ``n_u`` random translations per step and a Boltzmann likelihood whose Q is a
+    random table bilinearly interpolated on a 6 x 6 grid over [-2, 2]^2 (clamped outside), ``n_hyp``
+    hypotheses, a log-odds Bayes learner and a box model (for ``reach.ttl_bounds``)."""
+    rng = np.random.default_rng(seed)
+    axes = (reach.Axis(-2.0, 2.0, 6, name="x"), reach.Axis(-2.0, 2.0, 6, name="y"))
+    table = rng.normal(0.0, 1.0, (6, 6, n_u, n_hyp))
+    ang = rng.uniform(0, 2 * np.pi, n_u)
+    steps = 0.45 * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+
+    def q_at(x):
+        x = np.atleast_2d(x)
+        (i0, i1, wx, _), (j0, j1, wy, _) = axes[0].stencil(x[:, 0]), axes[1].stencil(x[:, 1])
+        wx, wy = wx[:, None, None], wy[:, None, None]
+        return ((1 - wx) * (1 - wy) * table[i0, j0] + wx * (1 - wy) * table[i1, j0]
+                + (1 - wx) * wy * table[i0, j1] + wx * wy * table[i1, j1])
+
+    def lik(x):
+        z = beta * q_at(x)
+        z = z - z.max(axis=1, keepdims=True)
+        p = np.exp(z)
+        return p / p.sum(axis=1, keepdims=True)
+
+    def dyn(x, u):
+        return x + steps[u]
+
+    learner = reach.BayesLearner(lik, n_hyp, "logodds")
+    return reach.JointSystem(dyn, learner, n_u, 2, likelihood=lik, dt=dt, name=f"random{seed}",
+                             box_model=_TranslationBoxModel(steps, axes, q_at, beta))

@@ -190,6 +190,10 @@ class DubinsHuman:
         p = np.exp(z)
         return p / p.sum(axis=1, keepdims=True)
 
+    def box_model(self) -> "DubinsBoxModel":
+        """Interval extension of :meth:`step` and :meth:`likelihood` (for :func:`reach.ttl_bounds`)."""
+        return DubinsBoxModel(self)
+
     def most_likely_rollout(self, x0: np.ndarray, goal: int, steps: int) -> np.ndarray:
         """Poses (steps+1, 3) of the most likely action sequence towards ``goal``."""
         x = np.atleast_2d(np.asarray(x0, dtype=np.float64)).copy()
@@ -237,3 +241,35 @@ def _value_iteration(idx, w, reward, bad, goal, stop, has_stop, gamma, bad_rewar
         if delta < tol:
             break
     return it
+
+
+class DubinsBoxModel:
+    """:class:`reach.abstraction.BoxModel` of a :class:`DubinsHuman` without STOP: boxes (N, 3) of
+    ``(px, py, phi)`` (``phi`` unwrapped, ``lo <= hi``)."""
+
+    def __init__(self, human: DubinsHuman):
+        from ..abstraction import AbstractionUnavailable
+
+        if human.stop_action:
+            raise AbstractionUnavailable("no box model for a Dubins human with STOP (unavailable controls)")
+        self.human = human
+        self.periods = (None, None, 2 * np.pi)
+        self.resolution = tuple(float(a.spacing) for a in human.axes)
+        self._omega = np.array(human.turn_rates, dtype=np.float64)
+
+    def step_box(self, lo: np.ndarray, hi: np.ndarray, u: int):
+        from ..abstraction import interval_cos
+
+        h = self.human
+        d = h.speed * h.dt
+        c_lo, c_hi = interval_cos(lo[:, 2], hi[:, 2])
+        s_lo, s_hi = interval_cos(lo[:, 2] - np.pi / 2, hi[:, 2] - np.pi / 2)
+        w = self._omega[int(u)] * h.dt
+        lo2 = np.column_stack([lo[:, 0] + d * c_lo, lo[:, 1] + d * s_lo, lo[:, 2] + w])
+        hi2 = np.column_stack([hi[:, 0] + d * c_hi, hi[:, 1] + d * s_hi, hi[:, 2] + w])
+        return lo2, hi2
+
+    def log_likelihood_box(self, lo: np.ndarray, hi: np.ndarray):
+        from ..abstraction import softmax_log_likelihood_box
+
+        return softmax_log_likelihood_box(self.human.q_values, self.human.axes, lo, hi, self.human.beta)

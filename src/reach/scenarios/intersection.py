@@ -219,7 +219,8 @@ class IntersectionModel:
         self.grid = Grid.from_axes(ax, est_axes)
         self.system = JointSystem(self.human.step, self.learner, self.human.n_controls, 3,
                                   likelihood=self.human.likelihood, available=self.human.available,
-                                  control_values=self.turn_rates, dt=c.dt, name="intersection")
+                                  control_values=self.turn_rates, dt=c.dt, name="intersection",
+                                  box_model=None if c.stop_action else self.human.box_model())
 
     # ---- the contract used by the driving side ----------------------------------------------------
     @property
