@@ -33,7 +33,7 @@ from .exact import DEFAULT_MAX_NODES, _check, _successors
 from .query import Query
 from .system import JointSystem
 
-DEFAULT_BEAM_WIDTH = 256
+DEFAULT_BEAM_WIDTH = 32
 DEFAULT_MAX_BOXES = 4096
 
 
@@ -77,17 +77,18 @@ def ttl_bounds(system: JointSystem, query: Query, z0: np.ndarray, steps: int, to
 
     ``max_nodes``: largest exact frontier (states) before the bound path takes over;
     ``time_budget_s``: wall time (s) after which the exact search stops at the next level (``None``: no
-    limit); ``beam_width``: states per level of the concrete-sequence search; ``max_boxes``: largest
-    abstract frontier (boxes are merged more coarsely beyond it).
+    limit); ``beam_width``: states per level of the concrete-sequence search (0: none; the proven side
+    is then the exact prefix); ``max_boxes``: largest abstract frontier (boxes are merged more coarsely
+    beyond it).
     """
     z = _check(system, query, z0, steps, tol, max_nodes)
     if z.shape[0] != 1:
         raise ValueError(f"ttl_bounds takes one joint state, got {z.shape[0]} rows")
     if time_budget_s is not None and not (math.isfinite(time_budget_s) and time_budget_s > 0):
         raise ValueError(f"time_budget_s must be a positive number of seconds or None, got {time_budget_s!r}")
-    for name, v in (("beam_width", beam_width), ("max_boxes", max_boxes)):
-        if isinstance(v, bool) or int(v) != v or v < 1:
-            raise ValueError(f"{name} must be a positive integer, got {v!r}")
+    for name, v, least in (("beam_width", beam_width, 0), ("max_boxes", max_boxes, 1)):
+        if isinstance(v, bool) or int(v) != v or v < least:
+            raise ValueError(f"{name} must be an integer >= {least}, got {v!r}")
     steps, tol, dt = int(steps), float(tol), float(system.dt)
     maximize = query.strategy == "max"
     t_end = None if time_budget_s is None else time.perf_counter() + float(time_budget_s)
@@ -119,7 +120,10 @@ def _bound_from(system, query, front, k, steps, tol, beam_width, max_boxes) -> T
 
     dt = float(system.dt)
     maximize = query.strategy == "max"
-    concrete = _beam(system, query, front, k, steps, tol, beam_width)  # max: survives to; min: hits at
+    if beam_width > 0:  # max: a real sequence survives to; min: hits at
+        concrete = _beam(system, query, front, k, steps, tol, beam_width)
+    else:  # the exact prefix only: S_k is not empty (max) / does not touch the target (min)
+        concrete = k + 1 if maximize else -1
     try:
         proven, boxes = abstract_ttl_steps(system, query, front, k, steps, tol, max_boxes)
     except AbstractionUnavailable:

@@ -93,12 +93,15 @@ def _successor_rows(system: JointSystem, query: Query, z: np.ndarray):
     """The admissible successors of the rows of ``z`` (not merged), and whether some row is stuck."""
     sd = system.state_dim
     x, e = z[:, :sd], z[:, sd:]
-    adm = query.admissible(x, system)
-    stuck = ~adm.any(axis=1)
     learner = system.learner
     p = None
     if type(learner) is BayesLearner:  # one likelihood evaluation per level instead of one per control
         p = learner._checked_likelihood(x)
+    if p is not None and learner.likelihood == system.likelihood:  # the admissible sets read the same P
+        adm = query.admissible(x, system, probabilities=system._checked_probabilities(x, p))
+    else:
+        adm = query.admissible(x, system)
+    stuck = ~adm.any(axis=1)
     parts = []
     for u in range(system.n_controls):
         rows = np.flatnonzero(adm[:, u])

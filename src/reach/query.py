@@ -147,8 +147,9 @@ class LikelyControls(ControlSet):
         return np.column_stack([a.lo + a.spacing * a.stencil(x[:, k], "nearest")[0]
                                 for k, a in enumerate(self.snap_axes)])
 
-    def mask(self, x, system):
-        p = system.probabilities(self._at(x))
+    def mask(self, x, system, probabilities=None):
+        """``probabilities``: ``system.probabilities(x)`` if already computed (used only without snapping)."""
+        p = system.probabilities(self._at(x)) if probabilities is None or self.snap_axes is not None else probabilities
         if not 0 <= self.hypothesis < p.shape[2]:
             raise ValueError(f"hypothesis must be in [0, {p.shape[2] - 1}], got {self.hypothesis}")
         pk = p[:, :, self.hypothesis]
@@ -201,9 +202,13 @@ class Query:
         if self.on_empty not in ON_EMPTY:
             raise ValueError(f"on_empty must be one of {ON_EMPTY}, got {self.on_empty!r}")
 
-    def admissible(self, x: np.ndarray, system: JointSystem) -> np.ndarray:
-        """Admissible mask at physical states ``x`` with the empty-set rule applied."""
-        m = self.controls.mask(x, system)
+    def admissible(self, x: np.ndarray, system: JointSystem, probabilities=None) -> np.ndarray:
+        """Admissible mask at physical states ``x`` with the empty-set rule applied (``probabilities``:
+        ``system.probabilities(x)`` if the caller has it, to avoid a second evaluation)."""
+        if probabilities is not None and isinstance(self.controls, LikelyControls):
+            m = self.controls.mask(x, system, probabilities)
+        else:
+            m = self.controls.mask(x, system)
         empty = ~m.any(axis=1)
         if np.any(empty):
             if self.on_empty == "error" or not isinstance(self.controls, LikelyControls):

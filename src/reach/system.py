@@ -81,7 +81,11 @@ class JointSystem:
         if self.likelihood is None:
             raise ValueError(f"system {self.name!r} has no likelihood; likelihood-based queries need one")
         x = np.atleast_2d(np.asarray(x, dtype=np.float64))
-        p = np.asarray(self.likelihood(x), dtype=np.float64)
+        return self._checked_probabilities(x, self.likelihood(x))
+
+    def _checked_probabilities(self, x: np.ndarray, p) -> np.ndarray:
+        """``p = likelihood(x)`` checked as :meth:`probabilities` does."""
+        p = np.asarray(p, dtype=np.float64)
         if p.ndim != 3 or p.shape[:2] != (x.shape[0], self.n_controls):
             raise ValueError(
                 f"likelihood must return shape (N, {self.n_controls}, K) for N={x.shape[0]}, got {p.shape}"

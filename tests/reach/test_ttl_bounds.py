@@ -200,7 +200,7 @@ def test_unavailable_bound_path_is_safe_and_errors_are_clear():
         reach.ttl_bounds(system, q, z, 12, time_budget_s=0)
     with pytest.raises(ValueError, match="one joint state"):
         reach.ttl_bounds(system, q, np.zeros((2, 2)), 12)
-    with pytest.raises(ValueError, match="max_boxes must be a positive integer"):
+    with pytest.raises(ValueError, match="max_boxes must be an integer >= 1"):
         reach.ttl_bounds(system, q, z, 12, max_boxes=0)
     with pytest.raises(AbstractionUnavailable):
         from reach.abstraction import abstract_ttl_steps

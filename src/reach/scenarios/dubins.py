@@ -169,6 +169,11 @@ class DubinsHuman:
 
     def q_values(self, x: np.ndarray) -> np.ndarray:
         """Q(x, u; g) at states ``x`` (N, 3), interpolated in the model's mode: (N, n_u, n_goals)."""
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        if self.mode == "linear" and x.shape[1] == 3 and np.all(np.isfinite(x)):
+            out = np.empty((x.shape[0], self.n_controls, len(self.goals)))
+            _interp_q_linear3(self.q, *self._axis_params(), x, out)
+            return out
         idx, w, _ = stencil(self.axes, np.atleast_2d(x), self.mode)
         q = self.q[:, idx, :]  # (G, N, C, U)
         # -inf (unavailable STOP) must not be mixed by interpolation weights
@@ -189,6 +194,11 @@ class DubinsHuman:
         z = z - np.max(z, axis=1, keepdims=True)
         p = np.exp(z)
         return p / p.sum(axis=1, keepdims=True)
+
+    def _axis_params(self):
+        a = self.axes
+        return (np.array([ax.lo for ax in a]), np.array([ax.spacing for ax in a]),
+                np.array([ax.n for ax in a], dtype=np.int64), np.array([ax.periodic for ax in a]))
 
     def box_model(self) -> "DubinsBoxModel":
         """Interval extension of :meth:`step` and :meth:`likelihood` (for :func:`reach.ttl_bounds`)."""
@@ -270,6 +280,173 @@ class DubinsBoxModel:
         return lo2, hi2
 
     def log_likelihood_box(self, lo: np.ndarray, hi: np.ndarray):
-        from ..abstraction import softmax_log_likelihood_box
+        """Bounds of ``log P(u | x; g)`` over boxes from the exact range of every ``Q(x, v) - Q(x, u)`` over
+        the box (compiled; same method as :func:`reach.abstraction.softmax_log_likelihood_box`)."""
+        h = self.human
+        lo = np.ascontiguousarray(lo, dtype=np.float64)
+        hi = np.ascontiguousarray(hi, dtype=np.float64)
+        lp_lo = np.empty((lo.shape[0], h.n_controls, len(h.goals)))
+        lp_hi = np.empty_like(lp_lo)
+        _box_log_softmax_range(h.q, *h._axis_params(), lo, hi, float(h.beta), lp_lo, lp_hi)
+        return lp_lo, lp_hi
 
-        return softmax_log_likelihood_box(self.human.q_values, self.human.axes, lo, hi, self.human.beta)
+
+@nb.njit(cache=True, inline="always")
+def _axis_stencil(v, lo, sp, n, periodic):
+    """As :meth:`reach.Axis.stencil` (linear): ``(i0, i1, w)``."""
+    t = (v - lo) / sp
+    if periodic:
+        t = t - n * np.floor(t / n)
+        if t >= n:
+            t -= n
+        f = np.floor(t)
+        i0 = int(f) % n
+        return i0, (i0 + 1) % n, t - f
+    if t < 0.0:
+        t = 0.0
+    elif t > n - 1:
+        t = float(n - 1)
+    i0 = min(int(np.floor(t)), n - 2)
+    return i0, i0 + 1, t - i0
+
+
+@nb.njit(cache=True, inline="always")
+def _interp_point(q, alo, asp, an, aper, x0, x1, x2, acc, bad):
+    """Trilinear Q at one point into ``acc`` (U, G); ``bad`` marks non-finite corners with weight > 0."""
+    ng, _, nu = q.shape
+    i0x, i1x, wx = _axis_stencil(x0, alo[0], asp[0], an[0], aper[0])
+    i0y, i1y, wy = _axis_stencil(x1, alo[1], asp[1], an[1], aper[1])
+    i0h, i1h, wh = _axis_stencil(x2, alo[2], asp[2], an[2], aper[2])
+    s0 = an[1] * an[2]
+    s1 = an[2]
+    for u in range(nu):
+        for g in range(ng):
+            acc[u, g] = 0.0
+            bad[u, g] = False
+    for c in range(8):
+        if c & 4:
+            ix, w0 = i1x, wx
+        else:
+            ix, w0 = i0x, 1.0 - wx
+        if c & 2:
+            iy, w1 = i1y, wy
+        else:
+            iy, w1 = i0y, 1.0 - wy
+        if c & 1:
+            ih, w2 = i1h, wh
+        else:
+            ih, w2 = i0h, 1.0 - wh
+        w = w0 * w1 * w2
+        idx = ix * s0 + iy * s1 + ih
+        for g in range(ng):
+            for u in range(nu):
+                val = q[g, idx, u]
+                if np.isfinite(val):
+                    acc[u, g] += w * val
+                elif w > 0:
+                    bad[u, g] = True
+
+
+@nb.njit(cache=True)
+def _interp_q_linear3(q, alo, asp, an, aper, x, out):
+    """Q(x, u; g) (N, U, G) by trilinear interpolation of ``q`` (G, nodes, U); -inf where a non-finite
+    corner has weight > 0 (as :meth:`DubinsHuman.q_values`)."""
+    ng, _, nu = q.shape
+    acc = np.empty((nu, ng))
+    bad = np.empty((nu, ng), dtype=np.bool_)
+    for p in range(x.shape[0]):
+        _interp_point(q, alo, asp, an, aper, x[p, 0], x[p, 1], x[p, 2], acc, bad)
+        for u in range(nu):
+            for g in range(ng):
+                out[p, u, g] = -np.inf if bad[u, g] else acc[u, g]
+
+
+@nb.njit(cache=True)
+def _breaks(lo, hi, alo, asp, an, aper):
+    """Box ends and the grid lines strictly between (bounded axes clamped first)."""
+    if not aper:
+        top = alo + asp * (an - 1)
+        lo = min(max(lo, alo), top)
+        hi = min(max(hi, alo), top)
+    if hi <= lo:
+        out = np.empty(1)
+        out[0] = lo
+        return out
+    k0 = int(np.floor((lo - alo) / asp)) + 1
+    k1 = int(np.ceil((hi - alo) / asp)) - 1
+    m = max(k1 - k0 + 1, 0)
+    out = np.empty(m + 2)
+    out[0] = lo
+    for j in range(m):
+        out[j + 1] = alo + (k0 + j) * asp
+    out[m + 1] = hi
+    return out
+
+
+@nb.njit(cache=True)
+def _box_log_softmax_range(q, alo, asp, an, aper, blo, bhi, beta, lp_lo, lp_hi):
+    """Bounds (N, U, G) over each box of ``log P(u | x; g) = -log sum_v exp(beta (Q_v - Q_u))`` from the
+    range of every difference ``Q(x, v; g) - Q(x, u; g)``: the interpolant is multilinear on every cell, so
+    its extremes lie on the product of the box ends and the grid lines between them."""
+    ng, _, nu = q.shape
+    acc = np.empty((nu, ng))
+    bad = np.empty((nu, ng), dtype=np.bool_)
+    dmin = np.empty((1, nu, nu, ng))
+    dmax = np.empty((1, nu, nu, ng))
+    for i in range(blo.shape[0]):
+        _box_qdiff_one(q, alo, asp, an, aper, blo, bhi, i, acc, bad, dmin, dmax)
+        for u in range(nu):
+            for g in range(ng):
+                for side in range(2):
+                    d = dmax if side == 0 else dmin
+                    m = -np.inf
+                    for v in range(nu):
+                        if beta * d[0, u, v, g] > m:
+                            m = beta * d[0, u, v, g]
+                    t = 0.0
+                    for v in range(nu):
+                        t += np.exp(beta * d[0, u, v, g] - m)
+                    if side == 0:
+                        lp_lo[i, u, g] = -(m + np.log(t))
+                    else:
+                        lp_hi[i, u, g] = -(m + np.log(t))
+
+
+@nb.njit(cache=True)
+def _box_qdiff_range(q, alo, asp, an, aper, blo, bhi, dmin, dmax):
+    """Range over each box of ``Q(x, v; g) - Q(x, u; g)`` into ``dmin``/``dmax`` (N, U, V, G)."""
+    ng, _, nu = q.shape
+    acc = np.empty((nu, ng))
+    bad = np.empty((nu, ng), dtype=np.bool_)
+    dmi = np.empty((1, nu, nu, ng))
+    dma = np.empty((1, nu, nu, ng))
+    for i in range(blo.shape[0]):
+        _box_qdiff_one(q, alo, asp, an, aper, blo, bhi, i, acc, bad, dmi, dma)
+        dmin[i] = dmi[0]
+        dmax[i] = dma[0]
+
+
+@nb.njit(cache=True)
+def _box_qdiff_one(q, alo, asp, an, aper, blo, bhi, i, acc, bad, dmin, dmax):
+    ng, _, nu = q.shape
+    if True:
+        bx = _breaks(blo[i, 0], bhi[i, 0], alo[0], asp[0], an[0], aper[0])
+        by = _breaks(blo[i, 1], bhi[i, 1], alo[1], asp[1], an[1], aper[1])
+        bh = _breaks(blo[i, 2], bhi[i, 2], alo[2], asp[2], an[2], aper[2])
+        for u in range(nu):
+            for v in range(nu):
+                for g in range(ng):
+                    dmin[0, u, v, g] = np.inf
+                    dmax[0, u, v, g] = -np.inf
+        for a in range(bx.size):
+            for b in range(by.size):
+                for c in range(bh.size):
+                    _interp_point(q, alo, asp, an, aper, bx[a], by[b], bh[c], acc, bad)
+                    for u in range(nu):
+                        for v in range(nu):
+                            for g in range(ng):
+                                d = acc[v, g] - acc[u, g]
+                                if d < dmin[0, u, v, g]:
+                                    dmin[0, u, v, g] = d
+                                if d > dmax[0, u, v, g]:
+                                    dmax[0, u, v, g] = d

@@ -379,6 +379,12 @@ def build_model(preset: str = "highway", human_speed: Optional[float] = None, **
     return IntersectionModel(preset_config(preset, **overrides))
 
 
+ORACLE_MAX_NODES = 2000
+"""Largest exact frontier of a branch-time answer before the sound bound takes over: from the highway lane
+starts the bound is then within one step of the exact TTL at ~10-30 ms per answer (README, "Certified
+bounds"); a node count, not a time budget, so that answers do not depend on the machine's load."""
+
+
 @dataclass
 class TTLOracle:
     """Worst-case (or best-case) TTL per goal, for branch times.
@@ -400,8 +406,9 @@ class TTLOracle:
     confidence: float = 0.9
     cache: bool = True
     exact: bool = True
-    max_nodes: int = 200_000
+    max_nodes: int = ORACLE_MAX_NODES
     time_budget_s: Optional[float] = None
+    beam_width: int = 0
     exact_overflows: int = field(init=False, default=0)
     bounded_answers: int = field(init=False, default=0)
     _solutions: Optional[list] = field(init=False, default=None, repr=False)
@@ -454,7 +461,8 @@ class TTLOracle:
             c = self.model.config
             self._bounds_memo[key] = {
                 name: ttl_bounds(self.model.system, self.model.query(k, self.strategy, self.threshold, self.confidence),
-                                 z, c.steps, c.tol, max_nodes=self.max_nodes, time_budget_s=self.time_budget_s)
+                                 z, c.steps, c.tol, max_nodes=self.max_nodes, time_budget_s=self.time_budget_s,
+                                 beam_width=self.beam_width)
                 for k, name in enumerate(self.model.goal_names)}
         out = self._bounds_memo[key]
         n = sum(not v.exact for v in out.values())
@@ -500,7 +508,7 @@ class TTLOracle:
 
 def ttl_oracle(model: IntersectionModel, strategy: str = "max", threshold: float = 0.27,
                confidence: float = 0.9, cache: bool = True, exact: bool = True,
-               max_nodes: int = 200_000, time_budget_s: Optional[float] = None) -> TTLOracle:
+               max_nodes: int = ORACLE_MAX_NODES, time_budget_s: Optional[float] = None) -> TTLOracle:
     """The TTL oracle of the contingency planner's branch times (exact by default, see :class:`TTLOracle`)."""
     return TTLOracle(model, strategy, threshold, confidence, cache, exact, max_nodes, time_budget_s)
 
