@@ -153,7 +153,7 @@ def test_worst_case_driver_meets_the_branch_time_tightly(start, prior, goal):
     assert rec.confidence_reached_s <= rec.branch_time_used_s + 1e-9 and rec.guarantee_held is True  # guarantee
     assert abs(rec.confidence_reached_s - rec.ttl_true_goal_s) <= dt + 1e-9  # tightness: the bound is attained
     assert rec.inside_ut_share == 1.0 and rec.driver_fallback_steps == 0  # a human the model calls likely
-    assert rec.ttl_bounded_answers == 0
+    assert isinstance(rec.ttl_bounded_answers, int) and 0 <= rec.ttl_bounded_answers <= 2  # one answer, 2 goals
 
 
 def test_worst_case_is_slower_to_read_than_the_rational_human():
@@ -228,13 +228,19 @@ def test_driver_over_budget_plays_the_most_likely_action(monkeypatch):
     assert p[u] >= 0.27  # inside the exact-state U^t
 
 
-def test_true_goal_ttl_is_the_same_with_and_without_the_oracle():
-    """ttl_true_goal_s: read from the TTL oracle (max-ttl asks it anyway) or from the true goal's own
-    exact search (other planners): the same number; and it is what the worst-case driver attains."""
+def test_true_goal_ttl_does_not_depend_on_the_planner():
+    """ttl_true_goal_s is the true goal's own exact search, whatever the planner (max-ttl asks the TTL
+    oracle, which may answer with a bound; the heuristic asks nothing) and equals reach.exact_ttl."""
+    from contingency.human.model import load_human_model
+
+    model = load_human_model(None)
     for goal, prior in (("left", 0.8), ("straight", 0.2)):
         kw = dict(goal=goal, prior=prior, driver="rational", execution="commit", duration_s=0.5)
         a = run_episode(EpisodeConfig(planner="max-ttl", **kw))
         b = run_episode(EpisodeConfig(planner="heuristic", **kw))
         assert a.ttl_true_goal_exact and b.ttl_true_goal_exact
         assert a.ttl_true_goal_s == b.ttl_true_goal_s and a.ttl_true_goal_s > 0
-        assert b.ttl_bounded_answers is None  # no TTL oracle asked
+        g = ("straight", "left").index(goal)
+        want = reach.exact_ttl(model.system, model.query(g, "max", 0.27, 0.9), model.joint_state(LANE, prior), 40)
+        assert a.ttl_true_goal_s == pytest.approx(float(want[0]))
+        assert b.ttl_bounded_answers is None and isinstance(a.ttl_bounded_answers, int)  # no oracle / one

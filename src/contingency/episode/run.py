@@ -74,8 +74,7 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
                                                    threshold=cfg.threshold, confidence=cfg.confidence))
 
     b0 = cfg.initial_belief()
-    ttl_true, ttl_true_exact = true_goal_ttl_s(model, oracle_factory, world.human_state, b0, goal_index,
-                                               shared=cfg.planner in TTL_PLANNERS, threshold=cfg.threshold,
+    ttl_true, ttl_true_exact = true_goal_ttl_s(model, world.human_state, b0, goal_index, threshold=cfg.threshold,
                                                confidence=cfg.confidence)
     bounded0 = bounded_answers(oracle_box)
     tracker = BeliefTracker(model, b0, goal_index, cfg.threshold)

@@ -46,22 +46,17 @@ TRUE_GOAL_MAX_NODES = 200_000
 _TRUE_GOAL_TTL: dict = {}
 
 
-def true_goal_ttl_s(model, oracle_factory, x_h, b0, goal_index: int, *, shared: bool, threshold: float = 0.27,
+def true_goal_ttl_s(model, x_h, b0, goal_index: int, *, threshold: float = 0.27,
                     confidence: float = 0.9) -> tuple[float | None, bool | None]:
     """(exact worst-case TTL (s) of the true goal from the episode's start, whether the exact search
     finished): the TTL is ``inf`` where it is not learnt within the horizon and None where the search did
-    not finish within :data:`TRUE_GOAL_MAX_NODES` frontier states. ``shared``: the episode's planner asks
-    the TTL oracle at t = 0 anyway, so its (cached) answer is read; otherwise only the true goal's exact
-    search runs (cached per process). (None, None) for a model without the ``reach`` analysis."""
+    not finish within :data:`TRUE_GOAL_MAX_NODES` frontier states. Its own exact search of the true goal
+    (``reach.exact_ttl_steps``, the belief read as the TTL oracle reads it; cached per process), so the
+    number does not depend on the oracle's budget (the oracle may answer branch times with a bound).
+    (None, None) for a model without the ``reach`` analysis."""
     if not callable(getattr(model, "query", None)):
         return None, None
     b = planner_belief(np.asarray(b0, dtype=float))
-    if shared:
-        oracle = oracle_factory()
-        if not callable(getattr(oracle, "ttl_bounds_s", None)):
-            return None, None
-        tb = oracle.ttl_bounds_s(np.asarray(x_h, dtype=float), b)[tuple(model.goal_names)[goal_index]]
-        return (float(tb.lower_s) if tb.exact else None), bool(tb.exact)
     from reach.exact import FrontierBudgetExceeded, exact_ttl_steps
 
     bb = np.clip(b, 1e-12, 1 - 1e-12)  # as the oracle reads a belief
