@@ -244,3 +244,14 @@ def test_true_goal_ttl_does_not_depend_on_the_planner():
         want = reach.exact_ttl(model.system, model.query(g, "max", 0.27, 0.9), model.joint_state(LANE, prior), 40)
         assert a.ttl_true_goal_s == pytest.approx(float(want[0]))
         assert b.ttl_bounded_answers is None and isinstance(a.ttl_bounded_answers, int)  # no oracle / one
+
+
+def test_bounded_answers_count_this_episode_only():
+    """ttl_bounded_answers counts the branch-time answers of the episode, not the shared oracle's history:
+    an episode whose planner asks nothing (the adversarial driver builds the oracle) counts 0."""
+    kw = dict(goal="left", prior=0.8, execution="commit", duration_s=0.3)
+    first = run_episode(EpisodeConfig(planner="max-ttl", driver="rational", **kw))
+    again = run_episode(EpisodeConfig(planner="max-ttl", driver="rational", **kw))
+    assert first.ttl_bounded_answers == again.ttl_bounded_answers  # cached answers count again, per episode
+    assert run_episode(EpisodeConfig(planner="heuristic", driver="adversarial", **kw)).ttl_bounded_answers == 0
+

@@ -53,10 +53,12 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
     dt = float(model.dt)
     goal_index = tuple(model.goal_names).index(cfg.goal)
     oracle_box: list = [oracle]
+    bounded0: list = [bounded_answers(oracle_box)]  # the oracle's count when this episode got it
 
     def oracle_factory():
         if oracle_box[0] is None:
             oracle_box[0] = get_oracle(model, threshold=cfg.threshold, confidence=cfg.confidence)
+            bounded0[0] = bounded_answers(oracle_box)
         return oracle_box[0]
 
     planner = build_planner(cfg, model, oracle_factory)
@@ -76,7 +78,6 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
     b0 = cfg.initial_belief()
     ttl_true, ttl_true_exact = true_goal_ttl_s(model, world.human_state, b0, goal_index, threshold=cfg.threshold,
                                                confidence=cfg.confidence)
-    bounded0 = bounded_answers(oracle_box)
     tracker = BeliefTracker(model, b0, goal_index, cfg.threshold)
     free = bool(getattr(driver, "moves_freely", False))
     x_h = world.human_state
@@ -254,7 +255,7 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
         guarantee_held=held,
         ttl_true_goal_s=_json_time(ttl_true),
         ttl_true_goal_exact=ttl_true_exact,
-        ttl_bounded_answers=_bounded_delta(bounded0, bounded_answers(oracle_box)),
+        ttl_bounded_answers=_bounded_delta(bounded0[0], bounded_answers(oracle_box)),
         admissible=admissible_of(model),
         branch_time_used_s=bt_used,
         ttl_countdown_replans=getattr(getattr(planner, "policy", None), "countdown_replans", None),
