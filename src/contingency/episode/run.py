@@ -14,7 +14,7 @@ from contingency.episode.execution import brake, _branch_len, commit_tree
 from contingency.episode.record import EpisodeRecord, _json_time
 from contingency.episode.schedule import timing
 from contingency.episode.setup import (admissible_of, bounded_answers, build_planner, episode_model, get_oracle,
-                                       planner_belief, true_goal_ttl_s)
+                                       oracle_options, planner_belief, true_goal_ttl_s)
 from contingency.human.model import in_goal, start_pose
 from contingency.sim.world import IntersectionWorld, WorldConfig, model_step_fn
 
@@ -57,7 +57,8 @@ def run_episode(cfg: EpisodeConfig, video: str | None = None, *, model=None, ora
 
     def oracle_factory():
         if oracle_box[0] is None:
-            oracle_box[0] = get_oracle(model, threshold=cfg.threshold, confidence=cfg.confidence)
+            oracle_box[0] = get_oracle(model, threshold=cfg.threshold, confidence=cfg.confidence,
+                                       **oracle_options(cfg))
             bounded0[0] = bounded_answers(oracle_box)
         return oracle_box[0]
 

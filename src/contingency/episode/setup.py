@@ -10,7 +10,7 @@ import numpy as np
 
 from contingency.episode.config import EpisodeConfig
 
-__all__ = ["get_oracle", "build_planner", "planner_belief", "BELIEF_EPS", "episode_model", "admissible_of",
+__all__ = ["get_oracle", "build_planner", "planner_belief", "BELIEF_EPS", "episode_model", "admissible_of", "oracle_options",
            "true_goal_ttl_s", "bounded_answers"]
 
 # ---- the TTL oracle (built once per model and settings, per process) -------------------------------------
@@ -34,6 +34,16 @@ def episode_model(cfg: EpisodeConfig):
 
     preset = "highway" if len(cfg.goals) == 2 else "highway-3way"
     return load_human_model(cfg.human_speed, preset=preset, controls_at=cfg.admissible)
+
+
+NODE_ORACLE_MAX_NODES = 200_000
+"""``admissible="node"`` reproduces the earlier analysis: the exact search up to this many frontier states
+before the oracle's bound takes over (the preset's set uses the oracle's own, smaller budget)."""
+
+
+def oracle_options(cfg: EpisodeConfig) -> dict:
+    """Keyword arguments of the episode's TTL oracle beyond threshold and confidence."""
+    return {"max_nodes": NODE_ORACLE_MAX_NODES} if cfg.admissible == "node" else {}
 
 
 def admissible_of(model) -> str | None:

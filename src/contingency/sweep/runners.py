@@ -33,7 +33,7 @@ def warm_real_episode(params: dict[str, Any]) -> dict[str, Any]:
     """Build the human model and TTL oracle the episode ``params`` will use (reach solves them once
     and caches them on disk; this process keeps them in memory too)."""
     from contingency.episode import EpisodeConfig, get_oracle
-    from contingency.episode.setup import episode_model
+    from contingency.episode.setup import episode_model, oracle_options
 
     t0 = time.perf_counter()
     cfg = EpisodeConfig(**params)
@@ -42,7 +42,7 @@ def warm_real_episode(params: dict[str, Any]) -> dict[str, Any]:
 
         paper_ttl_s(cfg.prior, cfg.threshold, cfg.confidence)
         return {"scene": "paper", "warm_s": time.perf_counter() - t0}
-    get_oracle(episode_model(cfg), threshold=cfg.threshold, confidence=cfg.confidence)  # three goals: the 5-D analysis
+    get_oracle(episode_model(cfg), threshold=cfg.threshold, confidence=cfg.confidence, **oracle_options(cfg))  # three goals: the 5-D analysis
     return {"human_speed": cfg.human_speed, "warm_s": time.perf_counter() - t0}
 
 
