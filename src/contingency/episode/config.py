@@ -60,7 +60,8 @@ class EpisodeConfig:
     see the module docstring.
     ``admissible``: the analysis' admissible set ``U^t = {u : P(u | x; g*) >= threshold}`` (branch times,
     the ``adversarial`` and ``worst-case`` drivers): "state" (``P`` at the human's exact state, the
-    likelihood the robot's learner uses), "node" (at the nearest Q-grid node, as before) or None (the
+    likelihood the robot's learner uses), "node" (at the nearest Q-grid node, with the exact
+    search up to 200,000 frontier states before the oracle's bound: the earlier analysis) or None (the
     model preset's ``controls_at``). ``inside_ut_share`` and ``guarantee_held`` always test the human
     against the exact-state set (the human the robot observes).
     ``scene``: "highway" (default, this module) or "paper" (the reference's Table I scene and protocol,
