@@ -93,6 +93,8 @@ class IntersectionEnv(gym.Env):
         self.world = IntersectionWorld(base, model_step_fn(self.model), float(self.model.speed))
         self.goal, self.prior, self.driver_name, self.duration_s = goal, float(prior), driver, float(duration_s)
         self.oracle = oracle
+        if isinstance(threshold, bool) or not isinstance(threshold, (int, float)) or not 0.0 <= threshold <= 1.0:
+            raise ValueError(f"threshold must be a number in [0, 1], got {threshold!r}")
         self.threshold = float(threshold)
         self.render_mode = render_mode
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)

@@ -8,13 +8,16 @@ Built in:
 - ``noisily-rational``: samples ``u ~ P(u | x_h, g_true)`` (the model's Boltzmann likelihood) with its own
   ``numpy.random.Generator`` seeded from the context seed;
 - ``rational``: the most likely action ``argmax_u P(u | x_h, g_true)`` (lowest index on ties);
-- ``adversarial``: adversarial-but-legal: inside ``U^t = {u : P(u | x_h, g_true) >= threshold}``, the action
-  that delays the robot's learning most, read from the ``reach`` TTL oracle (``oracle.best_action``), i.e.
-  the worst case the time-to-learn bounds (``oracle.best_action(goal_index, x_h, b, k)``, k = steps since
-  the start, i.e. into the oracle's horizon). Legality is checked at the exact state against the
-  likelihood the robot's learner uses; where the oracle has no answer (``None``) or its action is not in
-  ``U^t`` there (the grid evaluates ``U^t`` at its nearest node), the driver takes the most likely action
+- ``adversarial``: adversarial-but-legal: inside ``U^t = {u : P(u | x_h, g_true) >= delta}`` (delta =
+  ``DriverContext.threshold``, the episode's ``threshold``), the action that delays the robot's learning
+  most, read from the ``reach`` TTL oracle's grid solution (``oracle.best_action(goal_index, x_h, b, k)``,
+  k = steps since the start, i.e. into the oracle's horizon). Legality is checked at the exact state
+  against the likelihood the robot's learner uses; where the oracle has no answer (``None``) or its
+  action is not in ``U^t`` there (the grid answers at its nodes), the driver takes the most likely action
   and counts it in ``fallback_steps``.
+- ``worst-case``: the human who realises the exact worst-case TTL of its true goal: inside ``U^t`` (the
+  model's own set, delta = ``DriverContext.threshold``), the action whose successor keeps the remaining
+  exact TTL largest (:mod:`contingency.drivers.worst_case`).
 
 Humans the analysis did not assume (``idm``, ``late-decider``, ``lane-drift``, ``beta-mismatch``,
 ``beta-mismatch-3``) live in :mod:`contingency.drivers.off_model`; the first three
@@ -31,7 +34,7 @@ from typing import Any
 import numpy as np
 from reach.learners import clip_belief
 
-from contingency.human.model import DEFAULT_THRESHOLD
+from contingency.human.model import DEFAULT_CONFIDENCE, DEFAULT_THRESHOLD
 
 __all__ = [
     "Driver",
@@ -58,8 +61,13 @@ class DriverContext:
     oracle: Any = None
     path: Any = None  # (times (n,) s, poses (n, >=3)): the path a ``path-follower`` driver drives
     threshold: float = DEFAULT_THRESHOLD  # delta of U^t (the adversary stays inside it)
+    confidence: float = DEFAULT_CONFIDENCE  # belief in the true goal the analysis calls learnt (the episode's ``confidence``)
 
     def __post_init__(self) -> None:
+        for name, lo in (("threshold", 0.0), ("confidence", 0.5)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not lo <= float(v) <= 1.0:
+                raise ValueError(f"{name} must be a number in [{lo}, 1], got {v!r}")
         names = tuple(getattr(self.model, "goal_names", ()))
         if self.goal not in names:
             raise ValueError(f"goal must be one of {names}, got {self.goal!r}")
@@ -143,7 +151,7 @@ class AdversarialDriver(Driver):
 
     @property
     def threshold(self) -> float:
-        """The legality threshold of ``U^t`` (``DriverContext.threshold``)."""
+        """The legality threshold delta of ``U^t`` (the context's, i.e. the episode's ``threshold``)."""
         return float(self.ctx.threshold)
 
     def act(self, x_h: np.ndarray, belief: np.ndarray, step: int) -> int:

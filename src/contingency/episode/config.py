@@ -13,11 +13,13 @@ from contingency.drivers.registry import available_drivers
 from contingency.human.model import DEFAULT_CONFIDENCE, DEFAULT_THRESHOLD
 from contingency.road.geometry import HYPOTHESES, HYPOTHESES_3WAY
 
-__all__ = ["EpisodeConfig", "EXECUTIONS", "TTL_PLANNERS", "SCENE_NAMES"]
+__all__ = ["EpisodeConfig", "EXECUTIONS", "TTL_PLANNERS", "SCENE_NAMES", "ADMISSIBLE"]
 
 EXECUTIONS = ("receding", "commit")
 SCENE_NAMES = ("highway", "paper")
 """The scenes (:data:`contingency.episode.scenes.SCENES` runs each by name)."""
+ADMISSIBLE = ("state", "node")
+"""Where ``U^t`` evaluates ``P(u | x; g*)``: at the human's exact state, or at the nearest Q-grid node."""
 TTL_PLANNERS = ("max-ttl", "adaptive-ttl")
 """Planners whose branch time is the worst-case TTL (``branch_time_used_s``, ``guarantee_held``)."""
 
@@ -58,6 +60,12 @@ class EpisodeConfig:
     ``execution``: "receding" (replan every control period, the default) or "commit" (plan once at
     t = 0, execute the shared segment, take the argmax-belief branch at the branch time, open loop);
     see the module docstring.
+    ``admissible``: the analysis' admissible set ``U^t = {u : P(u | x; g*) >= threshold}`` (branch times,
+    the ``adversarial`` and ``worst-case`` drivers): "state" (``P`` at the human's exact state, the
+    likelihood the robot's learner uses), "node" (at the nearest Q-grid node, with the exact
+    search up to 200,000 frontier states before the oracle's bound: the earlier analysis) or None (the
+    model preset's ``controls_at``). ``inside_ut_share`` and ``guarantee_held`` always test the human
+    against the exact-state set (the human the robot observes).
     ``scene``: "highway" (default, this module) or "paper" (the reference's Table I scene and protocol,
     :mod:`contingency.paper.protocol`; speeds are the cars' initial speeds there).
     """
@@ -83,10 +91,15 @@ class EpisodeConfig:
     goals: tuple = HYPOTHESES  # the hypotheses: HYPOTHESES, or HYPOTHESES_3WAY (reach preset "highway-3way")
     belief0: tuple | None = None  # initial belief over ``goals``; None: (prior, 1 - prior), or for three
     #                               goals b(straight) = prior and the rest split equally
+    admissible: str | None = None  # "state" | "node" | None (the preset's): see the class docstring
 
     def __post_init__(self) -> None:
         if self.scene not in SCENE_NAMES:
             raise ValueError(f"scene must be one of {SCENE_NAMES}, got {self.scene!r}")
+        if self.admissible is not None and self.admissible not in ADMISSIBLE:
+            raise ValueError(f"admissible must be one of {ADMISSIBLE} or None (the preset's), got {self.admissible!r}")
+        if self.admissible is not None and self.scene == "paper":
+            raise ValueError("admissible is for the highway scene (the paper scene's reference model snaps to nodes)")
         if self.execution not in EXECUTIONS:
             raise ValueError(f"execution must be one of {EXECUTIONS}, got {self.execution!r}")
         if not isinstance(self.planner, str) or not self.planner:
@@ -159,6 +172,8 @@ class EpisodeConfig:
         if self.goals == HYPOTHESES and self.belief0 is None:  # two-goal records stay as they were
             d.pop("goals")
             d.pop("belief0")
+        if self.admissible is None:  # records of the preset's set stay as they were
+            d.pop("admissible")
         return d
 
     def initial_belief(self) -> np.ndarray:

@@ -20,10 +20,11 @@ from contingency.episode.config import TTL_PLANNERS, EpisodeConfig
 from contingency.episode.execution import branch_len, brake, commit_tree
 from contingency.episode.record import EpisodeRecord, json_time, percentile
 from contingency.episode.schedule import timing
-from contingency.episode.setup import build_planner, get_oracle, planner_belief
+from contingency.episode.setup import (admissible_of, bounded_answers, build_planner, episode_model, get_oracle,
+                                       oracle_options, planner_belief, true_goal_ttl_s)
 from contingency.episode.step import ClosedLoop, LoopStep
 from contingency.human.belief import BeliefTracker
-from contingency.human.model import HumanModel, load_human_model, start_pose
+from contingency.human.model import start_pose
 from contingency.planners.base import Planner, PlannerInput
 from contingency.sim.animation import write_gif
 from contingency.sim.world import IntersectionWorld, WorldConfig, model_step_fn
@@ -36,15 +37,10 @@ def _status(out) -> str | None:
     return getattr(getattr(out, "diagnostics", None), "status", None)
 
 
-def episode_model(cfg: EpisodeConfig) -> HumanModel:
-    """``reach``'s human model of the episode: the ``highway`` preset, ``highway-3way`` for three goals."""
-    return load_human_model(cfg.human_speed, preset="highway" if len(cfg.goals) == 2 else "highway-3way")
-
-
 def warm_highway_episode(cfg: EpisodeConfig) -> dict[str, Any]:
     """Build the human model and TTL oracle the episode will use (``reach`` caches them on disk, this
     process in memory)."""
-    get_oracle(episode_model(cfg), threshold=cfg.threshold, confidence=cfg.confidence)
+    get_oracle(episode_model(cfg), threshold=cfg.threshold, confidence=cfg.confidence, **oracle_options(cfg))
     return {"human_speed": cfg.human_speed}
 
 
@@ -176,18 +172,27 @@ class Trace:
 
 
 def _setup(cfg: EpisodeConfig, model: Any, oracle: Any):
-    """(model, planner, loop, control period, simulator frames, exact execution) of the episode."""
+    """(model, planner, loop, control period, exact execution, TTL facts) of the episode; the TTL facts:
+    the true goal's exact worst-case TTL at the start (s, and whether the search finished), and a
+    function counting the oracle's bounded (not exact) answers given during this episode."""
     model = episode_model(cfg) if model is None else model
     if tuple(model.goal_names) != cfg.goals and len(cfg.goals) != 2:
         raise ValueError(f"goals {list(cfg.goals)} do not match the model's goals {list(model.goal_names)}")
     dt = float(model.dt)
     goal_index = tuple(model.goal_names).index(cfg.goal)
     oracle_box: list = [oracle]
+    bounded0: list = [bounded_answers(oracle_box)]  # the oracle's count when this episode got it
 
     def oracle_factory():
         if oracle_box[0] is None:
-            oracle_box[0] = get_oracle(model, threshold=cfg.threshold, confidence=cfg.confidence)
+            oracle_box[0] = get_oracle(model, threshold=cfg.threshold, confidence=cfg.confidence,
+                                       **oracle_options(cfg))
+            bounded0[0] = bounded_answers(oracle_box)
         return oracle_box[0]
+
+    def bounded_during() -> int | None:
+        after = bounded_answers(oracle_box)
+        return None if after is None else after - (bounded0[0] or 0)
 
     planner = build_planner(cfg, model, oracle_factory)
     planner.reset()
@@ -200,17 +205,21 @@ def _setup(cfg: EpisodeConfig, model: Any, oracle: Any):
                        background_cars=cfg.background_cars, **wkw)
     world = IntersectionWorld(wcfg, model_step_fn(model), float(model.speed))
     world.reset(cfg.seed)
-    ctx = DriverContext(model, cfg.goal, cfg.seed, oracle_factory, threshold=cfg.threshold)
+    ctx = DriverContext(model, cfg.goal, cfg.seed, oracle_factory, threshold=cfg.threshold,
+                        confidence=cfg.confidence)
     driver = make_driver(cfg.driver, ctx)
-    tracker = BeliefTracker(model, cfg.initial_belief(), goal_index, cfg.threshold)
-    return model, planner, ClosedLoop(world, driver, tracker, model, goal_index), period, exact
+    b0 = cfg.initial_belief()
+    ttl = true_goal_ttl_s(model, world.human_state, b0, goal_index, threshold=cfg.threshold,
+                          confidence=cfg.confidence) + (bounded_during,)
+    tracker = BeliefTracker(model, b0, goal_index, cfg.threshold)
+    return model, planner, ClosedLoop(world, driver, tracker, model, goal_index), period, exact, ttl
 
 
 def run_highway_episode(cfg: EpisodeConfig, video: str | None = None, *, model: Any = None,
                         oracle: Any = None) -> EpisodeRecord:
     """One closed-loop episode in highway-env's world (see :mod:`contingency.episode`)."""
     t_start = time.perf_counter()
-    model, planner, loop, period, exact = _setup(cfg, model, oracle)
+    model, planner, loop, period, exact, ttl = _setup(cfg, model, oracle)
     world, tracker, dt = loop.world, loop.tracker, float(model.dt)
     ctl = Controller(planner, cfg, period, dt, tuple(model.goal_names), world.config.acceleration_range[0])
     trace = Trace.start(world, cfg, cfg.initial_belief(), loop.goal_index)
@@ -237,7 +246,7 @@ def run_highway_episode(cfg: EpisodeConfig, video: str | None = None, *, model: 
         frames.append({"time_s": world.time_s, "robot": world.robot_state, "human": world.human_state.copy(),
                        "plan": None, "belief": tracker.belief})
         write_gif(video, frames, world, beliefs=(trace.times, trace.beliefs), goal=cfg.goal)
-    return _record(cfg, loop, ctl, trace, end_reason, period * dt, exact, time.perf_counter() - t_start, frames)
+    return _record(cfg, loop, ctl, trace, end_reason, period * dt, exact, time.perf_counter() - t_start, frames, ttl)
 
 
 def _guarantee(cfg: EpisodeConfig, ctl: Controller, trace: Trace, t_end: float) -> tuple[float | None, bool | None]:
@@ -253,8 +262,9 @@ def _guarantee(cfg: EpisodeConfig, ctl: Controller, trace: Trace, t_end: float) 
 
 
 def _record(cfg: EpisodeConfig, loop: ClosedLoop, ctl: Controller, trace: Trace, end_reason: str,
-            control_period_s: float, exact: bool, elapsed_s: float, frames: list) -> EpisodeRecord:
+            control_period_s: float, exact: bool, elapsed_s: float, frames: list, ttl: tuple) -> EpisodeRecord:
     world, obs = loop.world, loop.tracker.summary()
+    ttl_true, ttl_true_exact, bounded_during = ttl
     bt_used, held = _guarantee(cfg, ctl, trace, world.time_s)
     return EpisodeRecord(
         config=cfg.to_dict(), collision=trace.collision_t is not None, collision_time_s=trace.collision_t,
@@ -274,6 +284,8 @@ def _record(cfg: EpisodeConfig, loop: ClosedLoop, ctl: Controller, trace: Trace,
         elapsed_s=elapsed_s, execution=cfg.execution, end_reason=end_reason, chosen_branch=ctl.chosen,
         belief_at_branch=ctl.b_branch, branch_taken_s=ctl.t_branch, applied_controls=trace.applied,
         inside_ut_share=obs["inside_ut_share"], guarantee_held=held, branch_time_used_s=bt_used,
+        ttl_true_goal_s=json_time(ttl_true), ttl_true_goal_exact=ttl_true_exact,
+        ttl_bounded_answers=bounded_during(), admissible=admissible_of(loop.model),
         ttl_countdown_replans=getattr(getattr(ctl.planner, "policy", None), "countdown_replans", None),
         observed_exact_share=obs["observed_exact_share"],
         observation_residual_max_m=obs["observation_residual_max_m"],

@@ -3,6 +3,7 @@ and the belief handed to planners."""
 from __future__ import annotations
 
 import inspect
+import math
 from typing import Any
 
 import numpy as np
@@ -17,7 +18,8 @@ from contingency.planners.base import Planner
 from contingency.planners import _as_config
 from contingency.planners.branching import FixedBranchTime
 
-__all__ = ["get_oracle", "build_planner", "check_planner", "planner_belief", "BELIEF_EPS"]
+__all__ = ["get_oracle", "build_planner", "check_planner", "planner_belief", "BELIEF_EPS", "episode_model",
+           "admissible_of", "oracle_options", "true_goal_ttl_s", "bounded_answers"]
 
 # ---- the TTL oracle (built once per model and settings, per process) -------------------------------------
 _ORACLES: dict = {}
@@ -29,6 +31,73 @@ def get_oracle(model, **kw: Any):
     if key not in _ORACLES:
         _ORACLES[key] = (model, ttl_oracle(model, **kw))
     return _ORACLES[key][1]
+
+
+def episode_model(cfg: EpisodeConfig):
+    """The ``reach`` human model of an episode: the ``highway`` preset (``highway-3way`` for three goals) at
+    ``cfg.human_speed``, its ``U^t`` evaluated where ``cfg.admissible`` says (None: the preset's)."""
+    from contingency.human.model import load_human_model
+
+    preset = "highway" if len(cfg.goals) == 2 else "highway-3way"
+    return load_human_model(cfg.human_speed, preset=preset, controls_at=cfg.admissible)
+
+
+NODE_ORACLE_MAX_NODES = 200_000
+"""``admissible="node"`` reproduces the earlier analysis: the exact search up to this many frontier states
+before the oracle's bound takes over (the preset's set uses the oracle's own, smaller budget)."""
+
+
+def oracle_options(cfg: EpisodeConfig) -> dict:
+    """Keyword arguments of the episode's TTL oracle beyond threshold and confidence."""
+    return {"max_nodes": NODE_ORACLE_MAX_NODES} if cfg.admissible == "node" else {}
+
+
+def admissible_of(model) -> str | None:
+    """Where the model's ``U^t`` evaluates the likelihood ("state" | "node"; None: not a reach model)."""
+    return getattr(getattr(model, "config", None), "controls_at", None)
+
+
+TRUE_GOAL_MAX_NODES = 200_000
+"""Frontier budget of the exact search behind ``ttl_true_goal_s`` (the TTL oracle's default)."""
+_TRUE_GOAL_TTL: dict = {}
+
+
+def true_goal_ttl_s(model, x_h, b0, goal_index: int, *, threshold: float = 0.27,
+                    confidence: float = 0.9) -> tuple[float | None, bool | None]:
+    """(exact worst-case TTL (s) of the true goal from the episode's start, whether the exact search
+    finished): the TTL is ``inf`` where it is not learnt within the horizon and None where the search did
+    not finish within :data:`TRUE_GOAL_MAX_NODES` frontier states. Its own exact search of the true goal
+    (``reach.exact_ttl_steps``, the belief read as the TTL oracle reads it; cached per process), so the
+    number does not depend on the oracle's budget (the oracle may answer branch times with a bound).
+    (None, None) for a model without the ``reach`` analysis."""
+    if not callable(getattr(model, "query", None)):
+        return None, None
+    b = planner_belief(np.asarray(b0, dtype=float))
+    from reach.exact import FrontierBudgetExceeded, exact_ttl_steps
+
+    bb = np.clip(b, 1e-12, 1 - 1e-12)  # as the oracle reads a belief
+    z = np.asarray(model.joint_state(np.asarray(x_h, dtype=float), bb / bb.sum()), dtype=float)
+    key = (id(model), z.tobytes(), int(goal_index), float(threshold), float(confidence))
+    hit = _TRUE_GOAL_TTL.get(key)
+    if hit is None or hit[0] is not model:
+        q = model.query(int(goal_index), "max", float(threshold), float(confidence))
+        try:
+            k = int(exact_ttl_steps(model.system, q, z, int(model.config.steps), float(model.config.tol),
+                                    max_nodes=TRUE_GOAL_MAX_NODES, witness_expansions=0)[0])
+            out = (math.inf if k < 0 else k * float(model.dt), True)
+        except FrontierBudgetExceeded:
+            out = (None, False)
+        if len(_TRUE_GOAL_TTL) > 256:
+            _TRUE_GOAL_TTL.clear()
+        _TRUE_GOAL_TTL[key] = hit = (model, out)
+    return hit[1]
+
+
+def bounded_answers(oracle_box: list) -> int | None:
+    """The oracle's count of branch-time answers that were bounds, not exact values (None: no oracle, or
+    one that does not count them)."""
+    n = getattr(oracle_box[0], "bounded_answers", None) if oracle_box[0] is not None else None
+    return None if n is None else int(n)
 
 
 def build_planner(cfg: EpisodeConfig, model, oracle_factory):

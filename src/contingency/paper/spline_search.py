@@ -25,7 +25,7 @@ from contingency.planners.registry import register_planner
 
 __all__ = ["SplineSearchPlanner", "BRANCH_POLICIES"]
 
-BRANCH_POLICIES = ("safeguard-all", "heuristic", "max-ttl")
+BRANCH_POLICIES = ("safeguard-all", "heuristic", "max-ttl", "max-ttl-exact")
 
 
 # ------------------------------------------------------------------------------------ planner
@@ -44,8 +44,9 @@ def _trajectory(traj: np.ndarray, t0: float, dt: float) -> Trajectory:
 class SplineSearchPlanner(Planner):
     """The reference's brute-force spline planner (see module docstring), paper frame.
 
-    branch_policy: "safeguard-all" | "heuristic" | "max-ttl"; branch_time_s: the branch time (s) of
-    the contingency policies (heuristic default 0.3265 s; max-ttl: required, e.g. from
+    branch_policy: "safeguard-all" | "heuristic" | "max-ttl" | "max-ttl-exact" (max-ttl with the exact
+    worst-case TTL as branch time); branch_time_s: the branch time (s) of
+    the contingency policies (heuristic default 0.3265 s; max-ttl(-exact): required, e.g. from
     :func:`contingency.paper.prediction.paper_ttl_s`, or give ``oracle`` with ``branch_time_s(x_h, b)``);
     predictor: ``predict(x_h, steps, dt) -> {goal: poses}`` (default the scene's reference
     predictions at ``human_speed`` m/s). The belief inside the plan is the input belief (the prior).
@@ -71,8 +72,8 @@ class SplineSearchPlanner(Planner):
                 raise ValueError(f"branch_time_s must be a finite time > 0 s, got {branch_time_s!r}")
         self.branch_time = branch_time_s
         self.oracle = oracle
-        if branch_policy == "max-ttl" and branch_time_s is None and oracle is None:
-            raise ValueError("spline-search with branch_policy='max-ttl' needs branch_time_s= or oracle=")
+        if branch_policy.startswith("max-ttl") and branch_time_s is None and oracle is None:
+            raise ValueError(f"spline-search with branch_policy={branch_policy!r} needs branch_time_s= or oracle=")
         if predictor is None:
             predictor = PaperPredictor(0.01 if human_speed is None else human_speed, self.cfg.prediction_grid)
         self.predictor = predictor
@@ -170,3 +171,14 @@ register_planner("spline-search", _spline_search, returns_contingency_plan=True,
 for _p in BRANCH_POLICIES:
     register_planner(f"spline-search:{_p}", _factory(_p), returns_contingency_plan=True,
                      description=f"the paper's spline search with the {_p} branch time (paper scene)")
+
+
+def _paper_scene_only(**_kw: Any):
+    raise ValueError("planner 'max-ttl-exact' is a row of the paper scene (scene = \"paper\"); in the highway "
+                     "scene max-ttl's branch time is already the exact worst case")
+
+
+# our optimiser with the exact worst-case TTL of the reference model as branch time (paper scene only:
+# contingency.paper.protocol builds it; the registry entry makes the name known to sweeps and the CLI)
+register_planner("max-ttl-exact", _paper_scene_only, returns_contingency_plan=True,
+                 description="max-ttl with the exact worst case of the reference model (paper scene only)")
