@@ -10,12 +10,23 @@ on the cases whose exact search never holds more than ``--baseline-max-frontier`
 take many minutes). Point queries: ``Solution.ttl`` (joint grid),
 ``MarginSolution.ttl`` (``reach.solve_margin`` on the Q grid) and the exact oracle, per state and goal.
 
+Branch-time answers (``TTLOracle``, the contingency planner's oracle: exact search up to
+``ORACLE_MAX_NODES`` frontier states, then the sound upper bound of ``reach.ttl_bounds``): wall time of
+``branch_time_s`` (both goals, a fresh oracle per call) at the same lane starts and priors, ``--repeats``
+times each. Three-way (``highway-3way``, lane start, beliefs (0.34, 0.33, 0.33), (0.8, 0.1, 0.1),
+(0.1, 0.8, 0.1), (0.1, 0.1, 0.8)): the same answer for all three goals, in a child process whose peak
+RSS is reported, and the gap to the exact TTL where an exact search with ``--gap-max-nodes`` finishes.
+
     python experiments/benchmarks/exact_bench.py [--quick] [--json-out FILE]
 
 Keys: ``exact_ttl_ms_median``, ``baseline_ms_median`` (medians over the cases both ran),
 ``speedup_vs_baseline`` (ratio of those medians), ``by_goal`` (the same per goal), ``cases`` (one object per case: goal, prior, start,
 exact_steps, exact_ms, frontier_max, baseline_ms or null), ``point_query_us`` (per state and goal, medians
-of ``--repeats`` calls on 1 state), ``solve`` (time and memory of the joint and margin solves).
+of ``--repeats`` calls on 1 state), ``solve`` (time and memory of the joint and margin solves),
+``branch_answer_ms_p95`` / ``branch_answer_ms_median`` (over every call), ``branch_gap_steps_max`` (answer
+minus exact, steps, over the highway cases), ``three_way_bound_s_max`` (slowest belief, all three goals),
+``three_way_bound_peak_rss_mb``, ``three_way_bound_gap_steps_max`` (over the goals whose exact search
+finished), ``three_way`` (per belief and goal: bounds, exact or null), ``load_avg_1min``.
 """
 from __future__ import annotations
 
@@ -64,6 +75,49 @@ def _median_us(fn, repeats: int) -> float:
     return float(np.median(ts) * 1e6)
 
 
+THREE_WAY_BELIEFS = ((0.34, 0.33, 0.33), (0.8, 0.1, 0.1), (0.1, 0.8, 0.1), (0.1, 0.1, 0.8))
+
+
+def three_way_child() -> dict:
+    """Branch-time bounds of every goal of highway-3way from its lane start (run in its own process)."""
+    import resource
+
+    from reach.scenarios.intersection import build_model, ttl_oracle
+
+    model = build_model("highway-3way")
+    x0 = model.config.start
+    ttl_oracle(model).ttl_bounds_s(x0, np.array(THREE_WAY_BELIEFS[0]))  # compile
+    rows = []
+    for b in THREE_WAY_BELIEFS:
+        oracle = ttl_oracle(model)
+        t = time.perf_counter()
+        got = oracle.ttl_bounds_s(x0, np.array(b))
+        s = time.perf_counter() - t
+        rows.append({"belief": list(b), "seconds": round(s, 3),
+                     "goals": {g: {"lower_steps": v.lower_steps, "upper_steps": v.upper_steps, "exact": v.exact,
+                                   "exact_levels": v.exact_levels, "boxes_max": v.boxes_max} for g, v in got.items()}})
+    return {"rows": rows, "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
+
+
+def branch_answers(model, starts, priors, repeats: int) -> dict:
+    """Wall time (ms) of the planner oracle's branch-time answer (both goals, fresh oracle per call)."""
+    from reach.scenarios.intersection import ttl_oracle
+
+    ttl_oracle(model).branch_time_s(starts[0], priors[0])  # compile
+    ms, answers = [], []
+    for x0 in starts:
+        for prior in priors:
+            for r in range(repeats):
+                oracle = ttl_oracle(model)
+                t = time.perf_counter()
+                b = oracle.ttl_bounds_s(x0, prior)
+                ms.append((time.perf_counter() - t) * 1e3)
+            answers.append({"start": list(x0), "prior": prior, "bounded_answers": oracle.bounded_answers,
+                            "upper_steps": {g: v.upper_steps for g, v in b.items()},
+                            "exact": {g: v.exact for g, v in b.items()}})
+    return {"ms": ms, "answers": answers}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="lane-start cases only, short baseline budget")
@@ -71,7 +125,15 @@ def main(argv=None) -> int:
                     help="run the baseline only on cases whose exact frontier stays at or below this")
     ap.add_argument("--repeats", type=int, default=200, help="repeats of each point query")
     ap.add_argument("--json-out", default=None)
+    ap.add_argument("--gap-max-nodes", type=int, default=None,
+                    help="frontier budget of the exact searches the three-way bounds are compared with "
+                         "(default 300,000; --quick: 20,000)")
+    ap.add_argument("--branch-repeats", type=int, default=None, help="calls per branch-time case (default 20, quick 3)")
+    ap.add_argument("--three-way-child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.three_way_child:
+        print(json.dumps(three_way_child()))
+        return 0
     if args.repeats < 1:
         raise SystemExit("--repeats must be >= 1")
     os.environ.setdefault("REACH_CACHE_DIR", tempfile.mkdtemp(prefix="reach-exact-bench-"))
@@ -118,6 +180,42 @@ def main(argv=None) -> int:
           "margin_solution_ttl": _median_us(lambda: margin[0].ttl(z1), args.repeats),
           "exact_ttl": _median_us(lambda: reach.exact_ttl(model.system, model.query(0, "max"), z1, c.steps), 5)}
     oracle.exact_ttl_s(z1[0, :3], 0.5)
+    # branch-time answers of the planner's oracle (exact or the sound upper bound)
+    br = branch_answers(model, starts if not args.quick else starts[:1], (0.2, 0.5, 0.8),
+                        args.branch_repeats or (3 if args.quick else 20))
+    exact_of = {(r["goal"], tuple(r["start"]), r["prior"]): r["exact_steps"] for r in cases}
+    gaps = [a["upper_steps"][g] - exact_of[(g, tuple(a["start"]), a["prior"])]
+            for a in br["answers"] for g in model.goal_names
+            if exact_of[(g, tuple(a["start"]), a["prior"])] >= 0 and a["upper_steps"][g] >= 0]
+    # three-way: bounds in a child process (its peak RSS), exact searches here for the gap
+    import subprocess
+
+    from reach.scenarios.intersection import build_model as _bm
+
+    m3 = _bm("highway-3way")  # builds (or loads) the Q tables here, so the child only loads them
+    res = subprocess.run([sys.executable, os.path.abspath(__file__), "--three-way-child"], capture_output=True,
+                         text=True, env=dict(os.environ))
+    if res.returncode != 0:
+        raise SystemExit(f"three-way child failed: {res.stderr[-2000:]}")
+    tw = json.loads(res.stdout.strip().splitlines()[-1])
+    gap_nodes = args.gap_max_nodes or (20_000 if args.quick else 300_000)
+    tw_gaps = []
+    for row in tw["rows"]:
+        z = m3.joint_state(m3.config.start, np.array(row["belief"]))[None]
+        for k, g in enumerate(m3.goal_names):
+            info = row["goals"][g]
+            if info["exact"]:
+                info["exact_steps"] = info["upper_steps"]
+            else:
+                try:
+                    info["exact_steps"] = int(reach.exact_ttl_steps(m3.system, m3.query(k), z, m3.config.steps,
+                                                                    m3.config.tol, max_nodes=gap_nodes)[0])
+                except reach.FrontierBudgetExceeded:
+                    info["exact_steps"] = None
+            e, u = info["exact_steps"], info["upper_steps"]
+            if e is not None and e >= 0 and u >= 0:
+                tw_gaps.append(u - e)
+            print(json.dumps({"three_way": row["belief"], "goal": g, **info}), file=sys.stderr, flush=True)
     by_goal = {}
     for name in model.goal_names:
         b = [r for r in both if r["goal"] == name]
@@ -142,6 +240,16 @@ def main(argv=None) -> int:
             "peak_rss_mb_before_solves": round(rss0, 1),
             "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         },
+        "branch_answer_ms_p95": round(float(np.percentile(br["ms"], 95)), 2),
+        "branch_answer_ms_median": round(float(np.median(br["ms"])), 2),
+        "branch_answer_calls": len(br["ms"]),
+        "branch_gap_steps_max": max(gaps) if gaps else None,
+        "branch_answers": br["answers"],
+        "three_way_bound_s_max": max(r["seconds"] for r in tw["rows"]),
+        "three_way_bound_peak_rss_mb": tw["peak_rss_mb"],
+        "three_way_bound_gap_steps_max": max(tw_gaps) if tw_gaps else None,
+        "three_way_gap_max_nodes": gap_nodes,
+        "three_way": tw["rows"],
         "load_avg_1min": os.getloadavg()[0],
     }
     text = json.dumps(out)

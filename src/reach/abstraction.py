@@ -170,10 +170,11 @@ def _to_e(r: np.ndarray, h: int) -> np.ndarray:
 class _Cells:
     """Merging of boxes by the cell of their centre (cell = ``scale * resolution``)."""
 
-    def __init__(self, box, scale: float):
+    def __init__(self, box, scale: float, r_cell: Optional[float] = None):
         self.res = np.asarray(box.resolution, dtype=np.float64)
         self.periods = list(box.periods)
-        self.scale = float(scale)
+        self.scale = self.scale0 = float(scale)
+        self.r_cell = r_cell  # nats (at the initial scale): with two or more log-odds, boxes far apart in r stay apart
 
     def normalise(self, lo, hi):
         for a, p in enumerate(self.periods):
@@ -186,6 +187,8 @@ class _Cells:
     def merge(self, lo, hi, r, maximize: bool):
         cell = self.res * self.scale
         key = np.floor(0.5 * (lo + hi) / cell).astype(np.int64)
+        if self.r_cell is not None and r.shape[1] > 1:
+            key = np.concatenate([key, np.floor(r / (self.r_cell * self.scale / self.scale0)).astype(np.int64)], axis=1)
         key -= key.min(axis=0)
         span = key.max(axis=0) + 1
         flat = np.zeros(key.shape[0], dtype=np.int64)
@@ -201,7 +204,7 @@ class _Cells:
 
 
 def abstract_ttl_steps(system, query, front: np.ndarray, k: int, steps: int, tol: float, max_boxes: int,
-                       initial_scale: float = 0.02) -> tuple[int, int]:
+                       initial_scale: float = 0.02, r_cell: Optional[float] = None) -> tuple[int, int]:
     """Bound (steps) on the TTL from the exact frontier ``front`` (level ``k``, every row outside the
     target): ``max``: an upper bound (``-1``: the over-approximation does not reach the target within
     ``steps``); ``min``: a lower bound (``-1``: not within ``steps``). Returns ``(bound, largest number of
@@ -211,7 +214,7 @@ def abstract_ttl_steps(system, query, front: np.ndarray, k: int, steps: int, tol
     h = int(query.target.hypothesis)
     sd = system.state_dim
     ctrl = query.controls
-    cells = _Cells(box, initial_scale)
+    cells = _Cells(box, initial_scale, r_cell)
     lo, hi = cells.normalise(front[:, :sd].copy(), front[:, :sd].copy())
     r = _to_r(front[:, sd:], h)
     r = r + (R_SLACK if maximize else -R_SLACK) * (1.0 + np.abs(r))

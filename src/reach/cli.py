@@ -324,8 +324,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--exact", action="store_true",
                    help="add certified TTLs (reach.ttl_bounds: exact search, sound bounds where it does not "
                         "finish) as ttl_exact_s / ttl_upper_s / ttl_lower_s; branch_time_s is then the max upper")
-    p.add_argument("--max-nodes", type=int, default=2_000_000,
-                   help="largest exact frontier (states) before the sound bound takes over")
+    p.add_argument("--max-nodes", type=int, default=100_000,
+                   help="largest exact frontier (states) before the sound bound takes over (default 100,000: "
+                        "the highway-3way lane start answers in seconds)")
     p.add_argument("--time-budget", type=float, default=None,
                    help="seconds of exact search per goal before the sound bound takes over (default: none)")
     p.set_defaults(func=cmd_ttl)

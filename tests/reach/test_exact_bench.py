@@ -22,3 +22,13 @@ def test_exact_bench_prints_one_json_object(tmp_path):
     assert len(out["cases"]) == 6 and all(c["exact_steps"] > 0 for c in out["cases"])
     assert out["cases_with_baseline"] >= 1 and out["speedup_vs_baseline"] > 0
     assert set(out["point_query_us"]) >= {"joint_grid_solution_ttl", "margin_solution_ttl", "exact_ttl"}
+    for key in ("branch_answer_ms_p95", "three_way_bound_s_max", "three_way_bound_peak_rss_mb",
+                "three_way_bound_gap_steps_max"):
+        assert key in out
+    assert out["branch_answer_ms_p95"] > 0 and out["three_way_bound_peak_rss_mb"] > 0
+    assert len(out["three_way"]) == 4
+    for row in out["three_way"]:  # every goal's answer is finite (the bound never gives up)
+        assert all(g["upper_steps"] > 0 for g in row["goals"].values())
+        for g in row["goals"].values():  # and is sound where the exact search finished
+            assert g["exact_steps"] is None or g["exact_steps"] <= g["upper_steps"]
+    assert out["branch_gap_steps_max"] is not None and out["branch_gap_steps_max"] >= 0

@@ -47,7 +47,7 @@ def _code_version() -> str:
     files = sorted(root.glob("*.py")) + [root / "scenarios" / "dubins.py", root / "scenarios" / "intersection.py"]
     h = hashlib.sha256()
     for f in files:
-        if f.name != "cli.py" and f.name != "plots.py":
+        if f.name not in ("cli.py", "plots.py", "bounds.py", "abstraction.py"):  # these never change cached results
             h.update(f.read_bytes())
     return h.hexdigest()[:12]
 
