@@ -67,7 +67,7 @@ def run(levels: list[int]) -> dict:
         n_xy, n_h, n_b = LEVELS[lv]
         t0 = time.perf_counter()
         model = build_model("default", n_xy=(n_xy, n_xy), n_heading=n_h, n_belief=n_b, mode=mode,
-                            q_n_xy=(59, 59), q_n_heading=40, q_mode="linear")
+                            q_n_xy=(59, 59), q_n_heading=40, q_mode="linear", controls_at="node")
         for k in (0, 1):
             sol = model.solve(k, "max", 0.27, 0.9)
             for p in PRIORS:

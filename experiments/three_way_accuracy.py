@@ -33,8 +33,11 @@ def main(argv=None) -> dict:
     ap.add_argument("--goals", default="straight,left,right", help="comma-separated goal names")
     ap.add_argument("--max-nodes", type=int, default=4_000_000, help="exact search frontier budget")
     ap.add_argument("--no-exact-far", action="store_true", help="skip the exact search from the lane start")
+    ap.add_argument("--admissible", default=None, choices=["node", "state"],
+                    help="where U^t is evaluated (default: the preset's, the exact state)")
     args = ap.parse_args(argv)
-    kw = {k: v for k, v in (("solver", args.solver), ("n_belief", args.n_belief)) if v is not None}
+    kw = {k: v for k, v in (("solver", args.solver), ("n_belief", args.n_belief), ("controls_at", args.admissible))
+          if v is not None}
     m = build_model("highway-3way", **kw)
     starts = [(LANE_START, b) for b in BELIEFS] + list(NEAR)
     z = np.array([m.joint_state(x, np.array(b)) for x, b in starts])
