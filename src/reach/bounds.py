@@ -136,7 +136,7 @@ def _bound_from(system, query, front, k, steps, tol, beam_width, max_boxes) -> T
             raise AssertionError(f"ttl_bounds: abstraction bound {hi} below a concrete sequence's {lo}")
         return _result(lo, hi, lo == hi, dt, k, boxes)
     lo, hi = proven, concrete
-    if hi >= 0 and lo > hi:
+    if hi >= 0 and (lo < 0 or lo > hi):  # -1 = inf
         raise AssertionError(f"ttl_bounds: abstraction bound {lo} above a concrete sequence's {hi}")
     return _result(lo, hi, lo == hi, dt, k, boxes)
 
