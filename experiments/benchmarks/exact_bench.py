@@ -80,8 +80,6 @@ THREE_WAY_BELIEFS = ((0.34, 0.33, 0.33), (0.8, 0.1, 0.1), (0.1, 0.8, 0.1), (0.1,
 
 def three_way_child() -> dict:
     """Branch-time bounds of every goal of highway-3way from its lane start (run in its own process)."""
-    import resource
-
     from reach.scenarios.intersection import build_model, ttl_oracle
 
     model = build_model("highway-3way")
@@ -96,7 +94,22 @@ def three_way_child() -> dict:
         rows.append({"belief": list(b), "seconds": round(s, 3),
                      "goals": {g: {"lower_steps": v.lower_steps, "upper_steps": v.upper_steps, "exact": v.exact,
                                    "exact_levels": v.exact_levels, "boxes_max": v.boxes_max} for g, v in got.items()}})
-    return {"rows": rows, "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
+    return {"rows": rows, "peak_rss_mb": _peak_rss_mb()}
+
+
+def _peak_rss_mb() -> float:
+    """This process's peak RSS (MB): VmHWM (reset at exec, unlike ru_maxrss, which a child started by fork
+    inherits from its parent), else ru_maxrss."""
+    import resource
+
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return round(int(line.split()[1]) / 1024, 1)
+    except OSError:
+        pass
+    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
 
 
 def branch_answers(model, starts, priors, repeats: int) -> dict:

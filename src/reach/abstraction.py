@@ -204,7 +204,7 @@ class _Cells:
 
 
 def abstract_ttl_steps(system, query, front: np.ndarray, k: int, steps: int, tol: float, max_boxes: int,
-                       initial_scale: float = 0.02, r_cell: Optional[float] = None) -> tuple[int, int]:
+                       initial_scale: float = 0.05, r_cell: Optional[float] = None) -> tuple[int, int]:
     """Bound (steps) on the TTL from the exact frontier ``front`` (level ``k``, every row outside the
     target): ``max``: an upper bound (``-1``: the over-approximation does not reach the target within
     ``steps``); ``min``: a lower bound (``-1``: not within ``steps``). Returns ``(bound, largest number of
