@@ -137,7 +137,9 @@ def _merge(rows: np.ndarray) -> np.ndarray:
     dup = np.zeros(rows.shape[0], dtype=bool)
     dup[1:] |= same
     dup[:-1] |= same
-    merged = np.unique(rows[dup], axis=0)
+    sub = rows[dup]  # np.unique(sub, axis=0), without its structured-dtype detour: lexicographic sort, first of each run
+    sub = sub[np.lexsort(sub.T[::-1])]
+    merged = sub[np.concatenate([[True], np.any(sub[1:] != sub[:-1], axis=1)])]
     out = np.concatenate([rows[~dup], merged], axis=0)
     return out[np.argsort(out[:, 0], kind="stable")]
 

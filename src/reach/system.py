@@ -93,7 +93,7 @@ class JointSystem:
         if not np.all(np.isfinite(p)) or np.any(p < 0):
             raise ValueError("likelihood returned NaN or negative probabilities")
         sums = p.sum(axis=1)
-        if not np.allclose(sums, 1.0, rtol=0.0, atol=LIKELIHOOD_SUM_ATOL):
+        if not np.all(np.abs(sums - 1.0) <= LIKELIHOOD_SUM_ATOL):  # np.allclose(sums, 1, rtol=0, atol=...)
             n, k = np.unravel_index(int(np.argmax(np.abs(sums - 1.0))), sums.shape)
             raise ValueError(f"likelihood of system {self.name!r}: P(u | x, theta) must sum to 1 over the "
                              f"{self.n_controls} controls for every state and hypothesis (within "

@@ -100,7 +100,16 @@ class DubinsHuman:
     def step(self, x: np.ndarray, u) -> np.ndarray:
         """Exact Dubins step of states ``x`` (N, 3) under control indices ``u`` (int or (N,))."""
         x = np.atleast_2d(np.asarray(x, dtype=np.float64))
-        u = np.broadcast_to(np.asarray(u, dtype=np.int64), (x.shape[0],))
+        u = np.asarray(u, dtype=np.int64)
+        if u.ndim == 0 and not self.stop_action:  # one control for every row (the exact search's case)
+            if not 0 <= int(u) < self.n_controls:
+                raise ValueError(f"control index must be in [0, {self.n_controls - 1}]")
+            out = np.empty_like(x)
+            out[:, 0] = x[:, 0] + self.speed * self.dt * np.cos(x[:, 2])
+            out[:, 1] = x[:, 1] + self.speed * self.dt * np.sin(x[:, 2])
+            out[:, 2] = wrap_angle(x[:, 2] + self.turn_rates[int(u)] * self.dt)
+            return out
+        u = np.broadcast_to(u, (x.shape[0],))
         if np.any(u < 0) or np.any(u >= self.n_controls):
             raise ValueError(f"control index must be in [0, {self.n_controls - 1}]")
         omega = np.array(self.turn_rates + ((0.0,) if self.stop_action else ()))[u]

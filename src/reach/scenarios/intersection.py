@@ -379,10 +379,10 @@ def build_model(preset: str = "highway", human_speed: Optional[float] = None, **
     return IntersectionModel(preset_config(preset, **overrides))
 
 
-ORACLE_MAX_NODES = 2000
+ORACLE_MAX_NODES = 500
 """Largest exact frontier of a branch-time answer before the sound bound takes over: from the highway lane
-starts the bound is then within one step of the exact TTL at ~10-30 ms per answer (README, "Certified
-bounds"); a node count, not a time budget, so that answers do not depend on the machine's load."""
+starts the bound is then within one step of the exact TTL (README, "Certified bounds"; 2,000 gave the same
+answers, 20 % slower); a node count, not a time budget, so that answers do not depend on the machine's load."""
 
 
 @dataclass
