@@ -23,7 +23,8 @@ Keys: ``exact_ttl_ms_median``, ``baseline_ms_median`` (medians over the cases bo
 ``speedup_vs_baseline`` (ratio of those medians), ``by_goal`` (the same per goal), ``cases`` (one object per case: goal, prior, start,
 exact_steps, exact_ms, frontier_max, baseline_ms or null), ``point_query_us`` (per state and goal, medians
 of ``--repeats`` calls on 1 state), ``solve`` (time and memory of the joint and margin solves),
-``branch_answer_ms_p95`` / ``branch_answer_ms_median`` (over every call), ``branch_gap_steps_max`` (answer
+``branch_answer_ms_p95`` / ``branch_answer_ms_median`` (wall, over every call; ``branch_answer_cpu_ms_*``
+the same in process CPU time, which a loaded machine inflates less), ``branch_gap_steps_max`` (answer
 minus exact, steps, over the highway cases), ``three_way_bound_s_max`` (slowest belief, all three goals),
 ``three_way_bound_peak_rss_mb``, ``three_way_bound_gap_steps_max`` (over the goals whose exact search
 finished), ``three_way`` (per belief and goal: bounds, exact or null), ``load_avg_1min``.
@@ -117,18 +118,19 @@ def branch_answers(model, starts, priors, repeats: int) -> dict:
     from reach.scenarios.intersection import ttl_oracle
 
     ttl_oracle(model).branch_time_s(starts[0], priors[0])  # compile
-    ms, answers = [], []
+    ms, cpu, answers = [], [], []
     for x0 in starts:
         for prior in priors:
             for r in range(repeats):
                 oracle = ttl_oracle(model)
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 b = oracle.ttl_bounds_s(x0, prior)
                 ms.append((time.perf_counter() - t) * 1e3)
+                cpu.append((time.process_time() - c) * 1e3)
             answers.append({"start": list(x0), "prior": prior, "bounded_answers": oracle.bounded_answers,
                             "upper_steps": {g: v.upper_steps for g, v in b.items()},
                             "exact": {g: v.exact for g, v in b.items()}})
-    return {"ms": ms, "answers": answers}
+    return {"ms": ms, "cpu_ms": cpu, "answers": answers}
 
 
 def main(argv=None) -> int:
@@ -255,6 +257,8 @@ def main(argv=None) -> int:
         },
         "branch_answer_ms_p95": round(float(np.percentile(br["ms"], 95)), 2),
         "branch_answer_ms_median": round(float(np.median(br["ms"])), 2),
+        "branch_answer_cpu_ms_p95": round(float(np.percentile(br["cpu_ms"], 95)), 2),
+        "branch_answer_cpu_ms_median": round(float(np.median(br["cpu_ms"])), 2),
         "branch_answer_calls": len(br["ms"]),
         "branch_gap_steps_max": max(gaps) if gaps else None,
         "branch_answers": br["answers"],

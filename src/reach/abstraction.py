@@ -154,6 +154,16 @@ def _setup(system, query):
     return box
 
 
+def available(system, query) -> bool:
+    """Whether the bound path applies to ``system`` and ``query`` (a box model, a log-odds Bayes learner,
+    a BeliefTarget, LikelyControls at the exact state or AllControls)."""
+    try:
+        _setup(system, query)
+    except AbstractionUnavailable:
+        return False
+    return True
+
+
 def _to_r(e: np.ndarray, h: int) -> np.ndarray:
     """Log-odds coordinates ``e_j = log b_j / b_K`` (N, K-1) -> ``r_j = log b_j / b_h`` for ``j != h``."""
     full = np.concatenate([e, np.zeros((e.shape[0], 1))], axis=1)

@@ -18,7 +18,8 @@ last exact level ``j`` (its frontier ``S_j`` held completely):
 ``inf`` is returned only where the over-approximation itself does not reach the target within the
 horizon (``max``) — never because a budget ran out. Where the bound path is not available (no box model,
 a target other than :class:`reach.BeliefTarget`, a learner other than a log-odds
-:class:`reach.BayesLearner`), the unproven side is ``inf`` (``max``) or the exact prefix (``min``).
+:class:`reach.BayesLearner`), the unproven side is ``inf`` (``max``) or the exact prefix (``min``), and the exact search runs up to at least
+:data:`UNBOUNDED_MAX_NODES` frontier states first.
 """
 from __future__ import annotations
 
@@ -35,6 +36,9 @@ from .system import JointSystem
 
 DEFAULT_BEAM_WIDTH = 32
 DEFAULT_MAX_BOXES = 4096
+UNBOUNDED_MAX_NODES = 200_000
+"""Where no sound bound applies (no box model, e.g. a Dubins human with STOP), the exact search goes on up
+to at least this many frontier states before answering ``inf`` (``max``): stopping earlier would prove nothing."""
 
 
 @dataclass(frozen=True)
@@ -91,6 +95,10 @@ def ttl_bounds(system: JointSystem, query: Query, z0: np.ndarray, steps: int, to
             raise ValueError(f"{name} must be an integer >= {least}, got {v!r}")
     steps, tol, dt = int(steps), float(tol), float(system.dt)
     maximize = query.strategy == "max"
+    from .abstraction import available
+
+    if not available(system, query):
+        max_nodes = max(int(max_nodes), UNBOUNDED_MAX_NODES)
     t_end = None if time_budget_s is None else time.perf_counter() + float(time_budget_s)
     front = z
     for k in range(steps + 1):

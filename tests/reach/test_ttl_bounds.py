@@ -187,19 +187,26 @@ def test_highway_bounds_contain_exact_from_lane_starts(highway):
         assert b.lower_steps <= exact <= b.upper_steps and b.upper_steps - exact <= 2, (prior, exact, b)
 
 
-def test_unavailable_bound_path_is_safe_and_errors_are_clear():
-    from systems import chain_system
+def test_unavailable_bound_path_is_safe_and_errors_are_clear(monkeypatch):
+    import dataclasses
 
-    system, _ = chain_system()
-    q = reach.Query(reach.BeliefTarget(0, 0.99), reach.LikelyControls(0, 0.2), "max")
-    z = np.array([4.0, 0.0])
-    b = reach.ttl_bounds(system, q, z, 12, max_nodes=1)  # no box model: the unproven side stays inf
+    import reach.bounds as rb
+
+    system = dataclasses.replace(random_softmax_system(0, beta=1.5), box_model=None)
+    q = _query(system, 0, "max")
+    z = np.array([-0.3307046019714597, -1.1050548132202302, -0.0914705984976788])
     exact = int(reach.exact_ttl_steps(system, q, z, 12)[0])
-    assert b.lower_steps <= (exact if exact >= 0 else 10**9) and (b.exact or b.upper_s == math.inf)
+    assert exact > 2
+    b = reach.ttl_bounds(system, q, z, 12, max_nodes=1)  # no box model: the exact search goes on
+    assert b.exact and b.upper_steps == exact
+    monkeypatch.setattr(rb, "UNBOUNDED_MAX_NODES", 1)
+    b = reach.ttl_bounds(system, q, z, 12, max_nodes=1)  # ... up to its floor; then the unproven side is inf
+    assert not b.exact and b.upper_s == math.inf and b.lower_steps <= exact
+    monkeypatch.undo()
     with pytest.raises(ValueError, match="time_budget_s must be a positive"):
         reach.ttl_bounds(system, q, z, 12, time_budget_s=0)
     with pytest.raises(ValueError, match="one joint state"):
-        reach.ttl_bounds(system, q, np.zeros((2, 2)), 12)
+        reach.ttl_bounds(system, q, np.zeros((2, 3)), 12)
     with pytest.raises(ValueError, match="max_boxes must be an integer >= 1"):
         reach.ttl_bounds(system, q, z, 12, max_boxes=0)
     with pytest.raises(AbstractionUnavailable):
