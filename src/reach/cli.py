@@ -350,7 +350,22 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _join_state_values(argv: list) -> list:
+    """``--state -2,-25,1.57`` -> ``--state=-2,-25,1.57`` (argparse reads a value starting with ``-`` as a flag)."""
+    out, i = [], 0
+    while i < len(argv):
+        a = argv[i]
+        if a == "--state" and i + 1 < len(argv) and argv[i + 1][:1] == "-" and argv[i + 1][1:2] in "0123456789.":
+            out.append(f"--state={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
+    argv = _join_state_values(list(sys.argv[1:] if argv is None else argv))
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

@@ -93,6 +93,9 @@ def test_state_flag_is_repeatable_and_checked(capsys):
     out = json.loads(capsys.readouterr().out)
     assert [r["state"] for r in out["results"]] == [[6.0, 1.83, 3.14159], [5.5, 1.5, 3.1]]
     assert "reference_ttl_s" not in out["results"][0]
+    assert main(["ttl", "intersection", "--preset", "reference", "--state", "-5.5,1.5,3.1", "--prior", "0.5",
+                 "--json"]) == 0  # a negative X after a space is read as the value, not as a flag
+    assert json.loads(capsys.readouterr().out)["results"][0]["state"] == [-5.5, 1.5, 3.1]
     assert main(["ttl", "intersection", "--preset", "reference", "--state=1,2"]) == 2
     assert "--state must be X,Y,HEADING" in capsys.readouterr().err
     assert main(["ttl", "intersection", "--preset", "reference", "--state=1,2,nan"]) == 2
