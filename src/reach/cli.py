@@ -429,8 +429,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--exact", action="store_true",
                    help="add certified TTLs (reach.ttl_bounds: exact search, sound bounds where it does not "
                         "finish) as ttl_exact_s / ttl_upper_s / ttl_lower_s; branch_time_s is then the max upper")
-    p.add_argument("--max-nodes", type=int, default=2_000_000,
-                   help="largest exact frontier (states) before the sound bound takes over")
+    p.add_argument("--max-nodes", type=int, default=100_000,
+                   help="largest exact frontier (states) before the sound bound takes over (default 100,000: "
+                        "the highway-3way lane start answers in seconds)")
     p.add_argument("--time-budget", type=float, default=None,
                    help="seconds of exact search per goal before the sound bound takes over (default: none)")
     p.set_defaults(func=cmd_ttl)
@@ -467,7 +468,22 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _join_state_values(argv: list) -> list:
+    """``--state -2,-25,1.57`` -> ``--state=-2,-25,1.57`` (argparse reads a value starting with ``-`` as a flag)."""
+    out, i = [], 0
+    while i < len(argv):
+        a = argv[i]
+        if a == "--state" and i + 1 < len(argv) and argv[i + 1][:1] == "-" and argv[i + 1][1:2] in "0123456789.":
+            out.append(f"--state={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
+    argv = _join_state_values(list(sys.argv[1:] if argv is None else argv))
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
