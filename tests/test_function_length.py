@@ -11,7 +11,6 @@ MAX_LINES = 80
 #: Functions still longer than MAX_LINES, by "module path:qualified name"; each is split in its own change
 #: (the test fails when one of them gets short enough, so that the list only shrinks).
 TO_SPLIT = {
-    "contingency/planners/contingency/nlp.py:_TreeNLP.__init__",
     "reach/compact.py:solve_compact",
 }
 

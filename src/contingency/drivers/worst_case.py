@@ -219,6 +219,7 @@ def _tree(model, query, z: np.ndarray, steps: int, tol: float, max_nodes: int, k
 
 
 from contingency.drivers.model import Driver  # noqa: E402
+from reach.learners import clip_belief
 
 
 class WorstCaseDriver(Driver):
@@ -260,7 +261,6 @@ class WorstCaseDriver(Driver):
         return self.model.query(self.goal_index, "max", float(self.ctx.threshold), float(self.ctx.confidence))
 
     def _joint(self, x: np.ndarray, belief: np.ndarray) -> np.ndarray:
-        from reach.learners import clip_belief
 
         b = clip_belief(np.asarray(belief, dtype=float), 1e-12, 1.0)
         return np.concatenate([x, np.asarray(self.model.learner.from_belief(b[None]), dtype=float)[0]])

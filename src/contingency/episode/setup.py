@@ -17,6 +17,8 @@ from contingency import interrupts
 from contingency.planners.base import Planner
 from contingency.planners import _as_config
 from contingency.planners.branching import FixedBranchTime
+from contingency.human.model import load_human_model
+from reach.exact import FrontierBudgetExceeded, exact_ttl_steps
 
 __all__ = ["get_oracle", "build_planner", "check_planner", "planner_belief", "BELIEF_EPS", "episode_model",
            "admissible_of", "oracle_options", "true_goal_ttl_s", "bounded_answers"]
@@ -36,7 +38,6 @@ def get_oracle(model, **kw: Any):
 def episode_model(cfg: EpisodeConfig):
     """The ``reach`` human model of an episode: the ``highway`` preset (``highway-3way`` for three goals) at
     ``cfg.human_speed``, its ``U^t`` evaluated where ``cfg.admissible`` says (None: the preset's)."""
-    from contingency.human.model import load_human_model
 
     preset = "highway" if len(cfg.goals) == 2 else "highway-3way"
     return load_human_model(cfg.human_speed, preset=preset, controls_at=cfg.admissible)
@@ -73,7 +74,6 @@ def true_goal_ttl_s(model, x_h, b0, goal_index: int, *, threshold: float = 0.27,
     if not callable(getattr(model, "query", None)):
         return None, None
     b = planner_belief(np.asarray(b0, dtype=float))
-    from reach.exact import FrontierBudgetExceeded, exact_ttl_steps
 
     bb = np.clip(b, 1e-12, 1 - 1e-12)  # as the oracle reads a belief
     z = np.asarray(model.joint_state(np.asarray(x_h, dtype=float), bb / bb.sum()), dtype=float)

@@ -13,6 +13,7 @@ from typing import Any, Optional, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 from reach.scenarios.intersection import build_model
+from reach.scenarios.intersection import build_model, preset_config
 
 __all__ = ["HumanModel", "load_human_model", "start_pose", "in_goal", "DEFAULT_THRESHOLD", "DEFAULT_CONFIDENCE"]
 
@@ -49,7 +50,6 @@ def load_human_model(human_speed: Optional[float] = None, preset: str = "highway
     """The ``reach`` intersection model for ``preset`` (cached per process; speed in m/s, None = preset's).
 
     ``controls_at``: where its ``U^t`` evaluates the likelihood, "state" or "node" (None: the preset's)."""
-    from reach.scenarios.intersection import build_model, preset_config
 
     if controls_at is not None and controls_at == preset_config(preset).controls_at:
         controls_at = None  # the preset's own: one model
