@@ -3,8 +3,10 @@ import numpy as np
 import pytest
 
 import contingency.paper.spline_search  # noqa: F401 - registers the paper scene's planners
-from contingency.episode import EpisodeConfig, run_episode
-from contingency.paper.scene import PAPER, paper_ttl_s
+from contingency.episode.config import EpisodeConfig
+from contingency.episode.run import run_episode
+from contingency.paper.prediction import paper_ttl_s
+from contingency.paper.scene import PAPER
 from contingency.planners.registry import make_planner
 
 DT = (15.5 / 29) / 6.0  # the reference preset's step (s)

@@ -11,7 +11,8 @@ from contingency import cli
 from contingency.drivers.model import DriverContext
 from contingency.drivers.registry import make_driver
 from contingency.drivers.worst_case import INF_STEPS, WorstCaseTree, unique_rows
-from contingency.episode import EpisodeConfig, run_episode
+from contingency.episode.config import EpisodeConfig
+from contingency.episode.run import run_episode
 
 HEADINGS = np.array([0.0, np.pi / 4, -np.pi / 4, np.pi / 2, -np.pi / 2])
 GOALS = np.array([[2.0, 2.0], [2.0, -2.0]])

@@ -9,7 +9,7 @@ import pytest
 
 import reach
 from reach.abstraction import AbstractionUnavailable, box_vertices, interval_cos
-from systems import random_softmax_system
+from tests.helpers.systems import random_softmax_system
 
 
 def _query(system, h, strategy, delta=0.25, conf=None):
