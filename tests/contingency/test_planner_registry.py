@@ -19,8 +19,10 @@ def test_contract_names_are_registered():
     names = available_planners()
     for n in ("safeguard-all", "heuristic", "max-ttl", "adaptive-ttl", "constant-speed", "stop-and-go"):
         assert n in names
-    with pytest.raises(ValueError, match="valid names: adaptive-ttl, constant-speed"):
+    with pytest.raises(ValueError, match="valid names: ") as err:
         make_planner("no-such-planner")
+    listed = str(err.value).split("valid names: ", 1)[1].split(", ")
+    assert listed == sorted(listed) and {"adaptive-ttl", "constant-speed", "max-ttl"} <= set(listed)
     with pytest.raises(ValueError, match="accepted keywords: .*branch_time_s"):
         make_planner("heuristic", branch_time=1.0)  # a typo is an error, not ignored
 
