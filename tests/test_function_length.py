@@ -1,5 +1,5 @@
 """No function in src/ is longer than 80 lines (a function reads in one screen), except numba kernels,
-whose docstrings say why they are longer, and the functions listed in ``TO_SPLIT``."""
+whose docstrings say why they are longer."""
 from __future__ import annotations
 
 import ast
@@ -7,13 +7,6 @@ from pathlib import Path
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 MAX_LINES = 80
-
-#: Functions still longer than MAX_LINES, by "module path:qualified name"; each is split in its own change
-#: (the test fails when one of them gets short enough, so that the list only shrinks).
-TO_SPLIT = {
-    "reach/compact.py:solve_compact",
-}
-
 
 def _is_numba_kernel(fn: ast.FunctionDef) -> bool:
     for d in fn.decorator_list:
@@ -46,8 +39,7 @@ def long_functions(src: Path = SRC, limit: int = MAX_LINES) -> dict[str, int]:
 
 def test_no_function_over_80_lines():
     long = long_functions()
-    assert not set(long) - TO_SPLIT, {k: v for k, v in long.items() if k not in TO_SPLIT}
-    assert not TO_SPLIT - set(long), f"now short enough, remove from TO_SPLIT: {sorted(TO_SPLIT - set(long))}"
+    assert not long, long
 
 
 def test_long_numba_kernels_say_why():

@@ -161,6 +161,19 @@ def solve_compact(system: JointSystem, grid: Grid, query: Query, steps: int, *, 
     moved down equally in both coordinates first (keeping ``log b1 / b2``; see
     :func:`reach.logodds_kernels.backup_logodds2`); ``clamp="box"`` clamps per axis like
     :func:`reach.solve`."""
+    _check_compact(system, grid, query, steps, tol, clamp, scheme, probes)
+    t0 = time.perf_counter()
+    p = _compact_tables(system, grid, query)
+    t1 = time.perf_counter()
+    if scheme == "arrival":
+        return _solve_arrival(system, grid, query, int(steps), float(tol), config, progress, clamp, cap, extra_steps, t0, t1,
+                              p)
+    return _solve_value(system, grid, query, int(steps), float(tol), probes, config, progress, clamp, t0, t1, p)
+
+
+def _check_compact(system: JointSystem, grid: Grid, query: Query, steps: int, tol: float, clamp: str, scheme: str,
+                   probes: Optional[np.ndarray]) -> None:
+    """The arguments of :func:`solve_compact` (ValueError naming the field)."""
     if clamp not in ("ratio", "box"):
         raise ValueError(f"clamp must be 'ratio' or 'box', got {clamp!r}")
     if scheme not in ("value", "arrival"):
@@ -183,7 +196,13 @@ def solve_compact(system: JointSystem, grid: Grid, query: Query, steps: int, *, 
     e_axes = grid.estimate_axes
     if any(a.periodic or a.n < 2 for a in e_axes):
         raise ValueError("estimate axes must be bounded with at least 2 nodes")
-    t0 = time.perf_counter()
+
+
+def _compact_tables(system: JointSystem, grid: Grid, query: Query) -> dict:
+    """Physical stencils per control, log-odds shifts, admissible sets and the target on the estimate
+    nodes: the tables both schemes of :func:`solve_compact` iterate on."""
+    learner = system.learner
+    e_axes = grid.estimate_axes
     X = grid.physical_grid_points()
     E = grid.estimate_grid_points()
     n_x, n_e, n_u, d = X.shape[0], E.shape[0], system.n_controls, grid.state_dim
@@ -210,12 +229,15 @@ def solve_compact(system: JointSystem, grid: Grid, query: Query, steps: int, *, 
         t = (nodes[a_i][None, None, :] + shifts[:, :, a_i : a_i + 1] - lo[a_i]) / sp[a_i]
         inside.append(((t >= -1e-9) & (t <= a.n - 1 + 1e-9)).sum(axis=2))
     e_out = int((n_e - inside[0] * inside[1]).sum())
-    t1 = time.perf_counter()
+    return dict(pidx=pidx, pw=pw, pout=pout, shifts=shifts, adm=adm, l_e=l_e, nodes=nodes,
+                lo=lo, sp=sp, e_out=e_out, n_x=n_x, n_e=n_e)
+
+
+def _solve_value(system, grid, query, steps, tol, probes, config, progress, clamp, t0, t1, p) -> CompactSolution:
+    """``scheme="value"`` of :func:`solve_compact`: the value recurrence on the compact tables ``p``."""
+    pidx, pw, pout, shifts, adm, l_e = p["pidx"], p["pw"], p["pout"], p["shifts"], p["adm"], p["l_e"]
+    nodes, lo, sp, e_out, n_x, n_e = p["nodes"], p["lo"], p["sp"], p["e_out"], p["n_x"], p["n_e"]
     n_s = n_x * n_e
-    if scheme == "arrival":
-        return _solve_arrival(system, grid, query, int(steps), float(tol), config, progress, clamp, cap, extra_steps, t0, t1,
-                              dict(pidx=pidx, pw=pw, pout=pout, shifts=shifts, adm=adm, l_e=l_e, nodes=nodes,
-                                   lo=lo, sp=sp, e_out=e_out, n_x=n_x, n_e=n_e))
     v_a = np.empty(n_s, dtype=np.float32)
     v_b = np.empty(n_s, dtype=np.float32)
     v_a.reshape(n_x, n_e)[:] = l_e[None, :]

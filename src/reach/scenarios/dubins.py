@@ -213,16 +213,6 @@ class DubinsHuman:
         """Interval extension of :meth:`step` and :meth:`likelihood` (for :func:`reach.ttl_bounds`)."""
         return DubinsBoxModel(self)
 
-    def most_likely_rollout(self, x0: np.ndarray, goal: int, steps: int) -> np.ndarray:
-        """Poses (steps+1, 3) of the most likely action sequence towards ``goal``."""
-        x = np.atleast_2d(np.asarray(x0, dtype=np.float64)).copy()
-        out = [x[0].copy()]
-        for _ in range(int(steps)):
-            u = int(np.argmax(self.likelihood(x)[0, :, goal]))
-            x = self.step(x, u)
-            out.append(x[0].copy())
-        return np.array(out)
-
 
 @nb.njit(cache=True)
 def _value_iteration(idx, w, reward, bad, goal, stop, has_stop, gamma, bad_reward, tol, max_iter, q):

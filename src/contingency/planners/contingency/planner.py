@@ -320,7 +320,3 @@ class ContingencyPlanner(Planner):
         nlp = self._nlp_for(self._last.hyps)
         g = nlp.constraints(self._last.x, self._last.p)
         return float(max(np.max(nlp.lbg - g, initial=0.0), np.max(g - nlp.ubg, initial=0.0)))
-
-    def with_config(self, **changes: Any) -> "ContingencyPlanner":
-        """A new planner with the same policy and predictor and ``config`` fields replaced."""
-        return ContingencyPlanner(self.policy, self.predictor, replace(self.config, **changes), label=self._label)
