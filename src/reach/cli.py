@@ -153,14 +153,13 @@ def cmd_ttl(args) -> int:
     t0 = time.perf_counter()
     model = _model(args)
     states = _states(args, model)
-    sols = [model.solve(k, args.strategy, args.threshold, args.confidence, cache=not args.no_cache)
-            for k in range(len(model.goal_names))]
+    sols = _grid_solutions(model, args)
     keys = [f"g{k + 1}" for k in range(len(sols))]
     results = []
     for x in states:
         for p in args.prior:
             z = model.joint_state(x, p)[None]
-            ttl = {k: float(s.ttl(z)[0]) for k, s in zip(keys, sols)}
+            ttl = {k: math.inf if s is None else float(s.ttl(z)[0]) for k, s in zip(keys, sols)}
             row = {"state": x, "prior": p, "ttl_s": {k: _finite_or_none(v) for k, v in ttl.items()},
                    "branch_time_s": _finite_or_none(max(ttl.values()))}
             if args.exact:
@@ -173,7 +172,7 @@ def cmd_ttl(args) -> int:
            "threshold": args.threshold, "confidence": args.confidence, "goal_names": dict(zip(keys, model.goal_names)),
            "admissible": model.config.controls_at,
            "human_start": list(model.config.start), "results": results,
-           "out_of_grid": {k: s.stats.physical_out_of_grid for k, s in zip(keys, sols)},
+           "out_of_grid": {k: None if s is None else s.stats.physical_out_of_grid for k, s in zip(keys, sols)},
            "wall_s": round(time.perf_counter() - t0, 3)}
     if args.json:
         _print_json(out)
@@ -182,7 +181,7 @@ def cmd_ttl(args) -> int:
           f"confidence {args.confidence}; dt {model.dt:.4f} s x {model.config.steps} steps)")
     print(f"goals: {_goal_labels(keys, model.goal_names)}; human start "
           f"{tuple(round(v, 3) for v in model.config.start)}")
-    fmt = lambda v: "not within horizon" if v is None else f"{v:.4f} s"
+    fmt = lambda v: ("-" if args.no_grid else "not within horizon") if v is None else f"{v:.4f} s"
     header = f"{'state':>22} | {'prior b(g1)':>11} | " + " | ".join(f"{'TTL_' + k:>18}" for k in keys)
     if args.exact:
         header += " | " + " | ".join(f"{'exact TTL_' + k:>18}" for k in keys)
@@ -211,7 +210,17 @@ def _goal_labels(keys: Sequence[str], names: Sequence[str]) -> str:
 
 
 
+def _grid_solutions(model, args) -> list:
+    """The grid solution per goal (the ``ttl_s`` maps), or ``None`` per goal with ``--no-grid``."""
+    if args.no_grid:
+        return [None] * len(model.goal_names)
+    return [model.solve(k, args.strategy, args.threshold, args.confidence, cache=not args.no_cache)
+            for k in range(len(model.goal_names))]
+
+
 def _check_exact_args(args) -> None:
+    if args.no_grid and not args.exact:
+        raise ValueError("--no-grid needs --exact: without the grid maps only the certified answer is computed")
     if isinstance(args.max_nodes, bool) or args.max_nodes < 1:
         raise ValueError(f"--max-nodes must be a positive integer, got {args.max_nodes}")
     tb = args.time_budget
@@ -326,11 +335,13 @@ def _cmd_ttl_beliefs(args) -> int:
     beliefs = [parse_belief(t, n) for t in texts]  # bad input fails before any solve
     model = _model(args)
     states = _states(args, model)
-    sols = [model.solve(k, args.strategy, args.threshold, args.confidence, cache=not args.no_cache)
-            for k in range(n)]
+    sols = _grid_solutions(model, args)
     rows = []
     for x in states:
-        for r, b in zip(ttl_rows(model, sols, beliefs, x_h=x), beliefs):
+        grid_rows = ([{"belief": [round(float(v), 6) for v in b], "ttl_s": {g: None for g in model.goal_names},
+                       "branch_time_s": None} for b in beliefs] if args.no_grid
+                     else ttl_rows(model, sols, beliefs, x_h=x))
+        for r, b in zip(grid_rows, beliefs):
             r = {"state": x, **r}
             if args.exact:  # certified bounds per goal (reach.ttl_bounds); the branch time is the max upper
                 r.update(_exact_row(model, args, model.joint_state(x, np.asarray(b, dtype=float))[None]))
@@ -344,7 +355,7 @@ def _cmd_ttl_beliefs(args) -> int:
         return 0
     print(f"intersection TTL ({args.preset}; {args.strategy} strategy, delta {args.threshold}, "
           f"confidence {args.confidence}; dt {model.dt:.4f} s x {model.config.steps} steps)")
-    fmt = lambda v: "never" if v is None else f"{v:.2f} s"
+    fmt = lambda v: ("-" if args.no_grid else "never") if v is None else f"{v:.2f} s"
     print("state | belief (" + ", ".join(model.goal_names) + ") | " + " | ".join(f"TTL_{g}" for g in model.goal_names)
           + (" | " + " | ".join(f"exact TTL_{g}" for g in model.goal_names) if args.exact else "") + " | branch time")
     for r in rows:
@@ -432,6 +443,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-nodes", type=int, default=100_000,
                    help="largest exact frontier (states) before the sound bound takes over (default 100,000: "
                         "the highway-3way lane start answers in seconds)")
+    p.add_argument("--no-grid", action="store_true",
+                   help="with --exact: skip the grid TTL maps (ttl_s null), answer from the certified bounds only "
+                        "(no grid solve: seconds from a cold cache)")
     p.add_argument("--time-budget", type=float, default=None,
                    help="seconds of exact search per goal before the sound bound takes over (default: none)")
     p.set_defaults(func=cmd_ttl)

@@ -72,6 +72,21 @@ def test_cli_state_exact_equals_brute_force_with_exact_state_set(capsys, highway
     assert r["ttl_exact_s"]["left"] == pytest.approx(1.5)
 
 
+def test_no_grid_answers_from_the_certified_bounds_alone(capsys, highway):
+    args = ["ttl", "intersection", "--preset", "highway", "--state=-2.108,-22.334,1.5355", "--prior", "0.379", "--exact",
+            "--json"]
+    assert main(args) == 0
+    full = json.loads(capsys.readouterr().out)["results"][0]
+    assert main(args + ["--no-grid"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    (r,) = out["results"]
+    assert r["ttl_s"] == {"g1": None, "g2": None} and set(out["out_of_grid"].values()) == {None}
+    for key in ("ttl_exact_s", "ttl_upper_s", "ttl_lower_s", "exact", "branch_time_s"):
+        assert r[key] == full[key]
+    assert main(["ttl", "intersection", "--preset", "highway", "--no-grid"]) == 2
+    assert "--no-grid needs --exact" in capsys.readouterr().err
+
+
 def test_admissible_switch_reproduces_the_node_set(capsys, highway):
     args = ["ttl", "intersection", "--preset", "highway", "--state=-2.108,-22.334,1.5355", "--prior", "0.379",
             "--exact", "--json", "--admissible"]
