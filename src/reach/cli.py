@@ -9,7 +9,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -56,20 +56,23 @@ def _scenario_parser(sub, command: str, help_text: str) -> argparse.ArgumentPars
                         formatter_class=HelpFormatter)
     _add_common(q)
     return q
-def _strict(obj):
-    """``obj`` with every non-finite float (NaN, inf) replaced by None: strict JSON (RFC 8259)."""
+
+
+def finite_or_none(obj):
+    """``obj`` (nested dicts/lists of JSON data) with every NaN and infinity replaced by None: strict
+    JSON (RFC 8259)."""
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _strict(v) for k, v in obj.items()}
+    if isinstance(obj, Mapping):
+        return {k: finite_or_none(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_strict(v) for v in obj]
+        return [finite_or_none(v) for v in obj]
     return obj
 
 
 def _print_json(obj) -> None:
     """Print one strict JSON object (NaN and infinities as null)."""
-    print(json.dumps(_strict(obj), allow_nan=False))
+    print(json.dumps(finite_or_none(obj), allow_nan=False))
 
 
 def _fmt(v, spec: str = ".3f") -> str:

@@ -6,17 +6,19 @@ sweep runs, instead of an ``OSError`` traceback after it.
 """
 from __future__ import annotations
 
+import argparse
 import json
-import math
 import os
+import sys
 import tempfile
 from pathlib import Path
-import sys
-from typing import Any, Mapping
-import argparse
+from typing import Any
+
+from reach.cli import finite_or_none
+
 from contingency.interrupts import INTERRUPT_EXIT
 
-__all__ = ["check_output_dir", "check_output_file", "save_figure", "cli_error", "strict_json", "finite_or_none", "path_arg", "check_creatable"]
+__all__ = ["check_output_dir", "check_output_file", "save_figure", "cli_error", "strict_json", "path_arg", "check_creatable"]
 
 
 def _probe(folder: Path, flag: str, path: Path) -> None:
@@ -35,17 +37,6 @@ def path_arg(text: str) -> Path:
     if not str(text).strip():
         raise argparse.ArgumentTypeError("must name a path, got an empty string")
     return Path(text)
-
-
-def finite_or_none(obj: Any) -> Any:
-    """``obj`` (nested dicts/lists of JSON data) with every NaN and infinity replaced by None."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, Mapping):
-        return {k: finite_or_none(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [finite_or_none(v) for v in obj]
-    return obj
 
 
 def strict_json(obj: Any, **kw: Any) -> str:
