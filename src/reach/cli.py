@@ -407,24 +407,37 @@ def cmd_cache(args) -> int:
     verb = "would remove" if args.dry_run else "removed"
     print(f"{verb} {n} files, {human_bytes(size)}")
     return 0
+
+
+def probe_writable(folder: Path, flag: str, path: Path) -> None:
+    """Create and remove one temporary file in ``folder`` (os.access is not enough: root passes it);
+    ValueError naming ``flag`` and ``path``."""
+    try:
+        fd, name = tempfile.mkstemp(dir=folder, prefix=".write-probe-")
+        os.close(fd)
+        os.unlink(name)
+    except OSError as e:
+        raise ValueError(f"{flag} {path}: cannot write into {folder} ({e.strerror or e})") from None
+
+
+def check_output_dir(path, flag: str = "--out") -> Path:
+    """Make sure ``path`` is (or can be made) a writable folder; creates it. ValueError naming ``flag``."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{flag} {path}: exists and is not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"{flag} {path}: cannot create this folder ({e.strerror or e})") from None
+    probe_writable(path, flag, path)
+    return path
+
+
 def _check_out(text: str) -> Path:
     """``--out``: a folder that exists or can be made, and that can be written (before any solve)."""
     if not str(text).strip():
         raise ValueError("--out must name a folder, got an empty string")
-    out = Path(text)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out}: exists and is not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ValueError(f"--out {out}: cannot create this folder ({e.strerror or e})") from None
-    try:
-        fd, name = tempfile.mkstemp(dir=out, prefix=".write-probe-")
-        os.close(fd)
-        os.unlink(name)
-    except OSError as e:
-        raise ValueError(f"--out {out}: cannot write into this folder ({e.strerror or e})") from None
-    return out
+    return check_output_dir(text, "--out")
 
 
 def build_parser() -> argparse.ArgumentParser:

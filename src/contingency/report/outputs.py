@@ -10,25 +10,14 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
-from reach.cli import finite_or_none
+from reach.cli import check_output_dir, finite_or_none, probe_writable
 
 from contingency.interrupts import INTERRUPT_EXIT
 
 __all__ = ["check_output_dir", "check_output_file", "save_figure", "cli_error", "strict_json", "path_arg", "check_creatable"]
-
-
-def _probe(folder: Path, flag: str, path: Path) -> None:
-    """Create and remove one temporary file in ``folder`` (os.access is not enough: root passes it)."""
-    try:
-        fd, name = tempfile.mkstemp(dir=folder, prefix=".write-probe-")
-        os.close(fd)
-        os.unlink(name)
-    except OSError as e:
-        raise ValueError(f"{flag} {path}: cannot write into {folder} ({e.strerror or e})") from None
 
 
 def path_arg(text: str) -> Path:
@@ -45,19 +34,6 @@ def strict_json(obj: Any, **kw: Any) -> str:
     return json.dumps(finite_or_none(obj), allow_nan=False, **kw)
 
 
-def check_output_dir(path: str | os.PathLike, flag: str = "--out") -> Path:
-    """Make sure ``path`` is (or can be made) a writable folder; creates it. ValueError naming ``flag``."""
-    path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise ValueError(f"{flag} {path}: exists and is not a folder")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ValueError(f"{flag} {path}: cannot create this folder ({e.strerror or e})") from None
-    _probe(path, flag, path)
-    return path
-
-
 def check_creatable(path: str | os.PathLike, flag: str) -> Path:
     """Make sure the file ``path`` exists or can be created (its nearest existing folder is writable;
     missing folders would be made); creates nothing. ValueError naming ``flag``."""
@@ -71,7 +47,7 @@ def check_creatable(path: str | os.PathLike, flag: str) -> Path:
         folder = folder.parent
     if not folder.is_dir():
         raise ValueError(f"{flag} {path}: {folder} is not a folder")
-    _probe(folder, flag, path)
+    probe_writable(folder, flag, path)
     return path
 
 
@@ -84,7 +60,7 @@ def check_output_file(path: str | os.PathLike, flag: str) -> Path:
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():
         raise ValueError(f"{flag} {path}: the folder {parent} does not exist")
-    _probe(parent, flag, path)
+    probe_writable(parent, flag, path)
     return path
 
 
