@@ -79,7 +79,7 @@ class ContingencyConfig:
     #                         first plan within rti_tol (one step, mostly)
     rti_cold_iterations: int = 15  # at most this many of a cold plan (from the tracking guess): until converged
     rti_tol: float = 1e-3  # a plan violating any constraint by more than this (m, m^2, m/s, rad) -> Ipopt
-    rti_qp: str = "hpipm"  # QP solver behind CasADi's conic: "hpipm" (Riccati IPM on the chain) | "osqp"
+    rti_qp: str = "riccati"  # QP solver: "riccati" (ocp_qp: numba Riccati IPM) | "hpipm", "osqp" (CasADi conic)
 
     def __post_init__(self) -> None:
         def need(cond: bool, msg: str) -> None:
@@ -113,7 +113,8 @@ class ContingencyConfig:
              f"rti_cold_iterations must be an integer in [1, 200], got {self.rti_cold_iterations!r}")
         need(np.isfinite(self.rti_tol) and 1e-9 <= self.rti_tol <= 1e-1,
              f"rti_tol must be in [1e-9, 0.1], got {self.rti_tol!r}")
-        need(self.rti_qp in ("hpipm", "osqp"), f"rti_qp must be 'hpipm' or 'osqp', got {self.rti_qp!r}")
+        need(self.rti_qp in ("hpipm", "osqp", "riccati"),
+             f"rti_qp must be 'riccati', 'hpipm' or 'osqp', got {self.rti_qp!r}")
         DiscFootprint(VEHICLE_LENGTH, VEHICLE_WIDTH, self.discs)  # validates discs
         self.geometry.corridor_half_width(VEHICLE_WIDTH, self.corridor_margin)  # validates the margin
 

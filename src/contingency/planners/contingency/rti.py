@@ -31,6 +31,7 @@ from contingency.road.footprints import VEHICLE_LENGTH, VEHICLE_WIDTH, CapsuleFo
 from contingency.road.bicycle import bicycle_step
 from contingency.planners.contingency.config import ContingencyConfig
 from contingency.planners.contingency.nlp import CASADI_OPS, _TreeNLP
+from contingency.planners.contingency.ocp_qp import StageQP
 
 _BACKOFF = 0.005  # [m^2] the QP's clearance and road rows are tightened by this: absorbs the linearisation
 #                   error of one step, so that the plan meets the true rows after one step (mostly; 0.02
@@ -245,6 +246,8 @@ class _ChainQP:
         """The QP solver. HPIPM box-bounds every variable: infinite bounds become +-1e4 (CasADi's default
         1e8 made its IPM stall at the iteration limit on half of the QPs); "osqp" is the general sparse
         alternative (~40x slower on these QPs)."""
+        if name == "riccati":
+            return StageQP(self.h_sp, self.a_sp, self.N, self.nz, self.nc, self._row_stages(), self.lbw, self.ubw)
         opts: dict[str, Any] = {"error_on_fail": False, "print_time": False}
         if name == "hpipm":
             opts.update(N=self.N, nx=[self.nz] * (self.N + 1), nu=[self.nc] * self.N + [0], ng=self._stage_rows,
@@ -254,6 +257,16 @@ class _ChainQP:
                               "polish": True})
         self._qp_fun = ca.conic("rti_qp", name, {"h": self.h_sp, "a": self.a_sp}, opts)
         return _BufferCall(self._qp_fun, fresh=True)
+
+    def _row_stages(self) -> np.ndarray:
+        """Per row of the constraint vector: (stage k, 0 = dynamics gap of stage k | 1 = a row of stage k)."""
+        out = []
+        for k in range(self.N + 1):
+            if k < self.N:
+                out += [(k, 0)] * self.nz
+            if k >= 1:
+                out += [(k, 1)] * self._stage_rows[k]
+        return np.array(out, dtype=np.int64)
 
     def _rollout_fun(self, par: dict, p: ca.SX) -> ca.Function:
         """w -> w with every state rolled out from the measured x0 with w's controls."""
