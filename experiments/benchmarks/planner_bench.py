@@ -160,7 +160,7 @@ def _advance(x, h, b, out, cfg, pred, sim_human, goal: str, sigma: float):
 
 def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: float = 0.05,
         verbose: int = 0, hypotheses: tuple = HYPOTHESES, scenarios: tuple = SCENARIOS,
-        ref_config: dict | None = None, rti: bool = True, **config) -> dict:
+        ref_config: dict | None = None, rti: bool = True, record: list | None = None, **config) -> dict:
     cfg = ContingencyConfig(horizon_steps=horizon, hypotheses=tuple(hypotheses), **config)
     pol = make_policy(policy, oracle=_ConstOracle(1.0))
     routes = IntersectionGeometry().human_routes_3way() if "right" in hypotheses else None
@@ -177,7 +177,7 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
     rec = {k: [] for k in ("ms", "it", "ok", "ms_c", "it_c", "ok_c", "fb", "cpu", "branches", "ms_r", "cpu_r",
                            "ok_r", "ms_rti", "cpu_rti", "br_rti", "ok_rti", "gap", "gap_abs")}
     min_gap = math.inf
-    for ry, rv, hy, goal in scenarios:
+    for si, (ry, rv, hy, goal) in enumerate(scenarios):
         warm.reset()
         cold.reset()
         if ref is not None:
@@ -191,6 +191,11 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
         for k in range(steps):
             inp = PlannerInput(k * cfg.dt, x, np.array(hist[-10:]), b)
             out = _plan_step((warm, cold, ref, rti_pl), inp, rec, verbose, (goal, k, x, h, b))
+            last = warm._last  # the full-tree problems the warm planner solved, for a same-run peer (--peer)
+            if record is not None and out.diagnostics.success and last.time_s == inp.time_s \
+                    and last.hyps == cfg.hypotheses:
+                record.append({"p": np.array(last.p, dtype=float), "x": np.array(last.x, dtype=float).ravel(),
+                               "scenario": si, "step": k, "ms": out.diagnostics.wall_ms})
             x, h, b = _advance(x, h, b, out, cfg, pred, sim_human, goal, sigma)
             hist.append(h)
             min_gap = min(min_gap, float(np.hypot(*(x[:2] - h[:2]))))
@@ -247,8 +252,6 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.peer == "do-mpc" and importlib.util.find_spec("do_mpc") is None:
         ap.error("--peer do-mpc needs the do-mpc package (pip install do-mpc); it is not a dependency of this project")
-    if a.peer == "do-mpc":
-        ap.error("--peer do-mpc: the multi-stage MPC comparison is not implemented in this benchmark yet")
     config = json.loads(a.config)
     ref_config = json.loads(a.ref_config) if a.ref_config is not None else None
     for c in (config, ref_config or {}):
@@ -259,7 +262,16 @@ def main(argv: list[str] | None = None) -> int:
     if a.steps * len(SCENARIOS) < 50:
         ap.error("need at least 50 solves in total: --steps >= 17")
     load0 = os.getloadavg()
-    out = run(a.steps, a.policy, a.horizon, verbose=a.verbose, rti=not a.no_rti, **config)
+    problems: list | None = [] if a.peer else None
+    out = run(a.steps, a.policy, a.horizon, verbose=a.verbose, rti=not a.no_rti, record=problems, **config)
+    if a.peer == "do-mpc":  # do-mpc's multi-stage MPC on the recorded full-tree problems (peer_dompc.py)
+        spec = importlib.util.spec_from_file_location("peer_dompc", os.path.join(os.path.dirname(__file__),
+                                                                                 "peer_dompc.py"))
+        peer = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(peer)
+        fields = {k: v for k, v in config.items() if k != "ref_config"}
+        out.update(peer.peer_keys(problems, ContingencyConfig(horizon_steps=a.horizon, hypotheses=HYPOTHESES,
+                                                              **fields)))
     if not a.no_three_way:  # the same closed loop with straight / left / right: one branch per goal
         three = run(a.steps, a.policy, a.horizon, verbose=a.verbose, hypotheses=HYPOTHESES_3WAY,
                     scenarios=SCENARIOS_3WAY, rti=not a.no_rti, **config)

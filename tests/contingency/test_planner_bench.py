@@ -38,3 +38,63 @@ def test_planner_bench_same_run_reference_reports_ratio():
                   ref_config={"tree_form": "offset"})
     assert d["tree_solves"] > 0 and d["success_rate_ref"] == 1.0 and d["success_rate"] == 1.0
     assert d["cpu_ratio_tree"] == pytest.approx(d["median_cpu_ms_tree"] / d["median_cpu_ms_tree_ref"], rel=0.01)
+
+
+def _load(name: str):
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(name, BENCH.parent / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_planner_bench_peer_needs_the_package(monkeypatch, capsys):
+    """--peer do-mpc without do-mpc: an argparse error naming the package (do-mpc is no dependency)."""
+    bench = _load("planner_bench")
+    monkeypatch.setitem(sys.modules, "do_mpc", None)  # find_spec answers None: as if not installed
+    with pytest.raises(SystemExit) as exc:
+        bench.main(["--peer", "do-mpc", "--steps", "17"])
+    assert exc.value.code == 2 and "needs the do-mpc package" in capsys.readouterr().err
+
+
+def test_planner_bench_peer_dompc_solves_the_same_problems():
+    """do-mpc's multi-stage MPC (both variants) on recorded full-tree problems: its solutions are feasible for
+    OUR tree NLP (every row within 1e-3), each branch clears its hypothesis' prediction (the shared segment
+    both), bounds hold, and its cost is ours within 1e-3 (relative)."""
+    pytest.importorskip("do_mpc")  # a third-party peer, not a dependency
+    import numpy as np
+    from contingency.planners.contingency import ContingencyConfig, _nlp_for
+    from contingency.road.bicycle import rollout
+    from contingency.road.footprints import collision_clearance
+    bench, peer = _load("planner_bench"), _load("peer_dompc")
+    problems = []
+    bench.run(3, "heuristic", 30, scenarios=bench.SCENARIOS[:1], rti=False, record=problems)
+    assert len(problems) == 3 and [p["step"] for p in problems] == [0, 1, 2]
+    cfg = ContingencyConfig()
+    nlp, N = _nlp_for(cfg), cfg.horizon_steps
+    res = peer.solve_all(problems, cfg)
+    mpc = peer.build_mpc(cfg, 2)  # the layout of every MPC with k_b = 2 (the heuristic policy's)
+    for name, rs in res.items():
+        for r, prob in zip(rs, problems):
+            q = peer.unpack_params(prob["p"], N, 2)
+            assert r["ok"] and r["viol"] <= 1e-3, (name, prob["step"], r["viol"])
+            Xs, U0, Ds, _ = nlp.unpack(peer.to_tree_x(mpc, cfg, r["x"], q["kb"]))
+            Us = nlp.controls(U0, Ds, (np.arange(1, N + 1) <= q["kb"]).astype(float))
+            t = cfg.dt * np.arange(1, N + 1)
+            for h in range(2):
+                X = np.hstack([q["x0"][:, None], Xs[h]]).T  # (N+1, 4)
+                clear = collision_clearance(X[1:], q["preds"][h][1:], cfg.collision, cfg.discs, cfg.margin)
+                assert np.all(clear - cfg.margin_rate * t >= -1e-3), (name, h)
+                assert np.allclose(rollout(q["x0"], Us[h].T, cfg.dt, cfg.substeps), X, atol=1e-3)
+                assert np.all(X[1:, 3] >= -1e-3) and np.all(X[1:, 3] <= cfg.v_max + 1e-3)
+                assert np.all(Us[h][0] >= cfg.a_min - 1e-3) and np.all(Us[h][0] <= cfg.a_max + 1e-3)
+                assert np.all(np.abs(Us[h][1]) <= cfg.steer_max + 1e-3)
+            assert np.allclose(Us[0][:, :q["kb"]], Us[1][:, :q["kb"]], atol=1e-6)  # the shared controls
+    keys = peer.peer_keys(problems[:2], cfg)
+    for k in ("peer_median_ms", "peer_p95_ms", "peer_success_rate", "peer_tuned_median_ms", "peer_tuned_p95_ms",
+              "peer_tuned_success_rate", "speedup_vs_peer", "speedup_vs_peer_tuned", "peer_cost_gap_median",
+              "peer_solves"):
+        assert keys[k] is not None, k
+    assert keys["peer"].startswith("do-mpc ") and keys["peer_solves"] == 2
+    assert keys["peer_success_rate"] == 1.0 and keys["peer_tuned_success_rate"] == 1.0
+    assert abs(keys["peer_cost_gap_median"]) <= 1e-3 and abs(keys["peer_tuned_cost_gap_median"]) <= 1e-3
