@@ -225,10 +225,10 @@ def _solve_shipped(mpc: Any, cfg: ContingencyConfig, prob: dict, first: bool) ->
     if first:
         mpc.x0, mpc.u0 = q["x0"], np.zeros(2)
         mpc.set_initial_guess()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     mpc.solve()
-    ms = (time.perf_counter() - t0) * 1e3
-    return {"ms": ms, "ok": bool(mpc.solver_stats.get("success", False)),
+    ms, cpu = (time.perf_counter() - t0) * 1e3, (time.process_time() - c0) * 1e3
+    return {"ms": ms, "cpu": cpu, "ok": bool(mpc.solver_stats.get("success", False)),
             "iter": int(mpc.solver_stats.get("iter_count", 0)), "x": np.array(mpc.opt_x_num.master).ravel()}
 
 
@@ -253,11 +253,11 @@ def _solve_tuned(mpc: Any, solvers: tuple, cfg: ContingencyConfig, prob: dict, l
     else:
         ix, ig = _shift_index(mpc.peer_layout, prob["step"] - last["step"])
         solver, start = solvers[1], {"x0": last["x"][ix], "lam_x0": last["lam_x"][ix], "lam_g0": last["lam_g"][ig]}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     r = solver(p=p, **bounds, **start)
-    ms = (time.perf_counter() - t0) * 1e3
+    ms, cpu = (time.perf_counter() - t0) * 1e3, (time.process_time() - c0) * 1e3
     st = solver.stats()
-    return {"ms": ms, "ok": bool(st.get("success", False)), "iter": int(st.get("iter_count", 0)),
+    return {"ms": ms, "cpu": cpu, "ok": bool(st.get("success", False)), "iter": int(st.get("iter_count", 0)),
             "x": np.array(r["x"]).ravel(), "lam_x": np.array(r["lam_x"]).ravel(),
             "lam_g": np.array(r["lam_g"]).ravel(), "step": prob["step"]}
 
@@ -294,10 +294,11 @@ def peer_keys(problems: Sequence[dict], cfg: ContingencyConfig) -> dict:
     problems, and the cost gap (our tree objective at the peer's solution vs at ours, slack 0)."""
     do_mpc = _do_mpc()
     res = solve_all(problems, cfg)
-    ours = np.array([p["ms"] for p in problems])
+    ours, ours_cpu = np.array([p["ms"] for p in problems]), np.array([p.get("cpu", math.nan) for p in problems])
     f_ours = np.array([float(_nlp_for(cfg).f_fun(_no_slack(cfg, p["x"]), p["p"])) for p in problems])
     out: dict[str, Any] = {"peer": f"do-mpc {do_mpc.__version__}", "peer_solves": len(problems),
-                           "peer_ours_median_ms": round(float(np.median(ours)), 3) if len(ours) else None}
+                           "peer_ours_median_ms": round(float(np.median(ours)), 3) if len(ours) else None,
+                           "peer_ours_median_cpu_ms": round(float(np.median(ours_cpu)), 3) if len(ours) else None}
     for name, rs in res.items():
         ms = np.array([r["ms"] for r in rs])
         ok = np.array([r["ok"] and r["viol"] <= PEER_TOL for r in rs], dtype=bool)
@@ -306,8 +307,11 @@ def peer_keys(problems: Sequence[dict], cfg: ContingencyConfig) -> dict:
         out |= {f"{name}_median_ms": round(med, 3), f"{name}_p95_ms": round(float(np.percentile(ms, 95)), 3)
                 if len(ms) else None, f"{name}_success_rate": round(float(np.mean(ok)), 4) if len(ok) else None,
                 f"{name}_median_iterations": float(np.median([r["iter"] for r in rs])) if rs else None,
-                f"{name}_cost_gap_median": round(float(np.median(gap[ok])), 6) if ok.any() else None,
+                f"{name}_cost_gap_median": float(f"{np.median(gap[ok]):.3g}") if ok.any() else None,
                 f"{name}_max_violation": float(np.max([r["viol"] for r in rs])) if rs else None}
         suffix = "" if name == "peer" else "_tuned"
         out[f"speedup_vs_peer{suffix}"] = round(med / float(np.median(ours)), 2) if len(ours) else None
+        cpu = float(np.median([r["cpu"] for r in rs])) if rs else math.nan
+        out[f"{name}_median_cpu_ms"] = round(cpu, 3) if rs else None
+        out[f"cpu_speedup_vs_peer{suffix}"] = round(cpu / float(np.median(ours_cpu)), 2) if len(ours) else None
     return out

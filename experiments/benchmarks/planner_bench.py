@@ -195,7 +195,7 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
             if record is not None and out.diagnostics.success and last.time_s == inp.time_s \
                     and last.hyps == cfg.hypotheses:
                 record.append({"p": np.array(last.p, dtype=float), "x": np.array(last.x, dtype=float).ravel(),
-                               "scenario": si, "step": k, "ms": out.diagnostics.wall_ms})
+                               "scenario": si, "step": k, "ms": out.diagnostics.wall_ms, "cpu": rec["cpu"][-1]})
             x, h, b = _advance(x, h, b, out, cfg, pred, sim_human, goal, sigma)
             hist.append(h)
             min_gap = min(min_gap, float(np.hypot(*(x[:2] - h[:2]))))
