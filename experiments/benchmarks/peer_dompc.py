@@ -20,11 +20,13 @@ The do-mpc problem is the tree NLP of ``contingency.planners.contingency.nlp`` w
   capsule with the lead-time margin (soft, do-mpc's linear slack penalty = our slack penalty), the road
   limit (hard); speed and control bounds as do-mpc bounds.
 
-Two variants: ``peer`` = do-mpc as shipped (its default Ipopt options, output suppressed; its own warm
+Variants: ``peer`` = do-mpc as shipped (its default Ipopt options, output suppressed; its own warm
 start, the previous solution and multipliers unshifted; per scenario first from ``set_initial_guess``);
 ``peer_tuned`` = the same NLP with our Ipopt options (``_TreeNLP._ipopt_options``: cold for a scenario's
 first problem, warm after) and our warm start (previous primal and multipliers shifted by the elapsed
-steps). A solve succeeds if Ipopt reports success and the solution, mapped onto our tree NLP's decision
+steps); ``peer_tuned_fixed`` = ``peer_tuned`` with do-mpc's unused variables (scenario 1's copies of
+stage 0's state and control, which enter no row and no cost term) fixed by their bounds, which about
+halves the warm iterations. A solve succeeds if Ipopt reports success and the solution, mapped onto our tree NLP's decision
 vector (slack 0), meets every row of our NLP within 1e-6 (the planner's own acceptance).
 """
 from __future__ import annotations
@@ -218,6 +220,20 @@ def _shift_index(L: dict, j: int) -> tuple[np.ndarray, np.ndarray]:
     return ix, ig
 
 
+def _extend_tail(L: dict, cfg: ContingencyConfig, x: np.ndarray, j: int) -> np.ndarray:
+    """A guess shifted j stages: its last j stages rolled out by the bicycle (no acceleration, steering held),
+    as our planner extends its own shifted guess."""
+    N = L["N"]
+    for s in range(2):
+        for k in range(max(N - j, 0), N):
+            u = np.array([0.0, x[L["U"][s, k, 1]]])
+            x[L["U"][s, k]] = u
+            nxt = np.array(bicycle_step(x[L["X"][s, k]], u, cfg.dt, cfg.substeps))
+            nxt[3] = np.clip(nxt[3], 0.0, cfg.v_max)
+            x[L["X"][s, k + 1]] = nxt
+    return x
+
+
 def _solve_shipped(mpc: Any, cfg: ContingencyConfig, prob: dict, first: bool) -> dict:
     """do-mpc as shipped: ``solve()`` from its own last solution (``set_initial_guess`` at a scenario start)."""
     q = unpack_params(prob["p"], cfg.horizon_steps, 2)
@@ -240,19 +256,28 @@ def _tuned_solvers(mpc: Any, cfg: ContingencyConfig) -> tuple[Any, Any]:
             ca.nlpsol("peer_warm", "ipopt", mpc.nlp, dict(common, ipopt=warm)))
 
 
-def _solve_tuned(mpc: Any, solvers: tuple, cfg: ContingencyConfig, prob: dict, last: dict | None) -> dict:
-    """do-mpc's NLP with our Ipopt options and warm start (last solution shifted; cold at a scenario start)."""
+def _solve_tuned(mpc: Any, solvers: tuple, cfg: ContingencyConfig, prob: dict, last: dict | None,
+                 fixed: bool = False) -> dict:
+    """do-mpc's NLP with our Ipopt options and warm start (last solution shifted; cold at a scenario start).
+    ``fixed``: do-mpc's unused variables (scenario 1's copies of stage 0's state and control, in no row and
+    no cost term: Ipopt regularises its KKT matrix for them) fixed at 0 by their bounds."""
     q = unpack_params(prob["p"], cfg.horizon_steps, 2)
     p = fill_params(mpc, cfg, prob)
+    L = mpc.peer_layout
     bounds = {"lbx": np.array(mpc._lb_opt_x.cat).ravel(), "ubx": np.array(mpc._ub_opt_x.cat).ravel(),
               "lbg": np.array(mpc.nlp_cons_lb).ravel(), "ubg": np.array(mpc.nlp_cons_ub).ravel()}
+    unused = np.r_[L["X"][1, 0], L["U"][1, 0]] if fixed else np.zeros(0, dtype=int)
+    bounds["lbx"][unused] = bounds["ubx"][unused] = 0.0
     if last is None:
         mpc.x0, mpc.u0 = q["x0"], np.zeros(2)
         mpc.set_initial_guess()
         solver, start = solvers[0], {"x0": np.array(mpc.opt_x_num.master).ravel()}
     else:
-        ix, ig = _shift_index(mpc.peer_layout, prob["step"] - last["step"])
-        solver, start = solvers[1], {"x0": last["x"][ix], "lam_x0": last["lam_x"][ix], "lam_g0": last["lam_g"][ig]}
+        j = prob["step"] - last["step"]
+        ix, ig = _shift_index(L, j)
+        solver, start = solvers[1], {"x0": _extend_tail(L, cfg, last["x"][ix], j), "lam_x0": last["lam_x"][ix],
+                                     "lam_g0": last["lam_g"][ig]}
+    start["x0"][unused] = 0.0
     t0, c0 = time.perf_counter(), time.process_time()
     r = solver(p=p, **bounds, **start)
     ms, cpu = (time.perf_counter() - t0) * 1e3, (time.process_time() - c0) * 1e3
@@ -263,13 +288,14 @@ def _solve_tuned(mpc: Any, solvers: tuple, cfg: ContingencyConfig, prob: dict, l
 
 
 def solve_all(problems: Sequence[dict], cfg: ContingencyConfig) -> dict[str, list[dict]]:
-    """Both variants on every recorded problem, in order (warm starts within a scenario's run of problems).
+    """Every variant on every recorded problem, in order (warm starts within a scenario's run of problems):
+    "peer" (as shipped), "peer_tuned" (our options and warm start), "peer_tuned_fixed" (also unused fixed).
 
     A problem: {"p": our parameter vector, "x": our solution, "scenario": index, "step": replan step, "ms"}."""
     shipped: dict[int, Any] = {}
     tuned: dict[int, tuple] = {}
-    out: dict[str, list[dict]] = {"peer": [], "peer_tuned": []}
-    prev: dict[str, Any] = {"key": None, "step": 0, "last": None}
+    out: dict[str, list[dict]] = {"peer": [], "peer_tuned": [], "peer_tuned_fixed": []}
+    prev: dict[str, Any] = {"key": None, "step": 0, "peer_tuned": None, "peer_tuned_fixed": None}
     for prob in problems:
         kb = unpack_params(prob["p"], cfg.horizon_steps, 2)["kb"]
         if kb not in shipped:
@@ -282,10 +308,12 @@ def solve_all(problems: Sequence[dict], cfg: ContingencyConfig) -> dict[str, lis
         r["viol"], r["f"] = check(shipped[kb], cfg, prob, r["x"])
         out["peer"].append(r)
         m, solvers = tuned[kb]
-        rt = _solve_tuned(m, solvers, cfg, prob, None if first else prev["last"])
-        rt["viol"], rt["f"] = check(m, cfg, prob, rt["x"])
-        out["peer_tuned"].append(rt)
-        prev.update(key=key, step=prob["step"], last=rt if rt["ok"] else None)  # a failure: next one cold
+        for name in ("peer_tuned", "peer_tuned_fixed"):
+            rt = _solve_tuned(m, solvers, cfg, prob, None if first else prev[name], fixed=name.endswith("fixed"))
+            rt["viol"], rt["f"] = check(m, cfg, prob, rt["x"])
+            out[name].append(rt)
+            prev[name] = rt if rt["ok"] else None  # after a failure: the next one cold
+        prev.update(key=key, step=prob["step"])
     return out
 
 
@@ -309,7 +337,7 @@ def peer_keys(problems: Sequence[dict], cfg: ContingencyConfig) -> dict:
                 f"{name}_median_iterations": float(np.median([r["iter"] for r in rs])) if rs else None,
                 f"{name}_cost_gap_median": float(f"{np.median(gap[ok]):.3g}") if ok.any() else None,
                 f"{name}_max_violation": float(np.max([r["viol"] for r in rs])) if rs else None}
-        suffix = "" if name == "peer" else "_tuned"
+        suffix = name[len("peer"):]
         out[f"speedup_vs_peer{suffix}"] = round(med / float(np.median(ours)), 2) if len(ours) else None
         cpu = float(np.median([r["cpu"] for r in rs])) if rs else math.nan
         out[f"{name}_median_cpu_ms"] = round(cpu, 3) if rs else None

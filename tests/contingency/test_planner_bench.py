@@ -97,4 +97,5 @@ def test_planner_bench_peer_dompc_solves_the_same_problems():
         assert keys[k] is not None, k
     assert keys["peer"].startswith("do-mpc ") and keys["peer_solves"] == 2
     assert keys["peer_success_rate"] == 1.0 and keys["peer_tuned_success_rate"] == 1.0
+    assert keys["peer_tuned_fixed_success_rate"] == 1.0 and keys["speedup_vs_peer_tuned_fixed"] is not None
     assert abs(keys["peer_cost_gap_median"]) <= 1e-3 and abs(keys["peer_tuned_cost_gap_median"]) <= 1e-3
