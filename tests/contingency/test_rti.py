@@ -74,9 +74,10 @@ def _check_full_constraints(cfg: ContingencyConfig, inp: PlannerInput, out, tree
     shared = None
     for h, (X, U) in tree.items():
         assert np.max(np.abs(rollout(x0, U, cfg.dt, cfg.substeps) - X)) <= dyn_tol  # executes as planned
-        assert np.all(U[:, 0] >= cfg.a_min - 1e-9) and np.all(U[:, 0] <= cfg.a_max + 1e-9)
-        assert np.all(np.abs(U[:, 1]) <= cfg.steer_max + 1e-9)
-        assert np.all(X[1:, 3] >= -1e-9) and np.all(X[1:, 3] <= cfg.v_max + 1e-9)
+        btol = 1e-9 if dyn_tol <= 1e-9 else 1e-7  # Ipopt relaxes bounds by 1e-8 (bound_relax_factor)
+        assert np.all(U[:, 0] >= cfg.a_min - btol) and np.all(U[:, 0] <= cfg.a_max + btol)
+        assert np.all(np.abs(U[:, 1]) <= cfg.steer_max + btol)
+        assert np.all(X[1:, 3] >= -btol) and np.all(X[1:, 3] <= cfg.v_max + btol)
         _, e = route.frenet(X[1:, 0], X[1:, 1])
         assert np.all(np.abs(e) <= hw + 1e-3)
         clear = collision_clearance(X[1:], out.plan.predictions[h][1:], cfg.collision, cfg.discs, cfg.margin)
@@ -100,8 +101,9 @@ def test_rti_plans_meet_the_full_constraints(case, request):
         # RTI states are the rollout itself; Ipopt's meet the dynamics within its tolerance
         _check_full_constraints(cfg, inp, out, tree, 1e-9 if status == "rti" else 1e-6)
         rti_plans += status == "rti"
-    assert rti_plans >= len(rec) - 1  # at most the cold first plan may have needed Ipopt
-    assert pl.rti_solves == len(rec) and pl.rti_fallbacks == len(rec) - rti_plans
+    assert rec[0][4] == "Solve_Succeeded"  # the cold first plan is Ipopt's (rti_cold="ipopt")
+    assert rti_plans >= len(rec) - 2  # at most one warm replan needed the Ipopt fallback
+    assert pl.rti_solves == len(rec) - 1 and pl.rti_fallbacks == pl.rti_solves - rti_plans
     assert sum(len(r[2]) == len(cfg.hypotheses) for r in rec) >= 3  # full trees were planned
 
 
@@ -153,7 +155,67 @@ def test_rti_is_deterministic():
 
 
 @pytest.mark.parametrize("field,value", [("solver", "sqp"), ("rti_iterations", 0), ("rti_tol", 1.0),
-                                         ("rti_qp", "gurobi"), ("rti_cold_iterations", 2.5)])
+                                         ("rti_qp", "gurobi"), ("rti_cold_iterations", 2.5), ("rti_cold", "warm"),
+                                         ("rti_cold_shooting", "double"), ("rti_cold_converge", 0.0),
+                                         ("rti_merit", float("nan")), ("rti_damping", -1.0)])
 def test_rti_settings_are_validated(field, value):
     with pytest.raises(ValueError, match=field):
         ContingencyConfig(**{field: value})
+
+
+COLD_STARTS = [(ry, rv, hy) for ry in (20.0, 40.0) for rv in (3.0, 9.0) for hy in (-15.0, -35.0)]
+
+
+@pytest.mark.parametrize("shooting", ["multiple", "single"])
+def test_sqp_cold_plans_meet_the_full_constraints(shooting):
+    """rti_cold="sqp": the first plan of a closed loop comes from the damped SQP (no Ipopt), meets every
+    nonlinear constraint (numpy check), and the warm replans that follow bring its cost to Ipopt's."""
+    cfg = ContingencyConfig(solver="rti", rti_cold="sqp", rti_cold_shooting=shooting)
+    pred = RouteFollowingPredictor(6.0)
+    sqp_plans = 0
+    for ry, rv, hy in COLD_STARTS:
+        pl = ContingencyPlanner(predictor=pred, config=cfg)
+        run = _closed_loop(pl, 6, "left", cfg.hypotheses, pred, ry=ry, rv=rv, hy=hy)
+        inp, out = next(run)
+        assert out.diagnostics.success
+        sqp_plans += out.diagnostics.status == "rti"
+        _check_full_constraints(cfg, inp, out, dict(pl.last_tree), 1e-9 if out.diagnostics.status == "rti" else 1e-6)
+        for inp, out in run:
+            assert out.diagnostics.success
+            _check_full_constraints(cfg, inp, out, dict(pl.last_tree), 1e-9 if out.diagnostics.status == "rti" else 1e-6)
+        last = pl._last
+        nlp = pl._nlp_for(last.hyps)
+        res = nlp.cold(x0=last.x, p=last.p, lbg=nlp.lbg, ubg=nlp.ubg)
+        f_opt, f_rti = float(nlp.f_fun(res["x"], last.p)), float(nlp.f_fun(last.x, last.p))
+        assert (f_rti - f_opt) / max(abs(f_opt), 1.0) <= 0.05  # five replans later: within 5 % of Ipopt's
+    assert sqp_plans == len(COLD_STARTS)
+
+
+def test_sqp_cold_steps_only_lower_the_merit(monkeypatch):
+    """Every step the damped SQP takes lowers the L1 merit; refused steps raise the damping."""
+    from contingency.planners.contingency import rti as rti_mod
+    cfg = ContingencyConfig(solver="rti", rti_cold="sqp", rti_cold_converge=1e-3)
+    pl = ContingencyPlanner(predictor=RouteFollowingPredictor(6.0), config=cfg)
+    chain = pl._rti_for(pl._nlp).chain
+    taken, seen = [], []
+    real_step, real_merit = chain.step, chain.merit
+
+    def step(w, p, rollout=True, damping=0.0):
+        out = real_step(w, p, rollout, damping)
+        seen.append((real_merit(w, p, cfg.rti_merit), real_merit(out[0], p, cfg.rti_merit), damping))
+        return out
+    monkeypatch.setattr(chain, "step", step)
+    out = pl.plan(PlannerInput(0.0, np.array([2.0, 30.0, -math.pi / 2, 7.0]), np.array([[-2.0, -25.0, math.pi / 2]]),
+                               np.array([0.5, 0.5])))
+    assert out.diagnostics.success and out.diagnostics.status == "rti"
+    assert len(seen) >= 3
+    current = seen[0][0]
+    for (before, after, damping), nxt in zip(seen, seen[1:] + [None]):
+        assert before == pytest.approx(current, rel=1e-12)  # the step starts where the last taken one ended
+        if after < before:
+            current = after
+            if nxt is not None:
+                assert nxt[2] == pytest.approx(damping / 4)
+        elif nxt is not None:
+            assert nxt[2] == pytest.approx(damping * 4)
+    assert current < seen[0][0]

@@ -13,7 +13,8 @@ from contingency.road.footprints import VEHICLE_LENGTH, VEHICLE_WIDTH, DiscFootp
 
 __all__ = ["ContingencyConfig", "CostWeights"]
 
-_SOLVER_FIELDS = ("solver", "rti_iterations", "rti_cold_iterations", "rti_tol", "rti_qp")  # not the NLP's
+_SOLVER_FIELDS = ("solver", "rti_iterations", "rti_cold", "rti_cold_iterations", "rti_tol", "rti_qp", "rti_cold_shooting",
+                  "rti_cold_converge", "rti_merit", "rti_damping")  # not the NLP's
 
 
 @dataclass(frozen=True)
@@ -77,8 +78,20 @@ class ContingencyConfig:
     solver: str = "ipopt"  # "ipopt": the tree NLP to convergence | "rti": real-time iterations (see .rti)
     rti_iterations: int = 3  # at most this many Gauss-Newton SQP steps per warm replan ("rti"): stops at the
     #                         first plan within rti_tol (one step, mostly)
-    rti_cold_iterations: int = 15  # at most this many of a cold plan (from the tracking guess): until converged
+    rti_cold: str = "ipopt"  # cold plans (no previous plan to shift): "ipopt" (the plan solver "ipopt"
+    #                          makes: plan-once tables stay identical) | "sqp" (damped SQP, below)
+    rti_cold_iterations: int = 15  # at most this many QPs of an "sqp" cold plan
     rti_tol: float = 1e-3  # a plan violating any constraint by more than this (m, m^2, m/s, rad) -> Ipopt
+    rti_cold_shooting: str = "multiple"  # cold plans start from: "multiple" the collision-free guess itself
+    #                                      (states free, dynamics closed by the QPs) | "single" its rollout
+    #                                      under route-tracking controls
+    rti_cold_converge: float = math.inf  # cold plans: done at the first rolled-out plan within rti_tol whose
+    #                                      step moved no entry by more than this (m, rad, m/s); inf: the
+    #                                      first plan within rti_tol (the warm replans that follow refine it)
+    rti_merit: float = 100.0  # cold plans: weight of the violations (m^2, m, m/s, rad) in the L1 merit that
+    #                          decides whether a step is taken
+    rti_damping: float = 1e-2  # cold plans: initial Levenberg-Marquardt damping added to the QP Hessian
+    #                           (/4 after a taken step, x4 after a refused one)
     rti_qp: str = "riccati"  # QP solver: "riccati" (ocp_qp: numba Riccati IPM) | "hpipm", "osqp" (CasADi conic)
 
     def __post_init__(self) -> None:
@@ -113,6 +126,13 @@ class ContingencyConfig:
              f"rti_cold_iterations must be an integer in [1, 200], got {self.rti_cold_iterations!r}")
         need(np.isfinite(self.rti_tol) and 1e-9 <= self.rti_tol <= 1e-1,
              f"rti_tol must be in [1e-9, 0.1], got {self.rti_tol!r}")
+        need(self.rti_cold_converge > 0, f"rti_cold_converge must be > 0 (inf allowed), got {self.rti_cold_converge!r}")
+        need(np.isfinite(self.rti_merit) and self.rti_merit > 0, f"rti_merit must be finite and > 0, got {self.rti_merit!r}")
+        need(np.isfinite(self.rti_damping) and 0 <= self.rti_damping <= 1e6,
+             f"rti_damping must be in [0, 1e6], got {self.rti_damping!r}")
+        need(self.rti_cold in ("ipopt", "sqp"), f"rti_cold must be 'ipopt' or 'sqp', got {self.rti_cold!r}")
+        need(self.rti_cold_shooting in ("multiple", "single"),
+             f"rti_cold_shooting must be 'multiple' or 'single', got {self.rti_cold_shooting!r}")
         need(self.rti_qp in ("hpipm", "osqp", "riccati"),
              f"rti_qp must be 'riccati', 'hpipm' or 'osqp', got {self.rti_qp!r}")
         DiscFootprint(VEHICLE_LENGTH, VEHICLE_WIDTH, self.discs)  # validates discs

@@ -268,17 +268,23 @@ class ContingencyPlanner(Planner):
 
     def _solve_rti(self, nlp: _TreeNLP, p: np.ndarray, kb: int, x0: np.ndarray, kpreds: list[np.ndarray],
                    warm: Any) -> tuple[bool, str, int, Any, Any]:
-        """Real-time iterations from the shifted last plan (or, cold, from the tracking guess); a plan that
-        violates a constraint by more than ``rti_tol`` is replaced by Ipopt's from the same guess."""
+        """Real-time iterations from the shifted last plan; a plan that violates a constraint by more than
+        ``rti_tol`` is replaced by Ipopt's from the same guess. Cold (no plan to shift): Ipopt's plan
+        (``rti_cold="ipopt"``), or the damped SQP from the collision-free guess (``"sqp"``)."""
         cfg, rti = self.config, self._rti_for(nlp)
+        if warm is None and cfg.rti_cold == "ipopt":
+            return self._solve_ipopt(nlp, p, kb, self._ipopt_start(nlp, x0, kpreds, None))
         if warm is not None:
             (_, U0, Ds), _, _ = warm
             w0, iters, conv = rti.start_from_blocks(U0, Ds, p), cfg.rti_iterations, None
         else:
             Xs, _, _ = self._cold_guess(x0, kpreds, nlp)
             U = tracking_controls(x0, np.asarray(Xs[0][:3].T), np.asarray(Xs[0][3]), cfg)
-            w0 = rti.chain.from_controls(U, [U] * (nlp.K - 1), p)
-            iters, conv = cfg.rti_cold_iterations, 1e-3
+            if cfg.rti_cold_shooting == "multiple":  # the collision-free guess itself (gaps closed by the QPs)
+                w0 = rti.chain.from_guess(Xs, U, [U] * (nlp.K - 1), p)
+            else:
+                w0 = rti.chain.from_controls(U, [U] * (nlp.K - 1), p)
+            iters, conv = cfg.rti_cold_iterations, cfg.rti_cold_converge
         self.rti_solves += 1
         ok, status, steps, xvec = rti.solve(w0, p, kb, iters, cfg.rti_tol, conv)
         if ok:

@@ -103,6 +103,9 @@ class _ChainQP:
         self.qp_robust = self._conic(qp_solver, robust=True) if qp_solver == "hpipm" else None
         self.roll = _BufferCall(self._rollout_fun(par, p))
         self.f_fun = ca.Function("rti_f", [w, p], [f])
+        self.fg = _BufferCall(ca.Function("rti_fg", [w, p], [f, g]))
+        hr, hc = Hs.sparsity().get_triplet()
+        self.h_diag = np.flatnonzero(np.array(hr) == np.array(hc))  # nonzeros on H's diagonal (damping)
 
     # ------------------------------------------------------------------ layout
     def _z(self, k: int) -> slice:
@@ -120,6 +123,7 @@ class _ChainQP:
         self.ix_X = [(ks[None, :] * st + 4 * g + np.arange(4)[:, None]) for g in range(K)]  # (4, N)
         kc = np.arange(N)
         self.ix_U = [(kc[None, :] * st + self.nz + 2 * g + np.arange(2)[:, None]) for g in range(K)]  # U0, V_g
+        self.ix_ctrl = np.sort(np.concatenate([ix.ravel() for ix in self.ix_U]))
 
     def _params(self, p: ca.SX) -> dict[str, Any]:
         N, K = self.N, self.K
@@ -282,10 +286,23 @@ class _ChainQP:
         return ca.Function("rti_roll", [wi, p], [ca.vertcat(*parts)])
 
     # ------------------------------------------------------------------ numeric
-    def step(self, w: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, bool, int]:
-        """One Gauss-Newton SQP step from ``w``: the new w (states rolled out through the bicycle), whether
-        the QP solver succeeded, its iterations."""
+    def merit(self, w: np.ndarray, p: np.ndarray, rho: float) -> float:
+        """L1 exact-penalty merit of chain point ``w``: cost + rho * (sum of every row's and bound's violation,
+        the dynamics gaps included)."""
+        f, g = self.fg(w, p)
+        v = np.sum(np.maximum(self.lbg - g, 0.0)) + np.sum(np.maximum(g - self.ubg, 0.0))
+        v += np.sum(np.maximum(self.lbw - w, 0.0)) + np.sum(np.maximum(w - self.ubw, 0.0))
+        return float(f[0]) + rho * float(v)
+
+    def step(self, w: np.ndarray, p: np.ndarray, rollout: bool = True, damping: float = 0.0
+             ) -> tuple[np.ndarray, bool, int]:
+        """One Gauss-Newton SQP step from ``w``: the new w (states rolled out through the bicycle; with
+        ``rollout=False`` the full multiple-shooting step w + dw, whose states meet the dynamics only to
+        first order), whether the QP solver succeeded, its iterations."""
         H, grad, A, g = self.qp_data(w, p)
+        if damping > 0.0:  # Levenberg-Marquardt: H + damping I (shorter, safer steps)
+            H = H.copy()
+            H[self.h_diag] += damping
         lbx, ubx = self.lbw - w, self.ubw - w
         z0 = self._z(0)
         lbx[z0] = 0.0
@@ -299,7 +316,12 @@ class _ChainQP:
                 break
         if not ok:
             return w, False, int(st.get("iter_count", 0))
-        return self.roll(w + dw, p)[0].copy(), True, int(st.get("iter_count", 0))
+        wn = w + dw
+        c = self.ix_ctrl  # the QP meets the control bounds within its tolerance: exactly, after this
+        wn[c] = np.clip(wn[c], self.lbw[c], self.ubw[c])
+        if not rollout:
+            return wn, True, int(st.get("iter_count", 0))
+        return self.roll(wn, p)[0].copy(), True, int(st.get("iter_count", 0))
 
     def from_controls(self, U0: np.ndarray, Vs: list[np.ndarray], p: np.ndarray) -> np.ndarray:
         """A chain point from controls U0 and V_g (2, N) each: states rolled out."""
@@ -307,6 +329,28 @@ class _ChainQP:
         for g, U in enumerate([U0, *Vs]):
             w[self.ix_U[g]] = U
         return self.roll(w, p)[0].copy()
+
+    def from_guess(self, Xs: list[np.ndarray], U0: np.ndarray, Vs: list[np.ndarray], p: np.ndarray) -> np.ndarray:
+        """A chain point with the given states (4, N) per branch and controls (2, N) (U0, then V_g): NOT
+        rolled out (a multiple-shooting start: the gaps are the guess's dynamic inconsistency)."""
+        w = np.zeros(self.n_w)
+        Us = [U0, *Vs]
+        m = p[-self.N:]  # the controls' shared mask
+        x0, u_prev = p[0:4], p[4:6]
+        for g in range(self.K):
+            w[self.ix_U[g]] = Us[g]
+            w[self.ix_X[g]] = Xs[g]
+            w[self._z(0)][4 * g:4 * g + 4] = x0
+        for k in range(self.N + 1):
+            z = w[self._z(k)]
+            for g in range(self.K):
+                z[4 * g:4 * g + 4] = x0 if k == 0 else Xs[g][:, k - 1]
+                if k == 0:
+                    z[4 * self.K + 2 * g:4 * self.K + 2 * g + 2] = u_prev
+                else:  # previous control copies: U_g[k-1] = m U0 + (1 - m) V_g
+                    Ug = Us[0][:, k - 1] if g == 0 else m[k - 1] * Us[0][:, k - 1] + (1 - m[k - 1]) * Us[g][:, k - 1]
+                    z[4 * self.K + 2 * g:4 * self.K + 2 * g + 2] = Ug
+        return w
 
     def to_tree(self, w: np.ndarray) -> tuple[list, np.ndarray, list, np.ndarray]:
         """(states (4, N) per branch, U0, V_g (2, N) each, zero slack (K, N)) of chain point ``w``."""
@@ -345,23 +389,55 @@ class _RTI:
 
     def solve(self, w: np.ndarray, p: np.ndarray, kb: int, iterations: int, tol: float,
               converge: float | None = None) -> tuple[bool, str, int, np.ndarray | None]:
-        """At most ``iterations`` SQP steps from ``w``; stops at the first rolled-out plan that meets every
-        constraint within ``tol`` (and, if ``converge`` is given, whose step moved no entry by more than
-        it). Returns (accepted, status, steps, NLP vector); after the last step a plan within ``tol`` is
-        accepted even if not converged."""
+        """Warm (``converge`` None): at most ``iterations`` full SQP steps from ``w``, stopping at the first
+        rolled-out plan that meets every constraint within ``tol``. Cold (``converge`` given): see
+        :meth:`_solve_cold`. Returns (accepted, status, steps, NLP vector)."""
+        if converge is not None:
+            return self._solve_cold(w, p, kb, iterations, tol, converge)
         viol = np.inf
         for done in range(1, iterations + 1):
-            wn, ok, _ = self.chain.step(w, p)
+            w, ok, _ = self.chain.step(w, p)
             if not ok:
                 return False, "rti-qp-failed", done, None
-            moved = float(np.max(np.abs(wn - w)))
-            w = wn
             if not np.all(np.isfinite(w)):
                 return False, "rti-nonfinite", done, None
             xvec = self.to_nlp(w, p, kb)
             viol = self.violation(xvec, p)
-            if viol <= tol and (converge is None or moved <= converge or done == iterations):
+            if viol <= tol:
                 return True, "rti", done, xvec
+        return False, f"rti-violation {viol:.2e}", iterations, None
+
+    def _solve_cold(self, w: np.ndarray, p: np.ndarray, kb: int, iterations: int, tol: float,
+                    converge: float) -> tuple[bool, str, int, np.ndarray | None]:
+        """Cold plans: SQP with Levenberg-Marquardt damping steered by the L1 merit (:meth:`_ChainQP.merit`):
+        a step that lowers the merit is taken and the damping shrinks, else it is refused and the damping
+        grows. Multiple shooting (``rti_cold_shooting``): the steps are w + dw from the collision-free,
+        dynamically inconsistent guess; single: rolled out. Each taken step's rollout is checked; the first
+        within ``tol`` whose step moved no entry by more than ``converge`` is returned, else after
+        ``iterations`` QPs the last one within ``tol``."""
+        ch, rho, lam = self.chain, self.cfg.rti_merit, self.cfg.rti_damping
+        single = self.cfg.rti_cold_shooting == "single"
+        phi = ch.merit(w, p, rho)
+        feasible, viol = None, np.inf
+        for done in range(1, iterations + 1):
+            wn, ok, _ = ch.step(w, p, rollout=single, damping=lam)
+            if not ok or not np.all(np.isfinite(wn)):
+                lam *= 10.0
+                continue
+            phin = ch.merit(wn, p, rho)
+            if phin >= phi:
+                lam *= 4.0
+                continue
+            moved = float(np.max(np.abs(wn - w)))
+            w, phi, lam = wn, phin, lam / 4.0
+            xvec = self.to_nlp(w if single else ch.roll(w, p)[0].copy(), p, kb)
+            viol = self.violation(xvec, p)
+            if viol <= tol:
+                feasible = xvec
+                if moved <= converge:
+                    return True, "rti", done, xvec
+        if feasible is not None:
+            return True, "rti", iterations, feasible
         return False, f"rti-violation {viol:.2e}", iterations, None
 
 
