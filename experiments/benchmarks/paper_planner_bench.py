@@ -5,10 +5,12 @@ plans the 27 Table I cases (robot x human initial speed x prior) per branch poli
 every plan computed from scratch (spline-search, with the table's per-row set-up from ``paper_table.toml``:
 its per-process search cache cleared before each plan;
 ours: planner.reset() before each plan, i.e. a cold solve; the NLP is built before timing), and prints one
-JSON object: per policy and planner ("contingency": Ipopt; "contingency-rti": solver "rti", a cold plan by
-Gauss-Newton SQP from the route-tracking guess, Ipopt where it misses the constraints) the median / p95 /
-max wall time (ms), the successes, and the ratios spline-search / ours of the medians (the spline search
-is the baseline).
+JSON object: per policy and planner ("contingency": Ipopt; "contingency-rti": solver "rti", whose cold
+plans are Ipopt's (rti_cold "ipopt", the default: the same plans); "contingency-rti-sqp": rti_cold "sqp",
+the damped Gauss-Newton SQP's first plan within the constraints, Ipopt where it finds none) the median /
+p95 / max wall time (ms), the successes, the RTI plans and their cost gap to Ipopt's plan of the same case
+((f - f_ipopt) / max(|f_ipopt|, 1), tree-NLP objective), and the ratios spline-search / ours of the
+medians (the spline search is the baseline).
 """
 from __future__ import annotations
 
@@ -40,9 +42,11 @@ def main(argv: list[str] | None = None) -> int:
     for pol in a.policies:
         res = {}
         fams = (("contingency", pol, {}), ("contingency-rti", pol, {"config": {"solver": "rti"}}),
+                ("contingency-rti-sqp", pol, {"config": {"solver": "rti", "rti_cold": "sqp"}}),
                 ("spline-search", f"spline-search:{pol}", {"row_config": rows}))
+        f_ipopt: dict = {}
         for fam, name, opts in fams:
-            times, rti_plans, ok = [], 0, 0
+            times, rti_plans, ok, gaps = [], 0, 0, []
             for rv in speeds:
                 for hv in speeds:
                     for prior in (0.2, 0.5, 0.8):
@@ -62,12 +66,24 @@ def main(argv: list[str] | None = None) -> int:
                         times.append((time.perf_counter() - t0) * 1e3)
                         rti_plans += o.diagnostics.status == "rti"
                         ok += bool(o.diagnostics.success)
+                        if fam.startswith("contingency") and o.diagnostics.success:  # the plan's tree-NLP cost
+                            last = planner._last
+                            f = float(planner._nlp_for(last.hyps).f_fun(last.x, last.p))
+                            key = (rv, hv, prior)
+                            if fam == "contingency":
+                                f_ipopt[key] = f
+                            elif key in f_ipopt:
+                                gaps.append((f - f_ipopt[key]) / max(abs(f_ipopt[key]), 1.0))
             res[fam] = {"median_ms": float(np.median(times)), "p95_ms": float(np.percentile(times, 95)),
                         "max_ms": float(np.max(times)), "success": ok}
-            if fam == "contingency-rti":
-                res[fam]["rti_plans"] = rti_plans  # the rest fell back to Ipopt
+            if fam.startswith("contingency-rti"):
+                res[fam]["rti_plans"] = rti_plans  # plans by real-time iterations; the rest are Ipopt's
+                res[fam]["cost_gap_vs_ipopt_median"] = float(np.median(gaps)) if gaps else None
+                res[fam]["cost_gap_vs_ipopt_max"] = float(np.max(gaps)) if gaps else None
         res["ratio_spline_over_ours_median"] = res["spline-search"]["median_ms"] / res["contingency"]["median_ms"]
         res["ratio_spline_over_rti_median"] = res["spline-search"]["median_ms"] / res["contingency-rti"]["median_ms"]
+        res["ratio_spline_over_rti_sqp_median"] = (res["spline-search"]["median_ms"]
+                                                   / res["contingency-rti-sqp"]["median_ms"])
         out["policies"][pol] = res
     out["load_avg_1min"] = round(os.getloadavg()[0], 2)  # at the end (2 cores)
     print(json.dumps(out))

@@ -87,6 +87,7 @@ def _cost_gap(pl: ContingencyPlanner) -> tuple[float, float]:
 
 def _time_rti(pl: ContingencyPlanner, inp: PlannerInput, rec: dict) -> None:
     """One RTI plan on ``inp``: wall and CPU ms, branches, success and (if RTI's own plan) the cost gap."""
+    rec["cold_rti"].append(pl._last is None)  # no previous plan to shift: a cold plan (rti_cold decides how)
     c0 = time.process_time()
     o = pl.plan(inp)
     rec["cpu_rti"].append((time.process_time() - c0) * 1e3)
@@ -101,12 +102,19 @@ def _rti_keys(rec: dict, tree: np.ndarray, pl: ContingencyPlanner, K: int) -> di
     """The rti_* keys of one run (tree: the full-tree solves of the RTI planner itself)."""
     t = np.array(rec["br_rti"]) >= K
     ms, cpu = np.array(rec["ms_rti"]), np.array(rec["cpu_rti"])
+    cold = np.array(rec["cold_rti"], dtype=bool)
+    tw = t & ~cold  # full trees replanned from the previous plan (the real-time loop)
     gap, gap_abs = np.array(rec["gap"]), np.array(rec["gap_abs"])
     ipopt_tree = float(np.median(np.array(rec["ms"])[tree])) if tree.any() else math.nan
     med = float(np.median(ms[t])) if t.any() else math.nan
     return {"rti_tree_solves": int(t.sum()), "rti_tree_median_ms": round(med, 3),
             "rti_tree_p95_ms": round(float(np.percentile(ms[t], 95)), 3) if t.any() else None,
             "rti_tree_median_cpu_ms": round(float(np.median(cpu[t])), 3) if t.any() else None,
+            "rti_tree_warm_median_ms": round(float(np.median(ms[tw])), 3) if tw.any() else None,
+            "rti_tree_warm_p95_ms": round(float(np.percentile(ms[tw], 95)), 3) if tw.any() else None,
+            "rti_cold_plans": int(cold.sum()),
+            "rti_cold_median_ms": round(float(np.median(ms[cold])), 3) if cold.any() else None,
+            "rti_cold_max_ms": round(float(np.max(ms[cold])), 3) if cold.any() else None,
             "rti_median_ms": round(float(np.median(ms)), 3), "rti_p95_ms": round(float(np.percentile(ms, 95)), 3),
             "rti_fallbacks": pl.rti_fallbacks, "rti_fallback_rate": round(pl.rti_fallbacks / max(pl.rti_solves, 1), 4),
             "rti_success_rate": round(float(np.mean(rec["ok_rti"])), 4),
@@ -175,7 +183,7 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
               if rti else None)
     sim_human = RouteFollowingPredictor(human_speed, hypotheses=hypotheses, routes=routes)
     rec = {k: [] for k in ("ms", "it", "ok", "ms_c", "it_c", "ok_c", "fb", "cpu", "branches", "ms_r", "cpu_r",
-                           "ok_r", "ms_rti", "cpu_rti", "br_rti", "ok_rti", "gap", "gap_abs")}
+                           "ok_r", "ms_rti", "cpu_rti", "br_rti", "ok_rti", "gap", "gap_abs", "cold_rti")}
     min_gap = math.inf
     for si, (ry, rv, hy, goal) in enumerate(scenarios):
         warm.reset()
@@ -284,6 +292,8 @@ def main(argv: list[str] | None = None) -> int:
                         "three_branch_cpu_ratio": three["cpu_ratio_tree"]} if "cpu_ratio_tree" in three else {}),
                     **({"rti_three_branch_median_ms": three["rti_tree_median_ms"],
                         "rti_three_branch_p95_ms": three["rti_tree_p95_ms"],
+                        "rti_three_branch_warm_median_ms": three["rti_tree_warm_median_ms"],
+                        "rti_three_branch_warm_p95_ms": three["rti_tree_warm_p95_ms"],
                         "rti_three_branch_median_cpu_ms": three["rti_tree_median_cpu_ms"],
                         "rti_three_branch_fallback_rate": three["rti_fallback_rate"],
                         "rti_three_branch_cost_gap_median": three["rti_cost_gap_median"],

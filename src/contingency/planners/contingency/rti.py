@@ -33,9 +33,10 @@ from contingency.planners.contingency.config import ContingencyConfig
 from contingency.planners.contingency.nlp import CASADI_OPS, _TreeNLP
 from contingency.planners.contingency.ocp_qp import StageQP
 
-_BACKOFF = 0.005  # [m^2] the QP's clearance and road rows are tightened by this: absorbs the linearisation
-#                   error of one step, so that the plan meets the true rows after one step (mostly; 0.02
-#                   measured 0.35 % median cost gap on full trees, 0.005 0.05 %, both without fallbacks)
+_BACKOFF = 0.02  # [m^2] the QP's clearance and road rows are tightened by this: absorbs the linearisation
+#                  error of one step, so that the plan meets the true rows after one step (planner_bench,
+#                  full trees: 0.005 -> 60 % of replans in one step, 0.05 % median cost gap; 0.02 -> 77 %,
+#                  0.35 %; 0.05 -> 94 %, 0.7 %; no fallbacks in any)
 _HPIPM = {"mode": "speed", "iter_max": 100}
 _HPIPM_ROBUST = {"mode": "robust", "iter_max": 200}
 _PROX = 1e-6  # proximal regularisation of the QP Hessian (does not move SQP fixed points)
