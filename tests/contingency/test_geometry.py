@@ -61,6 +61,16 @@ def test_frenet_is_continuous_across_joints():
             assert pts[0][1] == pytest.approx(lat, abs=1e-6)
 
 
+def test_frenet_s_is_frenet_bit_for_bit():
+    """The scalar fast path (the predictor's projection) gives exactly frenet's s, on every segment and joint."""
+    g = IntersectionGeometry()
+    rng = np.random.default_rng(3)
+    for route in [g.robot_route(), *g.human_routes_3way().values()]:
+        s = np.r_[rng.uniform(-20.0, route.length + 20.0, 300), np.cumsum([sg.length for sg in route.segments])]
+        for x, y, _ in route.pose_at(s) + np.c_[rng.normal(0.0, 2.0, (len(s), 2)), np.zeros(len(s))]:
+            assert route.frenet_s(float(x), float(y)) == float(route.frenet(x, y)[0])
+
+
 def test_conflict_point_and_on_road():
     g = IntersectionGeometry()
     cx, cy = g.conflict_point()

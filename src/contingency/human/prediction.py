@@ -29,11 +29,11 @@ class Predictor(Protocol):
 
 def _check_request(human_state: np.ndarray, steps: int, dt: float) -> np.ndarray:
     x = np.asarray(human_state, dtype=float)
-    if x.shape != (3,) or not np.all(np.isfinite(x)):
+    if x.shape != (3,) or not np.isfinite(x).all():
         raise ValueError(f"human_state must be a finite (3,) [x, y, heading], got {x.tolist()}")
     if not isinstance(steps, (int, np.integer)) or steps < 1:
         raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
-    if not (np.isfinite(dt) and dt > 0):
+    if not (math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be > 0 seconds, got {dt!r}")
     return x
 
@@ -89,11 +89,11 @@ class RouteFollowingPredictor:
         ahead = int(round(self.lookahead / self._res))
         window = int(np.ceil(self.speed * h / self._res)) + 3
         v, wmax = self.speed, self.max_turn_rate
+        px, py, psi = float(x0[0]), float(x0[1]), float(x0[2])
         for name, route in self.routes.items():
             xs, ys = self._pts_x[name], self._pts_y[name]
-            s0, _ = route.frenet(x0[0], x0[1])
-            i = int(np.clip(round(float(s0) / self._res), 0, len(xs) - 1))
-            out[name] = _pursue(xs, ys, float(x0[0]), float(x0[1]), float(x0[2]), i, int(steps), self.substeps,
+            i = min(max(round(route.frenet_s(px, py) / self._res), 0), len(xs) - 1)  # = frenet's s, clipped
+            out[name] = _pursue(xs, ys, px, py, psi, i, int(steps), self.substeps,
                                 h, ahead, window, v, wmax, self.lookahead)
         return out
 

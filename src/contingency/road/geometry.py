@@ -15,6 +15,7 @@ very same formulas on CasADi symbols without this module importing CasADi.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from types import SimpleNamespace
 from typing import Any
 
@@ -74,6 +75,18 @@ class LineSegment:
         tx, ty = self.tangent
         return (self.end[0], self.end[1], float(np.arctan2(ty, tx)))
 
+    @cached_property
+    def _s_consts(self) -> tuple[float, float, float, float]:
+        """(start x, start y, tx, ty): what :meth:`frenet_s` needs, computed once."""
+        tx, ty = self.tangent
+        return (self.start[0], self.start[1], tx, ty)
+
+    def frenet_s(self, x: float, y: float) -> float:
+        """Local s of one point (floats): the same number as ``frenet(x, y)[0]``, without the array overhead."""
+        x0, y0, tx, ty = self._s_consts
+        dx, dy = x - x0, y - y0
+        return dx * tx + dy * ty
+
 
 @dataclass(frozen=True)
 class ArcSegment:
@@ -117,6 +130,22 @@ class ArcSegment:
     def end_pose(self) -> tuple[float, float, float]:
         p = self.pose(np.array(self.length))
         return (float(p[0]), float(p[1]), float(p[2]))
+
+    @cached_property
+    def _s_consts(self) -> tuple[float, ...]:
+        """(centre x, centre y, cos mid, sin mid, phase_start - mid, direction, radius), computed once."""
+        mid = 0.5 * (self.phase_start + self.phase_end)
+        return (self.centre[0], self.centre[1], np.cos(mid), np.sin(mid), self.phase_start - mid,
+                self.direction, self.radius)
+
+    def frenet_s(self, x: float, y: float) -> float:
+        """Local s of one point (floats): the same number as ``frenet(x, y)[0]`` (same operations, numpy's
+        arctan2), without the array overhead."""
+        cx, cy, cm, sm, rel0, direction, radius = self._s_consts
+        dx, dy = x - cx, y - cy
+        u = dx * cm + dy * sm
+        w = -dx * sm + dy * cm
+        return direction * (np.arctan2(w, u) - rel0) * radius
 
 
 Segment = LineSegment | ArcSegment
@@ -165,6 +194,25 @@ class Route:
             s_out = ops.if_else(past, s_out, s_i + offs[i])
             e_out = ops.if_else(past, e_out, e_i)
         return s_out, e_out
+
+    @cached_property
+    def _joints(self) -> tuple[tuple[float, float, float, float, float], ...]:
+        """Per segment but the last: (joint x, joint y, cos h, sin h, offset) of :meth:`frenet`'s half-planes."""
+        offs = self.offsets
+        out = []
+        for i, sg in enumerate(self.segments[:-1]):
+            jx, jy, jh = sg.end_pose()
+            out.append((jx, jy, np.cos(jh), np.sin(jh), offs[i]))
+        return tuple(out)
+
+    def frenet_s(self, x: float, y: float) -> float:
+        """Route progress s (m) of ONE point (floats): the same number as ``float(frenet(x, y)[0])`` (the
+        same operations on the same constants; the first segment whose joint half-plane the point is not
+        past, else the last), at a fraction of the cost of the array version."""
+        for i, (jx, jy, c, s, off) in enumerate(self._joints):
+            if not (x - jx) * c + (y - jy) * s >= 0.0:
+                return float(self.segments[i].frenet_s(x, y) + off)
+        return float(self.segments[-1].frenet_s(x, y) + self.offsets[-1])
 
 
 @dataclass(frozen=True)
