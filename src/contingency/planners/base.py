@@ -160,4 +160,8 @@ class Planner(ABC):
         t0 = time.perf_counter()
         out = self.compute_plan(inp)
         wall_ms = (time.perf_counter() - t0) * 1e3
-        return replace(out, diagnostics=replace(out.diagnostics, wall_ms=wall_ms))
+        d = out.diagnostics
+        if type(out) is PlannerOutput and type(d) is PlannerDiagnostics:  # replace() without its field walk
+            return PlannerOutput(**{**out.__dict__, "diagnostics": PlannerDiagnostics(**{**d.__dict__,
+                                                                                        "wall_ms": wall_ms})})
+        return replace(out, diagnostics=replace(d, wall_ms=wall_ms))

@@ -14,11 +14,30 @@ from contingency.planners.branching import BranchPolicy, SafeguardAll, steps_fro
 from contingency.road.geometry import wrap_angle
 from contingency.human.prediction import Predictor, RouteFollowingPredictor
 from contingency.road.bicycle import bicycle_step
-from contingency.road.footprints import collision_clearance
+from contingency.road.footprints import CapsuleFootprint, DiscFootprint, collision_clearance
 from contingency.planners.base import Plan, Planner, PlannerDiagnostics, PlannerInput, PlannerOutput, Trajectory
 from contingency.planners.contingency.config import ContingencyConfig
 from contingency.planners.contingency.nlp import _CONSTRAINT_TOL, _nlp_for, _TreeNLP
 from contingency.planners.contingency.rti import _RTI, _rti_for, tracking_controls
+
+
+def _shift(A: np.ndarray, j: int) -> np.ndarray:
+    """``A`` (..., n) moved ``j`` (1 <= j < n) columns earlier, its last column repeated into the freed ones
+    (a new C-ordered array: the values of ``hstack([A[..., j:], repeat(A[..., -1:], j)])``)."""
+    out = np.empty(A.shape)
+    out[..., :-j] = A[..., j:]
+    out[..., -j:] = A[..., -1:]
+    return out
+
+
+def _screen_radius(cfg: ContingencyConfig) -> float:
+    """A distance (m) between the two cars' centres beyond which the collision model's clearance
+    (:func:`collision_clearance`, margin 0) is certainly positive: the farthest a robot disc centre and the
+    human's primitive reach from the centres, plus their radii, plus 1 m against any round-off."""
+    fp, cap = DiscFootprint(n=cfg.discs), CapsuleFootprint()
+    robot = float(np.max(np.abs(fp.offsets))) + fp.radius
+    human = cap.half_segment + cap.radius if cfg.collision == "capsule" else robot
+    return robot + human + 1.0
 
 
 @dataclass
@@ -58,6 +77,10 @@ class ContingencyPlanner(Planner):
                                                               self.config.hypotheses)
         self._label = label or f"contingency[{self.policy.name}]"
         self._nlp = _nlp_for(self.config)  # the full tree
+        self._nlps: dict[tuple[str, ...], _TreeNLP] = {self.config.hypotheses: self._nlp}  # by hypotheses
+        self._shared: dict[int, np.ndarray] = {}  # k_b -> the read-only shared-state mask (N+1,)
+        self._times = self.config.dt * np.arange(self.config.horizon_steps + 1)  # plan times from now
+        self._screen = _screen_radius(self.config)
         self.rti_solves = 0  #: plans attempted by real-time iterations (solver "rti"), since construction
         self.rti_fallbacks = 0  #: ... of which were replaced by Ipopt's (constraint check or QP failure)
         if len(self.config.hypotheses) <= 3:  # and every sub-tree, now rather than mid-episode
@@ -73,9 +96,10 @@ class ContingencyPlanner(Planner):
 
     def _nlp_for(self, hyps: tuple[str, ...]) -> _TreeNLP:
         """The NLP over the hypotheses ``hyps`` (a subset of the configured ones, order kept)."""
-        if hyps == self.config.hypotheses:
-            return self._nlp
-        return _nlp_for(replace(self.config, hypotheses=hyps))
+        nlp = self._nlps.get(hyps)
+        if nlp is None:
+            nlp = self._nlps[hyps] = _nlp_for(replace(self.config, hypotheses=hyps))
+        return nlp
 
     def name(self) -> str:
         return self._label
@@ -90,12 +114,12 @@ class ContingencyPlanner(Planner):
     def _predictions(self, inp: PlannerInput) -> list[np.ndarray]:
         cfg = self.config
         preds = self.predictor.predict(inp.human_state, cfg.horizon_steps, cfg.dt)
-        out = []
+        out, shape = [], (cfg.horizon_steps + 1, 3)
         for h in cfg.hypotheses:
             if h not in preds:
                 raise ValueError(f"predictor returned no prediction for hypothesis {h!r}")
             p = np.asarray(preds[h], dtype=float)
-            if p.shape != (cfg.horizon_steps + 1, 3) or not np.all(np.isfinite(p)):
+            if p.shape != shape or not np.isfinite(p).all():
                 raise ValueError(f"prediction for {h!r} must be finite with shape "
                                  f"{(cfg.horizon_steps + 1, 3)}, got {p.shape}")
             out.append(p)
@@ -135,31 +159,31 @@ class ContingencyPlanner(Planner):
         None if it is too old or a hypothesis came back (a branch that ignored it is a bad start).
         Returns (guess, shift, same_hypotheses)."""
         last, cfg = self._last, self.config
+        N = cfg.horizon_steps
         j = int(round((inp.time_s - last.time_s) / cfg.dt))
-        if j < 1 or j >= cfg.horizon_steps or not set(hyps) <= set(last.hyps):
+        if j < 1 or j >= N or not set(hyps) <= set(last.hyps):
             return None
-        def shift(A: np.ndarray) -> np.ndarray:
-            return np.hstack([A[:, j:], np.repeat(A[:, -1:], j, axis=1)])
         if hyps == last.hyps:
-            X_old, U0, Ds = last.Xs, shift(last.U0), [shift(D) for D in last.Ds]
+            X_old, U0, Ds = last.Xs, _shift(last.U0, j), [_shift(D, j) for D in last.Ds]
         else:  # hypotheses were pruned: the kept branches remain feasible for their hypotheses
             src = [last.hyps.index(h) for h in hyps]
             X_old = [last.Xs[g] for g in src]
-            U0 = shift(last.Us[src[0]])
-            Ds = self._nlp_for(hyps).branch_blocks(U0, [shift(last.Us[g]) for g in src[1:]])
-        Xs = []
-        for X in X_old:
-            Xn = shift(X)
-            for k in range(cfg.horizon_steps - j, cfg.horizon_steps):  # extend by rolling out
+            U0 = _shift(last.Us[src[0]], j)
+            Ds = self._nlp_for(hyps).branch_blocks(U0, [_shift(last.Us[g], j) for g in src[1:]])
+        X = _shift(np.stack(X_old), j)  # (branches, 4, N)
+        for Xn in X:
+            for k in range(N - j, N):  # extend by rolling out
                 Xn[:, k] = bicycle_step(Xn[:, k - 1], [0.0, U0[1, k]], cfg.dt, cfg.substeps)
-            Xn[2] += 2 * np.pi * np.round((inp.robot_state[2] - Xn[2, 0]) / (2 * np.pi))
-            Xn[3] = np.clip(Xn[3], 0.0, cfg.v_max)
-            Xs.append(Xn)
-        return (Xs, U0, Ds), j, hyps == last.hyps
+        X[:, 2] += (2 * np.pi * np.round((inp.robot_state[2] - X[:, 2, 0]) / (2 * np.pi)))[:, None]
+        X[:, 3] = np.clip(X[:, 3], 0.0, cfg.v_max)
+        return (list(X), U0, Ds), j, hyps == last.hyps
 
     def _start_in_collision(self, x0: np.ndarray, preds: list[np.ndarray]) -> bool:
         """The covering shapes overlap now (margin not counted): row 0 of a prediction is the human now."""
         cfg = self.config
+        rx, ry = float(x0[0]), float(x0[1])
+        if all(math.hypot(float(p[0, 0]) - rx, float(p[0, 1]) - ry) > self._screen for p in preds):
+            return False  # every human farther than the shapes reach (see _screen_radius): clear for certain
         now = np.array([p[0] for p in preds])  # (K, 3): one row per hypothesis, checked in one call
         return bool(np.any(collision_clearance(np.repeat(x0[None, :3], len(now), axis=0), now, cfg.collision,
                                                cfg.discs) < 0))
@@ -199,12 +223,13 @@ class ContingencyPlanner(Planner):
         preds = self._predictions(inp)
         if self._start_in_collision(x0, preds):
             return self._fallback(inp, "start-in-collision", tb, kb, 0.0, 0)
-        shared = (np.arange(N + 1) <= kb).astype(float)
+        shared = self._shared_mask(kb)
         # hypotheses the belief has ruled out are dropped: the tree is built over the others only
-        keep = [g for g in range(K) if inp.belief[g] >= cfg.prune_belief] or list(range(K))
+        keep = [g for g, bg in enumerate(inp.belief.tolist()) if bg >= cfg.prune_belief] or list(range(K))
         hyps = tuple(cfg.hypotheses[g] for g in keep)
         nlp = self._nlp_for(hyps)
-        b = inp.belief[keep] / inp.belief[keep].sum()
+        bk = inp.belief if len(keep) == K else inp.belief[keep]
+        b = bk / bk.sum()
         w = (b + cfg.belief_floor) / (1.0 + len(keep) * cfg.belief_floor)
         kpreds = [preds[g] for g in keep]
         p = nlp.pack_params(x0, self._u_prev, kpreds, w, shared)
@@ -222,6 +247,15 @@ class ContingencyPlanner(Planner):
         return self._accept(inp, nlp, hyps, preds, xopt, p, lams, shared, kb, tb, x0,
                             PlannerDiagnostics(solve_ms=solve_ms, status=status, success=True, iterations=iters,
                                                fallback=None, branch_time_s=tb, k_b=kb))
+
+    def _shared_mask(self, kb: int) -> np.ndarray:
+        """1.0 where state k is shared (k <= kb), (N+1,); built once per kb, read-only."""
+        m = self._shared.get(kb)
+        if m is None:
+            m = (np.arange(self.config.horizon_steps + 1) <= kb).astype(float)
+            m.setflags(write=False)
+            self._shared[kb] = m
+        return m
 
     def _ipopt_start(self, nlp: _TreeNLP, x0: np.ndarray, kpreds: list[np.ndarray], warm: Any):
         """(initial guess blocks, Ipopt solver, dual warm start) for the tree NLP."""
@@ -296,8 +330,11 @@ class ContingencyPlanner(Planner):
         Xs, U0, Ds, _ = nlp.unpack(xopt)
         m = shared[1:]
         Us = nlp.controls(U0, Ds, m)
-        times = inp.time_s + cfg.dt * np.arange(N + 1)
-        full = [np.hstack([x0[:, None], X]).T for X in Xs]  # (N+1, 4) per branch
+        times = inp.time_s + self._times
+        full = np.empty((len(Xs), N + 1, 4))  # (N+1, 4) per branch: x0, then the branch's states
+        full[:, 0] = x0
+        for g, X in enumerate(Xs):
+            full[g, 1:] = X.T
         plan = Plan(
             shared=Trajectory(times[: kb + 1], full[0][: kb + 1], U0[:, :kb].T),
             branches={h: Trajectory(times[kb:], full[g][kb:], Us[g][:, kb:].T) for g, h in enumerate(hyps)},
