@@ -6,7 +6,7 @@ import itertools
 import math
 import time
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -38,6 +38,29 @@ def _screen_radius(cfg: ContingencyConfig) -> float:
     robot = float(np.max(np.abs(fp.offsets))) + fp.radius
     human = cap.half_segment + cap.radius if cfg.collision == "capsule" else robot
     return robot + human + 1.0
+
+
+class _LazyStates(Sequence):
+    """The warm start's states per branch ((4, N) arrays), computed by ``make`` on first use: the real-time
+    iterations start from the controls alone, so only an Ipopt solve (the "ipopt" solver, or RTI's fallback)
+    pays for the rollout."""
+
+    def __init__(self, make: Callable[[], list[np.ndarray]], n: int) -> None:
+        self._make, self._n, self._states = make, n, None
+
+    def _get(self) -> list[np.ndarray]:
+        if self._states is None:
+            self._states = self._make()
+        return self._states
+
+    def __getitem__(self, i):  # type: ignore[override]
+        return self._get()[i]
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __iter__(self):
+        return iter(self._get())
 
 
 @dataclass
@@ -170,13 +193,21 @@ class ContingencyPlanner(Planner):
             X_old = [last.Xs[g] for g in src]
             U0 = _shift(last.Us[src[0]], j)
             Ds = self._nlp_for(hyps).branch_blocks(U0, [_shift(last.Us[g], j) for g in src[1:]])
+        Xs = _LazyStates(lambda: self._shifted_states(X_old, U0, j, float(inp.robot_state[2])), len(X_old))
+        return (Xs, U0, Ds), j, hyps == last.hyps
+
+    def _shifted_states(self, X_old: list[np.ndarray], U0: np.ndarray, j: int, heading: float) -> list[np.ndarray]:
+        """The last plan's states (4, N) per branch shifted ``j`` steps, the freed columns rolled out with the
+        shifted steering and no acceleration, headings unwrapped to ``heading``, speeds clipped to the bounds."""
+        cfg = self.config
+        N = cfg.horizon_steps
         X = _shift(np.stack(X_old), j)  # (branches, 4, N)
         for Xn in X:
             for k in range(N - j, N):  # extend by rolling out
                 Xn[:, k] = bicycle_step(Xn[:, k - 1], [0.0, U0[1, k]], cfg.dt, cfg.substeps)
-        X[:, 2] += (2 * np.pi * np.round((inp.robot_state[2] - X[:, 2, 0]) / (2 * np.pi)))[:, None]
+        X[:, 2] += (2 * np.pi * np.round((heading - X[:, 2, 0]) / (2 * np.pi)))[:, None]
         X[:, 3] = np.clip(X[:, 3], 0.0, cfg.v_max)
-        return (list(X), U0, Ds), j, hyps == last.hyps
+        return list(X)
 
     def _start_in_collision(self, x0: np.ndarray, preds: list[np.ndarray]) -> bool:
         """The covering shapes overlap now (margin not counted): row 0 of a prediction is the human now."""
