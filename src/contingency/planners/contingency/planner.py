@@ -6,7 +6,7 @@ import itertools
 import math
 import time
 from dataclasses import dataclass, replace
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -53,13 +53,13 @@ class _LazyStates(Sequence):
             self._states = self._make()
         return self._states
 
-    def __getitem__(self, i):  # type: ignore[override]
+    def __getitem__(self, i: Any) -> Any:
         return self._get()[i]
 
     def __len__(self) -> int:
         return self._n
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[np.ndarray]:
         return iter(self._get())
 
 
@@ -180,7 +180,8 @@ class ContingencyPlanner(Planner):
     def _warm_guess(self, inp: PlannerInput, hyps: tuple[str, ...]):
         """The last solution shifted to now, restricted to ``hyps`` if hypotheses were pruned since;
         None if it is too old or a hypothesis came back (a branch that ignored it is a bad start).
-        Returns (guess, shift, same_hypotheses)."""
+        Returns (guess, shift, same_hypotheses); the guess's states are rolled out on first use
+        (:meth:`_shifted_states`)."""
         last, cfg = self._last, self.config
         N = cfg.horizon_steps
         j = int(round((inp.time_s - last.time_s) / cfg.dt))
