@@ -9,7 +9,7 @@ from contingency.planners.branching import FixedBranchTime, SafeguardAll
 from contingency.road.geometry import HYPOTHESES, IntersectionGeometry
 from contingency.planners import ContingencyConfig, ContingencyPlanner, PlannerInput
 from contingency.road.footprints import CapsuleFootprint, DiscFootprint, collision_clearance
-from contingency.road.bicycle import rollout
+from contingency.road.bicycle import bicycle_step, rollout
 
 CFG = ContingencyConfig()
 N, DT = CFG.horizon_steps, CFG.dt
@@ -252,3 +252,36 @@ def test_collision_models_cover_the_car_rectangles():
         assert side[0] > 0 and tail[0] < 0
     with pytest.raises(ValueError, match="model"):
         collision_clearance(np.zeros((1, 3)), np.zeros((1, 3)), "boxes")
+
+
+@pytest.mark.parametrize("collision,discs", [("capsule", 3), ("pairs", 2), ("softmin", 4)])
+def test_start_in_collision_screen_agrees_with_the_collision_model(collision, discs):
+    """The centre-distance screen only skips the model where it is clear anyway: same answers as the model."""
+    cfg = ContingencyConfig(collision=collision, discs=discs)
+    pl = ContingencyPlanner(SafeguardAll(), FixedPredictor({"straight": FAR, "left": FAR}), cfg)
+    rng = np.random.default_rng(5)
+    x0 = np.array([2.0, 20.0, -math.pi / 2, 5.0])
+    for d in np.r_[np.linspace(0.0, pl._screen + 2.0, 400), rng.uniform(0.0, 20.0, 400)]:
+        a = rng.uniform(-math.pi, math.pi, 2)
+        preds = [np.array([[x0[0] + d * math.cos(a[0]), x0[1] + d * math.sin(a[0]), a[1]]]), FAR[None]]
+        model = bool(np.any(collision_clearance(np.array([x0[:3]]), preds[0][:1], collision, discs) < 0))
+        assert pl._start_in_collision(x0, preds) == model
+
+
+def test_warm_guess_states_are_the_shifted_rollout(parked):
+    """The lazily rolled-out warm-start states: the last plan's states shifted one step, the freed column by
+    the bicycle with the shifted steering, headings unwrapped to the robot's, speeds clipped."""
+    x0, poses = parked
+    pl = ContingencyPlanner(FixedBranchTime(0.3265), FixedPredictor(poses), CFG)
+    first = pl.plan(inp(x0))
+    nxt = inp(first.plan.shared.states[1], t=DT)
+    (Xs, U0, Ds), j, same = pl._warm_guess(nxt, HYPOTHESES)
+    assert j == 1 and same and len(Xs) == 2
+    for g, X in enumerate(Xs):
+        old = pl._last.Xs[g]
+        ref = np.hstack([old[:, 1:], old[:, -1:]])
+        ref[:, -1] = bicycle_step(ref[:, -2], [0.0, U0[1, -1]], DT, CFG.substeps)
+        ref[2] += 2 * np.pi * np.round((nxt.robot_state[2] - ref[2, 0]) / (2 * np.pi))
+        ref[3] = np.clip(ref[3], 0.0, CFG.v_max)
+        assert np.array_equal(X, ref)
+    assert np.array_equal(U0, np.hstack([pl._last.U0[:, 1:], pl._last.U0[:, -1:]]))
