@@ -33,7 +33,7 @@ def _check_request(human_state: np.ndarray, steps: int, dt: float) -> np.ndarray
         raise ValueError(f"human_state must be a finite (3,) [x, y, heading], got {x.tolist()}")
     if not isinstance(steps, (int, np.integer)) or steps < 1:
         raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
-    if not (math.isfinite(dt) and dt > 0):
+    if not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be > 0 seconds, got {dt!r}")
     return x
 
