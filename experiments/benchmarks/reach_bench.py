@@ -240,15 +240,14 @@ def _args(argv):
                     help=f"admissible controls P(u|x;g0) >= {DELTA} (informative: the worst-case TTL is finite at "
                          f"most nodes) or >= {DELTA_ORIGINAL} (original: the target set hardly grows)")
     ap.add_argument("--peer", choices=["hj"], default=None,
-                    help="also solve with a peer on the same grid (optional; needs the peer installed)")
+                    help="also solve with a peer on the same grid (optional; needs the peer installed): hj = "
+                         "hj_reachability + jax, see peer_hj.py (keys peer_*, speedup_vs_peer*)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     ap.add_argument("--delta", type=float, default=DELTA, help=argparse.SUPPRESS)
     ap.add_argument("--child-three-way", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.peer == "hj" and importlib.util.find_spec("hj_reachability") is None:
         ap.error("--peer hj needs the hj_reachability package (and jax); it is not a dependency of this project")
-    if args.peer == "hj":
-        ap.error("--peer hj: the hj_reachability comparison is not implemented in this benchmark yet")
     return args
 
 
@@ -385,6 +384,12 @@ def main(argv=None) -> dict:
     sol = _warm(out, system, grid, query, steps, repeats)
     _informativeness(out, sol, grid)
     _baseline(out, system, grid, query, sol, steps, min(steps, args.baseline_steps or 2))
+    if args.peer == "hj":  # experiments/benchmarks/peer_hj.py: hj_reachability in its own process
+        here = os.path.dirname(os.path.abspath(__file__))
+        spec = importlib.util.spec_from_file_location("peer_hj", os.path.join(here, "peer_hj.py"))
+        peer_hj = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(peer_hj)
+        peer_hj.add_to(out, shape, steps, delta, sol.values)
     del sol
     _big_and_three_way(out, args, big, steps, delta)
     out["targets"] = {"backups_per_s >= 60e6": out["backups_per_s"] >= 60e6,
