@@ -198,3 +198,44 @@ def test_logodds_shift_shortcut_applies_only_to_the_plain_bayes_learner():
     assert solve_mod._logodds_shifts(sub.learner, X, E, sub.n_controls) is None
     prob, _ = _prob_coords()
     assert solve_mod._logodds_shifts(prob.learner, X, E[:, :1] * 0 + 0.5, prob.n_controls) is None
+
+
+def _peer_hj():
+    spec = importlib.util.spec_from_file_location("peer_hj", BENCH.with_name("peer_hj.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_bench_peer_hj_without_the_package_is_a_clear_usage_error(monkeypatch, capsys):
+    bench = _bench()
+    real = importlib.util.find_spec
+    monkeypatch.setattr(bench.importlib.util, "find_spec",
+                        lambda name, *a: None if name == "hj_reachability" else real(name, *a))
+    with pytest.raises(SystemExit) as exc:
+        bench._args(["--peer", "hj"])
+    assert exc.value.code == 2
+    assert "--peer hj needs the hj_reachability package" in capsys.readouterr().err
+
+
+def test_bench_peer_hj_agrees_with_reach_on_a_tiny_grid():
+    """The hj_reachability peer (a different discretisation: continuous-time PDE) on reach's grid: its
+    tube and reach's finite worst-case TTLs agree at most nodes, for both solver settings. Measured on
+    this grid and horizon (hj's tube: 67 % of the nodes): 0.945 cheapest / 0.927 default; with the
+    peer's control choosing the minimiser instead (the human helping, a sign slip) 0.884 / 0.871."""
+    pytest.importorskip("hj_reachability")
+    bench, peer = _bench(), _peer_hj()
+    shape, steps = (9, 8, 10, 7), 3
+    system, grid, query = bench.workload(shape)
+    sol = reach.solve(system, grid, query, steps)
+    out = {"solve_s_warm": 0.01}
+    peer.add_to(out, shape, steps, bench.DELTA, sol.values)
+    for key in ("peer", "peer_solve_s", "peer_solve_s_default", "peer_compile_s", "speedup_vs_peer",
+                "speedup_vs_peer_default", "peer_peak_rss_mb", "peer_agreement_share", "peer_agreement_share_default"):
+        assert key in out, key
+    assert out["peer"].startswith("hj_reachability ")
+    assert out["peer_solve_s"] > 0 and out["speedup_vs_peer"] == out["peer_solve_s"] / 0.01
+    for key in ("", "_default"):
+        assert 0.0 <= out[f"peer_agreement_share{key}"] <= 1.0
+        assert out[f"peer_agreement_share{key}"] > 0.9, out
+        assert 0.5 < out[f"peer_tube_share{key}"] < 0.9, out  # not trivially all-in or all-out
