@@ -170,6 +170,7 @@ def peer_solve(shape, steps: int, delta: float, settings=SETTINGS, repeats: int 
             walls.append(time.perf_counter() - t0)
             cpus.append(_cpu_s() - c0)
         res[f"peer_solve_s{key}"] = float(np.median(walls))
+        res[f"peer_cpu_s{key}"] = float(np.median(cpus))
         res[f"peer_cpu_s_per_wall_s{key}"] = float(np.sum(cpus) / np.sum(walls))
         final = np.asarray(v[-1], dtype=np.float32)
         if not np.all(np.isfinite(final)):
@@ -183,7 +184,8 @@ def peer_solve(shape, steps: int, delta: float, settings=SETTINGS, repeats: int 
 def run_child(shape, steps: int, delta: float, settings=SETTINGS, repeats: int = 1) -> tuple[dict, dict]:
     """:func:`peer_solve` in a fresh interpreter (the same one), XLA on one thread."""
     env = dict(os.environ)
-    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + XLA_FLAGS_1_THREAD).strip()
+    flags = env.get("XLA_FLAGS", "")
+    env["XLA_FLAGS"] = flags if XLA_FLAGS_1_THREAD in flags else (flags + " " + XLA_FLAGS_1_THREAD).strip()
     env.setdefault("JAX_PLATFORMS", "cpu")
     src = str(HERE.parents[1] / "src")  # this checkout's reach, whatever the interpreter has installed
     env["PYTHONPATH"] = os.pathsep.join([src] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
@@ -225,13 +227,17 @@ def add_to(out: dict, shape, steps: int, delta: float, reach_values: np.ndarray,
     for name in settings:
         key = "" if name == "cheapest" else f"_{name}"
         out[f"speedup_vs_peer{key}"] = res[f"peer_solve_s{key}"] / out["solve_s_warm"]
+        if out.get("backups_per_cpu_s_incl_precompute"):  # CPU seconds of a whole warm reach.solve (median)
+            reach_cpu_s = out["backups"] / out["backups_per_cpu_s_incl_precompute"]
+            out[f"speedup_vs_peer_per_cpu_s{key}"] = res[f"peer_cpu_s{key}"] / reach_cpu_s
     out["peer_detail"] = (
         "hj_reachability on the same grid and horizon (steps * dt s), continuous time: Dubins + log-odds rate "
         "(discrete Bayes update / dt), control = the admissible (P(u|x;g0) >= delta) turn rate maximising "
         "grad V . f, backward reachable tube; settings: cheapest = first-order upwind + forward Euler, default "
         "= WENO5 + TVD-RK3 (both global Lax-Friedrichs, CFL 0.75); own process pinned to one CPU (XLA single-thread flags too); "
         "peer_compile_s = first call over a negligible horizon (trace + XLA compile); peer_solve_s = full "
-        "horizon, warm; speedup_vs_peer = peer_solve_s / solve_s_warm (reach on its numba threads); "
+        "horizon, warm; speedup_vs_peer = peer_solve_s / solve_s_warm (reach on its numba threads), "
+        "_per_cpu_s: the CPU seconds of each (less sensitive to how much of a shared machine each got); "
         "agreement = share of nodes where 'hj value <= 0' equals 'reach worst-case TTL finite'")
     return out
 

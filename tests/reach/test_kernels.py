@@ -228,13 +228,14 @@ def test_bench_peer_hj_agrees_with_reach_on_a_tiny_grid():
     shape, steps = (9, 8, 10, 7), 3
     system, grid, query = bench.workload(shape)
     sol = reach.solve(system, grid, query, steps)
-    out = {"solve_s_warm": 0.01}
+    out = {"solve_s_warm": 0.01, "backups": 100, "backups_per_cpu_s_incl_precompute": 1e4}  # reach: 0.01 CPU s
     peer.add_to(out, shape, steps, bench.DELTA, sol.values)
     for key in ("peer", "peer_solve_s", "peer_solve_s_default", "peer_compile_s", "speedup_vs_peer",
                 "speedup_vs_peer_default", "peer_peak_rss_mb", "peer_agreement_share", "peer_agreement_share_default"):
         assert key in out, key
     assert out["peer"].startswith("hj_reachability ")
     assert out["peer_solve_s"] > 0 and out["speedup_vs_peer"] == out["peer_solve_s"] / 0.01
+    assert out["speedup_vs_peer_per_cpu_s_default"] == pytest.approx(out["peer_cpu_s_default"] / 0.01)
     for key in ("", "_default"):
         assert 0.0 <= out[f"peer_agreement_share{key}"] <= 1.0
         assert out[f"peer_agreement_share{key}"] > 0.9, out
