@@ -58,8 +58,8 @@ def _riccati_factor(N, nx, nu, Ht, A, acp, arow, B, bcp, brow, P, St, Kf, L):
                 for j in range(nx):
                     PBt[c, j] += a * Pn[r, j]
         Pk = P[k]
-        for i in range(nx):  # Q~ = Q + (A'P) A
-            for j in range(nx):
+        for i in range(nx):  # Q~ = Q + (A'P) A (symmetric: the lower triangle)
+            for j in range(i + 1):
                 acc = Ht[k, i, j]
                 for e in range(acp[j], acp[j + 1]):
                     acc += W[i, arow[e]] * Ak[arow[e], j]
