@@ -219,3 +219,32 @@ def test_sqp_cold_steps_only_lower_the_merit(monkeypatch):
         elif nxt is not None:
             assert nxt[2] == pytest.approx(damping * 4)
     assert current < seen[0][0]
+
+
+def test_a_cold_rti_plan_is_ipopts_plan():
+    """rti_cold="ipopt" (the default): a planner's first plan is bit for bit the Ipopt planner's, so a
+    plan-once protocol (the commit table, the paper table) gives identical rows with either solver."""
+    inp = PlannerInput(0.0, np.array([2.0, 30.0, -math.pi / 2, 7.0]), np.array([[-2.0, -25.0, math.pi / 2]]),
+                       np.array([0.3, 0.7]))
+    outs = []
+    for solver in ("ipopt", "rti"):
+        pl = ContingencyPlanner(predictor=RouteFollowingPredictor(6.0), config=ContingencyConfig(solver=solver))
+        out = pl.plan(inp)
+        outs.append((out.acceleration, out.steering, out.diagnostics.status, out.diagnostics.iterations,
+                     {h: (X.tobytes(), U.tobytes()) for h, (X, U) in pl.last_tree.items()}))
+        assert pl.rti_solves == 0
+    assert outs[0] == outs[1]
+
+
+def test_planners_sharing_a_chain_keep_their_own_iteration_settings():
+    """The chain is built once per NLP and QP solver; each planner's iteration settings stay its own."""
+    inp = PlannerInput(0.0, np.array([2.0, 30.0, -math.pi / 2, 7.0]), np.array([[-2.0, -25.0, math.pi / 2]]),
+                       np.array([0.5, 0.5]))
+    a = ContingencyPlanner(predictor=RouteFollowingPredictor(6.0), config=ContingencyConfig(solver="rti"))
+    b = ContingencyPlanner(predictor=RouteFollowingPredictor(6.0),
+                           config=ContingencyConfig(solver="rti", rti_cold="sqp", rti_cold_iterations=1))
+    assert a._rti_for(a._nlp).chain is b._rti_for(b._nlp).chain
+    a.plan(inp)
+    out = b.plan(inp)
+    assert a.rti_solves == 0 and b.rti_solves == 1  # a's cold plan is Ipopt's, b's the SQP's (one QP)
+    assert out.diagnostics.iterations >= 1 and (out.diagnostics.status == "rti" or "ipopt" in out.diagnostics.status)

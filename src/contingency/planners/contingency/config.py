@@ -13,7 +13,7 @@ from contingency.road.footprints import VEHICLE_LENGTH, VEHICLE_WIDTH, DiscFootp
 
 __all__ = ["ContingencyConfig", "CostWeights"]
 
-_SOLVER_FIELDS = ("solver", "rti_iterations", "rti_cold", "rti_cold_iterations", "rti_tol", "rti_qp", "rti_cold_shooting",
+_SOLVER_FIELDS = ("solver", "rti_iterations", "rti_converge", "rti_backoff", "rti_cold", "rti_cold_iterations", "rti_tol", "rti_qp", "rti_cold_shooting",
                   "rti_cold_converge", "rti_merit", "rti_damping")  # not the NLP's
 
 
@@ -76,11 +76,17 @@ class ContingencyConfig:
     goal_progress_m: float | None = None  # None: reward progress; else [m] route arc length of a goal:
     #                                       cost progress * |s_N - goal| (smoothed) instead (paper scene)
     solver: str = "ipopt"  # "ipopt": the tree NLP to convergence | "rti": real-time iterations (see .rti)
-    rti_iterations: int = 3  # at most this many Gauss-Newton SQP steps per warm replan ("rti"): stops at the
-    #                         first plan within rti_tol (one step, mostly)
+    rti_iterations: int = 3  # at most this many Gauss-Newton SQP steps per warm replan ("rti")
+    rti_converge: float = math.inf  # a warm replan stops at the first plan within rti_tol whose step moved
+    #                                 no control by more than this (m/s^2, rad); inf: the first plan within
+    #                                 rti_tol (one step, mostly); else the last plan within rti_tol
     rti_cold: str = "ipopt"  # cold plans (no previous plan to shift): "ipopt" (the plan solver "ipopt"
     #                          makes: plan-once tables stay identical) | "sqp" (damped SQP, below)
     rti_cold_iterations: int = 15  # at most this many QPs of an "sqp" cold plan
+    rti_backoff: float = 0.02  # [m^2] the QPs' clearance and road rows are tightened by this: absorbs one
+    #                           step's linearisation error, so that most replans meet the true rows after one
+    #                           step (planner_bench, full trees: 0.005 -> 60 % of replans in one step, 0.05 %
+    #                           median cost gap; 0.02 -> 77 %, 0.35 %; 0.05 -> 94 %, 0.7 %; no fallbacks)
     rti_tol: float = 1e-3  # a plan violating any constraint by more than this (m, m^2, m/s, rad) -> Ipopt
     rti_cold_shooting: str = "multiple"  # cold plans start from: "multiple" the collision-free guess itself
     #                                      (states free, dynamics closed by the QPs) | "single" its rollout
@@ -126,6 +132,9 @@ class ContingencyConfig:
              f"rti_cold_iterations must be an integer in [1, 200], got {self.rti_cold_iterations!r}")
         need(np.isfinite(self.rti_tol) and 1e-9 <= self.rti_tol <= 1e-1,
              f"rti_tol must be in [1e-9, 0.1], got {self.rti_tol!r}")
+        need(np.isfinite(self.rti_backoff) and 0 <= self.rti_backoff <= 1.0,
+             f"rti_backoff must be in [0, 1] m^2, got {self.rti_backoff!r}")
+        need(self.rti_converge > 0, f"rti_converge must be > 0 (inf allowed), got {self.rti_converge!r}")
         need(self.rti_cold_converge > 0, f"rti_cold_converge must be > 0 (inf allowed), got {self.rti_cold_converge!r}")
         need(np.isfinite(self.rti_merit) and self.rti_merit > 0, f"rti_merit must be finite and > 0, got {self.rti_merit!r}")
         need(np.isfinite(self.rti_damping) and 0 <= self.rti_damping <= 1e6,

@@ -14,7 +14,7 @@ serves every k_b, and the parameter vector is the tree NLP's (``_TreeNLP.pack_pa
 One SQP step (:meth:`_ChainQP.step`): linearise at w; QP with the Gauss-Newton Hessian of the cost
 (exact for its least-squares terms; the goal term's convex outer curvature kept; constraint curvature
 dropped, so the QP is convex, as HPIPM's Riccati recursion needs) plus a 1e-6 proximal term, its
-clearance and road rows tightened by ``_BACKOFF``; then the controls are rolled out through the
+clearance and road rows tightened by ``rti_backoff``; then the controls are rolled out through the
 nonlinear bicycle from the measured state: the states are always exactly the dynamics' (a plan executes
 as predicted), only clearance and road rows carry linearisation error, and the planner re-checks every
 row on the tree NLP (:meth:`_RTI.solve`). Without slack a QP can be infeasible: the planner then falls
@@ -22,6 +22,7 @@ back to Ipopt, whose slack recognises infeasible problems.
 """
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 import casadi as ca
@@ -33,10 +34,6 @@ from contingency.planners.contingency.config import ContingencyConfig
 from contingency.planners.contingency.nlp import CASADI_OPS, _TreeNLP
 from contingency.planners.contingency.ocp_qp import StageQP
 
-_BACKOFF = 0.02  # [m^2] the QP's clearance and road rows are tightened by this: absorbs the linearisation
-#                  error of one step, so that the plan meets the true rows after one step (planner_bench,
-#                  full trees: 0.005 -> 60 % of replans in one step, 0.05 % median cost gap; 0.02 -> 77 %,
-#                  0.35 %; 0.05 -> 94 %, 0.7 %; no fallbacks in any)
 _HPIPM = {"mode": "speed", "iter_max": 100}
 _HPIPM_ROBUST = {"mode": "robust", "iter_max": 200}
 _PROX = 1e-6  # proximal regularisation of the QP Hessian (does not move SQP fixed points)
@@ -152,7 +149,7 @@ class _ChainQP:
 
     # ------------------------------------------------------------------ constraints and cost
     def _collision_rows(self, zk: ca.SX, k: int, par: dict) -> tuple[list, list, list]:
-        """Stage k >= 1: branch h's discs vs hypothesis h (the tree NLP's rows, tightened by _BACKOFF)."""
+        """Stage k >= 1: branch h's discs vs hypothesis h (the tree NLP's rows, tightened by rti_backoff)."""
         cfg, nlp, K = self.cfg, self.nlp, self.K
         fp, cap = nlp.footprint, CapsuleFootprint()
         reach_m = fp.radius + (cap.radius if cfg.collision == "capsule" else fp.radius)
@@ -173,7 +170,7 @@ class _ChainQP:
                 lo = ca.mmin(P)
                 pairs = [lo - cfg.softmin_tau * ca.log(ca.sum1(ca.exp(-(P - lo) / cfg.softmin_tau)))]
             rows += pairs
-            lb += [d2 + _BACKOFF] * len(pairs)
+            lb += [d2 + cfg.rti_backoff] * len(pairs)
             ub += [np.inf] * len(pairs)
         return rows, lb, ub
 
@@ -194,7 +191,7 @@ class _ChainQP:
                     _, e = route.frenet(z[k][4 * g], z[k][4 * g + 1], CASADI_OPS)
                     rows.append(e ** 2)
                     lo.append(-np.inf)
-                    hi.append(hw2 - _BACKOFF)
+                    hi.append(hw2 - cfg.rti_backoff)
                 r2, l2, h2 = self._collision_rows(z[k], k, par)
                 gaps += rows + r2
                 lb.append(np.array(lo + l2))
@@ -395,18 +392,24 @@ class _RTI:
         :meth:`_solve_cold`. Returns (accepted, status, steps, NLP vector)."""
         if converge is not None:
             return self._solve_cold(w, p, kb, iterations, tol, converge)
-        viol = np.inf
+        viol, feasible, settle = np.inf, None, self.cfg.rti_converge
         for done in range(1, iterations + 1):
-            w, ok, _ = self.chain.step(w, p)
+            wn, ok, _ = self.chain.step(w, p)
             if not ok:
-                return False, "rti-qp-failed", done, None
-            if not np.all(np.isfinite(w)):
+                break
+            if not np.all(np.isfinite(wn)):
                 return False, "rti-nonfinite", done, None
+            moved = float(np.max(np.abs(wn[self.chain.ix_ctrl] - w[self.chain.ix_ctrl])))
+            w = wn
             xvec = self.to_nlp(w, p, kb)
             viol = self.violation(xvec, p)
             if viol <= tol:
-                return True, "rti", done, xvec
-        return False, f"rti-violation {viol:.2e}", iterations, None
+                feasible = (done, xvec)
+                if moved <= settle:
+                    return True, "rti", done, xvec
+        if feasible is not None:  # within tol, the controls still moving: the last such plan
+            return True, "rti", feasible[0], feasible[1]
+        return False, ("rti-qp-failed" if not ok else f"rti-violation {viol:.2e}"), done, None
 
     def _solve_cold(self, w: np.ndarray, p: np.ndarray, kb: int, iterations: int, tol: float,
                     converge: float) -> tuple[bool, str, int, np.ndarray | None]:
@@ -446,9 +449,14 @@ def _rti_for(cfg: ContingencyConfig, nlp: _TreeNLP) -> _RTI:
     """The real-time-iteration solver of tree NLP ``nlp`` with QP solver ``cfg.rti_qp`` (built once per
     process: kept on the cached NLP)."""
     cache = nlp.__dict__.setdefault("_rti_cache", {})
-    if cfg.rti_qp not in cache:
-        cache[cfg.rti_qp] = _RTI(cfg, nlp)
-    return cache[cfg.rti_qp]
+    key = (cfg.rti_qp, cfg.rti_backoff)  # what the chain is built from besides the NLP
+    if key not in cache:
+        cache[key] = _RTI(cfg, nlp)
+    rti = cache[key]
+    if rti.cfg is not cfg:  # the same chain, this configuration's iteration settings
+        rti = copy.copy(rti)
+        rti.cfg = cfg
+    return rti
 
 
 def tracking_controls(x0: np.ndarray, poses: np.ndarray, v: np.ndarray, cfg: ContingencyConfig) -> np.ndarray:
