@@ -72,10 +72,9 @@ class _ConstOracle:
         return self.seconds
 
 
-def _cost_gap(pl: ContingencyPlanner) -> tuple[float, float]:
-    """(relative, absolute) cost difference of the planner's last plan to Ipopt's optimum of the very same
-    problem (solved from that plan; the tree NLP's objective): (f_plan - f_opt) / max(|f_opt|, 1)."""
-    last = pl._last
+def _cost_gap_of(pl: ContingencyPlanner, last) -> tuple[float, float]:
+    """(relative, absolute) cost difference of a plan (``pl._last`` after it) to Ipopt's optimum of the very
+    same problem (solved from that plan; the tree NLP's objective): (f_plan - f_opt) / max(|f_opt|, 1)."""
     nlp = pl._nlp_for(last.hyps)
     f_plan = float(nlp.f_fun(last.x, last.p))
     res = nlp.cold(x0=last.x, p=last.p, lbg=nlp.lbg, ubg=nlp.ubg)
@@ -85,8 +84,9 @@ def _cost_gap(pl: ContingencyPlanner) -> tuple[float, float]:
     return (f_plan - f_opt) / max(abs(f_opt), 1.0), f_plan - f_opt
 
 
-def _time_rti(pl: ContingencyPlanner, inp: PlannerInput, rec: dict) -> None:
-    """One RTI plan on ``inp``: wall and CPU ms, branches, success and (if RTI's own plan) the cost gap."""
+def _time_rti(pl: ContingencyPlanner, inp: PlannerInput, rec: dict, done: list) -> None:
+    """One RTI plan on ``inp``: wall and CPU ms, branches, success; RTI's own plans are kept in ``done``
+    for their cost gaps (computed after the timed replay, so that no Ipopt solve runs between two plans)."""
     rec["cold_rti"].append(pl._last is None)  # no previous plan to shift: a cold plan (rti_cold decides how)
     c0 = time.process_time()
     o = pl.plan(inp)
@@ -94,8 +94,28 @@ def _time_rti(pl: ContingencyPlanner, inp: PlannerInput, rec: dict) -> None:
     rec["ms_rti"].append(o.diagnostics.wall_ms)
     rec["br_rti"].append(len(o.plan.branches) if o.plan is not None else 0)
     rec["ok_rti"].append(o.diagnostics.success)
-    gap = _cost_gap(pl) if o.diagnostics.success and o.diagnostics.status == "rti" else (math.nan, math.nan)
-    rec["gap"].append(gap[0]), rec["gap_abs"].append(gap[1])
+    done.append(pl._last if o.diagnostics.success and o.diagnostics.status == "rti" else None)
+
+
+def _replay(rti_pl: ContingencyPlanner, base: ContingencyPlanner, inputs: list, rec: dict) -> None:
+    """The recorded inputs of every scenario, in order, planned first by a fresh warm Ipopt planner (``base``:
+    the same-run baseline, ``ms_b`` / ``br_b``) and then by the RTI planner, each alone (no other solver
+    runs between two of its plans, as in a controller; the interleaved loop would time both with caches
+    the other planners just evicted); then the cost gaps of RTI's own plans."""
+    for scen in inputs:
+        base.reset()
+        for inp in scen:
+            o = base.plan(inp)
+            rec["ms_b"].append(o.diagnostics.wall_ms)
+            rec["br_b"].append(len(o.plan.branches) if o.plan is not None else 0)
+    done: list = []
+    for scen in inputs:
+        rti_pl.reset()
+        for inp in scen:
+            _time_rti(rti_pl, inp, rec, done)
+    for last in done:
+        gap = _cost_gap_of(rti_pl, last) if last is not None else (math.nan, math.nan)
+        rec["gap"].append(gap[0]), rec["gap_abs"].append(gap[1])
 
 
 def _rti_keys(rec: dict, tree: np.ndarray, pl: ContingencyPlanner, K: int) -> dict:
@@ -105,7 +125,8 @@ def _rti_keys(rec: dict, tree: np.ndarray, pl: ContingencyPlanner, K: int) -> di
     cold = np.array(rec["cold_rti"], dtype=bool)
     tw = t & ~cold  # full trees replanned from the previous plan (the real-time loop)
     gap, gap_abs = np.array(rec["gap"]), np.array(rec["gap_abs"])
-    ipopt_tree = float(np.median(np.array(rec["ms"])[tree])) if tree.any() else math.nan
+    tb = np.array(rec["br_b"]) >= K  # the replayed Ipopt baseline's full-tree plans
+    ipopt_tree = float(np.median(np.array(rec["ms_b"])[tb])) if tb.any() else math.nan
     med = float(np.median(ms[t])) if t.any() else math.nan
     return {"rti_tree_solves": int(t.sum()), "rti_tree_median_ms": round(med, 3),
             "rti_tree_p95_ms": round(float(np.percentile(ms[t], 95)), 3) if t.any() else None,
@@ -123,18 +144,17 @@ def _rti_keys(rec: dict, tree: np.ndarray, pl: ContingencyPlanner, K: int) -> di
             "rti_cost_gap_abs_median": round(float(np.nanmedian(gap_abs)), 6) if np.isfinite(gap).any() else None,
             "rti_tree_cost_gap_median": round(float(np.nanmedian(gap[t])), 6) if np.isfinite(gap[t]).any() else None,
             "rti_tree_cost_gap_p95": round(float(np.nanpercentile(gap[t], 95)), 6) if np.isfinite(gap[t]).any() else None,
-            "speedup_vs_ipopt_tree": round(ipopt_tree / med, 2) if t.any() and tree.any() else None}
+            "median_ms_tree_replay": round(ipopt_tree, 3) if tb.any() else None,
+            "speedup_vs_ipopt_tree": round(ipopt_tree / med, 2) if t.any() and tb.any() else None}
 
 
 def _plan_step(planners: tuple, inp: PlannerInput, rec: dict, verbose: int, where: tuple):
-    """Every planner (warm, cold, reference, RTI; None = absent) on ``inp``, recorded; the warm one's output."""
-    warm, cold, ref, rti_pl = planners
+    """Every planner (warm, cold, reference; None = absent) on ``inp``, recorded; the warm one's output."""
+    warm, cold, ref = planners
     c0 = time.process_time()
     out = warm.plan(inp)
     rec["cpu"].append((time.process_time() - c0) * 1e3)
     oc = cold.plan(inp)
-    if rti_pl is not None:
-        _time_rti(rti_pl, inp, rec)
     if ref is not None:
         c0 = time.process_time()
         orf = ref.plan(inp)
@@ -178,27 +198,29 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
     # same-run reference: a second warm planner with ref_config's fields replaced, timed on the same inputs
     ref = (ContingencyPlanner(make_policy(policy, oracle=_ConstOracle(1.0)), pred, replace(cfg, **ref_config))
            if ref_config is not None else None)
-    # same-run real-time iterations: a warm planner with solver "rti" planning on the very same inputs
+    # same-run real-time iterations: a warm planner with solver "rti" replaying the very same inputs
     rti_pl = (ContingencyPlanner(make_policy(policy, oracle=_ConstOracle(1.0)), pred, replace(cfg, solver="rti"))
               if rti else None)
+    base = ContingencyPlanner(make_policy(policy, oracle=_ConstOracle(1.0)), pred, cfg) if rti else None
     sim_human = RouteFollowingPredictor(human_speed, hypotheses=hypotheses, routes=routes)
     rec = {k: [] for k in ("ms", "it", "ok", "ms_c", "it_c", "ok_c", "fb", "cpu", "branches", "ms_r", "cpu_r",
-                           "ok_r", "ms_rti", "cpu_rti", "br_rti", "ok_rti", "gap", "gap_abs", "cold_rti")}
+                           "ok_r", "ms_rti", "cpu_rti", "br_rti", "ok_rti", "gap", "gap_abs", "cold_rti", "ms_b", "br_b")}
+    inputs: list = []
     min_gap = math.inf
     for si, (ry, rv, hy, goal) in enumerate(scenarios):
         warm.reset()
         cold.reset()
         if ref is not None:
             ref.reset()
-        if rti_pl is not None:
-            rti_pl.reset()
+        inputs.append([])
         x = np.array([2.0, ry, -math.pi / 2, rv])
         h = np.array([-2.0, hy, math.pi / 2])
         b = np.full(len(hypotheses), 1.0 / len(hypotheses))
         hist = [h]
         for k in range(steps):
             inp = PlannerInput(k * cfg.dt, x, np.array(hist[-10:]), b)
-            out = _plan_step((warm, cold, ref, rti_pl), inp, rec, verbose, (goal, k, x, h, b))
+            inputs[-1].append(inp)
+            out = _plan_step((warm, cold, ref), inp, rec, verbose, (goal, k, x, h, b))
             last = warm._last  # the full-tree problems the warm planner solved, for a same-run peer (--peer)
             if record is not None and out.diagnostics.success and last.time_s == inp.time_s \
                     and last.hyps == cfg.hypotheses:
@@ -222,6 +244,7 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
                  "cpu_ratio_tree": round(float(np.median(np.array(rec["cpu"])[tree])) / float(cr), 3),
                  "success_rate_ref": round(float(np.mean(rec["ok_r"])), 4)}
     if rti_pl is not None:
+        _replay(rti_pl, base, inputs, rec)
         extra |= _rti_keys(rec, tree, rti_pl, len(hypotheses))
     return extra | {
         "solves": len(rec["ms"]), "median_ms": round(m, 2), "p95_ms": round(p95, 2), "median_iterations": it,

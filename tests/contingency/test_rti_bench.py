@@ -23,13 +23,15 @@ def test_planner_bench_reports_rti_keys_on_the_same_problems():
                 "speedup_vs_ipopt_tree", "rti_tree_cost_gap_median"):
         assert d[key] is not None, key
     assert d["rti_tree_solves"] == d["tree_solves"]  # same beliefs, same pruning: the same recorded problems
-    assert d["speedup_vs_ipopt_tree"] == pytest.approx(d["median_ms_tree"] / d["rti_tree_median_ms"], rel=0.02)
+    # the ratio of the two replays (Ipopt alone, then RTI alone, on the same recorded inputs)
+    assert d["speedup_vs_ipopt_tree"] == pytest.approx(d["median_ms_tree_replay"] / d["rti_tree_median_ms"], rel=0.02)
+    assert d["rti_cold_plans"] == 1  # one scenario: one cold plan, every other plan shifts the previous one
     assert 0.0 <= d["rti_fallback_rate"] <= 1.0 and d["rti_success_rate"] == 1.0
     assert -1e-4 <= d["rti_cost_gap_median"] <= 0.05
 
 
 def test_cost_gap_is_measured_against_ipopts_optimum_of_the_same_problem():
-    """_cost_gap re-solves the planner's last problem with Ipopt from its plan: for a plan that already is
+    """_cost_gap_of re-solves the planner's last problem with Ipopt from its plan: for a plan that already is
     Ipopt's optimum the gap is (close to) zero, and it is (f_plan - f_opt) / max(|f_opt|, 1)."""
     import math
 
@@ -40,6 +42,6 @@ def test_cost_gap_is_measured_against_ipopts_optimum_of_the_same_problem():
     pl = ContingencyPlanner(config=ContingencyConfig())
     pl.plan(PlannerInput(0.0, np.array([2.0, 30.0, -math.pi / 2, 7.0]), np.array([[-2.0, -25.0, math.pi / 2]]),
                          np.array([0.5, 0.5])))
-    rel, ab = bench._cost_gap(pl)
+    rel, ab = bench._cost_gap_of(pl, pl._last)
     f_plan = float(pl._nlp_for(pl._last.hyps).f_fun(pl._last.x, pl._last.p))
     assert abs(rel) <= 1e-5 and rel == pytest.approx(ab / max(abs(f_plan - ab), 1.0), rel=1e-9, abs=1e-12)
