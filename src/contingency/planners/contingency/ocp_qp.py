@@ -31,7 +31,8 @@ __all__ = ["solve_stage_qp"]
 def _riccati_factor(N, nx, nu, Ht, A, acp, arow, B, bcp, brow, P, St, Kf, L):
     """Backward factorisation: P_k (N+1, nx, nx), S~_k (N, nu, nx), gains K_k (N, nu, nx), chol(R~_k) L_k.
     A_k and B_k are used through their (stage-independent) sparsity patterns, P_k is symmetric. Returns
-    False if some R~_k is not positive definite."""
+    False if some R~_k is not positive definite. (A numba kernel with its small matrix products written
+    out as loops over the patterns: longer than one screen, one pass per product.)"""
     W = np.empty((nx, nx))  # A'P
     PBt = np.empty((nu, nx))  # (P B)'
     for i in range(nx):
@@ -277,7 +278,9 @@ def solve_stage_qp(N, nx, nu, H, q, A, acp, arow, B, bcp, brow, b, istage, iptr,
     status 0 converged (mu <= 10 tol, every inequality's residual <= tol, the controls' stationarity
     residual <= 1e4 tol max(1, |q|)), 1 iteration limit, 2 a Riccati factorisation failed (not convex
     enough), 3 non-finite iterates. (Much tighter stationarity is not reachable in double precision once
-    the active rows' slacks are ~1e-10: the multipliers' update then carries lam / t ~ 1e10.)"""
+    the active rows' slacks are ~1e-10: the multipliers' update then carries lam / t ~ 1e10.)
+    A numba kernel: the predictor, the corrector and the update written out in one loop, allocation-free
+    per iteration, hence longer than one screen."""
     n = nx + nu
     m = istage.shape[0]
     Ht = np.empty_like(H)
