@@ -147,3 +147,15 @@ def test_chain_qp_matches_hpipm(hyps) -> None:
     assert abs(f(x) - f(xr)) <= 1e-6 * max(1.0, abs(f(xr)))
     g = ca.DM(ch.a_sp, A).full() @ x
     assert np.all(g >= lba - 1e-7) and np.all(g <= uba + 1e-7)
+
+
+def test_an_infeasible_stage_qp_is_reported_not_solved():
+    """Contradictory bounds on one control (lower 1 above upper 0): qpOASES calls the QP infeasible; the
+    solver stops early with status 4 (stalled steps) instead of returning a point."""
+    rng = np.random.default_rng(3)
+    N, nx, nu = 5, 3, 2
+    H, q, A, lba, uba, lbx, ubx, kinds = _random_stage_qp(rng, N, nx, nu, n_rows=2)
+    j = 2 * (nx + nu) + nx  # stage 2's first control
+    lbx[j], ubx[j] = 1.0 + abs(lbx[j]), -1.0 - abs(ubx[j])
+    x, st = _solve_stage(H, q, A, lba, uba, lbx, ubx, kinds, N, nx, nu)
+    assert not st["success"] and st["status"] == 4 and st["iter_count"] < 50, st

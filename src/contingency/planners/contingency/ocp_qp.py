@@ -277,7 +277,8 @@ def solve_stage_qp(N, nx, nu, H, q, A, acp, arow, B, bcp, brow, b, istage, iptr,
     """Solve the stage QP (module docstring) into y (N+1, nx+nu). Returns (status, iterations, mu):
     status 0 converged (mu <= 10 tol, every inequality's residual <= tol, the controls' stationarity
     residual <= 1e4 tol max(1, |q|)), 1 iteration limit, 2 a Riccati factorisation failed (not convex
-    enough), 3 non-finite iterates. (Much tighter stationarity is not reachable in double precision once
+    enough), 3 non-finite iterates, 4 five steps in a row shorter than 0.01 (what a primal infeasible QP
+    does: the iterates stall at the boundary while the multipliers grow). (Much tighter stationarity is not reachable in double precision once
     the active rows' slacks are ~1e-10: the multipliers' update then carries lam / t ~ 1e10.)
     A numba kernel: the predictor, the corrector and the update written out in one loop, allocation-free
     per iteration, hence longer than one screen."""
@@ -312,6 +313,7 @@ def solve_stage_qp(N, nx, nu, H, q, A, acp, arow, B, bcp, brow, b, istage, iptr,
     for i in range(m):
         mu += t[i] * lam[i]
     mu /= max(m, 1)
+    stalled = 0
     for it in range(1, iter_max + 1):
         for i in range(m):  # predictor (affine scaling)
             rc[i] = t[i] * lam[i]
@@ -332,6 +334,9 @@ def solve_stage_qp(N, nx, nu, H, q, A, acp, arow, B, bcp, brow, b, istage, iptr,
         _newton_direction(N, nx, nu, gt, A, acp, arow, B, bcp, brow, b, P, St, Kf, L, y, yn, dy, t, lam, rc, r,
                           istage, iptr, icol, ival, zero, dt, dlam)
         a = min(1.0, 0.995 * _step_to_boundary(t, dt, lam, dlam))
+        stalled = stalled + 1 if a < 1e-2 else 0
+        if stalled >= 5:  # a primal infeasible QP: the steps stall at the boundary, the multipliers grow
+            return 4, it, mu
         for k in range(N + 1):
             for j in range(n):
                 y[k, j] += a * dy[k, j]
@@ -359,6 +364,23 @@ def _csc(pattern: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ptr = np.r_[0, np.cumsum(pattern.sum(axis=0))].astype(np.int64)
     rows = [np.flatnonzero(pattern[:, j]) for j in range(pattern.shape[1])]
     return ptr, (np.concatenate(rows) if rows else np.zeros(0)).astype(np.int64)
+
+
+_WARM = [False]
+
+
+def _warm_up() -> None:
+    """Compile (or load from numba's cache) the solver once per process on a 1-stage QP with the argument
+    types StageQP passes, so that the first real-time plan does not pay for it."""
+    if _WARM[0]:
+        return
+    i64 = np.int64
+    y = np.zeros((2, 2))
+    solve_stage_qp(1, 1, 1, np.eye(2)[None].repeat(2, axis=0).copy(), np.zeros((2, 2)), np.ones((1, 1, 1)),
+                   np.array([0, 1], i64), np.array([0], i64), np.ones((1, 1, 1)), np.array([0, 1], i64),
+                   np.array([0], i64), np.zeros((1, 1)), np.array([0], i64), np.array([0, 1], i64),
+                   np.array([1], i64), np.ones(1), np.array([-1.0]), 1e-8, 5, y, 0.1)
+    _WARM[0] = True
 
 
 class StageQP:
@@ -392,6 +414,7 @@ class StageQP:
         self.b = np.zeros((N, nx))
         self.y = np.zeros((N + 1, n))
         self._stats = {"success": False, "iter_count": 0}
+        _warm_up()
 
     def _dynamics_and_rows(self, a_sp, rows: np.ndarray, kw: np.ndarray, jw: np.ndarray) -> None:
         """Gather maps of A's nonzeros: dynamics (A_k: CSC pattern, B_k), the -I of z_{k+1}, the rows."""
