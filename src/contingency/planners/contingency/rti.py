@@ -1,6 +1,6 @@
 """Real-time iterations (``ContingencyConfig.solver = "rti"``): the contingency tree as a stage-wise chain,
-solved by Gauss-Newton SQP steps whose QPs go to a structure-exploiting solver (HPIPM's Riccati IPM
-through CasADi's ``conic``).
+solved by Gauss-Newton SQP steps whose QPs go to a structure-exploiting solver: ``rti_qp="riccati"``
+(:mod:`.ocp_qp`, a numba Riccati interior point, the default) or HPIPM / OSQP through CasADi's ``conic``.
 
 Chain (stages k = 0..N; the problem of the "compact" tree NLP of :mod:`.nlp`, without its collision
 slack): the stage state ``z_k`` stacks every branch's robot state X_g[k] (4 each) and every branch's
@@ -19,6 +19,9 @@ nonlinear bicycle from the measured state: the states are always exactly the dyn
 as predicted), only clearance and road rows carry linearisation error, and the planner re-checks every
 row on the tree NLP (:meth:`_RTI.solve`). Without slack a QP can be infeasible: the planner then falls
 back to Ipopt, whose slack recognises infeasible problems.
+
+Cold plans (no previous plan to shift) with ``rti_cold="sqp"`` (:meth:`_RTI._solve_cold`): the same
+steps, damped (Levenberg-Marquardt) and accepted by an L1 merit, from the collision-free guess.
 """
 from __future__ import annotations
 
