@@ -87,6 +87,10 @@ def _add_run_arguments(p: argparse.ArgumentParser, helping: bool = False) -> Non
     p.add_argument("--execution", choices=("receding", "commit"), default="receding",
                    help="receding: replan every control period (default); commit: plan once at t=0, execute the "
                         "shared segment, take the most likely hypothesis' branch at the branch time, open loop")
+    p.add_argument("--solver", choices=("ipopt", "rti"), default=None,
+                   help="the contingency planners' solver: ipopt (Ipopt to convergence, the default) or rti (one "
+                        "Gauss-Newton SQP step per replan from the shifted previous plan, re-checked; see "
+                        "docs/performance.md)")
     p.add_argument("--scene", choices=("highway", "paper"), default="highway",
                    help="highway (default) or paper: the reference's Table I scene and protocol (use --driver "
                         "path-follower --execution commit and both speeds in [0, 6] m/s)")
@@ -258,7 +262,8 @@ def _run(args: argparse.Namespace) -> int:
                             seed=args.seed, robot_speed=args.robot_speed, human_speed=args.human_speed,
                             duration_s=args.duration, execution=args.execution, scene=args.scene,
                             goals=goals, belief0=belief0, human_start=_human_start(args.human_start, goals),
-                            admissible=args.admissible)
+                            admissible=args.admissible,
+                            planner_options={"config": {"solver": args.solver}} if args.solver else ())
         check_planner(cfg)
         if args.video is not None:
             from contingency.report.outputs import check_output_file

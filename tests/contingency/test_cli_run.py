@@ -191,3 +191,17 @@ def test_run_hypotheses_bad_input(capsys, extra, message):
     assert cli.main(base + extra) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and message in err and "Traceback" not in err
+
+
+def test_run_solver_flag(stand_in, capsys):
+    """--solver rti: the contingency planners plan by real-time iterations (recorded in the episode's
+    planner options); a planner that takes no solver is refused before the episode starts."""
+    args = list(ARGS)
+    args[args.index("--planner") + 1] = "heuristic"
+    assert cli.main(args + ["--solver", "rti", "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["config"]["planner_options"] == {"config": {"solver": "rti"}} and d["steps"] == 10
+    assert d["solver_successes"] >= 1
+    assert cli.main(ARGS + ["--solver", "rti"]) == 2  # test-coast has no solver option
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and "Traceback" not in err
