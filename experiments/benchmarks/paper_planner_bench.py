@@ -7,7 +7,11 @@ its per-process search cache cleared before each plan;
 ours: planner.reset() before each plan, i.e. a cold solve; the NLP is built before timing), and prints one
 JSON object: per policy and planner ("contingency": Ipopt; "contingency-rti": solver "rti", whose cold
 plans are Ipopt's (rti_cold "ipopt", the default: the same plans); "contingency-rti-sqp": rti_cold "sqp",
-the damped Gauss-Newton SQP's first plan within the constraints, Ipopt where it finds none) the median /
+the damped Gauss-Newton SQP's first plan within the constraints, Ipopt where it finds none;
+"contingency-rti-library": rti_cold "library", the nearest entry of the paper scene's plan library
+(:mod:`contingency.paper.plan_library`, grid DEFAULT_GRID, away from the table's speeds and priors; built
+once per policy before timing, its entries, failed grid points and build time reported) refined by at most
+rti_library_iterations SQP steps, Ipopt where they miss the constraints) the median /
 p95 / max wall time (ms), the successes, the RTI plans and their cost gap to Ipopt's plan of the same case
 ((f - f_ipopt) / max(|f_ipopt|, 1), tree-NLP objective), and the ratios spline-search / ours of the
 medians (the spline search is the baseline).
@@ -22,6 +26,8 @@ import time
 
 import numpy as np
 
+LIBRARY = {"solver": "rti", "rti_cold": "library"}
+
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -34,6 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     from contingency.sweep import load_spec
     from contingency.planners.base import PlannerInput
     from contingency.paper.scene import PAPER, to_highway_frame
+    from contingency.paper.plan_library import paper_plan_library
 
     speeds = (0.01, 1.0, 4.0)
     # spline-search plans with the table's per-row set-up (paper_table.toml's row_config)
@@ -43,8 +50,10 @@ def main(argv: list[str] | None = None) -> int:
         res = {}
         fams = (("contingency", pol, {}), ("contingency-rti", pol, {"config": {"solver": "rti"}}),
                 ("contingency-rti-sqp", pol, {"config": {"solver": "rti", "rti_cold": "sqp"}}),
+                ("contingency-rti-library", pol, {"config": LIBRARY}),
                 ("spline-search", f"spline-search:{pol}", {"row_config": rows}))
         f_ipopt: dict = {}
+        libs = {pol: paper_plan_library(pol, LIBRARY)}  # built before timing (its build time reported)
         for fam, name, opts in fams:
             times, rti_plans, ok, gaps = [], 0, 0, []
             for rv in speeds:
@@ -54,6 +63,8 @@ def main(argv: list[str] | None = None) -> int:
                                             robot_speed=rv, human_speed=hv, execution="commit")
                         tb = _branch_time(cfg, {})
                         planner, frame = _planner(cfg, hv, tb, opts)
+                        if fam == "contingency-rti-library":
+                            planner.plan_library = libs[pol]
                         planner.reset()
                         spline_search._TABLES.clear()
                         start = np.array([*PAPER.robot_start, rv])
@@ -80,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
                 res[fam]["rti_plans"] = rti_plans  # plans by real-time iterations; the rest are Ipopt's
                 res[fam]["cost_gap_vs_ipopt_median"] = float(np.median(gaps)) if gaps else None
                 res[fam]["cost_gap_vs_ipopt_max"] = float(np.max(gaps)) if gaps else None
+        res["contingency-rti-library"].update(library_entries=len(libs[pol]), library_failed=libs[pol].failed,
+                                              library_build_s=round(libs[pol].build_s, 2))
         res["ratio_spline_over_ours_median"] = res["spline-search"]["median_ms"] / res["contingency"]["median_ms"]
         res["ratio_spline_over_rti_median"] = res["spline-search"]["median_ms"] / res["contingency-rti"]["median_ms"]
         res["ratio_spline_over_rti_sqp_median"] = (res["spline-search"]["median_ms"]

@@ -14,7 +14,8 @@ from contingency.road.footprints import VEHICLE_LENGTH, VEHICLE_WIDTH, DiscFootp
 __all__ = ["ContingencyConfig", "CostWeights"]
 
 _SOLVER_FIELDS = ("solver", "rti_iterations", "rti_converge", "rti_backoff", "rti_cold", "rti_cold_iterations", "rti_tol", "rti_qp", "rti_cold_shooting",
-                  "rti_cold_converge", "rti_merit", "rti_damping")  # not the NLP's
+                  "rti_cold_converge", "rti_merit", "rti_damping", "rti_library_iterations",
+                  "rti_library_converge", "rti_library_candidates")  # not the NLP's
 
 
 @dataclass(frozen=True)
@@ -98,6 +99,11 @@ class ContingencyConfig:
     #                          decides whether a step is taken
     rti_damping: float = 1e-2  # cold plans: initial Levenberg-Marquardt damping added to the QP Hessian
     #                           (/4 after a taken step, x4 after a refused one)
+    rti_library_iterations: int = 5  # rti_cold="library": at most this many SQP steps from the nearest entry
+    rti_library_converge: float = 1e-3  # ... done at the first plan within rti_tol whose step moved no
+    #                                    control by more than this (m/s^2, rad); else the last within rti_tol
+    rti_library_candidates: int = 3  # ... the nearest this many entries, tried in the order of their
+    #                                  replayed starts' L1 merit (rti_merit) until one meets rti_tol
     rti_qp: str = "riccati"  # QP solver: "riccati" (ocp_qp: numba Riccati IPM) | "hpipm", "osqp" (CasADi conic)
 
     def __post_init__(self) -> None:
@@ -139,7 +145,14 @@ class ContingencyConfig:
         need(np.isfinite(self.rti_merit) and self.rti_merit > 0, f"rti_merit must be finite and > 0, got {self.rti_merit!r}")
         need(np.isfinite(self.rti_damping) and 0 <= self.rti_damping <= 1e6,
              f"rti_damping must be in [0, 1e6], got {self.rti_damping!r}")
-        need(self.rti_cold in ("ipopt", "sqp"), f"rti_cold must be 'ipopt' or 'sqp', got {self.rti_cold!r}")
+        need(self.rti_cold in ("ipopt", "sqp", "library"),
+             f"rti_cold must be 'ipopt', 'sqp' or 'library', got {self.rti_cold!r}")
+        need(isinstance(self.rti_library_iterations, int) and 1 <= self.rti_library_iterations <= 50,
+             f"rti_library_iterations must be an integer in [1, 50], got {self.rti_library_iterations!r}")
+        need(isinstance(self.rti_library_candidates, int) and 1 <= self.rti_library_candidates <= 20,
+             f"rti_library_candidates must be an integer in [1, 20], got {self.rti_library_candidates!r}")
+        need(self.rti_library_converge > 0,
+             f"rti_library_converge must be > 0 (inf allowed), got {self.rti_library_converge!r}")
         need(self.rti_cold_shooting in ("multiple", "single"),
              f"rti_cold_shooting must be 'multiple' or 'single', got {self.rti_cold_shooting!r}")
         need(self.rti_qp in ("hpipm", "osqp", "riccati"),

@@ -18,6 +18,7 @@ from contingency.road.footprints import CapsuleFootprint, DiscFootprint, collisi
 from contingency.planners.base import Plan, Planner, PlannerDiagnostics, PlannerInput, PlannerOutput, Trajectory
 from contingency.planners.contingency.config import ContingencyConfig
 from contingency.planners.contingency.nlp import _CONSTRAINT_TOL, _nlp_for, _TreeNLP
+from contingency.planners.contingency.library import adapted_controls, plan_features
 from contingency.planners.contingency.rti import _RTI, _rti_for, tracking_controls
 
 
@@ -106,6 +107,8 @@ class ContingencyPlanner(Planner):
         self._screen = _screen_radius(self.config)
         self.rti_solves = 0  #: plans attempted by real-time iterations (solver "rti"), since construction
         self.rti_fallbacks = 0  #: ... of which were replaced by Ipopt's (constraint check or QP failure)
+        #: cold plans of rti_cold="library": a :class:`~contingency.planners.contingency.library.PlanLibrary`
+        self.plan_library: Any = None
         if len(self.config.hypotheses) <= 3:  # and every sub-tree, now rather than mid-episode
             hs = self.config.hypotheses
             for r in range(1, len(hs)):
@@ -244,31 +247,15 @@ class ContingencyPlanner(Planner):
 
     # ---------------------------------------------------------------- main
     def compute_plan(self, inp: PlannerInput) -> PlannerOutput:
-        cfg, nlp = self.config, self._nlp
-        N, K = cfg.horizon_steps, nlp.K
-        if inp.belief.shape != (K,):
-            raise ValueError(f"belief must have {K} entries ordered {cfg.hypotheses}, got {inp.belief.shape}")
-        x0 = np.array(inp.robot_state, dtype=float)
-        x0[3] = max(x0[3], 0.0)
-        tb = inp.branch_time_s if inp.branch_time_s is not None else float(self.policy.branch_time_s(inp))
-        kb = steps_from_branch_time(tb, cfg.dt, N)
-        preds = self._predictions(inp)
+        cfg = self.config
+        x0, tb, kb, preds = self._setup(inp)
         if self._start_in_collision(x0, preds):
             return self._fallback(inp, "start-in-collision", tb, kb, 0.0, 0)
-        shared = self._shared_mask(kb)
-        # hypotheses the belief has ruled out are dropped: the tree is built over the others only
-        keep = [g for g, bg in enumerate(inp.belief.tolist()) if bg >= cfg.prune_belief] or list(range(K))
-        hyps = tuple(cfg.hypotheses[g] for g in keep)
-        nlp = self._nlp_for(hyps)
-        bk = inp.belief if len(keep) == K else inp.belief[keep]
-        b = bk / bk.sum()
-        w = (b + cfg.belief_floor) / (1.0 + len(keep) * cfg.belief_floor)
-        kpreds = [preds[g] for g in keep]
-        p = nlp.pack_params(x0, self._u_prev, kpreds, w, shared)
+        hyps, nlp, w, kpreds, shared, p = self._tree_problem(inp, x0, kb, preds)
         warm = self._warm_guess(inp, hyps) if (cfg.warm_start and self._last is not None) else None
         if cfg.solver == "rti":
             t0 = time.perf_counter()
-            ok, status, iters, xopt, lams = self._solve_rti(nlp, p, kb, x0, kpreds, warm)
+            ok, status, iters, xopt, lams = self._solve_rti(nlp, p, kb, x0, kpreds, warm, (hyps, w))
         else:
             start = self._ipopt_start(nlp, x0, kpreds, warm)
             t0 = time.perf_counter()
@@ -279,6 +266,31 @@ class ContingencyPlanner(Planner):
         return self._accept(inp, nlp, hyps, preds, xopt, p, lams, shared, kb, tb, x0,
                             PlannerDiagnostics(solve_ms=solve_ms, status=status, success=True, iterations=iters,
                                                fallback=None, branch_time_s=tb, k_b=kb))
+
+    def _setup(self, inp: PlannerInput) -> tuple[np.ndarray, float, int, list[np.ndarray]]:
+        """(measured state with the speed clipped at 0, branch time, k_b, predictions per hypothesis)."""
+        cfg, K = self.config, self._nlp.K
+        if inp.belief.shape != (K,):
+            raise ValueError(f"belief must have {K} entries ordered {cfg.hypotheses}, got {inp.belief.shape}")
+        x0 = np.array(inp.robot_state, dtype=float)
+        x0[3] = max(x0[3], 0.0)
+        tb = inp.branch_time_s if inp.branch_time_s is not None else float(self.policy.branch_time_s(inp))
+        kb = steps_from_branch_time(tb, cfg.dt, cfg.horizon_steps)
+        return x0, tb, kb, self._predictions(inp)
+
+    def _tree_problem(self, inp: PlannerInput, x0: np.ndarray, kb: int, preds: list[np.ndarray]):
+        """(kept hypotheses, their NLP, cost weights, their predictions, shared mask, NLP parameters): the
+        hypotheses the belief has ruled out are dropped, the tree is built over the others only."""
+        cfg, K = self.config, self._nlp.K
+        shared = self._shared_mask(kb)
+        keep = [g for g, bg in enumerate(inp.belief.tolist()) if bg >= cfg.prune_belief] or list(range(K))
+        hyps = tuple(cfg.hypotheses[g] for g in keep)
+        nlp = self._nlp_for(hyps)
+        bk = inp.belief if len(keep) == K else inp.belief[keep]
+        b = bk / bk.sum()
+        w = (b + cfg.belief_floor) / (1.0 + len(keep) * cfg.belief_floor)
+        kpreds = [preds[g] for g in keep]
+        return hyps, nlp, w, kpreds, shared, nlp.pack_params(x0, self._u_prev, kpreds, w, shared)
 
     def _shared_mask(self, kb: int) -> np.ndarray:
         """1.0 where state k is shared (k <= kb), (N+1,); built once per kb, read-only."""
@@ -333,13 +345,17 @@ class ContingencyPlanner(Planner):
         return _rti_for(self.config, nlp)
 
     def _solve_rti(self, nlp: _TreeNLP, p: np.ndarray, kb: int, x0: np.ndarray, kpreds: list[np.ndarray],
-                   warm: Any) -> tuple[bool, str, int, Any, Any]:
+                   warm: Any, problem: tuple | None = None) -> tuple[bool, str, int, Any, Any]:
         """Real-time iterations from the shifted last plan; a plan that violates a constraint by more than
         ``rti_tol`` is replaced by Ipopt's from the same guess. Cold (no plan to shift): Ipopt's plan
-        (``rti_cold="ipopt"``), or the damped SQP from the collision-free guess (``"sqp"``)."""
+        (``rti_cold="ipopt"``), the damped SQP from the collision-free guess (``"sqp"``), or the warm
+        iterations from the plan library's nearest entry (``"library"``, :meth:`_solve_library`;
+        ``problem`` = (kept hypotheses, cost weights))."""
         cfg, rti = self.config, self._rti_for(nlp)
         if warm is None and cfg.rti_cold == "ipopt":
             return self._solve_ipopt(nlp, p, kb, self._ipopt_start(nlp, x0, kpreds, None))
+        if warm is None and cfg.rti_cold == "library":
+            return self._solve_library(nlp, p, kb, x0, kpreds, problem)
         if warm is not None:
             (_, U0, Ds), _, _ = warm
             w0, iters, conv = rti.start_from_blocks(U0, Ds, p), cfg.rti_iterations, None
@@ -358,6 +374,44 @@ class ContingencyPlanner(Planner):
         self.rti_fallbacks += 1
         ok, st, it, xopt, lams = self._solve_ipopt(nlp, p, kb, self._ipopt_start(nlp, x0, kpreds, warm))
         return ok, f"{status}; ipopt: {st}", steps + it, xopt, lams
+
+    def _solve_library(self, nlp: _TreeNLP, p: np.ndarray, kb: int, x0: np.ndarray, kpreds: list[np.ndarray],
+                       problem: tuple) -> tuple[bool, str, int, Any, Any]:
+        """A cold plan from the plan library (``rti_cold="library"``): each of the ``rti_library_candidates``
+        nearest entries replayed from the measured state (its steering, the accelerations back to its
+        speeds: :func:`adapted_controls`); from the start of least L1 merit (then the others, in merit order,
+        where a start's QP fails or its plans miss ``rti_tol``) at most ``rti_library_iterations`` SQP steps
+        (done at the first plan within ``rti_tol`` whose step moved no control by more than
+        ``rti_library_converge``, else the last plan within ``rti_tol``); Ipopt's cold plan where none is
+        within ``rti_tol`` or no entry has these hypotheses."""
+        cfg, lib = self.config, self.plan_library
+        if lib is None:
+            raise ValueError("rti_cold='library' needs a plan library: set planner.plan_library "
+                             "(contingency.planners.contingency.library.build_plan_library)")
+        if lib.nlp_key != cfg.nlp_key():
+            raise ValueError("plan_library was built for another configuration (ContingencyConfig.nlp_key())")
+        hyps, w = problem
+        near = lib.nearest_k(hyps, plan_features(x0, kpreds, w, kb, cfg.dt), cfg.rti_library_candidates)
+        if not near:  # no entry over these hypotheses
+            return self._solve_ipopt(nlp, p, kb, self._ipopt_start(nlp, x0, kpreds, None))
+        rti = self._rti_for(nlp)
+        starts = []
+        for entry in near:
+            Us = adapted_controls(entry, x0, cfg)
+            w0 = rti.chain.from_controls(Us[0], Us[1:], p)
+            starts.append((rti.chain.merit(w0, p, cfg.rti_merit), len(starts), w0))
+        self.rti_solves += 1
+        total, statuses = 0, []
+        for _, _, w0 in sorted(starts, key=lambda s: s[:2]):
+            ok, status, steps, xvec = rti.solve(w0, p, kb, cfg.rti_library_iterations, cfg.rti_tol,
+                                                settle=cfg.rti_library_converge)
+            total += steps
+            if ok:
+                return True, status, total, xvec, None
+            statuses.append(status)
+        self.rti_fallbacks += 1
+        ok, st, it, xopt, lams = self._solve_ipopt(nlp, p, kb, self._ipopt_start(nlp, x0, kpreds, None))
+        return ok, f"{', '.join(statuses)}; ipopt: {st}", total + it, xopt, lams
 
     def _accept(self, inp: PlannerInput, nlp: _TreeNLP, hyps: tuple[str, ...], preds: list[np.ndarray],
                 xopt: np.ndarray, p: np.ndarray, lams: Any, shared: np.ndarray, kb: int, tb: float,

@@ -386,13 +386,16 @@ class _RTI:
         return float(max(np.max(self.nlp.lbg - g, initial=0.0), np.max(g - self.nlp.ubg, initial=0.0)))
 
     def solve(self, w: np.ndarray, p: np.ndarray, kb: int, iterations: int, tol: float,
-              converge: float | None = None) -> tuple[bool, str, int, np.ndarray | None]:
+              converge: float | None = None, settle: float | None = None
+              ) -> tuple[bool, str, int, np.ndarray | None]:
         """Warm (``converge`` None): at most ``iterations`` full SQP steps from ``w``, stopping at the first
-        rolled-out plan that meets every constraint within ``tol``. Cold (``converge`` given): see
+        rolled-out plan that meets every constraint within ``tol`` and whose step moved no control by more
+        than ``settle`` (None: ``rti_converge``), else the last such plan. Cold (``converge`` given): see
         :meth:`_solve_cold`. Returns (accepted, status, steps, NLP vector)."""
         if converge is not None:
             return self._solve_cold(w, p, kb, iterations, tol, converge)
-        viol, feasible, settle = np.inf, None, self.cfg.rti_converge
+        viol, feasible = np.inf, None
+        settle = self.cfg.rti_converge if settle is None else settle
         for done in range(1, iterations + 1):
             wn, ok, _ = self.chain.step(w, p)
             if not ok:
