@@ -1,6 +1,7 @@
 """Plan time in the paper scene: our CasADi optimiser vs the reference's spline search, same plans.
 
-``python experiments/benchmarks/paper_planner_bench.py [--policies heuristic max-ttl safeguard-all]``
+``python experiments/benchmarks/paper_planner_bench.py [--policies heuristic max-ttl safeguard-all]
+[--library-robot-speeds ...] [--library-human-speeds ...] [--library-priors ...]``
 plans the 27 Table I cases (robot x human initial speed x prior) per branch policy with both planners,
 every plan computed from scratch (spline-search, with the table's per-row set-up from ``paper_table.toml``:
 its per-process search cache cleared before each plan;
@@ -9,7 +10,7 @@ JSON object: per policy and planner ("contingency": Ipopt; "contingency-rti": so
 plans are Ipopt's (rti_cold "ipopt", the default: the same plans); "contingency-rti-sqp": rti_cold "sqp",
 the damped Gauss-Newton SQP's first plan within the constraints, Ipopt where it finds none;
 "contingency-rti-library": rti_cold "library", the nearest entry of the paper scene's plan library
-(:mod:`contingency.paper.plan_library`, grid DEFAULT_GRID, away from the table's speeds and priors; built
+(:mod:`contingency.paper.plan_library`, grid DEFAULT_GRID or the --library-* arguments, away from the table's speeds and priors; built
 once per policy before timing, its entries, failed grid points and build time reported) refined by at most
 rti_library_iterations SQP steps, Ipopt where they miss the constraints) the median /
 p95 / max wall time (ms), the successes, the RTI plans and their cost gap to Ipopt's plan of the same case
@@ -32,6 +33,10 @@ LIBRARY = {"solver": "rti", "rti_cold": "library"}
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--policies", nargs="+", default=["safeguard-all", "heuristic", "max-ttl"])
+    p.add_argument("--library-robot-speeds", nargs="+", type=float, default=None,
+                   help="the plan library's grid (default: contingency.paper.plan_library.DEFAULT_GRID)")
+    p.add_argument("--library-human-speeds", nargs="+", type=float, default=None)
+    p.add_argument("--library-priors", nargs="+", type=float, default=None)
     a = p.parse_args(argv)
     from contingency.episode.config import EpisodeConfig
     from contingency.paper.protocol import _branch_time, _planner
@@ -40,12 +45,16 @@ def main(argv: list[str] | None = None) -> int:
     from contingency.sweep import load_spec
     from contingency.planners.base import PlannerInput
     from contingency.paper.scene import PAPER, to_highway_frame
-    from contingency.paper.plan_library import paper_plan_library
+    from contingency.paper.plan_library import DEFAULT_GRID, paper_plan_library
+    grid = tuple(tuple(v) if v else d for v, d in zip((a.library_robot_speeds, a.library_human_speeds,
+                                                       a.library_priors), DEFAULT_GRID))
 
     speeds = (0.01, 1.0, 4.0)
     # spline-search plans with the table's per-row set-up (paper_table.toml's row_config)
     rows = load_spec(default_paper_config()).episode.get("planner_options", {}).get("row_config", {})
-    out: dict = {"cases_per_policy": 27, "policies": {}}
+    out: dict = {"cases_per_policy": 27, "policies": {}, "library_grid": grid,  # False: it holds a table value
+                 "library_grid_avoids_table": not (set(grid[0]) | set(grid[1])) & set(speeds)
+                 and not set(grid[2]) & {0.2, 0.5, 0.8}}
     for pol in a.policies:
         res = {}
         fams = (("contingency", pol, {}), ("contingency-rti", pol, {"config": {"solver": "rti"}}),
@@ -53,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
                 ("contingency-rti-library", pol, {"config": LIBRARY}),
                 ("spline-search", f"spline-search:{pol}", {"row_config": rows}))
         f_ipopt: dict = {}
-        libs = {pol: paper_plan_library(pol, LIBRARY)}  # built before timing (its build time reported)
+        libs = {pol: paper_plan_library(pol, LIBRARY, grid)}  # built before timing (its build time reported)
         for fam, name, opts in fams:
             times, rti_plans, ok, gaps = [], 0, 0, []
             for rv in speeds:

@@ -93,7 +93,8 @@ def test_library_and_its_plans_are_deterministic(library):
 
 
 @pytest.mark.parametrize("field,value", [("rti_cold", "libary"), ("rti_library_iterations", 0),
-                                         ("rti_library_iterations", 2.0), ("rti_library_converge", 0.0)])
+                                         ("rti_library_iterations", 2.0), ("rti_library_converge", 0.0),
+                                         ("rti_library_candidates", 0), ("rti_library_candidates", 1.5)])
 def test_library_settings_are_validated(field, value):
     with pytest.raises(ValueError, match=field):
         ContingencyConfig(**{field: value})

@@ -102,8 +102,8 @@ class ContingencyConfig:
     rti_library_iterations: int = 5  # rti_cold="library": at most this many SQP steps from the nearest entry
     rti_library_converge: float = 1e-3  # ... done at the first plan within rti_tol whose step moved no
     #                                    control by more than this (m/s^2, rad); else the last within rti_tol
-    rti_library_candidates: int = 3  # ... the nearest this many entries, tried in the order of their
-    #                                  replayed starts' L1 merit (rti_merit) until one meets rti_tol
+    rti_library_candidates: int = 3  # ... from the nearest entry, else (its QP failed or no plan within
+    #                                  rti_tol) the next nearest, this many in all, then Ipopt
     rti_qp: str = "riccati"  # QP solver: "riccati" (ocp_qp: numba Riccati IPM) | "hpipm", "osqp" (CasADi conic)
 
     def __post_init__(self) -> None:

@@ -377,13 +377,12 @@ class ContingencyPlanner(Planner):
 
     def _solve_library(self, nlp: _TreeNLP, p: np.ndarray, kb: int, x0: np.ndarray, kpreds: list[np.ndarray],
                        problem: tuple) -> tuple[bool, str, int, Any, Any]:
-        """A cold plan from the plan library (``rti_cold="library"``): each of the ``rti_library_candidates``
-        nearest entries replayed from the measured state (its steering, the accelerations back to its
-        speeds: :func:`adapted_controls`); from the start of least L1 merit (then the others, in merit order,
-        where a start's QP fails or its plans miss ``rti_tol``) at most ``rti_library_iterations`` SQP steps
-        (done at the first plan within ``rti_tol`` whose step moved no control by more than
-        ``rti_library_converge``, else the last plan within ``rti_tol``); Ipopt's cold plan where none is
-        within ``rti_tol`` or no entry has these hypotheses."""
+        """A cold plan from the plan library (``rti_cold="library"``): the nearest entry replayed from the
+        measured state (its steering, the accelerations back to its speeds: :func:`adapted_controls`), then at
+        most ``rti_library_iterations`` SQP steps (done at the first plan within ``rti_tol`` whose step moved
+        no control by more than ``rti_library_converge``, else the last plan within ``rti_tol``); where a QP
+        fails or no plan meets ``rti_tol``, the next nearest (``rti_library_candidates`` in all), then
+        Ipopt's cold plan (also where no entry has these hypotheses)."""
         cfg, lib = self.config, self.plan_library
         if lib is None:
             raise ValueError("rti_cold='library' needs a plan library: set planner.plan_library "
@@ -395,15 +394,12 @@ class ContingencyPlanner(Planner):
         if not near:  # no entry over these hypotheses
             return self._solve_ipopt(nlp, p, kb, self._ipopt_start(nlp, x0, kpreds, None))
         rti = self._rti_for(nlp)
-        starts = []
-        for entry in near:
-            Us = adapted_controls(entry, x0, cfg)
-            w0 = rti.chain.from_controls(Us[0], Us[1:], p)
-            starts.append((rti.chain.merit(w0, p, cfg.rti_merit), len(starts), w0))
         self.rti_solves += 1
         total, statuses = 0, []
-        for _, _, w0 in sorted(starts, key=lambda s: s[:2]):
-            ok, status, steps, xvec = rti.solve(w0, p, kb, cfg.rti_library_iterations, cfg.rti_tol,
+        for entry in near:  # nearest first; the next only where the iterations from this one fail
+            Us = adapted_controls(entry, x0, cfg)
+            ok, status, steps, xvec = rti.solve(rti.chain.from_controls(Us[0], Us[1:], p), p, kb,
+                                                cfg.rti_library_iterations, cfg.rti_tol,
                                                 settle=cfg.rti_library_converge)
             total += steps
             if ok:
