@@ -18,7 +18,8 @@ from contingency.planners.contingency.library import PlanLibrary, build_plan_lib
 __all__ = ["DEFAULT_GRID", "paper_plan_library"]
 
 #: robot speeds, human speeds (m/s), priors of hypothesis 0: away from the table's (0.01, 1, 4) and (0.2, 0.5, 0.8)
-DEFAULT_GRID = ((0.0, 2.0, 3.0, 5.0), (0.25, 2.0, 3.0, 5.0), (0.35, 0.65))  # human speed must be > 0
+#: (the coarser {0, 2, 3, 5} x {0.25, 2, 3, 5} grid: 20 entries, worst cost gaps +40-54 %, medians 7-12 ms)
+DEFAULT_GRID = ((0.0, 1.5, 2.5, 3.5, 4.5), (0.25, 1.5, 2.5, 3.5, 5.0), (0.35, 0.65))  # human speed must be > 0
 
 _LIBRARIES: dict = {}
 
