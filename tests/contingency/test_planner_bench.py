@@ -1,4 +1,4 @@
-"""The planner benchmark runs and reports what the issue asks for (timings are not asserted)."""
+"""The planner benchmark runs and reports its documented keys (timings are not asserted)."""
 
 import json
 import subprocess
