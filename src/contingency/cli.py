@@ -14,8 +14,6 @@ Bad input prints ``error: ...`` (naming the valid choices) and exits with status
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import math
 import sys
 from typing import Sequence

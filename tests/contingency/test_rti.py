@@ -193,11 +193,10 @@ def test_sqp_cold_plans_meet_the_full_constraints(shooting):
 
 def test_sqp_cold_steps_only_lower_the_merit(monkeypatch):
     """Every step the damped SQP takes lowers the L1 merit; refused steps raise the damping."""
-    from contingency.planners.contingency import rti as rti_mod
     cfg = ContingencyConfig(solver="rti", rti_cold="sqp", rti_cold_converge=1e-3)
     pl = ContingencyPlanner(predictor=RouteFollowingPredictor(6.0), config=cfg)
     chain = pl._rti_for(pl._nlp).chain
-    taken, seen = [], []
+    seen = []
     real_step, real_merit = chain.step, chain.merit
 
     def step(w, p, rollout=True, damping=0.0):

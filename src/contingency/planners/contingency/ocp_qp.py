@@ -119,7 +119,6 @@ def _riccati_factor(N, nx, nu, Ht, A, acp, arow, B, bcp, brow, P, St, Kf, L):
 @njit(cache=True)
 def _riccati_solve(N, nx, nu, gt, A, acp, arow, B, bcp, brow, b, P, St, Kf, L, y):
     """Vector passes: the minimiser y (N+1, nx+nu) of the factored problem with gradient gt."""
-    n = nx + nu
     p = np.empty(nx)
     v = np.empty(nx)
     kff = np.empty((N, nu))
