@@ -45,3 +45,15 @@ def test_cost_gap_is_measured_against_ipopts_optimum_of_the_same_problem():
     rel, ab = bench._cost_gap_of(pl, pl._last)
     f_plan = float(pl._nlp_for(pl._last.hyps).f_fun(pl._last.x, pl._last.p))
     assert abs(rel) <= 1e-5 and rel == pytest.approx(ab / max(abs(f_plan - ab), 1.0), rel=1e-9, abs=1e-12)
+
+
+def test_qp_bench_times_both_solvers_on_the_same_qp():
+    """qp_bench: both solvers solve the same chain QP (same solution), speedup is the ratio of the medians."""
+    spec = importlib.util.spec_from_file_location("qp_bench", BENCH.parent / "qp_bench.py")
+    qb = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(qb)
+    d = qb.case(("straight", "left"), 10)
+    assert d["success_ours"] and d["success_hpipm"]
+    assert d["max_abs_solution_difference"] <= 1e-4
+    assert d["speedup"] == pytest.approx(d["median_ms_hpipm"] / d["median_ms_ours"], rel=0.02)
+    assert (d["states"], d["controls"], d["stages"]) == (12, 4, 30)
