@@ -244,7 +244,7 @@ def test_paper_branch_time_is_the_papers_grid_ttl():
     assert exact.branch_time_s(np.asarray(PAPER.human_start), np.array([0.5, 0.5])) == pytest.approx(1.4253, abs=1e-4)
 
 
-# ---------------------------------------------------------------- the reference's per-row set-up (issue 11)
+# ---------------------------------------------------------------- the reference's per-row set-up
 def test_reward_grid_interpolates_node_values_bilinearly():
     """The reference's eval_u: node values exact, the midpoint of two nodes their mean, and an
     obstacle's penalty leaking onto the road up to one node spacing."""

@@ -1,4 +1,4 @@
-"""Three-way intent (issue 14): the K = 3 contingency tree, the right-turn route and predictions,
+"""Three-way intent: the K = 3 contingency tree, the right-turn route and predictions,
 the drivers of every goal, three-goal episodes and sweeps."""
 import math
 

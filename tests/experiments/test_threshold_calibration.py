@@ -1,4 +1,4 @@
-"""Threshold calibration: delta quantiles against brute force; a reduced run has the issue's JSON keys."""
+"""Threshold calibration: delta quantiles against brute force; a reduced run has its documented JSON keys."""
 import json
 
 import numpy as np

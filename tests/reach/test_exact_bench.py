@@ -1,4 +1,4 @@
-"""The exact-TTL benchmark runs and prints the keys issue 10 asks for (timings are not asserted)."""
+"""The exact-TTL benchmark runs and prints its documented keys (timings are not asserted)."""
 import json
 import os
 import subprocess
