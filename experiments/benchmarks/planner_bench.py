@@ -118,6 +118,34 @@ def _replay(rti_pl: ContingencyPlanner, base: ContingencyPlanner, inputs: list, 
         rec["gap"].append(gap[0]), rec["gap_abs"].append(gap[1])
 
 
+def _sqp_cold_keys(pl: ContingencyPlanner, inputs: list, K: int, ipopt_cold_ms: float | None) -> dict:
+    """The recorded inputs replayed by a real-time planner whose cold plans are the merit-steered SQP's
+    (``rti_cold="sqp"``; ``pl``): its full-tree plan times, cold-plan times and the cold plans' cost gap to
+    Ipopt's optimum of the same problem (keys rti_sqp_*; cold_speedup_sqp_vs_ipopt = the main RTI planner's
+    median cold plan, Ipopt's, over this one's, same run)."""
+    ms, cold, tree, done = [], [], [], []
+    for scen in inputs:
+        pl.reset()
+        for inp in scen:
+            cold.append(pl._last is None)
+            o = pl.plan(inp)
+            ms.append(o.diagnostics.wall_ms)
+            tree.append(o.plan is not None and len(o.plan.branches) >= K)
+            done.append(pl._last if cold[-1] and o.diagnostics.success and o.diagnostics.status == "rti" else None)
+    ms, cold, tree = np.array(ms), np.array(cold), np.array(tree)
+    gaps = [_cost_gap_of(pl, last)[0] for last in done if last is not None]
+    med_cold = float(np.median(ms[cold]))
+    return {"rti_sqp_tree_median_ms": round(float(np.median(ms[tree])), 3),
+            "rti_sqp_tree_p95_ms": round(float(np.percentile(ms[tree], 95)), 3),
+            "rti_sqp_tree_warm_p95_ms": round(float(np.percentile(ms[tree & ~cold], 95)), 3),
+            "rti_sqp_cold_median_ms": round(med_cold, 3), "rti_sqp_cold_max_ms": round(float(np.max(ms[cold])), 3),
+            "rti_sqp_cold_from_sqp": len(gaps), "rti_sqp_cold_plans": int(cold.sum()),
+            "rti_sqp_cold_cost_gap_max": round(float(np.nanmax(gaps)), 6) if gaps else None,
+            "rti_sqp_fallbacks": pl.rti_fallbacks, "rti_sqp_rescues": pl.rti_rescues,
+            "rti_sqp_fallback_rate": round(pl.rti_fallbacks / max(pl.rti_solves, 1), 4),
+            "cold_speedup_sqp_vs_ipopt": round(ipopt_cold_ms / med_cold, 2) if ipopt_cold_ms else None}
+
+
 def _rti_keys(rec: dict, tree: np.ndarray, pl: ContingencyPlanner, K: int) -> dict:
     """The rti_* keys of one run (tree: the full-tree solves of the RTI planner itself)."""
     t = np.array(rec["br_rti"]) >= K
@@ -137,7 +165,8 @@ def _rti_keys(rec: dict, tree: np.ndarray, pl: ContingencyPlanner, K: int) -> di
             "rti_cold_median_ms": round(float(np.median(ms[cold])), 3) if cold.any() else None,
             "rti_cold_max_ms": round(float(np.max(ms[cold])), 3) if cold.any() else None,
             "rti_median_ms": round(float(np.median(ms)), 3), "rti_p95_ms": round(float(np.percentile(ms, 95)), 3),
-            "rti_fallbacks": pl.rti_fallbacks, "rti_fallback_rate": round(pl.rti_fallbacks / max(pl.rti_solves, 1), 4),
+            "rti_fallbacks": pl.rti_fallbacks, "rti_rescues": pl.rti_rescues,
+            "rti_fallback_rate": round(pl.rti_fallbacks / max(pl.rti_solves, 1), 4),
             "rti_success_rate": round(float(np.mean(rec["ok_rti"])), 4),
             "rti_cost_gap_median": round(float(np.nanmedian(gap)), 6) if np.isfinite(gap).any() else None,
             "rti_cost_gap_p95": round(float(np.nanpercentile(gap, 95)), 6) if np.isfinite(gap).any() else None,
@@ -246,6 +275,10 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
     if rti_pl is not None:
         _replay(rti_pl, base, inputs, rec)
         extra |= _rti_keys(rec, tree, rti_pl, len(hypotheses))
+        if rti_pl.config.rti_cold == "ipopt":  # the same loop with the SQP's cold plans (rti_sqp_* keys)
+            sqp = ContingencyPlanner(make_policy(policy, oracle=_ConstOracle(1.0)), pred,
+                                     replace(rti_pl.config, rti_cold="sqp"))
+            extra |= _sqp_cold_keys(sqp, inputs, len(hypotheses), extra["rti_cold_median_ms"])
     return extra | {
         "solves": len(rec["ms"]), "median_ms": round(m, 2), "p95_ms": round(p95, 2), "median_iterations": it,
         "success_rate": round(ok, 4), "median_ms_cold": round(mc, 2), "p95_ms_cold": round(p95c, 2),
@@ -321,7 +354,10 @@ def main(argv: list[str] | None = None) -> int:
                         "rti_three_branch_fallback_rate": three["rti_fallback_rate"],
                         "rti_three_branch_cost_gap_median": three["rti_cost_gap_median"],
                         "rti_three_branch_tree_cost_gap_median": three["rti_tree_cost_gap_median"],
-                        "speedup_vs_ipopt_three_branch": three["speedup_vs_ipopt_tree"]} if not a.no_rti else {}),
+                        "speedup_vs_ipopt_three_branch": three["speedup_vs_ipopt_tree"],
+                        **{f"rti_three_branch_sqp_{k[8:]}": three[k] for k in ("rti_sqp_tree_median_ms",
+                           "rti_sqp_tree_p95_ms", "rti_sqp_cold_median_ms", "rti_sqp_fallback_rate")
+                           if k in three}} if not a.no_rti else {}),
                     "three_way": three})
     out["load_avg_1min"] = [round(load0[0], 2), round(os.getloadavg()[0], 2)]  # at start and end (2 cores)
     print(json.dumps(out))

@@ -127,22 +127,42 @@ def test_rti_cost_is_close_to_ipopts_optimum(case, request):
     assert np.min(gaps) >= -1e-4  # Ipopt, started at the RTI plan, never ends worse than it
 
 
-def test_rti_falls_back_to_ipopt_when_the_iterations_cannot_meet_the_constraints():
-    """A human that appears 11 m closer than predicted: one SQP step from the shifted plan (which now
-    overlaps its prediction) cannot restore every clearance, so Ipopt plans, from the same guess (a
-    feasible problem: Ipopt succeeds; 2 m closer still, it would be infeasible for Ipopt too)."""
-    cfg = ContingencyConfig(solver="rti", rti_iterations=1)
+def _surprise(cfg: ContingencyConfig):
+    """A planner's first plan, then the replan that follows with a human 11 m closer than predicted: one
+    SQP step from the shifted plan (which now overlaps its prediction) cannot restore every clearance (2 m
+    closer still, the problem would be infeasible for Ipopt too). Returns (planner, input, output)."""
     pl = ContingencyPlanner(predictor=RouteFollowingPredictor(6.0), config=cfg)
     x = np.array([2.0, 20.0, -math.pi / 2, 7.0])
     b = np.array([0.5, 0.5])
     first = pl.plan(PlannerInput(0.0, x, np.array([[-2.0, -30.0, math.pi / 2]]), b))
-    assert first.diagnostics.success and pl.rti_fallbacks == first.diagnostics.status.count("ipopt")
-    before = pl.rti_fallbacks
+    assert first.diagnostics.success and pl.rti_fallbacks == 0 and pl.rti_rescues == 0
     x1 = np.array(bicycle_step(x, [first.acceleration, first.steering], cfg.dt, cfg.substeps))
-    out = pl.plan(PlannerInput(cfg.dt, x1, np.array([[-2.0, -18.0, math.pi / 2]]), b))
-    assert pl.rti_fallbacks == before + 1
+    inp = PlannerInput(cfg.dt, x1, np.array([[-2.0, -18.0, math.pi / 2]]), b)
+    return pl, inp, pl.plan(inp)
+
+
+def test_rti_falls_back_to_ipopt_when_the_iterations_cannot_meet_the_constraints():
+    """Without the rescue, the replan the SQP step cannot bring within the constraints is Ipopt's, from
+    the same guess (a feasible problem: Ipopt succeeds)."""
+    pl, _, out = _surprise(ContingencyConfig(solver="rti", rti_iterations=1, rti_rescue=0))
+    assert pl.rti_fallbacks == 1 and pl.rti_rescues == 0
     assert out.diagnostics.status.startswith("rti-violation") and "ipopt: Solve_Succeeded" in out.diagnostics.status
     assert out.diagnostics.success and pl.last_constraint_violation() <= 1e-6  # Ipopt's acceptance
+
+
+def test_rti_rescue_plans_the_replan_ipopt_would_have():
+    """With the rescue (the default), the same replan comes from the merit-steered SQP instead of Ipopt:
+    counted, no fallback, every nonlinear constraint met (numpy check), cost within 1 % of Ipopt's optimum."""
+    cfg = ContingencyConfig(solver="rti", rti_iterations=1)
+    pl, inp, out = _surprise(cfg)
+    assert pl.rti_rescues == 1 and pl.rti_fallbacks == 0
+    assert out.diagnostics.success and out.diagnostics.status == "rti"
+    _check_full_constraints(cfg, inp, out, dict(pl.last_tree), 1e-9)
+    last = pl._last
+    nlp = pl._nlp_for(last.hyps)
+    res = nlp.cold(x0=last.x, p=last.p, lbg=nlp.lbg, ubg=nlp.ubg)
+    f_opt, f = float(nlp.f_fun(res["x"], last.p)), float(nlp.f_fun(last.x, last.p))
+    assert (f - f_opt) / max(abs(f_opt), 1.0) <= 0.01
 
 
 def test_rti_is_deterministic():
@@ -172,7 +192,7 @@ def test_sqp_cold_plans_meet_the_full_constraints(shooting):
     nonlinear constraint (numpy check), and the warm replans that follow bring its cost to Ipopt's."""
     cfg = ContingencyConfig(solver="rti", rti_cold="sqp", rti_cold_shooting=shooting)
     pred = RouteFollowingPredictor(6.0)
-    sqp_plans = 0
+    sqp_plans, cold_gaps = 0, []
     for ry, rv, hy in COLD_STARTS:
         pl = ContingencyPlanner(predictor=pred, config=cfg)
         run = _closed_loop(pl, 6, "left", cfg.hypotheses, pred, ry=ry, rv=rv, hy=hy)
@@ -180,44 +200,91 @@ def test_sqp_cold_plans_meet_the_full_constraints(shooting):
         assert out.diagnostics.success
         sqp_plans += out.diagnostics.status == "rti"
         _check_full_constraints(cfg, inp, out, dict(pl.last_tree), 1e-9 if out.diagnostics.status == "rti" else 1e-6)
+        cold_gaps.append(_gap_to_ipopt(pl))
         for inp, out in run:
             assert out.diagnostics.success
             _check_full_constraints(cfg, inp, out, dict(pl.last_tree), 1e-9 if out.diagnostics.status == "rti" else 1e-6)
-        last = pl._last
-        nlp = pl._nlp_for(last.hyps)
-        res = nlp.cold(x0=last.x, p=last.p, lbg=nlp.lbg, ubg=nlp.ubg)
-        f_opt, f_rti = float(nlp.f_fun(res["x"], last.p)), float(nlp.f_fun(last.x, last.p))
-        assert (f_rti - f_opt) / max(abs(f_opt), 1.0) <= 0.05  # five replans later: within 5 % of Ipopt's
+        assert _gap_to_ipopt(pl) <= 0.05  # five replans later: within 5 % of Ipopt's optimum
     assert sqp_plans == len(COLD_STARTS)
+    # rti_cold_converge: the cold plans themselves are close to Ipopt's optimum of the same problem
+    assert max(cold_gaps) <= 0.02 and np.median(cold_gaps) <= 0.005, cold_gaps
+
+
+def _gap_to_ipopt(pl: ContingencyPlanner) -> float:
+    """Relative cost of the planner's last plan over Ipopt's optimum of the very same problem (from it)."""
+    last = pl._last
+    nlp = pl._nlp_for(last.hyps)
+    res = nlp.cold(x0=last.x, p=last.p, lbg=nlp.lbg, ubg=nlp.ubg)
+    assert nlp.cold.stats()["success"]
+    f_opt, f = float(nlp.f_fun(res["x"], last.p)), float(nlp.f_fun(last.x, last.p))
+    return (f - f_opt) / max(abs(f_opt), 1.0)
 
 
 def test_sqp_cold_steps_only_lower_the_merit(monkeypatch):
-    """Every step the damped SQP takes lowers the L1 merit; refused steps raise the damping."""
+    """The merit-steered SQP: per QP, the full step, then 1/2, 1/4, 1/8 of it; the first length that lowers
+    the L1 merit is taken (the full one: damping / 4 for the next QP; a shorter one: damping kept), none:
+    the step is refused and the next QP's damping is 4x."""
     cfg = ContingencyConfig(solver="rti", rti_cold="sqp", rti_cold_converge=1e-3)
     pl = ContingencyPlanner(predictor=RouteFollowingPredictor(6.0), config=cfg)
     chain = pl._rti_for(pl._nlp).chain
-    seen = []
-    real_step, real_merit = chain.step, chain.merit
+    qps = []  # per QP: [damping, merit at its start, [(length, merit of that trial point), ...]]
+    real_direction, real_trial, real_merit = chain.direction, chain.trial, chain.merit
 
-    def step(w, p, rollout=True, damping=0.0):
-        out = real_step(w, p, rollout, damping)
-        seen.append((real_merit(w, p, cfg.rti_merit), real_merit(out[0], p, cfg.rti_merit), damping))
-        return out
-    monkeypatch.setattr(chain, "step", step)
+    def direction(w, p, damping=0.0):
+        qps.append([damping, real_merit(w, p, cfg.rti_merit), []])
+        return real_direction(w, p, damping)
+
+    def trial(w, dw, p, alpha=1.0, rollout=True):
+        wn = real_trial(w, dw, p, alpha, rollout)
+        qps[-1][2].append((alpha, real_merit(wn, p, cfg.rti_merit)))
+        return wn
+    monkeypatch.setattr(chain, "direction", direction)
+    monkeypatch.setattr(chain, "trial", trial)
     out = pl.plan(PlannerInput(0.0, np.array([2.0, 30.0, -math.pi / 2, 7.0]), np.array([[-2.0, -25.0, math.pi / 2]]),
                                np.array([0.5, 0.5])))
     assert out.diagnostics.success and out.diagnostics.status == "rti"
-    assert len(seen) >= 3
-    current = seen[0][0]
-    for (before, after, damping), nxt in zip(seen, seen[1:] + [None]):
-        assert before == pytest.approx(current, rel=1e-12)  # the step starts where the last taken one ended
-        if after < before:
-            current = after
-            if nxt is not None:
-                assert nxt[2] == pytest.approx(damping / 4)
-        elif nxt is not None:
-            assert nxt[2] == pytest.approx(damping * 4)
-    assert current < seen[0][0]
+    assert len(qps) >= 3
+    current = qps[0][1]
+    for (lam, start, trials), nxt in zip(qps, qps[1:] + [None]):
+        assert start == pytest.approx(current, rel=1e-12)  # each QP starts where the last taken step ended
+        assert [a for a, _ in trials] == [1.0, 0.5, 0.25, 0.125][:len(trials)]
+        lower = [i for i, (_, m) in enumerate(trials) if m < start]
+        assert lower in ([], [len(trials) - 1])  # the trials stop at the first length that lowers the merit
+        if lower:
+            current = trials[-1][1]
+        if nxt is not None:
+            want = (lam * 4 if not lower else lam / 4 if trials[-1][0] == 1.0 else lam)
+            assert nxt[0] == pytest.approx(want)
+    assert current < qps[0][1]
+    assert any(len(t) > 1 for _, _, t in qps)  # the line search shortened some step
+
+
+def test_sqp_cold_plan_stops_at_an_infeasible_qp(monkeypatch):
+    """A cold SQP plan whose QP is infeasible (the robot at 4 m/s in the paper scene: the linearised rows
+    cannot all be met) hands over to Ipopt after that one QP: more damping cannot make it feasible."""
+    from contingency.episode.config import EpisodeConfig
+    from contingency.paper.protocol import _branch_time, _planner
+    from contingency.paper.scene import PAPER, to_highway_frame
+    cfg = EpisodeConfig(scene="paper", planner="heuristic", prior=0.5, driver="path-follower", robot_speed=4.0,
+                        human_speed=0.01, execution="commit")
+    pl, frame = _planner(cfg, 0.01, _branch_time(cfg, {}), {"config": {"solver": "rti", "rti_cold": "sqp"}})
+    assert frame == "highway"
+    chain = pl._rti_for(pl._nlp).chain
+    statuses = []  # the stage-QP solver's status of each QP
+    real = chain.direction
+
+    def direction(*a, **k):
+        out = real(*a, **k)
+        statuses.append(chain.qp_status)
+        return out
+    monkeypatch.setattr(chain, "direction", direction)
+    start = np.array([*PAPER.robot_start, 4.0])
+    out = pl.plan(PlannerInput(0.0, to_highway_frame(start[None])[0],
+                               to_highway_frame(np.asarray(PAPER.human_start, float)[None]), np.array([0.5, 0.5])))
+    assert out.diagnostics.status.startswith("rti-qp-infeasible; ipopt: Solve_Succeeded")
+    # a factorisation failure (status 2) is retried with more damping; the first infeasible QP (4) ends it
+    assert statuses[-1] == 4 and set(statuses[:-1]) <= {1, 2, 3} and len(statuses) < pl.config.rti_cold_iterations
+    assert pl.rti_fallbacks == 1 and out.diagnostics.success
 
 
 def test_a_cold_rti_plan_is_ipopts_plan():

@@ -14,7 +14,7 @@ from contingency.road.footprints import VEHICLE_LENGTH, VEHICLE_WIDTH, DiscFootp
 __all__ = ["ContingencyConfig", "CostWeights"]
 
 _SOLVER_FIELDS = ("solver", "rti_iterations", "rti_converge", "rti_backoff", "rti_cold", "rti_cold_iterations", "rti_tol", "rti_qp", "rti_cold_shooting",
-                  "rti_cold_converge", "rti_merit", "rti_damping", "rti_library_iterations",
+                  "rti_cold_converge", "rti_rescue", "rti_merit", "rti_damping", "rti_library_iterations",
                   "rti_library_converge", "rti_library_candidates")  # not the NLP's
 
 
@@ -83,18 +83,20 @@ class ContingencyConfig:
     #                                 rti_tol (one step, mostly); else the last plan within rti_tol
     rti_cold: str = "ipopt"  # cold plans (no previous plan to shift): "ipopt" (the plan solver "ipopt"
     #                          makes: plan-once tables stay identical) | "sqp" (damped SQP, below)
-    rti_cold_iterations: int = 15  # at most this many QPs of an "sqp" cold plan
+    rti_cold_iterations: int = 30  # at most this many QPs of an "sqp" cold plan (then its last plan within
+    #                                rti_tol, else Ipopt's)
     rti_backoff: float = 0.02  # [m^2] the QPs' clearance and road rows are tightened by this: absorbs one
     #                           step's linearisation error, so that most replans meet the true rows after one
     #                           step (planner_bench, full trees: 0.005 -> 60 % of replans in one step, 0.05 %
     #                           median cost gap; 0.02 -> 77 %, 0.35 %; 0.05 -> 94 %, 0.7 %; no fallbacks)
     rti_tol: float = 1e-3  # a plan violating any constraint by more than this (m, m^2, m/s, rad) -> Ipopt
-    rti_cold_shooting: str = "multiple"  # cold plans start from: "multiple" the collision-free guess itself
+    rti_cold_shooting: str = "single"  # cold plans start from: "multiple" the collision-free guess itself
     #                                      (states free, dynamics closed by the QPs) | "single" its rollout
     #                                      under route-tracking controls
-    rti_cold_converge: float = math.inf  # cold plans: done at the first rolled-out plan within rti_tol whose
-    #                                      step moved no entry by more than this (m, rad, m/s); inf: the
-    #                                      first plan within rti_tol (the warm replans that follow refine it)
+    rti_cold_converge: float = 0.1  # "sqp" cold plans: done at the first plan within rti_tol whose step moved
+    #                                 no entry by more than this (m, rad, m/s; paper scene: cost 0.4 % over
+    #                                 Ipopt's, median); inf: the first plan within rti_tol (fast, but 2-3x
+    #                                 Ipopt's cost there, and harder replans after it)
     rti_merit: float = 100.0  # cold plans: weight of the violations (m^2, m, m/s, rad) in the L1 merit that
     #                          decides whether a step is taken
     rti_damping: float = 1e-2  # cold plans: initial Levenberg-Marquardt damping added to the QP Hessian
@@ -104,6 +106,9 @@ class ContingencyConfig:
     #                                    control by more than this (m/s^2, rad); else the last within rti_tol
     rti_library_candidates: int = 3  # ... from the nearest entry, else (its QP failed or no plan within
     #                                  rti_tol) the next nearest, this many in all, then Ipopt
+    rti_rescue: int = 10  # a warm replan that misses rti_tol gets at most this many QPs of the cold plans'
+    #                       merit-steered SQP from the same shifted plan (done as rti_cold_converge says, else
+    #                       its last plan within rti_tol) before Ipopt plans; 0: straight to Ipopt
     rti_qp: str = "riccati"  # QP solver: "riccati" (ocp_qp: numba Riccati IPM) | "hpipm", "osqp" (CasADi conic)
 
     def __post_init__(self) -> None:
@@ -155,6 +160,8 @@ class ContingencyConfig:
              f"rti_library_converge must be > 0 (inf allowed), got {self.rti_library_converge!r}")
         need(self.rti_cold_shooting in ("multiple", "single"),
              f"rti_cold_shooting must be 'multiple' or 'single', got {self.rti_cold_shooting!r}")
+        need(isinstance(self.rti_rescue, int) and 0 <= self.rti_rescue <= 50,
+             f"rti_rescue must be an integer in [0, 50], got {self.rti_rescue!r}")
         need(self.rti_qp in ("hpipm", "osqp", "riccati"),
              f"rti_qp must be 'riccati', 'hpipm' or 'osqp', got {self.rti_qp!r}")
         DiscFootprint(VEHICLE_LENGTH, VEHICLE_WIDTH, self.discs)  # validates discs

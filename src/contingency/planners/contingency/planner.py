@@ -107,6 +107,7 @@ class ContingencyPlanner(Planner):
         self._screen = _screen_radius(self.config)
         self.rti_solves = 0  #: plans attempted by real-time iterations (solver "rti"), since construction
         self.rti_fallbacks = 0  #: ... of which were replaced by Ipopt's (constraint check or QP failure)
+        self.rti_rescues = 0  #: ... of which were saved from that by the merit-steered SQP (``rti_rescue``)
         #: cold plans of rti_cold="library": a :class:`~contingency.planners.contingency.library.PlanLibrary`
         self.plan_library: Any = None
         if len(self.config.hypotheses) <= 3:  # and every sub-tree, now rather than mid-episode
@@ -160,15 +161,22 @@ class ContingencyPlanner(Planner):
         s0, _ = nlp.route.frenet(x0[0], x0[1])
         v0 = min(max(x0[3], 0.0), cfg.v_max)
         t = cfg.dt * np.arange(1, N + 1)
+        accels = np.array([cfg.a_max / 2, 0.0, -1.0, -2.5, cfg.a_min * 0.8])
+        V = np.clip(v0 + accels[:, None] * t, 0.0, cfg.v_max)  # (profiles, N)
+        S = float(s0) + np.cumsum(0.5 * (np.c_[np.full(len(accels), v0), V[:, :-1]] + V) * cfg.dt, axis=1)
+        P = nlp.route.pose_at(S)  # (profiles, N, 3)
+        H = np.stack([p[1:] for p in preds])  # (K, N, 3)
+        n, K = len(accels), len(preds)  # every profile against every prediction in one call
+        c = collision_clearance(np.broadcast_to(P[:, None], (n, K, N, 3)).reshape(-1, 3),
+                                np.broadcast_to(H[None], (n, K, N, 3)).reshape(-1, 3), cfg.collision, cfg.discs,
+                                cfg.margin).reshape(n, K * N)
+        clears = c.min(axis=1)
         best, best_key = None, None
-        for a in (cfg.a_max / 2, 0.0, -1.0, -2.5, cfg.a_min * 0.8):
-            v = np.clip(v0 + a * t, 0.0, cfg.v_max)
-            s = float(s0) + np.cumsum(0.5 * (np.r_[v0, v[:-1]] + v) * cfg.dt)
-            poses = nlp.route.pose_at(s)
-            clear = min(self._clearance(poses, p[1:]) for p in preds)
-            key = (clear >= 0.1, s[-1] if clear >= 0.1 else clear)
+        for i in range(n):
+            clear = float(clears[i])
+            key = (clear >= 0.1, S[i, -1] if clear >= 0.1 else clear)
             if best_key is None or key > best_key:
-                best, best_key = (poses, v), key
+                best, best_key = (P[i], V[i]), key
         poses, v = best
         poses[:, 2] = x0[2] + np.unwrap(np.r_[wrap_angle(x0[2]), poses[:, 2]])[1:] - wrap_angle(x0[2])
         X = np.vstack([poses.T, v])
@@ -346,34 +354,52 @@ class ContingencyPlanner(Planner):
 
     def _solve_rti(self, nlp: _TreeNLP, p: np.ndarray, kb: int, x0: np.ndarray, kpreds: list[np.ndarray],
                    warm: Any, problem: tuple | None = None) -> tuple[bool, str, int, Any, Any]:
-        """Real-time iterations from the shifted last plan; a plan that violates a constraint by more than
-        ``rti_tol`` is replaced by Ipopt's from the same guess. Cold (no plan to shift): Ipopt's plan
-        (``rti_cold="ipopt"``), the damped SQP from the collision-free guess (``"sqp"``), or the warm
+        """Real-time iterations from the shifted last plan. Cold (no plan to shift): Ipopt's plan
+        (``rti_cold="ipopt"``), the merit-steered SQP from the collision-free guess (``"sqp"``), or the warm
         iterations from the plan library's nearest entry (``"library"``, :meth:`_solve_library`;
-        ``problem`` = (kept hypotheses, cost weights))."""
+        ``problem`` = (kept hypotheses, cost weights)). A warm replan that misses ``rti_tol`` is rescued by
+        the merit-steered SQP (at most ``rti_rescue`` QPs from the same shifted plan, counted in ``rti_rescues``);
+        where that fails too, or a cold SQP plan does, Ipopt plans (counted in ``rti_fallbacks``)."""
         cfg, rti = self.config, self._rti_for(nlp)
         if warm is None and cfg.rti_cold == "ipopt":
             return self._solve_ipopt(nlp, p, kb, self._ipopt_start(nlp, x0, kpreds, None))
         if warm is None and cfg.rti_cold == "library":
             return self._solve_library(nlp, p, kb, x0, kpreds, problem)
-        if warm is not None:
-            (_, U0, Ds), _, _ = warm
-            w0, iters, conv = rti.start_from_blocks(U0, Ds, p), cfg.rti_iterations, None
-        else:
-            Xs, _, _ = self._cold_guess(x0, kpreds, nlp)
-            U = tracking_controls(x0, np.asarray(Xs[0][:3].T), np.asarray(Xs[0][3]), cfg)
-            if cfg.rti_cold_shooting == "multiple":  # the collision-free guess itself (gaps closed by the QPs)
-                w0 = rti.chain.from_guess(Xs, U, [U] * (nlp.K - 1), p)
-            else:
-                w0 = rti.chain.from_controls(U, [U] * (nlp.K - 1), p)
-            iters, conv = cfg.rti_cold_iterations, cfg.rti_cold_converge
         self.rti_solves += 1
-        ok, status, steps, xvec = rti.solve(w0, p, kb, iters, cfg.rti_tol, conv)
-        if ok:
-            return True, status, steps, xvec, None
+        if warm is None:
+            ok, status, steps, xvec = rti.solve(self._rti_cold_start(rti, nlp, p, x0, kpreds), p, kb,
+                                                cfg.rti_cold_iterations, cfg.rti_tol, cfg.rti_cold_converge)
+            if ok:
+                return True, status, steps, xvec, None
+        else:
+            (_, U0, Ds), _, _ = warm
+            w0 = rti.start_from_blocks(U0, Ds, p)
+            ok, status, steps, xvec = rti.solve(w0, p, kb, cfg.rti_iterations, cfg.rti_tol)
+            if ok:
+                return True, status, steps, xvec, None
+            if cfg.rti_rescue > 0:  # the merit-steered SQP from the same start: its first plan within rti_tol
+                ok, st, more, xvec = rti.solve(w0, p, kb, cfg.rti_rescue, cfg.rti_tol, cfg.rti_cold_converge,
+                                               single=True)
+                steps += more
+                if ok:
+                    self.rti_rescues += 1
+                    return True, st, steps, xvec, None
+                status = f"{status}; rescue: {st}"
         self.rti_fallbacks += 1
         ok, st, it, xopt, lams = self._solve_ipopt(nlp, p, kb, self._ipopt_start(nlp, x0, kpreds, warm))
         return ok, f"{status}; ipopt: {st}", steps + it, xopt, lams
+
+    def _rti_cold_start(self, rti: _RTI, nlp: _TreeNLP, p: np.ndarray, x0: np.ndarray, kpreds: list[np.ndarray],
+                        ) -> np.ndarray:
+        """The chain point the SQP starts from without a previous plan: the collision-free guess
+        (:meth:`_cold_guess`) followed by route-tracking controls, rolled out (``rti_cold_shooting="single"``),
+        or the guess itself with those controls (``"multiple"``)."""
+        cfg = self.config
+        Xs, _, _ = self._cold_guess(x0, kpreds, nlp)
+        U = tracking_controls(x0, np.asarray(Xs[0][:3].T), np.asarray(Xs[0][3]), cfg)
+        if cfg.rti_cold_shooting == "single":
+            return rti.chain.from_controls(U, [U] * (nlp.K - 1), p)
+        return rti.chain.from_guess(Xs, U, [U] * (nlp.K - 1), p)
 
     def _solve_library(self, nlp: _TreeNLP, p: np.ndarray, kb: int, x0: np.ndarray, kpreds: list[np.ndarray],
                        problem: tuple) -> tuple[bool, str, int, Any, Any]:
@@ -400,7 +426,7 @@ class ContingencyPlanner(Planner):
             Us = adapted_controls(entry, x0, cfg)
             ok, status, steps, xvec = rti.solve(rti.chain.from_controls(Us[0], Us[1:], p), p, kb,
                                                 cfg.rti_library_iterations, cfg.rti_tol,
-                                                settle=cfg.rti_library_converge)
+                                                converge=cfg.rti_library_converge, single=True)
             total += steps
             if ok:
                 return True, status, total, xvec, None

@@ -21,7 +21,10 @@ row on the tree NLP (:meth:`_RTI.solve`). Without slack a QP can be infeasible: 
 back to Ipopt, whose slack recognises infeasible problems.
 
 Cold plans (no previous plan to shift) with ``rti_cold="sqp"`` (:meth:`_RTI._solve_cold`): the same
-steps, damped (Levenberg-Marquardt) and accepted by an L1 merit, from the collision-free guess.
+steps, damped (Levenberg-Marquardt) and shortened by a line search on an L1 merit, from the rollout of
+route-tracking controls along the collision-free guess, iterated until the steps settle
+(``rti_cold_converge``). The same iterations rescue a warm replan whose steps miss the constraints
+(``rti_rescue``) before Ipopt takes over.
 """
 from __future__ import annotations
 
@@ -39,6 +42,8 @@ from contingency.planners.contingency.ocp_qp import StageQP
 
 _HPIPM = {"mode": "speed", "iter_max": 100}
 _HPIPM_ROBUST = {"mode": "robust", "iter_max": 200}
+_BACKTRACK = (1.0, 0.5, 0.25, 0.125)  # step lengths the merit-steered SQP tries along one QP's direction
+_QP_INFEASIBLE = 4  # ocp_qp's status of a QP it found infeasible (its steps stalled)
 _PROX = 1e-6  # proximal regularisation of the QP Hessian (does not move SQP fixed points)
 
 
@@ -295,13 +300,12 @@ class _ChainQP:
         v += np.sum(np.maximum(self.lbw - w, 0.0)) + np.sum(np.maximum(w - self.ubw, 0.0))
         return float(f[0]) + rho * float(v)
 
-    def step(self, w: np.ndarray, p: np.ndarray, rollout: bool = True, damping: float = 0.0
-             ) -> tuple[np.ndarray, bool, int]:
-        """One Gauss-Newton SQP step from ``w``: the new w (states rolled out through the bicycle; with
-        ``rollout=False`` the full multiple-shooting step w + dw, whose states meet the dynamics only to
-        first order), whether the QP solver succeeded, its iterations."""
+    def direction(self, w: np.ndarray, p: np.ndarray, damping: float = 0.0) -> tuple[np.ndarray | None, bool, int]:
+        """The Gauss-Newton SQP step's direction dw at ``w`` (the QP's solution; None where the QP solver
+        fails), whether the QP solver succeeded, its iterations. ``damping`` > 0: Levenberg-Marquardt,
+        H + damping I (shorter, safer steps)."""
         H, grad, A, g = self.qp_data(w, p)
-        if damping > 0.0:  # Levenberg-Marquardt: H + damping I (shorter, safer steps)
+        if damping > 0.0:
             H = H.copy()
             H[self.h_diag] += damping
         lbx, ubx = self.lbw - w, self.ubw - w
@@ -315,14 +319,27 @@ class _ChainQP:
             ok = bool(st.get("success", False)) and bool(np.all(np.isfinite(dw)))
             if ok:
                 break
-        if not ok:
-            return w, False, int(st.get("iter_count", 0))
-        wn = w + dw
-        c = self.ix_ctrl  # the QP meets the control bounds within its tolerance: exactly, after this
+        self.qp_status = int(st.get("status", 0 if ok else -1))  # the stage-QP solver's code (ocp_qp); -1: other
+        return (dw if ok else None), ok, int(st.get("iter_count", 0))
+
+    def trial(self, w: np.ndarray, dw: np.ndarray, p: np.ndarray, alpha: float = 1.0, rollout: bool = True
+              ) -> np.ndarray:
+        """w + alpha dw with the controls clipped to their bounds (the QP meets them within its tolerance:
+        exactly, after this), its states rolled out through the bicycle (``rollout=False``: the
+        multiple-shooting point itself, whose states meet the dynamics only to first order)."""
+        wn = w + dw if alpha == 1.0 else w + alpha * dw
+        c = self.ix_ctrl
         wn[c] = np.clip(wn[c], self.lbw[c], self.ubw[c])
-        if not rollout:
-            return wn, True, int(st.get("iter_count", 0))
-        return self.roll(wn, p)[0].copy(), True, int(st.get("iter_count", 0))
+        return self.roll(wn, p)[0].copy() if rollout else wn
+
+    def step(self, w: np.ndarray, p: np.ndarray, rollout: bool = True, damping: float = 0.0
+             ) -> tuple[np.ndarray, bool, int]:
+        """One full Gauss-Newton SQP step from ``w`` (:meth:`direction`, then :meth:`trial` at length 1): the
+        new w, whether the QP solver succeeded, its iterations (w itself where it failed)."""
+        dw, ok, iters = self.direction(w, p, damping)
+        if not ok:
+            return w, False, iters
+        return self.trial(w, dw, p, 1.0, rollout), True, iters
 
     def from_controls(self, U0: np.ndarray, Vs: list[np.ndarray], p: np.ndarray) -> np.ndarray:
         """A chain point from controls U0 and V_g (2, N) each: states rolled out."""
@@ -389,26 +406,28 @@ class _RTI:
         return float(max(np.max(self.nlp.lbg - g, initial=0.0), np.max(g - self.nlp.ubg, initial=0.0)))
 
     def solve(self, w: np.ndarray, p: np.ndarray, kb: int, iterations: int, tol: float,
-              converge: float | None = None, settle: float | None = None
+              converge: float | None = None, settle: float | None = None, single: bool | None = None
               ) -> tuple[bool, str, int, np.ndarray | None]:
         """Warm (``converge`` None): at most ``iterations`` full SQP steps from ``w``, stopping at the first
         rolled-out plan that meets every constraint within ``tol`` and whose step moved no control by more
         than ``settle`` (None: ``rti_converge``), else the last such plan. Cold (``converge`` given): see
         :meth:`_solve_cold`. Returns (accepted, status, steps, NLP vector)."""
         if converge is not None:
-            return self._solve_cold(w, p, kb, iterations, tol, converge)
+            return self._solve_cold(w, p, kb, iterations, tol, converge, single)
         viol, feasible = np.inf, None
         settle = self.cfg.rti_converge if settle is None else settle
+        ch = self.chain
         for done in range(1, iterations + 1):
-            wn, ok, _ = self.chain.step(w, p)
+            dw, ok, _ = ch.direction(w, p)
             if not ok:
                 break
+            wn = ch.trial(w, dw, p)
             if not np.all(np.isfinite(wn)):
                 return False, "rti-nonfinite", done, None
-            moved = float(np.max(np.abs(wn[self.chain.ix_ctrl] - w[self.chain.ix_ctrl])))
-            w = wn
-            xvec = self.to_nlp(w, p, kb)
+            xvec = self.to_nlp(wn, p, kb)
             viol = self.violation(xvec, p)
+            moved = float(np.max(np.abs(wn[ch.ix_ctrl] - w[ch.ix_ctrl])))
+            w = wn
             if viol <= tol:
                 feasible = (done, xvec)
                 if moved <= settle:
@@ -418,28 +437,43 @@ class _RTI:
         return False, ("rti-qp-failed" if not ok else f"rti-violation {viol:.2e}"), done, None
 
     def _solve_cold(self, w: np.ndarray, p: np.ndarray, kb: int, iterations: int, tol: float,
-                    converge: float) -> tuple[bool, str, int, np.ndarray | None]:
-        """Cold plans: SQP with Levenberg-Marquardt damping steered by the L1 merit (:meth:`_ChainQP.merit`):
-        a step that lowers the merit is taken and the damping shrinks, else it is refused and the damping
-        grows. Multiple shooting (``rti_cold_shooting``): the steps are w + dw from the collision-free,
-        dynamically inconsistent guess; single: rolled out. Each taken step's rollout is checked; the first
-        within ``tol`` whose step moved no entry by more than ``converge`` is returned, else after
-        ``iterations`` QPs the last one within ``tol``."""
+                    converge: float, single: bool | None = None) -> tuple[bool, str, int, np.ndarray | None]:
+        """Cold plans and rescues: SQP with Levenberg-Marquardt damping steered by the L1 merit
+        (:meth:`_ChainQP.merit`). Each QP's step is tried at full length, then at 1/2, 1/4 and 1/8 of it; the
+        first that lowers the merit is taken (at full length the damping shrinks 4x); where none does, the step
+        is refused and the damping grows 4x; a QP the solver finds infeasible ends the iterations (damping
+        cannot change the linearised rows). Single shooting (``single``, default ``rti_cold_shooting``): the
+        trial points are rolled out; multiple: w + alpha dw from the collision-free, dynamically inconsistent
+        guess, checked on their rollout. The first taken step within ``tol`` that moved no entry by more than
+        ``converge`` ends it, else after ``iterations`` QPs the last one within ``tol``."""
         ch, rho, lam = self.chain, self.cfg.rti_merit, self.cfg.rti_damping
-        single = self.cfg.rti_cold_shooting == "single"
+        single = self.cfg.rti_cold_shooting == "single" if single is None else single
         phi = ch.merit(w, p, rho)
         feasible, viol = None, np.inf
         for done in range(1, iterations + 1):
-            wn, ok, _ = ch.step(w, p, rollout=single, damping=lam)
-            if not ok or not np.all(np.isfinite(wn)):
+            dw, ok, _ = ch.direction(w, p, damping=lam)
+            if not ok and ch.qp_status == _QP_INFEASIBLE:  # damping cannot make the linearisation feasible
+                return False, "rti-qp-infeasible", done, None
+            if not ok:
                 lam *= 10.0
                 continue
-            phin = ch.merit(wn, p, rho)
-            if phin >= phi:
+            taken = None
+            for alpha in _BACKTRACK:  # the full step, then shorter ones: the first that lowers the merit
+                wn = ch.trial(w, dw, p, alpha, rollout=single)
+                if not np.all(np.isfinite(wn)):
+                    continue
+                phin = ch.merit(wn, p, rho)
+                if phin < phi:
+                    taken = alpha, wn, phin
+                    break
+            if taken is None:  # no length lowers it: a shorter, more damped QP step next
                 lam *= 4.0
                 continue
+            alpha, wn, phin = taken
             moved = float(np.max(np.abs(wn - w)))
-            w, phi, lam = wn, phin, lam / 4.0
+            w, phi = wn, phin
+            if alpha == 1.0:
+                lam /= 4.0
             xvec = self.to_nlp(w if single else ch.roll(w, p)[0].copy(), p, kb)
             viol = self.violation(xvec, p)
             if viol <= tol:
