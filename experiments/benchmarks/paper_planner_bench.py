@@ -8,11 +8,12 @@ its per-process search cache cleared before each plan;
 ours: planner.reset() before each plan, i.e. a cold solve; the NLP is built before timing), and prints one
 JSON object: per policy and planner ("contingency": Ipopt; "contingency-rti": solver "rti", whose cold
 plans are Ipopt's (rti_cold "ipopt", the default: the same plans); "contingency-rti-sqp": rti_cold "sqp",
-the damped Gauss-Newton SQP's first plan within the constraints, Ipopt where it finds none;
+the merit-steered Gauss-Newton SQP iterated until its steps settle (rti_cold_converge), Ipopt where it finds
+no plan within the constraints;
 "contingency-rti-library": rti_cold "library", the nearest entry of the paper scene's plan library
 (:mod:`contingency.paper.plan_library`, grid DEFAULT_GRID or the --library-* arguments, away from the table's speeds and priors; built
 once per policy before timing, its entries, failed grid points and build time reported) refined by at most
-rti_library_iterations SQP steps, Ipopt where they miss the constraints) the median /
+rti_library_iterations merit-steered SQP steps, Ipopt where they miss the constraints) the median /
 p95 / max wall time (ms), the successes, the RTI plans and their cost gap to Ipopt's plan of the same case
 ((f - f_ipopt) / max(|f_ipopt|, 1), tree-NLP objective), and the ratios spline-search / ours of the
 medians (the spline search is the baseline).
@@ -106,6 +107,8 @@ def main(argv: list[str] | None = None) -> int:
         res["ratio_spline_over_rti_median"] = res["spline-search"]["median_ms"] / res["contingency-rti"]["median_ms"]
         res["ratio_spline_over_rti_sqp_median"] = (res["spline-search"]["median_ms"]
                                                    / res["contingency-rti-sqp"]["median_ms"])
+        res["ratio_spline_over_rti_library_median"] = (res["spline-search"]["median_ms"]
+                                                       / res["contingency-rti-library"]["median_ms"])
         out["policies"][pol] = res
     out["load_avg_1min"] = round(os.getloadavg()[0], 2)  # at the end (2 cores)
     print(json.dumps(out))

@@ -177,7 +177,8 @@ def test_rti_is_deterministic():
 @pytest.mark.parametrize("field,value", [("solver", "sqp"), ("rti_iterations", 0), ("rti_tol", 1.0),
                                          ("rti_qp", "gurobi"), ("rti_cold_iterations", 2.5), ("rti_cold", "warm"),
                                          ("rti_cold_shooting", "double"), ("rti_cold_converge", 0.0),
-                                         ("rti_merit", float("nan")), ("rti_damping", -1.0)])
+                                         ("rti_merit", float("nan")), ("rti_damping", -1.0), ("rti_rescue", -1),
+                                         ("rti_rescue", 2.5)])
 def test_rti_settings_are_validated(field, value):
     with pytest.raises(ValueError, match=field):
         ContingencyConfig(**{field: value})

@@ -28,6 +28,12 @@ def test_planner_bench_reports_rti_keys_on_the_same_problems():
     assert d["rti_cold_plans"] == 1  # one scenario: one cold plan, every other plan shifts the previous one
     assert 0.0 <= d["rti_fallback_rate"] <= 1.0 and d["rti_success_rate"] == 1.0
     assert -1e-4 <= d["rti_cost_gap_median"] <= 0.05
+    # the same inputs replayed with the SQP's cold plans (rti_cold="sqp"): its one cold plan and the ratio
+    assert d["rti_sqp_cold_plans"] == 1 and d["rti_sqp_cold_from_sqp"] == 1
+    assert d["cold_speedup_sqp_vs_ipopt"] == pytest.approx(d["rti_cold_median_ms"] / d["rti_sqp_cold_median_ms"],
+                                                           rel=0.02)
+    assert -1e-4 <= d["rti_sqp_cold_cost_gap_max"] <= 0.02
+    assert d["rti_sqp_tree_median_ms"] > 0 and 0.0 <= d["rti_sqp_fallback_rate"] <= 1.0
 
 
 def test_cost_gap_is_measured_against_ipopts_optimum_of_the_same_problem():
