@@ -101,9 +101,10 @@ class ContingencyConfig:
     #                          decides whether a step is taken
     rti_damping: float = 1e-2  # cold plans: initial Levenberg-Marquardt damping added to the QP Hessian
     #                           (/4 after a taken step, x4 after a refused one)
-    rti_library_iterations: int = 5  # rti_cold="library": at most this many SQP steps from the nearest entry
+    rti_library_iterations: int = 5  # rti_cold="library": at most this many QPs of the merit-steered SQP
+    #                                  from the nearest entry
     rti_library_converge: float = 1e-3  # ... done at the first plan within rti_tol whose step moved no
-    #                                    control by more than this (m/s^2, rad); else the last within rti_tol
+    #                                    entry by more than this (m, rad, m/s); else the last within rti_tol
     rti_library_candidates: int = 3  # ... from the nearest entry, else (its QP failed or no plan within
     #                                  rti_tol) the next nearest, this many in all, then Ipopt
     rti_rescue: int = 10  # a warm replan that misses rti_tol gets at most this many QPs of the cold plans'

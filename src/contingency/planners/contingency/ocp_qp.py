@@ -28,6 +28,37 @@ __all__ = ["solve_stage_qp"]
 
 
 @njit(cache=True)
+def _chol_solve(L, X, j):
+    """Column j of X <- (L L')^{-1} X[:, j] in place: forward, then back substitution with the lower
+    Cholesky factor L."""
+    n = L.shape[0]
+    for c in range(n):
+        acc = X[c, j]
+        for e in range(c):
+            acc -= L[c, e] * X[e, j]
+        X[c, j] = acc / L[c, c]
+    for c in range(n - 1, -1, -1):
+        acc = X[c, j]
+        for e in range(c + 1, n):
+            acc -= L[e, c] * X[e, j]
+        X[c, j] = acc / L[c, c]
+
+
+@njit(cache=True)
+def _pattern_t_times(M, cp, rows, P, out):
+    """out[i, :] = sum_r M[r, i] P[r, :] (= M'P), over the column pattern of M (column i's rows:
+    ``rows[cp[i]:cp[i+1]]``); out (n_cols, P's columns)."""
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            out[i, j] = 0.0
+        for e in range(cp[i], cp[i + 1]):
+            r = rows[e]
+            a = M[r, i]
+            for j in range(out.shape[1]):
+                out[i, j] += a * P[r, j]
+
+
+@njit(cache=True)
 def _riccati_factor(N, nx, nu, Ht, A, acp, arow, B, bcp, brow, P, St, Kf, L):
     """Backward factorisation: P_k (N+1, nx, nx), S~_k (N, nu, nx), gains K_k (N, nu, nx), chol(R~_k) L_k.
     A_k and B_k are used through their (stage-independent) sparsity patterns, P_k is symmetric. Returns
@@ -42,22 +73,8 @@ def _riccati_factor(N, nx, nu, Ht, A, acp, arow, B, bcp, brow, P, St, Kf, L):
         Pn = P[k + 1]
         Ak = A[k]
         Bk = B[k]
-        for i in range(nx):  # W[i, :] = sum_r A[r, i] P[r, :]
-            for j in range(nx):
-                W[i, j] = 0.0
-            for e in range(acp[i], acp[i + 1]):
-                r = arow[e]
-                a = Ak[r, i]
-                for j in range(nx):
-                    W[i, j] += a * Pn[r, j]
-        for c in range(nu):  # PBt[c, :] = sum_s B[s, c] P[s, :]
-            for j in range(nx):
-                PBt[c, j] = 0.0
-            for e in range(bcp[c], bcp[c + 1]):
-                r = brow[e]
-                a = Bk[r, c]
-                for j in range(nx):
-                    PBt[c, j] += a * Pn[r, j]
+        _pattern_t_times(Ak, acp, arow, Pn, W)  # W = A'P
+        _pattern_t_times(Bk, bcp, brow, Pn, PBt)  # PBt = B'P = (P B)'
         Pk = P[k]
         for i in range(nx):  # Q~ = Q + (A'P) A (symmetric: the lower triangle)
             for j in range(i + 1):
@@ -96,15 +113,8 @@ def _riccati_factor(N, nx, nu, Ht, A, acp, arow, B, bcp, brow, P, St, Kf, L):
         Kk = Kf[k]
         for j in range(nx):  # K = -R~^{-1} S~ (column by column)
             for c in range(nu):
-                acc = -Sk[c, j]
-                for e in range(c):
-                    acc -= Lk[c, e] * Kk[e, j]
-                Kk[c, j] = acc / Lk[c, c]
-            for c in range(nu - 1, -1, -1):
-                acc = Kk[c, j]
-                for e in range(c + 1, nu):
-                    acc -= Lk[e, c] * Kk[e, j]
-                Kk[c, j] = acc / Lk[c, c]
+                Kk[c, j] = -Sk[c, j]
+            _chol_solve(Lk, Kk, j)
         for c in range(nu):  # P_k = Q~ + S~'K (lower triangle), then mirrored
             for i in range(nx):
                 s_ci = Sk[c, i]
@@ -137,16 +147,7 @@ def _riccati_solve(N, nx, nu, gt, A, acp, arow, B, bcp, brow, b, P, St, Kf, L, y
             for e in range(bcp[c], bcp[c + 1]):
                 acc += B[k, brow[e], c] * v[brow[e]]
             kff[k, c] = -acc
-        for c in range(nu):
-            acc = kff[k, c]
-            for e in range(c):
-                acc -= Lk[c, e] * kff[k, e]
-            kff[k, c] = acc / Lk[c, c]
-        for c in range(nu - 1, -1, -1):
-            acc = kff[k, c]
-            for e in range(c + 1, nu):
-                acc -= Lk[e, c] * kff[k, e]
-            kff[k, c] = acc / Lk[c, c]
+        _chol_solve(Lk, kff[k].reshape(nu, 1), 0)
         for i in range(nx):  # p_k = q + A'v + S~'kff
             acc = gt[k, i]
             for e in range(acp[i], acp[i + 1]):

@@ -183,11 +183,6 @@ class ContingencyPlanner(Planner):
         U0 = np.zeros((2, N))
         return [X.copy() for _ in range(nlp.K)], U0, [np.zeros_like(U0) for _ in range(nlp.K - 1)]
 
-    def _clearance(self, robot: np.ndarray, human: np.ndarray) -> float:
-        """min over steps of the collision model's clearance (m) with the base margin."""
-        cfg = self.config
-        return float(np.min(collision_clearance(robot, human, cfg.collision, cfg.discs, cfg.margin)))
-
     def _warm_guess(self, inp: PlannerInput, hyps: tuple[str, ...]):
         """The last solution shifted to now, restricted to ``hyps`` if hypotheses were pruned since;
         None if it is too old or a hypothesis came back (a branch that ignored it is a bad start).
@@ -405,10 +400,10 @@ class ContingencyPlanner(Planner):
                        problem: tuple) -> tuple[bool, str, int, Any, Any]:
         """A cold plan from the plan library (``rti_cold="library"``): the nearest entry replayed from the
         measured state (its steering, the accelerations back to its speeds: :func:`adapted_controls`), then at
-        most ``rti_library_iterations`` SQP steps (done at the first plan within ``rti_tol`` whose step moved
-        no control by more than ``rti_library_converge``, else the last plan within ``rti_tol``); where a QP
-        fails or no plan meets ``rti_tol``, the next nearest (``rti_library_candidates`` in all), then
-        Ipopt's cold plan (also where no entry has these hypotheses)."""
+        most ``rti_library_iterations`` QPs of the merit-steered SQP (done at the first plan within
+        ``rti_tol`` whose step moved no entry by more than ``rti_library_converge``, else the last plan within
+        ``rti_tol``); where no plan meets ``rti_tol``, the next nearest (``rti_library_candidates`` in all),
+        then Ipopt's cold plan (also where no entry has these hypotheses)."""
         cfg, lib = self.config, self.plan_library
         if lib is None:
             raise ValueError("rti_cold='library' needs a plan library: set planner.plan_library "

@@ -11,7 +11,7 @@ U_g[k]``. Per stage k >= 1: the road limit of every branch and the clearance row
 hypothesis h; bounds on speed and controls. The branch time only fills the mask parameter, so one chain
 serves every k_b, and the parameter vector is the tree NLP's (``_TreeNLP.pack_params``).
 
-One SQP step (:meth:`_ChainQP.step`): linearise at w; QP with the Gauss-Newton Hessian of the cost
+One SQP step (:meth:`_ChainQP.direction`, then :meth:`_ChainQP.trial`): linearise at w; QP with the Gauss-Newton Hessian of the cost
 (exact for its least-squares terms; the goal term's convex outer curvature kept; constraint curvature
 dropped, so the QP is convex, as HPIPM's Riccati recursion needs) plus a 1e-6 proximal term, its
 clearance and road rows tightened by ``rti_backoff``; then the controls are rolled out through the
@@ -332,15 +332,6 @@ class _ChainQP:
         wn[c] = np.clip(wn[c], self.lbw[c], self.ubw[c])
         return self.roll(wn, p)[0].copy() if rollout else wn
 
-    def step(self, w: np.ndarray, p: np.ndarray, rollout: bool = True, damping: float = 0.0
-             ) -> tuple[np.ndarray, bool, int]:
-        """One full Gauss-Newton SQP step from ``w`` (:meth:`direction`, then :meth:`trial` at length 1): the
-        new w, whether the QP solver succeeded, its iterations (w itself where it failed)."""
-        dw, ok, iters = self.direction(w, p, damping)
-        if not ok:
-            return w, False, iters
-        return self.trial(w, dw, p, 1.0, rollout), True, iters
-
     def from_controls(self, U0: np.ndarray, Vs: list[np.ndarray], p: np.ndarray) -> np.ndarray:
         """A chain point from controls U0 and V_g (2, N) each: states rolled out."""
         w = np.zeros(self.n_w)
@@ -357,8 +348,6 @@ class _ChainQP:
         x0, u_prev = p[0:4], p[4:6]
         for g in range(self.K):
             w[self.ix_U[g]] = Us[g]
-            w[self.ix_X[g]] = Xs[g]
-            w[self._z(0)][4 * g:4 * g + 4] = x0
         for k in range(self.N + 1):
             z = w[self._z(k)]
             for g in range(self.K):
@@ -406,16 +395,16 @@ class _RTI:
         return float(max(np.max(self.nlp.lbg - g, initial=0.0), np.max(g - self.nlp.ubg, initial=0.0)))
 
     def solve(self, w: np.ndarray, p: np.ndarray, kb: int, iterations: int, tol: float,
-              converge: float | None = None, settle: float | None = None, single: bool | None = None
+              converge: float | None = None, single: bool | None = None
               ) -> tuple[bool, str, int, np.ndarray | None]:
         """Warm (``converge`` None): at most ``iterations`` full SQP steps from ``w``, stopping at the first
         rolled-out plan that meets every constraint within ``tol`` and whose step moved no control by more
-        than ``settle`` (None: ``rti_converge``), else the last such plan. Cold (``converge`` given): see
-        :meth:`_solve_cold`. Returns (accepted, status, steps, NLP vector)."""
+        than ``rti_converge``, else the last such plan. Merit-steered (``converge`` given; cold plans,
+        rescues, library refinement): see :meth:`_solve_cold`. Returns (accepted, status, steps, NLP vector)."""
         if converge is not None:
             return self._solve_cold(w, p, kb, iterations, tol, converge, single)
         viol, feasible = np.inf, None
-        settle = self.cfg.rti_converge if settle is None else settle
+        settle = self.cfg.rti_converge
         ch = self.chain
         for done in range(1, iterations + 1):
             dw, ok, _ = ch.direction(w, p)
