@@ -97,6 +97,54 @@ def test_random_stage_qps_match_qpoases(seed: int) -> None:
     assert np.all(x >= lbx - 1e-7) and np.all(x <= ubx + 1e-7)
 
 
+def _random_family(seed: int):
+    rng = np.random.default_rng(seed)
+    N, nx, nu = int(rng.integers(3, 9)), int(rng.integers(2, 6)), int(rng.integers(1, 4))
+    return (N, nx, nu), _random_stage_qp(rng, N, nx, nu, n_rows=int(rng.integers(1, 4)))
+
+
+def _qpoases(H, q, A, lba, uba, lbx, ubx) -> np.ndarray:
+    ref = ca.conic("ref", "qpoases", {"h": ca.Sparsity.dense(*H.shape), "a": ca.Sparsity.dense(*A.shape)},
+                   {"printLevel": "none", "error_on_fail": False})
+    res = ref(h=H, g=q, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+    assert ref.stats()["success"]
+    return np.array(res["x"]).ravel()
+
+
+@pytest.mark.slow
+def test_two_thousand_random_stage_qps_solved_on_any_cpu() -> None:
+    """0 failures over 2,000 random stage QPs of the family above: where the interior point stalls (which QPs
+    depends on the CPU's floating point), the HPIPM fallback solves the QP, to qpOASES's answer."""
+    fell_back = []
+    for seed in range(2000):
+        (N, nx, nu), (H, q, A, lba, uba, lbx, ubx, kinds) = _random_family(seed)
+        x, st = _solve_stage(H, q, A, lba, uba, lbx, ubx, kinds, N, nx, nu)
+        assert st["success"], (seed, st)
+        if st["fallback"]:
+            fell_back.append(seed)
+            xr = _qpoases(H, q, A, lba, uba, lbx, ubx)
+            assert np.max(np.abs(x - xr)) <= 1e-4 * max(1.0, float(np.max(np.abs(xr)))), seed
+    assert len(fell_back) <= 40, fell_back  # a rare path: 14 of 2,000 on an AMD EPYC
+
+
+def test_fallback_to_hpipm_is_exercised_and_matches_qpoases() -> None:
+    """An interior point held to 2 iterations cannot converge: StageQP hands the QP to HPIPM, says so in its
+    stats, counts it, and returns qpOASES's answer."""
+    for seed in (0, 1, 2):
+        (N, nx, nu), (H, q, A, lba, uba, lbx, ubx, kinds) = _random_family(seed)
+        Hs, As = ca.sparsify(ca.DM(H)), ca.sparsify(ca.DM(A))
+        solver = StageQP(Hs.sparsity(), As.sparsity(), N, nx, nu, kinds, lbx, ubx, iter_max=2)
+        x = solver(np.array(Hs.nonzeros()), q, np.array(As.nonzeros()), lba, uba, lbx, ubx)[0]
+        st = solver.stats()
+        assert st["success"] and st["fallback"] and st["ipm_status"] == 1, st
+        assert (solver.fallbacks, solver.failures) == (1, 0)
+        xr = _qpoases(H, q, A, lba, uba, lbx, ubx)
+        assert np.max(np.abs(x - xr)) <= 1e-6 * max(1.0, float(np.max(np.abs(xr))))
+        off = StageQP(Hs.sparsity(), As.sparsity(), N, nx, nu, kinds, lbx, ubx, iter_max=2, fallback=False)
+        off(np.array(Hs.nonzeros()), q, np.array(As.nonzeros()), lba, uba, lbx, ubx)
+        assert not off.stats()["success"] and off.failures == 1
+
+
 def test_a_stage_coupling_hessian_is_refused() -> None:
     H = np.ones((5, 5))  # couples stage 0 ([x0, u0] = 3 entries) and stage 1 (x1 = 2)
     A = np.zeros((2, 5))

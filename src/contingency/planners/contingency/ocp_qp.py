@@ -18,6 +18,12 @@ Convergence: complementarity mu, the inequalities' residual and the stationarity
 
 Inequalities come as one sparse row each over their stage's local variables (CSR: ``iptr``, ``icol``,
 ``ival``); A_k's structural pattern (the same for every stage) as CSC (``acp``, ``arow``).
+
+Robustness: on a few QPs in a thousand (random stage QPs of the tests' family; which ones depends on the
+CPU's floating point, e.g. AMD against Intel) the interior point stalls at a degenerate vertex or hits its
+iteration limit (status 1-3). :class:`StageQP` then solves the same QP again with HPIPM's robust mode
+through CasADi's ``conic`` (``stats()["fallback"]``), so a caller sees a failure only where both fail.
+An infeasibility verdict (status 4) is final: HPIPM would spend its full iteration budget to agree.
 """
 from __future__ import annotations
 
@@ -393,9 +399,15 @@ class StageQP:
     """
 
     def __init__(self, h_sp, a_sp, N: int, nx: int, nu: int, rows: np.ndarray, lbw: np.ndarray,
-                 ubw: np.ndarray, tol: float = 1e-8, iter_max: int = 50, mu0: float = 0.1) -> None:
+                 ubw: np.ndarray, tol: float = 1e-8, iter_max: int = 50, mu0: float = 0.1,
+                 fallback: bool = True) -> None:
         self.N, self.nx, self.nu, self.n = N, nx, nu, nx + nu
         self.tol, self.iter_max, self.mu0 = tol, iter_max, mu0
+        self.h_sp, self.a_sp, self.rows = h_sp, a_sp, np.asarray(rows)
+        self.fallback = fallback
+        self._hpipm = None  # built on the first failure
+        self.fallbacks = 0  # QPs the interior point failed and HPIPM solved
+        self.failures = 0  # QPs both failed (infeasibility verdicts not counted)
         n, stage = self.n, self.n
         n_w = N * stage + nx
         self.n_w = n_w
@@ -511,9 +523,44 @@ class StageQP:
         status, iters, _ = solve_stage_qp(self.N, self.nx, self.nu, self.H, self.q, self.A, self.acp, self.arow,
                                           self.B, self.bcp, self.brow, self.b, self.istage, self.iptr, self.icol, self.ival, self.ibnd,
                                           self.tol, self.iter_max, self.y, self.mu0)
-        self._stats = {"success": status == 0, "iter_count": int(iters), "status": int(status)}
+        self._stats = {"success": status == 0, "iter_count": int(iters), "status": int(status), "fallback": False}
         x = self.y.ravel()[self.q_dst].copy()
+        if status in (1, 2, 3):
+            if self.fallback and self._hpipm_order():
+                x = self._solve_hpipm(H, g, A, lba, uba, lbx, ubx, status, int(iters))
+            else:
+                self.failures += 1
         return [x]
+
+    def _hpipm_order(self) -> bool:
+        """Whether the rows come in HPIPM's stage order: per stage k, its dynamics gap rows (k < N), then its
+        inequality rows (k >= 1)."""
+        want = []
+        for k in range(self.N + 1):
+            if k < self.N:
+                want += [(k, 0)] * self.nx
+            if k >= 1:
+                want += [(k, 1)] * int(np.sum((self.rows[:, 0] == k) & (self.rows[:, 1] == 1)))
+        return len(want) == len(self.rows) and bool(np.array_equal(np.array(want).reshape(-1, 2), self.rows))
+
+    def _solve_hpipm(self, H, g, A, lba, uba, lbx, ubx, status: int, iters: int) -> np.ndarray:
+        """The same QP by HPIPM (robust mode, infinite bounds as +-1e4) through CasADi's ``conic``."""
+        import casadi as ca  # only on this path: the kernel above needs no CasADi
+        if self._hpipm is None:
+            ng = [int(np.sum((self.rows[:, 0] == k) & (self.rows[:, 1] == 1))) for k in range(self.N + 1)]
+            self._hpipm = ca.conic("stage_qp_fallback", "hpipm", {"h": self.h_sp, "a": self.a_sp},
+                                   {"error_on_fail": False, "print_time": False, "N": self.N,
+                                    "nx": [self.nx] * (self.N + 1), "nu": [self.nu] * self.N + [0], "ng": ng,
+                                    "inf": 1e4, "hpipm": {"mode": "robust", "iter_max": 200}})
+        res = self._hpipm(h=ca.DM(self.h_sp, H), g=g, a=ca.DM(self.a_sp, A), lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+        hst = self._hpipm.stats()
+        x = np.array(res["x"]).ravel()
+        ok = bool(hst.get("success", False)) and bool(np.all(np.isfinite(x)))
+        self.fallbacks += int(ok)
+        self.failures += int(not ok)
+        self._stats = {"success": ok, "iter_count": iters + int(hst.get("iter_count", 0)),
+                       "status": 0 if ok else status, "fallback": True, "ipm_status": status}
+        return x
 
     def stats(self) -> dict:
         return self._stats
