@@ -7,6 +7,7 @@ This package knows nothing of driving simulators or optimisers.
 from .bounds import TTLBounds, ttl_bounds
 from .exact import ExactStats, FrontierBudgetExceeded, exact_ttl, exact_ttl_steps
 from .forward import ForwardReach, forward_reachable
+from .occupancy import Occupancy, forward_occupancy
 from .grid import Axis, Grid
 from .learners import BayesLearner, FunctionLearner, Learner
 from .query import (AllControls, BallTarget, BeliefTarget, ControlSet, FunctionTarget, LikelyControls,
@@ -20,7 +21,7 @@ __all__ = [
     "Axis", "Grid", "BayesLearner", "FunctionLearner", "Learner", "JointSystem",
     "Target", "BeliefTarget", "BallTarget", "FunctionTarget", "ControlSet", "AllControls", "LikelyControls",
     "MaskControls", "Query", "solve", "Solution", "SolveStats", "Trajectory", "Transitions",
-    "build_transitions", "conservative_ttl", "forward_reachable", "ForwardReach",
+    "build_transitions", "conservative_ttl", "forward_reachable", "ForwardReach", "forward_occupancy", "Occupancy",
     "exact_ttl", "exact_ttl_steps", "ttl_bounds", "TTLBounds", "ExactStats", "FrontierBudgetExceeded", "solve_margin", "MarginSolution", "validate", "Validation",
 ]
 __version__ = "0.1.0"

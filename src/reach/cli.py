@@ -440,10 +440,61 @@ def _check_out(text: str) -> Path:
     return check_output_dir(text, "--out")
 
 
+def cmd_occupancy(args) -> int:
+    """``reach occupancy intersection``: where the likely human can be, step by step."""
+    from .occupancy import forward_occupancy
+
+    for name, v, least in (("--steps", args.steps, 1), ("--max-nodes", args.max_nodes, 1),
+                           ("--max-boxes", args.max_boxes, 1)):
+        if v < least:
+            raise ValueError(f"{name} must be an integer >= {least}, got {v}")
+    if args.steps > 10_000:
+        raise ValueError(f"--steps must be at most 10000, got {args.steps}")
+    if args.time_budget is not None and not (math.isfinite(args.time_budget) and args.time_budget > 0):
+        raise ValueError(f"--time-budget must be a positive number of seconds, got {args.time_budget}")
+    model = _model(args)
+    names = list(model.goal_names)
+    goals = names if args.goal is None else [args.goal]
+    for g in goals:
+        if g not in names:
+            raise ValueError(f"--goal must be one of {', '.join(names)}, got {g!r}")
+    x0 = _states(args, model)[0]
+    out = {"preset": args.preset, "state": x0, "threshold": args.threshold, "steps": int(args.steps),
+           "dt_s": float(model.dt), "goals": {}}
+    for g in goals:
+        t0 = time.perf_counter()
+        occ = forward_occupancy(model.system, model.query(names.index(g), "max", args.threshold, args.confidence),
+                                np.asarray(x0), int(args.steps), max_nodes=int(args.max_nodes),
+                                max_boxes=int(args.max_boxes), time_budget_s=args.time_budget)
+        el = time.perf_counter() - t0
+        per = []
+        for k, b in enumerate(occ.boxes):
+            per.append({"k": k, "t_s": k * float(model.dt), "boxes": int(b.shape[0]),
+                        "area_m2": occ.area(k) if k % max(1, int(args.area_every)) == 0 or k == occ.steps else None,
+                        "lo": b[:, 0].min(axis=0).tolist(), "hi": b[:, 1].max(axis=0).tolist()})
+        out["goals"][g] = {"exact": occ.exact, "exact_steps": occ.exact_steps, "elapsed_s": el, "per_step": per}
+        if args.boxes:
+            out["goals"][g]["boxes"] = occ.to_dict()["boxes"]
+    if args.json:
+        _print_json(out)
+        return 0
+    print(f"occupancy of the likely human (U^t = {{u : P(u | x; g) >= {args.threshold:g}}} at the exact state) "
+          f"from x0 = {x0}, {args.steps} steps of {model.dt:g} s, preset {args.preset}")
+    for g, r in out["goals"].items():
+        print(f"goal {g}: exact for {r['exact_steps']} of {args.steps} steps, then boxes ({r['elapsed_s'] * 1e3:.0f} ms)")
+        print("  t (s)  boxes  area (m^2)   x range (m)        y range (m)")
+        for row in r["per_step"]:
+            if row["k"] % max(1, int(args.area_every)) and row["k"] != args.steps:
+                continue
+            print(f"  {row['t_s']:5.2f}  {row['boxes']:5d}  {_fmt(row['area_m2'], '9.2f')}   "
+                  f"[{row['lo'][0]:7.2f}, {row['hi'][0]:7.2f}]  [{row['lo'][1]:7.2f}, {row['hi'][1]:7.2f}]")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="reach", description="Time-to-learn reachability analysis of adaptive human models.",
                                  formatter_class=HelpFormatter)
-    sub = ap.add_subparsers(dest="command", required=True, metavar="{ttl,validate,plot,cache}")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="{ttl,validate,plot,occupancy,cache}")
     p = _scenario_parser(sub, "ttl", "best/worst-case time to learn each goal, per prior")
     p.add_argument("--prior", type=float, nargs="+", default=None,
                    help="prior b(g1) values in (0, 1) (two goals; default 0.2 0.5 0.8)")
@@ -480,6 +531,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--heading", type=float, default=None, help="heading (rad) of the TTL map (default: the start's)")
     p.add_argument("--out", default="results/intersection", help="output folder for PNG files")
     p.set_defaults(func=cmd_plot)
+    p = _scenario_parser(sub, "occupancy", "sound cover of where the likely human can be, per step")
+    p.set_defaults(preset="highway")
+    p.add_argument("--state", action="append", default=None, metavar="X,Y,HEADING",
+                   help="human state (m, m, rad; write --state=X,Y,HEADING); default: the preset's start")
+    p.add_argument("--goal", default=None, help="the human's goal (default: every goal)")
+    p.add_argument("--steps", type=int, default=60, help="steps of the model's dt (default 60: 6 s for highway)")
+    p.add_argument("--max-nodes", type=int, default=4096, help="largest exact frontier before the box phase")
+    p.add_argument("--max-boxes", type=int, default=256, help="largest number of boxes per step of the box phase")
+    p.add_argument("--time-budget", type=float, default=None,
+                   help="seconds of exact enumeration before the box phase (default: none)")
+    p.add_argument("--area-every", type=int, default=10, help="report the area every this many steps")
+    p.add_argument("--boxes", action="store_true", help="with --json: every box of every step")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_occupancy)
     p = sub.add_parser("cache", help="show or empty the on-disk cache ($REACH_CACHE_DIR, default ~/.cache/reach)",
                        description="Show or empty the on-disk cache of Q tables and value functions "
                                    "($REACH_CACHE_DIR, default ~/.cache/reach).", formatter_class=HelpFormatter)

@@ -6,7 +6,9 @@ Registered names (``make_planner(name, **kw)``):
   branch-time policy (:mod:`contingency.planners.branching`); the last two need ``oracle=`` (an object with
   ``branch_time_s(x_h, b)``, e.g. ``reach.scenarios.intersection.ttl_oracle(model)``).
   Common keywords: ``model`` (``reach``'s IntersectionModel: gives the human speed, and the predictor
-  when ``prediction="boltzmann"``), ``prediction`` ("route" default | "boltzmann"), ``human_speed``
+  when ``prediction="boltzmann"`` or ``"set"``), ``prediction`` ("route" default | "boltzmann" | "set": the
+  occupancy covers of every likely human, :class:`~contingency.human.occupancy.OccupancyPredictor`, with
+  ``threshold`` the delta of ``U^t`` and ``config.set_capsules`` capsules per step, 3 if unset), ``human_speed``
   (m/s, default ``model.speed`` or 6), ``config`` (:class:`ContingencyConfig` or a dict of its fields,
   e.g. ``{"horizon_steps": 25, "ipopt": {"print_level": 0}}``), ``predictor`` (any object with
   ``predict(x_h, steps, dt)``, instead of ``prediction``); ``heuristic`` also
@@ -16,6 +18,7 @@ Registered names (``make_planner(name, **kw)``):
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 from contingency.planners.branching import (HEURISTIC_BRANCH_TIME_S, AdaptiveTTL, FixedBranchTime, MaxTTLAtStart,
@@ -24,6 +27,7 @@ from contingency.planners.base import Plan, Planner, PlannerDiagnostics, Planner
 from contingency.planners.baselines import ConstantSpeedPlanner, StopAndGoPlanner
 from contingency.planners.contingency import ContingencyConfig, ContingencyPlanner, CostWeights
 from contingency.planners.registry import available_planners, make_planner, register_planner
+from contingency.human.occupancy import OccupancyPredictor
 from contingency.human.prediction import BoltzmannDubinsPredictor, RouteFollowingPredictor
 
 __all__ = [
@@ -33,7 +37,11 @@ __all__ = [
 ]
 
 
-def _predictor(model: Any, prediction: str, human_speed: float | None, config: ContingencyConfig):
+SET_CAPSULES = 3  # capsules per hypothesis and step of prediction="set" when the config leaves it unset
+
+
+def _predictor(model: Any, prediction: str, human_speed: float | None, config: ContingencyConfig,
+               threshold: float = 0.27):
     speed = human_speed if human_speed is not None else float(getattr(model, "speed", 6.0) if model else 6.0)
     if prediction == "route":
         routes = config.geometry.human_routes_3way() if "right" in config.hypotheses else None  # three-way
@@ -42,7 +50,11 @@ def _predictor(model: Any, prediction: str, human_speed: float | None, config: C
         if model is None:
             raise ValueError('prediction="boltzmann" needs model= (reach.scenarios.intersection.build_model())')
         return BoltzmannDubinsPredictor(model, config.hypotheses)
-    raise ValueError(f"prediction must be 'route' or 'boltzmann', got {prediction!r}")
+    if prediction == "set":
+        if model is None:
+            raise ValueError('prediction="set" needs model= (reach.scenarios.intersection.build_model())')
+        return OccupancyPredictor(model, config.hypotheses, threshold=threshold, capsules=config.set_capsules)
+    raise ValueError(f"prediction must be 'route', 'boltzmann' or 'set', got {prediction!r}")
 
 
 def _as_config(config: Any) -> ContingencyConfig:
@@ -66,34 +78,40 @@ def _as_config(config: Any) -> ContingencyConfig:
     raise ValueError(f"config must be a ContingencyConfig or a dict of its fields, got {type(config).__name__}")
 
 
-def _contingency(policy, label: str, model, prediction, human_speed, config, predictor) -> ContingencyPlanner:
+def _contingency(policy, label: str, model, prediction, human_speed, config, predictor,
+                 threshold: float = 0.27) -> ContingencyPlanner:
     config = _as_config(config)
+    if prediction == "set" and config.set_capsules == 0:
+        config = replace(config, set_capsules=SET_CAPSULES)
     if predictor is None:
-        predictor = _predictor(model, prediction, human_speed, config)
+        predictor = _predictor(model, prediction, human_speed, config, threshold)
     return ContingencyPlanner(policy, predictor, config, label=label)
 
 
 def _safeguard_all(model: Any = None, prediction: str = "route", human_speed: float | None = None,
-                   config: ContingencyConfig | None = None, predictor: Any = None) -> ContingencyPlanner:
-    return _contingency(SafeguardAll(), "safeguard-all", model, prediction, human_speed, config, predictor)
+                   config: ContingencyConfig | None = None, predictor: Any = None,
+                  threshold: float = 0.27) -> ContingencyPlanner:
+    return _contingency(SafeguardAll(), "safeguard-all", model, prediction, human_speed, config, predictor, threshold)
 
 
 def _heuristic(model: Any = None, prediction: str = "route", human_speed: float | None = None,
                config: ContingencyConfig | None = None,
-               branch_time_s: float = HEURISTIC_BRANCH_TIME_S, predictor: Any = None) -> ContingencyPlanner:
+               branch_time_s: float = HEURISTIC_BRANCH_TIME_S, predictor: Any = None,
+               threshold: float = 0.27) -> ContingencyPlanner:
     return _contingency(FixedBranchTime(branch_time_s), "heuristic", model, prediction, human_speed, config,
-                        predictor)
+                        predictor, threshold)
 
 
 def _max_ttl(oracle: Any = None, model: Any = None, prediction: str = "route", human_speed: float | None = None,
-             config: ContingencyConfig | None = None, predictor: Any = None) -> ContingencyPlanner:
-    return _contingency(MaxTTLAtStart(oracle), "max-ttl", model, prediction, human_speed, config, predictor)
+             config: ContingencyConfig | None = None, predictor: Any = None,
+             threshold: float = 0.27) -> ContingencyPlanner:
+    return _contingency(MaxTTLAtStart(oracle), "max-ttl", model, prediction, human_speed, config, predictor, threshold)
 
 
 def _adaptive_ttl(oracle: Any = None, model: Any = None, prediction: str = "route",
                   human_speed: float | None = None, config: ContingencyConfig | None = None,
-                  predictor: Any = None) -> ContingencyPlanner:
-    return _contingency(AdaptiveTTL(oracle), "adaptive-ttl", model, prediction, human_speed, config, predictor)
+                  predictor: Any = None, threshold: float = 0.27) -> ContingencyPlanner:
+    return _contingency(AdaptiveTTL(oracle), "adaptive-ttl", model, prediction, human_speed, config, predictor, threshold)
 
 
 register_planner("safeguard-all", _safeguard_all, returns_contingency_plan=True,

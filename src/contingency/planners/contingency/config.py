@@ -111,6 +111,9 @@ class ContingencyConfig:
     #                       merit-steered SQP from the same shifted plan (done as rti_cold_converge says, else
     #                       its last plan within rti_tol) before Ipopt plans; 0: straight to Ipopt
     rti_qp: str = "riccati"  # QP solver: "riccati" (ocp_qp: numba Riccati IPM) | "hpipm", "osqp" (CasADi conic)
+    set_capsules: int = 0  # 0: path predictions (one pose per step and hypothesis); M >= 1: set predictions,
+    #                        each hypothesis' occupancy cover at every step as M inflated capsules (pose +
+    #                        inflation rho: the human's capsule grown by rho covers every pose of its cluster)
 
     def __post_init__(self) -> None:
         def need(cond: bool, msg: str) -> None:
@@ -165,6 +168,11 @@ class ContingencyConfig:
              f"rti_rescue must be an integer in [0, 50], got {self.rti_rescue!r}")
         need(self.rti_qp in ("hpipm", "osqp", "riccati"),
              f"rti_qp must be 'riccati', 'hpipm' or 'osqp', got {self.rti_qp!r}")
+        need(isinstance(self.set_capsules, int) and not isinstance(self.set_capsules, bool)
+             and 0 <= self.set_capsules <= 8, f"set_capsules must be an integer in [0, 8], got {self.set_capsules!r}")
+        need(self.set_capsules == 0 or (self.solver == "ipopt" and self.collision == "capsule"),
+             "set predictions (set_capsules >= 1) need solver='ipopt' and collision='capsule' "
+             f"(got solver={self.solver!r}, collision={self.collision!r})")
         DiscFootprint(VEHICLE_LENGTH, VEHICLE_WIDTH, self.discs)  # validates discs
         self.geometry.corridor_half_width(VEHICLE_WIDTH, self.corridor_margin)  # validates the margin
 

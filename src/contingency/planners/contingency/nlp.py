@@ -102,7 +102,10 @@ class _TreeNLP:
         v.D = [opti.variable(2, N) for _ in range(K - 1)]  # offsets D_g ("offset") or controls V_g ("compact")
         v.S = opti.variable(K, N)  # collision slack (m^2), exact L1 penalty: 0 whenever feasible
         v.x0, v.u_prev = opti.parameter(4), opti.parameter(2)
-        v.pred = [opti.parameter(3, N + 1) for _ in range(K)]
+        v.M = max(1, cfg.set_capsules)  # capsules per hypothesis (1: the path prediction)
+        v.pred = [opti.parameter(3, N + 1) for _ in range(K * (cfg.set_capsules or 1))]  # hypothesis-major
+        v.infl = [opti.parameter(1, N + 1) for _ in range(K * cfg.set_capsules)]  # set form: inflation (m)
+        v.base_k = ca.DM(reach_m + cfg.margin + cfg.margin_rate * cfg.dt * np.arange(1, N + 1)).T
         v.wts = opti.parameter(K)
         v.shared = opti.parameter(1, N + 1)  # 1 where state k is shared (k <= k_b)
         m = v.m = v.shared[:, 1:]  # control k shared iff state k+1 is
@@ -159,6 +162,9 @@ class _TreeNLP:
                 rx, ry, rpsi = (v.Xv[h][i, :] for i in range(3))
             else:
                 rx, ry, rpsi = (sk * v.Xv[0][i, :] + (1 - sk) * v.Xv[h][i, :] for i in range(3))
+            if cfg.set_capsules:
+                self._set_collisions(cfg, h, rx, ry, rpsi)
+                continue
             hx, hy, hpsi = v.pred[h][0, 1:], v.pred[h][1, 1:], v.pred[h][2, 1:]
             pairs = []
             for cx, cy in v.fp.centres(rx, ry, rpsi, CASADI_OPS):
@@ -178,6 +184,18 @@ class _TreeNLP:
                                                                     / cfg.softmin_tau)))
                 self._con(soft + relax >= v.dmin2_k, 1)
 
+    def _set_collisions(self, cfg: ContingencyConfig, h: int, rx: Any, ry: Any, rpsi: Any) -> None:
+        """Set form: every robot disc clear of each of hypothesis h's M capsules, each grown by its inflation:
+        |disc centre - capsule segment|^2 + slack >= (radii + margin + rate t_k + rho_{h,m,k})^2."""
+        v = self._w
+        for m in range(v.M):
+            j = h * v.M + m
+            hx, hy, hpsi = v.pred[j][0, 1:], v.pred[j][1, 1:], v.pred[j][2, 1:]
+            need = (v.base_k + v.infl[j][:, 1:]) ** 2
+            pairs = [v.cap.distance2(cx, cy, hx, hy, hpsi, CASADI_OPS) for cx, cy in v.fp.centres(rx, ry, rpsi, CASADI_OPS)]
+            P = ca.vertcat(*pairs)
+            self._con(ca.vec(P + ca.repmat(v.S[h, :], P.shape[0], 1) - ca.repmat(need, P.shape[0], 1)) >= 0, len(pairs))
+
     def _layout(self) -> None:
         """Variable and parameter layouts (checked against Opti's), the constant constraint bounds."""
         v, N, K = self._w, self.N, self.K
@@ -189,7 +207,7 @@ class _TreeNLP:
                        for o, (r, c) in zip(self.offsets, self.var_shapes)])
         if not np.array_equal(np.array(probe).ravel(), np.arange(self.offsets[-1])):
             raise RuntimeError("unexpected Opti variable layout")  # guards the slicing below
-        ins = [v.x0, v.u_prev] + v.pred + [v.wts, v.shared]  # numpy twin of pack_p (column-major blocks in order)
+        ins = [v.x0, v.u_prev] + v.pred + [v.wts, v.shared] + v.infl  # numpy twin of pack_p (column-major blocks)
         self.pack_p = ca.Function("pack_p", ins, [opti.p])
         sizes = [int(a.numel()) for a in ins]
         probe = self.pack_p(*[ca.DM(np.arange(o, o + a.numel()).reshape(a.shape, order="F"))
@@ -259,15 +277,17 @@ class _TreeNLP:
         return parts[: self.K], parts[self.K], parts[self.K + 1:-1], parts[-1]
 
     def pack_params(self, x0: np.ndarray, u_prev: np.ndarray, preds: Sequence[np.ndarray], w: np.ndarray,
-                    shared: np.ndarray) -> np.ndarray:
-        """The parameter vector, as ``pack_p(x0, u_prev, *[P.T for P in preds], w, shared[None])``
-        (predictions (N+1, 3) each, shared (N+1,)) without a CasADi call."""
+                    shared: np.ndarray, inflation: Sequence[np.ndarray] = ()) -> np.ndarray:
+        """The parameter vector, as ``pack_p(x0, u_prev, *[P.T for P in preds], w, shared[None], *inflation)``
+        (predictions (N+1, 3) each, shared (N+1,); set form: K * M capsule poses, hypothesis-major, and
+        their inflations (N+1,) m) without a CasADi call."""
+        infl = [np.asarray(r, float).ravel() for r in inflation]
         if not self._p_numpy:
             return np.array(self.pack_p(x0, u_prev, *[np.asarray(q).T for q in preds], w,
-                                        np.asarray(shared)[None, :])).ravel()
+                                        np.asarray(shared)[None, :], *[r[None, :] for r in infl])).ravel()
         return np.concatenate([np.asarray(x0, float).ravel(), np.asarray(u_prev, float).ravel(),
                                *[np.asarray(q, float).ravel() for q in preds],  # (N+1, 3) C order = (3, N+1) F
-                               np.asarray(w, float).ravel(), np.asarray(shared, float).ravel()])
+                               np.asarray(w, float).ravel(), np.asarray(shared, float).ravel(), *infl])
 
     def shift_duals(self, lam_g: np.ndarray, lam_x: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray]:
         """Multipliers of the previous solve moved ``j`` steps earlier (last column repeated)."""

@@ -27,6 +27,7 @@ An infeasibility verdict (status 4) is final: HPIPM would spend its full iterati
 """
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 from numba import njit
 
@@ -545,7 +546,6 @@ class StageQP:
 
     def _solve_hpipm(self, H, g, A, lba, uba, lbx, ubx, status: int, iters: int) -> np.ndarray:
         """The same QP by HPIPM (robust mode, infinite bounds as +-1e4) through CasADi's ``conic``."""
-        import casadi as ca  # only on this path: the kernel above needs no CasADi
         if self._hpipm is None:
             ng = [int(np.sum((self.rows[:, 0] == k) & (self.rows[:, 1] == 1))) for k in range(self.N + 1)]
             self._hpipm = ca.conic("stage_qp_fallback", "hpipm", {"h": self.h_sp, "a": self.a_sp},

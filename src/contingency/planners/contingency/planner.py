@@ -105,6 +105,8 @@ class ContingencyPlanner(Planner):
         self._shared: dict[int, np.ndarray] = {}  # k_b -> the read-only shared-state mask (N+1,)
         self._times = self.config.dt * np.arange(self.config.horizon_steps + 1)  # plan times from now
         self._screen = _screen_radius(self.config)
+        self._sets: dict | None = None  # set form: the covers of the current plan call
+        self._guess_margins: np.ndarray | None = None
         self.rti_solves = 0  #: plans attempted by real-time iterations (solver "rti"), since construction
         self.rti_fallbacks = 0  #: ... of which were replaced by Ipopt's (constraint check or QP failure)
         self.rti_rescues = 0  #: ... of which were saved from that by the merit-steered SQP (``rti_rescue``)
@@ -167,9 +169,11 @@ class ContingencyPlanner(Planner):
         P = nlp.route.pose_at(S)  # (profiles, N, 3)
         H = np.stack([p[1:] for p in preds])  # (K, N, 3)
         n, K = len(accels), len(preds)  # every profile against every prediction in one call
+        margin = cfg.margin if getattr(self, "_guess_margins", None) is None or len(preds) * N != \
+            len(self._guess_margins) else cfg.margin + np.tile(self._guess_margins, n)  # set form: + inflation
         c = collision_clearance(np.broadcast_to(P[:, None], (n, K, N, 3)).reshape(-1, 3),
                                 np.broadcast_to(H[None], (n, K, N, 3)).reshape(-1, 3), cfg.collision, cfg.discs,
-                                cfg.margin).reshape(n, K * N)
+                                margin).reshape(n, K * N)
         clears = c.min(axis=1)
         best, best_key = None, None
         for i in range(n):
@@ -279,7 +283,40 @@ class ContingencyPlanner(Planner):
         x0[3] = max(x0[3], 0.0)
         tb = inp.branch_time_s if inp.branch_time_s is not None else float(self.policy.branch_time_s(inp))
         kb = steps_from_branch_time(tb, cfg.dt, cfg.horizon_steps)
-        return x0, tb, kb, self._predictions(inp)
+        preds = self._predictions(inp)
+        self._sets = self._set_predictions(inp) if cfg.set_capsules else None
+        return x0, tb, kb, preds
+
+    def _set_predictions(self, inp: PlannerInput) -> dict:
+        """Set form: the predictor's covers per hypothesis, (K*M capsule poses (N+1, 3), their inflations (N+1,))."""
+        cfg = self.config
+        fn = getattr(self.predictor, "predict_sets", None)
+        if fn is None:
+            raise ValueError("set_capsules >= 1 needs a predictor with predict_sets (contingency.human.occupancy."
+                             "OccupancyPredictor: prediction='set')")
+        sets = fn(inp.human_state, cfg.horizon_steps, cfg.dt)
+        out = {}
+        for h in cfg.hypotheses:
+            sp = sets.get(h)
+            if sp is None:
+                raise ValueError(f"predictor returned no set prediction for hypothesis {h!r}")
+            poses, infl = np.asarray(sp.poses, float), np.asarray(sp.inflation, float)
+            M, N1 = cfg.set_capsules, cfg.horizon_steps + 1
+            if poses.shape != (M, N1, 3) or infl.shape != (M, N1) or not (np.isfinite(poses).all()
+                                                                          and np.isfinite(infl).all()):
+                raise ValueError(f"set prediction for {h!r} must be finite poses ({M}, {N1}, 3) and inflations "
+                                 f"({M}, {N1}), got {poses.shape} and {infl.shape}")
+            out[h] = (list(poses), list(infl))
+        return out
+
+    def _capsules(self, hyps: tuple[str, ...]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Set form: the capsule poses and inflations of the hypotheses ``hyps`` (hypothesis-major)."""
+        poses, infl = [], []
+        for h in hyps:
+            p, r = self._sets[h]
+            poses += p
+            infl += r
+        return poses, infl
 
     def _tree_problem(self, inp: PlannerInput, x0: np.ndarray, kb: int, preds: list[np.ndarray]):
         """(kept hypotheses, their NLP, cost weights, their predictions, shared mask, NLP parameters): the
@@ -293,6 +330,11 @@ class ContingencyPlanner(Planner):
         b = bk / bk.sum()
         w = (b + cfg.belief_floor) / (1.0 + len(keep) * cfg.belief_floor)
         kpreds = [preds[g] for g in keep]
+        if self._sets is not None:  # set form: the kept hypotheses' capsules stand for their predictions
+            caps, infl = self._capsules(hyps)
+            self._guess_margins = np.concatenate([r[1:] for r in infl])
+            return hyps, nlp, w, caps, shared, nlp.pack_params(x0, self._u_prev, caps, w, shared, infl)
+        self._guess_margins = None
         return hyps, nlp, w, kpreds, shared, nlp.pack_params(x0, self._u_prev, kpreds, w, shared)
 
     def _shared_mask(self, kb: int) -> np.ndarray:

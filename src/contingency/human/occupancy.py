@@ -1,0 +1,256 @@
+"""Set predictions of the oncoming human: where EVERY likely human of each hypothesis can be, as capsules.
+
+The humans covered are the ones the branch-time guarantee covers: a Dubins car at the model's speed whose
+every turn-rate choice lies in ``U^t = {u : P(u | x; g) >= delta}`` at its exact state (``delta`` the
+episode's ``threshold``), and that keeps its lane (zero turn rate) once inside its goal's region (what the
+simulated humans do). :func:`reach.forward_occupancy` gives, per model step, boxes of (x, y, heading)
+that contain every such state; :class:`OccupancyPredictor` turns them into what the planner's collision
+rows take: per planner step ``k`` and hypothesis, ``M`` capsules, each the human's own covering capsule
+(:class:`~contingency.road.footprints.CapsuleFootprint`) at a representative pose, grown by an inflation
+``rho``.
+
+Why it is sound: a point of the human's capsule at pose (c, psi) in a box is ``c + s d(psi) + v`` with
+``|s| <= a`` (the half segment) and ``|v| <= r_c``; its distance to the point ``c' + s d(psi')`` of the
+representative's segment is at most ``|c - c'| + a |d(psi) - d(psi')| + r_c = |c - c'| + 2 a
+sin(|psi - psi'| / 2) + r_c``. So with ``rho`` the largest ``|c - c'| + 2 a sin(|psi - psi'| / 2)`` over the
+boxes' corners (the heading difference at its largest over each box's interval), the representative's
+capsule with radius ``r_c + rho`` contains every human footprint of the cluster. Planner step ``k``
+covers model steps ``r k - r/2 .. r k + r/2`` (``r`` = planner dt / model dt): the human anywhere within
+half a planner step of the sample, at the model's steps. Frame: highway-env's intersection frame; m, rad.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from reach.occupancy import forward_occupancy
+
+from contingency.road.footprints import CapsuleFootprint, footprint
+from contingency.road.geometry import HYPOTHESES, wrap_angle
+
+__all__ = ["SetPrediction", "OccupancyPredictor", "capsule_cover", "boxes_clearance"]
+
+
+@dataclass(frozen=True)
+class SetPrediction:
+    """One hypothesis' cover over the planner's steps: ``poses`` (M, steps + 1, 3) representative capsule
+    poses, ``inflation`` (M, steps + 1) m (the capsule's radius grows by it)."""
+
+    poses: np.ndarray
+    inflation: np.ndarray
+
+
+def _heading_span(lo: np.ndarray, hi: np.ndarray) -> tuple[float, float]:
+    """(centre, half-width) rad of the shortest arc that holds every heading interval [lo_i, hi_i]."""
+    if np.any(hi - lo >= 2 * np.pi):
+        return 0.0, np.pi
+    mids = wrap_angle(0.5 * (lo + hi))
+    mean = math.atan2(float(np.sin(mids).sum()), float(np.cos(mids).sum()))
+    cands = np.r_[mean, np.sort(mids)[np.linspace(0, mids.size - 1, min(8, mids.size)).astype(int)]]
+    best = None
+    for c0 in cands:  # any reference gives a valid arc (each interval unwrapped next to it): keep the shortest
+        d_lo = wrap_angle(lo - c0)
+        d_hi = d_lo + (hi - lo)
+        a, b = float(d_lo.min()), float(d_hi.max())
+        if best is None or b - a < best[1] - best[0]:
+            best = (a, b, float(c0))
+    a, b, c0 = best
+    return float(wrap_angle(c0 + 0.5 * (a + b))), 0.5 * (b - a)
+
+
+def _angle_gap(lo: np.ndarray, hi: np.ndarray, psi: float) -> np.ndarray:
+    """Per heading interval [lo_i, hi_i], the largest |wrap(x - psi)| over it (pi if it holds psi + pi)."""
+    d_lo = wrap_angle(lo - psi)
+    d_hi = d_lo + (hi - lo)
+    opposite = d_hi >= np.pi  # the interval passes psi + pi
+    return np.where(opposite | (hi - lo >= 2 * np.pi), np.pi, np.maximum(np.abs(d_lo), np.abs(d_hi)))
+
+
+def capsule_cover(boxes: np.ndarray, m: int, half_segment: float = CapsuleFootprint().half_segment
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """``m`` capsules covering every footprint posed in ``boxes`` (n, 2, 3) [lo/hi of x, y, heading]: the
+    boxes are split into ``m`` groups along the principal axis of their centres (fewer if fewer boxes;
+    the last group repeated), each group's representative pose is the middle of its x, y hull and of its
+    shortest heading arc, its inflation the bound of the module docstring. Returns (poses (m, 3), rho (m,))."""
+    b = np.asarray(boxes, dtype=float)
+    n = b.shape[0]
+    ctr = 0.5 * (b[:, 0, :2] + b[:, 1, :2])
+    if n > 1 and m > 1:
+        c = ctr - ctr.mean(axis=0)
+        _, _, vt = np.linalg.svd(c, full_matrices=False)
+        order = np.argsort(c @ vt[0], kind="stable")
+        groups = [g for g in np.array_split(order, min(m, n)) if g.size]
+    else:
+        groups = [np.arange(n)]
+    poses, rho = [], []
+    for g in groups:
+        lo, hi = b[g, 0], b[g, 1]
+        x0, y0 = lo[:, 0].min(), lo[:, 1].min()
+        x1, y1 = hi[:, 0].max(), hi[:, 1].max()
+        cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+        psi, _ = _heading_span(lo[:, 2], hi[:, 2])
+        dx = np.maximum(np.abs(lo[:, 0] - cx), np.abs(hi[:, 0] - cx))
+        dy = np.maximum(np.abs(lo[:, 1] - cy), np.abs(hi[:, 1] - cy))
+        gap = _angle_gap(lo[:, 2], hi[:, 2], psi)
+        r = np.hypot(dx, dy) + 2.0 * half_segment * np.sin(0.5 * gap)
+        poses.append([cx, cy, psi])
+        rho.append(float(r.max()) + 1e-9)
+    while len(poses) < m:
+        poses.append(poses[-1])
+        rho.append(rho[-1])
+    return np.array(poses), np.array(rho)
+
+
+def _rect_segment_distance(rect: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Distance (m) between a convex polygon ``rect`` (4, 2) and segments p_i q_i (n, 2); 0 where they meet."""
+    a = rect
+    b = np.roll(rect, -1, axis=0)
+
+    def pt_seg(x, s0, s1):  # distance of points x (n, 2) to segments s0 s1 (n or 1, 2)
+        d = s1 - s0
+        t = np.clip(np.sum((x - s0) * d, axis=-1) / np.maximum(np.sum(d * d, axis=-1), 1e-300), 0.0, 1.0)
+        return np.hypot(*(x - s0 - t[..., None] * d).T)
+
+    best = np.full(p.shape[0], np.inf)
+    for i in range(4):  # segment ends to the polygon's edges, the polygon's corners to the segment
+        best = np.minimum(best, pt_seg(p, a[i][None], b[i][None]))
+        best = np.minimum(best, pt_seg(q, a[i][None], b[i][None]))
+        best = np.minimum(best, pt_seg(np.broadcast_to(a[i], p.shape), p, q))
+    # the segment crosses the polygon: an end inside, or it crosses an edge
+    def cross(o, u, v):
+        return (u[..., 0] - o[..., 0]) * (v[..., 1] - o[..., 1]) - (u[..., 1] - o[..., 1]) * (v[..., 0] - o[..., 0])
+    inside = np.ones(p.shape[0], dtype=bool)
+    for i in range(4):
+        inside &= cross(a[i][None], b[i][None], p) >= 0
+    inside2 = np.ones(p.shape[0], dtype=bool)
+    for i in range(4):
+        inside2 &= cross(a[i][None], b[i][None], p) <= 0
+    hit = inside | inside2
+    for i in range(4):
+        d1, d2 = cross(a[i][None], b[i][None], p), cross(a[i][None], b[i][None], q)
+        d3, d4 = cross(p, q, np.broadcast_to(a[i], p.shape)), cross(p, q, np.broadcast_to(b[i], p.shape))
+        hit |= (d1 * d2 <= 0) & (d3 * d4 <= 0)
+    return np.where(hit, 0.0, best)
+
+
+def boxes_clearance(robot_pose: np.ndarray, boxes: np.ndarray, cap: CapsuleFootprint = CapsuleFootprint()) -> float:
+    """A sound lower bound (m) on the signed distance between the robot's footprint at ``robot_pose``
+    (x, y, heading) and the human's footprint at ANY pose in ``boxes`` (n, 2, 3): per box, the distance from
+    the robot's rectangle to the segment of the human's capsule at the box's centre pose, minus the capsule's
+    radius and the box's inflation (:func:`capsule_cover` with one capsule per box). >= 0 certifies that
+    no such pose overlaps the robot; a negative value is not a penetration depth, only "not certified"."""
+    b = np.asarray(boxes, dtype=float)
+    if b.shape[0] == 0:
+        return math.inf
+    rect = footprint(*np.asarray(robot_pose, dtype=float)[:3])
+    cx = 0.5 * (b[:, 0, 0] + b[:, 1, 0])
+    cy = 0.5 * (b[:, 0, 1] + b[:, 1, 1])
+    psi = wrap_angle(0.5 * (b[:, 0, 2] + b[:, 1, 2]))
+    half = 0.5 * (b[:, 1, 2] - b[:, 0, 2])
+    rho = np.hypot(0.5 * (b[:, 1, 0] - b[:, 0, 0]), 0.5 * (b[:, 1, 1] - b[:, 0, 1])) \
+        + 2.0 * cap.half_segment * np.sin(0.5 * np.minimum(half, np.pi))
+    u = np.column_stack([np.cos(psi), np.sin(psi)])
+    p = np.column_stack([cx, cy]) - cap.half_segment * u
+    q = np.column_stack([cx, cy]) + cap.half_segment * u
+    d = _rect_segment_distance(rect, p, q) - cap.radius - rho
+    return float(d.min())
+
+
+class OccupancyPredictor:
+    """Set predictions from ``reach``'s intersection model (see the module docstring).
+
+    ``model``: a ``reach`` IntersectionModel (``system``, ``query``, ``dt``, ``human``); ``threshold``:
+    delta of ``U^t``; ``capsules``: M per hypothesis and step; ``max_nodes`` / ``max_boxes``: the
+    occupancy's exact frontier and box budget (:func:`reach.forward_occupancy`). ``predict`` gives one
+    representative pose per step (the first capsule's), for what needs a single path (initial guesses,
+    pictures); ``predict_sets`` the covers; ``occupancy`` the raw covers per model step."""
+
+    def __init__(self, model: Any, hypotheses: Sequence[str] = HYPOTHESES, threshold: float = 0.27,
+                 confidence: float = 0.9, capsules: int = 1, max_nodes: int = 1024, max_boxes: int = 256,
+                 goal_index: Mapping[str, int] | None = None) -> None:
+        for attr in ("system", "query", "dt", "human"):
+            if not hasattr(model, attr):
+                raise ValueError(f"set predictions need a reach intersection model (it lacks .{attr})")
+        if not (isinstance(capsules, int) and 1 <= capsules <= 8):
+            raise ValueError(f"capsules must be an integer in [1, 8], got {capsules!r}")
+        if not (isinstance(threshold, (int, float)) and 0.0 <= float(threshold) <= 1.0):
+            raise ValueError(f"threshold must be in [0, 1], got {threshold!r}")
+        names = list(model.goal_names)
+        self.goal_index = dict(goal_index) if goal_index is not None else {h: names.index(h) for h in hypotheses
+                                                                           if h in names}
+        missing = [h for h in hypotheses if h not in self.goal_index]
+        if missing:
+            raise ValueError(f"model goals {names} lack hypotheses {missing}")
+        self.model, self.hypotheses = model, tuple(hypotheses)
+        self.threshold, self.confidence, self.capsules = float(threshold), float(confidence), capsules
+        self.max_nodes, self.max_boxes = int(max_nodes), int(max_boxes)
+        rates = np.asarray(model.turn_rates, dtype=float)
+        self.keep_lane = int(np.argmin(np.abs(rates)))
+        axes = model.human.axes
+        self._goal_pad = 0.5 * math.hypot(axes[0].spacing, axes[1].spacing)  # nearest-node goal test
+        self._memo: dict = {}
+        self.last_ms: float = 0.0  # wall time of the last occupancy computation (ms)
+
+    def _extra(self, g: int):
+        goal = self.model.config.goals[g]
+        r = goal.radius + self._goal_pad
+
+        def extra(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:  # keep-lane where the box may be in the goal
+            dx = np.maximum(np.maximum(lo[:, 0] - goal.x, goal.x - hi[:, 0]), 0.0)
+            dy = np.maximum(np.maximum(lo[:, 1] - goal.y, goal.y - hi[:, 1]), 0.0)
+            m = np.zeros((lo.shape[0], len(self.model.turn_rates)), dtype=bool)
+            m[:, self.keep_lane] = np.hypot(dx, dy) <= r
+            return m
+        return extra
+
+    def occupancy(self, human_state: np.ndarray, model_steps: int) -> dict:
+        """``{hypothesis: reach.Occupancy}`` over ``model_steps`` model steps from ``human_state`` (3,)."""
+        x0 = np.asarray(human_state, dtype=float).reshape(3)
+        key = (x0.tobytes(), int(model_steps))
+        if key in self._memo:
+            return self._memo[key]
+        t0 = time.perf_counter()
+        out = {}
+        for h in self.hypotheses:
+            g = self.goal_index[h]
+            q = self.model.query(g, "max", self.threshold, self.confidence)
+            out[h] = forward_occupancy(self.model.system, q, x0, int(model_steps), max_nodes=self.max_nodes,
+                                       max_boxes=self.max_boxes, extra=self._extra(g))
+        self.last_ms = (time.perf_counter() - t0) * 1e3
+        self._memo = {key: out}  # the last state only (replans move on)
+        return out
+
+    def ratio(self, dt: float) -> int:
+        r = float(dt) / float(self.model.dt)
+        if abs(r - round(r)) > 1e-9 or round(r) < 1:
+            raise ValueError(f"set predictions need a planner dt that is a multiple of the model's "
+                             f"{self.model.dt:g} s, got {dt:g} s")
+        return int(round(r))
+
+    def predict_sets(self, human_state: np.ndarray, steps: int, dt: float) -> dict[str, SetPrediction]:
+        r = self.ratio(dt)
+        occ = self.occupancy(human_state, r * int(steps) + r // 2)
+        out = {}
+        for h, o in occ.items():
+            poses = np.empty((self.capsules, steps + 1, 3))
+            infl = np.empty((self.capsules, steps + 1))
+            for k in range(steps + 1):
+                js = range(max(0, r * k - r // 2), min(o.steps, r * k + r // 2) + 1)
+                p, rho = capsule_cover(np.concatenate([o.boxes[j] for j in js]), self.capsules)
+                poses[:, k], infl[:, k] = p, rho
+            out[h] = SetPrediction(poses, infl)
+        return out
+
+    def predict(self, human_state: np.ndarray, steps: int, dt: float) -> dict[str, np.ndarray]:
+        x0 = np.asarray(human_state, dtype=float).reshape(3)
+        sets = self.predict_sets(x0, steps, dt)
+        out = {}
+        for h, s in sets.items():
+            p = s.poses[0].copy()
+            p[0] = x0
+            out[h] = p
+        return out

@@ -1,0 +1,251 @@
+"""Occupancy of the likely human: a sound cover, per step, of every physical state it can reach.
+
+:func:`forward_occupancy` answers "where can the human be ``k`` steps from now?" for the humans a TTL
+query certifies: every control of the sequence lies in the query's admissible set ``U^t(x)`` at the exact
+state (:meth:`reach.Query.admissible`, e.g. ``{u : P(u | x; g) >= delta}``). The belief does not enter:
+``U^t`` depends on the physical state and the analysed hypothesis only.
+
+* **Exact phase.** The frontier of reachable states is enumerated with the exact dynamics, bit-equal
+  states merged, while it holds at most ``max_nodes`` states (and the time budget lasts). Its boxes are
+  points (``lo == hi``).
+* **Box phase.** Then the frontier becomes boxes (merged by cells of the box model's resolution, coarser
+  cells while more than ``max_boxes`` remain) propagated by the same interval abstraction that
+  :func:`reach.ttl_bounds` uses (:mod:`reach.abstraction`): a box takes every control whose upper bound of
+  ``P(u | x; g)`` over the box reaches ``delta`` (and, where ``U^t`` might be empty in the box, every control
+  that might be the most likely), its image is a hull of the exact step over the box, widened by
+  :data:`reach.abstraction.BOX_SLACK`. By induction every real admissible sequence stays inside some box.
+
+Cost: at most ``max_nodes`` states per exact level, at most ``max_boxes`` boxes per box level; the time
+budget ends the exact phase (never the cover), so the cover is always complete.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+import numpy as np
+
+from .abstraction import BOX_SLACK, AbstractionUnavailable
+from .query import AllControls, LikelyControls, Query
+from .system import JointSystem
+
+__all__ = ["Occupancy", "forward_occupancy", "DEFAULT_OCCUPANCY_NODES", "DEFAULT_OCCUPANCY_BOXES"]
+
+DEFAULT_OCCUPANCY_NODES = 4096
+"""Largest exact frontier (states) before the box phase takes over."""
+DEFAULT_OCCUPANCY_BOXES = 256
+"""Largest number of boxes per step of the box phase."""
+
+
+@dataclass(frozen=True)
+class Occupancy:
+    """Per step ``k = 0..steps``, ``boxes[k]`` (n_k, 2, d): lower / upper corners of boxes of physical states
+    whose union contains every state an admissible sequence reaches in ``k`` steps. Periodic coordinates
+    (``periods[a]`` not None) are unwrapped within a box (``lo <= hi``, ``lo`` in ``[0, period)``).
+    ``exact``: every step's cover is the exact reachable point set; ``exact_steps``: the leading steps that
+    are. ``dt``: seconds per step."""
+
+    boxes: tuple
+    exact: bool
+    exact_steps: int
+    dt: float
+    periods: tuple
+
+    @property
+    def steps(self) -> int:
+        return len(self.boxes) - 1
+
+    def contains(self, x: np.ndarray, k: int, atol: float = 1e-9) -> np.ndarray:
+        """Whether each state of ``x`` (N, d) lies in the cover of step ``k`` (within ``atol``)."""
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        b = self.boxes[int(k)]
+        lo, hi = b[None, :, 0, :], b[None, :, 1, :]
+        xx = np.repeat(x[:, None, :], b.shape[0], axis=1)
+        for a, p in enumerate(self.periods):
+            if p is not None:  # the representative of x's angle at or above the box's lower corner
+                xx[..., a] = lo[..., a] + np.mod(xx[..., a] - lo[..., a] + atol, p) - atol
+        inside = np.all((xx >= lo - atol) & (xx <= hi + atol), axis=2)
+        return inside.any(axis=1)
+
+    def area(self, k: int, axes: tuple = (0, 1), cell: float = 0.05) -> float:
+        """Area (units of ``axes``) of the union of step ``k``'s boxes projected on two axes, counted on a
+        raster of ``cell`` (0 for an exact point set)."""
+        b = self.boxes[int(k)][:, :, list(axes)]
+        if self.exact or b.shape[0] == 0:
+            return 0.0
+        lo, hi = b[:, 0].min(axis=0), b[:, 1].max(axis=0)
+        n = np.maximum(np.ceil((hi - lo) / cell).astype(int), 1)
+        if int(n[0]) * int(n[1]) > 4_000_000:
+            raise ValueError(f"area raster of {n.tolist()} cells too fine; raise cell")
+        gx = lo[0] + (np.arange(n[0]) + 0.5) * cell
+        gy = lo[1] + (np.arange(n[1]) + 0.5) * cell
+        hit = np.zeros((n[0], n[1]), dtype=bool)
+        for (x0, y0), (x1, y1) in zip(b[:, 0], b[:, 1]):
+            hit[np.ix_((gx >= x0) & (gx <= x1), (gy >= y0) & (gy <= y1))] = True
+        return float(hit.sum()) * cell * cell
+
+    def to_dict(self) -> dict:
+        return {"exact": self.exact, "exact_steps": self.exact_steps, "dt_s": self.dt, "steps": self.steps,
+                "boxes": [b.tolist() for b in self.boxes]}
+
+
+def _check(system, query, z0, steps, max_nodes, time_budget_s, max_boxes):
+    if not isinstance(system, JointSystem):
+        raise ValueError(f"system must be a reach.JointSystem, got {type(system).__name__}")
+    if not isinstance(query, Query):
+        raise ValueError(f"query must be a reach.Query, got {type(query).__name__}")
+    for name, v, least in (("steps", steps, 1), ("max_nodes", max_nodes, 1), ("max_boxes", max_boxes, 1)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer, float)) or not math.isfinite(v) \
+                or int(v) != v or v < least:
+            raise ValueError(f"{name} must be an integer >= {least}, got {v!r}")
+    if time_budget_s is not None and (isinstance(time_budget_s, bool) or not isinstance(time_budget_s, (int, float))
+                                      or not (math.isfinite(time_budget_s) and time_budget_s > 0)):
+        raise ValueError(f"time_budget_s must be a positive number of seconds or None, got {time_budget_s!r}")
+    sd = system.state_dim
+    z = np.asarray(z0, dtype=np.float64).reshape(-1)
+    if z.shape[0] not in (sd, sd + system.estimate_dim):
+        raise ValueError(f"z0 must be a physical state ({sd}) or a joint state ({sd + system.estimate_dim}), "
+                         f"got {np.shape(z0)}")
+    if not np.all(np.isfinite(z)):
+        raise ValueError("z0 contains NaN or infinite entries")
+    if not isinstance(query.controls, (LikelyControls, AllControls)):
+        raise ValueError("forward_occupancy supports LikelyControls and AllControls")
+    if isinstance(query.controls, LikelyControls) and query.controls.snap_axes is not None:
+        raise ValueError("forward_occupancy needs U^t at the exact state (LikelyControls without snap_axes)")
+    return z[:sd].copy()
+
+
+def _unique(rows: np.ndarray) -> np.ndarray:
+    if rows.shape[0] <= 1:
+        return rows
+    order = np.lexsort(rows.T[::-1])
+    s = rows[order]
+    keep = np.ones(s.shape[0], dtype=bool)
+    keep[1:] = np.any(s[1:] != s[:-1], axis=1)
+    return s[keep]
+
+
+def _normalise(lo: np.ndarray, hi: np.ndarray, periods) -> None:
+    for a, p in enumerate(periods):
+        if p is not None:
+            s = np.floor(lo[:, a] / p) * p
+            lo[:, a] -= s
+            hi[:, a] -= s
+
+
+def _merge(lo, hi, res, scale):
+    """Hulls of the boxes whose centres share a cell of ``scale * res``."""
+    key = np.floor(0.5 * (lo + hi) / (res * scale)).astype(np.int64)
+    key -= key.min(axis=0)
+    span = key.max(axis=0) + 1
+    flat = np.zeros(key.shape[0], dtype=np.int64)
+    for a in range(key.shape[1]):
+        flat = flat * int(span[a]) + key[:, a]
+    order = np.argsort(flat, kind="stable")
+    flat = flat[order]
+    starts = np.flatnonzero(np.concatenate([[True], flat[1:] != flat[:-1]]))
+    return np.minimum.reduceat(lo[order], starts, axis=0), np.maximum.reduceat(hi[order], starts, axis=0)
+
+
+def forward_occupancy(system: JointSystem, query: Query, z0: np.ndarray, steps: int, *,
+                      max_nodes: int = DEFAULT_OCCUPANCY_NODES, time_budget_s: Optional[float] = None,
+                      max_boxes: int = DEFAULT_OCCUPANCY_BOXES,
+                      extra: Optional[Callable[[np.ndarray, np.ndarray], np.ndarray]] = None,
+                      initial_scale: float = 0.2) -> Occupancy:
+    """Sound cover of the states reachable from ``z0`` (a physical or joint state; only its physical part is
+    used) in ``1..steps`` steps by sequences whose every control is admissible at the exact state (see the
+    module docstring). ``max_nodes``: largest exact frontier; ``time_budget_s``: wall time (s) after which
+    the exact phase ends at the next level (None: no limit); ``max_boxes``: boxes per step of the box phase.
+    ``extra(lo, hi) -> (n, n_controls) bool``: controls the human may take besides ``U^t`` in each box
+    (points: ``lo == hi``), e.g. a fixed behaviour once a goal is reached; it must be True wherever SOME
+    state of the box may take the control. Raises ValueError (naming the argument) on bad input and
+    where the box phase is needed but the system has no box model."""
+    x0 = _check(system, query, z0, steps, max_nodes, time_budget_s, max_boxes)
+    steps, max_nodes, max_boxes = int(steps), int(max_nodes), int(max_boxes)
+    sd, n_u = system.state_dim, system.n_controls
+    box = getattr(system, "box_model", None)
+    periods = tuple(box.periods) if box is not None else (None,) * sd
+    t_end = None if time_budget_s is None else time.perf_counter() + float(time_budget_s)
+
+    def extra_mask(lo, hi):
+        m = np.asarray(extra(lo, hi), dtype=bool)
+        if m.shape != (lo.shape[0], n_u):
+            raise ValueError(f"extra(lo, hi) must return shape ({lo.shape[0]}, {n_u}), got {m.shape}")
+        return m
+
+    front = x0[None]
+    out = [np.stack([front, front], axis=1)]
+    k = 0
+    while k < steps:  # exact phase
+        if front.shape[0] > max_nodes or (t_end is not None and time.perf_counter() > t_end):
+            break
+        adm = np.asarray(query.admissible(front, system), dtype=bool)
+        if extra is not None:
+            adm = adm | extra_mask(front, front)
+        parts = [system.next_states(front[adm[:, u]], u) for u in range(n_u) if adm[:, u].any()]
+        front = _unique(np.concatenate(parts, axis=0))
+        k += 1
+        out.append(np.stack([front, front], axis=1))
+    exact_steps = k
+    if k < steps:
+        if box is None:
+            raise ValueError(f"forward_occupancy: the exact frontier outgrew max_nodes={max_nodes} at step {k} and "
+                             f"system {system.name!r} has no box_model; raise max_nodes or shorten steps")
+        out += _box_phase(box, query, front, steps - k, n_u, periods, max_boxes, float(initial_scale),
+                          extra_mask if extra is not None else None)
+    return Occupancy(tuple(out), exact_steps == steps, exact_steps, float(system.dt), periods)
+
+
+def _box_phase(box, query: Query, front: np.ndarray, steps: int, n_u: int, periods, max_boxes: int, scale: float,
+               extra_mask) -> list:
+    """``steps`` levels of boxes from the exact frontier ``front`` (see the module docstring)."""
+    lo, hi = front.copy(), front.copy()
+    _normalise(lo, hi, periods)
+    res = np.asarray(box.resolution, dtype=np.float64)
+    lo, hi = _merge(lo, hi, res, scale)
+    while lo.shape[0] > max_boxes:
+        scale *= 2
+        lo, hi = _merge(lo, hi, res, scale)
+    ctrl = query.controls
+    out = []
+    for _ in range(steps):
+        allowed = _allowed(box, ctrl, lo, hi, n_u)
+        if extra_mask is not None:
+            allowed |= extra_mask(lo, hi)
+        los, his = [], []
+        for u in range(n_u):
+            rows = np.flatnonzero(allowed[:, u])
+            if rows.size:
+                a, b = box.step_box(lo[rows], hi[rows], u)
+                los.append(a - BOX_SLACK)
+                his.append(b + BOX_SLACK)
+        if not los:
+            raise AbstractionUnavailable("no control is admissible in some box (empty U^t everywhere)")
+        lo, hi = np.concatenate(los), np.concatenate(his)
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise AbstractionUnavailable("the box model returned non-finite boxes")
+        _normalise(lo, hi, periods)
+        lo, hi = _merge(lo, hi, res, scale)
+        while lo.shape[0] > max_boxes:
+            scale *= 2
+            lo, hi = _merge(lo, hi, res, scale)
+        out.append(np.stack([lo, hi], axis=1))
+    return out
+
+
+def _allowed(box, ctrl, lo: np.ndarray, hi: np.ndarray, n_u: int) -> np.ndarray:
+    """Controls admissible at SOME state of each box: an upper bound of ``P(u | x; g)`` over the box reaches
+    delta, or ``U^t`` may be empty in the box and ``u`` may be the most likely control there."""
+    allowed = np.ones((lo.shape[0], n_u), dtype=bool)
+    if isinstance(ctrl, LikelyControls) and ctrl.delta > 0:
+        h = int(ctrl.hypothesis)
+        lp_lo, lp_hi = box.log_likelihood_box(lo, hi)
+        if not 0 <= h < lp_hi.shape[2]:
+            raise ValueError(f"hypothesis must be in [0, {lp_hi.shape[2] - 1}], got {h}")
+        allowed = lp_hi[:, :, h] >= math.log(ctrl.delta) - 1e-9
+        maybe_empty = np.all(lp_lo[:, :, h] < math.log(ctrl.delta) + 1e-9, axis=1)
+        best_lo = lp_lo[:, :, h].max(axis=1, keepdims=True)
+        allowed |= maybe_empty[:, None] & (lp_hi[:, :, h] >= best_lo - 1e-9)
+    return allowed
