@@ -89,6 +89,10 @@ def _add_run_arguments(p: argparse.ArgumentParser, helping: bool = False) -> Non
                    help="the contingency planners' solver: ipopt (Ipopt to convergence, the default) or rti (one "
                         "Gauss-Newton SQP step per replan from the shifted previous plan, re-checked; see "
                         "docs/performance.md)")
+    p.add_argument("--prediction", choices=("path", "set"), default="path",
+                   help="what the contingency planners keep clear of: path (one predicted path per goal, the "
+                        "paper's; default) or set (the occupancy cover of every human whose every action is "
+                        "likely, U^t: the humans the branch time is certified for)")
     p.add_argument("--scene", choices=("highway", "paper"), default="highway",
                    help="highway (default) or paper: the reference's Table I scene and protocol (use --driver "
                         "path-follower --execution commit and both speeds in [0, 6] m/s)")
@@ -260,7 +264,7 @@ def _run(args: argparse.Namespace) -> int:
                             seed=args.seed, robot_speed=args.robot_speed, human_speed=args.human_speed,
                             duration_s=args.duration, execution=args.execution, scene=args.scene,
                             goals=goals, belief0=belief0, human_start=_human_start(args.human_start, goals),
-                            admissible=args.admissible,
+                            admissible=args.admissible, prediction=args.prediction,
                             planner_options={"config": {"solver": args.solver}} if args.solver else ())
         check_planner(cfg)
         if args.video is not None:

@@ -2,7 +2,8 @@
 
 Built in: the model's drivers (:mod:`contingency.drivers.model`: ``noisily-rational``, ``rational``,
 ``adversarial``, ``path-follower``), the human who realises the exact worst case
-(:mod:`contingency.drivers.worst_case`: ``worst-case``) and the humans the analysis did not assume
+(:mod:`contingency.drivers.worst_case`: ``worst-case``), the likely human who steers towards the robot
+(:mod:`contingency.drivers.collision_seeking`: ``collision-seeking``) and the humans the analysis did not assume
 (:mod:`contingency.drivers.off_model`: ``idm``, ``late-decider``, ``lane-drift``, ``beta-mismatch``,
 ``beta-mismatch-3``). Add your own with ``register_driver("name", factory)``; a factory takes a
 :class:`~contingency.drivers.model.DriverContext` and returns a :class:`~contingency.drivers.model.Driver`.
@@ -16,6 +17,7 @@ from contingency.drivers.model import (AdversarialDriver, Driver, DriverContext,
                                        PathFollowerDriver, RationalDriver)
 from contingency.drivers.off_model import (BetaMismatch3Driver, BetaMismatchDriver, IDMDriver, LaneDriftDriver,
                                            LateDeciderDriver)
+from contingency.drivers.collision_seeking import CollisionSeekingDriver
 from contingency.drivers.worst_case import WorstCaseDriver
 
 __all__ = ["DriverFactory", "register_driver", "make_driver", "available_drivers"]
@@ -51,5 +53,6 @@ def make_driver(name: str, ctx: DriverContext) -> Driver:
 
 
 for _cls in (NoisilyRationalDriver, RationalDriver, AdversarialDriver, PathFollowerDriver, WorstCaseDriver,
+             CollisionSeekingDriver,
              IDMDriver, LateDeciderDriver, LaneDriftDriver, BetaMismatchDriver, BetaMismatch3Driver):
     register_driver(_cls.name, _cls)

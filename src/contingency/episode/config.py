@@ -13,13 +13,16 @@ from contingency.drivers.registry import available_drivers
 from contingency.human.model import DEFAULT_CONFIDENCE, DEFAULT_THRESHOLD
 from contingency.road.geometry import HYPOTHESES, HYPOTHESES_3WAY
 
-__all__ = ["EpisodeConfig", "EXECUTIONS", "TTL_PLANNERS", "SCENE_NAMES", "ADMISSIBLE"]
+__all__ = ["EpisodeConfig", "EXECUTIONS", "TTL_PLANNERS", "SCENE_NAMES", "ADMISSIBLE", "PREDICTIONS"]
 
 EXECUTIONS = ("receding", "commit")
 SCENE_NAMES = ("highway", "paper")
 """The scenes (:data:`contingency.episode.scenes.SCENES` runs each by name)."""
 ADMISSIBLE = ("state", "node")
 """Where ``U^t`` evaluates ``P(u | x; g*)``: at the human's exact state, or at the nearest Q-grid node."""
+PREDICTIONS = ("path", "set")
+"""What the contingency planners keep clear of: one predicted path per hypothesis ("path", the paper's), or
+the occupancy cover of every likely human of each hypothesis ("set", :mod:`contingency.human.occupancy`)."""
 TTL_PLANNERS = ("max-ttl", "adaptive-ttl")
 """Planners whose branch time is the worst-case TTL (``branch_time_used_s``, ``guarantee_held``)."""
 
@@ -66,6 +69,9 @@ class EpisodeConfig:
     search up to 200,000 frontier states before the oracle's bound: the earlier analysis) or None (the
     model preset's ``controls_at``). ``inside_ut_share`` and ``guarantee_held`` always test the human
     against the exact-state set (the human the robot observes).
+    ``prediction``: "path" (default: the planners keep clear of one predicted pose sequence per hypothesis)
+    or "set" (of the occupancy cover of every human whose every action lies in ``U^t``: the humans the
+    branch time is certified for; built-in contingency planners, highway scene).
     ``scene``: "highway" (default, this module) or "paper" (the reference's Table I scene and protocol,
     :mod:`contingency.paper.protocol`; speeds are the cars' initial speeds there).
     """
@@ -92,8 +98,13 @@ class EpisodeConfig:
     belief0: tuple | None = None  # initial belief over ``goals``; None: (prior, 1 - prior), or for three
     #                               goals b(straight) = prior and the rest split equally
     admissible: str | None = None  # "state" | "node" | None (the preset's): see the class docstring
+    prediction: str = "path"  # "path" | "set": see the class docstring
 
     def __post_init__(self) -> None:
+        if self.prediction not in PREDICTIONS:
+            raise ValueError(f"prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
+        if self.prediction == "set" and self.scene == "paper":
+            raise ValueError("prediction='set' is for the highway scene (the paper scene plans against its splines)")
         if self.scene not in SCENE_NAMES:
             raise ValueError(f"scene must be one of {SCENE_NAMES}, got {self.scene!r}")
         if self.admissible is not None and self.admissible not in ADMISSIBLE:
@@ -174,6 +185,8 @@ class EpisodeConfig:
             d.pop("belief0")
         if self.admissible is None:  # records of the preset's set stay as they were
             d.pop("admissible")
+        if self.prediction == "path":  # path-prediction records stay as they were
+            d.pop("prediction")
         return d
 
     def initial_belief(self) -> np.ndarray:

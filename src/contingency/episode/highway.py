@@ -16,6 +16,7 @@ import numpy as np
 from contingency import interrupts
 from contingency.drivers.model import DriverContext
 from contingency.drivers.registry import make_driver
+from contingency.episode.certify import certified_min_distance
 from contingency.episode.config import TTL_PLANNERS, EpisodeConfig
 from contingency.episode.execution import branch_len, brake, commit_tree
 from contingency.episode.record import EpisodeRecord, json_time, percentile
@@ -231,6 +232,8 @@ def run_highway_episode(cfg: EpisodeConfig, video: str | None = None, *, model: 
             end_reason = "plan-end"
             break
         plan = ctl.plan(k, world, trace.history, b)  # plan
+        if plan is not None and getattr(loop.driver, "sees_robot", False):
+            loop.driver.observe_robot(robot_future(plan))
         rs = world.robot_state
         a, d = ctl.act(k, rs, b, world.time_s)  # act
         if video is not None:
@@ -249,6 +252,14 @@ def run_highway_episode(cfg: EpisodeConfig, video: str | None = None, *, model: 
     return _record(cfg, loop, ctl, trace, end_reason, period * dt, exact, time.perf_counter() - t_start, frames, ttl)
 
 
+def robot_future(plan) -> dict:
+    """Per hypothesis, the robot's planned (times (n,) s, states (n, 4)): the shared segment, then that
+    hypothesis' branch (what a driver that sees the robot's plan is shown)."""
+    sh = plan.shared
+    return {h: (np.r_[sh.times_s, br.times_s[1:]], np.vstack([sh.states, br.states[1:]]))
+            for h, br in plan.branches.items()}
+
+
 def _guarantee(cfg: EpisodeConfig, ctl: Controller, trace: Trace, t_end: float) -> tuple[float | None, bool | None]:
     """(branch time used, whether the belief reached ``confidence`` on the true goal by then)."""
     bt_used = ctl.branch_times[0] if cfg.planner in TTL_PLANNERS and ctl.branch_times else None
@@ -261,9 +272,28 @@ def _guarantee(cfg: EpisodeConfig, ctl: Controller, trace: Trace, t_end: float) 
     return bt_used, held
 
 
+def _certified(cfg: EpisodeConfig, loop: ClosedLoop, ctl: Controller, trace: Trace) -> tuple:
+    """(certified_min_distance_m, certified_branches) of a committed plan (None, None in receding execution
+    or without a reach model)."""
+    model = loop.model
+    if cfg.execution != "commit" or not hasattr(model, "system") or bool(getattr(loop.driver, "moves_freely", False)):
+        return None, None
+    pc = getattr(ctl.planner, "config", None)
+    mdt = float(model.dt)
+    frame_dt = float(pc.dt) / int(pc.substeps) if pc is not None and hasattr(pc, "substeps") else mdt
+    frames = max(1, int(round(mdt / frame_dt)))
+    tree = ctl.tree if (ctl.tree is not None and not ctl.braking) else None
+    d, counted = certified_min_distance(model, np.asarray(trace.human_states[0]), cfg.initial_belief(), cfg.goal,
+                                        cfg.threshold, np.asarray(trace.robot_states[0]), tree, ctl.period,
+                                        frame_dt, frames, braked=np.asarray(trace.robot_states),
+                                        confidence=cfg.confidence)
+    return d, list(counted)
+
+
 def _record(cfg: EpisodeConfig, loop: ClosedLoop, ctl: Controller, trace: Trace, end_reason: str,
             control_period_s: float, exact: bool, elapsed_s: float, frames: list, ttl: tuple) -> EpisodeRecord:
     world, obs = loop.world, loop.tracker.summary()
+    cert_d, cert_b = _certified(cfg, loop, ctl, trace)
     ttl_true, ttl_true_exact, bounded_during = ttl
     bt_used, held = _guarantee(cfg, ctl, trace, world.time_s)
     return EpisodeRecord(
@@ -292,4 +322,5 @@ def _record(cfg: EpisodeConfig, loop: ClosedLoop, ctl: Controller, trace: Trace,
         observation_residual_mean_m=obs["observation_residual_mean_m"],
         observation_residual_heading_max_rad=obs["observation_residual_heading_max_rad"],
         observed_action_likelihoods=obs["observed_action_likelihoods"], frames=frames,
+        certified_min_distance_m=cert_d, certified_branches=cert_b,
     )

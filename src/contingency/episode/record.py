@@ -48,7 +48,11 @@ class EpisodeRecord:
     steps a model action explains exactly), ``observation_residual_max_m`` / ``_mean_m`` /
     ``observation_residual_heading_max_rad`` (distance from the observation to the nearest model
     successor at the model's speed) and ``observed_action_likelihoods`` (``P(u_obs | x, g_true)`` per
-    observed step, kept with ``traces=False``).
+    observed step, kept with ``traces=False``). ``certified_min_distance_m`` (commit execution, highway
+    scene): a sound lower bound of the signed footprint distance between the committed plan and EVERY human
+    whose every action lies in ``U^t`` (exact state, true goal), at every model step
+    (:mod:`contingency.episode.certify`; >= 0 certifies no overlap), with ``certified_branches`` the
+    branches the robot may take for those humans; None in receding execution.
     """
 
     config: dict
@@ -104,6 +108,8 @@ class EpisodeRecord:
     observation_residual_mean_m: float | None = None
     observation_residual_heading_max_rad: float | None = None
     observed_action_likelihoods: list = field(default_factory=list)
+    certified_min_distance_m: float | None = None
+    certified_branches: list | None = None
     frames: list = field(default_factory=list, repr=False)
 
     def to_dict(self, traces: bool = True) -> dict:

@@ -115,6 +115,15 @@ def build_planner(cfg: EpisodeConfig, model, oracle_factory):
         c = kw.get("config") or {}
         if isinstance(c, dict) and "hypotheses" not in c:
             kw["config"] = {**c, "hypotheses": list(cfg.goals)}
+    if cfg.prediction == "set":  # the occupancy covers of every likely human
+        if "prediction" not in params:
+            raise ValueError(f"planner {cfg.planner!r} does not take set predictions (prediction='set' is for the "
+                             "built-in contingency planners, whose factories take prediction=)")
+        kw["prediction"] = "set"
+        if "threshold" in params:
+            kw["threshold"] = cfg.threshold
+        if "model" in params:
+            kw["model"] = model
     if "oracle" in params and "oracle" not in kw:
         kw["oracle"] = oracle_factory()
     if "model" in params and "model" not in kw and not takes_kwargs:

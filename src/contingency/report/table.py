@@ -52,6 +52,7 @@ ROW_KEYS = (
     "episodes_with_planner_failures",
     "paper_efficiency_mean_m", "paper_efficiency_std_m", "paper_safety_mean_m", "paper_safety_std_m",
     "inside_ut_share_mean", "guarantee_held_rate", "guarantee_determined", "branch_time_used_mean_s",
+    "certified_min_distance_min_m", "certified_min_distance_mean_m", "certified_episodes",
 )
 PRIOR_ORDER = ("n/a", "correct", "incorrect", "uniform")
 #: Record fields the table needs from every successful episode.
@@ -125,6 +126,7 @@ def aggregate(
         ins = [v for v in (_finite(r.get("inside_ut_share")) for r in ok) if v is not None]
         held = [r["guarantee_held"] for r in ok if isinstance(r.get("guarantee_held"), bool)]
         btu = [v for v in (_finite(r.get("branch_time_used_s")) for r in ok) if v is not None]
+        cert = [v for v in (_finite(r.get("certified_min_distance_m")) for r in ok) if v is not None]
         e_mean, e_std = _stats(eff)
         s_mean, s_std = _stats(saf)
         # the paper's Table I is a two-goal experiment: no paper values beside rows with more hypotheses
@@ -153,6 +155,10 @@ def aggregate(
             "guarantee_held_rate": (sum(held) / len(held)) if held else None,
             "guarantee_determined": len(held),
             "branch_time_used_mean_s": float(np.mean(btu)) if btu else None,
+            # commit execution: the certified minimum distance to every likely human (contingency.episode.certify)
+            "certified_min_distance_min_m": float(np.min(cert)) if cert else None,
+            "certified_min_distance_mean_m": float(np.mean(cert)) if cert else None,
+            "certified_episodes": len(cert),
         }
         for name, value in zip(by, gk[2:]):
             row[name] = value
@@ -226,10 +232,12 @@ def first_errors(episodes: Sequence[StoredEpisode], rows: Sequence[Mapping[str, 
 
 
 def build_table(episodes: Sequence[StoredEpisode], planner_order: Sequence[str] = _PLANNER_ORDER,
-                missing: int = 0, name: str = "", breakdown: Sequence[str] = ("goal",)) -> dict[str, Any]:
-    """The full table object: rows, shape checks, timing, bookkeeping, and for each key field in
-    ``breakdown`` the rows split by that field (``rows_by_<field>``)."""
-    rows = aggregate(episodes, planner_order)
+                missing: int = 0, name: str = "", breakdown: Sequence[str] = ("goal",),
+                rows_by: Sequence[str] = ()) -> dict[str, Any]:
+    """The full table object: rows (split by the key fields ``rows_by`` too: then no paper columns or
+    claims), shape checks, timing, bookkeeping, and for each key field in ``breakdown`` the rows split by
+    that field (``rows_by_<field>``)."""
+    rows = aggregate(episodes, planner_order, by=tuple(rows_by))
     timing = []
     for planner in _order({e.key["planner"] for e in episodes}, planner_order):
         ms = [float(e.record["solve_ms_median"]) for e in episodes
@@ -244,7 +252,8 @@ def build_table(episodes: Sequence[StoredEpisode], planner_order: Sequence[str] 
         "sweep": name,
         "rows": rows,
         **{f"rows_by_{f}": aggregate(episodes, planner_order, by=(f,)) for f in breakdown},
-        "shape": shape_checks(rows),
+        "shape": {} if rows_by else shape_checks(rows),
+        "row_fields": list(rows_by),
         "episodes_total": len(episodes),
         "failures": sum(1 for e in episodes if not e.ok),
         "missing": missing,
@@ -310,8 +319,36 @@ def _label(planner: str) -> str:
     return planner
 
 
+def _split_markdown(table: Mapping[str, Any]) -> str:
+    """Rows split by ``row_fields`` (e.g. prediction and driver): ours only, with the certified distance."""
+    fields = list(table["row_fields"])
+    lines = ["| planner | prior | " + " | ".join(fields) + " | episodes | efficiency | safety | collision rate "
+             "| collisions | certified min distance (min / mean) | inside U^t | guarantee held | failures |",
+             "|---|---|" + "---|" * len(fields) + "---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in table["rows"]:
+        cert = "-" if r.get("certified_min_distance_min_m") is None else \
+            f"{r['certified_min_distance_min_m']:.2f} / {r['certified_min_distance_mean_m']:.2f} m"
+        held = _rate(r.get("guarantee_held_rate"))
+        lines.append(f"| {r['planner']} | {r['prior']} | " + " | ".join(str(r[f]) for f in fields)
+                     + f" | {r['episodes']} | {_ms(r['efficiency_mean_m'], r['efficiency_std_m'])} "
+                     f"| {_ms(r['safety_mean_m'], r['safety_std_m'])} | {_rate(r['collision_rate'])} "
+                     f"| {r['collisions']} | {cert} | {_rate(r.get('inside_ut_share_mean'))} | {held} "
+                     f"| {r['failures']} |")
+    lines += ["", "Efficiency: final distance from the robot to its goal (lower is better). Safety: minimum signed "
+              "distance between the footprints (negative = overlap). Certified min distance: a sound lower "
+              "bound of the signed distance between the committed plan and every human whose every action lies "
+              "in U^t (commit execution; >= 0 certifies no overlap at the model's steps)."]
+    if table.get("first_errors"):
+        lines += ["", "First error of each row with failures:"]
+        lines += [f"- {e['planner']}, {e['prior']}: `{e['error']}`" for e in table["first_errors"]]
+    return "\n".join(lines) + "\n"
+
+
 def to_markdown(table: Mapping[str, Any]) -> str:
-    """The table in the paper's layout, ours beside the paper's, plus collision rate and failures."""
+    """The table in the paper's layout, ours beside the paper's, plus collision rate and failures (rows
+    split by ``row_fields``: :func:`_split_markdown`)."""
+    if table.get("row_fields"):
+        return _split_markdown(table)
     lines = [
         "| planner | prior | episodes | efficiency (ours) | efficiency (paper) | safety (ours) "
         "| safety (paper) | collision rate | reached goal | time to goal | failures | planner failures (episodes) "
@@ -442,7 +479,8 @@ def table_command(args: argparse.Namespace) -> int:
         return 1
     try:
         table = build_table(episodes, spec.planners, missing=len(hashes) - len(episodes), name=spec.name,
-                            breakdown=("goal", *(("driver",) if len(spec.drivers) > 1 else ()), *spec.levels))
+                            breakdown=("goal", *(("driver",) if len(spec.drivers) > 1 else ()), *spec.levels),
+                            rows_by=spec.rows_by)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

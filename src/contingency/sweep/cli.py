@@ -8,6 +8,7 @@ import multiprocessing
 from pathlib import Path
 from typing import Callable, Sequence
 
+from contingency.configs import config_path
 from contingency.report.outputs import check_creatable, check_output_dir, path_arg
 from contingency.sweep.store import EpisodeStore, canonical_json
 from contingency.sweep.expand import check_sweep
@@ -31,6 +32,9 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
                         "with --scene paper paper_table.toml; copies in experiments/)")
     g.add_argument("--quick", action="store_true", help="the small sweep (driving_table_quick.toml: 160 episodes)")
     g.add_argument("--seeds", type=int, default=None, help="number of seeds per cell, >= 1 (default: the config's)")
+    g.add_argument("--prediction", choices=("path", "set"), default=None,
+                   help="what the contingency planners keep clear of: path (one predicted path per goal) or set "
+                        "(the occupancy cover of every likely human); default: the config's (episode.prediction)")
     g.add_argument("--planners", default=None, metavar="A,B",
                    help="comma-separated planner names (default: the config's; see `contingency list planners`)")
     g.add_argument("--drivers", default=None, metavar="A,B",
@@ -57,8 +61,14 @@ def spec_from_args(args: argparse.Namespace) -> SweepSpec:
     """The sweep spec named by parsed arguments, with their overrides applied."""
     if args.seeds is not None and args.seeds < 1:
         raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
-    path = args.config if args.config is not None else default_config_path(args.quick)
+    path = _config(args.config) if args.config is not None else default_config_path(args.quick)
     overrides = list(args.overrides)
+    pred = getattr(args, "prediction", None)
+    if pred is not None:  # one prediction: the config's level restricted to it, or the episodes' field
+        if "prediction" in load_spec(path, overrides).levels:
+            overrides.append(f'levels.prediction={{{pred} = "{pred}"}}')
+        else:
+            overrides.append(f'episode.prediction="{pred}"')
     plugins = list(getattr(args, "imports", None) or [])
     if plugins:  # --import: the spec's imports too (worker processes import them before their episodes)
         known = list(load_spec(path, overrides).imports)
@@ -73,13 +83,22 @@ def spec_from_args(args: argparse.Namespace) -> SweepSpec:
     return load_spec(path, overrides, max_episodes=getattr(args, "max_episodes", None))
 
 
+def _config(path: Path) -> Path:
+    """``--config``: a TOML file, or the name of a shipped spec (e.g. ``likely-humans``)."""
+    p = Path(path)
+    if p.exists() or p.suffix or len(p.parts) > 1:
+        return p
+    return config_path(str(p))
+
+
 def default_out(args: argparse.Namespace, base: str | None = None) -> Path:
     """``results/<config name>`` (``base``, else the config file's stem), with a short hash of the
     command-line overrides appended when there are any (``--seeds``, ``--planners``, ``--drivers``,
     ``--set``, ``--import``, ``--episode-fn``): a variant never overwrites the plain table."""
     if base is None:
-        base = Path(args.config if args.config is not None else default_config_path(args.quick)).stem
+        base = Path(_config(args.config) if args.config is not None else default_config_path(args.quick)).stem
     extra = {"seeds": args.seeds, "planners": args.planners, "drivers": args.drivers,
+             "prediction": getattr(args, "prediction", None),
              "set": list(args.overrides) or None, "import": list(getattr(args, "imports", None) or []) or None,
              "episode_fn": args.episode_fn}
     extra = {k: v for k, v in extra.items() if v is not None}

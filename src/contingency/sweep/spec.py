@@ -27,7 +27,7 @@ MAX_CONFIG_BYTES = 1_000_000
 """Largest sweep spec file read (bytes); the shipped specs are ~2 kB."""
 _TOP_KEYS = {
     "name", "description", "planners", "prior_independent", "drivers", "goals", "priors", "levels",
-    "seeds", "seed_base", "episode", "salt", "imports", "warm_by", "scene",
+    "seeds", "seed_base", "episode", "salt", "imports", "warm_by", "scene", "rows_by",
 }
 
 
@@ -49,6 +49,7 @@ class SweepSpec:
     description: str = ""
     imports: tuple[str, ...] = ()
     warm_by: tuple[str, ...] = ("human_speed", "threshold", "confidence")
+    rows_by: tuple[str, ...] = ()  # key fields (levels, "driver", "goal") that split the table's rows
 
     @classmethod
     def from_dict(cls, raw: Mapping[str, Any], source: str = "sweep config",
@@ -119,7 +120,17 @@ class SweepSpec:
             imports=_names(raw.get("imports", []), "imports", source, allow_empty=True),
             warm_by=_names(raw.get("warm_by", ["human_speed", "threshold", "confidence"]), "warm_by", source,
                            allow_empty=True),
+            rows_by=_rows_by(raw.get("rows_by", []), levels, source),
         )
+
+
+def _rows_by(v: Any, levels: Mapping[str, Any], source: str) -> tuple[str, ...]:
+    names = _names(v, "rows_by", source, allow_empty=True)
+    bad = [n for n in names if n not in levels and n not in ("driver", "goal")]
+    if bad:
+        raise ValueError(f"{source}: rows_by {bad}: each must be a level ({', '.join(levels) or 'none'}), "
+                         f"'driver' or 'goal'")
+    return names
 
 
 def _check_size(seeds: Any, levels: Mapping[str, Mapping], goals: tuple, planners: tuple, prior_indep: tuple,
@@ -176,8 +187,11 @@ def _number(v: Any, name: str, source: str, lo: float = -math.inf, hi: float = m
     return float(v)
 
 
-def _level(v: Any, name: str, source: str) -> float | list[float]:
-    """A level value: a finite number, or a non-empty list of them (e.g. a start pose)."""
+def _level(v: Any, name: str, source: str) -> float | list[float] | str:
+    """A level value: a finite number, a non-empty list of them (e.g. a start pose), or a name (e.g. a
+    prediction kind)."""
+    if isinstance(v, str) and v:
+        return v
     if isinstance(v, (list, tuple)):
         if not v:
             raise ValueError(f"{source}: {name} must be a number or a non-empty list of numbers")
