@@ -22,6 +22,7 @@ _PROCESS_CACHES = {
     "contingency.paper.protocol": ("_PLANNERS",),
     "contingency.paper.spline_search": ("_TABLES",),
     "contingency.drivers.worst_case": ("_TREES",),
+    "contingency.human.occupancy": ("_COVERS",),
 }
 
 

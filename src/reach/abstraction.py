@@ -289,3 +289,55 @@ def abstract_ttl_steps(system, query, front: np.ndarray, k: int, steps: int, tol
             lo, hi, r = cells.merge(lo, hi, r, maximize)
         boxes_max = max(boxes_max, lo.shape[0])
     return -1, boxes_max
+
+
+def worst_log_odds_after(system, query, front: np.ndarray, k: int, steps: int, max_boxes: int = 4096,
+                         initial_scale: float = 0.05) -> np.ndarray:
+    """Per other hypothesis ``j``, an upper bound of ``log b_j - log b_h`` (``h`` = the query's controls'
+    hypothesis) over every joint state that admissible sequences reach at exactly level ``steps`` from the
+    exact frontier ``front`` (level ``k``; rows are joint states). The target plays no part: the belief is
+    followed past it. A negative bound for every ``j`` proves that ``h`` is the most likely hypothesis of
+    every such state. Same abstraction as :func:`abstract_ttl_steps` (``max`` corners). Returns (K-1,)."""
+    box = _setup(system, query)
+    ctrl = query.controls
+    h = int(ctrl.hypothesis) if isinstance(ctrl, LikelyControls) else int(query.target.hypothesis)
+    sd = system.state_dim
+    cells = _Cells(box, initial_scale, None)
+    lo, hi = cells.normalise(front[:, :sd].copy(), front[:, :sd].copy())
+    r = _to_r(front[:, sd:], h)
+    r = r + R_SLACK * (1.0 + np.abs(r))
+    lo, hi, r = cells.merge(lo, hi, r, True)
+    while lo.shape[0] > max_boxes:
+        cells.scale *= 2
+        lo, hi, r = cells.merge(lo, hi, r, True)
+    log_delta = np.log(ctrl.delta) - 1e-9 if isinstance(ctrl, LikelyControls) and ctrl.delta > 0 else None
+    for _ in range(k, steps):
+        lp_lo, lp_hi = box.log_likelihood_box(lo, hi)
+        n_u = lp_lo.shape[1]
+        if log_delta is None:
+            allowed = np.ones((lo.shape[0], n_u), dtype=bool)
+        else:
+            allowed = lp_hi[:, :, h] >= log_delta
+            maybe_empty = np.all(lp_lo[:, :, h] < np.log(ctrl.delta) + 1e-9, axis=1)
+            allowed |= maybe_empty[:, None] & (lp_hi[:, :, h] >= lp_lo[:, :, h].max(axis=1, keepdims=True) - 1e-9)
+        fl_lo, fl_hi = np.maximum(lp_lo, _LOG_TINY), np.maximum(lp_hi, _LOG_TINY)
+        inc = np.delete(fl_hi, h, axis=2) - fl_lo[:, :, h : h + 1]
+        los, his, rs = [], [], []
+        for u in range(n_u):
+            rows = np.flatnonzero(allowed[:, u])
+            if rows.size == 0:
+                continue
+            a, b = box.step_box(lo[rows], hi[rows], u)
+            los.append(a - BOX_SLACK)
+            his.append(b + BOX_SLACK)
+            rn = r[rows] + inc[rows, u, :]
+            rs.append(rn + R_SLACK * (1.0 + np.abs(rn)))
+        if not los:
+            break
+        lo, hi, r = np.concatenate(los), np.concatenate(his), np.concatenate(rs)
+        lo, hi = cells.normalise(lo, hi)
+        lo, hi, r = cells.merge(lo, hi, r, True)
+        while lo.shape[0] > max_boxes:
+            cells.scale *= 2
+            lo, hi, r = cells.merge(lo, hi, r, True)
+    return r.max(axis=0)

@@ -37,6 +37,8 @@ DEFAULT_OCCUPANCY_NODES = 4096
 """Largest exact frontier (states) before the box phase takes over."""
 DEFAULT_OCCUPANCY_BOXES = 256
 """Largest number of boxes per step of the box phase."""
+TABLE_VERTICES = 512
+"""Boxes over more grid-vertex combinations than this use the box model's per-cell table (``allowed_box``)."""
 
 
 @dataclass(frozen=True)
@@ -237,15 +239,33 @@ def _box_phase(box, query: Query, front: np.ndarray, steps: int, n_u: int, perio
 
 def _allowed(box, ctrl, lo: np.ndarray, hi: np.ndarray, n_u: int) -> np.ndarray:
     """Controls admissible at SOME state of each box: an upper bound of ``P(u | x; g)`` over the box reaches
-    delta, or ``U^t`` may be empty in the box and ``u`` may be the most likely control there."""
+    delta, or ``U^t`` may be empty in the box and ``u`` may be the most likely control there (the box
+    model's ``allowed_box(lo, hi, g, delta)`` where it has one: e.g. a per-cell table)."""
     allowed = np.ones((lo.shape[0], n_u), dtype=bool)
+    if isinstance(ctrl, LikelyControls) and ctrl.delta > 0 and hasattr(box, "allowed_box"):
+        # boxes over many cells: the table (a look-up; the vertex sweep grows with the cells); the others: the
+        # bound over the box itself, tighter where a box covers only parts of its cells
+        res = np.asarray(box.resolution, dtype=np.float64)
+        big = np.prod(np.floor((hi - lo) / res) + 2.0, axis=1) > TABLE_VERTICES
+        if big.any():
+            allowed[big] = np.asarray(box.allowed_box(lo[big], hi[big], int(ctrl.hypothesis), float(ctrl.delta)),
+                                      dtype=bool)
+        if (~big).any():
+            allowed[~big] = _bound_allowed(box, ctrl, lo[~big], hi[~big])
+        return allowed
     if isinstance(ctrl, LikelyControls) and ctrl.delta > 0:
-        h = int(ctrl.hypothesis)
-        lp_lo, lp_hi = box.log_likelihood_box(lo, hi)
-        if not 0 <= h < lp_hi.shape[2]:
-            raise ValueError(f"hypothesis must be in [0, {lp_hi.shape[2] - 1}], got {h}")
-        allowed = lp_hi[:, :, h] >= math.log(ctrl.delta) - 1e-9
-        maybe_empty = np.all(lp_lo[:, :, h] < math.log(ctrl.delta) + 1e-9, axis=1)
-        best_lo = lp_lo[:, :, h].max(axis=1, keepdims=True)
-        allowed |= maybe_empty[:, None] & (lp_hi[:, :, h] >= best_lo - 1e-9)
+        return _bound_allowed(box, ctrl, lo, hi)
+    return allowed
+
+
+def _bound_allowed(box, ctrl, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """:func:`_allowed` from the box model's bound of ``log P`` over each whole box."""
+    h = int(ctrl.hypothesis)
+    lp_lo, lp_hi = box.log_likelihood_box(lo, hi)
+    if not 0 <= h < lp_hi.shape[2]:
+        raise ValueError(f"hypothesis must be in [0, {lp_hi.shape[2] - 1}], got {h}")
+    allowed = lp_hi[:, :, h] >= math.log(ctrl.delta) - 1e-9
+    maybe_empty = np.all(lp_lo[:, :, h] < math.log(ctrl.delta) + 1e-9, axis=1)
+    best_lo = lp_lo[:, :, h].max(axis=1, keepdims=True)
+    allowed |= maybe_empty[:, None] & (lp_hi[:, :, h] >= best_lo - 1e-9)
     return allowed

@@ -8,8 +8,9 @@ the humans the branch time is certified for. Their positions: :func:`reach.forwa
 frames (what the simulator executes, bit for bit up to rounding: tested against the trace), at every
 model step. Which branch the robot takes is the argmax of its belief at the branch instant, which the human
 decides: the joint states (human state, belief) at that instant are enumerated exactly (bit-equal states
-merged); if every one of them has the true goal most likely, only that branch counts, else (or if the
-enumeration outgrows its budget, or a human may reach its goal region first) every branch does.
+merged) while they fit a budget, then bounded by reach's box abstraction of the belief; if every one of
+them has the true goal most likely, only that branch counts, else (or if a human may reach its goal region
+first) every branch does.
 
 The bound per model step is :func:`contingency.human.occupancy.boxes_clearance` (robot rectangle against the
 capsule covering each box's footprints); the result is its minimum over the plan. >= 0 certifies that no
@@ -23,14 +24,18 @@ from typing import Any, Optional
 
 import numpy as np
 
+from reach.abstraction import AbstractionUnavailable, worst_log_odds_after
+
 from contingency.human.model import in_goal
 from contingency.human.occupancy import OccupancyPredictor, boxes_clearance
 from contingency.road.bicycle import bicycle_step
 
 __all__ = ["certified_min_distance", "possible_branches", "robot_rollout"]
 
-JOINT_BUDGET = 200_000
-"""Largest joint frontier (states) of the branch-instant enumeration before every branch is counted."""
+JOINT_BUDGET = 50_000
+"""Largest joint frontier (states) of the branch-instant enumeration before reach's box abstraction of the
+belief (:func:`reach.abstraction.worst_log_odds_after`) bounds the rest (every branch counts where it cannot
+prove the true goal most likely)."""
 
 
 def robot_rollout(x0: np.ndarray, controls: np.ndarray, period: int, frame_dt: float, frames: int) -> np.ndarray:
@@ -46,6 +51,13 @@ def robot_rollout(x0: np.ndarray, controls: np.ndarray, period: int, frame_dt: f
     return np.array(out)
 
 
+def _goal_within(model: Any, x_h0: np.ndarray, steps: int) -> bool:
+    """Whether a human at the model's speed could reach some goal region within ``steps`` model steps."""
+    reach_m = float(model.speed) * float(model.dt) * steps
+    pad = 0.5 * max(ax.spacing for ax in model.human.axes[:2]) * np.sqrt(2.0)
+    return any(np.hypot(g.x - x_h0[0], g.y - x_h0[1]) - g.radius - pad <= reach_m for g in model.config.goals)
+
+
 def possible_branches(model: Any, x_h0: np.ndarray, b0: np.ndarray, goal_index: int, threshold: float,
                       steps: int, names: tuple, budget: int = JOINT_BUDGET) -> tuple[str, ...]:
     """The hypotheses the robot may branch to: argmax belief after ``steps`` model steps of every likely
@@ -56,12 +68,25 @@ def possible_branches(model: Any, x_h0: np.ndarray, b0: np.ndarray, goal_index: 
     q = model.query(goal_index, "max", threshold)
     z = np.concatenate([np.asarray(x_h0, float), model.learner.from_belief(np.asarray(b0, float)[None])[0]])[None]
     sd = sys_.state_dim
+    goal_test = getattr(getattr(model, "human", None), "in_goal", None)
+    level = 0
     for _ in range(steps):
-        if any(in_goal(model, x, goal_index) for x in z[:, :sd]):
+        inside = goal_test(z[:, :sd], goal_index) if goal_test is not None else \
+            [in_goal(model, x, goal_index) for x in z[:, :sd]]
+        if np.any(inside):
             return tuple(names)  # the belief freezes there: not modelled by the enumeration
         adm = q.admissible(z[:, :sd], sys_)
         z = np.unique(np.concatenate([sys_.step(z[adm[:, u]], u) for u in range(sys_.n_controls)
                                       if adm[:, u].any()]), axis=0)
+        level += 1
+        if z.shape[0] > budget and level < steps and not _goal_within(model, x_h0, steps):
+            # the rest by reach's box abstraction of the belief (no goal region within reach: the belief
+            # is updated at every step, as the abstraction assumes)
+            try:
+                worst = worst_log_odds_after(sys_, q, z, level, steps)
+            except AbstractionUnavailable:
+                return tuple(names)
+            return (model.goal_names[goal_index],) if np.all(worst < 0) else tuple(names)
         if z.shape[0] > budget:
             return tuple(names)
     b = model.learner.to_belief(z[:, sd:])

@@ -25,6 +25,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
+import numba
 import numpy as np
 
 from reach.occupancy import forward_occupancy
@@ -33,6 +34,9 @@ from contingency.road.footprints import CapsuleFootprint, footprint
 from contingency.road.geometry import HYPOTHESES, wrap_angle
 
 __all__ = ["SetPrediction", "OccupancyPredictor", "capsule_cover", "boxes_clearance"]
+
+_COVERS: dict = {}  # process cache: (model id, state, goal, delta, budgets) -> (model, reach.Occupancy)
+_COVERS_SIZE = 16
 
 
 @dataclass(frozen=True)
@@ -44,30 +48,55 @@ class SetPrediction:
     inflation: np.ndarray
 
 
-def _heading_span(lo: np.ndarray, hi: np.ndarray) -> tuple[float, float]:
-    """(centre, half-width) rad of the shortest arc that holds every heading interval [lo_i, hi_i]."""
-    if np.any(hi - lo >= 2 * np.pi):
-        return 0.0, np.pi
-    mids = wrap_angle(0.5 * (lo + hi))
-    mean = math.atan2(float(np.sin(mids).sum()), float(np.cos(mids).sum()))
-    cands = np.r_[mean, np.sort(mids)[np.linspace(0, mids.size - 1, min(8, mids.size)).astype(int)]]
-    best = None
-    for c0 in cands:  # any reference gives a valid arc (each interval unwrapped next to it): keep the shortest
-        d_lo = wrap_angle(lo - c0)
-        d_hi = d_lo + (hi - lo)
-        a, b = float(d_lo.min()), float(d_hi.max())
-        if best is None or b - a < best[1] - best[0]:
-            best = (a, b, float(c0))
-    a, b, c0 = best
-    return float(wrap_angle(c0 + 0.5 * (a + b))), 0.5 * (b - a)
+@numba.njit(cache=True)
+def _wrap(a: float) -> float:
+    return math.atan2(math.sin(a), math.cos(a))
 
 
-def _angle_gap(lo: np.ndarray, hi: np.ndarray, psi: float) -> np.ndarray:
-    """Per heading interval [lo_i, hi_i], the largest |wrap(x - psi)| over it (pi if it holds psi + pi)."""
-    d_lo = wrap_angle(lo - psi)
-    d_hi = d_lo + (hi - lo)
-    opposite = d_hi >= np.pi  # the interval passes psi + pi
-    return np.where(opposite | (hi - lo >= 2 * np.pi), np.pi, np.maximum(np.abs(d_lo), np.abs(d_hi)))
+@numba.njit(cache=True)
+def _cover_group(lo: np.ndarray, hi: np.ndarray, half_segment: float) -> tuple:
+    """(x, y, heading, rho) of one capsule covering every footprint posed in the boxes ``lo``/``hi`` (n, 3):
+    the middle of their x, y hull and of the shortest heading arc found (references: the circular mean of the
+    boxes' middle headings and up to 8 of those headings; any reference gives a valid arc, each interval
+    unwrapped next to it), rho the bound of the module docstring."""
+    n = lo.shape[0]
+    x0, y0, x1, y1 = np.inf, np.inf, -np.inf, -np.inf
+    full = False
+    sx, sy = 0.0, 0.0
+    mids = np.empty(n)
+    for i in range(n):
+        x0, y0 = min(x0, lo[i, 0]), min(y0, lo[i, 1])
+        x1, y1 = max(x1, hi[i, 0]), max(y1, hi[i, 1])
+        full = full or hi[i, 2] - lo[i, 2] >= 2 * math.pi
+        mids[i] = _wrap(0.5 * (lo[i, 2] + hi[i, 2]))
+        sx += math.cos(mids[i])
+        sy += math.sin(mids[i])
+    cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    psi, best = 0.0, np.inf
+    if not full:
+        srt = np.sort(mids)
+        m = min(8, n)
+        for c in range(m + 1):
+            ref = math.atan2(sy, sx) if c == 0 else srt[(c - 1) * (n - 1) // max(m - 1, 1)]
+            a, b = np.inf, -np.inf
+            for i in range(n):
+                d = _wrap(lo[i, 2] - ref)
+                a = min(a, d)
+                b = max(b, d + (hi[i, 2] - lo[i, 2]))
+            if b - a < best:
+                best, psi = b - a, _wrap(ref + 0.5 * (a + b))
+    rho = 0.0
+    for i in range(n):
+        dx = max(abs(lo[i, 0] - cx), abs(hi[i, 0] - cx))
+        dy = max(abs(lo[i, 1] - cy), abs(hi[i, 1] - cy))
+        if full:
+            gap = math.pi
+        else:
+            d_lo = _wrap(lo[i, 2] - psi)
+            d_hi = d_lo + (hi[i, 2] - lo[i, 2])
+            gap = math.pi if (d_hi >= math.pi or hi[i, 2] - lo[i, 2] >= 2 * math.pi) else max(abs(d_lo), abs(d_hi))
+        rho = max(rho, math.hypot(dx, dy) + 2.0 * half_segment * math.sin(0.5 * gap))
+    return cx, cy, psi, rho + 1e-9
 
 
 def capsule_cover(boxes: np.ndarray, m: int, half_segment: float = CapsuleFootprint().half_segment
@@ -88,17 +117,9 @@ def capsule_cover(boxes: np.ndarray, m: int, half_segment: float = CapsuleFootpr
         groups = [np.arange(n)]
     poses, rho = [], []
     for g in groups:
-        lo, hi = b[g, 0], b[g, 1]
-        x0, y0 = lo[:, 0].min(), lo[:, 1].min()
-        x1, y1 = hi[:, 0].max(), hi[:, 1].max()
-        cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
-        psi, _ = _heading_span(lo[:, 2], hi[:, 2])
-        dx = np.maximum(np.abs(lo[:, 0] - cx), np.abs(hi[:, 0] - cx))
-        dy = np.maximum(np.abs(lo[:, 1] - cy), np.abs(hi[:, 1] - cy))
-        gap = _angle_gap(lo[:, 2], hi[:, 2], psi)
-        r = np.hypot(dx, dy) + 2.0 * half_segment * np.sin(0.5 * gap)
+        cx, cy, psi, r = _cover_group(np.ascontiguousarray(b[g, 0]), np.ascontiguousarray(b[g, 1]), float(half_segment))
         poses.append([cx, cy, psi])
-        rho.append(float(r.max()) + 1e-9)
+        rho.append(r)
     while len(poses) < m:
         poses.append(poses[-1])
         rho.append(rho[-1])
@@ -192,7 +213,7 @@ class OccupancyPredictor:
         self.keep_lane = int(np.argmin(np.abs(rates)))
         axes = model.human.axes
         self._goal_pad = 0.5 * math.hypot(axes[0].spacing, axes[1].spacing)  # nearest-node goal test
-        self._memo: dict = {}
+        self._sets: tuple | None = None  # (request key, covers) of the last predict_sets call
         self.last_ms: float = 0.0  # wall time of the last occupancy computation (ms)
 
     def _extra(self, g: int):
@@ -208,20 +229,25 @@ class OccupancyPredictor:
         return extra
 
     def occupancy(self, human_state: np.ndarray, model_steps: int) -> dict:
-        """``{hypothesis: reach.Occupancy}`` over ``model_steps`` model steps from ``human_state`` (3,)."""
+        """``{hypothesis: reach.Occupancy}`` over ``model_steps`` model steps from ``human_state`` (3,); the
+        covers of recent states are shared by every predictor of the same model and settings in the
+        process (a longer cover answers a shorter request)."""
         x0 = np.asarray(human_state, dtype=float).reshape(3)
-        key = (x0.tobytes(), int(model_steps))
-        if key in self._memo:
-            return self._memo[key]
-        t0 = time.perf_counter()
         out = {}
+        t0 = time.perf_counter()
         for h in self.hypotheses:
             g = self.goal_index[h]
-            q = self.model.query(g, "max", self.threshold, self.confidence)
-            out[h] = forward_occupancy(self.model.system, q, x0, int(model_steps), max_nodes=self.max_nodes,
-                                       max_boxes=self.max_boxes, extra=self._extra(g))
+            key = (id(self.model), x0.tobytes(), g, self.threshold, self.max_nodes, self.max_boxes)
+            hit = _COVERS.get(key)
+            if hit is None or hit[0] is not self.model or hit[1].steps < int(model_steps):
+                q = self.model.query(g, "max", self.threshold, self.confidence)
+                occ = forward_occupancy(self.model.system, q, x0, int(model_steps), max_nodes=self.max_nodes,
+                                        max_boxes=self.max_boxes, extra=self._extra(g))
+                while len(_COVERS) >= _COVERS_SIZE:
+                    _COVERS.pop(next(iter(_COVERS)))
+                _COVERS[key] = hit = (self.model, occ)
+            out[h] = hit[1]
         self.last_ms = (time.perf_counter() - t0) * 1e3
-        self._memo = {key: out}  # the last state only (replans move on)
         return out
 
     def ratio(self, dt: float) -> int:
@@ -232,6 +258,10 @@ class OccupancyPredictor:
         return int(round(r))
 
     def predict_sets(self, human_state: np.ndarray, steps: int, dt: float) -> dict[str, SetPrediction]:
+        """Per hypothesis, the capsules of every planner step ``k = 0..steps`` of ``dt`` s (module docstring)."""
+        key = (np.asarray(human_state, dtype=float).tobytes(), int(steps), float(dt))
+        if self._sets is not None and self._sets[0] == key:
+            return self._sets[1]
         r = self.ratio(dt)
         occ = self.occupancy(human_state, r * int(steps) + r // 2)
         out = {}
@@ -243,6 +273,7 @@ class OccupancyPredictor:
                 p, rho = capsule_cover(np.concatenate([o.boxes[j] for j in js]), self.capsules)
                 poses[:, k], infl[:, k] = p, rho
             out[h] = SetPrediction(poses, infl)
+        self._sets = (key, out)
         return out
 
     def predict(self, human_state: np.ndarray, steps: int, dt: float) -> dict[str, np.ndarray]:

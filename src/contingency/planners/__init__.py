@@ -8,7 +8,8 @@ Registered names (``make_planner(name, **kw)``):
   Common keywords: ``model`` (``reach``'s IntersectionModel: gives the human speed, and the predictor
   when ``prediction="boltzmann"`` or ``"set"``), ``prediction`` ("route" default | "boltzmann" | "set": the
   occupancy covers of every likely human, :class:`~contingency.human.occupancy.OccupancyPredictor`, with
-  ``threshold`` the delta of ``U^t`` and ``config.set_capsules`` capsules per step, 3 if unset), ``human_speed``
+  ``threshold`` the delta of ``U^t`` and ``config.set_capsules`` capsules per step: if unset, 3 and no
+  lead-time margin, ``margin_rate = 0``), ``human_speed``
   (m/s, default ``model.speed`` or 6), ``config`` (:class:`ContingencyConfig` or a dict of its fields,
   e.g. ``{"horizon_steps": 25, "ipopt": {"print_level": 0}}``), ``predictor`` (any object with
   ``predict(x_h, steps, dt)``, instead of ``prediction``); ``heuristic`` also
@@ -81,8 +82,9 @@ def _as_config(config: Any) -> ContingencyConfig:
 def _contingency(policy, label: str, model, prediction, human_speed, config, predictor,
                  threshold: float = 0.27) -> ContingencyPlanner:
     config = _as_config(config)
-    if prediction == "set" and config.set_capsules == 0:
-        config = replace(config, set_capsules=SET_CAPSULES)
+    if prediction == "set" and config.set_capsules == 0:  # set form with its defaults: no lead-time margin (the
+        # cover holds every likely human at every lead time; the fixed margin stays for motion between steps)
+        config = replace(config, set_capsules=SET_CAPSULES, margin_rate=0.0)
     if predictor is None:
         predictor = _predictor(model, prediction, human_speed, config, threshold)
     return ContingencyPlanner(policy, predictor, config, label=label)

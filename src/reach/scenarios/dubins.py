@@ -289,6 +289,79 @@ class DubinsBoxModel:
         _box_log_softmax_range(h.q, *h._axis_params(), lo, hi, float(h.beta), lp_lo, lp_hi)
         return lp_lo, lp_hi
 
+    def allowed_box(self, lo: np.ndarray, hi: np.ndarray, hypothesis: int, delta: float) -> np.ndarray:
+        """(N, U) controls admissible at SOME state of each box for ``U^t = {u : P(u | x; g) >= delta}``
+        (with the empty-set rule's most-likely candidates): the OR, over the Q-grid cells the box meets, of
+        a per-cell table of :meth:`log_likelihood_box`'s verdicts (each cell's bound is sound for its
+        points, so the union is for the box's; tighter than one bound over the whole box, and a table
+        look-up instead of a vertex sweep). The table is built once per (hypothesis, delta)."""
+        table = self._table(int(hypothesis), float(delta))
+        out = np.zeros((lo.shape[0], table.shape[3]), dtype=np.bool_)
+        _cells_any(table, *self.human._axis_params(), np.ascontiguousarray(lo, dtype=np.float64),
+                   np.ascontiguousarray(hi, dtype=np.float64), out)
+        return out
+
+    def _table(self, g: int, delta: float) -> np.ndarray:
+        key = (g, delta)
+        tables = self.__dict__.setdefault("_tables", {})
+        if key not in tables:
+            a = self.human.axes
+            n = [ax.n - (0 if ax.periodic else 1) for ax in a]  # cells per axis
+            idx = np.stack(np.meshgrid(*[np.arange(k) for k in n], indexing="ij"), axis=-1).reshape(-1, 3)
+            lo = np.column_stack([a[i].lo + a[i].spacing * idx[:, i] for i in range(3)])
+            hi = lo + np.array([ax.spacing for ax in a])
+            lp_lo, lp_hi = self.log_likelihood_box(lo, hi)
+            ld = np.log(delta) if delta > 0 else -np.inf
+            allowed = lp_hi[:, :, g] >= ld - 1e-9
+            if delta > 0:
+                maybe_empty = np.all(lp_lo[:, :, g] < ld + 1e-9, axis=1)
+                best_lo = lp_lo[:, :, g].max(axis=1, keepdims=True)
+                allowed |= maybe_empty[:, None] & (lp_hi[:, :, g] >= best_lo - 1e-9)
+            tables[key] = np.ascontiguousarray(allowed.reshape(*n, -1))
+        return tables[key]
+
+
+@nb.njit(cache=True)
+def _cell_range(lo, hi, alo, sp, n, periodic):
+    """First and last cell index meeting [lo, hi] (bounded: clamped to the grid's cells; periodic: unwrapped,
+    the caller takes them modulo the cell count)."""
+    c0 = int(np.floor((lo - alo) / sp))
+    c1 = int(np.floor((hi - alo) / sp))
+    if periodic:
+        if c1 - c0 >= n:
+            c1 = c0 + n - 1
+        return c0, c1
+    top = n - 2
+    return min(max(c0, 0), top), min(max(c1, 0), top)
+
+
+@nb.njit(cache=True)
+def _cells_any(table, alo, asp, an, aper, lo, hi, out):
+    """out[i, u] = OR of table[cx, cy, ch, u] over the cells box i meets."""
+    nh = table.shape[2]
+    nu = table.shape[3]
+    for i in range(lo.shape[0]):
+        x0, x1 = _cell_range(lo[i, 0], hi[i, 0], alo[0], asp[0], an[0], aper[0])
+        y0, y1 = _cell_range(lo[i, 1], hi[i, 1], alo[1], asp[1], an[1], aper[1])
+        h0, h1 = _cell_range(lo[i, 2], hi[i, 2], alo[2], asp[2], an[2], aper[2])
+        left = nu
+        for u in range(nu):
+            out[i, u] = False
+        for cx in range(x0, x1 + 1):
+            for cy in range(y0, y1 + 1):
+                for c in range(h0, h1 + 1):
+                    ch = c % nh
+                    for u in range(nu):
+                        if not out[i, u] and table[cx, cy, ch, u]:
+                            out[i, u] = True
+                            left -= 1
+                    if left == 0:
+                        break
+                if left == 0:
+                    break
+            if left == 0:
+                break
+
 
 @nb.njit(cache=True, inline="always")
 def _axis_stencil(v, lo, sp, n, periodic):

@@ -267,6 +267,10 @@ class ContingencyPlanner(Planner):
             start = self._ipopt_start(nlp, x0, kpreds, warm)
             t0 = time.perf_counter()
             ok, status, iters, xopt, lams = self._solve_ipopt(nlp, p, kb, start)
+            if not ok and warm is not None and cfg.set_capsules:  # set form: the covers move between replans
+                # more than a path does, and a shifted start can stall; Ipopt's cold solve from the guess
+                ok, st, it2, xopt, lams = self._solve_ipopt(nlp, p, kb, self._ipopt_start(nlp, x0, kpreds, None))
+                status, iters = f"{status}; cold: {st}", iters + it2
         solve_ms = (time.perf_counter() - t0) * 1e3
         if not ok:
             return self._fallback(inp, status, tb, kb, solve_ms, iters)
