@@ -170,3 +170,51 @@ def test_experiment_scripts_named_in_the_docs_exist():
     for page in [*PAGES, ROOT / "README.md"]:
         for script in re.findall(r"python (experiments/[\w/]+\.py)", page.read_text()):
             assert (ROOT / script).exists(), f"{page.name} names {script}, which does not exist"
+
+
+def _documented_names() -> list[tuple[str, str]]:
+    """(page, dotted name) of every `contingency.…` / `reach.…` name the docs and README write in backticks
+    or in a ``from X import Y`` line."""
+    out = set()
+    for page in PAGES + [ROOT / "README.md"]:
+        text = page.read_text()
+        for m in re.finditer(r"`((?:contingency|reach)(?:\.[A-Za-z_][A-Za-z0-9_]*)+)", text):
+            out.add((page.name, m.group(1)))
+        for m in re.finditer(r"from ((?:contingency|reach)(?:\.[A-Za-z_0-9]+)*) import ([A-Za-z_0-9, ]+)", text):
+            out |= {(page.name, f"{m.group(1)}.{n.strip()}") for n in m.group(2).split(",") if n.strip()}
+    return sorted(out)
+
+
+def _resolves(name: str) -> bool:
+    import importlib
+
+    parts = name.split(".")
+    for i in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:i]))
+        except ImportError:
+            continue
+        for a in parts[i:]:
+            if not hasattr(obj, a):
+                return False
+            obj = getattr(obj, a)
+        return True
+    return False
+
+
+def test_every_documented_python_name_imports():
+    names = _documented_names()
+    assert len(names) > 40  # the scan sees them
+    bad = [f"{page}: {name}" for page, name in names if not _resolves(name)]
+    assert not bad, bad
+    assert not _resolves("contingency.episode.no_such_name")  # the check can fail
+
+
+def test_every_python_snippet_of_the_docs_runs(tmp_path, monkeypatch):
+    """Each ```python block of the pages runs as written (in a temporary folder)."""
+    monkeypatch.chdir(tmp_path)
+    blocks = [(p.name, b) for p in PAGES for b in re.findall(r"```python\n(.*?)```", p.read_text(), re.S)]
+    assert blocks
+    for page, code in blocks:
+        with contextlib.redirect_stdout(io.StringIO()):
+            exec(compile(code, f"{page} snippet", "exec"), {"__name__": "__snippet__"})

@@ -27,6 +27,19 @@ a hypothesis, after which the planner solves a single trajectory).
     three_branch_median_cpu_ms_ref, three_branch_cpu_ratio. Robust to the load other processes put on
     the machine, unlike the absolute times.
 
+    Set predictions (keys set_*, occupancy_*; --no-set skips them): a warm planner with
+    ``prediction="set"`` (the occupancy covers of every likely human, 3 capsules per step and hypothesis)
+    replays the very same inputs alone after the path planners; set_tree_median_ms over its full-tree plans,
+    set_over_path_median_ratio = that over the same-run path planner's median_ms_tree (both the whole
+    ``Planner.plan`` call: the covers are computed inside); occupancy_ms_median / occupancy_ms_p95 = the
+    covers' own time per replan (both hypotheses); occupancy_off_centre_ms_* the same from 60 states of
+    likely humans off the lane centre (six starts, ten states each along their most likely path), where
+    the covers are not single points.
+
+    stage_qp_failures: QPs of the real-time iterations (this planner's and the three-way run's, rti_qp
+    "riccati") that neither the stage-QP interior point nor its HPIPM fallback solved (infeasibility
+    verdicts not counted); stage_qp_fallbacks: those HPIPM solved after the interior point failed.
+
     python experiments/benchmarks/planner_bench.py [--steps 60] [--policy heuristic] [--horizon 30]
 """
 
@@ -47,6 +60,8 @@ from contingency.planners.branching import make_policy
 from contingency.road.geometry import HYPOTHESES, HYPOTHESES_3WAY, IntersectionGeometry
 from contingency.planners.base import PlannerInput
 from contingency.planners.contingency import ContingencyConfig, ContingencyPlanner
+from contingency.human.model import load_human_model
+from contingency.human.occupancy import OccupancyPredictor
 from contingency.human.prediction import RouteFollowingPredictor
 from contingency.road.bicycle import bicycle_step
 
@@ -146,6 +161,55 @@ def _sqp_cold_keys(pl: ContingencyPlanner, inputs: list, K: int, ipopt_cold_ms: 
             "cold_speedup_sqp_vs_ipopt": round(ipopt_cold_ms / med_cold, 2) if ipopt_cold_ms else None}
 
 
+OFF_CENTRE_STARTS = ((-3.5, -26.0, 1.7208), (-0.5, -26.0, 1.4208), (-2.0, -21.0, 1.7208),
+                     (-1.679, -22.653, 1.4444), (-3.5, -16.0, 1.4208), (-0.5, -16.0, 1.7208))
+
+
+def _set_keys(inputs: list, policy: str, cfg: ContingencyConfig, path_tree_ms: float | None) -> dict:
+    """A warm set-prediction planner replaying the recorded inputs alone (keys set_*, occupancy_*)."""
+    model = load_human_model(preset="highway")
+    pred = OccupancyPredictor(model, cfg.hypotheses, capsules=3)
+    pl = ContingencyPlanner(make_policy(policy, oracle=_ConstOracle(1.0)), pred,
+                            replace(cfg, set_capsules=3, margin_rate=0.0))
+    ms, occ, tree, ok = [], [], [], []
+    for scen in inputs:
+        pl.reset()
+        for inp in scen:
+            o = pl.plan(inp)
+            ms.append(o.diagnostics.wall_ms)
+            occ.append(pred.last_ms)
+            tree.append(o.plan is not None and len(o.plan.branches) >= len(cfg.hypotheses))
+            ok.append(o.diagnostics.success)
+    off = []
+    for x0 in OFF_CENTRE_STARTS:  # likely humans off the lane centre: ten states 0.5 s apart on the modal path
+        x = np.array([x0])
+        for _ in range(10):
+            pred.occupancy(x[0], 2 * cfg.horizon_steps + 1)
+            off.append(pred.last_ms)
+            for _ in range(5):
+                x = model.step(x, np.argmax(model.likelihood(x)[:, :, 0], axis=1))
+    ms, tree = np.array(ms), np.array(tree)
+    med = float(np.median(ms[tree])) if tree.any() else None
+    return {"set_solves": len(ms), "set_tree_solves": int(tree.sum()),
+            "set_tree_median_ms": round(med, 2) if med is not None else None,
+            "set_tree_p95_ms": round(float(np.percentile(ms[tree], 95)), 2) if tree.any() else None,
+            "set_success_rate": round(float(np.mean(ok)), 4),
+            "set_over_path_median_ratio": round(med / path_tree_ms, 2) if med and path_tree_ms else None,
+            "occupancy_ms_median": round(float(np.median(occ)), 2), "occupancy_ms_p95": round(float(np.percentile(occ, 95)), 2),
+            "occupancy_off_centre_ms_median": round(float(np.median(off)), 2),
+            "occupancy_off_centre_ms_p95": round(float(np.percentile(off, 95)), 2)}
+
+
+def _stage_qp_counts(pl: ContingencyPlanner) -> tuple[int, int]:
+    """(failures, fallbacks) of the stage-QP solvers of every chain the real-time planner built."""
+    fails = falls = 0
+    for nlp in pl._nlps.values():
+        qp = pl._rti_for(nlp).chain.qp
+        fails += int(getattr(qp, "failures", 0))
+        falls += int(getattr(qp, "fallbacks", 0))
+    return fails, falls
+
+
 def _rti_keys(rec: dict, tree: np.ndarray, pl: ContingencyPlanner, K: int) -> dict:
     """The rti_* keys of one run (tree: the full-tree solves of the RTI planner itself)."""
     t = np.array(rec["br_rti"]) >= K
@@ -217,7 +281,8 @@ def _advance(x, h, b, out, cfg, pred, sim_human, goal: str, sigma: float):
 
 def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: float = 0.05,
         verbose: int = 0, hypotheses: tuple = HYPOTHESES, scenarios: tuple = SCENARIOS,
-        ref_config: dict | None = None, rti: bool = True, record: list | None = None, **config) -> dict:
+        ref_config: dict | None = None, rti: bool = True, record: list | None = None, sets: bool = True,
+        **config) -> dict:
     cfg = ContingencyConfig(horizon_steps=horizon, hypotheses=tuple(hypotheses), **config)
     pol = make_policy(policy, oracle=_ConstOracle(1.0))
     routes = IntersectionGeometry().human_routes_3way() if "right" in hypotheses else None
@@ -275,10 +340,16 @@ def run(steps: int, policy: str, horizon: int, human_speed: float = 6.0, sigma: 
     if rti_pl is not None:
         _replay(rti_pl, base, inputs, rec)
         extra |= _rti_keys(rec, tree, rti_pl, len(hypotheses))
+        extra["stage_qp_failures"], extra["stage_qp_fallbacks"] = _stage_qp_counts(rti_pl)
         if rti_pl.config.rti_cold == "ipopt":  # the same loop with the SQP's cold plans (rti_sqp_* keys)
             sqp = ContingencyPlanner(make_policy(policy, oracle=_ConstOracle(1.0)), pred,
                                      replace(rti_pl.config, rti_cold="sqp"))
             extra |= _sqp_cold_keys(sqp, inputs, len(hypotheses), extra["rti_cold_median_ms"])
+            f, b = _stage_qp_counts(sqp)
+            extra["stage_qp_failures"] += f
+            extra["stage_qp_fallbacks"] += b
+    if sets and len(hypotheses) == 2:
+        extra |= _set_keys(inputs, policy, cfg, float(np.median(np.array(rec["ms"])[tree])) if tree.any() else None)
     return extra | {
         "solves": len(rec["ms"]), "median_ms": round(m, 2), "p95_ms": round(p95, 2), "median_iterations": it,
         "success_rate": round(ok, 4), "median_ms_cold": round(mc, 2), "p95_ms_cold": round(p95c, 2),
@@ -311,6 +382,7 @@ def main(argv: list[str] | None = None) -> int:
                     help='JSON of ContingencyConfig fields for a same-run reference planner timed on the same '
                          'inputs, e.g. {"tree_form": "offset"} (keys *_ref, cpu_ratio_tree)')
     ap.add_argument("--no-rti", action="store_true", help="skip the same-run real-time-iteration planner (rti_* keys)")
+    ap.add_argument("--no-set", action="store_true", help="skip the same-run set-prediction planner (set_* keys)")
     ap.add_argument("--peer", choices=["do-mpc"], default=None,
                     help="also time a peer on the same recorded problems (optional; needs the peer installed)")
     a = ap.parse_args(argv)
@@ -327,7 +399,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("need at least 50 solves in total: --steps >= 17")
     load0 = os.getloadavg()
     problems: list | None = [] if a.peer else None
-    out = run(a.steps, a.policy, a.horizon, verbose=a.verbose, rti=not a.no_rti, record=problems, **config)
+    out = run(a.steps, a.policy, a.horizon, verbose=a.verbose, rti=not a.no_rti, record=problems,
+              sets=not a.no_set, **config)
     if a.peer == "do-mpc":  # do-mpc's multi-stage MPC on the recorded full-tree problems (peer_dompc.py)
         spec = importlib.util.spec_from_file_location("peer_dompc", os.path.join(os.path.dirname(__file__),
                                                                                  "peer_dompc.py"))
@@ -358,6 +431,9 @@ def main(argv: list[str] | None = None) -> int:
                         **{f"rti_three_branch_sqp_{k[8:]}": three[k] for k in ("rti_sqp_tree_median_ms",
                            "rti_sqp_tree_p95_ms", "rti_sqp_cold_median_ms", "rti_sqp_fallback_rate")
                            if k in three}} if not a.no_rti else {}),
+                    **({"stage_qp_failures": out["stage_qp_failures"] + three["stage_qp_failures"],
+                        "stage_qp_fallbacks": out["stage_qp_fallbacks"] + three["stage_qp_fallbacks"]}
+                       if "stage_qp_failures" in out and "stage_qp_failures" in three else {}),
                     "three_way": three})
     out["load_avg_1min"] = [round(load0[0], 2), round(os.getloadavg()[0], 2)]  # at start and end (2 cores)
     print(json.dumps(out))

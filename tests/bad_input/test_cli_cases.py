@@ -206,7 +206,7 @@ SET_CASES = [
     ('episode.background_cars="many"', "background_cars must be an integer"),
     ("episode.horizon_typo=1", "['horizon_typo'] are not EpisodeConfig fields"),
     ("episode.planner_options.nope=1", "planner_options of planner"),
-    ('episode.planner_options.prediction="psychic"', "prediction must be 'route' or 'boltzmann'"),
+    ('episode.planner_options.prediction="psychic"', "prediction must be 'route', 'boltzmann' or 'set'"),
     ("episode.planner_options.config={horizon_steps=-1}", "planner_options of planner"),
     ("episode.planner_options.config={no_such_field=1}", "no_such_field"),
     ("episode.planner_options.config={weights={lateral=-1}}", "weight lateral must be finite and >= 0"),

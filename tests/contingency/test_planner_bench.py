@@ -20,6 +20,9 @@ def test_planner_bench_prints_one_json_object():
         assert key in d
     assert d["solves"] == 51 and d["N"] == 30 and d["horizon_s"] == pytest.approx(6.0)
     assert d["success_rate"] == 1.0 and d["median_iterations"] < d["median_iterations_cold"]
+    for key in ("set_tree_median_ms", "set_over_path_median_ratio", "occupancy_ms_p95", "occupancy_off_centre_ms_p95"):
+        assert d[key] is not None and d[key] > 0, key
+    assert d["stage_qp_failures"] == 0 and d["stage_qp_fallbacks"] >= 0  # every real-time QP solved
 
 
 def test_planner_bench_rejects_too_few_solves():

@@ -253,7 +253,7 @@ def test_killed_sweep_resumes_to_the_same_records(tmp_path):
     """))
     ref_path, run_path = tmp_path / "ref.sqlite", tmp_path / "run.sqlite"
     common = ["--config", str(cfg), "--episode-fn", f"{fake_episode.__module__}:fake_episode", "--no-progress"]
-    assert main(common + ["--store", str(ref_path), "--workers", "2"]) == 0
+    assert main(common + ["--store", str(ref_path), "--workers", "2"]) == 1  # "boom" fails: stored, exit 1
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), *sys.path])}
     cmd = [sys.executable, "-m", "contingency.sweep", *common, "--store", str(run_path), "--workers", "2"]
     proc = subprocess.Popen(cmd, env=env, start_new_session=True,
@@ -278,7 +278,7 @@ def test_killed_sweep_resumes_to_the_same_records(tmp_path):
         partial = _snapshot(st)
     assert 3 <= len(partial) < len(ref), "the kill must land part-way"
     assert all(p in ref for p in partial)  # what was stored before the kill is complete and correct
-    assert main(common + ["--store", str(run_path), "--workers", "2"]) == 0
+    assert main(common + ["--store", str(run_path), "--workers", "2"]) == 1  # the resumed "boom" episodes fail
     with EpisodeStore(run_path) as st:
         assert _snapshot(st) == ref
 

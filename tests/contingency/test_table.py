@@ -152,8 +152,10 @@ def test_table_command_runs_resumes_and_rebuilds_from_store(tmp_path, cfg, capsy
     out = tmp_path / "out"
     common = ["--config", str(cfg), "--episode-fn", EPISODE_FN, "--no-progress",
               "--out", str(out), "--json"]
-    assert table_command(_parse(common + ["--workers", "0"])) == 0
-    first = json.loads(capsys.readouterr().out)
+    assert table_command(_parse(common + ["--workers", "0"])) == 1  # some episodes failed: exit 1, table written
+    captured = capsys.readouterr()
+    first = json.loads(captured.out)
+    assert "episodes failed" in captured.err
     assert [(r["planner"], r["prior"]) for r in first["rows"]][:2] == [("safeguard-all", "n/a"),
                                                                         ("heuristic", "correct")]
     assert all(set(CONTRACT_KEYS) <= set(r) for r in first["rows"])
@@ -169,14 +171,14 @@ def test_table_command_runs_resumes_and_rebuilds_from_store(tmp_path, cfg, capsy
     md = (out / "table.md").read_text()
     assert "## By goal" in md and "## By robot_speed" in md
     # the same sweep in a fresh store (same seeds) gives the same table; --from-store rebuilds it
-    assert table_command(_parse(common + ["--workers", "2", "--store", str(tmp_path / "b.sqlite")])) == 0
+    assert table_command(_parse(common + ["--workers", "2", "--store", str(tmp_path / "b.sqlite")])) == 1
     second = json.loads(capsys.readouterr().out)
-    assert table_command(_parse(common + ["--from-store"])) == 0
+    assert table_command(_parse(common + ["--from-store"])) == 1
     third = json.loads(capsys.readouterr().out)
     for other in (second, third):
         assert other["rows"] == first["rows"] and other["shape"] == first["shape"]
     # a different seed set gives a different table
-    assert table_command(_parse(common + ["--workers", "0", "--set", "seed_base=5"])) == 0
+    assert table_command(_parse(common + ["--workers", "0", "--set", "seed_base=5"])) == 1
     assert json.loads(capsys.readouterr().out)["rows"] != first["rows"]
 
 
@@ -216,8 +218,8 @@ def test_a_table_expands_its_sweep_once(tmp_path, cfg, capsys, monkeypatch):
     monkeypatch.setattr(expand_mod, "expand", counting)
     monkeypatch.setattr(table_mod, "expand", counting)
     common = ["--config", str(cfg), "--episode-fn", EPISODE_FN, "--no-progress", "--out", str(tmp_path / "o"), "--json"]
-    assert table_command(_parse(common + ["--workers", "0"])) == 0
+    assert table_command(_parse(common + ["--workers", "0"])) == 1  # the config's "boom" planner fails
     assert len(calls) == 1 and json.loads(capsys.readouterr().out)["missing"] == 0
     calls.clear()
-    assert table_command(_parse(common + ["--from-store"])) == 0
+    assert table_command(_parse(common + ["--from-store"])) == 1
     assert len(calls) == 1 and json.loads(capsys.readouterr().out)["missing"] == 0

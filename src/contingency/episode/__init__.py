@@ -45,3 +45,9 @@ goal (``stop_at_goal``), or at ``duration_s`` (``end_reason``: "collision", "goa
 "plan-end" in commit mode).
 Frame: highway-env intersection frame (x right, y down); m, s, rad.
 """
+from contingency.episode.config import EpisodeConfig
+from contingency.episode.record import EpisodeRecord
+
+# run_episode lives in contingency.episode.run (importing it here would close an import cycle through the
+# paper scene, which builds on EpisodeConfig)
+__all__ = ["EpisodeConfig", "EpisodeRecord"]

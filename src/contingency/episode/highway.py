@@ -278,6 +278,8 @@ def _certified(cfg: EpisodeConfig, loop: ClosedLoop, ctl: Controller, trace: Tra
     model = loop.model
     if cfg.execution != "commit" or not hasattr(model, "system") or bool(getattr(loop.driver, "moves_freely", False)):
         return None, None
+    if getattr(getattr(model, "config", None), "controls_at", "state") != "state":
+        return None, None  # the covers are for U^t at the exact state (the node-snapped set has none)
     pc = getattr(ctl.planner, "config", None)
     mdt = float(model.dt)
     frame_dt = float(pc.dt) / int(pc.substeps) if pc is not None and hasattr(pc, "substeps") else mdt

@@ -149,6 +149,9 @@ def check_planner(cfg: EpisodeConfig) -> None:
     except (TypeError, ValueError):
         return
     params = sig.parameters
+    if cfg.prediction == "set" and "prediction" not in params:
+        raise ValueError(f"planner {cfg.planner!r} does not take set predictions (prediction='set' is for the "
+                         "built-in contingency planners, whose factories take prediction=)")
     for name in ("oracle", "model"):
         if name in params and name not in kw:
             kw[name] = None
@@ -166,8 +169,8 @@ def check_planner(cfg: EpisodeConfig) -> None:
                 _as_config(c)
             except (TypeError, ValueError) as exc:
                 raise ValueError(f"{where}: {exc}") from None
-        if kw.get("prediction", "route") not in ("route", "boltzmann"):
-            raise ValueError(f"{where}: prediction must be 'route' or 'boltzmann', got {kw['prediction']!r}")
+        if kw.get("prediction", "route") not in ("route", "boltzmann", "set"):
+            raise ValueError(f"{where}: prediction must be 'route', 'boltzmann' or 'set', got {kw['prediction']!r}")
         if "branch_time_s" in kw:
             try:
                 FixedBranchTime(kw["branch_time_s"])
@@ -184,6 +187,8 @@ def check_planner(cfg: EpisodeConfig) -> None:
     if not isinstance(obj, Planner):
         raise ValueError(f"planner {cfg.planner!r}: its factory returned {type(obj).__name__}, not a Planner "
                          f"(subclass contingency.planners.base.Planner)")
+    if cfg.execution == "commit" and getattr(obj, "returns_contingency_plan", None) is False:
+        raise ValueError(COMMIT_NEEDS_PLAN.format(name=cfg.planner))
 
 
 BELIEF_EPS = 1e-9

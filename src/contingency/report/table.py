@@ -494,7 +494,18 @@ def table_command(args: argparse.Namespace) -> int:
     else:
         print(to_markdown(table))
         print("written: " + ", ".join(str(p) for p in paths.values()), file=sys.stderr)
-    return 0
+    return _exit_status(table)
+
+
+def _exit_status(table: Mapping[str, Any]) -> int:
+    """0: every episode fine; 1: some failed (stored, the table written, the first errors printed)."""
+    if not table.get("failures"):
+        return 0
+    print(f"error: {table['failures']} of {table.get('episodes_total', '?')} episodes failed (stored; the table "
+          "above leaves them out)", file=sys.stderr)
+    for e in table.get("first_errors", [])[:3]:
+        print(f"  {e['planner']}, {e['prior']}: {e['error']}", file=sys.stderr)
+    return 1
 
 
 def _paper_outputs(table: dict, episodes: Sequence[StoredEpisode], out: Path, as_json: bool) -> int:
@@ -522,4 +533,4 @@ def _paper_outputs(table: dict, episodes: Sequence[StoredEpisode], out: Path, as
     else:
         print(md)
         print(f"written: {out / 'table.md'}, {out / 'table.csv'}, {out / 'table.json'}, {plot}", file=sys.stderr)
-    return 0
+    return _exit_status(table)

@@ -157,4 +157,4 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError, KeyboardInterrupt) as e:
         return cli_error(e)
     print(canonical_json({**report.to_dict(), "store": str(store_path)}))
-    return 0
+    return 1 if report.failed else 0

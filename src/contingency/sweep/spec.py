@@ -187,10 +187,14 @@ def _number(v: Any, name: str, source: str, lo: float = -math.inf, hi: float = m
     return float(v)
 
 
+STRING_LEVELS = ("prediction", "execution", "admissible")
+"""EpisodeConfig fields whose levels are names (the other levels are numbers or lists of numbers)."""
+
+
 def _level(v: Any, name: str, source: str) -> float | list[float] | str:
-    """A level value: a finite number, a non-empty list of them (e.g. a start pose), or a name (e.g. a
-    prediction kind)."""
-    if isinstance(v, str) and v:
+    """A level value: a finite number, a non-empty list of them (e.g. a start pose), or, for the fields of
+    :data:`STRING_LEVELS`, a name (e.g. a prediction kind)."""
+    if isinstance(v, str) and v and name.split(".")[1] in STRING_LEVELS:
         return v
     if isinstance(v, (list, tuple)):
         if not v:
