@@ -28,7 +28,7 @@ a hypothesis, after which the planner solves a single trajectory).
     the machine, unlike the absolute times.
 
     Set predictions (keys set_*, occupancy_*; --no-set skips them): a warm planner with
-    ``prediction="set"`` (the occupancy covers of every likely human, 3 capsules per step and hypothesis)
+    ``prediction="set"`` (the occupancy covers of every likely human, 2 capsules per step and hypothesis)
     replays the very same inputs alone after the path planners; set_tree_median_ms over its full-tree plans,
     set_over_path_median_ratio = that over the same-run path planner's median_ms_tree (both the whole
     ``Planner.plan`` call: the covers are computed inside); occupancy_ms_median / occupancy_ms_p95 = the
@@ -168,9 +168,9 @@ OFF_CENTRE_STARTS = ((-3.5, -26.0, 1.7208), (-0.5, -26.0, 1.4208), (-2.0, -21.0,
 def _set_keys(inputs: list, policy: str, cfg: ContingencyConfig, path_tree_ms: float | None) -> dict:
     """A warm set-prediction planner replaying the recorded inputs alone (keys set_*, occupancy_*)."""
     model = load_human_model(preset="highway")
-    pred = OccupancyPredictor(model, cfg.hypotheses, capsules=3)
+    pred = OccupancyPredictor(model, cfg.hypotheses, capsules=2)
     pl = ContingencyPlanner(make_policy(policy, oracle=_ConstOracle(1.0)), pred,
-                            replace(cfg, set_capsules=3, margin_rate=0.0))
+                            replace(cfg, set_capsules=2, margin_rate=0.0))
     ms, occ, tree, ok = [], [], [], []
     for scen in inputs:
         pl.reset()

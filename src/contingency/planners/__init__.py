@@ -8,7 +8,7 @@ Registered names (``make_planner(name, **kw)``):
   Common keywords: ``model`` (``reach``'s IntersectionModel: gives the human speed, and the predictor
   when ``prediction="boltzmann"`` or ``"set"``), ``prediction`` ("route" default | "boltzmann" | "set": the
   occupancy covers of every likely human, :class:`~contingency.human.occupancy.OccupancyPredictor`, with
-  ``threshold`` the delta of ``U^t`` and ``config.set_capsules`` capsules per step: if unset, 3 and no
+  ``threshold`` the delta of ``U^t`` and ``config.set_capsules`` capsules per step: if unset, 2 and no
   lead-time margin, ``margin_rate = 0``), ``human_speed``
   (m/s, default ``model.speed`` or 6), ``config`` (:class:`ContingencyConfig` or a dict of its fields,
   e.g. ``{"horizon_steps": 25, "ipopt": {"print_level": 0}}``), ``predictor`` (any object with
@@ -38,7 +38,7 @@ __all__ = [
 ]
 
 
-SET_CAPSULES = 3  # capsules per hypothesis and step of prediction="set" when the config leaves it unset
+SET_CAPSULES = 2  # capsules per hypothesis and step of prediction="set" when the config leaves it unset
 
 
 def _predictor(model: Any, prediction: str, human_speed: float | None, config: ContingencyConfig,
