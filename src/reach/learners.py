@@ -71,13 +71,16 @@ class BayesLearner(Learner):
 
     # ---- coordinates --------------------------------------------------------------------------
     def from_belief(self, b: np.ndarray) -> np.ndarray:
-        """Estimate coordinates of beliefs ``b`` (N, K) (or (K,)); entries must lie in (0, 1)."""
+        """Estimate coordinates of beliefs ``b`` (N, K) (or (K,)); entries must lie in (0, 1) (log-odds: > 0,
+        and an entry that rounds to 1.0 is allowed where the others are positive)."""
         b = np.atleast_2d(np.asarray(b, dtype=np.float64))
         if b.shape[1] == self.n_hypotheses - 1:
             b = np.concatenate([b, 1.0 - b.sum(axis=1, keepdims=True)], axis=1)
         if b.shape[1] != self.n_hypotheses:
             raise ValueError(f"belief must have {self.n_hypotheses} (or {self.n_hypotheses - 1}) entries, got {b.shape[1]}")
-        if not np.all(np.isfinite(b)) or np.any(b <= 0.0) or np.any(b >= 1.0):
+        # log-odds: any positive belief is exact, also one that rounds to 1.0 beside a 1e-300 (prob: open (0, 1))
+        if not np.all(np.isfinite(b)) or np.any(b <= 0.0) or np.any(b > 1.0) or (self.coords == "prob"
+                                                                                 and np.any(b >= 1.0)):
             raise ValueError(f"prior/belief entries must lie in the open interval (0, 1), got {b.tolist()}")
         if np.any(np.abs(b.sum(axis=1) - 1.0) > 1e-9):
             raise ValueError("belief entries must sum to 1")

@@ -75,7 +75,8 @@ class Controller:
         rs = world.robot_state
         try:
             inp = PlannerInput(time_s=world.time_s, robot_state=np.concatenate([rs[:3], [max(rs[3], 0.0)]]),
-                               human_history=np.array(history), belief=planner_belief(b))
+                               human_history=np.array(history), belief=planner_belief(b),
+                               belief_exact=np.asarray(b, dtype=float))
             out = self.planner.plan(inp)
             self.a_cmd, self.d_cmd = float(out.acceleration), float(out.steering)
             if not (math.isfinite(self.a_cmd) and math.isfinite(self.d_cmd)):

@@ -73,9 +73,10 @@ def true_goal_ttl_s(model, x_h, b0, goal_index: int, *, threshold: float = 0.27,
     (None, None) for a model without the ``reach`` analysis."""
     if not callable(getattr(model, "query", None)):
         return None, None
-    b = planner_belief(np.asarray(b0, dtype=float))
-
-    bb = np.clip(b, 1e-12, 1 - 1e-12)  # as the oracle reads a belief
+    b = np.asarray(b0, dtype=float)
+    if b[int(goal_index)] <= 0.0:
+        return math.inf, True  # a true goal of belief 0 is never learnt
+    bb = np.where(b <= 0.0, 1e-300, b)  # unclipped (exact in log-odds), as the oracle reads a belief
     z = np.asarray(model.joint_state(np.asarray(x_h, dtype=float), bb / bb.sum()), dtype=float)
     key = (id(model), z.tobytes(), int(goal_index), float(threshold), float(confidence))
     hit = _TRUE_GOAL_TTL.get(key)

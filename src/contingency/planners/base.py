@@ -43,6 +43,8 @@ class PlannerInput:
     belief: (K,) probabilities over the hypotheses in :data:`contingency.road.geometry.HYPOTHESES` order.
     branch_time_s: optional branch time (s, >= 0 or inf) supplied by the caller; when given it
     overrides the planner's own branch-time policy for this call.
+    belief_exact: optional (K,) the belief as learnt, before ``belief`` was clipped away from 0 and 1 for the
+    optimiser (the TTL branch-time policies read it: a clipped belief would answer a shorter TTL).
     """
 
     time_s: float
@@ -50,6 +52,7 @@ class PlannerInput:
     human_history: np.ndarray
     belief: np.ndarray
     branch_time_s: float | None = None
+    belief_exact: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         t = float(self.time_s)
@@ -70,6 +73,11 @@ class PlannerInput:
         if np.any(b < 0) or np.any(b > 1) or abs(b.sum() - 1.0) > 1e-6:
             raise ValueError(f"belief must be probabilities in [0, 1] summing to 1, got {b.tolist()}")
         object.__setattr__(self, "belief", b)
+        if self.belief_exact is not None:
+            be = _finite_array("belief_exact", self.belief_exact, "(K,)", 1)
+            if be.shape != b.shape or np.any(be < 0) or np.any(be > 1) or abs(be.sum() - 1.0) > 1e-6:
+                raise ValueError(f"belief_exact must be {b.size} probabilities in [0, 1] summing to 1, got {be.tolist()}")
+            object.__setattr__(self, "belief_exact", be)
         if self.branch_time_s is not None:
             tb = float(self.branch_time_s)
             if np.isnan(tb) or tb < 0:

@@ -58,8 +58,13 @@ def _check_oracle(oracle: Any) -> Any:
     return oracle
 
 
+def _belief(inp: PlannerInput) -> np.ndarray:
+    """The belief a TTL is asked for: the unclipped one where the caller gave it (``belief_exact``)."""
+    return np.asarray(inp.belief if inp.belief_exact is None else inp.belief_exact)
+
+
 def _query(oracle: Any, inp: PlannerInput) -> float:
-    t = float(oracle.branch_time_s(np.asarray(inp.human_state), np.asarray(inp.belief)))
+    t = float(oracle.branch_time_s(np.asarray(inp.human_state), _belief(inp)))
     if math.isnan(t) or t < 0:
         raise ValueError(f"oracle.branch_time_s returned {t!r}; expected seconds >= 0 or inf")
     return t
@@ -149,7 +154,7 @@ class AdaptiveTTL(BranchPolicy):
             if self.t0 is None:
                 self.t0, self.ttl0 = inp.time_s, t
             return t
-        t = bounded(np.asarray(inp.human_state), np.asarray(inp.belief), self.replan_max_nodes)
+        t = bounded(np.asarray(inp.human_state), _belief(inp), self.replan_max_nodes)
         if t is None:
             self.countdown_replans += 1
             return max(self.ttl0 - (inp.time_s - self.t0), 0.0)

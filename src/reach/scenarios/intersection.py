@@ -275,8 +275,8 @@ class IntersectionModel:
             if len(self.config.goals) != 2:
                 raise ValueError("a scalar prior needs exactly two goals; pass the full belief")
             b = np.array([b[0], 1.0 - b[0]])
-        if not np.all((b > 0) & (b < 1)):
-            raise ValueError(f"prior must lie in the open interval (0, 1), got {b.tolist()}")
+        if not (np.all(np.isfinite(b)) and np.all(b > 0) and np.all(b <= 1)):  # 1 - 1e-300 rounds to 1.0: allowed
+            raise ValueError(f"prior must lie in the open interval (0, 1) (every goal's belief > 0), got {b.tolist()}")
         return self.learner.from_belief(b)[0]
 
     def query(self, goal: int, strategy: str = "max", threshold: float = 0.27, confidence: float = 0.9) -> Query:
@@ -455,13 +455,29 @@ class TTLOracle:
                                for k in range(len(self.model.goal_names))]
         return self._solutions
 
+    def _full(self, b) -> np.ndarray:
+        """The belief (K,) of ``b`` (b(g1) for two goals, or the full vector), checked."""
+        bb = np.atleast_1d(np.asarray(b, dtype=float))
+        if bb.size == 1:
+            bb = np.array([bb[0], 1.0 - bb[0]])
+        if bb.size != len(self.model.goal_names) or not np.all(np.isfinite(bb)) or np.any(bb < 0) \
+                or abs(bb.sum() - 1.0) > 1e-6:
+            raise ValueError(f"belief must be {len(self.model.goal_names)} probabilities summing to 1, got {bb.tolist()}")
+        return bb / bb.sum()
+
     def _z(self, x_h, b) -> np.ndarray:
-        # beliefs of exactly 0 or 1 (a saturated online belief) are clipped into the open interval;
-        # their log-odds lie beyond the estimate axis, which clamps them anyway
-        bb = np.clip(np.atleast_1d(np.asarray(b, dtype=float)), 1e-12, 1 - 1e-12)
-        if bb.size > 1:
+        """The joint state of human state ``x_h`` and belief ``b`` with no clipping: any positive belief is
+        exact in log-odds. A goal of belief exactly 0 (answered ``inf`` by the callers) is read as 1e-300
+        here, which only lowers the other goals' beliefs: their TTLs can only grow (the safe side)."""
+        bb = self._full(b)
+        if np.any(bb <= 0.0):
+            bb = np.where(bb <= 0.0, 1e-300, bb)
             bb = bb / bb.sum()
-        return self.model.joint_state(x_h, bb if bb.size > 1 else bb[0])[None]
+        return self.model.joint_state(x_h, bb)[None]
+
+    def _zero_goals(self, b) -> list:
+        """Goal names whose belief is exactly 0: never learnt (TTL inf)."""
+        return [n for n, v in zip(self.model.goal_names, self._full(b)) if v <= 0.0]
 
     def _exact(self, z: np.ndarray, max_nodes: int, witness: bool) -> dict:
         """Exact TTL (s) per goal name at joint state ``z``; ``None`` for a goal beyond ``max_nodes``."""
@@ -485,7 +501,7 @@ class TTLOracle:
 
     def ttl_bounds_s(self, x_h: Sequence[float], b) -> dict:
         """:class:`reach.TTLBounds` per goal name at human state ``x_h`` and belief ``b`` (cached)."""
-        from ..bounds import ttl_bounds
+        from ..bounds import TTLBounds, ttl_bounds
 
         z = self._z(x_h, b)
         key = tuple(float(v) for v in z[0])
@@ -496,7 +512,9 @@ class TTLOracle:
                                  z, c.steps, c.tol, max_nodes=self.max_nodes, time_budget_s=self.time_budget_s,
                                  beam_width=self.beam_width)
                 for k, name in enumerate(self.model.goal_names)}
-        out = self._bounds_memo[key]
+        out = dict(self._bounds_memo[key])
+        for name in self._zero_goals(b):  # a goal of belief 0 is never learnt: no finite TTL
+            out[name] = TTLBounds(math.inf, math.inf, True, -1, -1)
         n = sum(not v.exact for v in out.values())
         self.bounded_answers += n
         self.exact_overflows += int(n > 0)
@@ -514,16 +532,20 @@ class TTLOracle:
         if not self.exact:
             return self.branch_time_s(x_h, b)
         out = self._exact(self._z(x_h, b), int(max_nodes), False)
+        if self._zero_goals(b):
+            return math.inf
         return None if any(v is None for v in out.values()) else max(out.values())
 
     def grid_ttl_s(self, x_h: Sequence[float], b) -> dict:
         """TTL (s) per goal name from the stored grid value functions."""
         z = self._z(x_h, b)
-        return {name: float(s.ttl(z)[0]) for name, s in zip(self.model.goal_names, self.solutions)}
+        zero = self._zero_goals(b)
+        return {name: math.inf if name in zero else float(s.ttl(z)[0])
+                for name, s in zip(self.model.goal_names, self.solutions)}
 
     def ttl_s(self, x_h: Sequence[float], b) -> dict:
-        """TTL (s) per goal name from human state ``x_h`` and belief ``b`` (b(g1) or the full belief;
-        0 and 1 are allowed and clipped to 1e-12 from the ends): exact or grid (see ``exact``)."""
+        """TTL (s) per goal name from human state ``x_h`` and belief ``b`` (b(g1) or the full belief; 0 and 1
+        allowed: a goal of belief 0 is never learnt, ``inf``; no clipping): exact or grid (see ``exact``)."""
         return self.exact_ttl_s(x_h, b) if self.exact else self.grid_ttl_s(x_h, b)
 
     def branch_time_s(self, x_h: Sequence[float], b) -> float:
