@@ -69,7 +69,7 @@ def possible_branches(model: Any, x_h0: np.ndarray, b0: np.ndarray, goal_index: 
     z = np.concatenate([np.asarray(x_h0, float), model.learner.from_belief(np.asarray(b0, float)[None])[0]])[None]
     sd = sys_.state_dim
     goal_test = getattr(getattr(model, "human", None), "in_goal", None)
-    level = 0
+    level, pruned = 0, False
     for _ in range(steps):
         inside = goal_test(z[:, :sd], goal_index) if goal_test is not None else \
             [in_goal(model, x, goal_index) for x in z[:, :sd]]
@@ -79,6 +79,17 @@ def possible_branches(model: Any, x_h0: np.ndarray, b0: np.ndarray, goal_index: 
         z = np.unique(np.concatenate([sys_.step(z[adm[:, u]], u) for u in range(sys_.n_controls)
                                       if adm[:, u].any()]), axis=0)
         level += 1
+        # a state whose true goal leads every other by more than the remaining steps can take away is
+        # proven: one admissible step moves log b_j - log b_g* by at most log(1 / delta) (P(u | x; g*) >=
+        # delta, P(u | x; j) <= 1), and a frozen belief (goal region) moves not at all
+        if threshold > 0:
+            lb = np.log(np.maximum(model.learner.to_belief(z[:, sd:]), 1e-300))
+            lead = np.delete(lb, goal_index, axis=1).max(axis=1) - lb[:, goal_index]
+            keep = lead > -(steps - level) * np.log(1.0 / threshold) - 1e-9
+            pruned = pruned or not keep.all()
+            z = z[keep]
+            if z.shape[0] == 0:
+                return (model.goal_names[goal_index],)
         if z.shape[0] > budget and level < steps and not _goal_within(model, x_h0, steps):
             # the rest by reach's box abstraction of the belief (no goal region within reach: the belief
             # is updated at every step, as the abstraction assumes)
@@ -90,7 +101,7 @@ def possible_branches(model: Any, x_h0: np.ndarray, b0: np.ndarray, goal_index: 
         if z.shape[0] > budget:
             return tuple(names)
     b = model.learner.to_belief(z[:, sd:])
-    best = set(np.argmax(b, axis=1).tolist())
+    best = set(np.argmax(b, axis=1).tolist()) | ({goal_index} if pruned else set())
     gn = list(model.goal_names)
     return tuple(gn[i] for i in sorted(best))
 
