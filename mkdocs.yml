@@ -19,6 +19,7 @@ nav:
       - Three-way intent: three-way.md
   - Driving simulator:
       - Episodes, planners, tables: driving.md
+      - Certified safety (set predictions): safety.md
       - Humans the model did not assume: humans.md
       - Plug-ins: plugins.md
       - Gymnasium environment: gym.md

@@ -3,9 +3,11 @@ import tempfile
 from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
-# Tests never write the user's cache (~/.cache/reach): unless the caller chose a cache folder, they
-# share one under the system's temporary folder (kept between runs so that TTL analyses are reused).
-os.environ.setdefault("REACH_CACHE_DIR", str(Path(tempfile.gettempdir()) / f"reach-test-cache-{os.getuid()}"))
+# Tests never write the user's cache (~/.cache/reach, nor a $REACH_CACHE_DIR the user set): they share one
+# under the system's temporary folder (kept between runs so that TTL analyses are reused), or the folder
+# $REACH_TEST_CACHE_DIR names (CI reuses it for its installed-package check).
+os.environ["REACH_CACHE_DIR"] = os.environ.get("REACH_TEST_CACHE_DIR") or str(
+    Path(tempfile.gettempdir()) / f"reach-test-cache-{os.getuid()}")
 
 import gc
 import sys

@@ -4,6 +4,10 @@ Discrete-time Hamilton-Jacobi reachability on a grid over the joint state z = [x
 what can a robot that learns online learn about a human, and how fast (best/worst-case TTL)?
 This package knows nothing of driving simulators or optimisers.
 """
+from .numba_cache import choose_numba_cache
+
+choose_numba_cache()  # before any numba kernel is compiled (a read-only install needs another cache folder)
+
 from .bounds import TTLBounds, ttl_bounds
 from .exact import ExactStats, FrontierBudgetExceeded, exact_ttl, exact_ttl_steps
 from .forward import ForwardReach, forward_reachable

@@ -2,8 +2,13 @@
 what is in it (``reach cache info|clear``: only files this project writes are listed or removed)."""
 from __future__ import annotations
 
+import json
 import os
+import re
+import zipfile
 from pathlib import Path
+
+import numpy as np
 
 __all__ = ["cache_dir", "publish", "unique_tmp", "KINDS", "cache_folder", "cache_entries", "cache_info", "clear_cache"]
 
@@ -28,13 +33,22 @@ def unique_tmp(path: Path) -> Path:
     return path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
 
 
+def _env_folder() -> Path | None:
+    """``$REACH_CACHE_DIR`` (``~`` expanded), None when unset; an empty value is an error (it would name the
+    current folder: ``reach cache clear`` there would look at the user's own files)."""
+    env = os.environ.get("REACH_CACHE_DIR")
+    if env is None:
+        return None
+    if not env.strip():
+        raise ValueError("REACH_CACHE_DIR is set but empty; unset it (default ~/.cache/reach) or name a folder")
+    return Path(env).expanduser()
+
+
 def cache_dir() -> Path:
     """On-disk cache of Q tables and value functions (``$REACH_CACHE_DIR`` or ``~/.cache/reach``); an
     empty ``$REACH_CACHE_DIR`` is an error (it would name the current folder)."""
-    env = os.environ.get("REACH_CACHE_DIR")
-    if env is not None and not env.strip():
-        raise ValueError("REACH_CACHE_DIR is set but empty; unset it (default ~/.cache/reach) or name a folder")
-    d = Path(env) if env is not None else Path.home() / ".cache" / "reach"
+    env = _env_folder()
+    d = env if env is not None else Path.home() / ".cache" / "reach"
     if d.exists() and not d.is_dir():
         raise ValueError(f"REACH_CACHE_DIR {d}: exists and is not a folder")
     d.mkdir(parents=True, exist_ok=True)
@@ -42,7 +56,7 @@ def cache_dir() -> Path:
 
 #: Entry kinds: file-name prefix -> description. ``tmp``: partial files left by a killed writer.
 KINDS: dict[str, str] = {
-    "Q": "human-model Q tables (value iteration), intersection-Q-*.npy",
+    "Q": "human-model Q tables (value iteration), intersection-Q-*.npz (older: .npy)",
     "V": "grid value functions, one per goal, intersection-V-*.npz",
     "H": "belief-free margin values (solve_margin), intersection-H-*.npz",
     "hit": "first-hit / arrival maps of the three-goal solve, intersection-hit-*.npz",
@@ -51,8 +65,12 @@ KINDS: dict[str, str] = {
 
 
 def cache_folder() -> Path:
-    """The cache folder (not created)."""
-    return Path(os.environ.get("REACH_CACHE_DIR", Path.home() / ".cache" / "reach"))
+    """The cache folder (not created); ValueError where ``$REACH_CACHE_DIR`` is empty or names a file."""
+    env = _env_folder()
+    d = env if env is not None else Path.home() / ".cache" / "reach"
+    if d.exists() and not d.is_dir():
+        raise ValueError(f"REACH_CACHE_DIR {d}: exists and is not a folder")
+    return d
 
 
 def _kind(name: str) -> str | None:
@@ -60,21 +78,47 @@ def _kind(name: str) -> str | None:
         return None
     if name.endswith(".tmp"):
         return "tmp"
-    for kind, ext in (("Q", ".npy"), ("V", ".npz"), ("H", ".npz"), ("hit", ".npz")):
-        if name.startswith(f"intersection-{kind}-") and name.endswith(ext):
+    for kind, exts in (("Q", (".npz", ".npy")), ("V", (".npz",)), ("H", (".npz",)), ("hit", (".npz",))):
+        if name.startswith(f"intersection-{kind}-") and name.endswith(exts):
             return kind
     return None
 
 
+_TMP = re.compile(r"^intersection-.+\.(npz|npy)\.\d+\.\d+\.tmp$")  # unique_tmp's names
+
+
+def _ours(path: Path, kind: str) -> bool:
+    """Whether ``path`` is provably a file this project wrote: a regular file (no FIFO, no symlink) whose
+    ``.npz`` holds the ``meta`` record every entry is written with (a JSON object with ``config_hash``), a
+    ``.npy`` array of floats (older Q tables), or a partial file with :func:`unique_tmp`'s name."""
+    if path.is_symlink() or not path.is_file():
+        return False
+    if kind == "tmp":
+        return bool(_TMP.match(path.name))
+    try:
+        if path.suffix == ".npy":
+            with open(path, "rb") as fh:
+                return fh.read(6) == b"\x93NUMPY"
+        with zipfile.ZipFile(path) as z:
+            if "meta.npy" not in z.namelist():
+                return False
+            with z.open("meta.npy") as fh:
+                meta = json.loads(str(np.lib.format.read_array(fh, allow_pickle=False)))
+        return isinstance(meta, dict) and "config_hash" in meta
+    except (OSError, ValueError, zipfile.BadZipFile, KeyError):
+        return False
+
+
 def cache_entries(folder: Path | None = None) -> list[tuple[str, Path, int]]:
-    """``(kind, path, size in bytes)`` of every file of this project in the cache folder."""
+    """``(kind, path, size in bytes)`` of every file of this project in the cache folder (named as its
+    entries are and provably written by it: :func:`_ours`)."""
     folder = cache_folder() if folder is None else Path(folder)
     if not folder.is_dir():
         return []
     out = []
     for p in sorted(folder.iterdir()):
         kind = _kind(p.name)
-        if kind is not None and p.is_file() and not p.is_symlink():
+        if kind is not None and _ours(p, kind):
             out.append((kind, p, p.stat().st_size))
     return out
 
