@@ -54,7 +54,7 @@ ROW_KEYS = (
     "inside_ut_share_mean", "guarantee_held_rate", "guarantee_determined", "branch_time_used_mean_s",
     "certified_min_distance_min_m", "certified_min_distance_mean_m", "certified_episodes",
 )
-PRIOR_ORDER = ("n/a", "correct", "incorrect", "uniform")
+PRIOR_ORDER = ("n/a", "correct", "incorrect", "uniform", "all")
 #: Record fields the table needs from every successful episode.
 REQUIRED_RECORD_KEYS = ("goal_distance_m", "min_distance_m", "collision")
 _PLANNER_ORDER = ("safeguard-all", "heuristic", "max-ttl", "adaptive-ttl")
@@ -92,15 +92,17 @@ def aggregate(
     episodes: Iterable[StoredEpisode],
     planner_order: Sequence[str] = _PLANNER_ORDER,
     by: Sequence[str] = (),
+    pool_priors: bool = False,
 ) -> list[dict[str, Any]]:
     """One row per (planner, prior[, *by]) with our statistics and the paper's values.
 
-    ``by`` adds key fields (e.g. ``("goal",)``) to the grouping for breakdown tables. The row
-    order is fixed by the planner and prior orders, never by the order of the episodes.
+    ``by`` adds key fields (e.g. ``("goal",)``) to the grouping for breakdown tables; ``pool_priors``
+    puts every prior of a planner in one row (prior ``"all"``, no paper values). The row order is fixed by
+    the planner and prior orders, never by the order of the episodes.
     """
     groups: dict[tuple, list[StoredEpisode]] = {}
     for ep in episodes:
-        gk = (ep.key["planner"], ep.key["prior"], *(str(ep.key.get(b)) for b in by))
+        gk = (ep.key["planner"], "all" if pool_priors else ep.key["prior"], *(str(ep.key.get(b)) for b in by))
         groups.setdefault(gk, []).append(ep)
     planners = _order({g[0] for g in groups}, planner_order)
     priors = _order({g[1] for g in groups}, PRIOR_ORDER)
@@ -131,7 +133,7 @@ def aggregate(
         s_mean, s_std = _stats(saf)
         # the paper's Table I is a two-goal experiment: no paper values beside rows with more hypotheses
         n_goals = max((len(e.params.get("goals") or ()) for e in eps), default=0)
-        paper = paper_row(gk[0], gk[1]) if n_goals <= 2 else None
+        paper = paper_row(gk[0], gk[1]) if n_goals <= 2 and not pool_priors else None
         row: dict[str, Any] = {
             "planner": gk[0], "prior": gk[1], "episodes": len(ok),
             "efficiency_mean_m": e_mean, "efficiency_std_m": e_std,
@@ -254,6 +256,8 @@ def build_table(episodes: Sequence[StoredEpisode], planner_order: Sequence[str] 
         **{f"rows_by_{f}": aggregate(episodes, planner_order, by=(f,)) for f in breakdown},
         "shape": {} if rows_by else shape_checks(rows),
         "row_fields": list(rows_by),
+        "rows_all_priors": aggregate(episodes, planner_order, by=tuple(rows_by), pool_priors=True) if rows_by else [],
+        "uncertified_set_plans": uncertified_set_plans(episodes),
         "episodes_total": len(episodes),
         "failures": sum(1 for e in episodes if not e.ok),
         "missing": missing,
@@ -262,6 +266,29 @@ def build_table(episodes: Sequence[StoredEpisode], planner_order: Sequence[str] 
         "episode_code_versions": _count(e.code_version or "unknown" for e in episodes),
         "timing": timing,
     }
+
+
+def uncertified_set_plans(episodes: Sequence[StoredEpisode]) -> list[dict[str, Any]]:
+    """Committed set-prediction plans whose certificate failed (``certified_min_distance_m`` < 0), grouped by
+    start, goal and planner: count, the worst certificate, and the planner's first fallback status (e.g. no
+    plan clears the covers from that start, so the robot braked)."""
+    groups: dict[tuple, list[dict]] = {}
+    for e in episodes:
+        r = e.record or {}
+        if not e.ok or e.params.get("prediction") != "set" or _finite(r.get("certified_min_distance_m")) is None:
+            continue
+        if r["certified_min_distance_m"] < 0:
+            gk = (str(e.key.get("human_start", e.params.get("human_start"))), e.key["goal"], e.key["planner"])
+            groups.setdefault(gk, []).append(r)
+    out = []
+    for (start, goal, planner), rs in sorted(groups.items()):
+        events = [ev for r in rs for ev in (r.get("fallback_events") or [])]
+        out.append({"human_start": start, "goal": goal, "planner": planner, "episodes": len(rs),
+                    "certified_min_m": min(r["certified_min_distance_m"] for r in rs),
+                    "fallback": events[0].get("fallback") if events else None,
+                    "status": (events[0].get("status") or "")[:120] if events else None,
+                    "branches": sorted({b for r in rs for b in (r.get("certified_branches") or [])})})
+    return out
 
 
 def breakdown_markdown(rows: Sequence[Mapping[str, Any]], field: str) -> str:
@@ -319,13 +346,12 @@ def _label(planner: str) -> str:
     return planner
 
 
-def _split_markdown(table: Mapping[str, Any]) -> str:
-    """Rows split by ``row_fields`` (e.g. prediction and driver): ours only, with the certified distance."""
-    fields = list(table["row_fields"])
+def _split_rows(rows: Sequence[Mapping[str, Any]], fields: Sequence[str]) -> list[str]:
+    """Markdown lines of rows split by ``fields``: ours only, with the certified distance."""
     lines = ["| planner | prior | " + " | ".join(fields) + " | episodes | efficiency | safety | collision rate "
              "| collisions | certified min distance (min / mean) | inside U^t | guarantee held | failures |",
              "|---|---|" + "---|" * len(fields) + "---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    for r in table["rows"]:
+    for r in rows:
         cert = "-" if r.get("certified_min_distance_min_m") is None else \
             f"{r['certified_min_distance_min_m']:.2f} / {r['certified_min_distance_mean_m']:.2f} m"
         held = _rate(r.get("guarantee_held_rate"))
@@ -334,10 +360,27 @@ def _split_markdown(table: Mapping[str, Any]) -> str:
                      f"| {_ms(r['safety_mean_m'], r['safety_std_m'])} | {_rate(r['collision_rate'])} "
                      f"| {r['collisions']} | {cert} | {_rate(r.get('inside_ut_share_mean'))} | {held} "
                      f"| {r['failures']} |")
+    return lines
+
+
+def _split_markdown(table: Mapping[str, Any]) -> str:
+    """Rows split by ``row_fields`` (e.g. prediction and driver), every prior pooled first, then per prior."""
+    fields = list(table["row_fields"])
+    lines = []
+    if table.get("rows_all_priors"):
+        lines += ["All priors pooled:", ""] + _split_rows(table["rows_all_priors"], fields) + ["", "Per prior:", ""]
+    lines += _split_rows(table["rows"], fields)
     lines += ["", "Efficiency: final distance from the robot to its goal (lower is better). Safety: minimum signed "
               "distance between the footprints (negative = overlap). Certified min distance: a sound lower "
               "bound of the signed distance between the committed plan and every human whose every action lies "
               "in U^t (commit execution; >= 0 certifies no overlap at the model's steps)."]
+    unc = table.get("uncertified_set_plans") or []
+    lines += ["", f"Set-prediction plans without a certificate: {sum(u['episodes'] for u in unc)} episodes"
+              + (":" if unc else ".")]
+    for u in unc:
+        why = f"{u['fallback']} ({u['status']})" if u["fallback"] else f"branches counted: {', '.join(u['branches'])}"
+        lines.append(f"- start {u['human_start']}, goal {u['goal']}, {u['planner']}: {u['episodes']} episodes, "
+                     f"certificate {u['certified_min_m']:.2f} m; {why}")
     if table.get("first_errors"):
         lines += ["", "First error of each row with failures:"]
         lines += [f"- {e['planner']}, {e['prior']}: `{e['error']}`" for e in table["first_errors"]]
