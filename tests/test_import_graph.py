@@ -157,7 +157,7 @@ def test_the_checker_finds_a_cycle_through_a_function_level_import(tmp_path):
 
 
 #: Libraries that may be imported inside a function (heavy, needed only to draw or for a dask cluster).
-LATE_OK = ("matplotlib", "imageio", "distributed")
+LATE_OK = ("matplotlib", "imageio", "distributed", "pandas")  # pandas: optional, only for --format parquet
 
 
 def late_imports(src: Path = SRC, package: str = "contingency") -> list[tuple[str, int, str]]:

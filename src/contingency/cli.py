@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from pathlib import Path
 from typing import Sequence
 
 from reach.cli import HelpFormatter
@@ -109,7 +110,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
         description="Contingency planning at a highway-env intersection against simulated human drivers.",
         formatter_class=HelpFormatter,
     )
-    sub = parser.add_subparsers(dest="command", metavar="{run,table,list}")
+    sub = parser.add_subparsers(dest="command", metavar="{run,table,list,export}")
     args = list(sys.argv[1:] if argv is None else argv)
     helping = "-h" in args or "--help" in args
     run = sub.add_parser("run", help="run one closed-loop episode and print its record",
@@ -124,6 +125,15 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
                                      "(with --import, a plug-in's too).", formatter_class=HelpFormatter)
     lst.add_argument("what", choices=("planners", "drivers", "scenes"), help="what to list")
     _add_import_argument(lst)
+    exp = sub.add_parser("export", help="one row per stored episode (config and record fields), for pandas",
+                         description="Write one row per episode of an episode store (sqlite, written by "
+                                     "contingency table): key.*, config.* and record.* columns (see "
+                                     "docs/driving.md, Per-episode results).", formatter_class=HelpFormatter)
+    exp.add_argument("store", help="the episode store, e.g. results/driving_table_quick/episodes.sqlite")
+    exp.add_argument("--format", choices=("csv", "parquet"), default="csv", help="csv (default) or parquet "
+                     "(needs pandas and pyarrow)")
+    exp.add_argument("--out", default=None, help="output file (default: episodes.csv / episodes.parquet beside "
+                     "the store)")
     positional = [a for a in args if not a.startswith("-")]
     if positional[:1] == ["table"]:
         from contingency.report.table import add_table_arguments
@@ -305,6 +315,24 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export(args: argparse.Namespace) -> int:
+    from contingency.report.export import export_store
+    from contingency.report.outputs import check_output_file
+
+    out = args.out or str(Path(args.store).with_name(f"episodes.{args.format}"))
+    try:
+        check_output_file(out, "--out")
+        n = export_store(args.store, out, args.format)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"error: {exc.filename or out}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    print(f"{n} episodes written to {out}", file=sys.stderr)
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``contingency`` console script; returns the exit status."""
     parser = build_parser(argv)
@@ -321,6 +349,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _run(args)
     if args.command == "list":
         return _list(args)
+    if args.command == "export":
+        return _export(args)
     from contingency.report.table import table_command
 
     try:
