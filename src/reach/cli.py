@@ -256,6 +256,10 @@ def _fmt_bounds(r: dict, name: str) -> str:
     return f"[{fmt(r['ttl_lower_s'][name])}, {fmt(r['ttl_upper_s'][name])}] s"
 
 
+MAX_VALIDATION_SAMPLES = 1_000_000
+"""Largest ``reach validate --samples`` (each sample is one exact search; the default is 300)."""
+
+
 def cmd_validate(args) -> int:
     """Grid TTL vs exact enumeration at sampled continuous states (JSON keys: see docs/intersection.md)."""
     from .scenarios.intersection import solve_margin_model, validation_samples
@@ -271,8 +275,8 @@ def cmd_validate(args) -> int:
         goals = [names.index(args.goal) if args.goal in names else keys.index(args.goal)]
     else:
         raise ValueError(f"--goal must be one of {names + keys}, got {args.goal!r}")
-    if args.samples < 1:
-        raise ValueError(f"--samples must be a positive integer, got {args.samples}")
+    if not 1 <= args.samples <= MAX_VALIDATION_SAMPLES:
+        raise ValueError(f"--samples must be an integer in [1, {MAX_VALIDATION_SAMPLES:,}], got {args.samples}")
     if args.max_nodes < 1:
         raise ValueError(f"--max-nodes must be a positive integer, got {args.max_nodes}")
     if args.out is not None:  # checked before the computation

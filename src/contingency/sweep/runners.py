@@ -84,13 +84,26 @@ def import_modules(modules: Iterable[str]) -> None:
     The current folder is searched too (after the installed packages), so a plug-in file beside the
     user needs no ``PYTHONPATH``."""
     modules = list(modules)
-    if modules and os.getcwd() not in sys.path and "" not in sys.path:
-        sys.path.append(os.getcwd())
+    if modules:
+        try:
+            cwd = os.getcwd()
+        except FileNotFoundError:  # the working folder was deleted: nothing to search there
+            cwd = None
+        if cwd is not None and cwd not in sys.path and "" not in sys.path:
+            sys.path.append(cwd)
     for mod in modules:
         try:
             importlib.import_module(mod)
         except ImportError as e:
             raise ValueError(f"imports: cannot import plug-in module {mod!r} ({e})") from None
+        except SystemExit as e:  # sys.exit() at import time: the module refused to load
+            raise ValueError(f"imports: plug-in module {mod!r} called sys.exit({e.code}) while it was imported") from None
+        except KeyboardInterrupt:
+            raise
+        except BaseException as e:  # noqa: BLE001 - SyntaxError, RuntimeError, AttributeError, ... at import
+            where = f" (line {e.lineno})" if isinstance(e, SyntaxError) and e.lineno else ""
+            raise ValueError(f"imports: plug-in module {mod!r} failed while it was imported: "
+                             f"{type(e).__name__}{where}: {e}") from None
 
 
 def execute_episode(fn: EpisodeFn | str, params: dict[str, Any],
