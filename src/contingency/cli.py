@@ -123,7 +123,8 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     lst = sub.add_parser("list", help="the registered planners, drivers or scenes, one line each",
                          description="The registered planners, drivers or scenes, one line each "
                                      "(with --import, a plug-in's too).", formatter_class=HelpFormatter)
-    lst.add_argument("what", choices=("planners", "drivers", "scenes"), help="what to list")
+    lst.add_argument("what", nargs="?", choices=("planners", "drivers", "scenes"), default=None,
+                     help="what to list (default: all three)")
     _add_import_argument(lst)
     exp = sub.add_parser("export", help="one row per stored episode (config and record fields), for pandas",
                          description="Write one row per episode of an episode store (sqlite, written by "
@@ -207,7 +208,15 @@ def _hypotheses(args: argparse.Namespace) -> tuple[tuple, tuple | None, float]:
 
 
 def _list(args: argparse.Namespace) -> int:
-    """``contingency list planners|drivers|scenes``: name and one line each."""
+    """``contingency list [planners|drivers|scenes]``: name and one line each (no argument: all three)."""
+    if args.what is None:
+        for what in ("planners", "drivers", "scenes"):
+            print(f"{what}:")
+            args.what = what
+            _list(args)
+            if what != "scenes":
+                print()
+        return 0
     if args.what == "scenes":
         rows = list(SCENES.items())
     elif args.what == "planners":
