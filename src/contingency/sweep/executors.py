@@ -10,11 +10,17 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import ctypes
+import importlib
+import importlib.util
 import multiprocessing
 import os
+import site
 import sys
+import tempfile
 import time
+import zipfile
 from dataclasses import dataclass
+from pathlib import Path
 import signal
 import threading
 from typing import Any, Callable, Iterable, Protocol, Sequence
@@ -26,10 +32,12 @@ from contingency.sweep.expand import Episode
 from contingency.sweep.runners import EpisodeFn, execute_episode
 
 __all__ = ["Executor", "InlineExecutor", "PoolExecutor", "DaskExecutor", "make_executor", "SweepInterrupted",
-           "SCHEDULER_CONNECT_TIMEOUT_S"]
+           "SCHEDULER_CONNECT_TIMEOUT_S", "WORKER_WAIT_S", "ship_plugins"]
 
 SCHEDULER_CONNECT_TIMEOUT_S = 5.0
 """How long ``--scheduler`` waits for a dask scheduler before it is an error (dask's own default: 30 s)."""
+WORKER_WAIT_S = 60.0
+"""How long ``--scheduler`` waits for the scheduler's first worker before it is an error."""
 Result = tuple  # (status, record | None, error | None, elapsed_s), see execute_episode
 Record = Callable[[Episode, Result], None]
 
@@ -228,6 +236,50 @@ def _pool_results(futures: Sequence[cf.Future]) -> list[tuple]:
     return out
 
 
+def _plugin_file(name: str) -> str | None:
+    """The local file of plug-in module ``name`` to send to dask workers: a module beside the user (the current
+    folder or a folder on sys.path that is not an installed location), zipped if it is a package; None for
+    an installed module (the workers have it, or the import check below says they do not)."""
+    spec = importlib.util.find_spec(name.split(".")[0])
+    if spec is None or not spec.origin or spec.origin in ("built-in", "frozen"):
+        return None
+    origin = Path(spec.origin).resolve()
+    installed = [Path(p).resolve() for p in (site.getsitepackages() + [site.getusersitepackages()])]
+    if any(parent in installed for parent in origin.parents):
+        return None
+    if origin.name != "__init__.py":
+        return str(origin)
+    pkg = origin.parent
+    out = Path(tempfile.mkdtemp(prefix="contingency-plugin-")) / f"{pkg.name}.zip"
+    with zipfile.ZipFile(out, "w") as z:
+        for f in pkg.rglob("*.py"):
+            z.write(f, f.relative_to(pkg.parent))
+    return str(out)
+
+
+def ship_plugins(client: Any, imports: Sequence[str], where: str) -> None:
+    """Before the first episode on a dask cluster: wait for a worker (at most :data:`WORKER_WAIT_S`, saying so),
+    send every plug-in module of ``imports`` that lives beside the user to the workers
+    (``Client.upload_file``: also to workers that join later), and check that every worker imports each;
+    ValueError (one line naming the module or the scheduler) otherwise."""
+    if not client.scheduler_info().get("workers"):
+        print(f"--scheduler {where}: waiting up to {WORKER_WAIT_S:.0f} s for a dask worker", file=sys.stderr)
+        try:
+            client.wait_for_workers(1, timeout=WORKER_WAIT_S)
+        except (TimeoutError, OSError) as e:
+            raise ValueError(f"--scheduler {where}: no dask worker joined within {WORKER_WAIT_S:.0f} s "
+                             f"(start one: dask worker {where}) ({type(e).__name__})") from None
+    for name in imports:
+        path = _plugin_file(name)
+        if path is not None:
+            client.upload_file(path)
+        try:
+            client.run(importlib.import_module, name)
+        except Exception as e:  # noqa: BLE001 - any worker that cannot import it
+            raise ValueError(f"--import {name}: a dask worker of {where} cannot import it "
+                             f"({type(e).__name__}: {e})") from None
+
+
 def _run_dask(fn: EpisodeFn | str, imports: Sequence[str], todo: Sequence[Episode], scheduler: Any,
               record: Callable[[Episode, tuple], None], warmup: tuple = (None, [])) -> None:
     """Submit every episode to a dask.distributed cluster; store results as they complete."""
@@ -239,6 +291,7 @@ def _run_dask(fn: EpisodeFn | str, imports: Sequence[str], todo: Sequence[Episod
     except (OSError, TimeoutError) as e:
         raise ValueError(f"--scheduler {scheduler!r}: cannot connect to a dask scheduler there ({e})") from None
     try:
+        ship_plugins(client, imports, str(scheduler))
         warm, warm_params = warmup
         if warm is not None and warm_params:
             wf = [client.submit(execute_episode, warm, p, imports, pure=False) for p in warm_params]
