@@ -64,15 +64,37 @@ def check_output_file(path: str | os.PathLike, flag: str) -> Path:
     return path
 
 
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` to ``path`` through a temporary file beside it and a rename: a write that fails (a full
+    disk, ``ulimit -f``) leaves the previous file as it was, never a truncated one."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
 def save_figure(fig, path: str | os.PathLike, dpi: int = 120) -> Path:
-    """``fig.tight_layout()``, write it to ``path`` (PNG; parent folders created) and close it."""
+    """``fig.tight_layout()``, write it to ``path`` (PNG; parent folders created; through a temporary file
+    and a rename, as :func:`atomic_write_text`) and close it."""
     import matplotlib.pyplot as plt  # late: a heavy library, loaded only when a figure is drawn
 
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
+    try:
+        fig.savefig(tmp, dpi=dpi)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    finally:
+        plt.close(fig)
     return path
 
 

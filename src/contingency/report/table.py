@@ -20,7 +20,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from contingency.report.outputs import check_output_dir, cli_error, path_arg, strict_json
+from contingency.report.outputs import atomic_write_text, check_output_dir, cli_error, path_arg, strict_json
 from contingency.report.plots import plot_efficiency_vs_safety
 from contingency.paper.values import PAPER_PLANNER_LABELS, paper_row
 from contingency.sweep.store import EpisodeStore, StoredEpisode, code_version
@@ -466,9 +466,9 @@ def write_outputs(table: Mapping[str, Any], out: str | Path) -> dict[str, Path]:
     for k, rows in table.items():
         if k.startswith("rows_by_") and rows:
             parts.append(f"\n## By {k[len('rows_by_'):]}\n\n" + breakdown_markdown(rows, k[len("rows_by_"):]))
-    paths["markdown"].write_text("\n".join(parts))
-    paths["csv"].write_text(to_csv(table))
-    paths["json"].write_text(strict_json(table, indent=1) + "\n")
+    atomic_write_text(paths["markdown"], "\n".join(parts))
+    atomic_write_text(paths["csv"], to_csv(table))
+    atomic_write_text(paths["json"], strict_json(table, indent=1) + "\n")
     plot_efficiency_vs_safety(table, paths["plot"])
     return paths
 
@@ -559,8 +559,8 @@ def _paper_outputs(table: dict, episodes: Sequence[StoredEpisode], out: Path, as
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     md = paper_markdown(table)
-    (out / "table.md").write_text(f"# Table I in the paper's scene: {table.get('sweep', '')}\n\n" + md)
-    (out / "table.json").write_text(strict_json(table, indent=1) + "\n")
+    atomic_write_text(out / "table.md", f"# Table I in the paper's scene: {table.get('sweep', '')}\n\n" + md)
+    atomic_write_text(out / "table.json", strict_json(table, indent=1) + "\n")
     keys = list(dict.fromkeys(["planner", "branch_policy", *ROW_KEYS, "footprint_safety_mean_m",
                                "footprint_safety_std_m", "efficiency_diff_paper_std", "safety_diff_paper_std",
                                "efficiency_agrees", "safety_sign_agrees", "plan_ms_median", "plan_ms_p95"]))
@@ -569,7 +569,7 @@ def _paper_outputs(table: dict, episodes: Sequence[StoredEpisode], out: Path, as
     w.writeheader()
     for r in table["rows"]:
         w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in keys})
-    (out / "table.csv").write_text(buf.getvalue())
+    atomic_write_text(out / "table.csv", buf.getvalue())
     plot = plot_paper_table(table, out / "efficiency_vs_safety.png")
     if as_json:
         print(strict_json(table))

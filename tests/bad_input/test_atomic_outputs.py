@@ -1,0 +1,48 @@
+"""Outputs are written to a temporary file and renamed: a rewrite that fails (a full disk, ``ulimit -f``)
+leaves the previous table and figure as they were, and no temporary file."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from contingency.report import outputs
+
+
+def test_a_failed_rewrite_keeps_the_previous_file(tmp_path, monkeypatch):
+    target = tmp_path / "table.md"
+    outputs.atomic_write_text(target, "the good table\n")
+    real = Path.write_text
+
+    def full_disk(self, text, *a, **k):
+        real(self, text[:3], *a, **k)  # a partial write, then the error
+        raise OSError(27, "File too large", str(self))
+
+    monkeypatch.setattr(Path, "write_text", full_disk)
+    with pytest.raises(OSError):
+        outputs.atomic_write_text(target, "a new table that does not fit\n")
+    monkeypatch.undo()
+    assert target.read_text() == "the good table\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["table.md"]
+
+
+def test_a_failed_figure_keeps_the_previous_figure(tmp_path, monkeypatch):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    target = tmp_path / "plot.png"
+    outputs.save_figure(plt.figure(), target)
+    good = target.read_bytes()
+    fig = plt.figure()
+
+    def full_disk(path, *a, **k):
+        Path(path).write_bytes(b"\x89PNG partial")
+        raise OSError(27, "File too large", str(path))
+
+    monkeypatch.setattr(fig, "savefig", full_disk)
+    with pytest.raises(OSError):
+        outputs.save_figure(fig, target)
+    assert target.read_bytes() == good
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plot.png"]
