@@ -30,7 +30,7 @@ from typing import Optional
 
 import numpy as np
 
-from .exact import DEFAULT_MAX_NODES, _check, _successors
+from .exact import DEFAULT_MAX_NODES, _check, _is_count, _successors
 from .query import Query
 from .system import JointSystem
 
@@ -88,10 +88,11 @@ def ttl_bounds(system: JointSystem, query: Query, z0: np.ndarray, steps: int, to
     z = _check(system, query, z0, steps, tol, max_nodes)
     if z.shape[0] != 1:
         raise ValueError(f"ttl_bounds takes one joint state, got {z.shape[0]} rows")
-    if time_budget_s is not None and not (math.isfinite(time_budget_s) and time_budget_s > 0):
+    if time_budget_s is not None and (isinstance(time_budget_s, bool) or not isinstance(time_budget_s, (int, float))
+                                      or not (math.isfinite(time_budget_s) and time_budget_s > 0)):
         raise ValueError(f"time_budget_s must be a positive number of seconds or None, got {time_budget_s!r}")
     for name, v, least in (("beam_width", beam_width, 0), ("max_boxes", max_boxes, 1)):
-        if isinstance(v, bool) or int(v) != v or v < least:
+        if not _is_count(v) or v < least:
             raise ValueError(f"{name} must be an integer >= {least}, got {v!r}")
     steps, tol, dt = int(steps), float(tol), float(system.dt)
     maximize = query.strategy == "max"

@@ -52,16 +52,23 @@ class ExactStats:
         return max((max(f) for f in self.frontier_sizes if f), default=0)
 
 
+def _is_count(v) -> bool:
+    """An integer value (int, or a float with an integer value), not a bool, not inf or nan, not None."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+        return False
+    return bool(np.isfinite(v)) and float(v).is_integer()
+
+
 def _check(system: JointSystem, query: Query, z0, steps, tol, max_nodes) -> np.ndarray:
     if not isinstance(system, JointSystem):
         raise ValueError(f"system must be a reach.JointSystem, got {type(system).__name__}")
     if not isinstance(query, Query):
         raise ValueError(f"query must be a reach.Query, got {type(query).__name__}")
-    if isinstance(steps, bool) or int(steps) != steps or steps <= 0:
+    if not _is_count(steps) or steps <= 0:
         raise ValueError(f"steps (horizon) must be a positive integer, got {steps!r}")
-    if not np.isfinite(tol):
-        raise ValueError(f"tol must be finite, got {tol}")
-    if isinstance(max_nodes, bool) or int(max_nodes) != max_nodes or max_nodes < 1:
+    if isinstance(tol, bool) or not isinstance(tol, (int, float, np.integer, np.floating)) or not np.isfinite(tol):
+        raise ValueError(f"tol must be a finite number, got {tol!r}")
+    if not _is_count(max_nodes) or max_nodes < 1:
         raise ValueError(f"max_nodes must be a positive integer, got {max_nodes!r}")
     d = system.state_dim + system.estimate_dim
     z = np.atleast_2d(np.asarray(z0, dtype=np.float64))

@@ -364,6 +364,10 @@ class Solution:
         path_s = str(path)
         if Path(path_s).is_dir():
             raise SolutionFileError(f"solution file {path_s}: is a directory")
+        if not Path(path_s).exists():
+            raise SolutionFileError(f"solution file {path_s}: does not exist")
+        if not Path(path_s).is_file():  # a FIFO or a device: reading it could block forever
+            raise SolutionFileError(f"solution file {path_s}: is not a regular file")
         try:
             with np.load(path_s, allow_pickle=False) as data:
                 if "meta" not in data.files or "values" not in data.files:
