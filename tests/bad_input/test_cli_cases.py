@@ -288,7 +288,7 @@ REACH_CASES = [
     (["ttl", "intersection", "--preset", "highway-3way", "--belief", "0.34,0.33,0.34"], "sum to 1"),
     (["ttl", "intersection", "--preset", "highway-3way", "--belief", "0,0.5,0.5"], "--belief entries must lie in (0, 1)"),
     (["ttl", "intersection", "--preset", "highway-3way", "--belief", "a,b,c"], "--belief must be 3 comma-separated"),
-    (["validate", "intersection", "--samples", "0"], "--samples must be a positive integer"),
+    (["validate", "intersection", "--samples", "0"], "--samples must be an integer in [1, 1,000,000]"),
     (["validate", "intersection", "--max-nodes", "0"], "--max-nodes must be a positive integer"),
     (["validate", "intersection", "--goal", "north"], "--goal must be one of"),
     (["validate", "intersection", "--out", ""], "--out must name a folder"),
