@@ -117,15 +117,23 @@ def _witness_min_distance(model, g: int, x0, robot: np.ndarray, beam: int = 256)
     keep = int(np.argmin(np.abs(np.asarray(model.turn_rates))))
     front = np.array([x0], dtype=float)
     score = np.array([signed_distance(robot[0, :3], front[0])])
-    best = float(score[0])
+    best = float(score[0]) if np.hypot(*(front[0, :2] - robot[0, :2])) < 8.0 else math.inf
     for j in range(1, len(robot)):
         ok = _likely(model, front, g)
         ok[model.human.in_goal(front, g), keep] = True
         rows, us = np.nonzero(ok)
         nxt = model.step(front[rows], us)
-        d = np.array([polygon_signed_distance(footprint(*robot[j, :3]), footprint(*p)) for p in nxt])
+        # exact rectangles where the cars may be close; farther, the centre distance minus both half
+        # diagonals (2.69 m each), a lower bound that is positive there (only the close ones decide)
+        centre = np.hypot(nxt[:, 0] - robot[j, 0], nxt[:, 1] - robot[j, 1])
+        d = centre - 2 * math.hypot(2.5, 1.0)
+        rect = footprint(*robot[j, :3])
+        close = np.flatnonzero(centre < 8.0)
+        for i in close:
+            d[i] = polygon_signed_distance(rect, footprint(*nxt[i]))
         score = np.minimum(score[rows], d)
-        best = min(best, float(d.min()))
+        if close.size:  # the smallest exact distance reached (the far ones are only a bound)
+            best = min(best, float(d[close].min()))
         front = nxt
         if front.shape[0] > beam:
             keep_rows = np.argsort(score, kind="stable")[:beam]

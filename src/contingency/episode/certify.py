@@ -123,7 +123,7 @@ def certified_min_distance(model: Any, x_h0: np.ndarray, b0: np.ndarray, goal: s
         robots = [robot_rollout(robot0, np.vstack([shared.reshape(-1, 2), branches[h].reshape(-1, 2)]), period,
                                 frame_dt, frames) for h in counted]
     steps = max(len(r) for r in robots) - 1
-    pred = OccupancyPredictor(model, names, threshold=threshold, confidence=confidence)
+    pred = OccupancyPredictor(model, (goal,), threshold=threshold, confidence=confidence)  # the true goal's only
     occ = pred.occupancy(np.asarray(x_h0, float), steps)[goal]
     best = np.inf
     for r in robots:
