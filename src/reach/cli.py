@@ -87,7 +87,9 @@ def _add_common(p: argparse.ArgumentParser) -> None:
                    help=f"one of {', '.join(PRESET_NAMES)}")
     p.add_argument("--threshold", type=float, default=0.27,
                    help="control threshold delta in [0, 1]: U = {u : P(u|x,g*) >= delta}")
-    p.add_argument("--confidence", type=float, default=0.9, help="target confidence in (0, 1): b(g*) >= this")
+    p.add_argument("--confidence", type=float, default=0.9,
+                   help="target confidence in (0, 1): b(g*) >= this (below 0.99 with the reference preset, whose "
+                        "band target is [confidence + 0.005, 0.995])")
     p.add_argument("--strategy", choices=["max", "min"], default="max", help="max: adversarial (worst case), min: cooperative")
     p.add_argument("--human-speed", type=float, default=None,
                    help="human car speed in (0, 20] m/s (default: the preset's)")
