@@ -291,6 +291,17 @@ def abstract_ttl_steps(system, query, front: np.ndarray, k: int, steps: int, tol
     return -1, boxes_max
 
 
+def allowed_in_boxes(lp_lo: np.ndarray, lp_hi: np.ndarray, h: int, delta: float) -> np.ndarray:
+    """(N, U) controls admissible at SOME state of each box for ``U^t = {u : P(u | x; h) >= delta}``
+    (``delta > 0``) from bounds ``lp_lo``/``lp_hi`` (N, U, K) of ``log P`` over the boxes: an upper bound
+    reaches delta, or ``U^t`` may be empty in the box and ``u`` may be its most likely control (the empty-set
+    rule's candidates: a superset of the real admissible sets whatever the rule)."""
+    allowed = lp_hi[:, :, h] >= np.log(delta) - 1e-9
+    maybe_empty = np.all(lp_lo[:, :, h] < np.log(delta) + 1e-9, axis=1)
+    allowed |= maybe_empty[:, None] & (lp_hi[:, :, h] >= lp_lo[:, :, h].max(axis=1, keepdims=True) - 1e-9)
+    return allowed
+
+
 def worst_log_odds_after(system, query, front: np.ndarray, k: int, steps: int, max_boxes: int = 4096,
                          initial_scale: float = 0.05) -> np.ndarray:
     """Per other hypothesis ``j``, an upper bound of ``log b_j - log b_h`` (``h`` = the query's controls'
@@ -317,9 +328,7 @@ def worst_log_odds_after(system, query, front: np.ndarray, k: int, steps: int, m
         if log_delta is None:
             allowed = np.ones((lo.shape[0], n_u), dtype=bool)
         else:
-            allowed = lp_hi[:, :, h] >= log_delta
-            maybe_empty = np.all(lp_lo[:, :, h] < np.log(ctrl.delta) + 1e-9, axis=1)
-            allowed |= maybe_empty[:, None] & (lp_hi[:, :, h] >= lp_lo[:, :, h].max(axis=1, keepdims=True) - 1e-9)
+            allowed = allowed_in_boxes(lp_lo, lp_hi, h, ctrl.delta)
         fl_lo, fl_hi = np.maximum(lp_lo, _LOG_TINY), np.maximum(lp_hi, _LOG_TINY)
         inc = np.delete(fl_hi, h, axis=2) - fl_lo[:, :, h : h + 1]
         los, his, rs = [], [], []

@@ -27,7 +27,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .abstraction import BOX_SLACK, AbstractionUnavailable
+from .abstraction import BOX_SLACK, AbstractionUnavailable, _Cells, allowed_in_boxes
 from .query import AllControls, LikelyControls, Query
 from .system import JointSystem
 
@@ -129,28 +129,6 @@ def _unique(rows: np.ndarray) -> np.ndarray:
     return s[keep]
 
 
-def _normalise(lo: np.ndarray, hi: np.ndarray, periods) -> None:
-    for a, p in enumerate(periods):
-        if p is not None:
-            s = np.floor(lo[:, a] / p) * p
-            lo[:, a] -= s
-            hi[:, a] -= s
-
-
-def _merge(lo, hi, res, scale):
-    """Hulls of the boxes whose centres share a cell of ``scale * res``."""
-    key = np.floor(0.5 * (lo + hi) / (res * scale)).astype(np.int64)
-    key -= key.min(axis=0)
-    span = key.max(axis=0) + 1
-    flat = np.zeros(key.shape[0], dtype=np.int64)
-    for a in range(key.shape[1]):
-        flat = flat * int(span[a]) + key[:, a]
-    order = np.argsort(flat, kind="stable")
-    flat = flat[order]
-    starts = np.flatnonzero(np.concatenate([[True], flat[1:] != flat[:-1]]))
-    return np.minimum.reduceat(lo[order], starts, axis=0), np.maximum.reduceat(hi[order], starts, axis=0)
-
-
 def forward_occupancy(system: JointSystem, query: Query, z0: np.ndarray, steps: int, *,
                       max_nodes: int = DEFAULT_OCCUPANCY_NODES, time_budget_s: Optional[float] = None,
                       max_boxes: int = DEFAULT_OCCUPANCY_BOXES,
@@ -202,14 +180,15 @@ def forward_occupancy(system: JointSystem, query: Query, z0: np.ndarray, steps: 
 
 def _box_phase(box, query: Query, front: np.ndarray, steps: int, n_u: int, periods, max_boxes: int, scale: float,
                extra_mask) -> list:
-    """``steps`` levels of boxes from the exact frontier ``front`` (see the module docstring)."""
-    lo, hi = front.copy(), front.copy()
-    _normalise(lo, hi, periods)
-    res = np.asarray(box.resolution, dtype=np.float64)
-    lo, hi = _merge(lo, hi, res, scale)
+    """``steps`` levels of boxes from the exact frontier ``front`` (see the module docstring). Boxes are
+    merged as :mod:`reach.abstraction` merges them (:class:`reach.abstraction._Cells`, no log-odds)."""
+    cells = _Cells(box, scale)
+    none = np.zeros((front.shape[0], 0))
+    lo, hi = cells.normalise(front.copy(), front.copy())
+    lo, hi, _ = cells.merge(lo, hi, none, True)
     while lo.shape[0] > max_boxes:
-        scale *= 2
-        lo, hi = _merge(lo, hi, res, scale)
+        cells.scale *= 2
+        lo, hi, _ = cells.merge(lo, hi, np.zeros((lo.shape[0], 0)), True)
     ctrl = query.controls
     out = []
     for _ in range(steps):
@@ -228,11 +207,11 @@ def _box_phase(box, query: Query, front: np.ndarray, steps: int, n_u: int, perio
         lo, hi = np.concatenate(los), np.concatenate(his)
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
             raise AbstractionUnavailable("the box model returned non-finite boxes")
-        _normalise(lo, hi, periods)
-        lo, hi = _merge(lo, hi, res, scale)
+        lo, hi = cells.normalise(lo, hi)
+        lo, hi, _ = cells.merge(lo, hi, np.zeros((lo.shape[0], 0)), True)
         while lo.shape[0] > max_boxes:
-            scale *= 2
-            lo, hi = _merge(lo, hi, res, scale)
+            cells.scale *= 2
+            lo, hi, _ = cells.merge(lo, hi, np.zeros((lo.shape[0], 0)), True)
         out.append(np.stack([lo, hi], axis=1))
     return out
 
@@ -264,8 +243,4 @@ def _bound_allowed(box, ctrl, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     lp_lo, lp_hi = box.log_likelihood_box(lo, hi)
     if not 0 <= h < lp_hi.shape[2]:
         raise ValueError(f"hypothesis must be in [0, {lp_hi.shape[2] - 1}], got {h}")
-    allowed = lp_hi[:, :, h] >= math.log(ctrl.delta) - 1e-9
-    maybe_empty = np.all(lp_lo[:, :, h] < math.log(ctrl.delta) + 1e-9, axis=1)
-    best_lo = lp_lo[:, :, h].max(axis=1, keepdims=True)
-    allowed |= maybe_empty[:, None] & (lp_hi[:, :, h] >= best_lo - 1e-9)
-    return allowed
+    return allowed_in_boxes(lp_lo, lp_hi, h, ctrl.delta)

@@ -310,13 +310,10 @@ class DubinsBoxModel:
             idx = np.stack(np.meshgrid(*[np.arange(k) for k in n], indexing="ij"), axis=-1).reshape(-1, 3)
             lo = np.column_stack([a[i].lo + a[i].spacing * idx[:, i] for i in range(3)])
             hi = lo + np.array([ax.spacing for ax in a])
+            from ..abstraction import allowed_in_boxes
+
             lp_lo, lp_hi = self.log_likelihood_box(lo, hi)
-            ld = np.log(delta) if delta > 0 else -np.inf
-            allowed = lp_hi[:, :, g] >= ld - 1e-9
-            if delta > 0:
-                maybe_empty = np.all(lp_lo[:, :, g] < ld + 1e-9, axis=1)
-                best_lo = lp_lo[:, :, g].max(axis=1, keepdims=True)
-                allowed |= maybe_empty[:, None] & (lp_hi[:, :, g] >= best_lo - 1e-9)
+            allowed = allowed_in_boxes(lp_lo, lp_hi, g, delta) if delta > 0 else np.ones(lp_hi.shape[:2], dtype=bool)
             tables[key] = np.ascontiguousarray(allowed.reshape(*n, -1))
         return tables[key]
 

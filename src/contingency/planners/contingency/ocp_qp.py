@@ -20,7 +20,7 @@ Inequalities come as one sparse row each over their stage's local variables (CSR
 ``ival``); A_k's structural pattern (the same for every stage) as CSC (``acp``, ``arow``).
 
 Robustness: on a few QPs in a thousand (random stage QPs of the tests' family; which ones depends on the
-CPU's floating point, e.g. AMD against Intel) the interior point stalls at a degenerate vertex or hits its
+CPU's floating point) the interior point stalls at a degenerate vertex or hits its
 iteration limit (status 1-3). :class:`StageQP` then solves the same QP again with HPIPM's robust mode
 through CasADi's ``conic`` (``stats()["fallback"]``), so a caller sees a failure only where both fail.
 An infeasibility verdict (status 4) is final: HPIPM would spend its full iteration budget to agree.
