@@ -127,6 +127,17 @@ def test_two_thousand_random_stage_qps_solved_on_any_cpu() -> None:
     assert len(fell_back) <= 40, fell_back  # a rare path: 14 of 2,000 on an AMD EPYC
 
 
+@pytest.mark.parametrize("seed", [2325, 4909])
+def test_a_false_infeasibility_verdict_is_checked_by_hpipm(seed: int) -> None:
+    """Feasible by construction, yet the interior point stalls at the boundary and says infeasible (status 4)
+    on these seeds (on an AMD EPYC): HPIPM solves them, to qpOASES's answer."""
+    (N, nx, nu), (H, q, A, lba, uba, lbx, ubx, kinds) = _random_family(seed)
+    x, st = _solve_stage(H, q, A, lba, uba, lbx, ubx, kinds, N, nx, nu)
+    assert st["success"], (seed, st)
+    xr = _qpoases(H, q, A, lba, uba, lbx, ubx)
+    assert np.max(np.abs(x - xr)) <= 1e-4 * max(1.0, float(np.max(np.abs(xr))))
+
+
 def test_fallback_to_hpipm_is_exercised_and_matches_qpoases() -> None:
     """An interior point held to 2 iterations cannot converge: StageQP hands the QP to HPIPM, says so in its
     stats, counts it, and returns qpOASES's answer."""

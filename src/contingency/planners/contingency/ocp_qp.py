@@ -21,9 +21,10 @@ Inequalities come as one sparse row each over their stage's local variables (CSR
 
 Robustness: on a few QPs in a thousand (random stage QPs of the tests' family; which ones depends on the
 CPU's floating point) the interior point stalls at a degenerate vertex or hits its
-iteration limit (status 1-3). :class:`StageQP` then solves the same QP again with HPIPM's robust mode
-through CasADi's ``conic`` (``stats()["fallback"]``), so a caller sees a failure only where both fail.
-An infeasibility verdict (status 4) is final: HPIPM would spend its full iteration budget to agree.
+iteration limit (status 1-3), or stalls at the boundary of a feasible QP and calls it infeasible (status
+4; a few in ten thousand). :class:`StageQP` then solves the same QP again with HPIPM's robust mode through
+CasADi's ``conic`` (``stats()["fallback"]``), so a caller sees a failure only where both fail (status 4
+stays where HPIPM agrees that the QP is infeasible).
 """
 from __future__ import annotations
 
@@ -526,10 +527,10 @@ class StageQP:
                                           self.tol, self.iter_max, self.y, self.mu0)
         self._stats = {"success": status == 0, "iter_count": int(iters), "status": int(status), "fallback": False}
         x = self.y.ravel()[self.q_dst].copy()
-        if status in (1, 2, 3):
+        if status in (1, 2, 3, 4):
             if self.fallback and self._hpipm_order():
                 x = self._solve_hpipm(H, g, A, lba, uba, lbx, ubx, status, int(iters))
-            else:
+            elif status != 4:
                 self.failures += 1
         return [x]
 
@@ -552,12 +553,15 @@ class StageQP:
                                    {"error_on_fail": False, "print_time": False, "N": self.N,
                                     "nx": [self.nx] * (self.N + 1), "nu": [self.nu] * self.N + [0], "ng": ng,
                                     "inf": 1e4, "hpipm": {"mode": "robust", "iter_max": 200}})
-        res = self._hpipm(h=ca.DM(self.h_sp, H), g=g, a=ca.DM(self.a_sp, A), lba=lba, uba=uba, lbx=lbx, ubx=ubx)
-        hst = self._hpipm.stats()
-        x = np.array(res["x"]).ravel()
+        try:
+            res = self._hpipm(h=ca.DM(self.h_sp, H), g=g, a=ca.DM(self.a_sp, A), lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+            hst = self._hpipm.stats()
+            x = np.array(res["x"]).ravel()
+        except RuntimeError:  # CasADi refuses an ill-posed QP (a lower bound above its upper bound)
+            hst, x = {}, self.y.ravel()[self.q_dst].copy()
         ok = bool(hst.get("success", False)) and bool(np.all(np.isfinite(x)))
         self.fallbacks += int(ok)
-        self.failures += int(not ok)
+        self.failures += int(not ok and status != 4)  # both find it infeasible: a verdict, not a failure
         self._stats = {"success": ok, "iter_count": iters + int(hst.get("iter_count", 0)),
                        "status": 0 if ok else status, "fallback": True, "ipm_status": status}
         return x
