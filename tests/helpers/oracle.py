@@ -48,24 +48,44 @@ def exact_first_hit_steps(system, query, z0, horizon, tol=0.0):
 
 
 def _first_hit(system, query, z, r, tol):
-    out = np.full(z.shape[0], np.inf)
-    inside = query.target(z, system) <= tol
-    out[inside] = 0.0
-    todo = ~inside
-    if r == 0 or not todo.any():
-        return out
-    zt = z[todo]
-    adm = query.admissible(zt[:, : system.state_dim], system)
+    """Breadth first: level k holds every state reached by k admissible controls from a row of ``z`` that
+    has not entered the target on the way (with the index of the state it came from); the values are then
+    backed up level by level, ``T = 0`` inside, else ``1 + min/max`` over the children, inf past ``r``.
+    The same tree as a depth-first recursion, with numpy calls per level instead of per node."""
+    levels = []  # (inside, parent index into the previous level's todo rows) per level
+    frontier, parent = z, None
+    for k in range(r + 1):
+        inside = query.target(frontier, system) <= tol
+        todo = np.flatnonzero(~inside)
+        rec = {"inside": inside, "parent": parent, "todo": todo, "has_control": None}
+        levels.append(rec)
+        if k == r or todo.size == 0:
+            break
+        zt = frontier[todo]
+        adm = query.admissible(zt[:, : system.state_dim], system)
+        rec["has_control"] = adm.any(axis=1)
+        kids, par = [], []
+        for u in range(system.n_controls):
+            rows = np.flatnonzero(adm[:, u])
+            if rows.size:
+                kids.append(system.step(zt[rows], u))
+                par.append(rows)
+        if not kids:
+            break
+        frontier = np.concatenate(kids)
+        parent = np.concatenate(par)
     maximize = query.strategy == "max"
-    best = np.full(zt.shape[0], -np.inf if maximize else np.inf)
-    for u in range(system.n_controls):
-        rows = adm[:, u]
-        if not rows.any():
-            continue
-        t = _first_hit(system, query, system.step(zt[rows], u), r - 1, tol)
-        best[rows] = np.maximum(best[rows], t) if maximize else np.minimum(best[rows], t)
-    best[~adm.any(axis=1)] = np.inf
-    res = 1.0 + best
-    res[res > r] = np.inf
-    out[todo] = res
-    return out
+    child_t = None  # values of the level below, aligned with its rows
+    for k in range(len(levels) - 1, -1, -1):
+        rec = levels[k]
+        t = np.where(rec["inside"], 0.0, np.inf)
+        todo = rec["todo"]
+        if child_t is not None and todo.size:
+            best = np.full(todo.size, -np.inf if maximize else np.inf)
+            (np.maximum if maximize else np.minimum).at(best, levels[k + 1]["parent"], child_t)
+            best[~rec["has_control"]] = np.inf
+            res = 1.0 + best
+            res[res > r - k] = np.inf
+            t[todo] = res
+        child_t = t
+    return child_t
