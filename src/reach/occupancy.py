@@ -31,7 +31,7 @@ from .abstraction import BOX_SLACK, AbstractionUnavailable, _Cells, allowed_in_b
 from .query import AllControls, LikelyControls, Query
 from .system import JointSystem
 
-__all__ = ["Occupancy", "forward_occupancy", "DEFAULT_OCCUPANCY_NODES", "DEFAULT_OCCUPANCY_BOXES"]
+__all__ = ["Occupancy", "ControlInDisc", "forward_occupancy", "DEFAULT_OCCUPANCY_NODES", "DEFAULT_OCCUPANCY_BOXES"]
 
 DEFAULT_OCCUPANCY_NODES = 4096
 """Largest exact frontier (states) before the box phase takes over."""
@@ -39,6 +39,42 @@ DEFAULT_OCCUPANCY_BOXES = 256
 """Largest number of boxes per step of the box phase."""
 TABLE_VERTICES = 512
 """Boxes over more grid-vertex combinations than this use the box model's per-cell table (``allowed_box``)."""
+COMPILED_TABLE_VERTICES = 16
+COMPILED_TABLE_SUB = 2
+
+
+@dataclass(frozen=True)
+class ControlInDisc:
+    """``extra`` rule of :func:`forward_occupancy`: control ``control`` (index) is also allowed wherever the
+    state (or some state of a box) lies within ``radius`` of ``(x, y)`` (the first two coordinates, the
+    system's units), e.g. "keep the lane once in the goal's region". Callable as any ``extra``; systems
+    with a compiled occupancy (:class:`reach.scenarios.dubins.DubinsBoxModel`) take it as data."""
+
+    x: float
+    y: float
+    radius: float
+    control: int
+    n_controls: int
+
+    def __post_init__(self) -> None:
+        for name in ("x", "y", "radius"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
+                raise ValueError(f"ControlInDisc.{name} must be a finite number, got {v!r}")
+        if self.radius < 0:
+            raise ValueError(f"ControlInDisc.radius must be >= 0, got {self.radius!r}")
+        if isinstance(self.n_controls, bool) or not isinstance(self.n_controls, (int, np.integer)) or self.n_controls < 1:
+            raise ValueError(f"ControlInDisc.n_controls must be an integer >= 1, got {self.n_controls!r}")
+        if isinstance(self.control, bool) or not isinstance(self.control, (int, np.integer)) \
+                or not 0 <= self.control < self.n_controls:
+            raise ValueError(f"ControlInDisc.control must be an integer in [0, {self.n_controls - 1}], got {self.control!r}")
+
+    def __call__(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        dx = np.maximum(np.maximum(lo[:, 0] - self.x, self.x - hi[:, 0]), 0.0)
+        dy = np.maximum(np.maximum(lo[:, 1] - self.y, self.y - hi[:, 1]), 0.0)
+        m = np.zeros((lo.shape[0], self.n_controls), dtype=bool)
+        m[:, self.control] = np.hypot(dx, dy) <= self.radius
+        return m
 
 
 @dataclass(frozen=True)
@@ -133,7 +169,7 @@ def forward_occupancy(system: JointSystem, query: Query, z0: np.ndarray, steps: 
                       max_nodes: int = DEFAULT_OCCUPANCY_NODES, time_budget_s: Optional[float] = None,
                       max_boxes: int = DEFAULT_OCCUPANCY_BOXES,
                       extra: Optional[Callable[[np.ndarray, np.ndarray], np.ndarray]] = None,
-                      initial_scale: float = 0.2) -> Occupancy:
+                      initial_scale: float = 0.2, compiled: bool = True) -> Occupancy:
     """Sound cover of the states reachable from ``z0`` (a physical or joint state; only its physical part is
     used) in ``1..steps`` steps by sequences whose every control is admissible at the exact state (see the
     module docstring). ``max_nodes``: largest exact frontier; ``time_budget_s``: wall time (s) after which
@@ -141,12 +177,23 @@ def forward_occupancy(system: JointSystem, query: Query, z0: np.ndarray, steps: 
     ``extra(lo, hi) -> (n, n_controls) bool``: controls the human may take besides ``U^t`` in each box
     (points: ``lo == hi``), e.g. a fixed behaviour once a goal is reached; it must be True wherever SOME
     state of the box may take the control. Raises ValueError (naming the argument) on bad input and
-    where the box phase is needed but the system has no box model."""
+    where the box phase is needed but the system has no box model. ``compiled``: use the system's compiled
+    occupancy where it has one (a box model with ``occupancy``, e.g. the Dubins human's) for
+    ``LikelyControls`` with ``delta > 0``, no time budget and ``extra`` None or a :class:`ControlInDisc`
+    (same rules, one numba call; False: always the generic code, the reference)."""
     x0 = _check(system, query, z0, steps, max_nodes, time_budget_s, max_boxes)
     steps, max_nodes, max_boxes = int(steps), int(max_nodes), int(max_boxes)
     sd, n_u = system.state_dim, system.n_controls
     box = getattr(system, "box_model", None)
     periods = tuple(box.periods) if box is not None else (None,) * sd
+    if compiled and _compiled_applies(box, query, time_budget_s, extra, n_u):
+        disc = None if extra is None else (extra.x, extra.y, extra.radius, extra.control)
+        levels, exact_steps = box.occupancy(x0, steps, int(query.controls.hypothesis), float(query.controls.delta),
+                                            max_nodes, max_boxes, float(initial_scale), COMPILED_TABLE_VERTICES,
+                                            BOX_SLACK, disc, COMPILED_TABLE_SUB)
+        if exact_steps >= 0:
+            return Occupancy(tuple(levels), exact_steps == steps, exact_steps, float(system.dt), periods)
+        # some box had no admissible control: the generic code raises its error
     t_end = None if time_budget_s is None else time.perf_counter() + float(time_budget_s)
 
     def extra_mask(lo, hi):
@@ -176,6 +223,14 @@ def forward_occupancy(system: JointSystem, query: Query, z0: np.ndarray, steps: 
         out += _box_phase(box, query, front, steps - k, n_u, periods, max_boxes, float(initial_scale),
                           extra_mask if extra is not None else None)
     return Occupancy(tuple(out), exact_steps == steps, exact_steps, float(system.dt), periods)
+
+
+def _compiled_applies(box, query: Query, time_budget_s, extra, n_u: int) -> bool:
+    ctrl = query.controls
+    return (box is not None and callable(getattr(box, "occupancy", None)) and isinstance(ctrl, LikelyControls)
+            and ctrl.delta > 0 and time_budget_s is None and ctrl.snap_axes is None
+            and (query.on_empty == "most-likely" or ctrl.delta * n_u <= 1.0)  # else an empty U^t is an error
+            and (extra is None or (isinstance(extra, ControlInDisc) and extra.n_controls == n_u)))
 
 
 def _box_phase(box, query: Query, front: np.ndarray, steps: int, n_u: int, periods, max_boxes: int, scale: float,

@@ -41,13 +41,16 @@ def _enumerate(model, x0, g: int, steps: int) -> list[np.ndarray]:
     return levels
 
 
+@pytest.mark.parametrize("compiled", [True, False])
 @pytest.mark.parametrize("g", [0, 1])
 @pytest.mark.parametrize("max_nodes", [1, 3, 100_000])
-def test_every_enumerated_state_lies_in_the_cover(model, g, max_nodes):
-    """8 steps exactly enumerated (up to 3^8 sequences) from four starts, on and off the lane centre."""
+def test_every_enumerated_state_lies_in_the_cover(model, g, max_nodes, compiled):
+    """8 steps exactly enumerated (up to 3^8 sequences) from four starts, on and off the lane centre; the
+    compiled occupancy (the Dubins box model's) and the generic code."""
     for x0 in STARTS:
         levels = _enumerate(model, x0, g, 8)
-        occ = forward_occupancy(model.system, model.query(g, "max", DELTA), np.array(x0), 8, max_nodes=max_nodes)
+        occ = forward_occupancy(model.system, model.query(g, "max", DELTA), np.array(x0), 8, max_nodes=max_nodes,
+                                compiled=compiled)
         for k, pts in enumerate(levels):
             assert occ.contains(pts, k).all(), (x0, k, max_nodes)
         if max_nodes == 100_000:  # the exact phase IS the enumerated set
@@ -82,9 +85,11 @@ def _witness(model, occ, x0, g: int, steps: int, beam: int = 48) -> tuple[int, f
     return checked, spread
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("g", [0, 1])
-def test_a_witness_search_over_six_seconds_does_not_escape_the_cover(model, g):
+def _keep_lane_in_goal(model, g: int):
+    """What the simulated human does once in goal ``g``'s region: keep the lane; as a generic callable
+    ``extra`` and as the declarative rule the compiled occupancy takes."""
+    from reach.occupancy import ControlInDisc
+
     goal = model.config.goals[g]
     keep = int(np.argmin(np.abs(np.asarray(model.turn_rates))))
     pad = 0.5 * math.hypot(model.human.axes[0].spacing, model.human.axes[1].spacing)
@@ -96,12 +101,58 @@ def test_a_witness_search_over_six_seconds_does_not_escape_the_cover(model, g):
         m[:, keep] = np.hypot(dx, dy) <= goal.radius + pad
         return m
 
+    return extra, ControlInDisc(goal.x, goal.y, goal.radius + pad, keep, len(model.turn_rates))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("g", [0, 1])
+def test_a_witness_search_over_six_seconds_does_not_escape_the_cover(model, g, compiled):
+    extra, disc = _keep_lane_in_goal(model, g)
     for x0 in STARTS:
-        occ = forward_occupancy(model.system, model.query(g, "max", DELTA), np.array(x0), 60, extra=extra)
+        occ = forward_occupancy(model.system, model.query(g, "max", DELTA), np.array(x0), 60,
+                                extra=disc if compiled else extra, compiled=compiled)
         checked, spread = _witness(model, occ, x0, g, 60)
         assert checked > 60
         if g == 0 and x0 == STARTS[0]:  # going straight on the lane centre one control is likely: exact
             assert occ.exact
+
+
+def test_the_compiled_occupancy_applies_the_generic_rules_bit_for_bit(model, monkeypatch):
+    """With the generic code's table rule (the bound over boxes of up to 512 vertex combinations, the
+    Q grid's own cells beyond) the compiled occupancy returns the generic code's boxes bit for bit, over
+    60 steps from the four starts (exact phase, box phase with merging and coarsening, the keep-lane disc)."""
+    import reach.occupancy as ro
+
+    monkeypatch.setattr(ro, "COMPILED_TABLE_VERTICES", ro.TABLE_VERTICES)
+    monkeypatch.setattr(ro, "COMPILED_TABLE_SUB", 1)
+    for g in (0, 1):
+        extra, disc = _keep_lane_in_goal(model, g)
+        q = model.query(g, "max", DELTA)
+        assert disc(np.array([[0.0, 0.0, 0.0]]), np.array([[40.0, 40.0, 1.0]])).shape == (1, len(model.turn_rates))
+        for x0 in STARTS:
+            a = forward_occupancy(model.system, q, np.array(x0), 60, max_nodes=256, max_boxes=64, extra=extra,
+                                  compiled=False)
+            b = forward_occupancy(model.system, q, np.array(x0), 60, max_nodes=256, max_boxes=64, extra=disc)
+            assert (a.exact_steps, a.exact) == (b.exact_steps, b.exact)
+            assert a.exact_steps < 60 or g == 0
+            for k, (x, y) in enumerate(zip(a.boxes, b.boxes)):
+                assert x.shape == y.shape and np.array_equal(x, y), (g, x0, k)
+
+
+def test_the_compiled_default_is_sound_and_at_most_a_quarter_looser(model):
+    """The compiled default (a table of half cells; the bound itself only on boxes within one cell per
+    axis): every enumerated state inside, and its boxes' x-y area at 3 s within 25 % of the generic
+    code's (which bounds boxes of up to 512 vertex combinations: tighter, slower)."""
+    extra, disc = _keep_lane_in_goal(model, 1)
+    q = model.query(1, "max", DELTA)
+    for x0 in STARTS[:2]:  # measured: area ratio 1.12 and 1.01 at 3 s
+        a = forward_occupancy(model.system, q, np.array(x0), 30, max_nodes=1024, extra=extra, compiled=False)
+        b = forward_occupancy(model.system, q, np.array(x0), 30, max_nodes=1024, extra=disc)
+        assert not b.exact
+        for k, pts in enumerate(_enumerate(model, x0, 1, 8)):
+            assert b.contains(pts, k).all()
+        assert 0 < a.area(30) <= b.area(30) <= 1.25 * a.area(30), (x0, a.area(30), b.area(30))
 
 
 def test_the_cover_is_tight_where_it_is_exact_and_bounded_where_boxed(model):

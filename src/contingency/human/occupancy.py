@@ -28,7 +28,7 @@ from typing import Any, Mapping, Sequence
 import numba
 import numpy as np
 
-from reach.occupancy import forward_occupancy
+from reach.occupancy import ControlInDisc, forward_occupancy
 
 from contingency.road.footprints import CapsuleFootprint, footprint
 from contingency.road.geometry import HYPOTHESES, wrap_angle
@@ -50,7 +50,8 @@ class SetPrediction:
 
 @numba.njit(cache=True)
 def _wrap(a: float) -> float:
-    return math.atan2(math.sin(a), math.cos(a))
+    """``a`` (rad) wrapped into ``[-pi, pi)``."""
+    return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
 
 
 @numba.njit(cache=True)
@@ -99,6 +100,63 @@ def _cover_group(lo: np.ndarray, hi: np.ndarray, half_segment: float) -> tuple:
     return cx, cy, psi, rho + 1e-9
 
 
+@numba.njit(cache=True)
+def _principal_order(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Boxes (rows of ``lo``/``hi``) ordered (stably) along the principal axis of their x, y centres: the
+    top eigenvector of the centres' scatter matrix, signed so that its first non-zero entry is positive."""
+    n = lo.shape[0]
+    cx = np.empty(n)
+    cy = np.empty(n)
+    for i in range(n):
+        cx[i] = 0.5 * (lo[i, 0] + hi[i, 0])
+        cy[i] = 0.5 * (lo[i, 1] + hi[i, 1])
+    cx -= cx.mean()
+    cy -= cy.mean()
+    a, b, d = np.sum(cx * cx), np.sum(cx * cy), np.sum(cy * cy)
+    if b == 0.0:
+        vx, vy = (1.0, 0.0) if a >= d else (0.0, 1.0)
+    else:
+        lam = 0.5 * (a + d) + math.sqrt((0.5 * (a - d)) ** 2 + b * b)
+        vx, vy = (lam - d, b) if a >= d else (b, lam - a)
+        if vx < 0.0 or (vx == 0.0 and vy < 0.0):
+            vx, vy = -vx, -vy
+    return np.argsort(cx * vx + cy * vy, kind="mergesort")
+
+
+@numba.njit(cache=True)
+def _cover_into(lo: np.ndarray, hi: np.ndarray, m: int, half_segment: float, poses: np.ndarray, rho: np.ndarray) -> None:
+    """``m`` capsules covering every footprint posed in the boxes ``lo``/``hi`` (n, 3) into ``poses`` (m, 3)
+    and ``rho`` (m,) (see :func:`capsule_cover`)."""
+    n = lo.shape[0]
+    groups = min(m, n)
+    order = _principal_order(lo, hi) if (n > 1 and m > 1) else np.arange(n)
+    start = 0
+    for g in range(groups):  # np.array_split's sizes: the first n % groups parts one longer
+        size = n // groups + (1 if g < n % groups else 0)
+        idx = order[start:start + size]
+        start += size
+        cx, cy, psi, r = _cover_group(lo[idx], hi[idx], half_segment)
+        poses[g, 0], poses[g, 1], poses[g, 2] = cx, cy, psi
+        rho[g] = r
+    for g in range(groups, m):  # fewer boxes than capsules: the last capsule repeated
+        poses[g] = poses[groups - 1]
+        rho[g] = rho[groups - 1]
+
+
+@numba.njit(cache=True)
+def _covers_per_step(lo: np.ndarray, hi: np.ndarray, offsets: np.ndarray, ratio: int, steps: int, m: int,
+                     half_segment: float, poses: np.ndarray, rho: np.ndarray) -> None:
+    """Planner step ``k = 0..steps``: the capsules of the model levels ``ratio k - ratio // 2 .. ratio k +
+    ratio // 2`` (boxes of level ``j``: rows ``offsets[j]:offsets[j + 1]``) into ``poses[:, k]``, ``rho[:, k]``."""
+    levels = offsets.shape[0] - 1
+    half = ratio // 2
+    for k in range(steps + 1):
+        j0 = max(0, ratio * k - half)
+        j1 = min(levels - 1, ratio * k + half)
+        a, b = offsets[j0], offsets[j1 + 1]
+        _cover_into(lo[a:b], hi[a:b], m, half_segment, poses[:, k], rho[:, k])
+
+
 def capsule_cover(boxes: np.ndarray, m: int, half_segment: float = CapsuleFootprint().half_segment
                   ) -> tuple[np.ndarray, np.ndarray]:
     """``m`` capsules covering every footprint posed in ``boxes`` (n, 2, 3) [lo/hi of x, y, heading]: the
@@ -106,24 +164,13 @@ def capsule_cover(boxes: np.ndarray, m: int, half_segment: float = CapsuleFootpr
     the last group repeated), each group's representative pose is the middle of its x, y hull and of its
     shortest heading arc, its inflation the bound of the module docstring. Returns (poses (m, 3), rho (m,))."""
     b = np.asarray(boxes, dtype=float)
-    n = b.shape[0]
-    ctr = 0.5 * (b[:, 0, :2] + b[:, 1, :2])
-    if n > 1 and m > 1:
-        c = ctr - ctr.mean(axis=0)
-        _, _, vt = np.linalg.svd(c, full_matrices=False)
-        order = np.argsort(c @ vt[0], kind="stable")
-        groups = [g for g in np.array_split(order, min(m, n)) if g.size]
-    else:
-        groups = [np.arange(n)]
-    poses, rho = [], []
-    for g in groups:
-        cx, cy, psi, r = _cover_group(np.ascontiguousarray(b[g, 0]), np.ascontiguousarray(b[g, 1]), float(half_segment))
-        poses.append([cx, cy, psi])
-        rho.append(r)
-    while len(poses) < m:
-        poses.append(poses[-1])
-        rho.append(rho[-1])
-    return np.array(poses), np.array(rho)
+    if b.ndim != 3 or b.shape[1:] != (2, 3) or b.shape[0] == 0:
+        raise ValueError(f"boxes must have shape (n >= 1, 2, 3), got {b.shape}")
+    if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 1:
+        raise ValueError(f"m must be an integer >= 1, got {m!r}")
+    poses, rho = np.empty((int(m), 3)), np.empty(int(m))
+    _cover_into(np.ascontiguousarray(b[:, 0]), np.ascontiguousarray(b[:, 1]), int(m), float(half_segment), poses, rho)
+    return poses, rho
 
 
 def _rect_segment_distance(rect: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -216,17 +263,11 @@ class OccupancyPredictor:
         self._sets: tuple | None = None  # (request key, covers) of the last predict_sets call
         self.last_ms: float = 0.0  # wall time of the last occupancy computation (ms)
 
-    def _extra(self, g: int):
+    def _extra(self, g: int) -> ControlInDisc:
+        """Keep-lane wherever the human may be in goal ``g``'s region (what the simulated humans do)."""
         goal = self.model.config.goals[g]
-        r = goal.radius + self._goal_pad
-
-        def extra(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:  # keep-lane where the box may be in the goal
-            dx = np.maximum(np.maximum(lo[:, 0] - goal.x, goal.x - hi[:, 0]), 0.0)
-            dy = np.maximum(np.maximum(lo[:, 1] - goal.y, goal.y - hi[:, 1]), 0.0)
-            m = np.zeros((lo.shape[0], len(self.model.turn_rates)), dtype=bool)
-            m[:, self.keep_lane] = np.hypot(dx, dy) <= r
-            return m
-        return extra
+        return ControlInDisc(float(goal.x), float(goal.y), float(goal.radius + self._goal_pad), self.keep_lane,
+                             len(self.model.turn_rates))
 
     def occupancy(self, human_state: np.ndarray, model_steps: int) -> dict:
         """``{hypothesis: reach.Occupancy}`` over ``model_steps`` model steps from ``human_state`` (3,); the
@@ -265,13 +306,14 @@ class OccupancyPredictor:
         r = self.ratio(dt)
         occ = self.occupancy(human_state, r * int(steps) + r // 2)
         out = {}
+        half = CapsuleFootprint().half_segment
         for h, o in occ.items():
             poses = np.empty((self.capsules, steps + 1, 3))
             infl = np.empty((self.capsules, steps + 1))
-            for k in range(steps + 1):
-                js = range(max(0, r * k - r // 2), min(o.steps, r * k + r // 2) + 1)
-                p, rho = capsule_cover(np.concatenate([o.boxes[j] for j in js]), self.capsules)
-                poses[:, k], infl[:, k] = p, rho
+            lo = np.ascontiguousarray(np.concatenate([b[:, 0] for b in o.boxes]))
+            hi = np.ascontiguousarray(np.concatenate([b[:, 1] for b in o.boxes]))
+            offsets = np.concatenate([[0], np.cumsum([b.shape[0] for b in o.boxes])]).astype(np.int64)
+            _covers_per_step(lo, hi, offsets, r, int(steps), self.capsules, float(half), poses, infl)
             out[h] = SetPrediction(poses, infl)
         self._sets = (key, out)
         return out

@@ -60,6 +60,7 @@ KINDS: dict[str, str] = {
     "V": "grid value functions, one per goal, intersection-V-*.npz",
     "H": "belief-free margin values (solve_margin), intersection-H-*.npz",
     "hit": "first-hit / arrival maps of the three-goal solve, intersection-hit-*.npz",
+    "T": "per-cell tables of admissible controls (occupancy covers), intersection-T-*.npz",
     "tmp": "partial files of an interrupted write, intersection-*.tmp",
 }
 
@@ -78,7 +79,7 @@ def _kind(name: str) -> str | None:
         return None
     if name.endswith(".tmp"):
         return "tmp"
-    for kind, exts in (("Q", (".npz", ".npy")), ("V", (".npz",)), ("H", (".npz",)), ("hit", (".npz",))):
+    for kind, exts in (("Q", (".npz", ".npy")), ("V", (".npz",)), ("H", (".npz",)), ("hit", (".npz",)), ("T", (".npz",))):
         if name.startswith(f"intersection-{kind}-") and name.endswith(exts):
             return kind
     return None

@@ -301,21 +301,97 @@ class DubinsBoxModel:
                    np.ascontiguousarray(hi, dtype=np.float64), out)
         return out
 
-    def _table(self, g: int, delta: float) -> np.ndarray:
-        key = (g, delta)
+    def occupancy(self, x0: np.ndarray, steps: int, hypothesis: int, delta: float, max_nodes: int,
+                  max_boxes: int, scale: float, table_vertices: int, slack: float,
+                  disc: Optional[tuple] = None, sub: int = 1) -> tuple[list, int]:
+        """:func:`reach.forward_occupancy` for ``U^t = {u : P(u | x; hypothesis) >= delta}`` (``delta`` > 0)
+        compiled (:mod:`reach.scenarios.dubins_occupancy`): ``(boxes per level, exact levels)``; ``disc``:
+        ``(x, y, radius, control)``, the control also allowed where a state or box may lie in the disc.
+        Exact levels ``< 0`` (``-1 - exact levels``): some box had no admissible control."""
+        from .dubins_occupancy import dubins_occupancy
+
+        h = self.human
+        table = self._table(int(hypothesis), float(delta), int(sub))
+        alo, asp, an, aper = h._axis_params()
+        d = np.zeros(3) if disc is None else np.array(disc[:3], dtype=np.float64)
+        return dubins_occupancy(h.q, alo, asp, an, aper, float(h.beta), float(h.speed), float(h.dt), self._omega,
+                                np.asarray(x0, dtype=np.float64).reshape(3).copy(), int(steps), int(hypothesis),
+                                float(delta), int(max_nodes), int(max_boxes), float(scale),
+                                np.asarray(self.resolution, dtype=np.float64), table, alo, asp / int(sub), aper,
+                                float(table_vertices), d, -1 if disc is None else int(disc[3]), float(slack))
+
+    def _table(self, g: int, delta: float, sub: int = 1) -> np.ndarray:
+        """(cells..., U) bool: the controls admissible at some state of each cell of the Q grid, each cell cut
+        into ``sub`` parts per axis (built once per (g, delta, sub), in chunks)."""
+        key = (g, delta, sub)
         tables = self.__dict__.setdefault("_tables", {})
         if key not in tables:
-            a = self.human.axes
-            n = [ax.n - (0 if ax.periodic else 1) for ax in a]  # cells per axis
-            idx = np.stack(np.meshgrid(*[np.arange(k) for k in n], indexing="ij"), axis=-1).reshape(-1, 3)
-            lo = np.column_stack([a[i].lo + a[i].spacing * idx[:, i] for i in range(3)])
-            hi = lo + np.array([ax.spacing for ax in a])
-            from ..abstraction import allowed_in_boxes
-
-            lp_lo, lp_hi = self.log_likelihood_box(lo, hi)
-            allowed = allowed_in_boxes(lp_lo, lp_hi, g, delta) if delta > 0 else np.ones(lp_hi.shape[:2], dtype=bool)
-            tables[key] = np.ascontiguousarray(allowed.reshape(*n, -1))
+            tables[key] = _cached_table(self, g, delta, sub)
         return tables[key]
+
+
+TABLE_VERSION = 1
+
+
+def _build_table(box: "DubinsBoxModel", g: int, delta: float, sub: int) -> np.ndarray:
+    from .dubins_occupancy import allowed_table
+
+    a = box.human.axes
+    n = np.array([(ax.n - (0 if ax.periodic else 1)) * sub for ax in a], dtype=np.int64)  # (sub-)cells per axis
+    out = np.ones((*n, box._omega.shape[0]), dtype=np.bool_)
+    if delta > 0:
+        allowed_table(box.human.q, *box.human._axis_params(), float(box.human.beta), int(g), float(delta),
+                      np.array([ax.lo for ax in a]), np.array([ax.spacing / sub for ax in a]), n, out)
+    return out
+
+
+def _cached_table(box: "DubinsBoxModel", g: int, delta: float, sub: int) -> np.ndarray:
+    """The per-cell table, cached on disk (``intersection-T-*.npz`` in the reach cache: keyed by the Q
+    table's checksum, beta, the axes, ``g``, ``delta`` and ``sub``; checked on load, recomputed with a
+    warning where damaged; computed in memory where the cache cannot be written)."""
+    import hashlib
+    import json
+    import os
+    import warnings
+
+    from .cache import cache_dir, unique_tmp
+    from .intersection import q_table_checksum
+
+    h = box.human
+    spec = {"v": TABLE_VERSION, "q": box.__dict__.get("_q_sum") or q_table_checksum(h.q), "beta": float(h.beta),
+            "axes": [[float(ax.lo), float(ax.hi), int(ax.n), bool(ax.periodic)] for ax in h.axes],
+            "g": int(g), "delta": float(delta), "sub": int(sub)}
+    box.__dict__["_q_sum"] = spec["q"]
+    full = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()
+    try:
+        path = cache_dir() / f"intersection-T-{full[:20]}.npz"
+    except (OSError, ValueError):
+        return _build_table(box, g, delta, sub)
+    if path.is_file() and not path.is_symlink():
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                meta = json.loads(str(data["meta"]))
+                table = np.unpackbits(data["bits"], count=int(np.prod(meta["shape"]))).astype(np.bool_)
+            table = table.reshape(meta["shape"])
+            if meta.get("config_hash") != full or hashlib.sha256(table.tobytes()).hexdigest() != meta.get("sha256"):
+                raise ValueError("another configuration's table or damaged content")
+            return table
+        except Exception as e:  # noqa: BLE001 - damaged or swapped entry: recompute
+            warnings.warn(f"occupancy-table cache entry {path} is damaged ({type(e).__name__}: {e}); recomputing it",
+                          stacklevel=3)
+    table = _build_table(box, g, delta, sub)
+    meta = {"config_hash": full, "shape": list(table.shape), "sha256": hashlib.sha256(table.tobytes()).hexdigest()}
+    tmp = unique_tmp(path)
+    try:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, bits=np.packbits(table.ravel()), meta=np.array(json.dumps(meta)))
+        os.replace(tmp, path)
+    except OSError:  # a read-only or full cache: the table is still right, only not kept
+        tmp.unlink(missing_ok=True)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return table
 
 
 @nb.njit(cache=True)
