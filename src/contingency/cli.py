@@ -314,9 +314,9 @@ def _run(args: argparse.Namespace) -> int:
         return 1
     d = rec.to_dict(traces=args.traces)
     if args.json:
-        from contingency.report.outputs import strict_json
+        from contingency.report.outputs import print_json
 
-        print(strict_json(d))
+        print_json(d)
     else:
         _print_text(d)
         if args.video:
@@ -343,12 +343,27 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``contingency`` console script; returns the exit status."""
+    """Entry point of the ``contingency`` console script; returns the exit status. With ``--json`` whatever
+    a plug-in prints goes to stderr: stdout holds the one JSON object only."""
+    from contingency.report import outputs
+
     parser = build_parser(argv)
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return 2
+    saved = sys.stdout
+    wants_json = bool(getattr(args, "json", False))
+    if wants_json:
+        outputs.JSON_STREAM, sys.stdout = saved, sys.stderr
+    try:
+        return _dispatch(args)
+    finally:
+        if wants_json:
+            sys.stdout, outputs.JSON_STREAM = saved, None
+
+
+def _dispatch(args: argparse.Namespace) -> int:
     try:
         import_plugins(getattr(args, "imports", None) or [])
     except ValueError as exc:
@@ -365,7 +380,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(table_command(args) or 0)
     except OSError as exc:  # an output that failed while being written (checked before the sweep)
-        print(f"error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        from contingency.report.outputs import os_error_line
+
+        print(os_error_line(exc), file=sys.stderr)
         return 2
 
 

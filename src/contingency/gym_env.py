@@ -103,6 +103,7 @@ class IntersectionEnv(gym.Env):
         lo[[4, 9, 10, 11]] = (-40, 0, 0, 0)
         self.observation_space = spaces.Box(lo, hi, dtype=np.float32)
         self._driver = None
+        self._tracker = None
 
     def _obs(self) -> np.ndarray:
         r = self.world.robot_state
@@ -134,7 +135,10 @@ class IntersectionEnv(gym.Env):
         if self._driver is None:
             raise RuntimeError("reset() must be called before step()")
         try:
-            act = np.asarray(action, dtype=float)
+            arr = np.asarray(action)
+            if arr.dtype.kind not in "biuf":  # complex, strings, objects: no real action (a cast would drop parts)
+                raise TypeError
+            act = arr.astype(float)
         except (TypeError, ValueError):
             act = np.full(0, np.nan)
         if act.size != 2 or not np.all(np.isfinite(act)):
@@ -159,5 +163,7 @@ class IntersectionEnv(gym.Env):
         """An RGB frame (H, W, 3) of the scene, drawn with matplotlib (``render_mode="rgb_array"``)."""
         if self.render_mode != "rgb_array":
             return None
+        if self._tracker is None:
+            raise RuntimeError("reset() must be called before render()")
         b = self._tracker.belief
         return render_scene(self.world, belief=b)

@@ -65,17 +65,27 @@ def check() -> None:
 
 def is_interrupt(exc: BaseException | None = None, status: str | None = None) -> bool:
     """Whether ``exc`` (or a solver return ``status``) is an interrupt in disguise: the flag is set, or
-    ``exc`` is a ``KeyboardInterrupt`` or was caused by one (CasADi's ``SystemError``), or ``status`` is
-    Ipopt's ``User_Requested_Stop``."""
+    ``exc`` is a ``KeyboardInterrupt`` or was caused by one (CasADi's ``SystemError``) while none of this
+    module's handlers is installed (with one installed, only :class:`Interrupted` is: a plug-in that raises
+    ``KeyboardInterrupt`` itself fails its episode), or ``status`` is Ipopt's ``User_Requested_Stop``."""
     if _flag or status == IPOPT_INTERRUPT_STATUS:
         return True
     seen = 0
     while exc is not None and seen < 16:
         if isinstance(exc, KeyboardInterrupt):
-            return True
+            # with one of our handlers installed a real signal sets the flag before anything is raised: a
+            # bare KeyboardInterrupt then came from a plug-in's code (an episode failure, not the user's)
+            return isinstance(exc, Interrupted) or not _handlers_installed()
         exc = exc.__cause__ or exc.__context__
         seen += 1
     return False
+
+
+def _handlers_installed() -> bool:
+    try:
+        return signal.getsignal(signal.SIGINT) in (_handler, worker_handler)
+    except (ValueError, TypeError):  # pragma: no cover - no signal support here
+        return False
 
 
 def _handler(signum, frame):  # noqa: ARG001 - the signal module's signature

@@ -504,7 +504,8 @@ def env():
 
 
 @pytest.mark.parametrize("action", [[float("nan"), 0.0], [0.0, float("inf")], [0.0], [0.0, 0.0, 0.0], "fast",
-                                    None, [[0.0, 0.0], [0.0, 0.0]]])
+                                    None, [[0.0, 0.0], [0.0, 0.0]], [0.5 + 1j, 0.0], np.array([0.1j, 0.2]),
+                                    ["0.1", "0.2"], [object(), 0.0]])
 def test_gym_env_refuses_bad_actions(env, action):
     t = env.world.time_s
     with pytest.raises(ValueError, match="action must be 2 finite numbers"):
@@ -535,6 +536,8 @@ def test_gym_env_step_before_reset(env):
 
     with pytest.raises(RuntimeError, match=r"reset\(\) must be called before step\(\)"):
         IntersectionEnv(model=env.model).step([0.0, 0.0])
+    with pytest.raises(RuntimeError, match=r"reset\(\) must be called before render\(\)"):
+        IntersectionEnv(model=env.model, render_mode="rgb_array").render()
 
 
 # --------------------------------------------------------------------------------------- margin files
@@ -582,3 +585,54 @@ def test_contingency_run_of_a_plugin_factory_calling_sys_exit_is_one_line(capsys
                                        "--driver", "noisily-rational", "--seed", "0", "--duration", "0.4"], capsys)
     assert rc == 1 and out == ""
     assert err.strip() == "error: the episode failed: planner 'bi-exit-factory' raised SystemExit(4)", err
+
+
+def test_a_planner_that_prints_leaves_stdout_to_the_json(capsys):
+    """What a plug-in prints goes to stderr under --json: stdout parses as the one record."""
+    import json
+
+    import tests.helpers.bad_input_plugins  # noqa: F401
+
+    rc, out, err = run_main(cli.main, ["run", "--planner", "bi-print", "--goal", "left", "--prior", "0.5",
+                                       "--driver", "noisily-rational", "--seed", "0", "--duration", "0.4",
+                                       "--json"], capsys)
+    assert rc == 0, err
+    assert json.loads(out)["config"]["planner"] == "bi-print"
+    assert "planning at t = 0.0 s" in err
+
+
+def test_a_planner_raising_keyboard_interrupt_itself_is_a_planner_failure_not_the_users(tmp_path, capsys):
+    """Under the CLI's signal handlers a real SIGINT sets the flag first: a bare KeyboardInterrupt from a
+    plug-in is its own failure, and the command finishes (it used to stop as if the user had pressed
+    Ctrl-C, and a rerun met the same planner again)."""
+    import tests.helpers.bad_input_plugins  # noqa: F401
+
+    rc, out, err = run_main(cli.main, ["run", "--planner", "bi-kbd", "--goal", "left", "--prior", "0.5",
+                                       "--driver", "noisily-rational", "--seed", "0", "--duration", "0.4",
+                                       "--json"], capsys)
+    assert rc != 130 and "interrupted" not in err, (rc, err)
+    rec = json.loads(out)
+    assert rec["planner_failures"] and "KeyboardInterrupt" in str(rec["planner_failures"][0]), rec["planner_failures"]
+
+
+def test_a_write_error_without_a_file_name_is_reported_with_the_file(tmp_path, monkeypatch):
+    """ulimit -f / a full disk raise OSError(EFBIG) with no file name: the message used to read
+    "error: : File too large"."""
+    import errno
+    from pathlib import Path
+
+    from contingency.report.outputs import atomic_write_text, os_error_line
+
+    def too_large(self, *a, **k):
+        raise OSError(errno.EFBIG, "File too large")
+
+    target = tmp_path / "table.md"
+    target.write_text("the good table\n")
+    monkeypatch.setattr(Path, "write_text", too_large)
+    with pytest.raises(OSError) as e:
+        atomic_write_text(target, "new")
+    monkeypatch.undo()
+    assert os_error_line(e.value) == f"error: {target}: File too large"
+    assert target.read_text() == "the good table\n" and sorted(p.name for p in tmp_path.iterdir()) == ["table.md"]
+    assert os_error_line(OSError(errno.EMFILE, "Too many open files")) == \
+        "error: Too many open files (while writing the outputs)"

@@ -55,14 +55,25 @@ def _bad_stores(tmp_path: Path) -> dict[str, Path]:
     con.execute("INSERT INTO accounts VALUES (1, 'someone')")
     con.commit()
     con.close()
-    return {"random bytes": rnd, "a directory": folder, "a foreign database": foreign}
+    fifo = tmp_path / "fifo.sqlite"
+    os.mkfifo(fifo)
+    partial = tmp_path / "no-column.sqlite"  # an episode store whose episodes table lacks columns
+    con = sqlite3.connect(partial)
+    con.execute("CREATE TABLE meta (name TEXT PRIMARY KEY, value TEXT NOT NULL)")
+    con.execute("INSERT INTO meta VALUES ('schema', '2')")
+    con.execute("CREATE TABLE episodes (config_hash TEXT PRIMARY KEY, key_json TEXT, status TEXT)")
+    con.commit()
+    con.close()
+    return {"random bytes": rnd, "a directory": folder, "a foreign database": foreign, "a FIFO": fifo,
+            "a store missing columns": partial}
 
 
-@pytest.mark.parametrize("kind", ["random bytes", "a directory", "a foreign database"])
+@pytest.mark.parametrize("kind", ["random bytes", "a directory", "a foreign database", "a FIFO",
+                                  "a store missing columns"])
 @pytest.mark.parametrize("command", ["table", "table --from-store", "python -m contingency.sweep"])
 def test_a_store_that_is_not_an_episode_store_is_a_one_line_error(tmp_path, capsys, kind, command):
     store = _bad_stores(tmp_path)[kind]
-    before = None if store.is_dir() else _digest(store)
+    before = None if store.is_dir() or kind == "a FIFO" else _digest(store)
     listing = _listing(tmp_path)
     out = tmp_path / "out"
     common = ["--quick", "--store", str(store), "--no-progress", "--workers", "0", "--episode-fn", FAKE_FN]
@@ -75,6 +86,39 @@ def test_a_store_that_is_not_an_episode_store_is_a_one_line_error(tmp_path, caps
     if before is not None:
         assert _digest(store) == before  # never modified
     assert _listing(tmp_path) == listing  # nothing written: no -wal/-shm, no output folder
+
+
+def test_a_symlinked_or_fifo_lock_file_is_refused_and_its_target_untouched(tmp_path, capsys):
+    """The writer's lock ``<store>.lock``: through a symlink it used to overwrite the file it pointed to."""
+    target = tmp_path / "precious.txt"
+    target.write_text("keep me\n")
+    for kind in ("symlink", "fifo"):
+        folder = tmp_path / kind
+        folder.mkdir()
+        lock = folder / "episodes.sqlite.lock"
+        if kind == "symlink":
+            lock.symlink_to(target)
+        else:
+            os.mkfifo(lock)
+        rc = cli.main(["table", "--quick", "--no-progress", "--workers", "0", "--episode-fn", FAKE_FN,
+                       "--store", str(folder / "episodes.sqlite"), "--out", str(folder / "out")])
+        assert rc == 2
+        _one_line_error(capsys.readouterr().err, "lock file", str(lock))
+        assert target.read_text() == "keep me\n"
+
+
+def test_a_stored_episode_with_a_damaged_key_is_a_one_line_error(tmp_path, capsys):
+    out = tmp_path / "out"
+    args = ["table", "--quick", "--no-progress", "--workers", "0", "--episode-fn", FAKE_FN, "--out", str(out)]
+    assert cli.main(args) == 0
+    store = out / "episodes.sqlite"
+    for damage in ("'[1, 2]'", "'{\"planner\": '", "'{}'"):
+        with sqlite3.connect(store) as con:
+            con.execute(f"UPDATE episodes SET key_json = {damage} WHERE rowid = (SELECT MIN(rowid) FROM episodes)")
+        con.close()
+        capsys.readouterr()
+        assert cli.main([*args, "--from-store"]) == 2, damage
+        _one_line_error(capsys.readouterr().err, "store", str(store))
 
 
 def test_from_store_opens_read_only_and_changes_nothing(tmp_path, capsys):

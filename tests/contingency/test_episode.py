@@ -260,6 +260,19 @@ def test_timing_period_three_model_steps():
     assert timing(SimpleNamespace(config=SimpleNamespace(dt=0.3, substeps=3)), 0.1, None) == (3, 1, True)
 
 
+@pytest.mark.parametrize("dt", [0, -0.2, 0.15, float("nan"), float("inf"), "0.2", True, 0.05])
+def test_a_planner_period_that_is_no_whole_number_of_model_steps_is_refused(dt):
+    """A plug-in's config.dt of 0, -0.2 or 0.15 s used to become the model's 0.1 s silently."""
+    from types import SimpleNamespace
+
+    from contingency.episode.schedule import timing
+
+    with pytest.raises(ValueError, match=r"planner config\.dt must be a positive multiple of the model step 0\.1 s"):
+        timing(SimpleNamespace(config=SimpleNamespace(dt=dt, substeps=2)), 0.1, None)
+    with pytest.raises(ValueError, match="config.substeps"):
+        timing(SimpleNamespace(config=SimpleNamespace(dt=0.2, substeps=0)), 0.1, None)
+
+
 # ---- commit execution (plan once, shared segment, argmax-belief branch, open loop) ------------------------
 class TreeOnce(Planner):
     """Returns a fixed contingency tree (controls per hypothesis differ) with a 0.2 s period."""

@@ -48,11 +48,33 @@ class StoppedPlanner(Planner):
                                                                 fallback="brake"))
 
 
+class ChattyPlanner(CoastPlanner):
+    """Prints to stdout at every plan (a plug-in's debugging output)."""
+
+    def name(self) -> str:
+        return "bi-print"
+
+    def compute_plan(self, inp):
+        print(f"planning at t = {inp.time_s:.1f} s")
+        return super().compute_plan(inp)
+
+
+class KeyboardInterruptPlanner(Planner):
+    """Raises ``KeyboardInterrupt`` itself from ``compute_plan`` (no signal arrived)."""
+
+    def name(self) -> str:
+        return "bi-kbd"
+
+    def compute_plan(self, inp):
+        raise KeyboardInterrupt("a plug-in's own KeyboardInterrupt")
+
+
 def _exit_factory():
     sys.exit(4)
 
 
 for _name, _factory in [("bi-exit", ExitPlanner), ("bi-raise", RaisePlanner), ("bi-coast", CoastPlanner), ("bi-stopped", StoppedPlanner),
+                        ("bi-print", ChattyPlanner), ("bi-kbd", KeyboardInterruptPlanner),
                         ("bi-int", lambda: 42), ("bi-none", lambda: None), ("bi-exit-factory", _exit_factory)]:
     if _name not in available_planners():
         register_planner(_name, _factory)

@@ -16,9 +16,17 @@ def timing(planner, model_dt: float, n_substeps: int | None) -> tuple[int, int, 
     p_sub = getattr(cfg, "substeps", None)
     period = 1
     if p_dt is not None:
-        r = float(p_dt) / model_dt
-        if abs(r - round(r)) < 1e-9 and round(r) >= 1:
-            period = int(round(r))
+        import math
+        import numbers
+
+        ok = not isinstance(p_dt, bool) and isinstance(p_dt, numbers.Real) and math.isfinite(p_dt) and p_dt > 0
+        r = float(p_dt) / model_dt if ok else math.nan
+        if not (ok and abs(r - round(r)) < 1e-9 and round(r) >= 1):
+            raise ValueError(f"planner config.dt must be a positive multiple of the model step {model_dt:g} s "
+                             f"(the planner replans every whole number of model steps), got {p_dt!r}")
+        period = int(round(r))
+        if p_sub is not None and (isinstance(p_sub, bool) or not isinstance(p_sub, numbers.Integral) or p_sub < 1):
+            raise ValueError(f"planner config.substeps must be an integer >= 1, got {p_sub!r}")
     if n_substeps is not None:
         n = int(n_substeps)
     elif p_dt is None or p_sub is None:

@@ -28,6 +28,15 @@ def path_arg(text: str) -> Path:
     return Path(text)
 
 
+JSON_STREAM = None  # where print_json writes (the CLI's real stdout while plug-ins' prints go to stderr)
+
+
+def print_json(obj: Any) -> None:
+    """Print ``obj`` as strict JSON to the CLI's stdout (:data:`JSON_STREAM`, else ``sys.stdout``)."""
+    stream = JSON_STREAM if JSON_STREAM is not None else sys.stdout
+    print(strict_json(obj), file=stream, flush=True)
+
+
 def strict_json(obj: Any, **kw: Any) -> str:
     """Strict JSON (RFC 8259) of ``obj``: NaN and infinities (a stored record may hold one) are written
     as ``null``, never as the invalid tokens ``NaN``/``Infinity``."""
@@ -72,10 +81,20 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     try:
         tmp.write_text(text)
         os.replace(tmp, path)
+    except OSError as exc:  # a full disk or ulimit -f says "File too large" without a file name: name it
+        tmp.unlink(missing_ok=True)
+        raise _named(exc, path) from exc
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     return path
+
+
+def _named(exc: OSError, path: Path) -> OSError:
+    """``exc`` with ``path`` as its file name where it has none (same errno and message)."""
+    if exc.filename:
+        return exc
+    return OSError(exc.errno, exc.strerror or str(exc), str(path))
 
 
 def save_figure(fig, path: str | os.PathLike, dpi: int = 120) -> Path:
@@ -90,12 +109,21 @@ def save_figure(fig, path: str | os.PathLike, dpi: int = 120) -> Path:
     try:
         fig.savefig(tmp, dpi=dpi)
         os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise _named(exc, path) from exc
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     finally:
         plt.close(fig)
     return path
+
+
+def os_error_line(exc: OSError, what: str = "writing the outputs") -> str:
+    """``error: FILE: message``, or ``error: message (while WHAT)`` where the error names no file."""
+    msg = exc.strerror or str(exc) or type(exc).__name__
+    return f"error: {exc.filename}: {msg}" if exc.filename else f"error: {msg} (while {what})"
 
 
 def cli_error(exc: BaseException) -> int:
@@ -106,7 +134,7 @@ def cli_error(exc: BaseException) -> int:
         print(msg, file=sys.stderr)
         return INTERRUPT_EXIT
     if isinstance(exc, OSError):
-        print(f"error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        print(os_error_line(exc), file=sys.stderr)
         return 2
     print(f"error: {exc}", file=sys.stderr)
     return 2

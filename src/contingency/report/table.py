@@ -20,7 +20,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from contingency.report.outputs import atomic_write_text, check_output_dir, cli_error, path_arg, strict_json
+from contingency.report.outputs import atomic_write_text, check_output_dir, cli_error, path_arg, print_json, strict_json
 from contingency.report.plots import plot_efficiency_vs_safety
 from contingency.paper.values import PAPER_PLANNER_LABELS, paper_row
 from contingency.sweep.store import EpisodeStore, StoredEpisode, code_version
@@ -515,6 +515,11 @@ def table_command(args: argparse.Namespace) -> int:
             hashes = list(report.hashes)  # the sweep's episodes, expanded and checked once
         with EpisodeStore(store_path, read_only=True) as store:
             episodes = store.episodes(hashes)
+        for ep in episodes:  # the fields every table groups by; a hand-edited row lacks them
+            lost = [f for f in ("planner", "prior", "goal", "driver") if f not in ep.key]
+            if lost:
+                raise ValueError(f"store {store_path}: episode {ep.config_hash!r} is damaged (its key lacks "
+                                 f"{', '.join(lost)})")
     except (ValueError, OSError, KeyboardInterrupt) as e:
         return cli_error(e)
     if not episodes:
@@ -533,7 +538,7 @@ def table_command(args: argparse.Namespace) -> int:
         return _paper_outputs(table, episodes, out, args.json)
     paths = write_outputs(table, out)
     if args.json:
-        print(strict_json(table))
+        print_json(table)
     else:
         print(to_markdown(table))
         print("written: " + ", ".join(str(p) for p in paths.values()), file=sys.stderr)
@@ -572,7 +577,7 @@ def _paper_outputs(table: dict, episodes: Sequence[StoredEpisode], out: Path, as
     atomic_write_text(out / "table.csv", buf.getvalue())
     plot = plot_paper_table(table, out / "efficiency_vs_safety.png")
     if as_json:
-        print(strict_json(table))
+        print_json(table)
     else:
         print(md)
         print(f"written: {out / 'table.md'}, {out / 'table.csv'}, {out / 'table.json'}, {plot}", file=sys.stderr)

@@ -12,6 +12,7 @@ import hashlib
 import json
 import os
 import sqlite3
+import stat
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -104,6 +105,9 @@ class EpisodeStore:
         if not memory:
             if self.path.is_dir():
                 raise StoreError(f"store {self.path}: is a directory, not an episode store (sqlite file)")
+            if self.path.exists() and not stat.S_ISREG(self.path.stat().st_mode):  # a FIFO would hang sqlite
+                raise StoreError(f"store {self.path}: not a regular file (a FIFO, socket or device), not an "
+                                 f"episode store")
             if read_only and not self.path.exists():
                 raise StoreError(f"store {self.path}: does not exist")
             if not read_only:
@@ -121,6 +125,8 @@ class EpisodeStore:
             if existed and not memory and tables and not {"meta", "episodes"} <= tables:
                 raise StoreError(f"store {self.path}: an sqlite database with tables {sorted(tables)}, not an "
                                  f"episode store; refusing to modify it")
+            if existed and "episodes" in tables:
+                self._check_columns()
             if read_only:
                 row = self._conn.execute("SELECT value FROM meta WHERE name='schema'").fetchone()
                 if row is None or row[0] not in ("1", _SCHEMA_VERSION):
@@ -163,6 +169,14 @@ class EpisodeStore:
                                  f"with --from-store, or use another --store") from None
             raise StoreError(f"store {self.path}: not a readable episode store ({e})") from None
 
+    def _check_columns(self) -> None:
+        have = {r[1] for r in self._conn.execute("PRAGMA table_info(episodes)")}
+        need = {"config_hash", "key_json", "params_json", "status", "record_json", "error", "elapsed_s",
+                "finished_at"}
+        if not need <= have:
+            raise StoreError(f"store {self.path}: its episodes table lacks the columns "
+                             f"{', '.join(sorted(need - have))}; not an episode store this code can read")
+
     def _writable(self) -> None:
         if self.read_only:
             raise StoreError(f"store {self.path}: opened read-only")
@@ -180,10 +194,16 @@ class EpisodeStore:
             return
 
         lock_path = self.path.with_name(self.path.name + ".lock")
-        try:
-            fh = open(lock_path, "a+")
+        try:  # never through a symlink (it would overwrite what it points to), never a FIFO (it would hang)
+            fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK, 0o644)
         except OSError as e:
-            raise StoreError(f"store {self.path}: cannot create its lock file {lock_path} ({e.strerror or e})") from None
+            why = "it is a symlink" if lock_path.is_symlink() else (e.strerror or str(e))
+            raise StoreError(f"store {self.path}: cannot use its lock file {lock_path} ({why})") from None
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            os.close(fd)
+            raise StoreError(f"store {self.path}: its lock file {lock_path} is not a regular file (a FIFO, socket "
+                             f"or device); remove it")
+        fh = os.fdopen(fd, "a+")
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
@@ -261,13 +281,13 @@ class EpisodeStore:
         row = self._conn.execute(
             f"SELECT {self._columns} FROM episodes WHERE config_hash = ?", (config_hash,)
         ).fetchone()
-        return None if row is None else _to_episode(row)
+        return None if row is None else _to_episode(row, self.path)
 
     def episodes(self, hashes: Iterable[str] | None = None) -> list[StoredEpisode]:
         """Stored episodes (all, or those among ``hashes``), sorted by hash for a stable order."""
         if hashes is None:
             rows = self._conn.execute(f"SELECT {self._columns} FROM episodes ORDER BY config_hash").fetchall()
-            return [_to_episode(r) for r in rows]
+            return [_to_episode(r, self.path) for r in rows]
         found = [self.get(h) for h in sorted(set(hashes))]
         return [e for e in found if e is not None]
 
@@ -294,15 +314,23 @@ class EpisodeStore:
 _COLUMNS = "config_hash, key_json, params_json, status, record_json, error, elapsed_s, code_version"
 
 
-def _to_episode(row: tuple) -> StoredEpisode:
+def _to_episode(row: tuple, path: Any = "") -> StoredEpisode:
     h, key_json, params_json, status, record_json, error, elapsed_s, code_version = row
+    try:
+        key, params = json.loads(key_json), json.loads(params_json)
+        record = None if record_json is None else json.loads(record_json)
+        if not isinstance(key, dict) or not isinstance(params, dict) or not (record is None or isinstance(record, dict)):
+            raise ValueError("key, parameters and record must be JSON objects")
+        elapsed = float(elapsed_s)
+    except (TypeError, ValueError) as e:
+        raise StoreError(f"store {path}: episode {h!r} is damaged ({e})") from None
     return StoredEpisode(
         config_hash=h,
-        key=json.loads(key_json),
-        params=json.loads(params_json),
+        key=key,
+        params=params,
         status=status,
-        record=None if record_json is None else json.loads(record_json),
+        record=record,
         error=error,
-        elapsed_s=float(elapsed_s),
+        elapsed_s=elapsed,
         code_version=code_version,
     )
