@@ -159,7 +159,7 @@ def cmd_ttl(args) -> int:
     model = _model(args)
     states = _states(args, model)
     sols = _grid_solutions(model, args)
-    keys = [f"g{k + 1}" for k in range(len(sols))]
+    keys = list(model.goal_names)  # every per-goal map of the JSON is keyed by goal name (as ttl_exact_s)
     results = []
     for x in states:
         for p in args.prior:
@@ -171,10 +171,10 @@ def cmd_ttl(args) -> int:
                 row.update(_exact_row(model, args, z))
             if (args.preset == "reference" and p in REFERENCE_TTL_S and args.strategy == "max" and args.threshold == 0.27
                     and args.human_speed is None and args.confidence == 0.9 and not args.state):
-                row["reference_ttl_s"] = REFERENCE_TTL_S[p]
+                row["reference_ttl_s"] = {name: REFERENCE_TTL_S[p][f"g{k + 1}"] for k, name in enumerate(keys)}
             results.append(row)
     out = {"preset": args.preset, "dt_s": model.dt, "steps": model.config.steps, "strategy": args.strategy,
-           "threshold": args.threshold, "confidence": args.confidence, "goal_names": dict(zip(keys, model.goal_names)),
+           "threshold": args.threshold, "confidence": args.confidence, "goal_names": {f"g{k + 1}": n for k, n in enumerate(model.goal_names)},
            "admissible": model.config.controls_at,
            "human_start": list(model.config.start), "results": results,
            "out_of_grid": {k: None if s is None else s.stats.physical_out_of_grid for k, s in zip(keys, sols)},
@@ -184,12 +184,13 @@ def cmd_ttl(args) -> int:
         return 0
     print(f"intersection TTL ({args.preset}; {args.strategy} strategy, delta {args.threshold}, "
           f"confidence {args.confidence}; dt {model.dt:.4f} s x {model.config.steps} steps)")
-    print(f"goals: {_goal_labels(keys, model.goal_names)}; human start "
+    labels = [f"g{k + 1}" for k in range(len(keys))]  # the text table's columns: g1, g2 (named on this line)
+    print(f"goals: {_goal_labels(labels, model.goal_names)}; human start "
           f"{tuple(round(v, 3) for v in model.config.start)}")
     fmt = lambda v: ("-" if args.no_grid else "not within horizon") if v is None else f"{v:.4f} s"
-    header = f"{'state':>22} | {'prior b(g1)':>11} | " + " | ".join(f"{'TTL_' + k:>18}" for k in keys)
+    header = f"{'state':>22} | {'prior b(g1)':>11} | " + " | ".join(f"{'TTL_' + k:>18}" for k in labels)
     if args.exact:
-        header += " | " + " | ".join(f"{'exact TTL_' + k:>18}" for k in keys)
+        header += " | " + " | ".join(f"{'exact TTL_' + k:>18}" for k in labels)
     header += f" | {'branch time':>18}"
     if any("reference_ttl_s" in r for r in results):
         header += " | reference (g1, g2)"
@@ -203,7 +204,7 @@ def cmd_ttl(args) -> int:
         line += f" | {fmt(r['branch_time_s']):>18}"
         if "reference_ttl_s" in r:
             ref = r["reference_ttl_s"]
-            line += f" | {ref['g1']:.4f} s, {ref['g2']:.4f} s"
+            line += " | " + ", ".join(f"{ref[k]:.4f} s" for k in keys)
         print(line)
     return 0
 

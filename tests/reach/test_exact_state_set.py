@@ -80,7 +80,9 @@ def test_no_grid_answers_from_the_certified_bounds_alone(capsys, highway):
     assert main(args + ["--no-grid"]) == 0
     out = json.loads(capsys.readouterr().out)
     (r,) = out["results"]
-    assert r["ttl_s"] == {"g1": None, "g2": None} and set(out["out_of_grid"].values()) == {None}
+    # one key scheme: ttl_s and out_of_grid keyed by goal name, as ttl_exact_s
+    assert r["ttl_s"] == {"straight": None, "left": None} and out["out_of_grid"] == {"straight": None, "left": None}
+    assert set(r["ttl_exact_s"]) == set(r["ttl_s"])
     for key in ("ttl_exact_s", "ttl_upper_s", "ttl_lower_s", "exact", "branch_time_s"):
         assert r[key] == full[key]
     assert main(["ttl", "intersection", "--preset", "highway", "--no-grid"]) == 2

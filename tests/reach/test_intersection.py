@@ -111,7 +111,7 @@ def test_unreached_ttl_is_null_in_json(capsys):
     assert main(["ttl", "intersection", "--preset", "reference", "--prior", "0.2", "--confidence", "0.985",
                  "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["results"][0]["ttl_s"] == {"g1": None, "g2": None}
+    assert out["results"][0]["ttl_s"] == {"g1": None, "g2": None}  # the reference preset's goals are g1, g2
     assert out["results"][0]["branch_time_s"] is None
 
 
