@@ -90,3 +90,90 @@ def test_a_scheduler_without_workers_is_refused_after_the_wait(tmp_path, monkeyp
         assert "waiting up to 2 s for a dask worker" in err and "no dask worker joined within 2 s" in err
     finally:
         _stop(sched)
+
+
+def _silent_server():
+    """A TCP server on 127.0.0.1 that accepts connections and never says anything (closed by the caller)."""
+    import socket
+    import threading
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(8)
+    held = []
+
+    def accept():
+        while True:
+            try:
+                held.append(srv.accept()[0])
+            except OSError:
+                return
+    threading.Thread(target=accept, daemon=True).start()
+    return srv, held
+
+
+def test_an_address_that_never_speaks_or_is_malformed_is_one_line(tmp_path, monkeypatch, capsys):
+    from tests.helpers.bad_input import FAKE_FN, one_line
+
+    monkeypatch.setattr(executors, "SCHEDULER_CONNECT_TIMEOUT_S", 1.0)
+    srv, held = _silent_server()
+    try:
+        address = f"tcp://127.0.0.1:{srv.getsockname()[1]}"
+        for addr, needle in ((address, "no dask scheduler answered within 2 s"),
+                             ("inproc://nothing", "cannot connect to a dask scheduler there")):
+            t0 = time.monotonic()
+            rc = cli.main(["table", "--quick", "--scheduler", addr, "--episode-fn", FAKE_FN, "--no-progress",
+                           "--out", str(tmp_path / "out")])
+            line = one_line(capsys.readouterr().err)
+            assert rc == 2 and line.startswith(f"error: --scheduler {addr!r}") and needle in line, line
+            assert time.monotonic() - t0 < 30
+    finally:
+        srv.close()
+        for c in held:
+            c.close()
+
+
+@pytest.mark.slow
+def test_a_scheduler_killed_mid_sweep_is_one_line_and_a_rerun_runs_the_rest(tmp_path):
+    """The scheduler dies after some episodes: exit 2 with one line, the finished episodes stored, none of the
+    pending ones stored as failed (an infrastructure failure is no episode result), a rerun resumes."""
+    import sqlite3
+
+    env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": str(ROOT)}
+    sched, address, sfile = _scheduler(tmp_path, env)
+    (tmp_path / "worker").mkdir()
+    worker = _start(["worker", "--scheduler-file", str(sfile), "--nworkers", "1", "--nthreads", "1", "--host",
+                     "127.0.0.1", "--no-dashboard"], tmp_path / "worker", env)
+    store = tmp_path / "s.sqlite"
+    args = [sys.executable, "-m", "contingency.cli", "table", "--quick", "--episode-fn",
+            "tests.helpers.bad_input:fake_episode", "--set", "episode.delay_s=0.3", "--no-progress",
+            "--store", str(store), "--out", str(tmp_path / "out")]
+    run = subprocess.Popen([*args, "--scheduler", address], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 120
+        done = 0
+        while time.time() < deadline and done < 3:
+            time.sleep(0.3)
+            if store.exists():
+                try:
+                    with sqlite3.connect(f"file:{store}?mode=ro", uri=True) as con:
+                        done = con.execute("SELECT COUNT(*) FROM episodes").fetchone()[0]
+                except sqlite3.Error:
+                    pass
+        assert done >= 3, "the sweep did not start on the cluster"
+        os.killpg(sched.pid, 9)
+        _out, err = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+        _stop(worker, sched)
+    lines = [ln for ln in err.strip().splitlines() if ln.strip() and "distributed" not in ln]
+    assert run.returncode == 2, err
+    assert "Traceback" not in err and lines[-1].startswith(f"error: --scheduler {address}: the dask scheduler went away"), err
+    with sqlite3.connect(store) as con:
+        stored = dict(con.execute("SELECT status, COUNT(*) FROM episodes GROUP BY status").fetchall())
+    assert stored.get("failed", 0) == 0 and 3 <= stored["ok"] < 160, stored
+    rerun = subprocess.run([*args, "--workers", "0"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert rerun.returncode == 0, rerun.stderr
+    assert f"{160 - stored['ok']} run, {stored['ok']} already stored, 0 failed" in rerun.stderr

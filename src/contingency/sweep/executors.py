@@ -19,11 +19,12 @@ import sys
 import tempfile
 import time
 import zipfile
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 import signal
 import threading
-from typing import Any, Callable, Iterable, Protocol, Sequence
+from typing import Any, Callable, Iterable, Iterator, Protocol, Sequence
 
 from contingency import interrupts
 from contingency.interrupts import Interrupted
@@ -280,16 +281,85 @@ def ship_plugins(client: Any, imports: Sequence[str], where: str) -> None:
                              f"({type(e).__name__}: {e})") from None
 
 
+@contextmanager
+def _quiet_dask() -> Iterator[None]:
+    """distributed's own log lines (reconnect attempts, tracebacks of a lost scheduler) are kept from
+    stderr while a sweep uses the cluster: the sweep reports what happened in one line of its own."""
+    import logging
+
+    names = ["distributed"] + [n for n in list(logging.root.manager.loggerDict) if n.startswith("distributed.")]
+    saved = {n: logging.getLogger(n).level for n in names}  # distributed's config sets child levels explicitly
+    for n in names:
+        logging.getLogger(n).setLevel(logging.CRITICAL + 1)
+    try:
+        yield
+    finally:
+        for n, level in saved.items():
+            logging.getLogger(n).setLevel(level)
+
+
+_GONE = {"CancelledError", "FutureCancelledError", "CommClosedError", "StreamClosedError"}
+
+
+def _cluster_gone(exc: BaseException, client: Any) -> bool:
+    """Whether ``exc`` (a future's error) says the cluster itself is gone (the scheduler killed, the
+    connection closed): an infrastructure failure, not an episode's result."""
+    seen = 0
+    e: BaseException | None = exc
+    while e is not None and seen < 8:
+        if type(e).__name__ in _GONE:
+            return True
+        e = e.__cause__ or e.__context__
+        seen += 1
+    return getattr(client, "status", "running") not in ("running", "newly-created", "connecting")
+
+
+def connect_scheduler(address: str, timeout_s: float | None = None) -> Any:
+    """A ``distributed.Client`` of the scheduler at ``address``; ValueError naming the address where nothing
+    answers, the address is malformed, or what answers does not speak dask's protocol within
+    ``timeout_s`` (default twice :data:`SCHEDULER_CONNECT_TIMEOUT_S`: a server that accepts the connection and
+    stays silent made ``Client`` wait forever, so it is built in a thread that is given up)."""
+    from distributed import Client
+
+    limit = 2.0 * SCHEDULER_CONNECT_TIMEOUT_S if timeout_s is None else float(timeout_s)
+    box: dict = {}
+
+    def make() -> None:
+        try:
+            box["client"] = Client(address, timeout=SCHEDULER_CONNECT_TIMEOUT_S)
+        except BaseException as e:  # noqa: BLE001 - reported below, in the caller's thread
+            box["error"] = e
+
+    th = threading.Thread(target=make, name="dask-connect", daemon=True)
+    th.start()
+    th.join(limit)
+    if th.is_alive():
+        raise ValueError(f"--scheduler {address!r}: no dask scheduler answered within {limit:.0f} s (something "
+                         f"accepts connections there but does not speak dask's protocol)")
+    err = box.get("error")
+    if err is not None:
+        if isinstance(err, KeyboardInterrupt):
+            raise err
+        raise ValueError(f"--scheduler {address!r}: cannot connect to a dask scheduler there "
+                         f"({type(err).__name__}: {err})") from None
+    return box["client"]
+
+
 def _run_dask(fn: EpisodeFn | str, imports: Sequence[str], todo: Sequence[Episode], scheduler: Any,
               record: Callable[[Episode, tuple], None], warmup: tuple = (None, [])) -> None:
     """Submit every episode to a dask.distributed cluster; store results as they complete."""
-    from distributed import Client, as_completed  # late: dask is heavy and only needed with --scheduler
+    from distributed import Client  # late: dask is heavy and only needed with --scheduler
 
     own = not isinstance(scheduler, Client)
-    try:
-        client = Client(scheduler, timeout=SCHEDULER_CONNECT_TIMEOUT_S) if own else scheduler
-    except (OSError, TimeoutError) as e:
-        raise ValueError(f"--scheduler {scheduler!r}: cannot connect to a dask scheduler there ({e})") from None
+    with _quiet_dask():
+        client = connect_scheduler(scheduler) if own else scheduler
+        _submit_all(client, own, fn, imports, todo, scheduler, record, warmup)
+
+
+def _submit_all(client: Any, own: bool, fn: EpisodeFn | str, imports: Sequence[str], todo: Sequence[Episode],
+                scheduler: Any, record: Callable[[Episode, tuple], None], warmup: tuple) -> None:
+    from distributed import as_completed
+
     try:
         ship_plugins(client, imports, str(scheduler))
         warm, warm_params = warmup
@@ -304,7 +374,13 @@ def _run_dask(fn: EpisodeFn | str, imports: Sequence[str], todo: Sequence[Episod
                     result = fut.result()
                 except KeyboardInterrupt:  # a worker was interrupted: an interrupt, not a result
                     raise
-                except Exception as e:  # noqa: BLE001 - a killed worker is a failed episode, not a dead sweep
+                except BaseException as e:  # noqa: BLE001 - a killed worker is a failed episode, not a dead sweep
+                    if _cluster_gone(e, client):  # the scheduler went away: no episode's result, nothing stored
+                        raise ValueError(f"--scheduler {scheduler}: the dask scheduler went away "
+                                         f"({type(e).__name__}); the finished episodes are stored, a rerun "
+                                         f"runs the rest") from None
+                    if not isinstance(e, Exception):
+                        raise
                     result = (STATUS_FAILED, None, f"{type(e).__name__} on the cluster: {e}", 0.0)
                 record(ep, result)
                 fut.release()
