@@ -1,6 +1,9 @@
 """The control schedule: the planner's period in model steps and the simulator frames per model step."""
 from __future__ import annotations
 
+import math
+import numbers
+
 __all__ = ["timing"]
 
 
@@ -16,9 +19,6 @@ def timing(planner, model_dt: float, n_substeps: int | None) -> tuple[int, int, 
     p_sub = getattr(cfg, "substeps", None)
     period = 1
     if p_dt is not None:
-        import math
-        import numbers
-
         ok = not isinstance(p_dt, bool) and isinstance(p_dt, numbers.Real) and math.isfinite(p_dt) and p_dt > 0
         r = float(p_dt) / model_dt if ok else math.nan
         if not (ok and abs(r - round(r)) < 1e-9 and round(r) >= 1):

@@ -12,6 +12,7 @@ import concurrent.futures as cf
 import ctypes
 import importlib
 import importlib.util
+import logging
 import multiprocessing
 import os
 import site
@@ -285,8 +286,6 @@ def ship_plugins(client: Any, imports: Sequence[str], where: str) -> None:
 def _quiet_dask() -> Iterator[None]:
     """distributed's own log lines (reconnect attempts, tracebacks of a lost scheduler) are kept from
     stderr while a sweep uses the cluster: the sweep reports what happened in one line of its own."""
-    import logging
-
     names = ["distributed"] + [n for n in list(logging.root.manager.loggerDict) if n.startswith("distributed.")]
     saved = {n: logging.getLogger(n).level for n in names}  # distributed's config sets child levels explicitly
     for n in names:

@@ -2,6 +2,7 @@
 what is in it (``reach cache info|clear``: only files this project writes are listed or removed)."""
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
@@ -10,7 +11,15 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["cache_dir", "publish", "unique_tmp", "KINDS", "cache_folder", "cache_entries", "cache_info", "clear_cache"]
+__all__ = ["cache_dir", "publish", "unique_tmp", "q_table_checksum", "KINDS", "cache_folder", "cache_entries", "cache_info", "clear_cache"]
+
+
+def q_table_checksum(q: np.ndarray) -> str:
+    """SHA-256 (hex) of a Q table's dtype, shape and bytes (C order)."""
+    q = np.ascontiguousarray(q)
+    h = hashlib.sha256(f"{q.dtype.str}{q.shape}".encode())
+    h.update(q.tobytes())
+    return h.hexdigest()
 
 
 def publish(solution, path: Path) -> None:

@@ -19,6 +19,8 @@ from typing import Callable, Optional, Sequence
 import numba as nb
 import numpy as np
 
+from .grid_kernels import _axis_stencil, _breaks
+
 from ..grid import Axis, mesh, stencil
 
 OffRoadFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -354,8 +356,7 @@ def _cached_table(box: "DubinsBoxModel", g: int, delta: float, sub: int) -> np.n
     import os
     import warnings
 
-    from .cache import cache_dir, unique_tmp
-    from .intersection import q_table_checksum
+    from .cache import cache_dir, q_table_checksum, unique_tmp
 
     h = box.human
     spec = {"v": TABLE_VERSION, "q": box.__dict__.get("_q_sum") or q_table_checksum(h.q), "beta": float(h.beta),
@@ -437,25 +438,6 @@ def _cells_any(table, alo, asp, an, aper, lo, hi, out):
 
 
 @nb.njit(cache=True, inline="always")
-def _axis_stencil(v, lo, sp, n, periodic):
-    """As :meth:`reach.Axis.stencil` (linear): ``(i0, i1, w)``."""
-    t = (v - lo) / sp
-    if periodic:
-        t = t - n * np.floor(t / n)
-        if t >= n:
-            t -= n
-        f = np.floor(t)
-        i0 = int(f) % n
-        return i0, (i0 + 1) % n, t - f
-    if t < 0.0:
-        t = 0.0
-    elif t > n - 1:
-        t = float(n - 1)
-    i0 = min(int(np.floor(t)), n - 2)
-    return i0, i0 + 1, t - i0
-
-
-@nb.njit(cache=True, inline="always")
 def _interp_point(q, alo, asp, an, aper, x0, x1, x2, acc, bad):
     """Trilinear Q at one point into ``acc`` (U, G); ``bad`` marks non-finite corners with weight > 0."""
     ng, _, nu = q.shape
@@ -504,28 +486,6 @@ def _interp_q_linear3(q, alo, asp, an, aper, x, out):
         for u in range(nu):
             for g in range(ng):
                 out[p, u, g] = -np.inf if bad[u, g] else acc[u, g]
-
-
-@nb.njit(cache=True)
-def _breaks(lo, hi, alo, asp, an, aper):
-    """Box ends and the grid lines strictly between (bounded axes clamped first)."""
-    if not aper:
-        top = alo + asp * (an - 1)
-        lo = min(max(lo, alo), top)
-        hi = min(max(hi, alo), top)
-    if hi <= lo:
-        out = np.empty(1)
-        out[0] = lo
-        return out
-    k0 = int(np.floor((lo - alo) / asp)) + 1
-    k1 = int(np.ceil((hi - alo) / asp)) - 1
-    m = max(k1 - k0 + 1, 0)
-    out = np.empty(m + 2)
-    out[0] = lo
-    for j in range(m):
-        out[j + 1] = alo + (k0 + j) * asp
-    out[m + 1] = hi
-    return out
 
 
 @nb.njit(cache=True)

@@ -23,7 +23,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .dubins import _axis_stencil, _breaks
+from .grid_kernels import _axis_stencil, _breaks
 
 TWO_PI = 2.0 * math.pi
 
@@ -281,7 +281,9 @@ def _in_disc(lo, hi, disc):
 @nb.njit(cache=True)
 def dubins_occupancy(q, alo, asp, an, aper, beta, speed, dt, omegas, x0, steps, h, delta, max_nodes, max_boxes,
                      scale, res, table, talo, tasp, taper, table_vertices, disc, disc_control, slack):
-    """Boxes per level ``0..steps`` (a list of (n_k, 2, 3) arrays) and the number of exact levels.
+    """Boxes per level ``0..steps`` (a list of (n_k, 2, 3) arrays) and the number of exact levels. One numba
+    kernel for both phases (long: the phases share their buffers and a call per level would cost more than
+    the level itself).
 
     ``q`` (G, nodes, U) and ``alo, asp, an, aper``: the Q grid (:meth:`DubinsHuman._axis_params`);
     ``omegas`` (U,) rad/s; ``x0`` (3,); ``h``, ``delta``: the hypothesis and threshold of ``U^t``;

@@ -38,7 +38,7 @@ from ..learners import BayesLearner
 from ..query import BeliefTarget, FunctionTarget, LikelyControls, Query
 from ..solve import Solution, SolutionFileError, solve
 from ..system import JointSystem
-from .cache import cache_dir, publish, unique_tmp
+from .cache import cache_dir, publish, q_table_checksum, unique_tmp
 from .dubins import DubinsHuman, Goal
 from .intersection_3way import LEFT_RADIUS_M, compact_solve, three_way_turn_rates
 
@@ -329,14 +329,6 @@ class IntersectionModel:
 
     def joint_state(self, x_h: Sequence[float], prior) -> np.ndarray:
         return np.concatenate([np.asarray(x_h, dtype=float), self.estimate(prior)])
-
-
-def q_table_checksum(q: np.ndarray) -> str:
-    """SHA-256 (hex) of a Q table's dtype, shape and bytes (C order)."""
-    q = np.ascontiguousarray(q)
-    h = hashlib.sha256(f"{q.dtype.str}{q.shape}".encode())
-    h.update(q.tobytes())
-    return h.hexdigest()
 
 
 def _load_q(path: Path, config_hash: str) -> np.ndarray:
