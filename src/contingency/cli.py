@@ -345,6 +345,9 @@ def _export(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``contingency`` console script; returns the exit status. With ``--json`` whatever
     a plug-in prints goes to stderr: stdout holds the one JSON object only."""
+    from reach.mpl_backend import check_backend
+
+    check_backend()  # before anything imports matplotlib (an invalid MPLBACKEND makes that import raise)
     from contingency.report import outputs
 
     parser = build_parser(argv)

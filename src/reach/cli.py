@@ -585,6 +585,9 @@ def _join_state_values(argv: list) -> list:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
+    from .mpl_backend import check_backend
+
+    check_backend()
     argv = _join_state_values(list(sys.argv[1:] if argv is None else argv))
     args = build_parser().parse_args(argv)
     try:

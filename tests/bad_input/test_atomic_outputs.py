@@ -46,3 +46,23 @@ def test_a_failed_figure_keeps_the_previous_figure(tmp_path, monkeypatch):
         outputs.save_figure(fig, target)
     assert target.read_bytes() == good
     assert sorted(p.name for p in tmp_path.iterdir()) == ["plot.png"]
+
+
+def test_an_invalid_mplbackend_falls_back_to_agg_in_one_line(tmp_path):
+    """A real process: MPLBACKEND is read when matplotlib is imported (it used to raise there, a traceback
+    before any work; after a sweep, with the results unwritten). The table and its figure are written."""
+    import os
+    import subprocess
+    import sys
+
+    from tests.helpers.bad_input import FAKE_FN, ROOT
+
+    env = {**os.environ, "MPLBACKEND": "no-such-backend", "PYTHONPATH": str(ROOT)}
+    r = subprocess.run([sys.executable, "-m", "contingency.cli", "table", "--quick", "--workers", "0", "--episode-fn",
+                        FAKE_FN, "--no-progress", "--out", str(tmp_path / "out")], env=env, cwd=tmp_path,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "Traceback" not in r.stderr
+    assert r.stderr.splitlines()[0] == ("warning: MPLBACKEND='no-such-backend' is not a matplotlib backend; drawing "
+                                        "with Agg (figures are files)")
+    assert (tmp_path / "out" / "efficiency_vs_safety.png").stat().st_size > 0
