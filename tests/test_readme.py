@@ -66,7 +66,7 @@ def test_readme_has_exactly_two_setup_commands_and_ci_runs_the_test_one():
     cmds = re.findall(r"```bash\n(.*?)\n```", setup, flags=re.S)
     assert cmds == [
         'python3 -m venv .venv && .venv/bin/pip install -q -e . && .venv/bin/contingency table --quick',
-        'python3 -m venv .venv && .venv/bin/pip install -q -e ".[test]" && .venv/bin/python -m pytest -q',
+        'python3 -m venv .venv && .venv/bin/pip install -q -e ".[test]" && .venv/bin/python -m pytest -q -n auto --maxprocesses 4 --dist loadfile',
     ]
     ci = (ROOT / ".ci" / "run").read_text()
     assert cmds[1].strip() in ci

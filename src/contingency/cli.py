@@ -17,7 +17,7 @@ import argparse
 import math
 import sys
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 from reach.cli import HelpFormatter
 
@@ -307,11 +307,21 @@ def _run(args: argparse.Namespace) -> int:
     except SystemExit as exc:  # a plug-in's sys.exit() while the planner was built: a failed episode
         print(f"error: the episode failed: planner {args.planner!r} raised SystemExit({exc.code})", file=sys.stderr)
         return 1
-    except (ValueError, OSError) as exc:
+    except OSError as exc:
+        done = getattr(exc, "record", None)  # the GIF failed after the episode finished: print its record too
+        if done is not None:
+            _print_record(done, args, video=False)
+        return cli_error(exc)
+    except ValueError as exc:
         return cli_error(exc)
     except ImportError as exc:
         print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
+    _print_record(rec, args, video=bool(args.video))
+    return 0
+
+
+def _print_record(rec: Any, args: argparse.Namespace, video: bool) -> None:
     d = rec.to_dict(traces=args.traces)
     if args.json:
         from contingency.report.outputs import print_json
@@ -319,9 +329,8 @@ def _run(args: argparse.Namespace) -> int:
         print_json(d)
     else:
         _print_text(d)
-        if args.video:
+        if video:
             print(f"  video                  {args.video}")
-    return 0
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -344,7 +353,20 @@ def _export(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``contingency`` console script; returns the exit status. With ``--json`` whatever
-    a plug-in prints goes to stderr: stdout holds the one JSON object only."""
+    a plug-in prints goes to stderr: stdout holds the one JSON object only. SIGINT at any moment (while
+    the libraries load, while a figure is drawn) is one line and exit 130: stored episodes and outputs
+    already written stay (every output is written whole or not at all)."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt as exc:
+        from contingency.interrupts import INTERRUPT_EXIT
+
+        msg = str(exc) if str(exc).startswith("interrupted;") else "interrupted; run again to resume"
+        print(msg, file=sys.stderr)
+        return INTERRUPT_EXIT
+
+
+def _main(argv: Sequence[str] | None) -> int:
     from reach.mpl_backend import check_backend
 
     check_backend()  # before anything imports matplotlib (an invalid MPLBACKEND makes that import raise)

@@ -587,9 +587,13 @@ def _join_state_values(argv: list) -> list:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     from .mpl_backend import check_backend
 
-    check_backend()
-    argv = _join_state_values(list(sys.argv[1:] if argv is None else argv))
-    args = build_parser().parse_args(argv)
+    try:
+        check_backend()
+        argv = _join_state_values(list(sys.argv[1:] if argv is None else argv))
+        args = build_parser().parse_args(argv)
+    except KeyboardInterrupt:  # while the libraries load
+        print("reach: interrupted; nothing partial was cached, run again to resume", file=sys.stderr)
+        return 130
     try:
         return args.func(args)
     except KeyboardInterrupt:  # Ctrl-C / SIGINT: cache entries are written atomically, nothing partial stays

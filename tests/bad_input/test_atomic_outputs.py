@@ -66,3 +66,54 @@ def test_an_invalid_mplbackend_falls_back_to_agg_in_one_line(tmp_path):
     assert r.stderr.splitlines()[0] == ("warning: MPLBACKEND='no-such-backend' is not a matplotlib backend; drawing "
                                         "with Agg (figures are files)")
     assert (tmp_path / "out" / "efficiency_vs_safety.png").stat().st_size > 0
+
+
+def test_sigint_while_loading_or_drawing_is_one_line_and_keeps_the_table(tmp_path, monkeypatch, capsys):
+    """KeyboardInterrupt (what SIGINT raises) while the CLI's libraries load, and while the figure is drawn
+    after the table was written: one line, exit 130, the table files kept."""
+    from contingency import cli
+    from contingency.report import outputs, table
+    from tests.helpers.bad_input import FAKE_FN
+
+    def interrupt(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "build_parser", interrupt)
+    assert cli.main(["list"]) == 130
+    assert capsys.readouterr().err.strip() == "interrupted; run again to resume"
+    monkeypatch.undo()
+    monkeypatch.setattr(outputs, "save_figure", interrupt)
+    monkeypatch.setattr(table, "save_figure", interrupt, raising=False)
+    import contingency.report.plots as plots
+
+    monkeypatch.setattr(plots, "save_figure", interrupt, raising=False)
+    rc = cli.main(["table", "--quick", "--workers", "0", "--episode-fn", FAKE_FN, "--no-progress",
+                   "--out", str(tmp_path / "out")])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip() and not ln.startswith("sweep ")]
+    assert rc == 130 and len(err) == 1 and err[0].startswith("interrupted"), err
+    assert (tmp_path / "out" / "table.md").stat().st_size > 0 and not (tmp_path / "out" / "efficiency_vs_safety.png").exists()
+
+
+def test_a_gif_that_cannot_be_written_keeps_the_record_and_no_partial_file(tmp_path, monkeypatch, capsys):
+    """ulimit -f on the GIF (EFBIG from the writer, no file name): the record is printed, one error line
+    names the file, exit 2, no truncated GIF or temporary file stays."""
+    import errno
+    import json
+
+    import imageio.v2 as imageio
+
+    from contingency import cli
+
+    def too_large(path, *a, **k):
+        with open(path, "wb") as fh:
+            fh.write(b"GIF89a partial")
+        raise OSError(errno.EFBIG, "File too large")
+
+    monkeypatch.setattr(imageio, "mimsave", too_large)
+    gif = tmp_path / "ep.gif"
+    rc = cli.main(["run", "--planner", "safeguard-all", "--goal", "left", "--prior", "0.5", "--driver",
+                   "noisily-rational", "--seed", "0", "--duration", "0.4", "--video", str(gif), "--json"])
+    out, err = capsys.readouterr()
+    assert rc == 2 and json.loads(out)["config"]["planner"] == "safeguard-all"
+    assert err.strip() == f"error: {gif}: File too large", err
+    assert list(tmp_path.iterdir()) == []

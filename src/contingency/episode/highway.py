@@ -246,11 +246,16 @@ def run_highway_episode(cfg: EpisodeConfig, video: str | None = None, *, model: 
         if end is not None:
             end_reason = end
             break
+    rec = _record(cfg, loop, ctl, trace, end_reason, period * dt, exact, time.perf_counter() - t_start, frames, ttl)
     if video is not None:
         frames.append({"time_s": world.time_s, "robot": world.robot_state, "human": world.human_state.copy(),
                        "plan": None, "belief": tracker.belief})
-        write_gif(video, frames, world, beliefs=(trace.times, trace.beliefs), goal=cfg.goal)
-    return _record(cfg, loop, ctl, trace, end_reason, period * dt, exact, time.perf_counter() - t_start, frames, ttl)
+        try:
+            write_gif(video, frames, world, beliefs=(trace.times, trace.beliefs), goal=cfg.goal)
+        except OSError as exc:  # the episode is done: its record travels with the error (the CLI prints both)
+            exc.record = rec
+            raise
+    return rec
 
 
 def robot_future(plan) -> dict:

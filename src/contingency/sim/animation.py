@@ -6,6 +6,8 @@ Frame: highway-env intersection frame, drawn with y pointing down as on highway-
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -127,5 +129,19 @@ def write_gif(path: str, frames: list[dict], world, beliefs: tuple[Sequence[floa
             ax_scene.legend(handles, labels, loc="upper right", fontsize=6)
         _draw_belief(ax_b, times, bvals, fr["time_s"], duration, confidence, goal)
         images.append(_to_rgb(fig))
-    imageio.mimsave(path, images, duration=1.0 / fps, loop=0)
+    # through a temporary file and a rename (as every output): a write that fails (ulimit -f, a full disk)
+    # leaves no truncated GIF, and its error names the file
+    final = Path(path)
+    tmp = final.with_name(f".{final.stem}.{os.getpid()}.tmp.gif")
+    try:
+        imageio.mimsave(tmp, images, duration=1.0 / fps, loop=0)
+        os.replace(tmp, final)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        if exc.filename:
+            raise
+        raise OSError(exc.errno, exc.strerror or str(exc), str(final)) from exc
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return path
