@@ -636,3 +636,15 @@ def test_a_write_error_without_a_file_name_is_reported_with_the_file(tmp_path, m
     assert target.read_text() == "the good table\n" and sorted(p.name for p in tmp_path.iterdir()) == ["table.md"]
     assert os_error_line(OSError(errno.EMFILE, "Too many open files")) == \
         "error: Too many open files (while writing the outputs)"
+
+
+def test_contingency_run_builds_a_plugin_factory_once(capsys):
+    """check_planner builds a plug-in to see what its factory returns; the episode uses that very planner
+    (a factory with side effects, e.g. opening a log or a device, ran twice)."""
+    import tests.helpers.bad_input_plugins as plugins
+
+    plugins.BUILT.clear()
+    rc, out, err = run_main(cli.main, ["run", "--planner", "bi-count", "--goal", "left", "--prior", "0.5",
+                                       "--driver", "noisily-rational", "--seed", "0", "--duration", "0.4"], capsys)
+    assert rc == 0, err
+    assert plugins.BUILT == [1]

@@ -69,12 +69,21 @@ class KeyboardInterruptPlanner(Planner):
         raise KeyboardInterrupt("a plug-in's own KeyboardInterrupt")
 
 
+BUILT: list[int] = []  # one entry per call of the counting factory
+
+
+def _counting_factory():
+    BUILT.append(1)
+    return CoastPlanner()
+
+
 def _exit_factory():
     sys.exit(4)
 
 
 for _name, _factory in [("bi-exit", ExitPlanner), ("bi-raise", RaisePlanner), ("bi-coast", CoastPlanner), ("bi-stopped", StoppedPlanner),
                         ("bi-print", ChattyPlanner), ("bi-kbd", KeyboardInterruptPlanner),
+                        ("bi-count", _counting_factory),
                         ("bi-int", lambda: 42), ("bi-none", lambda: None), ("bi-exit-factory", _exit_factory)]:
     if _name not in available_planners():
         register_planner(_name, _factory)

@@ -129,7 +129,8 @@ def build_planner(cfg: EpisodeConfig, model, oracle_factory):
         kw["oracle"] = oracle_factory()
     if "model" in params and "model" not in kw and not takes_kwargs:
         kw["model"] = model
-    planner = make_planner(cfg.planner, **kw)
+    checked = _CHECKED.pop(cfg.planner, None)  # built by check_planner with the same keywords: not twice
+    planner = checked[1] if checked is not None and checked[0] == kw else make_planner(cfg.planner, **kw)
     if cfg.execution == "commit" and getattr(planner, "returns_contingency_plan", None) is False:
         raise ValueError(COMMIT_NEEDS_PLAN.format(name=cfg.planner))
     return planner
@@ -190,6 +191,12 @@ def check_planner(cfg: EpisodeConfig) -> None:
                          f"(subclass contingency.planners.base.Planner)")
     if cfg.execution == "commit" and getattr(obj, "returns_contingency_plan", None) is False:
         raise ValueError(COMMIT_NEEDS_PLAN.format(name=cfg.planner))
+    if "oracle" not in params and "model" not in params:  # the episode gets this very (unused) planner
+        _CHECKED.clear()
+        _CHECKED[cfg.planner] = (kw, obj)
+
+
+_CHECKED: dict = {}  # planner name -> (factory keywords, the planner check_planner built with them)
 
 
 BELIEF_EPS = 1e-9
