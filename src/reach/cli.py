@@ -5,8 +5,10 @@ import argparse
 import json
 import math
 import os
+import signal
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Mapping, Optional, Sequence
@@ -594,17 +596,26 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except KeyboardInterrupt:  # while the libraries load
         print("reach: interrupted; nothing partial was cached, run again to resume", file=sys.stderr)
         return 130
+    def terminated(signum, frame):  # noqa: ARG001 - SIGTERM unwinds like SIGINT: no partial cache file stays
+        raise KeyboardInterrupt
+
+    main_thread = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGTERM, terminated) if main_thread else None
     try:
         return args.func(args)
-    except KeyboardInterrupt:  # Ctrl-C / SIGINT: cache entries are written atomically, nothing partial stays
+    except KeyboardInterrupt:  # SIGINT / SIGTERM: cache entries are written atomically, nothing partial stays
         print("reach: interrupted; nothing partial was cached, run again to resume", file=sys.stderr)
         return 130
     except ValueError as exc:
         print(f"reach: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
-        print(f"reach: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"reach: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, old)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -179,3 +179,29 @@ def test_outside_grid_says_which_queries_were_clamped():
     assert sol.outside_grid(z).tolist() == [False, True, False, True, True, False]
     # the answer outside is the clamped state's
     assert np.array_equal(sol.ttl(z[[1]]), sol.ttl(np.array([[0.0, 0.0]])))
+
+
+def test_sigterm_during_a_cache_write_leaves_no_partial_file(tmp_path, monkeypatch, capsys):
+    """reach unwinds SIGTERM as SIGINT (it used to die on the default handler, leaving the entry's .tmp
+    file): exit 130, one line, nothing partial in the cache folder."""
+    import os
+    import signal
+
+    from reach import cli as reach_cli
+    from reach.scenarios import cache
+
+    class Dies:
+        def save(self, path):
+            with open(path, "wb") as fh:
+                fh.write(b"half an entry")
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    def info(*a, **k):
+        cache.publish(Dies(), tmp_path / "intersection-V-0123.npz")
+        raise AssertionError("SIGTERM did not unwind")
+
+    monkeypatch.setattr(cache, "cache_info", info)
+    before = signal.getsignal(signal.SIGTERM)
+    assert reach_cli.main(["cache", "info"]) == 130
+    assert capsys.readouterr().err.strip() == "reach: interrupted; nothing partial was cached, run again to resume"
+    assert list(tmp_path.iterdir()) == [] and signal.getsignal(signal.SIGTERM) == before
