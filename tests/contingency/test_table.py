@@ -160,7 +160,8 @@ def test_table_command_runs_resumes_and_rebuilds_from_store(tmp_path, cfg, capsy
                                                                         ("heuristic", "correct")]
     assert all(set(CONTRACT_KEYS) <= set(r) for r in first["rows"])
     sg = first["rows"][0]
-    assert sg["episodes"] == 2 * 2 * 2 and sg["paper_safety_mean_m"] == 0.73
+    # a sweep of the user's own (not Table I's episodes): no paper values beside it
+    assert sg["episodes"] == 2 * 2 * 2 and sg["paper_safety_mean_m"] is None and first["paper"] is False
     assert first["failures"] == 2 * 2 * 2 * 3 and first["missing"] == 0
     assert sum(first["episode_code_versions"].values()) == first["episodes_total"]  # provenance per episode
     for name in ("table.md", "table.csv", "table.json", "efficiency_vs_safety.png", "episodes.sqlite"):
@@ -223,3 +224,22 @@ def test_a_table_expands_its_sweep_once(tmp_path, cfg, capsys, monkeypatch):
     calls.clear()
     assert table_command(_parse(common + ["--from-store"])) == 1
     assert len(calls) == 1 and json.loads(capsys.readouterr().out)["missing"] == 0
+
+
+def test_paper_values_and_claims_only_beside_a_sweep_that_runs_table_i(tmp_path, capsys):
+    """The quick Table I sweep (any planners, any seeds) carries the paper's columns and claims; the same
+    sweep with another driver is the user's own experiment: no paper values, no claims block."""
+    from contingency import cli
+    from tests.helpers.bad_input import FAKE_FN
+
+    base = ["table", "--quick", "--workers", "0", "--episode-fn", FAKE_FN, "--no-progress", "--json"]
+    assert cli.main([*base, "--out", str(tmp_path / "a"), "--seeds", "2"]) == 0
+    t = json.loads(capsys.readouterr().out)
+    assert t["paper"] is True and t["shape"]
+    assert any(r["paper_efficiency_mean_m"] is not None for r in t["rows"])
+    assert cli.main([*base, "--out", str(tmp_path / "b"), "--drivers", "rational"]) == 0
+    t = json.loads(capsys.readouterr().out)
+    assert t["paper"] is False and t["shape"] == {}
+    assert all(r["paper_efficiency_mean_m"] is None and r["paper_safety_mean_m"] is None for r in t["rows"])
+    md = (tmp_path / "b" / "table.md").read_text()
+    assert "paper's claim" not in md and "does not run Table I's episodes" in md

@@ -93,13 +93,16 @@ def aggregate(
     planner_order: Sequence[str] = _PLANNER_ORDER,
     by: Sequence[str] = (),
     pool_priors: bool = False,
+    paper: bool = True,
 ) -> list[dict[str, Any]]:
-    """One row per (planner, prior[, *by]) with our statistics and the paper's values.
+    """One row per (planner, prior[, *by]) with our statistics and the paper's values (``paper=False``:
+    none, for a sweep that does not run Table I's episodes).
 
     ``by`` adds key fields (e.g. ``("goal",)``) to the grouping for breakdown tables; ``pool_priors``
     puts every prior of a planner in one row (prior ``"all"``, no paper values). The row order is fixed by
     the planner and prior orders, never by the order of the episodes.
     """
+    with_paper = paper
     groups: dict[tuple, list[StoredEpisode]] = {}
     for ep in episodes:
         gk = (ep.key["planner"], "all" if pool_priors else ep.key["prior"], *(str(ep.key.get(b)) for b in by))
@@ -133,7 +136,7 @@ def aggregate(
         s_mean, s_std = _stats(saf)
         # the paper's Table I is a two-goal experiment: no paper values beside rows with more hypotheses
         n_goals = max((len(e.params.get("goals") or ()) for e in eps), default=0)
-        paper = paper_row(gk[0], gk[1]) if n_goals <= 2 and not pool_priors else None
+        paper = paper_row(gk[0], gk[1]) if with_paper and n_goals <= 2 and not pool_priors else None
         row: dict[str, Any] = {
             "planner": gk[0], "prior": gk[1], "episodes": len(ok),
             "efficiency_mean_m": e_mean, "efficiency_std_m": e_std,
@@ -235,11 +238,12 @@ def first_errors(episodes: Sequence[StoredEpisode], rows: Sequence[Mapping[str, 
 
 def build_table(episodes: Sequence[StoredEpisode], planner_order: Sequence[str] = _PLANNER_ORDER,
                 missing: int = 0, name: str = "", breakdown: Sequence[str] = ("goal",),
-                rows_by: Sequence[str] = ()) -> dict[str, Any]:
+                rows_by: Sequence[str] = (), paper: bool = True) -> dict[str, Any]:
     """The full table object: rows (split by the key fields ``rows_by`` too: then no paper columns or
     claims), shape checks, timing, bookkeeping, and for each key field in ``breakdown`` the rows split by
-    that field (``rows_by_<field>``)."""
-    rows = aggregate(episodes, planner_order, by=tuple(rows_by))
+    that field (``rows_by_<field>``). ``paper``: the paper's values and claims (a sweep that reproduces
+    Table I's episodes: :func:`reproduces_table_i`); else none."""
+    rows = aggregate(episodes, planner_order, by=tuple(rows_by), paper=paper and not rows_by)
     timing = []
     for planner in _order({e.key["planner"] for e in episodes}, planner_order):
         ms = [float(e.record["solve_ms_median"]) for e in episodes
@@ -253,8 +257,9 @@ def build_table(episodes: Sequence[StoredEpisode], planner_order: Sequence[str] 
     return {
         "sweep": name,
         "rows": rows,
-        **{f"rows_by_{f}": aggregate(episodes, planner_order, by=(f,)) for f in breakdown},
-        "shape": {} if rows_by else shape_checks(rows),
+        **{f"rows_by_{f}": aggregate(episodes, planner_order, by=(f,), paper=paper) for f in breakdown},
+        "shape": {} if rows_by or not paper else shape_checks(rows),
+        "paper": bool(paper and not rows_by),
         "row_fields": list(rows_by),
         "rows_all_priors": aggregate(episodes, planner_order, by=tuple(rows_by), pool_priors=True) if rows_by else [],
         "uncertified_set_plans": uncertified_set_plans(episodes),
@@ -266,6 +271,23 @@ def build_table(episodes: Sequence[StoredEpisode], planner_order: Sequence[str] 
         "episode_code_versions": _count(e.code_version or "unknown" for e in episodes),
         "timing": timing,
     }
+
+
+_TABLE_I_CONFIGS = ("driving_table", "driving_table_quick")
+
+
+def reproduces_table_i(spec: Any) -> bool:
+    """Whether ``spec`` runs Table I's episodes: a packaged Table I sweep's drivers, goals, priors, levels,
+    episode settings and salt (planners, seeds and imports may differ: rows of other planners get no paper
+    values anyway). A user's own sweep is compared with nothing it does not reproduce."""
+    from contingency.sweep.spec import config_path, load_spec
+
+    for name in _TABLE_I_CONFIGS:
+        ref = load_spec(config_path(name))
+        if all(getattr(spec, f) == getattr(ref, f) for f in ("drivers", "goals", "priors", "levels", "episode",
+                                                              "salt", "prior_independent", "rows_by")):
+            return True
+    return False
 
 
 def uncertified_set_plans(episodes: Sequence[StoredEpisode]) -> list[dict[str, Any]]:
@@ -416,9 +438,12 @@ def to_markdown(table: Mapping[str, Any]) -> str:
                  "Reached goal: share of episodes in which the robot reached its goal; time to goal: "
                  "mean over those. Failures: episodes that did not finish. Planner failures: planning calls "
                  "that raised or returned non-finite controls (in how many episodes); each was replaced by "
-                 "the brake fallback, as were the steps counted under fallbacks. The paper's columns are its "
-                 "Table I, measured in the paper's own scene (contingency table --scene paper compares like "
-                 "with like); its names: " + ", ".join(f"{k} = {v}" for k, v in PAPER_PLANNER_LABELS.items()) + ".")
+                 "the brake fallback, as were the steps counted under fallbacks. "
+                 + ("The paper's columns are its "
+                    "Table I, measured in the paper's own scene (contingency table --scene paper compares like "
+                    "with like); its names: " + ", ".join(f"{k} = {v}" for k, v in PAPER_PLANNER_LABELS.items()) + "."
+                    if table.get("paper", True) else
+                    "This sweep does not run Table I's episodes: no paper values beside its rows."))
     shape = table.get("shape", {})
     if shape:
         lines.append("")
@@ -528,7 +553,7 @@ def table_command(args: argparse.Namespace) -> int:
     try:
         table = build_table(episodes, spec.planners, missing=len(hashes) - len(episodes), name=spec.name,
                             breakdown=("goal", *(("driver",) if len(spec.drivers) > 1 else ()), *spec.levels),
-                            rows_by=spec.rows_by)
+                            rows_by=spec.rows_by, paper=paper or reproduces_table_i(spec))
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
