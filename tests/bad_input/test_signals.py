@@ -31,6 +31,19 @@ def _snapshot(store: EpisodeStore) -> list[tuple]:
             for e in store.episodes()]
 
 
+@pytest.fixture(autouse=True)
+def _signals_delivered():
+    """Each test starts with Python's own SIGINT handler and the default SIGTERM action, whatever the test
+    runner inherited (a shell's background job, `cmd &`, starts with SIGINT ignored, and so would every
+    interrupt these tests send); restored afterwards."""
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    yield
+    for s, h in old.items():
+        signal.signal(s, h)
+
+
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     spec = SweepSpec.from_dict(SPEC)

@@ -28,6 +28,7 @@ from contingency.paper.table import (default_paper_config, paper_markdown, paper
                                      plot_paper_table)
 from contingency.sweep import add_sweep_arguments, expand, resolve_episode_fn, spec_from_args, sweep_command
 from contingency.sweep.cli import default_out
+from contingency.sweep.spec import config_path, load_spec
 
 __all__ = [
     "ROW_KEYS",
@@ -102,7 +103,6 @@ def aggregate(
     puts every prior of a planner in one row (prior ``"all"``, no paper values). The row order is fixed by
     the planner and prior orders, never by the order of the episodes.
     """
-    with_paper = paper
     groups: dict[tuple, list[StoredEpisode]] = {}
     for ep in episodes:
         gk = (ep.key["planner"], "all" if pool_priors else ep.key["prior"], *(str(ep.key.get(b)) for b in by))
@@ -136,7 +136,7 @@ def aggregate(
         s_mean, s_std = _stats(saf)
         # the paper's Table I is a two-goal experiment: no paper values beside rows with more hypotheses
         n_goals = max((len(e.params.get("goals") or ()) for e in eps), default=0)
-        paper = paper_row(gk[0], gk[1]) if with_paper and n_goals <= 2 and not pool_priors else None
+        ref = paper_row(gk[0], gk[1]) if paper and n_goals <= 2 and not pool_priors else None
         row: dict[str, Any] = {
             "planner": gk[0], "prior": gk[1], "episodes": len(ok),
             "efficiency_mean_m": e_mean, "efficiency_std_m": e_std,
@@ -151,10 +151,10 @@ def aggregate(
             "fallbacks_total": int(sum(fbs)) if fbs else None,
             "planner_failures_total": int(sum(pfs)) if pfs else None,
             "episodes_with_planner_failures": sum(1 for n in pfs if n) if pfs else None,
-            "paper_efficiency_mean_m": paper.efficiency_mean_m if paper else None,
-            "paper_efficiency_std_m": paper.efficiency_std_m if paper else None,
-            "paper_safety_mean_m": paper.safety_mean_m if paper else None,
-            "paper_safety_std_m": paper.safety_std_m if paper else None,
+            "paper_efficiency_mean_m": ref.efficiency_mean_m if ref else None,
+            "paper_efficiency_std_m": ref.efficiency_std_m if ref else None,
+            "paper_safety_mean_m": ref.safety_mean_m if ref else None,
+            "paper_safety_std_m": ref.safety_std_m if ref else None,
             # where the guarantee holds (episode records of contingency.human.belief; None = not recorded)
             "inside_ut_share_mean": float(np.mean(ins)) if ins else None,
             "guarantee_held_rate": (sum(held) / len(held)) if held else None,
@@ -280,8 +280,6 @@ def reproduces_table_i(spec: Any) -> bool:
     """Whether ``spec`` runs Table I's episodes: a packaged Table I sweep's drivers, goals, priors, levels,
     episode settings and salt (planners, seeds and imports may differ: rows of other planners get no paper
     values anyway). A user's own sweep is compared with nothing it does not reproduce."""
-    from contingency.sweep.spec import config_path, load_spec
-
     for name in _TABLE_I_CONFIGS:
         ref = load_spec(config_path(name))
         if all(getattr(spec, f) == getattr(ref, f) for f in ("drivers", "goals", "priors", "levels", "episode",
