@@ -40,7 +40,9 @@ DEFAULT_OCCUPANCY_BOXES = 256
 TABLE_VERTICES = 512
 """Boxes over more grid-vertex combinations than this use the box model's per-cell table (``allowed_box``)."""
 COMPILED_TABLE_VERTICES = 16
+"""The compiled occupancy's bound over the box itself up to this many grid-vertex combinations, its table beyond."""
 COMPILED_TABLE_SUB = 2
+"""Parts per axis of each Q-grid cell in the compiled occupancy's table (2: half cells)."""
 
 
 @dataclass(frozen=True)

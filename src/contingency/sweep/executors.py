@@ -313,14 +313,14 @@ def _cluster_gone(exc: BaseException, client: Any) -> bool:
     return getattr(client, "status", "running") not in ("running", "newly-created", "connecting")
 
 
-def connect_scheduler(address: str, timeout_s: float | None = None) -> Any:
+def connect_scheduler(address: str) -> Any:
     """A ``distributed.Client`` of the scheduler at ``address``; ValueError naming the address where nothing
     answers, the address is malformed, or what answers does not speak dask's protocol within
-    ``timeout_s`` (default twice :data:`SCHEDULER_CONNECT_TIMEOUT_S`: a server that accepts the connection and
+    twice :data:`SCHEDULER_CONNECT_TIMEOUT_S` (a server that accepts the connection and
     stays silent made ``Client`` wait forever, so it is built in a thread that is given up)."""
     from distributed import Client
 
-    limit = 2.0 * SCHEDULER_CONNECT_TIMEOUT_S if timeout_s is None else float(timeout_s)
+    limit = 2.0 * SCHEDULER_CONNECT_TIMEOUT_S
     box: dict = {}
 
     def make() -> None:

@@ -13,12 +13,16 @@ The likelihood is ``P(u | x; g) ∝ exp(beta Q(x, u; g))`` over the controls ava
 """
 from __future__ import annotations
 
+import hashlib
+import json
+import warnings
 from dataclasses import dataclass, field
 from typing import Callable, Optional, Sequence
 
 import numba as nb
 import numpy as np
 
+from .cache import cache_dir, publish, q_table_checksum
 from .grid_kernels import _axis_stencil, _breaks
 
 from ..grid import Axis, mesh, stencil
@@ -351,12 +355,6 @@ def _cached_table(box: "DubinsBoxModel", g: int, delta: float, sub: int) -> np.n
     """The per-cell table, cached on disk (``intersection-T-*.npz`` in the reach cache: keyed by the Q
     table's checksum, beta, the axes, ``g``, ``delta`` and ``sub``; checked on load, recomputed with a
     warning where damaged; computed in memory where the cache cannot be written)."""
-    import hashlib
-    import json
-    import os
-    import warnings
-
-    from .cache import cache_dir, q_table_checksum, unique_tmp
 
     h = box.human
     spec = {"v": TABLE_VERSION, "q": box.__dict__.get("_q_sum") or q_table_checksum(h.q), "beta": float(h.beta),
@@ -381,18 +379,24 @@ def _cached_table(box: "DubinsBoxModel", g: int, delta: float, sub: int) -> np.n
             warnings.warn(f"occupancy-table cache entry {path} is damaged ({type(e).__name__}: {e}); recomputing it",
                           stacklevel=3)
     table = _build_table(box, g, delta, sub)
-    meta = {"config_hash": full, "shape": list(table.shape), "sha256": hashlib.sha256(table.tobytes()).hexdigest()}
-    tmp = unique_tmp(path)
     try:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, bits=np.packbits(table.ravel()), meta=np.array(json.dumps(meta)))
-        os.replace(tmp, path)
+        publish(_PackedTable(table, full), path)
     except OSError:  # a read-only or full cache: the table is still right, only not kept
-        tmp.unlink(missing_ok=True)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+        pass
     return table
+
+
+class _PackedTable:
+    """A table as a cache entry: packed bits, its shape, checksum and configuration hash (``publish``)."""
+
+    def __init__(self, table: np.ndarray, config_hash: str) -> None:
+        self.table, self.config_hash = table, config_hash
+
+    def save(self, path) -> None:
+        meta = {"config_hash": self.config_hash, "shape": list(self.table.shape),
+                "sha256": hashlib.sha256(self.table.tobytes()).hexdigest()}
+        with open(path, "wb") as fh:
+            np.savez_compressed(fh, bits=np.packbits(self.table.ravel()), meta=np.array(json.dumps(meta)))
 
 
 @nb.njit(cache=True)

@@ -355,7 +355,6 @@ def dubins_occupancy(q, alo, asp, an, aper, beta, speed, dt, omegas, x0, steps, 
     lp_lo = np.empty(nu)
     lp_hi = np.empty(nu)
     ok = np.empty(nu, dtype=np.bool_)
-    masks = np.empty((0, nu), dtype=np.bool_)
     while k < steps:  # box phase
         n = lo.shape[0]
         masks = np.empty((n, nu), dtype=np.bool_)
