@@ -285,7 +285,8 @@ def _run(args: argparse.Namespace) -> int:
                             goals=goals, belief0=belief0, human_start=_human_start(args.human_start, goals),
                             admissible=args.admissible, prediction=args.prediction,
                             planner_options={"config": {"solver": args.solver}} if args.solver else ())
-        check_planner(cfg)
+        if not args.imports:  # with plug-ins the child process checks (and builds) the planner, once
+            check_planner(cfg)
         if args.video is not None:
             from contingency.report.outputs import check_output_file
 
@@ -299,7 +300,12 @@ def _run(args: argparse.Namespace) -> int:
 
     try:
         with interrupts.handling():
-            rec = run_episode(cfg, video=args.video)
+            if args.imports:  # plug-in code: in a child process, so that os._exit() or a crash is reported
+                from contingency.episode.isolated import run_episode_isolated
+
+                rec = run_episode_isolated(cfg, video=args.video, imports=args.imports, quiet_stdout=args.json)
+            else:
+                rec = run_episode(cfg, video=args.video)
             interrupts.check()
     except KeyboardInterrupt:
         print("interrupted; the episode was not finished and nothing was recorded", file=sys.stderr)
@@ -316,6 +322,13 @@ def _run(args: argparse.Namespace) -> int:
         return cli_error(exc)
     except ImportError as exc:
         print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+    except RuntimeError as exc:
+        from contingency.episode.isolated import EpisodeProcessDied
+
+        if not isinstance(exc, EpisodeProcessDied):
+            raise
+        print(f"error: {exc}", file=sys.stderr)
         return 1
     _print_record(rec, args, video=bool(args.video))
     return 0

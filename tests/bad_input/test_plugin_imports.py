@@ -2,11 +2,13 @@
 one line naming the module, exit 2; oversized validation runs are refused up front."""
 from __future__ import annotations
 
+import json
 import sys
 
 import pytest
 
 from contingency import cli
+from tests.helpers.bad_input import run_main
 
 BROKEN = {
     "plug_syntax": ("def f(:\n", "SyntaxError (line 1)"),
@@ -37,3 +39,26 @@ def test_reach_validate_refuses_a_sample_count_it_cannot_hold(capsys):
 
     assert main(["validate", "intersection", "--samples", "1000000000000"]) == 2
     assert "--samples must be an integer in [1, 1,000,000]" in capsys.readouterr().err
+
+
+PLUGIN_RUN = ["run", "--import", "tests.helpers.bad_input_plugins", "--goal", "left", "--prior", "0.5",
+              "--driver", "noisily-rational", "--seed", "0", "--duration", "0.4"]
+
+
+def test_a_plugin_planner_calling_os_exit_under_run_import_is_one_line_exit_1(capsys):
+    """``os._exit(0)`` in a planner used to end ``contingency run`` with status 0 and no output: with
+    ``--import`` the episode runs in a child process and the parent reports its end."""
+    rc, out, err = run_main(cli.main, PLUGIN_RUN + ["--planner", "bi-hard-exit", "--json"], capsys)
+    assert rc == 1 and out == "", (rc, out, err)
+    assert err.strip() == ("error: the episode's process ended with exit status 0 before the episode finished "
+                           "(a plug-in called os._exit() or crashed); nothing was recorded"), err
+
+
+def test_a_well_behaved_plugin_under_run_import_prints_its_record_and_refuses_bad_options(capsys):
+    """The child process returns the record (stdout: the JSON only) and its refusals (exit 2)."""
+    rc, out, err = run_main(cli.main, PLUGIN_RUN + ["--planner", "bi-print", "--json"], capsys)
+    assert rc == 0, err
+    rec = json.loads(out)
+    assert rec["config"]["planner"] == "bi-print" and rec["config"]["duration_s"] == 0.4
+    rc, out, err = run_main(cli.main, PLUGIN_RUN + ["--planner", "bi-int"], capsys)
+    assert rc == 2 and out == "" and "planner 'bi-int': its factory returned" in err, (rc, err)

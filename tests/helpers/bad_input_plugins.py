@@ -1,6 +1,7 @@
 """Plug-in planners that misbehave (imported by sweeps through ``imports = ["tests.helpers.bad_input_plugins"]``)."""
 from __future__ import annotations
 
+import os
 import sys
 
 from contingency.planners.base import Planner, PlannerDiagnostics, PlannerOutput
@@ -69,6 +70,16 @@ class KeyboardInterruptPlanner(Planner):
         raise KeyboardInterrupt("a plug-in's own KeyboardInterrupt")
 
 
+class HardExitPlanner(Planner):
+    """Ends its process with ``os._exit(0)`` from ``compute_plan`` (no Python frame survives it)."""
+
+    def name(self) -> str:
+        return "bi-hard-exit"
+
+    def compute_plan(self, inp):
+        os._exit(0)
+
+
 BUILT: list[int] = []  # one entry per call of the counting factory
 
 
@@ -83,6 +94,7 @@ def _exit_factory():
 
 for _name, _factory in [("bi-exit", ExitPlanner), ("bi-raise", RaisePlanner), ("bi-coast", CoastPlanner), ("bi-stopped", StoppedPlanner),
                         ("bi-print", ChattyPlanner), ("bi-kbd", KeyboardInterruptPlanner),
+                        ("bi-hard-exit", HardExitPlanner),
                         ("bi-count", _counting_factory),
                         ("bi-int", lambda: 42), ("bi-none", lambda: None), ("bi-exit-factory", _exit_factory)]:
     if _name not in available_planners():
