@@ -132,19 +132,70 @@ def parse_state(text: str) -> list[float]:
     return v
 
 
+def _quarter_turns(args, model) -> int:
+    """``--approach``'s quarter turns (0 without it), checked against the preset's frame."""
+    name = getattr(args, "approach", None)
+    if name is None:
+        return 0
+    from .scenarios.approaches import quarter_turns
+
+    try:
+        k = quarter_turns(name)
+    except ValueError as exc:
+        raise ValueError(f"--{exc}") from None
+    if model.config.frame != "highway-env":
+        raise ValueError(f"--approach is for highway-env's intersection (presets highway, highway-3way), not --preset "
+                         f"{args.preset}")
+    if k and model.config.controls_at != "state":
+        raise ValueError("--approach other than north needs --admissible state (the node set snaps to the north grid)")
+    return k
+
+
 def _states(args, model) -> list[list[float]]:
-    """The human states of ``--state`` (default: the preset's start), checked against the model's grid."""
+    """The human states of ``--state`` (default: the preset's start; world poses of ``--approach``), checked
+    against the model's grid (in the analysis' own frame)."""
+    from .scenarios.approaches import to_approach
+
+    k = _quarter_turns(args, model)
     if not args.state:
-        return [list(map(float, model.config.start))]
+        return [_start(args, model)]
     out = []
     c = model.config
     for text in args.state:
         x = parse_state(text)
-        for name, v, (lo, hi) in (("X", x[0], c.x_range), ("Y", x[1], c.y_range)):
+        xa = to_approach(np.asarray(x), k)
+        for name, v, (lo, hi) in (("X", xa[0], c.x_range), ("Y", xa[1], c.y_range)):
             if not lo <= v <= hi:
-                raise ValueError(f"--state {text}: {name} = {v:g} m lies outside the model's grid [{lo:g}, {hi:g}] m")
+                where = "" if not k else f" (in the {args.approach} approach's rotated frame)"
+                raise ValueError(f"--state {text}: {name} = {v:g} m lies outside the model's grid [{lo:g}, {hi:g}] m{where}")
         out.append(x)
     return out
+
+
+def _start(args, model) -> list[float]:
+    """The human's lane start: the preset's, or its world pose on ``--approach``."""
+    from .scenarios.approaches import to_world
+
+    return [float(v) for v in to_world(model.config.start, _quarter_turns(args, model))]
+
+
+def _analysis_state(args, model, x) -> list[float]:
+    """World pose ``x`` of ``--approach`` -> the pose the (north) analysis reads (the identity without it)."""
+    from .scenarios.approaches import to_approach
+
+    k = _quarter_turns(args, model)
+    return x if not k else [float(v) for v in to_approach(np.asarray(x, dtype=float), k)]
+
+
+def _approach_keys(args, model) -> dict:
+    """The JSON keys ``--approach`` adds: its name, quarter turns and the world goal poses."""
+    if getattr(args, "approach", None) is None:
+        return {}
+    from .scenarios.approaches import ApproachModel
+
+    am = ApproachModel(model, args.approach)
+    return {"approach": args.approach, "quarter_turns": am.k,
+            "goals_world": {n: [round(v, 9) for v in g] for n, g in am.goals.items()}}
 
 
 def cmd_ttl(args) -> int:
@@ -165,7 +216,7 @@ def cmd_ttl(args) -> int:
     results = []
     for x in states:
         for p in args.prior:
-            z = model.joint_state(x, p)[None]
+            z = model.joint_state(_analysis_state(args, model, x), p)[None]
             ttl = {k: math.inf if s is None else float(s.ttl(z)[0]) for k, s in zip(keys, sols)}
             row = {"state": x, "prior": p, "ttl_s": {k: _finite_or_none(v) for k, v in ttl.items()},
                    "branch_time_s": _finite_or_none(max(ttl.values()))}
@@ -177,8 +228,8 @@ def cmd_ttl(args) -> int:
             results.append(row)
     out = {"preset": args.preset, "dt_s": model.dt, "steps": model.config.steps, "strategy": args.strategy,
            "threshold": args.threshold, "confidence": args.confidence, "goal_names": {f"g{k + 1}": n for k, n in enumerate(model.goal_names)},
-           "admissible": model.config.controls_at,
-           "human_start": list(model.config.start), "results": results,
+           "admissible": model.config.controls_at, **_approach_keys(args, model),
+           "human_start": _start(args, model), "results": results,
            "out_of_grid": {k: None if s is None else s.stats.physical_out_of_grid for k, s in zip(keys, sols)},
            "wall_s": round(time.perf_counter() - t0, 3)}
     if args.json:
@@ -188,7 +239,8 @@ def cmd_ttl(args) -> int:
           f"confidence {args.confidence}; dt {model.dt:.4f} s x {model.config.steps} steps)")
     labels = [f"g{k + 1}" for k in range(len(keys))]  # the text table's columns: g1, g2 (named on this line)
     print(f"goals: {_goal_labels(labels, model.goal_names)}; human start "
-          f"{tuple(round(v, 3) for v in model.config.start)}")
+          f"{tuple(round(v, 3) for v in _start(args, model))}"
+          + (f" ({args.approach} approach)" if getattr(args, "approach", None) else ""))
     fmt = lambda v: ("-" if args.no_grid else "not within horizon") if v is None else f"{v:.4f} s"
     header = f"{'state':>22} | {'prior b(g1)':>11} | " + " | ".join(f"{'TTL_' + k:>18}" for k in labels)
     if args.exact:
@@ -352,16 +404,18 @@ def _cmd_ttl_beliefs(args) -> int:
     for x in states:
         grid_rows = ([{"belief": [round(float(v), 6) for v in b], "ttl_s": {g: None for g in model.goal_names},
                        "branch_time_s": None} for b in beliefs] if args.no_grid
-                     else ttl_rows(model, sols, beliefs, x_h=x))
+                     else ttl_rows(model, sols, beliefs, x_h=_analysis_state(args, model, x)))
         for r, b in zip(grid_rows, beliefs):
             r = {"state": x, **r}
             if args.exact:  # certified bounds per goal (reach.ttl_bounds); the branch time is the max upper
-                r.update(_exact_row(model, args, model.joint_state(x, np.asarray(b, dtype=float))[None]))
+                r.update(_exact_row(model, args, model.joint_state(_analysis_state(args, model, x),
+                                                                   np.asarray(b, dtype=float))[None]))
             rows.append(r)
     out = {"preset": args.preset, "dt_s": model.dt, "steps": model.config.steps, "strategy": args.strategy,
            "threshold": args.threshold, "confidence": args.confidence, "goal_names": list(model.goal_names),
-           "admissible": model.config.controls_at,
-           "human_start": list(model.config.start), "results": rows, "wall_s": round(time.perf_counter() - t0, 3)}
+           "admissible": model.config.controls_at, **_approach_keys(args, model),
+           "human_start": _start(args, model), "results": rows,
+           "wall_s": round(time.perf_counter() - t0, 3)}
     if args.json:
         _print_json(out)
         return 0
@@ -524,6 +578,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "(no grid solve: seconds from a cold cache)")
     p.add_argument("--time-budget", type=float, default=None,
                    help="seconds of exact search per goal before the sound bound takes over (default: none)")
+    p.add_argument("--approach", default=None, metavar="NAME",
+                   help="the human's approach of highway-env's intersection: north (the presets' own), east, south "
+                        "or west (presets highway, highway-3way); --state and the output are then world poses, and "
+                        "the analysis is the north one rotated (reach.scenarios.approaches)")
     p.set_defaults(func=cmd_ttl)
     p = _scenario_parser(sub, "validate", "grid TTL vs exact enumeration at sampled continuous states")
     p.add_argument("--goal", default=None, help="goal name (or g1, g2); default: every goal")
