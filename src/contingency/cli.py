@@ -26,7 +26,11 @@ from contingency.road.geometry import HYPOTHESES, HYPOTHESES_3WAY  # light: nump
 __all__ = ["main", "build_parser", "import_plugins"]
 
 SCENES = {"highway": "highway-env's intersection-v0 road (x right, y down); the default",
-          "paper": "the paper's own intersection and Table I protocol (paper frame, x right, y up)"}
+          "paper": "the paper's own intersection and Table I protocol (paper frame, x right, y up)",
+          "two-oncoming": "two humans: an oncoming platoon (leader at y = -15 m, follower 10 m behind), 6 m/s each",
+          "oncoming-crossing": "two humans: an oncoming car (y = -15 m, 6 m/s) and one from the west approach "
+                               "(straight, left or right; 4 m/s)"}
+MULTI_SCENE_NAMES = ("two-oncoming", "oncoming-crossing")  # light: the names only (contingency.multi.scenes)
 
 
 def _add_import_argument(p: argparse.ArgumentParser) -> None:
@@ -60,8 +64,9 @@ def _add_run_arguments(p: argparse.ArgumentParser, helping: bool = False) -> Non
     drivers = f": one of {_names('drivers')} or a plug-in's" if helping else ""
     p.add_argument("--planner", required=True,
                    help=f"planner name{planners} (`contingency list planners`)")
-    p.add_argument("--goal", required=True, choices=HYPOTHESES_3WAY,
-                   help="the human's true goal (right: three hypotheses, see --goals)")
+    p.add_argument("--goal", required=True,
+                   help="the human's true goal: straight, left or right (three hypotheses, see --goals); several "
+                        "humans: one per human, comma-separated (e.g. straight,left)")
     p.add_argument("--prior", type=float, default=None,
                    help='prior b("straight"), in (0, 1) (three goals: the rest split equally); '
                         'required unless --belief is given')
@@ -71,7 +76,10 @@ def _add_run_arguments(p: argparse.ArgumentParser, helping: bool = False) -> Non
     p.add_argument("--belief", default=None, metavar="B1,B2[,B3]",
                    help="the full initial belief over --goals, comma-separated, each in (0, 1), summing to 1 "
                         "(instead of --prior)")
-    p.add_argument("--driver", required=True, help=f"simulated human driver{drivers} (`contingency list drivers`)")
+    p.add_argument("--priors", default=None, metavar="P1,P2",
+                   help='several humans: each one\'s prior b("straight"), comma-separated (default: --prior for all)')
+    p.add_argument("--driver", required=True, help=f"simulated human driver{drivers} (`contingency list drivers`); "
+                                                   "several humans: one, or one per human comma-separated")
     p.add_argument("--seed", required=True, type=int, help="episode seed (integer >= 0)")
     p.add_argument("--robot-speed", type=float, default=6.0, help="robot initial speed, m/s (default 6)")
     p.add_argument("--human-speed", type=float, default=None, help="human speed, m/s (default: the model's)")
@@ -94,9 +102,10 @@ def _add_run_arguments(p: argparse.ArgumentParser, helping: bool = False) -> Non
                    help="what the contingency planners keep clear of: path (one predicted path per goal, the "
                         "paper's; default) or set (the occupancy cover of every human whose every action is "
                         "likely, U^t: the humans the branch time is certified for)")
-    p.add_argument("--scene", choices=("highway", "paper"), default="highway",
-                   help="highway (default) or paper: the reference's Table I scene and protocol (use --driver "
-                        "path-follower --execution commit and both speeds in [0, 6] m/s)")
+    p.add_argument("--scene", choices=tuple(SCENES), default="highway",
+                   help="highway (default); paper: the reference's Table I scene and protocol (use --driver "
+                        "path-follower --execution commit and both speeds in [0, 6] m/s); two-oncoming, "
+                        "oncoming-crossing: two humans (`contingency list scenes`)")
     p.add_argument("--video", default=None, metavar="OUT.gif", help="write an animated GIF of the episode")
     p.add_argument("--json", action="store_true", help="print the record as one JSON object")
     p.add_argument("--traces", action="store_true", help="with --json: include per-step states and actions")
@@ -174,8 +183,28 @@ def _print_text(d: dict) -> None:
         print(f'  b("straight")          {b[0]:.3f} -> {b[-1]:.3f}')
 
 
+def _multi_priors(args: argparse.Namespace) -> tuple[float, tuple | None]:
+    """Several humans: (prior, priors) from --prior and --priors (ValueError naming the flag)."""
+    if args.goals is not None or args.belief is not None:
+        raise ValueError(f"--goals and --belief are for one human; scene {args.scene} gives each human its "
+                         "approach's goals (use --priors)")
+    if args.priors is None:
+        if args.prior is None:
+            raise ValueError('--prior (every human\'s b("straight") in (0, 1)) or --priors is required')
+        return args.prior, None
+    try:
+        pri = tuple(float(v) for v in args.priors.split(","))
+    except ValueError:
+        raise ValueError(f"--priors must be comma-separated numbers, e.g. 0.3,0.7, got {args.priors!r}") from None
+    return pri[0], pri
+
+
 def _hypotheses(args: argparse.Namespace) -> tuple[tuple, tuple | None, float]:
     """``(goals, belief0, prior)`` for EpisodeConfig from --goal, --goals, --prior and --belief."""
+    if args.priors is not None:
+        raise ValueError(f"--priors is for the scenes of several humans ({', '.join(MULTI_SCENE_NAMES)}); give --prior")
+    if args.goal not in HYPOTHESES_3WAY:
+        raise ValueError(f"--goal must be one of {', '.join(HYPOTHESES_3WAY)}, got {args.goal!r}")
     belief = None
     if args.belief is not None:
         try:
@@ -270,23 +299,31 @@ def _run(args: argparse.Namespace) -> int:
     from contingency.report.outputs import cli_error
     from contingency.planners.registry import available_planners
 
-    if args.planner not in available_planners():
+    if args.scene in MULTI_SCENE_NAMES:  # the several-human planners (checked by EpisodeConfig)
+        pass
+    elif args.planner not in available_planners():
         print(f"error: unknown planner {args.planner!r}; valid planners: {', '.join(available_planners())}",
               file=sys.stderr)
         return 2
     try:
-        goals, belief0, prior = _hypotheses(args)
+        if args.scene in MULTI_SCENE_NAMES:
+            if args.human_start is not None or args.video is not None:
+                raise ValueError(f"--human-start and --video are for one human; scene {args.scene} places its humans")
+            goals, belief0, (prior, priors) = HYPOTHESES, None, _multi_priors(args)
+        else:
+            (goals, belief0, prior), priors = _hypotheses(args), None
         if args.scene == "paper" and (args.human_start is not None or args.admissible is not None):
             raise ValueError("--human-start and --admissible are for the highway scene (the paper scene has its own "
                              "starts and the reference model)")
         cfg = EpisodeConfig(planner=args.planner, goal=args.goal, prior=prior, driver=args.driver,
                             seed=args.seed, robot_speed=args.robot_speed, human_speed=args.human_speed,
                             duration_s=args.duration, execution=args.execution, scene=args.scene,
-                            goals=goals, belief0=belief0, human_start=_human_start(args.human_start, goals),
+                            goals=goals, belief0=belief0, priors=priors,
+                            human_start=_human_start(args.human_start, goals),
                             admissible=args.admissible, prediction=args.prediction,
                             planner_options={"config": {"solver": args.solver}} if args.solver else ())
-        if not args.imports:  # with plug-ins the child process checks (and builds) the planner, once
-            check_planner(cfg)
+        if not args.imports and args.scene not in MULTI_SCENE_NAMES:  # with plug-ins the child process checks
+            check_planner(cfg)  # (and builds) the planner, once
         if args.video is not None:
             from contingency.report.outputs import check_output_file
 

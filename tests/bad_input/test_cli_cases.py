@@ -98,8 +98,6 @@ USAGE_CASES = [
     (RUN + ["--prior", "0.5", "--execution", "sideways"], "--execution"),
     (RUN + ["--prior", "0.5", "--scene", "moon"], "--scene"),
     (RUN + ["--prior", "0.5", "--goals", "left,straight"], "--goals"),
-    (["run", "--planner", "constant-speed", "--goal", "up", "--prior", "0.5", "--driver", "x", "--seed", "0"],
-     "--goal"),
     (["run", "--goal", "left"], "required"),
     (["table", "--out", ""], "--out"),
     (["table", "--store", ""], "--store"),
@@ -115,6 +113,30 @@ USAGE_CASES = [
 def test_argparse_errors_name_the_flag(sandbox, capsys, argv, needle):
     rc, out, err = run_main(cli.main, argv, capsys)
     assert_refused(rc, err, needle, usage=True)
+    assert listing(sandbox) == []
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["run", "--planner", "constant-speed", "--goal", "up", "--prior", "0.5", "--driver", "x", "--seed", "0"],
+     "--goal must be one of straight, left, right, got 'up'"),
+    (["run", "--planner", "max-ttl", "--goal", "left", "--priors", "0.2,0.3", "--driver", "rational", "--seed", "0"],
+     "--priors is for the scenes of several humans"),
+    (["run", "--scene", "two-oncoming", "--planner", "max-ttl", "--goal", "left,left,left", "--prior", "0.5",
+      "--driver", "rational", "--seed", "0"], "goal must be one value or 2 comma-separated ones"),
+    (["run", "--scene", "two-oncoming", "--planner", "max-ttl", "--goal", "left", "--priors", "0.5,1.5",
+      "--driver", "rational", "--seed", "0"], "priors must be 2 numbers in the open interval (0, 1)"),
+    (["run", "--scene", "oncoming-crossing", "--planner", "max-ttl", "--goal", "left,up", "--prior", "0.5",
+      "--driver", "rational", "--seed", "0"], "goal of human 1 must be one of ('straight', 'left', 'right')"),
+    (["run", "--scene", "two-oncoming", "--planner", "constant-speed", "--goal", "left", "--prior", "0.5",
+      "--driver", "rational", "--seed", "0"], "planner must be one of safeguard-all, heuristic, max-ttl"),
+    (["run", "--scene", "two-oncoming", "--planner", "max-ttl", "--goal", "left", "--prior", "0.5",
+      "--driver", "rational,nobody", "--seed", "0"], "unknown driver 'nobody'"),
+    (["run", "--scene", "two-oncoming", "--planner", "max-ttl", "--goal", "left", "--prior", "0.5",
+      "--driver", "rational", "--seed", "0", "--goals", "straight,left"], "--goals and --belief are for one human"),
+])
+def test_goal_and_several_human_flags_are_one_line(sandbox, capsys, argv, needle):
+    rc, out, err = run_main(cli.main, argv, capsys)
+    assert_refused(rc, err, needle)
     assert listing(sandbox) == []
 
 

@@ -11,13 +11,15 @@ import numpy as np
 
 from contingency.drivers.registry import available_drivers
 from contingency.human.model import DEFAULT_CONFIDENCE, DEFAULT_THRESHOLD
+from contingency.multi.scenes import MULTI_PLANNERS, MULTI_SCENES
 from contingency.road.geometry import HYPOTHESES, HYPOTHESES_3WAY
 
 __all__ = ["EpisodeConfig", "EXECUTIONS", "TTL_PLANNERS", "SCENE_NAMES", "ADMISSIBLE", "PREDICTIONS"]
 
 EXECUTIONS = ("receding", "commit")
-SCENE_NAMES = ("highway", "paper")
-"""The scenes (:data:`contingency.episode.scenes.SCENES` runs each by name)."""
+SCENE_NAMES = ("highway", "paper", *MULTI_SCENES)
+"""The scenes (:data:`contingency.episode.scenes.SCENES` runs each by name); those of several humans are
+:data:`contingency.multi.scenes.MULTI_SCENES`."""
 ADMISSIBLE = ("state", "node")
 """Where ``U^t`` evaluates ``P(u | x; g*)``: at the human's exact state, or at the nearest Q-grid node."""
 PREDICTIONS = ("path", "set")
@@ -99,6 +101,57 @@ class EpisodeConfig:
     #                               goals b(straight) = prior and the rest split equally
     admissible: str | None = None  # "state" | "node" | None (the preset's): see the class docstring
     prediction: str = "path"  # "path" | "set": see the class docstring
+    priors: tuple | None = None  # several humans: b(first goal) of each at t = 0; None: ``prior`` for every one
+
+    @property
+    def n_humans(self) -> int:
+        """Humans in the scene (1 unless a several-human scene)."""
+        return len(MULTI_SCENES[self.scene]) if self.scene in MULTI_SCENES else 1
+
+    def human_list(self, field_name: str) -> tuple:
+        """Several humans: ``goal`` / ``driver`` split at commas, one per human (one value: every human's)."""
+        parts = tuple(p.strip() for p in str(getattr(self, field_name)).split(","))
+        return parts * self.n_humans if len(parts) == 1 else parts
+
+    def _check_multi(self) -> None:
+        """A several-human scene: per-human goals, drivers and priors."""
+        humans = MULTI_SCENES[self.scene]
+        if self.planner not in MULTI_PLANNERS:
+            raise ValueError(f"scene {self.scene!r}: planner must be one of {', '.join(MULTI_PLANNERS)}, got {self.planner!r}")
+        if self.goals != HYPOTHESES or self.belief0 is not None:
+            raise ValueError(f"scene {self.scene!r}: each human's goals are its approach's; goals and belief0 are "
+                             "for one human (give priors)")
+        if self.prediction != "path" or self.admissible not in (None, "state"):
+            raise ValueError(f"scene {self.scene!r} plans against path predictions with U^t at the exact state "
+                             "(prediction='path', admissible None or 'state')")
+        if self.human_start is not None:
+            raise ValueError(f"scene {self.scene!r} places its humans itself (human_start is for one human)")
+        for name in ("goal", "driver"):
+            vals = self.human_list(name)
+            if len(vals) != len(humans):
+                raise ValueError(f"{name} must be one value or {len(humans)} comma-separated ones (one per human of "
+                                 f"{self.scene!r}), got {getattr(self, name)!r}")
+        for i, (g, h) in enumerate(zip(self.human_list("goal"), humans)):
+            if g not in h.goals:
+                raise ValueError(f"goal of human {i} must be one of {h.goals}, got {g!r}")
+        for d in self.human_list("driver"):
+            if d not in available_drivers():
+                raise ValueError(f"unknown driver {d!r}; valid drivers: {', '.join(available_drivers())}")
+        pri = (self.prior,) * len(humans) if self.priors is None else self.priors
+        try:
+            pri = tuple(float(v) for v in pri)
+        except (TypeError, ValueError):
+            raise ValueError(f"priors must be {len(humans)} numbers in (0, 1), got {self.priors!r}") from None
+        if len(pri) != len(humans) or not all(0.0 < v < 1.0 for v in pri):
+            raise ValueError(f"priors must be {len(humans)} numbers in the open interval (0, 1), got {self.priors!r}")
+        if self.priors is not None:
+            object.__setattr__(self, "priors", pri)
+
+    def initial_beliefs(self) -> tuple:
+        """Several humans: each one's belief over its goals at t = 0 (b(straight) = its prior, the rest equal)."""
+        humans = MULTI_SCENES[self.scene]
+        pri = self.priors if self.priors is not None else (self.prior,) * len(humans)
+        return tuple(np.array([p] + [(1.0 - p) / (len(h.goals) - 1)] * (len(h.goals) - 1)) for p, h in zip(pri, humans))
 
     def __post_init__(self) -> None:
         if self.prediction not in PREDICTIONS:
@@ -119,7 +172,12 @@ class EpisodeConfig:
         if goals not in (HYPOTHESES, HYPOTHESES_3WAY):
             raise ValueError(f"goals must be {list(HYPOTHESES)} or {list(HYPOTHESES_3WAY)}, got {list(goals)!r}")
         object.__setattr__(self, "goals", goals)
-        if self.goal not in goals:
+        multi = self.scene in MULTI_SCENES
+        if multi:
+            self._check_multi()
+        elif self.priors is not None:
+            raise ValueError(f"priors is for the scenes of several humans ({', '.join(MULTI_SCENES)}); give prior")
+        if not multi and self.goal not in goals:
             raise ValueError(f"goal must be one of {goals}, got {self.goal!r}")
         if self.belief0 is not None:
             try:
@@ -137,7 +195,7 @@ class EpisodeConfig:
                 or not 0.0 < float(self.prior) < 1.0):
             raise ValueError(f"prior must lie in the open interval (0, 1), got {self.prior!r}")
         object.__setattr__(self, "prior", float(self.prior))
-        if self.driver not in available_drivers():
+        if not multi and self.driver not in available_drivers():
             raise ValueError(f"unknown driver {self.driver!r}; valid drivers: {', '.join(available_drivers())}")
         if not _is_int(self.seed) or not 0 <= self.seed < 2**63:
             raise ValueError(f"seed must be an integer in [0, 2**63), got {self.seed!r}")
@@ -187,6 +245,8 @@ class EpisodeConfig:
             d.pop("admissible")
         if self.prediction == "path":  # path-prediction records stay as they were
             d.pop("prediction")
+        if self.priors is None:  # so do the records of one human
+            d.pop("priors")
         return d
 
     def initial_belief(self) -> np.ndarray:

@@ -1,0 +1,174 @@
+"""The nested contingency tree of several humans as one CasADi NLP (:class:`NestedTreeNLP`).
+
+The single-human tree NLP (:class:`~contingency.planners.contingency.nlp._TreeNLP`, its "compact" form)
+generalised: one state block and one control block per leaf (a joint hypothesis), each leaf's controls
+``U_l = m_l U_parent(l) + (1 - m_l) V_l`` (exactly its parent's where the mask ``m_l`` = 1, its own where 0),
+the masks parameters (the branch steps change every plan, the structure does not), and every leaf kept clear
+of the prediction of each human's goal in that leaf. The structure depends only on the goals per human in
+branch order (:attr:`~contingency.multi.tree.NestedTree.shape`); built once per shape and configuration.
+Path predictions ("path"); cost, dynamics, bounds and road limits are the single-human tree's.
+"""
+from __future__ import annotations
+
+import itertools
+from types import SimpleNamespace
+from typing import Any, Sequence
+
+import casadi as ca
+import numpy as np
+
+from contingency.planners.contingency.config import ContingencyConfig
+from contingency.planners.contingency.nlp import CASADI_OPS, _TreeNLP
+from contingency.road.bicycle import bicycle_step  # noqa: F401 - the dynamics the inherited blocks build
+from contingency.road.footprints import VEHICLE_LENGTH, VEHICLE_WIDTH, CapsuleFootprint, DiscFootprint
+
+__all__ = ["NestedTreeNLP", "nested_nlp_for", "tree_parents"]
+
+
+def tree_parents(shape: Sequence[int]) -> tuple[list[tuple[int, ...]], list[int]]:
+    """(leaf goal combos in branch order, parent leaf of each) of a tree with ``shape`` goals per level:
+    the parent sets a leaf's last non-first goal to the first (:func:`contingency.multi.tree.nested_tree`)."""
+    combos = list(itertools.product(*[range(int(k)) for k in shape]))
+    index = {c: i for i, c in enumerate(combos)}
+    parents = []
+    for c in combos:
+        last = max((pos for pos, g in enumerate(c) if g), default=None)
+        if last is None:
+            parents.append(-1)
+        else:
+            up = list(c)
+            up[last] = 0
+            parents.append(index[tuple(up)])
+    return combos, parents
+
+
+class NestedTreeNLP(_TreeNLP):
+    """The parametric NLP of a nested tree with ``shape`` goals per human (branch order), built once.
+
+    Decision blocks: states (4, N) per leaf, U0 (2, N) (the root leaf's controls), V_l (2, N) per other leaf,
+    slack (L, N). Parameters: x0 (4,), u_prev (2,), one prediction (3, N+1) per (level, goal) slot (level-major),
+    the leaf weights (L,), the share masks (L, N+1) (row l: 1 where leaf l's state k is its parent's).
+    """
+
+    def __init__(self, cfg: ContingencyConfig, shape: Sequence[int]) -> None:
+        self.shape = tuple(int(k) for k in shape)
+        if not self.shape or any(k < 1 for k in self.shape):
+            raise ValueError(f"shape must be >= 1 goals per human, got {shape}")
+        if cfg.set_capsules:
+            raise ValueError("the nested tree plans against path predictions (set_capsules = 0)")
+        self.combos, self.parents = tree_parents(self.shape)
+        self.slot = [sum(self.shape[:pos]) for pos in range(len(self.shape))]  # first slot of each level
+        super().__init__(cfg)
+
+    def _variables(self, cfg: ContingencyConfig) -> None:
+        N, L = cfg.horizon_steps, len(self.combos)
+        v = self._w = SimpleNamespace()
+        v.fp = DiscFootprint(VEHICLE_LENGTH, VEHICLE_WIDTH, cfg.discs)
+        v.route = cfg.geometry.robot_route()
+        v.hw = cfg.geometry.corridor_half_width(VEHICLE_WIDTH, cfg.corridor_margin)
+        v.cap = CapsuleFootprint()
+        reach_m = v.fp.radius + (v.cap.radius if cfg.collision == "capsule" else v.fp.radius)
+        v.dmin2 = (reach_m + cfg.margin) ** 2
+        v.dmin2_k = ca.DM((reach_m + cfg.margin + cfg.margin_rate * cfg.dt * np.arange(1, N + 1)) ** 2).T
+        opti = v.opti = ca.Opti()
+        self.g_blocks: list[int] = []
+        self.N, self.K = N, L
+        self.compact = True
+        v.Xv = [opti.variable(4, N) for _ in range(L)]
+        v.U0 = opti.variable(2, N)
+        v.D = [opti.variable(2, N) for _ in range(L - 1)]  # V_l of leaves 1..L-1
+        v.S = opti.variable(L, N)
+        v.x0, v.u_prev = opti.parameter(4), opti.parameter(2)
+        v.M = 1
+        v.pred = [opti.parameter(3, N + 1) for _ in range(sum(self.shape))]
+        v.infl = []
+        v.wts = opti.parameter(L)
+        v.shared = opti.parameter(L, N + 1)
+        v.U = [v.U0]
+        for l in range(1, L):
+            m = ca.repmat(v.shared[l, 1:], 2, 1)  # control k shared iff state k+1 is
+            v.U.append(m * v.U[self.parents[l]] + (1 - m) * v.D[l - 1])
+        v.X = [ca.horzcat(v.x0, Xg) for Xg in v.Xv]
+
+    def _branch_cost(self, cfg: ContingencyConfig, g: int, s: Any, e: Any) -> Any:
+        """The single-human branch cost; the regulariser pulls V_l to its parent's controls where masked."""
+        v, w = self._w, cfg.weights
+        U = v.U[g]
+        du = ca.diff(ca.horzcat(v.u_prev, U), 1, 1)
+        prog = (-w.progress * s[-1] if cfg.goal_progress_m is None
+                else w.progress * ca.sqrt((s[-1] - cfg.goal_progress_m) ** 2 + 1e-2))
+        Jg = (w.lateral * ca.sumsqr(e) + w.speed * ca.sumsqr(v.Xv[g][3, :] - cfg.v_ref)
+              + prog + w.accel * ca.sumsqr(U[0, :]) + w.steer * ca.sumsqr(U[1, :])
+              + w.accel_rate * ca.sumsqr(du[0, :]) + w.steer_rate * ca.sumsqr(du[1, :]))
+        if g > 0:
+            Dg = v.D[g - 1] - v.U[self.parents[g]]
+            Jg = Jg + w.branch_reg * ca.sum2(v.shared[g, 1:] * ca.sum1(Dg ** 2))
+        return Jg
+
+    def _collisions(self, cfg: ContingencyConfig) -> None:
+        """Every leaf's states against the prediction of each human's goal in that leaf (capsule / pairs /
+        softmin rows, as the single-human tree), one slack row per leaf."""
+        v, N = self._w, self.N
+        for l, combo in enumerate(self.combos):
+            rx, ry, rpsi = (v.Xv[l][i, :] for i in range(3))
+            pairs = []
+            for pos, g in enumerate(combo):
+                pr = v.pred[self.slot[pos] + g]
+                hx, hy, hpsi = pr[0, 1:], pr[1, 1:], pr[2, 1:]
+                for cx, cy in v.fp.centres(rx, ry, rpsi, CASADI_OPS):
+                    if cfg.collision == "capsule":
+                        pairs.append(v.cap.distance2(cx, cy, hx, hy, hpsi, CASADI_OPS))
+                        continue
+                    for qx, qy in v.fp.centres(hx, hy, hpsi, CASADI_OPS):
+                        pairs.append((cx - qx) ** 2 + (cy - qy) ** 2)
+            P = ca.vertcat(*pairs)
+            relax = v.S[l, :]
+            if cfg.collision in ("pairs", "capsule"):
+                self._con(ca.vec(P + ca.repmat(relax, P.shape[0], 1))
+                          >= ca.vec(ca.repmat(v.dmin2_k, P.shape[0], 1)), len(pairs))
+            else:
+                lo = ca.horzcat(*[ca.mmin(P[:, k]) for k in range(N)])
+                soft = lo - cfg.softmin_tau * ca.log(ca.sum1(ca.exp(-(P - ca.repmat(lo, P.shape[0], 1))
+                                                                    / cfg.softmin_tau)))
+                self._con(soft + relax >= v.dmin2_k, 1)
+
+    # ---------------------------------------------------------------- numpy twins
+    def pack_params(self, x0: np.ndarray, u_prev: np.ndarray, preds: Sequence[np.ndarray], w: np.ndarray,
+                    shared: np.ndarray, inflation: Sequence[np.ndarray] = ()) -> np.ndarray:
+        """The parameter vector: predictions (N+1, 3) per slot (level-major), weights (L,), masks (L, N+1)."""
+        shared = np.asarray(shared, dtype=float).reshape(self.K, self.N + 1)
+        if not self._p_numpy:
+            return np.array(self.pack_p(x0, u_prev, *[np.asarray(q).T for q in preds], w, shared)).ravel()
+        return np.concatenate([np.asarray(x0, float).ravel(), np.asarray(u_prev, float).ravel(),
+                               *[np.asarray(q, float).ravel() for q in preds], np.asarray(w, float).ravel(),
+                               shared.ravel(order="F")])
+
+    def controls(self, U0: np.ndarray, Ds: Sequence[np.ndarray], masks: np.ndarray) -> list[np.ndarray]:
+        """Every leaf's controls (2, N) as the NLP computes them (``masks`` (L, N+1))."""
+        U = [U0]
+        for l in range(1, self.K):
+            m = masks[l, 1:]
+            U.append(m * U[self.parents[l]] + (1 - m) * Ds[l - 1])
+        return U
+
+    def merge_tree(self, xvec: np.ndarray, share: Sequence[int]) -> np.ndarray:
+        """``xvec`` with each leaf's first ``share[l]`` states replaced by its parent's (parents first: the
+        copies agree up to the dynamics' residuals)."""
+        out = np.array(xvec, dtype=float)
+        for l in range(1, self.K):
+            k = int(min(share[l], self.N))
+            if k > 0:
+                a, p = self.offsets[l], self.offsets[self.parents[l]]
+                out[a:a + 4 * k] = out[p:p + 4 * k]
+        return out
+
+
+_CACHE: dict[tuple, NestedTreeNLP] = {}
+
+
+def nested_nlp_for(cfg: ContingencyConfig, shape: Sequence[int]) -> NestedTreeNLP:
+    """The nested NLP of ``cfg`` and ``shape``, built once per process."""
+    key = (cfg.nlp_key(), tuple(int(k) for k in shape))
+    if key not in _CACHE:
+        _CACHE[key] = NestedTreeNLP(cfg, shape)
+    return _CACHE[key]
