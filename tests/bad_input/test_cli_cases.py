@@ -124,7 +124,7 @@ def test_argparse_errors_name_the_flag(sandbox, capsys, argv, needle):
     (["run", "--scene", "two-oncoming", "--planner", "max-ttl", "--goal", "left,left,left", "--prior", "0.5",
       "--driver", "rational", "--seed", "0"], "goal must be one value or 2 comma-separated ones"),
     (["run", "--scene", "two-oncoming", "--planner", "max-ttl", "--goal", "left", "--priors", "0.5,1.5",
-      "--driver", "rational", "--seed", "0"], "priors must be 2 numbers in the open interval (0, 1)"),
+      "--driver", "rational", "--seed", "0"], "priors must be 2 entries, each b('straight') in the open interval (0, 1)"),
     (["run", "--scene", "oncoming-crossing", "--planner", "max-ttl", "--goal", "left,up", "--prior", "0.5",
       "--driver", "rational", "--seed", "0"], "goal of human 1 must be one of ('straight', 'left', 'right')"),
     (["run", "--scene", "two-oncoming", "--planner", "constant-speed", "--goal", "left", "--prior", "0.5",

@@ -49,6 +49,32 @@ def _is_int(value: Any) -> bool:
     return isinstance(value, (float, np.floating)) and math.isfinite(value) and float(value).is_integer()
 
 
+def _human_priors(priors: Any, humans: tuple) -> tuple:
+    """``priors`` of a several-human scene checked: per human b("straight") in (0, 1) (the rest split equally)
+    or its full belief over its goals (entries in (0, 1) summing to 1 within 1e-6)."""
+    what = (f"priors must be {len(humans)} entries, each b('straight') in the open interval (0, 1) or the "
+            f"human's full belief over its goals, got {priors!r}")
+    if isinstance(priors, (str, bytes)) or not hasattr(priors, "__len__") or len(priors) != len(humans):
+        raise ValueError(what)
+    out = []
+    for p, h in zip(priors, humans):
+        if isinstance(p, (bool, np.bool_)):
+            raise ValueError(what)
+        if isinstance(p, (int, float, np.number)):
+            if not 0.0 < float(p) < 1.0:
+                raise ValueError(what)
+            out.append(float(p))
+            continue
+        try:
+            b = np.asarray(p, dtype=float).ravel()
+        except (TypeError, ValueError):
+            raise ValueError(what) from None
+        if b.shape != (len(h.goals),) or not np.all(np.isfinite(b) & (b > 0) & (b < 1)) or abs(b.sum() - 1) > 1e-6:
+            raise ValueError(what)
+        out.append(tuple(float(v) for v in b / b.sum()))
+    return tuple(out)
+
+
 @dataclass(frozen=True)
 class EpisodeConfig:
     """One episode. Speeds in m/s, times in s; ``prior`` = b("straight") at t = 0 (open interval (0, 1)).
@@ -121,9 +147,8 @@ class EpisodeConfig:
         if self.goals != HYPOTHESES or self.belief0 is not None:
             raise ValueError(f"scene {self.scene!r}: each human's goals are its approach's; goals and belief0 are "
                              "for one human (give priors)")
-        if self.prediction != "path" or self.admissible not in (None, "state"):
-            raise ValueError(f"scene {self.scene!r} plans against path predictions with U^t at the exact state "
-                             "(prediction='path', admissible None or 'state')")
+        if self.admissible not in (None, "state"):
+            raise ValueError(f"scene {self.scene!r} analyses U^t at the exact state (admissible None or 'state')")
         if self.human_start is not None:
             raise ValueError(f"scene {self.scene!r} places its humans itself (human_start is for one human)")
         for name in ("goal", "driver"):
@@ -137,26 +162,20 @@ class EpisodeConfig:
         for d in self.human_list("driver"):
             if d not in available_drivers():
                 raise ValueError(f"unknown driver {d!r}; valid drivers: {', '.join(available_drivers())}")
-        pri = (self.prior,) * len(humans) if self.priors is None else self.priors
-        try:
-            pri = tuple(float(v) for v in pri)
-        except (TypeError, ValueError):
-            raise ValueError(f"priors must be {len(humans)} numbers in (0, 1), got {self.priors!r}") from None
-        if len(pri) != len(humans) or not all(0.0 < v < 1.0 for v in pri):
-            raise ValueError(f"priors must be {len(humans)} numbers in the open interval (0, 1), got {self.priors!r}")
         if self.priors is not None:
-            object.__setattr__(self, "priors", pri)
+            object.__setattr__(self, "priors", _human_priors(self.priors, humans))
 
     def initial_beliefs(self) -> tuple:
         """Several humans: each one's belief over its goals at t = 0 (b(straight) = its prior, the rest equal)."""
         humans = MULTI_SCENES[self.scene]
         pri = self.priors if self.priors is not None else (self.prior,) * len(humans)
-        return tuple(np.array([p] + [(1.0 - p) / (len(h.goals) - 1)] * (len(h.goals) - 1)) for p, h in zip(pri, humans))
+        return tuple(np.array(p, dtype=float) if isinstance(p, tuple) else
+                     np.array([p] + [(1.0 - p) / (len(h.goals) - 1)] * (len(h.goals) - 1)) for p, h in zip(pri, humans))
 
     def __post_init__(self) -> None:
         if self.prediction not in PREDICTIONS:
             raise ValueError(f"prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
-        if self.prediction == "set" and self.scene == "paper":
+        if self.prediction == "set" and self.scene == "paper":  # (several humans: either prediction)
             raise ValueError("prediction='set' is for the highway scene (the paper scene plans against its splines)")
         if self.scene not in SCENE_NAMES:
             raise ValueError(f"scene must be one of {SCENE_NAMES}, got {self.scene!r}")

@@ -19,9 +19,8 @@ never got there), ``guarantee_held`` every human's, ``human_gap_min_m`` the huma
 """
 from __future__ import annotations
 
-import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -40,7 +39,8 @@ from contingency.human.prediction import RouteFollowingPredictor
 from contingency.multi.planner import MultiHumanPlanner, MultiPlannerInput, RotatedPredictor, leaf_controls
 from contingency.multi.scenes import scene_humans
 from contingency.multi.world import MultiWorld
-from contingency.planners import _as_config
+from contingency.human.occupancy import OccupancyPredictor
+from contingency.planners import SET_CAPSULES, _as_config
 from contingency.sim.world import WorldConfig
 from reach.scenarios.approaches import ApproachOracle, quarter_turns, to_approach, to_world
 
@@ -119,12 +119,18 @@ def _planner(cfg: EpisodeConfig, humans: list[_Human]) -> MultiHumanPlanner:
         extra["branch_time_s"] = float(opts.pop("branch_time_s"))
     if opts:
         raise ValueError(f"planner_options of the several-human planners take config and branch_time_s, got {sorted(opts)}")
+    if cfg.prediction == "set" and config.set_capsules == 0:  # the single-human planners' set defaults
+        config = replace(config, set_capsules=SET_CAPSULES, margin_rate=0.0)
     preds, oracles = [], []
     for h in humans:
         names = tuple(h.model.goal_names)
-        routes = config.geometry.human_routes_3way() if "right" in names else None
-        preds.append(RotatedPredictor(RouteFollowingPredictor(float(h.model.speed), config.geometry, names,
-                                                              routes=routes), h.k))
+        if cfg.prediction == "set":  # every likely human of each goal (U^t at the exact state), in its frame
+            base = OccupancyPredictor(h.model, names, threshold=cfg.threshold, confidence=cfg.confidence,
+                                      capsules=config.set_capsules)
+        else:
+            routes = config.geometry.human_routes_3way() if "right" in names else None
+            base = RouteFollowingPredictor(float(h.model.speed), config.geometry, names, routes=routes)
+        preds.append(RotatedPredictor(base, h.k))
         oracles.append(_LazyApproachOracle(h))
     return MultiHumanPlanner(cfg.planner, [tuple(h.model.goal_names) for h in humans], preds, oracles, config, **extra)
 
@@ -289,6 +295,9 @@ class _Loop:
     def run(self) -> None:
         cfg = self.cfg
         for k in range(int(round(cfg.duration_s / self.dt))):
+            if self.commit is not None and k // self.period >= self.commit.plan.controls.shape[1]:
+                self.end_reason = "plan-end"  # the committed plan has no control left (as for one human)
+                break
             self._plan(k)
             a, d = self._act(k)
             prev = self.world.human_states

@@ -6,7 +6,9 @@ generalised: one state block and one control block per leaf (a joint hypothesis)
 the masks parameters (the branch steps change every plan, the structure does not), and every leaf kept clear
 of the prediction of each human's goal in that leaf. The structure depends only on the goals per human in
 branch order (:attr:`~contingency.multi.tree.NestedTree.shape`); built once per shape and configuration.
-Path predictions ("path"); cost, dynamics, bounds and road limits are the single-human tree's.
+Path predictions ("path": one pose sequence per slot) or set predictions ("set", ``cfg.set_capsules`` = M
+capsules per slot, each grown by its inflation: the occupancy cover of every likely human of that goal);
+cost, dynamics, bounds and road limits are the single-human tree's.
 """
 from __future__ import annotations
 
@@ -54,8 +56,6 @@ class NestedTreeNLP(_TreeNLP):
         self.shape = tuple(int(k) for k in shape)
         if not self.shape or any(k < 1 for k in self.shape):
             raise ValueError(f"shape must be >= 1 goals per human, got {shape}")
-        if cfg.set_capsules:
-            raise ValueError("the nested tree plans against path predictions (set_capsules = 0)")
         self.combos, self.parents = tree_parents(self.shape)
         self.slot = [sum(self.shape[:pos]) for pos in range(len(self.shape))]  # first slot of each level
         super().__init__(cfg)
@@ -79,9 +79,10 @@ class NestedTreeNLP(_TreeNLP):
         v.D = [opti.variable(2, N) for _ in range(L - 1)]  # V_l of leaves 1..L-1
         v.S = opti.variable(L, N)
         v.x0, v.u_prev = opti.parameter(4), opti.parameter(2)
-        v.M = 1
-        v.pred = [opti.parameter(3, N + 1) for _ in range(sum(self.shape))]
-        v.infl = []
+        v.M = max(1, cfg.set_capsules)  # capsules per (level, goal) slot (1: the path prediction)
+        v.pred = [opti.parameter(3, N + 1) for _ in range(sum(self.shape) * v.M)]  # slot-major
+        v.infl = [opti.parameter(1, N + 1) for _ in range(sum(self.shape) * cfg.set_capsules)]  # set form (m)
+        v.base_k = ca.DM(reach_m + cfg.margin + cfg.margin_rate * cfg.dt * np.arange(1, N + 1)).T
         v.wts = opti.parameter(L)
         v.shared = opti.parameter(L, N + 1)
         v.U = [v.U0]
@@ -111,6 +112,9 @@ class NestedTreeNLP(_TreeNLP):
         v, N = self._w, self.N
         for l, combo in enumerate(self.combos):
             rx, ry, rpsi = (v.Xv[l][i, :] for i in range(3))
+            if cfg.set_capsules:
+                self._leaf_set_collisions(l, combo, rx, ry, rpsi)
+                continue
             pairs = []
             for pos, g in enumerate(combo):
                 pr = v.pred[self.slot[pos] + g]
@@ -132,16 +136,33 @@ class NestedTreeNLP(_TreeNLP):
                                                                     / cfg.softmin_tau)))
                 self._con(soft + relax >= v.dmin2_k, 1)
 
+    def _leaf_set_collisions(self, l: int, combo: tuple, rx: Any, ry: Any, rpsi: Any) -> None:
+        """Set form: leaf l clear of each of its humans' M capsules, each grown by its inflation (the
+        single-human tree's rows, one block per human of the leaf)."""
+        v = self._w
+        for pos, g in enumerate(combo):
+            for m in range(v.M):
+                j = (self.slot[pos] + g) * v.M + m
+                hx, hy, hpsi = v.pred[j][0, 1:], v.pred[j][1, 1:], v.pred[j][2, 1:]
+                need = (v.base_k + v.infl[j][:, 1:]) ** 2
+                pairs = [v.cap.distance2(cx, cy, hx, hy, hpsi, CASADI_OPS)
+                         for cx, cy in v.fp.centres(rx, ry, rpsi, CASADI_OPS)]
+                P = ca.vertcat(*pairs)
+                self._con(ca.vec(P + ca.repmat(v.S[l, :], P.shape[0], 1) - ca.repmat(need, P.shape[0], 1)) >= 0,
+                          len(pairs))
+
     # ---------------------------------------------------------------- numpy twins
     def pack_params(self, x0: np.ndarray, u_prev: np.ndarray, preds: Sequence[np.ndarray], w: np.ndarray,
                     shared: np.ndarray, inflation: Sequence[np.ndarray] = ()) -> np.ndarray:
         """The parameter vector: predictions (N+1, 3) per slot (level-major), weights (L,), masks (L, N+1)."""
         shared = np.asarray(shared, dtype=float).reshape(self.K, self.N + 1)
+        infl = [np.asarray(r, float).ravel() for r in inflation]
         if not self._p_numpy:
-            return np.array(self.pack_p(x0, u_prev, *[np.asarray(q).T for q in preds], w, shared)).ravel()
+            return np.array(self.pack_p(x0, u_prev, *[np.asarray(q).T for q in preds], w, shared,
+                                        *[r[None, :] for r in infl])).ravel()
         return np.concatenate([np.asarray(x0, float).ravel(), np.asarray(u_prev, float).ravel(),
                                *[np.asarray(q, float).ravel() for q in preds], np.asarray(w, float).ravel(),
-                               shared.ravel(order="F")])
+                               shared.ravel(order="F"), *infl])
 
     def controls(self, U0: np.ndarray, Ds: Sequence[np.ndarray], masks: np.ndarray) -> list[np.ndarray]:
         """Every leaf's controls (2, N) as the NLP computes them (``masks`` (L, N+1))."""

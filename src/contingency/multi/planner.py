@@ -18,6 +18,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from contingency.human.occupancy import SetPrediction
 from contingency.multi.nlp import NestedTreeNLP, nested_nlp_for
 from contingency.multi.scenes import MULTI_PLANNERS
 from contingency.multi.tree import NestedTree, nested_tree
@@ -81,6 +82,12 @@ class RotatedPredictor:
         out = self.base.predict(to_approach(np.asarray(human_state, dtype=float), self.k), steps, dt)
         return {h: to_world(np.asarray(p, dtype=float), self.k) for h, p in out.items()}
 
+    def predict_sets(self, human_state: np.ndarray, steps: int, dt: float) -> dict[str, Any]:
+        """The base's covers (``predict_sets``) with their capsule poses rotated (inflations unchanged)."""
+        out = self.base.predict_sets(to_approach(np.asarray(human_state, dtype=float), self.k), steps, dt)
+        return {h: SetPrediction(to_world(np.asarray(sp.poses, dtype=float), self.k), np.asarray(sp.inflation))
+                for h, sp in out.items()}
+
 
 def _policies(name: str, oracles: Sequence[Any], branch_time_s: float) -> list[BranchPolicy]:
     if name == "safeguard-all":
@@ -120,9 +127,8 @@ class MultiHumanPlanner:
                  oracles: Sequence[Any] | None = None, config: ContingencyConfig | None = None,
                  branch_time_s: float = HEURISTIC_BRANCH_TIME_S) -> None:
         self.config = config or ContingencyConfig()
-        if self.config.solver != "ipopt" or self.config.set_capsules:
-            raise ValueError("the several-human planner solves with Ipopt against path predictions "
-                             "(config solver='ipopt', set_capsules=0)")
+        if self.config.solver != "ipopt":
+            raise ValueError("the several-human planner solves with Ipopt (config solver='ipopt')")
         self.goals = tuple(tuple(g) for g in goals)
         if len(predictors) != len(self.goals):
             raise ValueError(f"one predictor per human: {len(self.goals)} humans, {len(predictors)} predictors")
@@ -167,13 +173,28 @@ class MultiHumanPlanner:
         tree = nested_tree([[gs[g] for g in keep] for gs, keep in zip(self.goals, kept)], steps)
         nlp = nested_nlp_for(cfg, tree.shape)
         preds_h = [p.predict(np.asarray(x, dtype=float), N, cfg.dt) for p, x in zip(self.predictors, inp.human_states)]
-        slots = []
+        slots, infl = [], []
+        M = cfg.set_capsules
+        sets = [p.predict_sets(np.asarray(x, dtype=float), N, cfg.dt) for p, x in zip(self.predictors, inp.human_states)] \
+            if M else None
         for i in tree.order:
             for g in kept[i]:
-                p = np.asarray(preds_h[i][self.goals[i][g]], dtype=float)
+                name = self.goals[i][g]
+                if M:  # set form: M capsules and their inflations per slot
+                    sp = sets[i][name]
+                    poses, r = np.asarray(sp.poses, dtype=float), np.asarray(sp.inflation, dtype=float)
+                    if poses.shape != (M, N + 1, 3) or r.shape != (M, N + 1) or not (np.isfinite(poses).all()
+                                                                                     and np.isfinite(r).all()):
+                        raise ValueError(f"set prediction of human {i} goal {name!r} must be finite ({M}, N+1, 3) poses "
+                                         f"and ({M}, N+1) inflations")
+                    slots += list(poses)
+                    infl += list(r)
+                    continue
+                p = np.asarray(preds_h[i][name], dtype=float)
                 if p.shape != (N + 1, 3) or not np.isfinite(p).all():
-                    raise ValueError(f"prediction of human {i} goal {self.goals[i][g]!r} must be finite (N+1, 3)")
+                    raise ValueError(f"prediction of human {i} goal {name!r} must be finite (N+1, 3)")
                 slots.append(p)
+        self._guess_margins = np.concatenate([r[1:] for r in infl]) if M else None
         w = np.array([np.prod([weights[i][leaf[i]] for i in range(len(leaf))]) for leaf in tree.leaves])
         w = (w + cfg.belief_floor) / (1.0 + len(w) * cfg.belief_floor)
         masks = np.ones((tree.n_leaves, N + 1))
@@ -181,7 +202,7 @@ class MultiHumanPlanner:
             masks[l] = (np.arange(N + 1) <= tree.share[l]).astype(float)
         x0 = np.array(inp.robot_state, dtype=float)
         x0[3] = max(x0[3], 0.0)
-        p = nlp.pack_params(x0, self._u_prev, slots, w, masks)
+        p = nlp.pack_params(x0, self._u_prev, slots, w, masks, infl)
         key = (tree.shape, tree.order, tuple(tuple(k) for k in kept))
         return tree, nlp, slots, masks, x0, p, key, preds_h, kept
 

@@ -9,10 +9,13 @@ world; its goals are its preset's (``highway``: straight, left; ``highway-3way``
   The follower keeps its distance because both drive the Dubins model at one fixed speed: along the shared
   lane their arc-length gap stays 10 m whatever either does (neither can brake or speed up), and once their
   paths part it only grows; the episode records the smallest footprint distance between the two
-  (``human_gap_min_m``), and ``tests/multi`` checks it stays above 5 m for every driver.
-- ``oncoming-crossing``: the oncoming car on the north approach at (-2, -25), and a car on the west approach
-  (start (-25, 2), heading east) that goes straight across the robot's left turn, turns left (north exit) or
-  right (south exit): three goals (the ``highway-3way`` preset rotated by three quarter turns).
+  (``human_gap_min_m``), and ``tests/multi`` checks it stays positive for every pair of goals and the rational, worst-case and
+  noisily-rational drivers.
+- ``oncoming-crossing``: the oncoming car on the north approach at (-2, -25) (the single-human start, 6 m/s), and
+  a car on the west approach (start (-25, 2), heading east, 3 m/s) that goes straight across the robot's left
+  turn, turns left (north exit) or right (south exit): three goals (the ``highway-3way`` preset rotated by three
+  quarter turns). Its speed keeps the two humans apart for every pair of goals (it reaches the oncoming car's
+  lane 3 s after that car has passed); ``human_gap_min_m`` is recorded here too.
 """
 from __future__ import annotations
 
@@ -43,8 +46,8 @@ class HumanSlot:
 
 MULTI_SCENES: dict[str, tuple[HumanSlot, ...]] = {
     "two-oncoming": (HumanSlot("north", (-2.0, -15.0, math.pi / 2)), HumanSlot("north", (-2.0, -25.0, math.pi / 2))),
-    "oncoming-crossing": (HumanSlot("north", (-2.0, -15.0, math.pi / 2)),
-                          HumanSlot("west", (-2.0, -25.0, math.pi / 2), "highway-3way", 4.0)),
+    "oncoming-crossing": (HumanSlot("north", (-2.0, -25.0, math.pi / 2)),
+                          HumanSlot("west", (-2.0, -25.0, math.pi / 2), "highway-3way", 3.0)),
 }
 """Scene name -> its humans (see the module docstring)."""
 

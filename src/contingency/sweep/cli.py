@@ -30,7 +30,9 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--config", type=path_arg, default=None, metavar="TOML",
                    help="sweep spec (default: the shipped driving_table.toml; with --quick driving_table_quick.toml; "
                         "with --scene paper paper_table.toml; copies in experiments/)")
-    g.add_argument("--quick", action="store_true", help="the small sweep (driving_table_quick.toml: 160 episodes)")
+    g.add_argument("--quick", action="store_true", help="the small sweep (driving_table_quick.toml: 160 episodes; with "
+                                                         "--config NAME a shipped spec's NAME-quick variant, e.g. "
+                                                         "--config two-humans --quick)")
     g.add_argument("--seeds", type=int, default=None, help="number of seeds per cell, >= 1 (default: the config's)")
     g.add_argument("--prediction", choices=("path", "set"), default=None,
                    help="what the contingency planners keep clear of: path (one predicted path per goal) or set "
@@ -61,7 +63,7 @@ def spec_from_args(args: argparse.Namespace) -> SweepSpec:
     """The sweep spec named by parsed arguments, with their overrides applied."""
     if args.seeds is not None and args.seeds < 1:
         raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
-    path = _config(args.config) if args.config is not None else default_config_path(args.quick)
+    path = spec_path(args)
     overrides = list(args.overrides)
     pred = getattr(args, "prediction", None)
     if pred is not None:  # one prediction: the config's level restricted to it, or the episodes' field
@@ -83,6 +85,20 @@ def spec_from_args(args: argparse.Namespace) -> SweepSpec:
     return load_spec(path, overrides, max_episodes=getattr(args, "max_episodes", None))
 
 
+def spec_path(args: argparse.Namespace) -> Path:
+    """The spec file of ``--config`` / ``--quick``: with both and ``--config`` a shipped spec's name, its shipped
+    ``NAME-quick`` variant (e.g. ``--config two-humans --quick``: two-humans-quick.toml); a file is itself."""
+    if args.config is None:
+        return default_config_path(args.quick)
+    p = Path(args.config)
+    if args.quick and not (p.exists() or p.suffix or len(p.parts) > 1):  # a shipped name (a file is itself)
+        try:
+            return config_path(f"{p}-quick")
+        except ValueError:
+            raise ValueError(f"--quick: the shipped spec {str(p)!r} has no quick variant ({p}-quick)") from None
+    return _config(args.config)
+
+
 def _config(path: Path) -> Path:
     """``--config``: a TOML file, or the name of a shipped spec (e.g. ``likely-humans``)."""
     p = Path(path)
@@ -96,7 +112,7 @@ def default_out(args: argparse.Namespace, base: str | None = None) -> Path:
     command-line overrides appended when there are any (``--seeds``, ``--planners``, ``--drivers``,
     ``--set``, ``--import``, ``--episode-fn``): a variant never overwrites the plain table."""
     if base is None:
-        base = Path(_config(args.config) if args.config is not None else default_config_path(args.quick)).stem
+        base = Path(spec_path(args)).stem
     extra = {"seeds": args.seeds, "planners": args.planners, "drivers": args.drivers,
              "prediction": getattr(args, "prediction", None),
              "set": list(args.overrides) or None, "import": list(getattr(args, "imports", None) or []) or None,

@@ -10,6 +10,7 @@ from typing import Any, Iterable, Sequence
 from contingency.sweep.store import canonical_json, config_hash
 from contingency.sweep.runners import DEFAULT_EPISODE_FN, EpisodeFn, import_modules, resolve_episode_fn
 from contingency.sweep.spec import _RESERVED, NA_PRIOR, SweepSpec
+from contingency.multi.scenes import MULTI_PLANNERS, MULTI_SCENES
 from contingency.road.geometry import HYPOTHESES
 from contingency.drivers.registry import available_drivers
 from contingency.episode.config import EpisodeConfig
@@ -46,6 +47,21 @@ def prior_belief(goal: str, p_true: float | None, goals: tuple) -> list[float]:
     return [p_true if g == goal else (1.0 - p_true) / (n - 1) for g in goals]
 
 
+def several_humans(spec: SweepSpec) -> bool:
+    """Whether the spec's episodes are of a several-human scene (``episode.scene`` or ``levels.scene``)."""
+    scenes = list(spec.levels["scene"].values()) if "scene" in spec.levels else [spec.episode.get("scene")]
+    return any(sc in MULTI_SCENES for sc in scenes)
+
+
+def _human_beliefs(scene: str, goal: str, p_true: Any) -> list[list[float]]:
+    """Several humans: each one's initial belief, ``p_true`` (one number, or one per human; None: uniform) on
+    its true goal (``goal``: one per human, comma-separated) and the rest split equally."""
+    humans = MULTI_SCENES[scene]
+    goals = goal.split(",")
+    ps = p_true if isinstance(p_true, list) else [p_true] * len(humans)
+    return [prior_belief(g, p, h.goals) for g, p, h in zip(goals, ps, humans)]
+
+
 def expand(spec: SweepSpec, salt: str = "") -> list[Episode]:
     """All episodes of ``spec`` in a fixed order (seed outermost, so any prefix covers every cell).
 
@@ -62,7 +78,13 @@ def expand(spec: SweepSpec, salt: str = "") -> list[Episode]:
                     kinds = [(NA_PRIOR, None)] if planner in spec.prior_independent else list(spec.priors.items())
                     for kind, p_true in kinds:
                         scene_goals = tuple(spec.episode.get("goals", HYPOTHESES))
-                        if len(scene_goals) > 2:
+                        scene = dict(zip(level_fields, (v for _n, v in combo))).get("scene",
+                                                                                  spec.episode.get("scene"))
+                        multi = scene in MULTI_SCENES
+                        if multi:
+                            beliefs = _human_beliefs(scene, goal, p_true)
+                            b = beliefs[0][0]
+                        elif len(scene_goals) > 2:
                             b = prior_belief(goal, p_true, scene_goals)[0]
                         else:
                             b = 0.5 if p_true is None else prior_b_straight(goal, p_true)
@@ -75,7 +97,9 @@ def expand(spec: SweepSpec, salt: str = "") -> list[Episode]:
                                 key[fname] = lname
                                 params[fname] = value
                             params.update(spec.episode)
-                            if len(scene_goals) > 2:  # three-way: the full initial belief
+                            if multi:  # several humans: each one's full initial belief
+                                params["priors"] = beliefs
+                            elif len(scene_goals) > 2:  # three-way: the full initial belief
                                 params["belief0"] = prior_belief(goal, p_true, scene_goals)
                             h = config_hash(params, salt=spec.salt + "|" + salt)
                             out.append(Episode(key=key, params=params, config_hash=h))
@@ -128,7 +152,15 @@ def check_sweep(spec: SweepSpec, *, episode_fn: EpisodeFn | str | None = None,
     Returns the expanded episodes; ValueError on the first problem."""
     import_modules(spec.imports)
     _fn, identity = resolve_episode_fn(episode_fn)
-    if identity == DEFAULT_EPISODE_FN:
+    if identity == DEFAULT_EPISODE_FN and several_humans(spec):
+        validate_names(spec, MULTI_PLANNERS if known_planners is None else known_planners, None)
+        known_drivers = set(_registered_drivers() if known_drivers is None else known_drivers)
+        bad = [d for d in spec.drivers if any(p not in known_drivers for p in d.split(","))]
+        if bad:  # several humans: one driver, or one per human comma-separated
+            raise ValueError(f"sweep {spec.name!r}: unknown driver(s) in {bad}; registered: {sorted(known_drivers)}")
+        known_fields = _episode_fields() if known_fields is None else known_fields
+        known_drivers = None
+    elif identity == DEFAULT_EPISODE_FN:
         validate_names(spec, _registered_planners() if known_planners is None else known_planners,
                        _registered_drivers() if known_drivers is None else known_drivers)
         known_fields = _episode_fields() if known_fields is None else known_fields
@@ -148,8 +180,8 @@ def validate_episode_configs(spec: SweepSpec, episodes: Sequence[Episode]) -> No
         try:
             cfg = EpisodeConfig(**ep.params)
             once = canonical_json([cfg.planner, dict(cfg.planner_options), list(cfg.goals), cfg.scene])
-            if once not in planners_seen:  # options and factory checked once per distinct planner set-up
-                planners_seen.add(once)
+            if once not in planners_seen and cfg.scene not in MULTI_SCENES:  # options and factory checked
+                planners_seen.add(once)  # once per distinct planner set-up (several humans: EpisodeConfig's)
                 check_planner(cfg)
         except (TypeError, ValueError) as e:
             errors.setdefault(str(e), []).append(ep)

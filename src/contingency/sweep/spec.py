@@ -9,9 +9,10 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any, Iterable, Mapping, Sequence
 
 from contingency.configs import config_path
+from contingency.multi.scenes import MULTI_SCENES
 from contingency.road.geometry import HYPOTHESES, HYPOTHESES_3WAY
 import os
 import stat
@@ -74,7 +75,12 @@ class SweepSpec:
                 raise ValueError(f"{source}: scene.goals must be {list(HYPOTHESES)} or {list(HYPOTHESES_3WAY)}, "
                                  f"got {list(scene_goals)}")
             goals = scene_goals
-        bad = [g for g in goals if g not in scene_goals]
+        bad = [g for g in goals if g not in scene_goals] if not _multi_scene(raw, source) else \
+            _bad_joint_goals(goals, _multi_scene(raw, source), raw)
+        if bad and _multi_scene(raw, source):
+            humans = MULTI_SCENES[_multi_scene(raw, source)]
+            raise ValueError(f"{source}: goals {bad}: each must name one goal per human, comma-separated "
+                             f"(human goals: {' | '.join(','.join(h.goals) for h in humans)})")
         if bad:
             raise ValueError(f"{source}: goals {bad} unknown; allowed: {list(scene_goals)}")
         prior_indep = _names(raw.get("prior_independent", ["safeguard-all"]), "prior_independent", source,
@@ -82,14 +88,7 @@ class SweepSpec:
         priors_raw = raw.get("priors", {"correct": 0.8, "incorrect": 0.2, "uniform": 0.5})
         if not isinstance(priors_raw, Mapping) or not priors_raw:
             raise ValueError(f"{source}: priors must be a non-empty table kind = probability on the true goal")
-        priors: dict[str, float] = {}
-        for kind, p in priors_raw.items():
-            if kind == NA_PRIOR:
-                raise ValueError(f"{source}: prior kind {NA_PRIOR!r} is reserved for prior-independent planners")
-            if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 < p < 1.0:
-                raise ValueError(f"{source}: priors.{kind} (probability on the true goal) must lie in the open "
-                                 f"interval (0, 1), got {p!r}")
-            priors[str(kind)] = float(p)
+        priors = _priors(priors_raw, _multi_scene(raw, source), source)
         levels_raw = raw.get("levels", {})
         if not isinstance(levels_raw, Mapping):
             raise ValueError(f"{source}: levels must be a table of field -> {{level = value}}")
@@ -122,6 +121,63 @@ class SweepSpec:
                            allow_empty=True),
             rows_by=_rows_by(raw.get("rows_by", []), levels, source),
         )
+
+
+def _priors(priors_raw: Mapping[str, Any], multi: str | None, source: str) -> dict[str, Any]:
+    """``priors``: kind -> the probability on the true goal (several humans: one, or one per human)."""
+    priors: dict[str, Any] = {}
+    for kind, p in priors_raw.items():
+        if kind == NA_PRIOR:
+            raise ValueError(f"{source}: prior kind {NA_PRIOR!r} is reserved for prior-independent planners")
+        if multi and isinstance(p, list):  # several humans: the probability on each one's true goal
+            if len(p) != len(MULTI_SCENES[multi]) or not all(
+                    not isinstance(v, bool) and isinstance(v, (int, float)) and 0.0 < v < 1.0 for v in p):
+                raise ValueError(f"{source}: priors.{kind} must be one probability on the true goal in (0, 1), "
+                                 f"or {len(MULTI_SCENES[multi])} (one per human of {multi!r}), got {p!r}")
+            priors[str(kind)] = [float(v) for v in p]
+            continue
+        if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 < p < 1.0:
+            raise ValueError(f"{source}: priors.{kind} (probability on the true goal) must lie in the open "
+                             f"interval (0, 1), got {p!r}")
+        priors[str(kind)] = float(p)
+    return priors
+
+
+def _scenes(raw: Mapping[str, Any]) -> list:
+    """Every scene the spec names (``episode.scene``, ``levels.scene``)."""
+    ep, lv = raw.get("episode", {}), raw.get("levels", {})
+    out = [ep.get("scene", "highway")] if isinstance(ep, Mapping) else []
+    if isinstance(lv, Mapping) and isinstance(lv.get("scene"), Mapping):
+        out = list(lv["scene"].values())
+    return out
+
+
+def _multi_scene(raw: Mapping[str, Any], source: str) -> str | None:
+    """The spec's several-human scene (the first of ``episode.scene`` / ``levels.scene``), else None; a spec
+    mixing scenes of one and of several humans, or of different numbers of humans, is refused."""
+    scenes = _scenes(raw)
+    multi = [s for s in scenes if isinstance(s, str) and s in MULTI_SCENES]
+    if not multi:
+        return None
+    if len(multi) != len(scenes) or len({len(MULTI_SCENES[s]) for s in multi}) != 1:
+        raise ValueError(f"{source}: the scenes {scenes} mix one and several humans (or different numbers of "
+                         "humans): one spec per kind")
+    return multi[0]
+
+
+def _bad_joint_goals(goals: Sequence[str], scene: str, raw: Mapping[str, Any] | None = None) -> list[str]:
+    """The ``goals`` entries of a several-human spec that are not one goal per human (comma-separated) in every
+    scene of the spec."""
+    scenes = [s for s in _scenes(raw) if s in MULTI_SCENES] if raw is not None else [scene]
+    bad = []
+    for g in goals:
+        parts = g.split(",")
+        for sc in scenes:
+            humans = MULTI_SCENES[sc]
+            if len(parts) != len(humans) or any(p not in h.goals for p, h in zip(parts, humans)):
+                bad.append(g)
+                break
+    return bad
 
 
 def _rows_by(v: Any, levels: Mapping[str, Any], source: str) -> tuple[str, ...]:
@@ -187,7 +243,7 @@ def _number(v: Any, name: str, source: str, lo: float = -math.inf, hi: float = m
     return float(v)
 
 
-STRING_LEVELS = ("prediction", "execution", "admissible")
+STRING_LEVELS = ("prediction", "execution", "admissible", "scene")
 """EpisodeConfig fields whose levels are names (the other levels are numbers or lists of numbers)."""
 
 
