@@ -23,6 +23,7 @@ nav:
       - Humans the model did not assume: humans.md
       - Plug-ins: plugins.md
       - Gymnasium environment: gym.md
+      - Several humans: several-humans.md
   - The paper's Table I: paper-table.md
   - Performance: performance.md
   - Costs and caches: costs.md

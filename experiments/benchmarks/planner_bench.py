@@ -36,6 +36,10 @@ a hypothesis, after which the planner solves a single trajectory).
     likely humans off the lane centre (six starts, ten states each along their most likely path), where
     the covers are not single points.
 
+    Several humans (keys two_human_*, three_human_*; --no-multi skips them): the nested contingency tree of two
+    and three humans in the same closed loop (multi_bench.py), its full-tree medians and their ratios to this
+    run's median_ms_tree (two_human_single_ratio, three_human_single_ratio).
+
     stage_qp_failures: QPs of the real-time iterations (this planner's and the three-way run's, rti_qp
     "riccati") that neither the stage-QP interior point nor its HPIPM fallback solved (infeasibility
     verdicts not counted); stage_qp_fallbacks: those HPIPM solved after the interior point failed.
@@ -383,6 +387,8 @@ def main(argv: list[str] | None = None) -> int:
                          'inputs, e.g. {"tree_form": "offset"} (keys *_ref, cpu_ratio_tree)')
     ap.add_argument("--no-rti", action="store_true", help="skip the same-run real-time-iteration planner (rti_* keys)")
     ap.add_argument("--no-set", action="store_true", help="skip the same-run set-prediction planner (set_* keys)")
+    ap.add_argument("--no-multi", action="store_true",
+                    help="skip the same-run nested trees of two and three humans (two_human_*, three_human_* keys)")
     ap.add_argument("--peer", choices=["do-mpc"], default=None,
                     help="also time a peer on the same recorded problems (optional; needs the peer installed)")
     a = ap.parse_args(argv)
@@ -435,6 +441,12 @@ def main(argv: list[str] | None = None) -> int:
                         "stage_qp_fallbacks": out["stage_qp_fallbacks"] + three["stage_qp_fallbacks"]}
                        if "stage_qp_failures" in out and "stage_qp_failures" in three else {}),
                     "three_way": three})
+    if not a.no_multi:  # the nested tree of several humans (multi_bench.py), same run: ratio to median_ms_tree
+        spec = importlib.util.spec_from_file_location("multi_bench", os.path.join(os.path.dirname(__file__),
+                                                                                  "multi_bench.py"))
+        multi = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(multi)
+        out.update(multi.multi_keys(max(10, a.steps // 2), a.horizon, out.get("median_ms_tree")))
     out["load_avg_1min"] = [round(load0[0], 2), round(os.getloadavg()[0], 2)]  # at start and end (2 cores)
     print(json.dumps(out))
     return 0

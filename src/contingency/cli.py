@@ -27,7 +27,7 @@ __all__ = ["main", "build_parser", "import_plugins"]
 
 SCENES = {"highway": "highway-env's intersection-v0 road (x right, y down); the default",
           "paper": "the paper's own intersection and Table I protocol (paper frame, x right, y up)",
-          "two-oncoming": "two humans: an oncoming platoon (leader at y = -15 m, follower 10 m behind), 6 m/s each",
+          "two-oncoming": "two humans: an oncoming platoon (leader at y = -25 m, follower 10 m behind), 6 m/s each",
           "oncoming-crossing": "two humans: an oncoming car (y = -25 m, 6 m/s) and one from the west approach "
                                "(straight, left or right; 3 m/s)"}
 MULTI_SCENE_NAMES = ("two-oncoming", "oncoming-crossing")  # light: the names only (contingency.multi.scenes)

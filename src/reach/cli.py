@@ -38,7 +38,7 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
         return f"{text} (default: %(default)s)"
 
 
-PRESET_NAMES = ("reference", "default", "highway", "highway-3way")
+PRESET_NAMES = ("reference", "default", "highway", "highway-3way", "highway-long")
 
 _INTERSECTION = """The unsignalized intersection: an oncoming human car (Dubins, fixed speed) goes straight (g1) or
 turns left (g2) (highway-3way: straight, left or right); the robot learns its goal by Bayes.

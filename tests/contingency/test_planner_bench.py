@@ -23,6 +23,10 @@ def test_planner_bench_prints_one_json_object():
     for key in ("set_tree_median_ms", "set_over_path_median_ratio", "occupancy_ms_p95", "occupancy_off_centre_ms_p95"):
         assert d[key] is not None and d[key] > 0, key
     assert d["stage_qp_failures"] == 0 and d["stage_qp_fallbacks"] >= 0  # every real-time QP solved
+    for key in ("two_human_tree_median_ms", "three_human_tree_median_ms", "two_human_single_ratio"):
+        assert d[key] is not None and d[key] > 0, key  # the nested trees of several humans, same run
+    assert d["two_human_tree_solves"] > 0 and d["three_human_tree_solves"] > 0
+    assert d["two_human_rti_tree_median_ms"] is None  # the nested tree has no real-time iterations
 
 
 def test_planner_bench_rejects_too_few_solves():

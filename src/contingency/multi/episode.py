@@ -15,7 +15,8 @@ Per-human record fields (``humans[i]``): goal, driver, prior, ``confidence_reach
 of that human at the first plan), ``guarantee_held`` (its belief reached ``confidence`` on its true goal by
 then), ``inside_ut_share``, ``min_distance_m`` and ``belief`` (b of its first goal per step). Top level:
 ``collision`` and ``min_distance_m`` over all humans, ``confidence_reached_s`` the last human's (None if one
-never got there), ``guarantee_held`` every human's, ``human_gap_min_m`` the humans' smallest distance.
+never got there), ``guarantee_held`` every human's, ``inside_ut_share`` the smallest human's,
+``human_gap_min_m`` the humans' smallest distance.
 """
 from __future__ import annotations
 
@@ -376,5 +377,7 @@ class _Loop:
             branch_time_used_s=(None if rows[0]["branch_time_used_s"] is None and cfg.planner not in TTL_PLANNERS
                                 else min((r["branch_time_used_s"] for r in rows if r["branch_time_used_s"] is not None),
                                          default=None)),
-            admissible="state", humans=rows, human_gap_min_m=float(self.gap),
+            admissible="state", inside_ut_share=min((r["inside_ut_share"] for r in rows
+                                                     if r["inside_ut_share"] is not None), default=None),
+            humans=rows, human_gap_min_m=float(self.gap),
             decisions=list(self.commit.events) if self.commit is not None else [])

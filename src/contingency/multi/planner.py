@@ -222,6 +222,11 @@ class MultiHumanPlanner:
         start = self._start(inp, nlp, x0, slots, key)
         t0 = time.perf_counter()
         ok, status, iters, xopt, lams = self._solve(nlp, p, tree, start)
+        if not ok and start[3]:  # a shifted start can stall (set covers move between replans more than a
+            # path does): Ipopt's cold solve from the collision-free guess, as the single-human planner does
+            cold = (ContingencyPlanner._cold_guess(self, x0, slots, nlp), nlp.cold, {}, False)
+            ok, st, it2, xopt, lams = self._solve(nlp, p, tree, cold)
+            status, iters = f"{status}; cold: {st}", iters + it2
         solve_ms = (time.perf_counter() - t0) * 1e3
         kmin = min(tree.steps)
         diag = dict(solve_ms=solve_ms, status=status, success=ok, iterations=iters, branch_time_s=min(tb), k_b=kmin)
@@ -242,7 +247,7 @@ class MultiHumanPlanner:
         return PlannerOutput(float(U0[0, 0]), float(U0[1, 0]), plan, PlannerDiagnostics(fallback=None, **diag))
 
     def _start(self, inp: MultiPlannerInput, nlp: NestedTreeNLP, x0: np.ndarray, slots: list, key: tuple):
-        """(guess blocks, solver, duals): the last plan shifted (same tree), else the cold guess."""
+        """(guess blocks, solver, duals, shifted): the last plan shifted (same tree), else the cold guess."""
         cfg, last = self.config, self._last
         if cfg.warm_start and last is not None and last.key == key:
             j = int(round((inp.time_s - last.time_s) / cfg.dt))
@@ -252,12 +257,12 @@ class MultiHumanPlanner:
                 Xs = ContingencyPlanner._shifted_states(self, last.Xs, U0, j, float(inp.robot_state[2]))
                 if cfg.warm_duals:
                     lam_g, lam_x = nlp.shift_duals(last.lam_g, last.lam_x, j)
-                    return (Xs, U0, Ds), nlp.warm, {"lam_g0": lam_g, "lam_x0": lam_x}
-                return (Xs, U0, Ds), nlp.cold, {}
-        return ContingencyPlanner._cold_guess(self, x0, slots, nlp), nlp.cold, {}
+                    return (Xs, U0, Ds), nlp.warm, {"lam_g0": lam_g, "lam_x0": lam_x}, True
+                return (Xs, U0, Ds), nlp.cold, {}, True
+        return ContingencyPlanner._cold_guess(self, x0, slots, nlp), nlp.cold, {}, False
 
     def _solve(self, nlp: NestedTreeNLP, p: np.ndarray, tree: NestedTree, start: tuple):
-        guess, solver, duals = start
+        guess, solver, duals, _shifted = start
         try:
             res = solver(x0=nlp.pack(*guess), p=p, lbg=nlp.lbg, ubg=nlp.ubg, **duals)
             stats = solver.stats()

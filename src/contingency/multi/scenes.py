@@ -4,13 +4,14 @@ Every human is a Dubins car of a ``reach`` highway preset on one approach (:mod:
 its start is given in its approach's own frame (the north one, where the presets live) and rotated to the
 world; its goals are its preset's (``highway``: straight, left; ``highway-3way``: straight, left, right).
 
-- ``two-oncoming``: a platoon of two oncoming cars on the north approach, the leader at (-2, -15) and the
-  follower 10 m behind it at (-2, -25) (the single-human scenes' start), both at the preset's speed.
+- ``two-oncoming``: a platoon of two oncoming cars on the north approach, the leader at (-2, -25) (the
+  single-human scenes' start) and the follower 10 m behind it at (-2, -35), both at the preset's speed (the
+  ``highway-long`` preset: ``highway`` with the approach 12 m longer, so the follower starts on its grid).
   The follower keeps its distance because both drive the Dubins model at one fixed speed: along the shared
   lane their arc-length gap stays 10 m whatever either does (neither can brake or speed up), and once their
   paths part it only grows; the episode records the smallest footprint distance between the two
-  (``human_gap_min_m``), and ``tests/multi`` checks it stays positive for every pair of goals and the rational, worst-case and
-  noisily-rational drivers.
+  (``human_gap_min_m``), and ``tests/multi`` checks it stays positive for every pair of goals and the rational,
+  worst-case and noisily-rational drivers.
 - ``oncoming-crossing``: the oncoming car on the north approach at (-2, -25) (the single-human start, 6 m/s), and
   a car on the west approach (start (-25, 2), heading east, 3 m/s) that goes straight across the robot's left
   turn, turns left (north exit) or right (south exit): three goals (the ``highway-3way`` preset rotated by three
@@ -27,7 +28,8 @@ __all__ = ["HumanSlot", "MULTI_SCENES", "MULTI_PLANNERS", "scene_humans", "scene
 MULTI_PLANNERS = ("safeguard-all", "heuristic", "max-ttl", "adaptive-ttl", "joint-branch")
 """The planners of the several-human scenes (:class:`contingency.multi.planner.MultiHumanPlanner`)."""
 
-_GOALS = {"highway": ("straight", "left"), "highway-3way": ("straight", "left", "right")}
+_GOALS = {"highway": ("straight", "left"), "highway-long": ("straight", "left"),
+          "highway-3way": ("straight", "left", "right")}
 
 
 @dataclass(frozen=True)
@@ -45,7 +47,8 @@ class HumanSlot:
 
 
 MULTI_SCENES: dict[str, tuple[HumanSlot, ...]] = {
-    "two-oncoming": (HumanSlot("north", (-2.0, -15.0, math.pi / 2)), HumanSlot("north", (-2.0, -25.0, math.pi / 2))),
+    "two-oncoming": (HumanSlot("north", (-2.0, -25.0, math.pi / 2), "highway-long"),
+                     HumanSlot("north", (-2.0, -35.0, math.pi / 2), "highway-long")),
     "oncoming-crossing": (HumanSlot("north", (-2.0, -25.0, math.pi / 2)),
                           HumanSlot("west", (-2.0, -25.0, math.pi / 2), "highway-3way", 3.0)),
 }

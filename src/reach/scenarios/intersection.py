@@ -162,7 +162,15 @@ def _highway_3way() -> IntersectionConfig:
         turn_rates=three_way_turn_rates(speed), solver="compact", controls_at="state")
 
 
-PRESETS = {"reference": _reference, "default": _default, "highway": _highway, "highway-3way": _highway_3way}
+def _highway_long() -> IntersectionConfig:
+    """``highway`` with the north approach 12 m longer (y from -40 m: room for a platoon's follower 10 m behind
+    a car at the usual start); the same cells (1 m joint, 0.5 m Q grid), so the analysis is the same where both
+    grids reach."""
+    return dataclasses.replace(_highway(), y_range=(-40.0, 16.0), n_xy=(33, 57), q_n_xy=(65, 113))
+
+
+PRESETS = {"reference": _reference, "default": _default, "highway": _highway, "highway-3way": _highway_3way,
+           "highway-long": _highway_long}
 
 
 def preset_config(preset: str = "highway", **overrides) -> IntersectionConfig:
@@ -173,7 +181,7 @@ def preset_config(preset: str = "highway", **overrides) -> IntersectionConfig:
     bad = set(overrides) - {f.name for f in dataclasses.fields(IntersectionConfig)}
     if bad:
         raise ValueError(f"unknown intersection setting(s) {sorted(bad)}")
-    if "speed" in overrides and "turn_rate" not in overrides and preset == "highway":
+    if "speed" in overrides and "turn_rate" not in overrides and preset in ("highway", "highway-long"):
         overrides["turn_rate"] = float(overrides["speed"]) / 13.0
     if "speed" in overrides and "turn_rates" not in overrides and preset == "highway-3way":
         overrides["turn_rates"] = three_way_turn_rates(float(overrides["speed"]))

@@ -1,0 +1,114 @@
+"""Receding-horizon benchmark of the nested contingency tree of several humans (planner_bench.py's keys
+two_human_* and three_human_*; also runnable alone).
+
+The closed loop of planner_bench.py with two or three humans: the robot (kinematic bicycle) on its approach,
+the humans on their true routes at 6 m/s (pure pursuit), one belief per human updated by Bayes' rule with the
+Gaussian heading likelihood of planner_bench.py. Two humans: the two-oncoming platoon (north approach, y0 -25 and
+-35 m); three humans: the platoon and a car on the west approach (two goals, straight / left). Each human has its
+own fixed branch time counted down from t = 0 (``max-ttl`` with constant per-human oracles: 0.6, 1.4, 1.0 s), so
+the tree branches on the humans at different steps. ``*_tree_median_ms`` is the median wall time of
+``MultiHumanPlanner.plan`` over the solves of the full tree (every leaf kept: 4 with two humans, 8 with three);
+``*_single_ratio`` divides it by the same run's single-human two-branch median (planner_bench.py's
+median_ms_tree, passed in). The nested tree has no real-time-iteration solver: ``two_human_rti_tree_median_ms``
+is null.
+
+    python experiments/benchmarks/multi_bench.py [--steps 40]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+import numpy as np
+
+from contingency.human.prediction import RouteFollowingPredictor
+from contingency.multi.planner import MultiHumanPlanner, MultiPlannerInput, RotatedPredictor
+from contingency.planners.contingency import ContingencyConfig
+from contingency.road.bicycle import bicycle_step
+from contingency.road.geometry import HYPOTHESES
+from reach.scenarios.approaches import to_approach, to_world
+
+SIGMA = 0.05  # rad: the heading likelihood's width (planner_bench.py's)
+TIMES = (0.6, 1.4, 1.0)  # s: the humans' branch times
+HUMANS = ((0, -25.0), (0, -35.0), (3, -25.0))  # (quarter turns of the approach, y0 in its own frame)
+SCENARIOS = (  # (robot y0, robot speed, true goals of the humans)
+    (30.0, 7.0, ("straight", "left", "straight")),
+    (30.0, 7.0, ("left", "straight", "left")),
+    (40.0, 5.0, ("straight", "straight", "left")),
+)
+
+
+class _Const:
+    def __init__(self, t: float) -> None:
+        self.t = t
+
+    def branch_time_s(self, x_h, b) -> float:
+        return self.t
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def run(steps: int, n_humans: int, horizon: int = 30) -> dict:
+    """Times of the nested tree over the scenarios (see the module docstring)."""
+    cfg = ContingencyConfig(horizon_steps=horizon)
+    preds = [RotatedPredictor(RouteFollowingPredictor(6.0, cfg.geometry, HYPOTHESES), k) for k, _ in HUMANS[:n_humans]]
+    planner = MultiHumanPlanner("max-ttl", [HYPOTHESES] * n_humans, preds, [_Const(t) for t in TIMES[:n_humans]],
+                                config=cfg)
+    full = 2 ** n_humans
+    ms, tree_ms, ok = [], [], []
+    for ry, rv, goals in SCENARIOS:
+        planner.reset()
+        x = np.array([2.0, ry, -math.pi / 2, rv])
+        hs = np.array([to_world(np.array([-2.0, y0, math.pi / 2]), k) for k, y0 in HUMANS[:n_humans]])
+        bs = [np.full(2, 0.5) for _ in range(n_humans)]
+        for step in range(steps):
+            out = planner.plan(MultiPlannerInput(step * cfg.dt, x, hs, tuple(bs)))
+            d = out.diagnostics
+            ms.append(d.wall_ms)
+            ok.append(d.success)
+            if out.plan is not None and len(out.plan.names) == full:
+                tree_ms.append(d.wall_ms)
+            x = np.array(bicycle_step(x, [out.acceleration, out.steering], cfg.dt, cfg.substeps))
+            x[3] = max(x[3], 0.0)
+            for i, p in enumerate(preds):  # the human along its true route; Bayes on the observed heading
+                one = p.predict(hs[i], 1, cfg.dt)
+                nxt = one[goals[i]][1]
+                like = np.array([math.exp(-0.5 * (_wrap(one[g][1, 2] - nxt[2]) / SIGMA) ** 2) for g in HYPOTHESES])
+                b = np.clip(bs[i] * like / max(float(np.sum(bs[i] * like)), 1e-300), 1e-9, 1.0)
+                bs[i] = b / b.sum()
+                hs[i] = nxt
+    med = float(np.median(tree_ms)) if tree_ms else None
+    return {"solves": len(ms), "tree_solves": len(tree_ms), "leaves": full,
+            "tree_median_ms": round(med, 2) if med is not None else None,
+            "tree_p95_ms": round(float(np.percentile(tree_ms, 95)), 2) if tree_ms else None,
+            "median_ms": round(float(np.median(ms)), 2), "success_rate": round(float(np.mean(ok)), 4)}
+
+
+def multi_keys(steps: int, horizon: int = 30, single_tree_ms: float | None = None) -> dict:
+    """planner_bench.py's keys of several humans (see the module docstring)."""
+    two, three = run(steps, 2, horizon), run(steps, 3, horizon)
+    ratio = (lambda v: round(v / single_tree_ms, 2) if v is not None and single_tree_ms else None)
+    return {"two_human_tree_median_ms": two["tree_median_ms"], "two_human_tree_p95_ms": two["tree_p95_ms"],
+            "two_human_tree_solves": two["tree_solves"], "two_human_success_rate": two["success_rate"],
+            "two_human_rti_tree_median_ms": None,
+            "three_human_tree_median_ms": three["tree_median_ms"], "three_human_tree_p95_ms": three["tree_p95_ms"],
+            "three_human_tree_solves": three["tree_solves"], "three_human_success_rate": three["success_rate"],
+            "two_human_single_ratio": ratio(two["tree_median_ms"]),
+            "three_human_single_ratio": ratio(three["tree_median_ms"])}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=40, help="receding-horizon steps per scenario")
+    ap.add_argument("--horizon", type=int, default=ContingencyConfig().horizon_steps, help="N steps")
+    a = ap.parse_args(argv)
+    print(json.dumps(multi_keys(a.steps, a.horizon)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
