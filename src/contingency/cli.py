@@ -322,7 +322,8 @@ def _run(args: argparse.Namespace) -> int:
                             human_start=_human_start(args.human_start, goals),
                             admissible=args.admissible, prediction=args.prediction,
                             planner_options={"config": {"solver": args.solver}} if args.solver else ())
-        if not args.imports and args.scene not in MULTI_SCENE_NAMES:  # with plug-ins the child process checks
+        isolate = _plugin_code(args)
+        if not isolate and args.scene not in MULTI_SCENE_NAMES:  # plug-in code: the child process checks
             check_planner(cfg)  # (and builds) the planner, once
         if args.video is not None:
             from contingency.report.outputs import check_output_file
@@ -337,7 +338,7 @@ def _run(args: argparse.Namespace) -> int:
 
     try:
         with interrupts.handling():
-            if args.imports:  # plug-in code: in a child process, so that os._exit() or a crash is reported
+            if isolate:  # plug-in code: in a child process, so that os._exit() or a crash is reported
                 from contingency.episode.isolated import run_episode_isolated
 
                 rec = run_episode_isolated(cfg, video=args.video, imports=args.imports, quiet_stdout=args.json)
@@ -369,6 +370,19 @@ def _run(args: argparse.Namespace) -> int:
         return 1
     _print_record(rec, args, video=bool(args.video))
     return 0
+
+
+def _plugin_code(args: argparse.Namespace) -> bool:
+    """Whether the episode runs code of an ``--import`` module: the planner's or a driver's factory defined
+    there (those episodes run in a child process, :mod:`contingency.episode.isolated`)."""
+    if not args.imports:
+        return False
+    from contingency.drivers.registry import _REGISTRY as drivers
+    from contingency.planners.registry import _REGISTRY as planners
+
+    factories = [planners.get(args.planner)] + [drivers.get(d.strip()) for d in str(args.driver).split(",")]
+    mods = [str(getattr(f, "__module__", "") or "") for f in factories if f is not None]
+    return any(m == imp or m.startswith(imp + ".") for m in mods for imp in args.imports)
 
 
 def _print_record(rec: Any, args: argparse.Namespace, video: bool) -> None:

@@ -43,8 +43,8 @@ def test_max_ttl_against_worst_case_drivers_holds_each_humans_guarantee(scene, g
         if h["branch_time_used_s"] is not None:  # a finite branch time is certified for this human
             assert h["guarantee_held"] is True, h
             assert h["confidence_reached_s"] <= h["branch_time_used_s"] + 1e-9
-        else:  # never learnt within the horizon: the tree never branches on this human
-            assert h["ttl_true_goal_s"] is None or h["ttl_true_goal_s"] > 4.0 - 1e-9
+        else:  # some goal is not learnt within the horizon: the tree never branches on this human
+            assert h["guarantee_held"] is None
     assert [d is not None for d in rec["decisions"]] == [h["branch_time_used_s"] is not None for h in rec["humans"]]
 
 

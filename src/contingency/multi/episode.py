@@ -15,7 +15,8 @@ Per-human record fields (``humans[i]``): goal, driver, prior, ``confidence_reach
 of that human at the first plan), ``guarantee_held`` (its belief reached ``confidence`` on its true goal by
 then), ``inside_ut_share``, ``min_distance_m`` and ``belief`` (b of its first goal per step). Top level:
 ``collision`` and ``min_distance_m`` over all humans, ``confidence_reached_s`` the last human's (None if one
-never got there), ``guarantee_held`` every human's, ``inside_ut_share`` the smallest human's,
+never got there), ``guarantee_held`` every human's that has one (None for a human the tree never branches on),
+``inside_ut_share`` the smallest human's,
 ``human_gap_min_m`` the humans' smallest distance.
 """
 from __future__ import annotations
@@ -336,7 +337,7 @@ class _Loop:
             bt = self.first_tb[i] if (self.first_tb is not None and cfg.planner in TTL_PLANNERS + ("joint-branch",)) else None
             bt = json_time(bt) if bt is not None else None
             held = None
-            if cfg.planner in TTL_PLANNERS + ("joint-branch",) and self.first_tb is not None:
+            if bt is not None:  # a finite branch time of a TTL planner (never branching certifies nothing)
                 t_b = self.first_tb[i]
                 if h.conf_t is not None and h.conf_t <= t_b + 1e-9:
                     held = True
@@ -373,7 +374,7 @@ class _Loop:
             belief=rows[0]["belief"], human_actions=[], observed_actions=[], robot_states=self.robot_states,
             human_states=self.human_states, elapsed_s=elapsed_s, execution=cfg.execution, end_reason=self.end_reason,
             applied_controls=self.applied,
-            guarantee_held=None if any(v is None for v in helds) else all(helds),
+            guarantee_held=None if all(v is None for v in helds) else all(v for v in helds if v is not None),
             branch_time_used_s=(None if rows[0]["branch_time_used_s"] is None and cfg.planner not in TTL_PLANNERS
                                 else min((r["branch_time_used_s"] for r in rows if r["branch_time_used_s"] is not None),
                                          default=None)),
