@@ -18,6 +18,8 @@ from contingency.drivers.registry import available_drivers, make_driver
 from contingency.episode.step import ClosedLoop
 from contingency.human.belief import BeliefTracker
 from contingency.human.model import DEFAULT_THRESHOLD, load_human_model, start_pose
+from contingency.multi.gym_env import MultiHumanCore
+from contingency.multi.scenes import MULTI_SCENES
 from contingency.sim.animation import render_scene
 from contingency.sim.world import IntersectionWorld, WorldConfig, model_step_fn
 
@@ -51,6 +53,8 @@ class IntersectionEnv(gym.Env):
     ``threshold``: the delta of ``U^t`` for the belief tracker and the adversarial driver (give the one
     ``oracle`` was built with). One step is :class:`contingency.episode.step.ClosedLoop`'s, as in
     ``run_episode``.
+    ``n_humans`` > 1 (with ``scene``, default ``two-oncoming`` for two): the scene's humans, each with its own
+    driver and Bayes learner; observation, ``goal`` and ``driver`` as in :mod:`contingency.multi.gym_env`.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -68,7 +72,14 @@ class IntersectionEnv(gym.Env):
         world_config: WorldConfig | None = None,
         render_mode: str | None = None,
         threshold: float = DEFAULT_THRESHOLD,
+        n_humans: int = 1,
+        scene: str | None = None,
     ) -> None:
+        self._multi = None
+        if n_humans != 1 or scene is not None:  # several humans: contingency.multi.gym_env
+            self._init_multi(n_humans, scene, goal, prior, driver, robot_speed, human_speed, duration_s, model,
+                             oracle, world_config, render_mode, threshold)
+            return
         self.model = model if model is not None else load_human_model(human_speed)
         names = tuple(self.model.goal_names)
         if goal is not None and goal not in names:
@@ -105,7 +116,33 @@ class IntersectionEnv(gym.Env):
         self._driver = None
         self._tracker = None
 
+    def _init_multi(self, n_humans, scene, goal, prior, driver, robot_speed, human_speed, duration_s, model, oracle,
+                    world_config, render_mode, threshold) -> None:
+        """``n_humans`` > 1: the scene's humans (``scene``, default two-oncoming for two), observation of
+        :mod:`contingency.multi.gym_env`; ``goal``: None (drawn per human at each reset) or one per human,
+        comma-separated; ``driver``: one, or one per human comma-separated."""
+        if isinstance(n_humans, bool) or not isinstance(n_humans, int) or n_humans < 1:
+            raise ValueError(f"n_humans must be a positive integer, got {n_humans!r}")
+        scene = scene or {2: "two-oncoming"}.get(n_humans)
+        if scene not in MULTI_SCENES or len(MULTI_SCENES[scene]) != n_humans:
+            fits = [n for n, hs in MULTI_SCENES.items() if len(hs) == n_humans] or "none"
+            raise ValueError(f"n_humans={n_humans} needs a scene of that many humans ({fits}), got scene={scene!r}")
+        if model is not None or oracle is not None or world_config is not None or render_mode is not None:
+            raise ValueError("n_humans > 1: each human builds its own model; model, oracle, world_config and "
+                             "render_mode are for one human")
+        if isinstance(duration_s, (bool, np.bool_)) or not isinstance(duration_s, (int, float, np.number)) \
+                or not (np.isfinite(duration_s) and 0 < duration_s <= 120):
+            raise ValueError(f"duration_s must be in (0, 120] s, got {duration_s}")
+        goals = None if goal is None else tuple(g.strip() for g in str(goal).split(","))
+        self._multi = MultiHumanCore(scene, goals, prior, driver, robot_speed, human_speed, threshold)
+        self.duration_s, self.render_mode = float(duration_s), None
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self.observation_space = self._multi.observation_space
+        self._driver = None
+
     def _obs(self) -> np.ndarray:
+        if self._multi is not None:
+            return self._multi.obs()
         r = self.world.robot_state
         h = self.world.human_state
         b = self._tracker.belief
@@ -116,6 +153,11 @@ class IntersectionEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Draw the true goal (if not fixed), seed the driver and the world from ``np_random``."""
         super().reset(seed=seed)
+        if self._multi is not None:
+            info = self._multi.reset(self.np_random)
+            self.world, self._driver = self._multi.world, True
+            self._s = self.world.progress()[0]
+            return self._obs(), info
         names = tuple(self.model.goal_names)
         self.true_goal = self.goal or names[int(self.np_random.integers(len(names)))]
         oracle = self.oracle
@@ -147,6 +189,9 @@ class IntersectionEnv(gym.Env):
         (alo, ahi), (slo, shi) = self.world.config.acceleration_range, self.world.config.steering_range
         a = alo + (act[0] + 1.0) / 2.0 * (ahi - alo)
         d = slo + (act[1] + 1.0) / 2.0 * (shi - slo)
+        if self._multi is not None:  # several humans: contingency.multi.episode.advance
+            out, info = self._multi.step(a, d)
+            return self._reward_and_flags(out, info)
         step = self._loop.step(a, d)  # the closed-loop step of run_episode (contingency.episode.step)
         out = step.world
         s = self.world.progress()[0]
@@ -157,6 +202,14 @@ class IntersectionEnv(gym.Env):
         info = {"true_goal": self.true_goal, "human_action": step.human_action, "observed_action": step.observed_action,
                 "crashed": out.crashed,
                 "min_distance_m": out.min_distance_m}
+        return self._obs(), float(reward), terminated, truncated, info
+
+    def _reward_and_flags(self, out, info: dict):
+        s = self.world.progress()[0]
+        reward = (s - self._s) / 10.0 - 5.0 * float(out.crashed)
+        self._s = s
+        terminated = bool(out.crashed or self.world.reached_goal())
+        truncated = bool(self.world.time_s >= self.duration_s - 1e-9)
         return self._obs(), float(reward), terminated, truncated, info
 
     def render(self):

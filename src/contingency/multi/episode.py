@@ -46,7 +46,8 @@ from contingency.planners import SET_CAPSULES, _as_config
 from contingency.sim.world import WorldConfig
 from reach.scenarios.approaches import ApproachOracle, quarter_turns, to_approach, to_world
 
-__all__ = ["run_multi_episode", "warm_multi_episode", "MultiEpisodeRecord"]
+__all__ = ["run_multi_episode", "warm_multi_episode", "MultiEpisodeRecord", "advance", "episode_humans",
+           "episode_world"]
 
 
 @dataclass
@@ -91,6 +92,16 @@ def warm_multi_episode(cfg: EpisodeConfig) -> dict[str, Any]:
     for m in _models(cfg):
         get_oracle(m, threshold=cfg.threshold, confidence=cfg.confidence)
     return {"human_speed": cfg.human_speed}
+
+
+def episode_humans(cfg: EpisodeConfig) -> list[_Human]:
+    """Every human of ``cfg``'s scene: its model, driver, learner and oracle (see :class:`_Human`)."""
+    return _humans(cfg)
+
+
+def episode_world(cfg: EpisodeConfig, humans: list[_Human], n_substeps: int = 2) -> MultiWorld:
+    """The reset world of ``cfg``'s scene (the robot and every human at their starts)."""
+    return _world(cfg, humans, n_substeps)
 
 
 def _humans(cfg: EpisodeConfig) -> list[_Human]:
@@ -214,6 +225,39 @@ def run_multi_episode(cfg: EpisodeConfig, video: str | None = None, *, model: An
     return loop.record(ttl, exact, time.perf_counter() - t_start)
 
 
+def _human_actions(world: MultiWorld, humans: list[_Human], k: int) -> list:
+    """Each driver's move at step ``k``, asked in its human's approach frame (an action index, or a world pose
+    for a driver that moves freely; past its goal region a human keeps its lane)."""
+    acts, rs = [], world.robot_state
+    for h, x in zip(humans, world.human_states):
+        xa = to_approach(x, h.k)
+        if h.moves_freely:
+            r = np.concatenate([to_approach(rs[:3], h.k), rs[3:]])
+            acts.append(to_world(np.asarray(h.driver.next_state(xa, h.tracker.belief, k, r), dtype=float), h.k))
+        else:
+            acts.append(h.driver.act(xa, h.tracker.belief, k) if h.goal_time_s is None else h.keep_lane)
+    return acts
+
+
+def advance(world: MultiWorld, humans: list[_Human], a: float, d: float, k: int, confidence: float):
+    """One closed-loop step of several humans (the episode's and the gymnasium env's): the drivers move, the
+    world advances with the robot's (acceleration m/s^2, steering rad), each learner observes its human (in its
+    approach frame; no more once the human is in its true goal's region) and the events are recorded."""
+    prev = world.human_states
+    step = world.advance(a, d, _human_actions(world, humans, k))
+    for h, x0, x1 in zip(humans, prev, step.human_states):
+        xa0, xa1 = to_approach(x0, h.k), to_approach(x1, h.k)
+        if h.goal_time_s is None:
+            h.tracker.observe(xa0, xa1)
+            if in_goal(h.model, xa1, h.goal_index):
+                h.goal_time_s = step.time_s
+        b = h.tracker.belief
+        h.beliefs.append(float(b[0]))
+        if h.conf_t is None and b[h.goal_index] >= confidence:
+            h.conf_t = step.time_s
+    return step
+
+
 class _Loop:
     """The closed loop of a several-human episode: plan, act, advance, observe, record."""
 
@@ -283,17 +327,6 @@ class _Loop:
         a, d = brake(rs, self.dt, self.a_min) if self.braking else (self.a_cmd, self.d_cmd)
         return max(a, -max(rs[3], 0.0) / self.dt), d
 
-    def _human_actions(self, k: int) -> list:
-        acts, rs = [], self.world.robot_state
-        for h, x in zip(self.humans, self.world.human_states):
-            xa = to_approach(x, h.k)
-            if h.moves_freely:
-                r = np.concatenate([to_approach(rs[:3], h.k), rs[3:]])
-                acts.append(to_world(np.asarray(h.driver.next_state(xa, h.tracker.belief, k, r), dtype=float), h.k))
-            else:
-                acts.append(h.driver.act(xa, h.tracker.belief, k) if h.goal_time_s is None else h.keep_lane)
-        return acts
-
     def run(self) -> None:
         cfg = self.cfg
         for k in range(int(round(cfg.duration_s / self.dt))):
@@ -302,18 +335,7 @@ class _Loop:
                 break
             self._plan(k)
             a, d = self._act(k)
-            prev = self.world.human_states
-            step = self.world.advance(a, d, self._human_actions(k))
-            for h, x0, x1 in zip(self.humans, prev, step.human_states):
-                xa0, xa1 = to_approach(x0, h.k), to_approach(x1, h.k)
-                if h.goal_time_s is None:
-                    h.tracker.observe(xa0, xa1)
-                    if in_goal(h.model, xa1, h.goal_index):
-                        h.goal_time_s = step.time_s
-                b = h.tracker.belief
-                h.beliefs.append(float(b[0]))
-                if h.conf_t is None and b[h.goal_index] >= cfg.confidence:
-                    h.conf_t = step.time_s
+            step = advance(self.world, self.humans, a, d, k, cfg.confidence)
             self.times.append(step.time_s)
             self.robot_states.append(step.robot_state.tolist())
             self.human_states.append(step.human_states.tolist())

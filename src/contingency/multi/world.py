@@ -85,6 +85,11 @@ class MultiWorld:
         gaps = [signed_distance(poses[i], poses[j]) for i in range(len(poses)) for j in range(i + 1, len(poses))]
         return float(min(gaps)) if gaps else float("inf")
 
+    def progress(self) -> tuple[float, float]:
+        """Ego Frenet coordinates on its left-turn route: arc length s (m) and lateral offset e (m)."""
+        s, e = self.route.frenet(self.ego.position[0], self.ego.position[1])
+        return float(s), float(e)
+
     def reached_goal(self) -> bool:
         s, e = self.route.frenet(self.ego.position[0], self.ego.position[1])
         return float(s) >= self.goal_s and abs(float(e)) <= LANE_WIDTH / 2
