@@ -83,3 +83,21 @@ def test_the_two_human_specs_expand_and_quick_picks_the_quick_variant():
                  and e.key["scene"] == "oncoming-crossing")
     assert np.allclose(mixed.params["priors"][0], [0.2, 0.8]) and np.allclose(mixed.params["priors"][1], [0.2, 0.4, 0.4])
     assert len(check_sweep(full)) == 720
+
+
+@pytest.mark.slow
+def test_a_small_two_human_table_has_rows_per_planner_prior_pair_and_scene(tmp_path, capsys):
+    """The shipped two-human spec cut down (one goal pair, the worst-case driver, max-ttl and joint-branch, the
+    platoon): the table's rows come per planner, prior pair and scene (``rows_by``), each counting its episode."""
+    rc, out, err = run_main(cli.main, ["table", "--config", "two-humans", "--quick", "--no-progress", "--workers", "0",
+                                       "--planners", "max-ttl,joint-branch", "--drivers", "worst-case",
+                                       "--set", 'goals=["straight,left"]', "--set",
+                                       'levels.scene={two-oncoming = "two-oncoming"}',
+                                       "--out", str(tmp_path / "out"), "--json"], capsys)
+    assert rc == 0, err
+    table = json.loads(out)
+    rows = [(r["planner"], r["prior"], r["scene"]) for r in table["rows"]]
+    assert rows == [(p, k, "two-oncoming") for p in ("max-ttl", "joint-branch") for k in ("correct", "incorrect",
+                                                                                          "mixed")]
+    assert all(r["episodes"] == 1 and r["collisions"] == 0 for r in table["rows"])
+    assert [r["scene"] for r in table["rows_by_scene"]] == ["two-oncoming"] * 6
