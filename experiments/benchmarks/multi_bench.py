@@ -27,8 +27,8 @@ from contingency.human.prediction import RouteFollowingPredictor
 from contingency.multi.planner import MultiHumanPlanner, MultiPlannerInput, RotatedPredictor
 from contingency.planners.contingency import ContingencyConfig
 from contingency.road.bicycle import bicycle_step
-from contingency.road.geometry import HYPOTHESES
-from reach.scenarios.approaches import to_approach, to_world
+from contingency.road.geometry import HYPOTHESES, wrap_angle
+from reach.scenarios.approaches import to_world
 
 SIGMA = 0.05  # rad: the heading likelihood's width (planner_bench.py's)
 TIMES = (0.6, 1.4, 1.0)  # s: the humans' branch times
@@ -46,10 +46,6 @@ class _Const:
 
     def branch_time_s(self, x_h, b) -> float:
         return self.t
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def run(steps: int, n_humans: int, horizon: int = 30) -> dict:
@@ -77,7 +73,7 @@ def run(steps: int, n_humans: int, horizon: int = 30) -> dict:
             for i, p in enumerate(preds):  # the human along its true route; Bayes on the observed heading
                 one = p.predict(hs[i], 1, cfg.dt)
                 nxt = one[goals[i]][1]
-                like = np.array([math.exp(-0.5 * (_wrap(one[g][1, 2] - nxt[2]) / SIGMA) ** 2) for g in HYPOTHESES])
+                like = np.array([math.exp(-0.5 * (wrap_angle(one[g][1, 2] - nxt[2]) / SIGMA) ** 2) for g in HYPOTHESES])
                 b = np.clip(bs[i] * like / max(float(np.sum(bs[i] * like)), 1e-300), 1e-9, 1.0)
                 bs[i] = b / b.sum()
                 hs[i] = nxt

@@ -21,6 +21,7 @@ from typing import Any, Sequence
 
 from reach.cli import HelpFormatter
 
+from contingency.multi.scenes import MULTI_SCENES  # light: the scenes' names and humans
 from contingency.road.geometry import HYPOTHESES, HYPOTHESES_3WAY  # light: numpy only
 
 __all__ = ["main", "build_parser", "import_plugins"]
@@ -30,7 +31,6 @@ SCENES = {"highway": "highway-env's intersection-v0 road (x right, y down); the 
           "two-oncoming": "two humans: an oncoming platoon (leader at y = -25 m, follower 10 m behind), 6 m/s each",
           "oncoming-crossing": "two humans: an oncoming car (y = -25 m, 6 m/s) and one from the west approach "
                                "(straight, left or right; 3 m/s)"}
-MULTI_SCENE_NAMES = ("two-oncoming", "oncoming-crossing")  # light: the names only (contingency.multi.scenes)
 
 
 def _add_import_argument(p: argparse.ArgumentParser) -> None:
@@ -202,7 +202,7 @@ def _multi_priors(args: argparse.Namespace) -> tuple[float, tuple | None]:
 def _hypotheses(args: argparse.Namespace) -> tuple[tuple, tuple | None, float]:
     """``(goals, belief0, prior)`` for EpisodeConfig from --goal, --goals, --prior and --belief."""
     if args.priors is not None:
-        raise ValueError(f"--priors is for the scenes of several humans ({', '.join(MULTI_SCENE_NAMES)}); give --prior")
+        raise ValueError(f"--priors is for the scenes of several humans ({', '.join(MULTI_SCENES)}); give --prior")
     if args.goal not in HYPOTHESES_3WAY:
         raise ValueError(f"--goal must be one of {', '.join(HYPOTHESES_3WAY)}, got {args.goal!r}")
     belief = None
@@ -294,19 +294,18 @@ def _run(args: argparse.Namespace) -> int:
     # the subcommands import the planning stack (CasADi, highway-env, numba: ~2 s) when they run, so that
     # --help and argument errors answer at once; nothing here dodges an import cycle (tests/test_import_graph.py)
     from contingency.episode.config import EpisodeConfig
+    from contingency.episode.isolated import EpisodeProcessDied, run_episode_isolated
     from contingency.episode.run import run_episode
     from contingency.episode.setup import check_planner
     from contingency.report.outputs import cli_error
     from contingency.planners.registry import available_planners
 
-    if args.scene in MULTI_SCENE_NAMES:  # the several-human planners (checked by EpisodeConfig)
-        pass
-    elif args.planner not in available_planners():
+    if args.scene not in MULTI_SCENES and args.planner not in available_planners():  # (several humans: EpisodeConfig)
         print(f"error: unknown planner {args.planner!r}; valid planners: {', '.join(available_planners())}",
               file=sys.stderr)
         return 2
     try:
-        if args.scene in MULTI_SCENE_NAMES:
+        if args.scene in MULTI_SCENES:
             if args.human_start is not None or args.video is not None:
                 raise ValueError(f"--human-start and --video are for one human; scene {args.scene} places its humans")
             goals, belief0, (prior, priors) = HYPOTHESES, None, _multi_priors(args)
@@ -323,8 +322,8 @@ def _run(args: argparse.Namespace) -> int:
                             admissible=args.admissible, prediction=args.prediction,
                             planner_options={"config": {"solver": args.solver}} if args.solver else ())
         isolate = _plugin_code(args)
-        if not isolate and args.scene not in MULTI_SCENE_NAMES:  # plug-in code: the child process checks
-            check_planner(cfg)  # (and builds) the planner, once
+        if not isolate:  # plug-in code: the child process checks (and builds) the planner, once
+            check_planner(cfg)
         if args.video is not None:
             from contingency.report.outputs import check_output_file
 
@@ -339,8 +338,6 @@ def _run(args: argparse.Namespace) -> int:
     try:
         with interrupts.handling():
             if isolate:  # plug-in code: in a child process, so that os._exit() or a crash is reported
-                from contingency.episode.isolated import run_episode_isolated
-
                 rec = run_episode_isolated(cfg, video=args.video, imports=args.imports, quiet_stdout=args.json)
             else:
                 rec = run_episode(cfg, video=args.video)
@@ -361,11 +358,7 @@ def _run(args: argparse.Namespace) -> int:
     except ImportError as exc:
         print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
-    except RuntimeError as exc:
-        from contingency.episode.isolated import EpisodeProcessDied
-
-        if not isinstance(exc, EpisodeProcessDied):
-            raise
+    except EpisodeProcessDied as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     _print_record(rec, args, video=bool(args.video))

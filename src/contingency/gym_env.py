@@ -194,17 +194,13 @@ class IntersectionEnv(gym.Env):
             return self._reward_and_flags(out, info)
         step = self._loop.step(a, d)  # the closed-loop step of run_episode (contingency.episode.step)
         out = step.world
-        s = self.world.progress()[0]
-        reward = (s - self._s) / 10.0 - 5.0 * float(out.crashed)
-        self._s = s
-        terminated = bool(out.crashed or self.world.reached_goal())
-        truncated = bool(self.world.time_s >= self.duration_s - 1e-9)
         info = {"true_goal": self.true_goal, "human_action": step.human_action, "observed_action": step.observed_action,
                 "crashed": out.crashed,
                 "min_distance_m": out.min_distance_m}
-        return self._obs(), float(reward), terminated, truncated, info
+        return self._reward_and_flags(out, info)
 
     def _reward_and_flags(self, out, info: dict):
+        """(observation, reward, terminated, truncated, info) after a world step ``out`` (see the class doc)."""
         s = self.world.progress()[0]
         reward = (s - self._s) / 10.0 - 5.0 * float(out.crashed)
         self._s = s

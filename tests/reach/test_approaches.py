@@ -137,3 +137,14 @@ def test_bad_approaches_are_one_line(capsys, extra, needle):
     argv = ["ttl", "intersection", "--preset", "highway", "--exact", "--no-grid", "--json", "--prior", "0.3"] + extra
     rc, out, err = run_main(reach_main, argv, capsys)
     assert rc == 2 and needle in err and "Traceback" not in err, (rc, err)
+
+
+def test_the_long_preset_answers_as_highway_along_the_lane(north):
+    """``highway-long`` (the approach 12 m longer, the same cells) gives the exact TTLs of ``highway`` on the
+    approach lane where both grids reach."""
+    long = build_model("highway-long")
+    a, b = ttl_oracle(north), ttl_oracle(long)
+    for y in (-25.0, -21.3, -16.0):
+        for prior in (0.2, 0.5, 0.8):
+            pose = (-2.0, y, np.pi / 2)
+            assert a.exact_ttl_s(pose, prior) == b.exact_ttl_s(pose, prior), (y, prior)

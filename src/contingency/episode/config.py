@@ -127,7 +127,8 @@ class EpisodeConfig:
     #                               goals b(straight) = prior and the rest split equally
     admissible: str | None = None  # "state" | "node" | None (the preset's): see the class docstring
     prediction: str = "path"  # "path" | "set": see the class docstring
-    priors: tuple | None = None  # several humans: b(first goal) of each at t = 0; None: ``prior`` for every one
+    priors: tuple | None = None  # several humans: per human b("straight") at t = 0 (the rest split equally) or
+    #                              its full belief over its goals; None: ``prior`` for every one
 
     @property
     def n_humans(self) -> int:
@@ -166,7 +167,8 @@ class EpisodeConfig:
             object.__setattr__(self, "priors", _human_priors(self.priors, humans))
 
     def initial_beliefs(self) -> tuple:
-        """Several humans: each one's belief over its goals at t = 0 (b(straight) = its prior, the rest equal)."""
+        """Several humans: each one's belief over its goals at t = 0 (its ``priors`` entry: a full belief, or
+        b("straight") with the rest split equally)."""
         humans = MULTI_SCENES[self.scene]
         pri = self.priors if self.priors is not None else (self.prior,) * len(humans)
         return tuple(np.array(p, dtype=float) if isinstance(p, tuple) else

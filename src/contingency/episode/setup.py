@@ -142,8 +142,8 @@ def check_planner(cfg: EpisodeConfig) -> None:
     called with them returns a :class:`~contingency.planners.base.Planner` (if it fails for want of
     the model or oracle, the episode reports that). ValueError naming ``planner_options``."""
     factory = _REGISTRY.get(cfg.planner)
-    if factory is None or cfg.scene == "paper":  # unknown names are refused elsewhere; the paper scene checks its own
-        return
+    if factory is None or cfg.scene != "highway":  # unknown names are refused elsewhere; the paper scene and the
+        return  # several-human scenes check their own planners (contingency.paper, EpisodeConfig's MULTI_PLANNERS)
     where = f"planner_options of planner {cfg.planner!r}"
     kw = dict(cfg.planner_options)
     try:

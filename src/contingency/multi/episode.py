@@ -43,8 +43,8 @@ from contingency.multi.scenes import scene_humans
 from contingency.multi.world import MultiWorld
 from contingency.human.occupancy import OccupancyPredictor
 from contingency.planners import SET_CAPSULES, _as_config
-from contingency.sim.world import WorldConfig
-from reach.scenarios.approaches import ApproachOracle, quarter_turns, to_approach, to_world
+from contingency.sim.world import WorldConfig, model_step_fn
+from reach.scenarios.approaches import ApproachModel, ApproachOracle, quarter_turns, to_approach, to_world
 
 __all__ = ["run_multi_episode", "warm_multi_episode", "MultiEpisodeRecord", "advance", "episode_humans",
            "episode_world"]
@@ -63,10 +63,10 @@ class MultiEpisodeRecord(EpisodeRecord):
 
 @dataclass
 class _Human:
-    """One human's model (its approach frame), quarter turns, driver, learner, oracle and goal index."""
+    """One human's model (its approach frame), approach, driver, learner, oracle and goal index."""
 
     model: Any
-    k: int
+    approach: str
     driver: Any
     tracker: BeliefTracker
     oracle: Any
@@ -76,6 +76,14 @@ class _Human:
     goal_time_s: float | None = None
     conf_t: float | None = None
     beliefs: list = field(default_factory=list)
+
+    @property
+    def k(self) -> int:
+        """Quarter turns from the analysis' (north) frame to the world's."""
+        return quarter_turns(self.approach)
+
+
+_TTL = (*TTL_PLANNERS, "joint-branch")  # the planners whose branch times are worst-case TTLs
 
 
 def _seed(seed: int, i: int) -> int:
@@ -96,15 +104,6 @@ def warm_multi_episode(cfg: EpisodeConfig) -> dict[str, Any]:
 
 def episode_humans(cfg: EpisodeConfig) -> list[_Human]:
     """Every human of ``cfg``'s scene: its model, driver, learner and oracle (see :class:`_Human`)."""
-    return _humans(cfg)
-
-
-def episode_world(cfg: EpisodeConfig, humans: list[_Human], n_substeps: int = 2) -> MultiWorld:
-    """The reset world of ``cfg``'s scene (the robot and every human at their starts)."""
-    return _world(cfg, humans, n_substeps)
-
-
-def _humans(cfg: EpisodeConfig) -> list[_Human]:
     out = []
     goals, drivers, b0s = cfg.human_list("goal"), cfg.human_list("driver"), cfg.initial_beliefs()
     for i, (slot, model) in enumerate(zip(scene_humans(cfg.scene), _models(cfg))):
@@ -118,7 +117,7 @@ def _humans(cfg: EpisodeConfig) -> list[_Human]:
         ctx = DriverContext(model, goals[i], _seed(cfg.seed, i), oracle, threshold=cfg.threshold,
                             confidence=cfg.confidence)
         driver = make_driver(drivers[i], ctx)
-        out.append(_Human(model, quarter_turns(slot.approach), driver, BeliefTracker(model, b0s[i], gi, cfg.threshold),
+        out.append(_Human(model, slot.approach, driver, BeliefTracker(model, b0s[i], gi, cfg.threshold),
                           oracle, gi, bool(getattr(driver, "moves_freely", False)),
                           int(np.argmin(np.abs(np.asarray(model.turn_rates, dtype=float))))))
     return out
@@ -156,7 +155,7 @@ class _LazyApproachOracle:
 
     def _get(self) -> ApproachOracle:
         if self._o is None:
-            self._o = ApproachOracle(self.human.oracle(), {0: "north", 1: "east", 2: "south", 3: "west"}[self.human.k])
+            self._o = ApproachOracle(self.human.oracle(), self.human.approach)
         return self._o
 
     def branch_time_s(self, x_h, b) -> float:
@@ -166,16 +165,14 @@ class _LazyApproachOracle:
         return self._get().branch_time_bounded_s(x_h, b, max_nodes)
 
 
-def _world(cfg: EpisodeConfig, humans: list[_Human], n_sub: int) -> MultiWorld:
-    def step_fn(h: _Human):
-        def step(x: np.ndarray, u: int) -> np.ndarray:
-            xa = to_approach(np.asarray(x, dtype=float), h.k).reshape(1, 3)
-            return to_world(np.asarray(h.model.step(xa, np.array([int(u)])), dtype=float)[0], h.k)
-        return step
+def episode_world(cfg: EpisodeConfig, humans: list[_Human], n_sub: int = 2) -> MultiWorld:
+    """The reset world of ``cfg``'s scene (the robot and every human at their starts; each human moves by its
+    model's dynamics rotated to the world, :class:`~reach.scenarios.approaches.ApproachModel`)."""
+    moving = [ApproachModel(h.model, h.approach) for h in humans]
     starts = [to_world(np.asarray(s.start, dtype=float), h.k) for s, h in zip(scene_humans(cfg.scene), humans)]
     wkw = {} if cfg.robot_start is None else {"robot_start": cfg.robot_start}
     wcfg = WorldConfig(robot_speed=cfg.robot_speed, model_dt=float(humans[0].model.dt), n_substeps=n_sub, **wkw)
-    world = MultiWorld(wcfg, starts, [step_fn(h) for h in humans], [float(h.model.speed) for h in humans])
+    world = MultiWorld(wcfg, starts, [model_step_fn(m) for m in moving], [float(m.speed) for m in moving])
     world.reset(cfg.seed)
     return world
 
@@ -189,10 +186,9 @@ class _Commit:
         self.decided: dict[int, str] = {}
         self.events: list = [None] * len(plan.tree.goals)
 
-    def controls(self, k: int, humans: list[_Human], time_s: float) -> tuple[float, float] | None:
+    def controls(self, k: int, humans: list[_Human], time_s: float) -> tuple[float, float]:
+        """The control of model step ``k`` (within the plan: the episode ends with it)."""
         j = k // self.period
-        if j >= self.plan.controls.shape[1]:
-            return None
         for i, kb in enumerate(self.plan.tree.steps):
             if j >= kb and i not in self.decided:
                 kept = self.plan.tree.goals[i]
@@ -212,11 +208,11 @@ def run_multi_episode(cfg: EpisodeConfig, video: str | None = None, *, model: An
     if video is not None or model is not None or oracle is not None:
         raise ValueError(f"scene {cfg.scene!r}: no video, model= or oracle= override (each human has its own)")
     t_start = time.perf_counter()
-    humans = _humans(cfg)
+    humans = episode_humans(cfg)
     planner = _planner(cfg, humans)
     dt = float(humans[0].model.dt)
     period, n_sub, exact = timing(planner, dt, cfg.n_substeps)
-    world = _world(cfg, humans, n_sub)
+    world = episode_world(cfg, humans, n_sub)
     ttl = [true_goal_ttl_s(h.model, to_approach(x, h.k), h.tracker.belief, h.goal_index, threshold=cfg.threshold,
                            confidence=cfg.confidence) for h, x in zip(humans, world.human_states)]
     a_min = world.config.acceleration_range[0]
@@ -283,7 +279,7 @@ class _Loop:
             h.conf_t = 0.0 if b[h.goal_index] >= cfg.confidence else None
 
     def _plan(self, k: int) -> None:
-        if k % self.period or (self.commit is not None) or (self.cfg.execution == "commit" and k):
+        if k % self.period or (self.cfg.execution == "commit" and k):  # commit: plan once, at t = 0
             return
         w, rs = self.world, self.world.robot_state
         bs = [h.tracker.belief for h in self.humans]
@@ -320,10 +316,7 @@ class _Loop:
     def _act(self, k: int) -> tuple[float, float]:
         rs = self.world.robot_state
         if self.commit is not None and not self.braking:
-            u = self.commit.controls(k, self.humans, self.world.time_s)
-            if u is None:
-                return brake(rs, self.dt, self.a_min)
-            self.a_cmd, self.d_cmd = u
+            self.a_cmd, self.d_cmd = self.commit.controls(k, self.humans, self.world.time_s)
         a, d = brake(rs, self.dt, self.a_min) if self.braking else (self.a_cmd, self.d_cmd)
         return max(a, -max(rs[3], 0.0) / self.dt), d
 
@@ -356,8 +349,7 @@ class _Loop:
         goals, drivers = cfg.human_list("goal"), cfg.human_list("driver")
         t_end = self.world.time_s
         for i, h in enumerate(self.humans):
-            bt = self.first_tb[i] if (self.first_tb is not None and cfg.planner in TTL_PLANNERS + ("joint-branch",)) else None
-            bt = json_time(bt) if bt is not None else None
+            bt = json_time(self.first_tb[i]) if self.first_tb is not None and cfg.planner in _TTL else None
             held = None
             if bt is not None:  # a finite branch time of a TTL planner (never branching certifies nothing)
                 t_b = self.first_tb[i]
@@ -367,7 +359,7 @@ class _Loop:
                     held = False
             obs = h.tracker.summary()
             rows.append({"goal": goals[i], "driver": drivers[i], "prior": float(cfg.initial_beliefs()[i][0]),
-                         "approach": scene_humans(cfg.scene)[i].approach,
+                         "approach": h.approach,
                          "confidence_reached_s": h.conf_t, "ttl_true_goal_s": json_time(ttl[i][0]),
                          "ttl_true_goal_exact": ttl[i][1], "branch_time_used_s": bt, "guarantee_held": held,
                          "inside_ut_share": obs["inside_ut_share"], "min_distance_m": float(self.min_dist[i]),
@@ -397,9 +389,8 @@ class _Loop:
             human_states=self.human_states, elapsed_s=elapsed_s, execution=cfg.execution, end_reason=self.end_reason,
             applied_controls=self.applied,
             guarantee_held=None if all(v is None for v in helds) else all(v for v in helds if v is not None),
-            branch_time_used_s=(None if rows[0]["branch_time_used_s"] is None and cfg.planner not in TTL_PLANNERS
-                                else min((r["branch_time_used_s"] for r in rows if r["branch_time_used_s"] is not None),
-                                         default=None)),
+            branch_time_used_s=min((r["branch_time_used_s"] for r in rows if r["branch_time_used_s"] is not None),
+                                   default=None),
             admissible="state", inside_ut_share=min((r["inside_ut_share"] for r in rows
                                                      if r["inside_ut_share"] is not None), default=None),
             humans=rows, human_gap_min_m=float(self.gap),

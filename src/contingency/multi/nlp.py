@@ -12,36 +12,16 @@ cost, dynamics, bounds and road limits are the single-human tree's.
 """
 from __future__ import annotations
 
-import itertools
-from types import SimpleNamespace
 from typing import Any, Sequence
 
 import casadi as ca
 import numpy as np
 
 from contingency.planners.contingency.config import ContingencyConfig
-from contingency.planners.contingency.nlp import CASADI_OPS, _TreeNLP
-from contingency.road.bicycle import bicycle_step  # noqa: F401 - the dynamics the inherited blocks build
-from contingency.road.footprints import VEHICLE_LENGTH, VEHICLE_WIDTH, CapsuleFootprint, DiscFootprint
+from contingency.multi.tree import tree_parents
+from contingency.planners.contingency.nlp import _TreeNLP
 
-__all__ = ["NestedTreeNLP", "nested_nlp_for", "tree_parents"]
-
-
-def tree_parents(shape: Sequence[int]) -> tuple[list[tuple[int, ...]], list[int]]:
-    """(leaf goal combos in branch order, parent leaf of each) of a tree with ``shape`` goals per level:
-    the parent sets a leaf's last non-first goal to the first (:func:`contingency.multi.tree.nested_tree`)."""
-    combos = list(itertools.product(*[range(int(k)) for k in shape]))
-    index = {c: i for i, c in enumerate(combos)}
-    parents = []
-    for c in combos:
-        last = max((pos for pos, g in enumerate(c) if g), default=None)
-        if last is None:
-            parents.append(-1)
-        else:
-            up = list(c)
-            up[last] = 0
-            parents.append(index[tuple(up)])
-    return combos, parents
+__all__ = ["NestedTreeNLP", "nested_nlp_for"]
 
 
 class NestedTreeNLP(_TreeNLP):
@@ -62,16 +42,8 @@ class NestedTreeNLP(_TreeNLP):
 
     def _variables(self, cfg: ContingencyConfig) -> None:
         N, L = cfg.horizon_steps, len(self.combos)
-        v = self._w = SimpleNamespace()
-        v.fp = DiscFootprint(VEHICLE_LENGTH, VEHICLE_WIDTH, cfg.discs)
-        v.route = cfg.geometry.robot_route()
-        v.hw = cfg.geometry.corridor_half_width(VEHICLE_WIDTH, cfg.corridor_margin)
-        v.cap = CapsuleFootprint()
-        reach_m = v.fp.radius + (v.cap.radius if cfg.collision == "capsule" else v.fp.radius)
-        v.dmin2 = (reach_m + cfg.margin) ** 2
-        v.dmin2_k = ca.DM((reach_m + cfg.margin + cfg.margin_rate * cfg.dt * np.arange(1, N + 1)) ** 2).T
-        opti = v.opti = ca.Opti()
-        self.g_blocks: list[int] = []
+        v = self._common(cfg, N)
+        opti = v.opti
         self.N, self.K = N, L
         self.compact = True
         v.Xv = [opti.variable(4, N) for _ in range(L)]
@@ -82,7 +54,6 @@ class NestedTreeNLP(_TreeNLP):
         v.M = max(1, cfg.set_capsules)  # capsules per (level, goal) slot (1: the path prediction)
         v.pred = [opti.parameter(3, N + 1) for _ in range(sum(self.shape) * v.M)]  # slot-major
         v.infl = [opti.parameter(1, N + 1) for _ in range(sum(self.shape) * cfg.set_capsules)]  # set form (m)
-        v.base_k = ca.DM(reach_m + cfg.margin + cfg.margin_rate * cfg.dt * np.arange(1, N + 1)).T
         v.wts = opti.parameter(L)
         v.shared = opti.parameter(L, N + 1)
         v.U = [v.U0]
@@ -91,65 +62,24 @@ class NestedTreeNLP(_TreeNLP):
             v.U.append(m * v.U[self.parents[l]] + (1 - m) * v.D[l - 1])
         v.X = [ca.horzcat(v.x0, Xg) for Xg in v.Xv]
 
-    def _branch_cost(self, cfg: ContingencyConfig, g: int, s: Any, e: Any) -> Any:
-        """The single-human branch cost; the regulariser pulls V_l to its parent's controls where masked."""
-        v, w = self._w, cfg.weights
-        U = v.U[g]
-        du = ca.diff(ca.horzcat(v.u_prev, U), 1, 1)
-        prog = (-w.progress * s[-1] if cfg.goal_progress_m is None
-                else w.progress * ca.sqrt((s[-1] - cfg.goal_progress_m) ** 2 + 1e-2))
-        Jg = (w.lateral * ca.sumsqr(e) + w.speed * ca.sumsqr(v.Xv[g][3, :] - cfg.v_ref)
-              + prog + w.accel * ca.sumsqr(U[0, :]) + w.steer * ca.sumsqr(U[1, :])
-              + w.accel_rate * ca.sumsqr(du[0, :]) + w.steer_rate * ca.sumsqr(du[1, :]))
-        if g > 0:
-            Dg = v.D[g - 1] - v.U[self.parents[g]]
-            Jg = Jg + w.branch_reg * ca.sum2(v.shared[g, 1:] * ca.sum1(Dg ** 2))
-        return Jg
+    def _branch_offset(self, g: int) -> tuple[Any, Any]:
+        """Leaf g's mask and its controls' block less its parent's controls (pulled together where masked)."""
+        v = self._w
+        return v.shared[g, 1:], v.D[g - 1] - v.U[self.parents[g]]
 
     def _collisions(self, cfg: ContingencyConfig) -> None:
-        """Every leaf's states against the prediction of each human's goal in that leaf (capsule / pairs /
-        softmin rows, as the single-human tree), one slack row per leaf."""
-        v, N = self._w, self.N
+        """Every leaf's states against the prediction of each human's goal in that leaf (the single-human
+        tree's rows), one slack row per leaf."""
+        v = self._w
         for l, combo in enumerate(self.combos):
             rx, ry, rpsi = (v.Xv[l][i, :] for i in range(3))
-            if cfg.set_capsules:
-                self._leaf_set_collisions(l, combo, rx, ry, rpsi)
+            slots = [self.slot[pos] + g for pos, g in enumerate(combo)]
+            if cfg.set_capsules:  # each human's M capsules, each grown by its inflation
+                for j in slots:
+                    for m in range(v.M):
+                        self._capsule_rows(j * v.M + m, v.S[l, :], rx, ry, rpsi)
                 continue
-            pairs = []
-            for pos, g in enumerate(combo):
-                pr = v.pred[self.slot[pos] + g]
-                hx, hy, hpsi = pr[0, 1:], pr[1, 1:], pr[2, 1:]
-                for cx, cy in v.fp.centres(rx, ry, rpsi, CASADI_OPS):
-                    if cfg.collision == "capsule":
-                        pairs.append(v.cap.distance2(cx, cy, hx, hy, hpsi, CASADI_OPS))
-                        continue
-                    for qx, qy in v.fp.centres(hx, hy, hpsi, CASADI_OPS):
-                        pairs.append((cx - qx) ** 2 + (cy - qy) ** 2)
-            P = ca.vertcat(*pairs)
-            relax = v.S[l, :]
-            if cfg.collision in ("pairs", "capsule"):
-                self._con(ca.vec(P + ca.repmat(relax, P.shape[0], 1))
-                          >= ca.vec(ca.repmat(v.dmin2_k, P.shape[0], 1)), len(pairs))
-            else:
-                lo = ca.horzcat(*[ca.mmin(P[:, k]) for k in range(N)])
-                soft = lo - cfg.softmin_tau * ca.log(ca.sum1(ca.exp(-(P - ca.repmat(lo, P.shape[0], 1))
-                                                                    / cfg.softmin_tau)))
-                self._con(soft + relax >= v.dmin2_k, 1)
-
-    def _leaf_set_collisions(self, l: int, combo: tuple, rx: Any, ry: Any, rpsi: Any) -> None:
-        """Set form: leaf l clear of each of its humans' M capsules, each grown by its inflation (the
-        single-human tree's rows, one block per human of the leaf)."""
-        v = self._w
-        for pos, g in enumerate(combo):
-            for m in range(v.M):
-                j = (self.slot[pos] + g) * v.M + m
-                hx, hy, hpsi = v.pred[j][0, 1:], v.pred[j][1, 1:], v.pred[j][2, 1:]
-                need = (v.base_k + v.infl[j][:, 1:]) ** 2
-                pairs = [v.cap.distance2(cx, cy, hx, hy, hpsi, CASADI_OPS)
-                         for cx, cy in v.fp.centres(rx, ry, rpsi, CASADI_OPS)]
-                P = ca.vertcat(*pairs)
-                self._con(ca.vec(P + ca.repmat(v.S[l, :], P.shape[0], 1) - ca.repmat(need, P.shape[0], 1)) >= 0,
-                          len(pairs))
+            self._path_rows(cfg, [v.pred[j] for j in slots], v.S[l, :], rx, ry, rpsi)
 
     # ---------------------------------------------------------------- numpy twins
     def pack_params(self, x0: np.ndarray, u_prev: np.ndarray, preds: Sequence[np.ndarray], w: np.ndarray,
@@ -172,7 +102,7 @@ class NestedTreeNLP(_TreeNLP):
             U.append(m * U[self.parents[l]] + (1 - m) * Ds[l - 1])
         return U
 
-    def merge_tree(self, xvec: np.ndarray, share: Sequence[int]) -> np.ndarray:
+    def merge_shared(self, xvec: np.ndarray, share: Sequence[int]) -> np.ndarray:
         """``xvec`` with each leaf's first ``share[l]`` states replaced by its parent's (parents first: the
         copies agree up to the dynamics' residuals)."""
         out = np.array(xvec, dtype=float)

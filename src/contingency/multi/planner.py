@@ -11,7 +11,6 @@ are the product beliefs. Frame: highway-env's intersection frame; m, s, rad.
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
@@ -26,7 +25,6 @@ from contingency.planners.base import PlannerDiagnostics, PlannerOutput
 from contingency.planners.branching import (HEURISTIC_BRANCH_TIME_S, AdaptiveTTL, BranchPolicy, FixedBranchTime,
                                             MaxTTLAtStart, SafeguardAll, steps_from_branch_time)
 from contingency.planners.contingency.config import ContingencyConfig
-from contingency.planners.contingency.nlp import _CONSTRAINT_TOL
 from contingency.planners.contingency.planner import ContingencyPlanner, _shift
 from reach.scenarios.approaches import to_approach, to_world
 
@@ -219,13 +217,14 @@ class MultiHumanPlanner:
         cfg = self.config
         tb = self.branch_times(inp)
         tree, nlp, slots, masks, x0, p, key, preds_h, kept = self._problem(inp, tb)
-        start = self._start(inp, nlp, x0, slots, key)
+        start, shifted = self._start(inp, nlp, x0, slots, key)
         t0 = time.perf_counter()
-        ok, status, iters, xopt, lams = self._solve(nlp, p, tree, start)
-        if not ok and start[3]:  # a shifted start can stall (set covers move between replans more than a
+        # the single-human tree's Ipopt call and checks; tree.share merges each leaf's copy of its shared states
+        ok, status, iters, xopt, lams = ContingencyPlanner._solve_ipopt(self, nlp, p, tree.share, start)
+        if not ok and shifted:  # a shifted start can stall (set covers move between replans more than a
             # path does): Ipopt's cold solve from the collision-free guess, as the single-human planner does
-            cold = (ContingencyPlanner._cold_guess(self, x0, slots, nlp), nlp.cold, {}, False)
-            ok, st, it2, xopt, lams = self._solve(nlp, p, tree, cold)
+            cold = (ContingencyPlanner._cold_guess(self, x0, slots, nlp), nlp.cold, {})
+            ok, st, it2, xopt, lams = ContingencyPlanner._solve_ipopt(self, nlp, p, tree.share, cold)
             status, iters = f"{status}; cold: {st}", iters + it2
         solve_ms = (time.perf_counter() - t0) * 1e3
         kmin = min(tree.steps)
@@ -247,7 +246,7 @@ class MultiHumanPlanner:
         return PlannerOutput(float(U0[0, 0]), float(U0[1, 0]), plan, PlannerDiagnostics(fallback=None, **diag))
 
     def _start(self, inp: MultiPlannerInput, nlp: NestedTreeNLP, x0: np.ndarray, slots: list, key: tuple):
-        """(guess blocks, solver, duals, shifted): the last plan shifted (same tree), else the cold guess."""
+        """((guess blocks, solver, duals), shifted): the last plan shifted (same tree), else the cold guess."""
         cfg, last = self.config, self._last
         if cfg.warm_start and last is not None and last.key == key:
             j = int(round((inp.time_s - last.time_s) / cfg.dt))
@@ -257,30 +256,9 @@ class MultiHumanPlanner:
                 Xs = ContingencyPlanner._shifted_states(self, last.Xs, U0, j, float(inp.robot_state[2]))
                 if cfg.warm_duals:
                     lam_g, lam_x = nlp.shift_duals(last.lam_g, last.lam_x, j)
-                    return (Xs, U0, Ds), nlp.warm, {"lam_g0": lam_g, "lam_x0": lam_x}, True
-                return (Xs, U0, Ds), nlp.cold, {}, True
-        return ContingencyPlanner._cold_guess(self, x0, slots, nlp), nlp.cold, {}, False
-
-    def _solve(self, nlp: NestedTreeNLP, p: np.ndarray, tree: NestedTree, start: tuple):
-        guess, solver, duals, _shifted = start
-        try:
-            res = solver(x0=nlp.pack(*guess), p=p, lbg=nlp.lbg, ubg=nlp.ubg, **duals)
-            stats = solver.stats()
-            ok = bool(stats.get("success", False))
-            status = str(stats.get("return_status", "unknown"))
-            iters = int(stats.get("iter_count", 0))
-            xopt = nlp.merge_tree(res["x"], tree.share)
-            g = nlp.constraints(xopt, p)
-            viol = float(max(np.max(nlp.lbg - g, initial=0.0), np.max(g - nlp.ubg, initial=0.0)))
-            slack = float(np.max(nlp.unpack(xopt)[3])) if np.all(np.isfinite(xopt)) else math.inf
-            ok = ok and bool(np.all(np.isfinite(xopt))) and viol <= _CONSTRAINT_TOL
-            if ok and slack > _CONSTRAINT_TOL:
-                ok, status = False, f"collision-infeasible (slack {slack:.2e} m^2)"
-            elif not ok and status == "Solve_Succeeded":
-                status = f"constraint-violation {viol:.2e}"
-        except RuntimeError as exc:  # CasADi evaluation errors: never propagate
-            return False, f"error: {exc}", 0, None, (None, None)
-        return ok, status, iters, xopt, (res["lam_g"], res["lam_x"])
+                    return ((Xs, U0, Ds), nlp.warm, {"lam_g0": lam_g, "lam_x0": lam_x}), True
+                return ((Xs, U0, Ds), nlp.cold, {}), True
+        return (ContingencyPlanner._cold_guess(self, x0, slots, nlp), nlp.cold, {}), False
 
     def _fallback(self, inp: MultiPlannerInput, diag: dict) -> PlannerOutput:
         """The rest of the last plan's controls every leaf shared, else brake."""

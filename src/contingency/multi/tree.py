@@ -20,7 +20,7 @@ import itertools
 from dataclasses import dataclass
 from typing import Sequence
 
-__all__ = ["NestedTree", "nested_tree", "leaf_name"]
+__all__ = ["NestedTree", "nested_tree", "tree_parents", "leaf_name"]
 
 
 def leaf_name(goals: Sequence[str]) -> str:
@@ -71,6 +71,18 @@ class NestedTree:
         raise ValueError(f"no leaf has the goals {decided}")
 
 
+def tree_parents(shape: Sequence[int]) -> tuple[list[tuple[int, ...]], list[int]]:
+    """(leaf goal combos in branch order, lexicographic; the parent leaf of each, -1 for the root) of a tree with
+    ``shape`` goals per level: the parent sets a leaf's last non-first goal to the first (module docstring)."""
+    combos = list(itertools.product(*[range(int(k)) for k in shape]))
+    index = {c: i for i, c in enumerate(combos)}
+    parents = []
+    for c in combos:
+        last = max((pos for pos, g in enumerate(c) if g), default=None)
+        parents.append(-1 if last is None else index[c[:last] + (0,) + c[last + 1:]])
+    return combos, parents
+
+
 def nested_tree(goals: Sequence[Sequence[str]], steps: Sequence[int]) -> NestedTree:
     """The nested tree of humans with goal names ``goals[i]`` and branch steps ``steps[i]`` (>= 1)."""
     goals = tuple(tuple(str(g) for g in gs) for gs in goals)
@@ -82,22 +94,13 @@ def nested_tree(goals: Sequence[Sequence[str]], steps: Sequence[int]) -> NestedT
     if any(k < 1 for k in steps):
         raise ValueError(f"branch steps must be >= 1 (the control applied now is always shared), got {steps}")
     order = tuple(sorted(range(len(goals)), key=lambda i: (steps[i], i)))
-    ranges = [range(len(goals[i])) for i in order]
-    leaves, parent, share = [], [], []
-    index: dict[tuple[int, ...], int] = {}
-    for combo in itertools.product(*ranges):  # branch-order lexicographic: parents come first
+    combos, parent = tree_parents([len(goals[i]) for i in order])
+    leaves, share = [], []
+    for combo in combos:
         leaf = [0] * len(goals)
         for pos, i in enumerate(order):
             leaf[i] = combo[pos]
-        index[combo] = len(leaves)
         leaves.append(tuple(leaf))
         last = max((pos for pos, g in enumerate(combo) if g), default=None)
-        if last is None:
-            parent.append(-1)
-            share.append(max(steps))
-            continue
-        up = list(combo)
-        up[last] = 0
-        parent.append(index[tuple(up)])
-        share.append(steps[order[last]])
+        share.append(max(steps) if last is None else steps[order[last]])
     return NestedTree(goals, steps, order, tuple(leaves), tuple(parent), tuple(share))

@@ -12,9 +12,8 @@ from highway_env.road.road import Road
 from highway_env.vehicle.kinematics import Vehicle
 
 from contingency.road.footprints import signed_distance
-from contingency.road.geometry import IntersectionGeometry, LANE_WIDTH
 from contingency.sim.vehicle import DubinsHumanVehicle, StepFn
-from contingency.sim.world import WorldConfig, make_intersection_network
+from contingency.sim.world import IntersectionWorld, WorldConfig
 
 __all__ = ["MultiWorld", "MultiWorldStep"]
 
@@ -34,25 +33,20 @@ class MultiWorldStep:
     applied_action: tuple[float, float]
 
 
-class MultiWorld:
-    """Ego + one :class:`~contingency.sim.vehicle.DubinsHumanVehicle` per human (world-frame step functions)."""
+class MultiWorld(IntersectionWorld):
+    """Ego + one :class:`~contingency.sim.vehicle.DubinsHumanVehicle` per human (world-frame step functions).
+
+    The ego's side (its state, route progress, goal, control clipping, time) is
+    :class:`~contingency.sim.world.IntersectionWorld`'s; the humans are a list (no background cars)."""
 
     def __init__(self, config: WorldConfig, starts: Sequence[Sequence[float]], steps: Sequence[StepFn],
                  speeds: Sequence[float]) -> None:
         if not (len(starts) == len(steps) == len(speeds) >= 1):
             raise ValueError("one start, step function and speed per human")
-        self.config = config
+        super().__init__(config, steps[0], speeds[0])
         self.starts = [np.asarray(s, dtype=float) for s in starts]
         self.human_steps, self.speeds = list(steps), [float(v) for v in speeds]
-        self.network = make_intersection_network()
-        self.route = IntersectionGeometry().robot_route()
-        self.goal_s = float(self.route.offsets[-1]) + config.goal_exit_distance
-        self.goal = self.route.pose_at(self.goal_s)[:2].copy()
-        self.steps = 0
-
-    @property
-    def time_s(self) -> float:
-        return self.steps * self.config.model_dt
+        self.humans: list[DubinsHumanVehicle] = []
 
     def reset(self, seed: int | None = None) -> None:
         cfg = self.config
@@ -63,11 +57,6 @@ class MultiWorld:
                        for s, f, v in zip(self.starts, self.human_steps, self.speeds)]
         self.road.vehicles = [self.ego, *self.humans]
         self.steps = 0
-
-    @property
-    def robot_state(self) -> np.ndarray:
-        e = self.ego
-        return np.array([e.position[0], e.position[1], e.heading, e.speed], dtype=float)
 
     @property
     def human_states(self) -> np.ndarray:
@@ -85,24 +74,11 @@ class MultiWorld:
         gaps = [signed_distance(poses[i], poses[j]) for i in range(len(poses)) for j in range(i + 1, len(poses))]
         return float(min(gaps)) if gaps else float("inf")
 
-    def progress(self) -> tuple[float, float]:
-        """Ego Frenet coordinates on its left-turn route: arc length s (m) and lateral offset e (m)."""
-        s, e = self.route.frenet(self.ego.position[0], self.ego.position[1])
-        return float(s), float(e)
-
-    def reached_goal(self) -> bool:
-        s, e = self.route.frenet(self.ego.position[0], self.ego.position[1])
-        return float(s) >= self.goal_s and abs(float(e)) <= LANE_WIDTH / 2
-
-    def goal_distance(self) -> float:
-        return float(np.linalg.norm(self.ego.position - self.goal))
-
     def advance(self, acceleration: float, steering: float, human_actions: Sequence) -> MultiWorldStep:
         """Hold the ego's control and each human's action (an index, or a pose (3,) for a driver that moves
         freely) for one model step."""
         cfg = self.config
-        a = float(np.clip(acceleration, *cfg.acceleration_range))
-        d = float(np.clip(steering, *cfg.steering_range))
+        a, d = self.clip_action(acceleration, steering)
         for h, u in zip(self.humans, human_actions):
             if np.ndim(u) == 0:
                 h.command(int(u))

@@ -9,7 +9,7 @@ from typing import Any, Iterable, Sequence
 
 from contingency.sweep.store import canonical_json, config_hash
 from contingency.sweep.runners import DEFAULT_EPISODE_FN, EpisodeFn, import_modules, resolve_episode_fn
-from contingency.sweep.spec import _RESERVED, NA_PRIOR, SweepSpec
+from contingency.sweep.spec import _RESERVED, NA_PRIOR, SweepSpec, spec_scenes
 from contingency.multi.scenes import MULTI_PLANNERS, MULTI_SCENES
 from contingency.road.geometry import HYPOTHESES
 from contingency.drivers.registry import available_drivers
@@ -49,8 +49,7 @@ def prior_belief(goal: str, p_true: float | None, goals: tuple) -> list[float]:
 
 def several_humans(spec: SweepSpec) -> bool:
     """Whether the spec's episodes are of a several-human scene (``episode.scene`` or ``levels.scene``)."""
-    scenes = list(spec.levels["scene"].values()) if "scene" in spec.levels else [spec.episode.get("scene")]
-    return any(sc in MULTI_SCENES for sc in scenes)
+    return any(sc in MULTI_SCENES for sc in spec_scenes({"episode": spec.episode, "levels": spec.levels}))
 
 
 def _human_beliefs(scene: str, goal: str, p_true: Any) -> list[list[float]]:
@@ -152,14 +151,9 @@ def check_sweep(spec: SweepSpec, *, episode_fn: EpisodeFn | str | None = None,
     Returns the expanded episodes; ValueError on the first problem."""
     import_modules(spec.imports)
     _fn, identity = resolve_episode_fn(episode_fn)
-    if identity == DEFAULT_EPISODE_FN and several_humans(spec):
-        validate_names(spec, MULTI_PLANNERS if known_planners is None else known_planners, None)
-        known_drivers = set(_registered_drivers() if known_drivers is None else known_drivers)
-        bad = [d for d in spec.drivers if any(p not in known_drivers for p in d.split(","))]
-        if bad:  # several humans: one driver, or one per human comma-separated
-            raise ValueError(f"sweep {spec.name!r}: unknown driver(s) in {bad}; registered: {sorted(known_drivers)}")
+    if identity == DEFAULT_EPISODE_FN and several_humans(spec):  # drivers: one per human, each checked by the
+        validate_names(spec, MULTI_PLANNERS if known_planners is None else known_planners, None)  # EpisodeConfigs
         known_fields = _episode_fields() if known_fields is None else known_fields
-        known_drivers = None
     elif identity == DEFAULT_EPISODE_FN:
         validate_names(spec, _registered_planners() if known_planners is None else known_planners,
                        _registered_drivers() if known_drivers is None else known_drivers)
@@ -180,8 +174,8 @@ def validate_episode_configs(spec: SweepSpec, episodes: Sequence[Episode]) -> No
         try:
             cfg = EpisodeConfig(**ep.params)
             once = canonical_json([cfg.planner, dict(cfg.planner_options), list(cfg.goals), cfg.scene])
-            if once not in planners_seen and cfg.scene not in MULTI_SCENES:  # options and factory checked
-                planners_seen.add(once)  # once per distinct planner set-up (several humans: EpisodeConfig's)
+            if once not in planners_seen:  # options and factory checked once per distinct planner set-up
+                planners_seen.add(once)
                 check_planner(cfg)
         except (TypeError, ValueError) as e:
             errors.setdefault(str(e), []).append(ep)

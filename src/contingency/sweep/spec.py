@@ -75,12 +75,13 @@ class SweepSpec:
                 raise ValueError(f"{source}: scene.goals must be {list(HYPOTHESES)} or {list(HYPOTHESES_3WAY)}, "
                                  f"got {list(scene_goals)}")
             goals = scene_goals
-        bad = [g for g in goals if g not in scene_goals] if not _multi_scene(raw, source) else \
-            _bad_joint_goals(goals, _multi_scene(raw, source), raw)
-        if bad and _multi_scene(raw, source):
-            humans = MULTI_SCENES[_multi_scene(raw, source)]
-            raise ValueError(f"{source}: goals {bad}: each must name one goal per human, comma-separated "
-                             f"(human goals: {' | '.join(','.join(h.goals) for h in humans)})")
+        multi = _multi_scene(raw, source)
+        if multi:
+            bad = _bad_joint_goals(goals, raw)
+            if bad:
+                raise ValueError(f"{source}: goals {bad}: each must name one goal per human, comma-separated "
+                                 f"(human goals: {' | '.join(','.join(h.goals) for h in MULTI_SCENES[multi])})")
+        bad = [g for g in goals if g not in scene_goals] if not multi else []
         if bad:
             raise ValueError(f"{source}: goals {bad} unknown; allowed: {list(scene_goals)}")
         prior_indep = _names(raw.get("prior_independent", ["safeguard-all"]), "prior_independent", source,
@@ -88,7 +89,7 @@ class SweepSpec:
         priors_raw = raw.get("priors", {"correct": 0.8, "incorrect": 0.2, "uniform": 0.5})
         if not isinstance(priors_raw, Mapping) or not priors_raw:
             raise ValueError(f"{source}: priors must be a non-empty table kind = probability on the true goal")
-        priors = _priors(priors_raw, _multi_scene(raw, source), source)
+        priors = _priors(priors_raw, multi, source)
         levels_raw = raw.get("levels", {})
         if not isinstance(levels_raw, Mapping):
             raise ValueError(f"{source}: levels must be a table of field -> {{level = value}}")
@@ -143,8 +144,8 @@ def _priors(priors_raw: Mapping[str, Any], multi: str | None, source: str) -> di
     return priors
 
 
-def _scenes(raw: Mapping[str, Any]) -> list:
-    """Every scene the spec names (``episode.scene``, ``levels.scene``)."""
+def spec_scenes(raw: Mapping[str, Any]) -> list:
+    """Every scene a spec names (``episode.scene``, else ``levels.scene``'s values)."""
     ep, lv = raw.get("episode", {}), raw.get("levels", {})
     out = [ep.get("scene", "highway")] if isinstance(ep, Mapping) else []
     if isinstance(lv, Mapping) and isinstance(lv.get("scene"), Mapping):
@@ -155,7 +156,7 @@ def _scenes(raw: Mapping[str, Any]) -> list:
 def _multi_scene(raw: Mapping[str, Any], source: str) -> str | None:
     """The spec's several-human scene (the first of ``episode.scene`` / ``levels.scene``), else None; a spec
     mixing scenes of one and of several humans, or of different numbers of humans, is refused."""
-    scenes = _scenes(raw)
+    scenes = spec_scenes(raw)
     multi = [s for s in scenes if isinstance(s, str) and s in MULTI_SCENES]
     if not multi:
         return None
@@ -165,10 +166,10 @@ def _multi_scene(raw: Mapping[str, Any], source: str) -> str | None:
     return multi[0]
 
 
-def _bad_joint_goals(goals: Sequence[str], scene: str, raw: Mapping[str, Any] | None = None) -> list[str]:
+def _bad_joint_goals(goals: Sequence[str], raw: Mapping[str, Any]) -> list[str]:
     """The ``goals`` entries of a several-human spec that are not one goal per human (comma-separated) in every
     scene of the spec."""
-    scenes = [s for s in _scenes(raw) if s in MULTI_SCENES] if raw is not None else [scene]
+    scenes = [s for s in spec_scenes(raw) if s in MULTI_SCENES]
     bad = []
     for g in goals:
         parts = g.split(",")

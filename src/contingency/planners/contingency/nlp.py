@@ -84,17 +84,8 @@ class _TreeNLP:
     def _variables(self, cfg: ContingencyConfig) -> None:
         """Opti, decision blocks (states, U0, D_g / V_g, slack), parameters and every branch's controls."""
         N, K = cfg.horizon_steps, len(cfg.hypotheses)
-        v = self._w = SimpleNamespace()
-        v.fp = DiscFootprint(VEHICLE_LENGTH, VEHICLE_WIDTH, cfg.discs)
-        v.route = cfg.geometry.robot_route()
-        v.hw = cfg.geometry.corridor_half_width(VEHICLE_WIDTH, cfg.corridor_margin)
-        v.cap = CapsuleFootprint()
-        reach_m = v.fp.radius + (v.cap.radius if cfg.collision == "capsule" else v.fp.radius)  # primitives' radii
-        v.dmin2 = (reach_m + cfg.margin) ** 2
-        # clearance grows with lead time (prediction error grows): (radii + margin + rate * t_k)^2, k = 1..N
-        v.dmin2_k = ca.DM((reach_m + cfg.margin + cfg.margin_rate * cfg.dt * np.arange(1, N + 1)) ** 2).T
-        opti = v.opti = ca.Opti()
-        self.g_blocks: list[int] = []  # constraint rows per time step, per subject_to call, in order
+        v = self._common(cfg, N)
+        opti = v.opti
         self.N, self.K = N, K
         self.compact = K >= 2 and (cfg.tree_form == "compact" or (cfg.tree_form == "auto" and K >= 3))
         v.Xv = [opti.variable(4, N) for _ in range(K)]  # states 1..N per branch
@@ -105,7 +96,6 @@ class _TreeNLP:
         v.M = max(1, cfg.set_capsules)  # capsules per hypothesis (1: the path prediction)
         v.pred = [opti.parameter(3, N + 1) for _ in range(K * (cfg.set_capsules or 1))]  # hypothesis-major
         v.infl = [opti.parameter(1, N + 1) for _ in range(K * cfg.set_capsules)]  # set form: inflation (m)
-        v.base_k = ca.DM(reach_m + cfg.margin + cfg.margin_rate * cfg.dt * np.arange(1, N + 1)).T
         v.wts = opti.parameter(K)
         v.shared = opti.parameter(1, N + 1)  # 1 where state k is shared (k <= k_b)
         m = v.m = v.shared[:, 1:]  # control k shared iff state k+1 is
@@ -114,6 +104,22 @@ class _TreeNLP:
         else:
             v.U = [v.U0] + [v.U0 + ca.repmat(1 - m, 2, 1) * Dg for Dg in v.D]
         v.X = [ca.horzcat(v.x0, Xg) for Xg in v.Xv]
+
+    def _common(self, cfg: ContingencyConfig, N: int) -> SimpleNamespace:
+        """The symbols' namespace with the footprints, the route, the clearances and an empty Opti."""
+        v = self._w = SimpleNamespace()
+        v.fp = DiscFootprint(VEHICLE_LENGTH, VEHICLE_WIDTH, cfg.discs)
+        v.route = cfg.geometry.robot_route()
+        v.hw = cfg.geometry.corridor_half_width(VEHICLE_WIDTH, cfg.corridor_margin)
+        v.cap = CapsuleFootprint()
+        reach_m = v.fp.radius + (v.cap.radius if cfg.collision == "capsule" else v.fp.radius)  # primitives' radii
+        v.dmin2 = (reach_m + cfg.margin) ** 2
+        # clearance grows with lead time (prediction error grows): (radii + margin + rate * t_k)^2, k = 1..N
+        v.dmin2_k = ca.DM((reach_m + cfg.margin + cfg.margin_rate * cfg.dt * np.arange(1, N + 1)) ** 2).T
+        v.base_k = ca.DM(reach_m + cfg.margin + cfg.margin_rate * cfg.dt * np.arange(1, N + 1)).T
+        v.opti = ca.Opti()
+        self.g_blocks: list[int] = []  # constraint rows per time step, per subject_to call, in order
+        return v
 
     def _dynamics(self, cfg: ContingencyConfig, g: int) -> None:
         """Branch g's states follow the bicycle under its controls (4 rows per step)."""
@@ -149,13 +155,19 @@ class _TreeNLP:
               + prog + w.accel * ca.sumsqr(U[0, :]) + w.steer * ca.sumsqr(U[1, :])
               + w.accel_rate * ca.sumsqr(du[0, :]) + w.steer_rate * ca.sumsqr(du[1, :]))
         if g > 0:
-            Dg = v.D[g - 1] - v.U0 if self.compact else v.D[g - 1]
-            Jg = Jg + w.branch_reg * ca.sum2(v.m * ca.sum1(Dg ** 2))
+            m, Dg = self._branch_offset(g)
+            Jg = Jg + w.branch_reg * ca.sum2(m * ca.sum1(Dg ** 2))
         return Jg
+
+    def _branch_offset(self, g: int) -> tuple[Any, Any]:
+        """(mask, offset) of branch g >= 1 that the regulariser penalises where masked: its controls' block
+        less the shared controls ("compact"), or its offset D_g ("offset")."""
+        v = self._w
+        return v.m, (v.D[g - 1] - v.U0 if self.compact else v.D[g - 1])
 
     def _collisions(self, cfg: ContingencyConfig) -> None:
         """State of branch sel(k, h) against prediction h, every disc (capsule / pairs / softmin rows)."""
-        v, N = self._w, self.N
+        v = self._w
         sk = v.shared[:, 1:]
         for h in range(self.K):
             if self.compact:  # branch h's own copy of the shared states (merged after the solve)
@@ -163,38 +175,44 @@ class _TreeNLP:
             else:
                 rx, ry, rpsi = (sk * v.Xv[0][i, :] + (1 - sk) * v.Xv[h][i, :] for i in range(3))
             if cfg.set_capsules:
-                self._set_collisions(cfg, h, rx, ry, rpsi)
+                for m in range(v.M):
+                    self._capsule_rows(h * v.M + m, v.S[h, :], rx, ry, rpsi)
                 continue
-            hx, hy, hpsi = v.pred[h][0, 1:], v.pred[h][1, 1:], v.pred[h][2, 1:]
-            pairs = []
+            self._path_rows(cfg, [v.pred[h]], v.S[h, :], rx, ry, rpsi)
+
+    def _path_rows(self, cfg: ContingencyConfig, preds: Sequence[Any], relax: Any, rx: Any, ry: Any,
+                   rpsi: Any) -> None:
+        """Robot states (rx, ry, rpsi) clear of the predictions ``preds`` (3, N+1 each) with slack ``relax``
+        (1, N): one row per disc pair (capsule / pairs) or one smooth-min row per step (softmin)."""
+        v, N = self._w, self.N
+        pairs = []
+        for pr in preds:
+            hx, hy, hpsi = pr[0, 1:], pr[1, 1:], pr[2, 1:]
             for cx, cy in v.fp.centres(rx, ry, rpsi, CASADI_OPS):
                 if cfg.collision == "capsule":  # robot disc to the human's capsule segment
                     pairs.append(v.cap.distance2(cx, cy, hx, hy, hpsi, CASADI_OPS))
                     continue
                 for qx, qy in v.fp.centres(hx, hy, hpsi, CASADI_OPS):
                     pairs.append((cx - qx) ** 2 + (cy - qy) ** 2)
-            P = ca.vertcat(*pairs)  # (pairs, N) squared distances
-            relax = v.S[h, :]
-            if cfg.collision in ("pairs", "capsule"):
-                self._con(ca.vec(P + ca.repmat(relax, P.shape[0], 1))
-                          >= ca.vec(ca.repmat(v.dmin2_k, P.shape[0], 1)), len(pairs))
-            else:  # smooth min: tau-log-sum-exp, shifted by the exact min for stability; <= min(P)
-                lo = ca.horzcat(*[ca.mmin(P[:, k]) for k in range(N)])
-                soft = lo - cfg.softmin_tau * ca.log(ca.sum1(ca.exp(-(P - ca.repmat(lo, P.shape[0], 1))
-                                                                    / cfg.softmin_tau)))
-                self._con(soft + relax >= v.dmin2_k, 1)
+        P = ca.vertcat(*pairs)  # (pairs, N) squared distances
+        if cfg.collision in ("pairs", "capsule"):
+            self._con(ca.vec(P + ca.repmat(relax, P.shape[0], 1))
+                      >= ca.vec(ca.repmat(v.dmin2_k, P.shape[0], 1)), len(pairs))
+        else:  # smooth min: tau-log-sum-exp, shifted by the exact min for stability; <= min(P)
+            lo = ca.horzcat(*[ca.mmin(P[:, k]) for k in range(N)])
+            soft = lo - cfg.softmin_tau * ca.log(ca.sum1(ca.exp(-(P - ca.repmat(lo, P.shape[0], 1))
+                                                                / cfg.softmin_tau)))
+            self._con(soft + relax >= v.dmin2_k, 1)
 
-    def _set_collisions(self, cfg: ContingencyConfig, h: int, rx: Any, ry: Any, rpsi: Any) -> None:
-        """Set form: every robot disc clear of each of hypothesis h's M capsules, each grown by its inflation:
-        |disc centre - capsule segment|^2 + slack >= (radii + margin + rate t_k + rho_{h,m,k})^2."""
+    def _capsule_rows(self, j: int, relax: Any, rx: Any, ry: Any, rpsi: Any) -> None:
+        """Set form: every robot disc clear of capsule j (``pred[j]``) grown by its inflation ``infl[j]``:
+        |disc centre - capsule segment|^2 + slack >= (radii + margin + rate t_k + rho_{j,k})^2."""
         v = self._w
-        for m in range(v.M):
-            j = h * v.M + m
-            hx, hy, hpsi = v.pred[j][0, 1:], v.pred[j][1, 1:], v.pred[j][2, 1:]
-            need = (v.base_k + v.infl[j][:, 1:]) ** 2
-            pairs = [v.cap.distance2(cx, cy, hx, hy, hpsi, CASADI_OPS) for cx, cy in v.fp.centres(rx, ry, rpsi, CASADI_OPS)]
-            P = ca.vertcat(*pairs)
-            self._con(ca.vec(P + ca.repmat(v.S[h, :], P.shape[0], 1) - ca.repmat(need, P.shape[0], 1)) >= 0, len(pairs))
+        hx, hy, hpsi = v.pred[j][0, 1:], v.pred[j][1, 1:], v.pred[j][2, 1:]
+        need = (v.base_k + v.infl[j][:, 1:]) ** 2
+        pairs = [v.cap.distance2(cx, cy, hx, hy, hpsi, CASADI_OPS) for cx, cy in v.fp.centres(rx, ry, rpsi, CASADI_OPS)]
+        P = ca.vertcat(*pairs)
+        self._con(ca.vec(P + ca.repmat(relax, P.shape[0], 1) - ca.repmat(need, P.shape[0], 1)) >= 0, len(pairs))
 
     def _layout(self) -> None:
         """Variable and parameter layouts (checked against Opti's), the constant constraint bounds."""
