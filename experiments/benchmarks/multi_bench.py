@@ -9,8 +9,11 @@ own fixed branch time counted down from t = 0 (``max-ttl`` with constant per-hum
 the tree branches on the humans at different steps. ``*_tree_median_ms`` is the median wall time of
 ``MultiHumanPlanner.plan`` over the solves of the full tree (every leaf kept: 4 with two humans, 8 with three);
 ``*_single_ratio`` divides it by the same run's single-human two-branch median (planner_bench.py's
-median_ms_tree, passed in). The nested tree has no real-time-iteration solver: ``two_human_rti_tree_median_ms``
-is null.
+median_ms_tree, passed in). ``*_rti_*``: the same inputs replayed to a planner with ``solver="rti"`` (the
+nested chain of :mod:`contingency.multi.rti`; a second pass, the chains built): ``*_rti_tree_median_ms`` over
+its full-tree replans that real-time iterations planned (cold plans are Ipopt's), ``*_rti_median_steps`` SQP
+steps per replan, ``*_rti_fallbacks`` replans Ipopt planned instead, ``*_rti_speedup`` the Ipopt median over
+the RTI median.
 
     python experiments/benchmarks/multi_bench.py [--steps 40]
 """
@@ -20,6 +23,8 @@ import argparse
 import json
 import math
 import sys
+
+from dataclasses import replace
 
 import numpy as np
 
@@ -48,21 +53,53 @@ class _Const:
         return self.t
 
 
-def run(steps: int, n_humans: int, horizon: int = 30) -> dict:
-    """Times of the nested tree over the scenarios (see the module docstring)."""
-    cfg = ContingencyConfig(horizon_steps=horizon)
+def _planner(n_humans: int, cfg: ContingencyConfig) -> MultiHumanPlanner:
     preds = [RotatedPredictor(RouteFollowingPredictor(6.0, cfg.geometry, HYPOTHESES), k) for k, _ in HUMANS[:n_humans]]
-    planner = MultiHumanPlanner("max-ttl", [HYPOTHESES] * n_humans, preds, [_Const(t) for t in TIMES[:n_humans]],
-                                config=cfg)
+    return MultiHumanPlanner("max-ttl", [HYPOTHESES] * n_humans, preds, [_Const(t) for t in TIMES[:n_humans]],
+                             config=cfg)
+
+
+def _replay_rti(inputs: list, n_humans: int, cfg: ContingencyConfig) -> dict:
+    """The same inputs to a planner with solver "rti" (its own plans warm-start it): times of its full-tree
+    replans (shifted plans: a cold one is Ipopt's, as ``rti_cold="ipopt"`` says), SQP steps and fallbacks."""
+    planner = _planner(n_humans, replace(cfg, solver="rti"))
+    for timed in (False, True):  # the first pass builds the chains (once per tree shape and process)
+        ms, steps, ok = [], [], []
+        planner.rti_fallbacks = planner.rti_rescues = 0
+        for scenario in inputs:
+            planner.reset()
+            for inp in scenario:
+                out = planner.plan(inp)
+                d = out.diagnostics
+                ok.append(d.success)
+                if out.plan is not None and len(out.plan.names) == 2 ** n_humans and d.status == "rti":
+                    ms.append(d.wall_ms)
+                    steps.append(d.iterations)
+    return {"rti_tree_median_ms": round(float(np.median(ms)), 2) if ms else None,
+            "rti_tree_p95_ms": round(float(np.percentile(ms, 95)), 2) if ms else None,
+            "rti_tree_solves": len(ms), "rti_median_steps": float(np.median(steps)) if steps else None,
+            "rti_fallbacks": planner.rti_fallbacks, "rti_rescues": planner.rti_rescues,
+            "rti_success_rate": round(float(np.mean(ok)), 4)}
+
+
+def run(steps: int, n_humans: int, horizon: int = 30, rti: bool = True) -> dict:
+    """Times of the nested tree over the scenarios (see the module docstring); ``rti``: the same inputs
+    replayed to a real-time-iteration planner (keys ``rti_*``)."""
+    cfg = ContingencyConfig(horizon_steps=horizon)
+    planner = _planner(n_humans, cfg)
+    preds = planner.predictors
     full = 2 ** n_humans
-    ms, tree_ms, ok = [], [], []
+    ms, tree_ms, ok, inputs = [], [], [], []
     for ry, rv, goals in SCENARIOS:
         planner.reset()
+        inputs.append([])
         x = np.array([2.0, ry, -math.pi / 2, rv])
         hs = np.array([to_world(np.array([-2.0, y0, math.pi / 2]), k) for k, y0 in HUMANS[:n_humans]])
         bs = [np.full(2, 0.5) for _ in range(n_humans)]
         for step in range(steps):
-            out = planner.plan(MultiPlannerInput(step * cfg.dt, x, hs, tuple(bs)))
+            inp = MultiPlannerInput(step * cfg.dt, x.copy(), hs.copy(), tuple(b.copy() for b in bs))
+            inputs[-1].append(inp)
+            out = planner.plan(inp)
             d = out.diagnostics
             ms.append(d.wall_ms)
             ok.append(d.success)
@@ -81,16 +118,22 @@ def run(steps: int, n_humans: int, horizon: int = 30) -> dict:
     return {"solves": len(ms), "tree_solves": len(tree_ms), "leaves": full,
             "tree_median_ms": round(med, 2) if med is not None else None,
             "tree_p95_ms": round(float(np.percentile(tree_ms, 95)), 2) if tree_ms else None,
-            "median_ms": round(float(np.median(ms)), 2), "success_rate": round(float(np.mean(ok)), 4)}
+            "median_ms": round(float(np.median(ms)), 2), "success_rate": round(float(np.mean(ok)), 4),
+            **(_replay_rti(inputs, n_humans, cfg) if rti else {})}
 
 
 def multi_keys(steps: int, horizon: int = 30, single_tree_ms: float | None = None) -> dict:
     """planner_bench.py's keys of several humans (see the module docstring)."""
     two, three = run(steps, 2, horizon), run(steps, 3, horizon)
     ratio = (lambda v: round(v / single_tree_ms, 2) if v is not None and single_tree_ms else None)
+    speedup = (lambda r: round(r["tree_median_ms"] / r["rti_tree_median_ms"], 2)
+               if r["tree_median_ms"] and r["rti_tree_median_ms"] else None)
     return {"two_human_tree_median_ms": two["tree_median_ms"], "two_human_tree_p95_ms": two["tree_p95_ms"],
             "two_human_tree_solves": two["tree_solves"], "two_human_success_rate": two["success_rate"],
-            "two_human_rti_tree_median_ms": None,
+            **{f"two_human_{k}": v for k, v in two.items() if k.startswith("rti_")},
+            "two_human_rti_speedup": speedup(two),
+            **{f"three_human_{k}": v for k, v in three.items() if k.startswith("rti_")},
+            "three_human_rti_speedup": speedup(three),
             "three_human_tree_median_ms": three["tree_median_ms"], "three_human_tree_p95_ms": three["tree_p95_ms"],
             "three_human_tree_solves": three["tree_solves"], "three_human_success_rate": three["success_rate"],
             "two_human_single_ratio": ratio(two["tree_median_ms"]),

@@ -26,7 +26,9 @@ def test_planner_bench_prints_one_json_object():
     for key in ("two_human_tree_median_ms", "three_human_tree_median_ms", "two_human_single_ratio"):
         assert d[key] is not None and d[key] > 0, key  # the nested trees of several humans, same run
     assert d["two_human_tree_solves"] > 0 and d["three_human_tree_solves"] > 0
-    assert d["two_human_rti_tree_median_ms"] is None  # the nested tree has no real-time iterations
+    for key in ("two_human_rti_tree_median_ms", "three_human_rti_tree_median_ms", "two_human_rti_speedup"):
+        assert d[key] is not None and d[key] > 0, key  # the nested trees' real-time iterations, same inputs
+    assert d["two_human_rti_tree_solves"] > 0 and d["two_human_rti_success_rate"] == 1.0
 
 
 def test_planner_bench_rejects_too_few_solves():

@@ -19,6 +19,7 @@ import numpy as np
 
 from contingency.human.occupancy import SetPrediction
 from contingency.multi.nlp import NestedTreeNLP, nested_nlp_for
+from contingency.multi.rti import nested_rti_for
 from contingency.multi.scenes import MULTI_PLANNERS
 from contingency.multi.tree import NestedTree, nested_tree
 from contingency.planners.base import PlannerDiagnostics, PlannerOutput
@@ -125,8 +126,9 @@ class MultiHumanPlanner:
                  oracles: Sequence[Any] | None = None, config: ContingencyConfig | None = None,
                  branch_time_s: float = HEURISTIC_BRANCH_TIME_S) -> None:
         self.config = config or ContingencyConfig()
-        if self.config.solver != "ipopt":
-            raise ValueError("the several-human planner solves with Ipopt (config solver='ipopt')")
+        if self.config.solver == "rti" and self.config.rti_cold == "library":
+            raise ValueError("rti_cold must be 'ipopt' or 'sqp' for several humans (no plan library of nested "
+                             f"trees), got {self.config.rti_cold!r}")
         self.goals = tuple(tuple(g) for g in goals)
         if len(predictors) != len(self.goals):
             raise ValueError(f"one predictor per human: {len(self.goals)} humans, {len(predictors)} predictors")
@@ -136,6 +138,9 @@ class MultiHumanPlanner:
         self.policies = _policies(name, oracles, branch_time_s)
         self._guess_margins = None  # ContingencyPlanner._cold_guess reads it (path form: none)
         self._times = self.config.dt * np.arange(self.config.horizon_steps + 1)
+        self.rti_solves = 0  #: plans attempted by real-time iterations (solver "rti"), since construction
+        self.rti_fallbacks = 0  #: ... of which were replaced by Ipopt's (constraint check or QP failure)
+        self.rti_rescues = 0  #: ... of which were saved from that by the merit-steered SQP (``rti_rescue``)
         self.reset()
 
     def name(self) -> str:
@@ -219,11 +224,13 @@ class MultiHumanPlanner:
         tree, nlp, slots, masks, x0, p, key, preds_h, kept = self._problem(inp, tb)
         start, shifted = self._start(inp, nlp, x0, slots, key)
         t0 = time.perf_counter()
-        # the single-human tree's Ipopt call and checks; tree.share merges each leaf's copy of its shared states
-        ok, status, iters, xopt, lams = ContingencyPlanner._solve_ipopt(self, nlp, p, tree.share, start)
+        if cfg.solver == "rti" and (shifted or cfg.rti_cold == "sqp"):
+            ok, status, iters, xopt, lams = self._solve_rti(nlp, p, tree, start, shifted, x0, slots)
+        else:  # the single-human tree's Ipopt call and checks; tree.share merges each leaf's shared states
+            ok, status, iters, xopt, lams = ContingencyPlanner._solve_ipopt(self, nlp, p, tree.share, start)
         if not ok and shifted:  # a shifted start can stall (set covers move between replans more than a
             # path does): Ipopt's cold solve from the collision-free guess, as the single-human planner does
-            cold = (ContingencyPlanner._cold_guess(self, x0, slots, nlp), nlp.cold, {})
+            cold = (self._cold_guess(x0, slots, nlp), nlp.cold, {})
             ok, st, it2, xopt, lams = ContingencyPlanner._solve_ipopt(self, nlp, p, tree.share, cold)
             status, iters = f"{status}; cold: {st}", iters + it2
         solve_ms = (time.perf_counter() - t0) * 1e3
@@ -241,12 +248,13 @@ class MultiHumanPlanner:
         plan = TreePlan(inp.time_s + self._times, tuple(tree.names()), states, np.stack([U.T for U in Us]), tree,
                         tuple(tb), tuple({self.goals[i][g]: preds_h[i][self.goals[i][g]] for g in kept[i]}
                                          for i in range(len(self.goals))))
-        self._last = _Last(inp.time_s, key, Xs, U0, Ds, lams[0], lams[1], U0[:, :kmin].T.copy())
+        self._last = _Last(inp.time_s, key, Xs, U0, Ds, *(lams or (None, None)), U0[:, :kmin].T.copy())
         self._u_prev = U0[:, 0].copy()
         return PlannerOutput(float(U0[0, 0]), float(U0[1, 0]), plan, PlannerDiagnostics(fallback=None, **diag))
 
     def _start(self, inp: MultiPlannerInput, nlp: NestedTreeNLP, x0: np.ndarray, slots: list, key: tuple):
-        """((guess blocks, solver, duals), shifted): the last plan shifted (same tree), else the cold guess."""
+        """((guess blocks, solver, duals), j): the last plan shifted by j >= 1 steps (same tree), else the cold
+        guess and j = 0."""
         cfg, last = self.config, self._last
         if cfg.warm_start and last is not None and last.key == key:
             j = int(round((inp.time_s - last.time_s) / cfg.dt))
@@ -254,11 +262,42 @@ class MultiHumanPlanner:
                 U0 = _shift(last.U0, j)
                 Ds = [_shift(D, j) for D in last.Ds]
                 Xs = ContingencyPlanner._shifted_states(self, last.Xs, U0, j, float(inp.robot_state[2]))
-                if cfg.warm_duals:
+                if cfg.warm_duals and last.lam_g is not None:  # (a real-time-iteration plan has none)
                     lam_g, lam_x = nlp.shift_duals(last.lam_g, last.lam_x, j)
-                    return ((Xs, U0, Ds), nlp.warm, {"lam_g0": lam_g, "lam_x0": lam_x}), True
-                return ((Xs, U0, Ds), nlp.cold, {}), True
-        return (ContingencyPlanner._cold_guess(self, x0, slots, nlp), nlp.cold, {}), False
+                    return ((Xs, U0, Ds), nlp.warm, {"lam_g0": lam_g, "lam_x0": lam_x}), j
+                return ((Xs, U0, Ds), nlp.cold, {}), j
+        return (self._cold_guess(x0, slots, nlp), nlp.cold, {}), 0
+
+    def _solve_rti(self, nlp: NestedTreeNLP, p: np.ndarray, tree: NestedTree, start: tuple, shifted: bool,
+                   x0: np.ndarray, slots: list) -> tuple:
+        """Real-time iterations of the nested chain (:mod:`contingency.multi.rti`), as the single-human planner
+        runs them: warm from the shifted last plan (a miss rescued by the merit-steered SQP), cold by that SQP
+        (``rti_cold="sqp"``); where they fail, Ipopt from the same start (``rti_fallbacks``)."""
+        cfg, rti = self.config, nested_rti_for(self.config, nlp)
+        self.rti_solves += 1
+        if shifted:
+            (_, U0, Ds), _, _ = start
+            w0 = rti.start_from_blocks(U0, Ds, p)
+            ok, status, steps, xvec = rti.solve(w0, p, tree.share, cfg.rti_iterations, cfg.rti_tol)
+            if not ok and cfg.rti_rescue > 0:  # the merit-steered SQP from the same start
+                ok, st, more, xvec = rti.solve(w0, p, tree.share, cfg.rti_rescue, cfg.rti_tol, cfg.rti_cold_converge,
+                                               single=True)
+                steps += more
+                self.rti_rescues += int(ok)
+                status = st if ok else f"{status}; rescue: {st}"
+        else:
+            w0 = ContingencyPlanner._rti_cold_start(self, rti, nlp, p, x0, slots)
+            ok, status, steps, xvec = rti.solve(w0, p, tree.share, cfg.rti_cold_iterations, cfg.rti_tol,
+                                                cfg.rti_cold_converge)
+        if ok:
+            return True, status, steps, xvec, None
+        self.rti_fallbacks += 1
+        ok, st, it, xopt, lams = ContingencyPlanner._solve_ipopt(self, nlp, p, tree.share, start)
+        return ok, f"{status}; ipopt: {st}", steps + it, xopt, lams
+
+    def _cold_guess(self, x0: np.ndarray, slots: list, nlp: NestedTreeNLP):
+        """The single-human planner's collision-free cold guess, every leaf's (against its predictions)."""
+        return ContingencyPlanner._cold_guess(self, x0, slots, nlp)
 
     def _fallback(self, inp: MultiPlannerInput, diag: dict) -> PlannerOutput:
         """The rest of the last plan's controls every leaf shared, else brake."""

@@ -88,7 +88,8 @@ class _ChainQP:
         self.nz, self.nc = 6 * K, 2 * K
         self.stage = self.nz + self.nc  # stride of stage k's [z_k, c_k] in w
         self.n_w = (N + 1) * self.nz + N * self.nc
-        self.n_p = 6 + 3 * K * (N + 1) + K + (N + 1)
+        self.n_p = self._n_params()
+        self.parents, self.slots = self._tree()
         w, p = ca.SX.sym("w", self.n_w), ca.SX.sym("p", self.n_p)
         self._index_maps()
         z = [w[self._z(k)] for k in range(N + 1)]
@@ -131,6 +132,17 @@ class _ChainQP:
         self.ix_U = [(kc[None, :] * st + self.nz + 2 * g + np.arange(2)[:, None]) for g in range(K)]  # U0, V_g
         self.ix_ctrl = np.sort(np.concatenate([ix.ravel() for ix in self.ix_U]))
 
+    # ------------------------------------------------------------------ the tree (hooks of the nested chain)
+    def _n_params(self) -> int:
+        """Length of the tree NLP's parameter vector (path predictions): x0, u_prev, K predictions, K
+        weights, the shared mask (N+1,)."""
+        return 6 + 3 * self.K * (self.N + 1) + self.K + (self.N + 1)
+
+    def _tree(self) -> tuple[list[int], list[list[int]]]:
+        """(parent of each branch, whose controls it applies where masked; the predictions each branch keeps
+        clear of): every branch hangs from branch 0 and keeps clear of its own hypothesis."""
+        return [-1] + [0] * (self.K - 1), [[h] for h in range(self.K)]
+
     def _params(self, p: ca.SX) -> dict[str, Any]:
         N, K = self.N, self.K
         o = 6
@@ -142,10 +154,22 @@ class _ChainQP:
         shared = p[o + K:o + K + N + 1]
         return {"x0": p[0:4], "u_prev": p[4:6], "pred": preds, "w": wts, "m": shared[1:]}
 
+    def _mask(self, mk: Any, g: int) -> Any:
+        """Branch g's control mask at a step (1: its parent's control) from that step's ``par["m"]`` entry."""
+        return mk
+
+    def control_masks(self, p: np.ndarray) -> np.ndarray:
+        """(K, N) control masks of parameter vector ``p`` (row g: 1 where branch g applies its parent's)."""
+        m = np.asarray(p[-self.N:], dtype=float)
+        return np.vstack([np.zeros(self.N)] + [m] * (self.K - 1))
+
     def _branch_controls(self, ck: ca.SX, mk: Any) -> list[ca.SX]:
-        K = self.K
-        U0 = ck[0:2]
-        return [U0] + [mk * U0 + (1 - mk) * ck[2 * g:2 * g + 2] for g in range(1, K)]
+        """Every branch's controls at a step: ``m_g U_parent + (1 - m_g) V_g`` (branch 0: U0)."""
+        U = [ck[0:2]]
+        for g in range(1, self.K):
+            m = self._mask(mk, g)
+            U.append(m * U[self.parents[g]] + (1 - m) * ck[2 * g:2 * g + 2])
+        return U
 
     def _step(self, zk: ca.SX, ck: ca.SX, mk: Any) -> ca.SX:
         """z_{k+1} as a function of (z_k, c_k): bicycle per branch, previous-control copies."""
@@ -157,15 +181,16 @@ class _ChainQP:
 
     # ------------------------------------------------------------------ constraints and cost
     def _collision_rows(self, zk: ca.SX, k: int, par: dict) -> tuple[list, list, list]:
-        """Stage k >= 1: branch h's discs vs hypothesis h (the tree NLP's rows, tightened by rti_backoff)."""
+        """Stage k >= 1: branch g's discs vs each prediction it keeps clear of (``self.slots[g]``; the tree
+        NLP's rows, tightened by rti_backoff)."""
         cfg, nlp, K = self.cfg, self.nlp, self.K
         fp, cap = nlp.footprint, CapsuleFootprint()
         reach_m = fp.radius + (cap.radius if cfg.collision == "capsule" else fp.radius)
         d2 = (reach_m + cfg.margin + cfg.margin_rate * cfg.dt * k) ** 2
         rows, lb, ub = [], [], []
-        for h in range(K):
-            rx, ry, rpsi = zk[4 * h], zk[4 * h + 1], zk[4 * h + 2]
-            hx, hy, hpsi = par["pred"][h][0, k], par["pred"][h][1, k], par["pred"][h][2, k]
+        for g, j in ((g, j) for g in range(K) for j in self.slots[g]):
+            rx, ry, rpsi = zk[4 * g], zk[4 * g + 1], zk[4 * g + 2]
+            hx, hy, hpsi = par["pred"][j][0, k], par["pred"][j][1, k], par["pred"][j][2, k]
             pairs = []
             for cx, cy in fp.centres(rx, ry, rpsi, CASADI_OPS):
                 if cfg.collision == "capsule":
@@ -215,13 +240,15 @@ class _ChainQP:
         for g in range(K):
             sw = ca.sqrt(par["w"][g])
             for k in range(N):
-                zk, ck, m = z[k], c[k], par["m"][k]
-                U = self._branch_controls(ck, m)[g]
+                zk, ck = z[k], c[k]
+                Us = self._branch_controls(ck, par["m"][k])
+                U = Us[g]
                 up = zk[4 * K + 2 * g:4 * K + 2 * g + 2]
                 res += [sw * np.sqrt(wt.accel) * U[0], sw * np.sqrt(wt.steer) * U[1],
                         sw * np.sqrt(wt.accel_rate) * (U[0] - up[0]), sw * np.sqrt(wt.steer_rate) * (U[1] - up[1])]
-                if g > 0:
-                    d = ck[2 * g:2 * g + 2] - ck[0:2]
+                if g > 0:  # the masked-branch regulariser: its own block pulled to its parent's controls
+                    m = self._mask(par["m"][k], g)
+                    d = ck[2 * g:2 * g + 2] - Us[self.parents[g]]
                     res += [sw * ca.sqrt(wt.branch_reg * m) * d[0], sw * ca.sqrt(wt.branch_reg * m) * d[1]]
                 zn = z[k + 1]
                 s, e = route.frenet(zn[4 * g], zn[4 * g + 1], CASADI_OPS)
@@ -343,20 +370,19 @@ class _ChainQP:
         """A chain point with the given states (4, N) per branch and controls (2, N) (U0, then V_g): NOT
         rolled out (a multiple-shooting start: the gaps are the guess's dynamic inconsistency)."""
         w = np.zeros(self.n_w)
-        Us = [U0, *Vs]
-        m = p[-self.N:]  # the controls' shared mask
+        blocks = [U0, *Vs]
+        m = self.control_masks(p)
         x0, u_prev = p[0:4], p[4:6]
+        Us = [np.asarray(U0, dtype=float)]  # every branch's controls: m_g U_parent + (1 - m_g) V_g
+        for g in range(1, self.K):
+            Us.append(m[g] * Us[self.parents[g]] + (1 - m[g]) * blocks[g])
         for g in range(self.K):
-            w[self.ix_U[g]] = Us[g]
+            w[self.ix_U[g]] = blocks[g]
         for k in range(self.N + 1):
             z = w[self._z(k)]
             for g in range(self.K):
                 z[4 * g:4 * g + 4] = x0 if k == 0 else Xs[g][:, k - 1]
-                if k == 0:
-                    z[4 * self.K + 2 * g:4 * self.K + 2 * g + 2] = u_prev
-                else:  # previous control copies: U_g[k-1] = m U0 + (1 - m) V_g
-                    Ug = Us[0][:, k - 1] if g == 0 else m[k - 1] * Us[0][:, k - 1] + (1 - m[k - 1]) * Us[g][:, k - 1]
-                    z[4 * self.K + 2 * g:4 * self.K + 2 * g + 2] = Ug
+                z[4 * self.K + 2 * g:4 * self.K + 2 * g + 2] = u_prev if k == 0 else Us[g][:, k - 1]
         return w
 
     def to_tree(self, w: np.ndarray) -> tuple[list, np.ndarray, list, np.ndarray]:
@@ -369,9 +395,9 @@ class _ChainQP:
 class _RTI:
     """SQP iterations on the chain of one tree NLP, and the map of their result to the NLP's vector."""
 
-    def __init__(self, cfg: ContingencyConfig, nlp: _TreeNLP) -> None:
+    def __init__(self, cfg: ContingencyConfig, nlp: _TreeNLP, chain_type: type = _ChainQP) -> None:
         self.cfg, self.nlp = cfg, nlp
-        self.chain = _ChainQP(cfg, nlp, cfg.rti_qp)
+        self.chain = chain_type(cfg, nlp, cfg.rti_qp)
 
     def start_from_blocks(self, U0: np.ndarray, Ds: list[np.ndarray], p: np.ndarray) -> np.ndarray:
         """A chain point from the tree NLP's control blocks (U0, D_g or V_g), states rolled out."""
@@ -474,13 +500,14 @@ class _RTI:
         return False, f"rti-violation {viol:.2e}", iterations, None
 
 
-def _rti_for(cfg: ContingencyConfig, nlp: _TreeNLP) -> _RTI:
+def _rti_for(cfg: ContingencyConfig, nlp: _TreeNLP, chain_type: type = _ChainQP) -> _RTI:
     """The real-time-iteration solver of tree NLP ``nlp`` with QP solver ``cfg.rti_qp`` (built once per
-    process: kept on the cached NLP)."""
+    process: kept on the cached NLP); ``chain_type``: the chain of the NLP's tree (:class:`_ChainQP` or a
+    subclass with its own tree hooks)."""
     cache = nlp.__dict__.setdefault("_rti_cache", {})
-    key = (cfg.rti_qp, cfg.rti_backoff)  # what the chain is built from besides the NLP
+    key = (cfg.rti_qp, cfg.rti_backoff, chain_type)  # what the chain is built from besides the NLP
     if key not in cache:
-        cache[key] = _RTI(cfg, nlp)
+        cache[key] = _RTI(cfg, nlp, chain_type)
     rti = cache[key]
     if rti.cfg is not cfg:  # the same chain, this configuration's iteration settings
         rti = copy.copy(rti)
