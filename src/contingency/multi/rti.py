@@ -17,6 +17,7 @@ import casadi as ca
 import numpy as np
 
 from contingency.multi.nlp import NestedTreeNLP
+from contingency.multi.tree_qp import TreeQP
 from contingency.planners.contingency.config import ContingencyConfig
 from contingency.planners.contingency.rti import _RTI, _ChainQP, _rti_for
 
@@ -32,6 +33,8 @@ class NestedChainQP(_ChainQP):
                              f"got set_capsules={cfg.set_capsules}")
         self.cfg, self.nlp, self.N, self.K = cfg, nlp, cfg.horizon_steps, nlp.K
         self._probe_layout()
+        self._tree_qp: TreeQP | None = None
+        self.tree_qp_fallbacks = 0  #: QPs the tree interior point did not finish (the chain QP solved them)
         super().__init__(cfg, nlp, qp_solver)
 
     def _probe_layout(self) -> None:
@@ -75,6 +78,29 @@ class NestedChainQP(_ChainQP):
 
     def _mask(self, mk: Any, g: int) -> Any:
         return mk[g]
+
+    def direction(self, w: np.ndarray, p: np.ndarray, damping: float = 0.0) -> tuple[np.ndarray | None, bool, int]:
+        """The SQP step's direction by the tree QP (``rti_qp="riccati"``, :mod:`contingency.multi.tree_qp`);
+        where its interior point does not finish, the chain QP's solver (and its fallback) as with one human."""
+        if self.cfg.rti_qp != "riccati":
+            return super().direction(w, p, damping)
+        if self._tree_qp is None:
+            self._tree_qp = TreeQP(self)
+        H, grad, A, g = self.qp_data(w, p)
+        if damping > 0.0:
+            H = H.copy()
+            H[self.h_diag] += damping
+        lbx, ubx = self.lbw - w, self.ubw - w
+        z0 = self._z(0)
+        lbx[z0] = 0.0
+        ubx[z0] = 0.0
+        dw, status, iters = self._tree_qp.solve(H, grad, A, self.lbg - g, self.ubg - g, lbx, ubx, w,
+                                                self.control_masks(p))
+        if status == 0 and np.all(np.isfinite(dw)):
+            self.qp_status = 0
+            return dw, True, iters
+        self.tree_qp_fallbacks += 1
+        return super().direction(w, p, damping)
 
     def control_masks(self, p: np.ndarray) -> np.ndarray:
         ix = self._ix["shared"]
