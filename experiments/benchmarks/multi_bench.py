@@ -13,7 +13,10 @@ median_ms_tree, passed in). ``*_rti_*``: the same inputs replayed to a planner w
 nested chain of :mod:`contingency.multi.rti`; a second pass, the chains built): ``*_rti_tree_median_ms`` over
 its full-tree replans that real-time iterations planned (cold plans are Ipopt's), ``*_rti_median_steps`` SQP
 steps per replan, ``*_rti_fallbacks`` replans Ipopt planned instead, ``*_rti_speedup`` the Ipopt median over
-the RTI median.
+the RTI median; ``*_rti_tree_qp_median_ms`` / ``*_rti_chain_qp_median_ms``: the full tree's QPs of that replay
+(recorded in a third, untimed pass; at most 60) solved again by the tree QP (:mod:`contingency.multi.tree_qp`) and by the chain's own stage-QP
+solver, ``*_rti_tree_qp_speedup`` their ratio, ``*_rti_tree_qp_objective_gap_max`` the largest relative
+difference of the two optima.
 
     python experiments/benchmarks/multi_bench.py [--steps 40]
 """
@@ -24,12 +27,17 @@ import json
 import math
 import sys
 
+import time
 from dataclasses import replace
 
+import casadi as ca
 import numpy as np
 
 from contingency.human.prediction import RouteFollowingPredictor
+from contingency.multi.nlp import nested_nlp_for
 from contingency.multi.planner import MultiHumanPlanner, MultiPlannerInput, RotatedPredictor
+from contingency.multi.rti import nested_rti_for
+from contingency.multi.tree_qp import TreeQP
 from contingency.planners.contingency import ContingencyConfig
 from contingency.road.bicycle import bicycle_step
 from contingency.road.geometry import HYPOTHESES, wrap_angle
@@ -59,11 +67,52 @@ def _planner(n_humans: int, cfg: ContingencyConfig) -> MultiHumanPlanner:
                              config=cfg)
 
 
+class _RecordQPs:
+    """Stands in for a chain's tree QP: solves with it and keeps a copy of every QP it was given."""
+
+    def __init__(self, tree_qp: TreeQP) -> None:
+        self.tree_qp, self.qps = tree_qp, []
+
+    def solve(self, *qp):
+        self.qps.append(tuple(np.array(a, dtype=float, copy=True) for a in qp))
+        return self.tree_qp.solve(*qp)
+
+
+def _qp_keys(chain, qps: list) -> dict:
+    """The full tree's QPs of the timed replay, each solved again by the tree QP and by the chain's own
+    stage-QP solver (``rti_qp="riccati"`` of one human), alternately: medians, their ratio, and the largest
+    relative difference of the two objectives."""
+    tree_ms, chain_ms, gap = [], [], 0.0
+    for H, grad, A, lba, uba, lbx, ubx, w, masks in qps:
+        t0 = time.perf_counter()
+        dw, status, _ = chain._tree_qp.solve(H, grad, A, lba, uba, lbx, ubx, w, masks)
+        t1 = time.perf_counter()
+        ref = chain.qp(H, grad, A, lba, uba, lbx, ubx)[0].copy()
+        t2 = time.perf_counter()
+        tree_ms.append((t1 - t0) * 1e3)
+        chain_ms.append((t2 - t1) * 1e3)
+        if status == 0 and chain.qp.stats()["success"]:
+            Hd = np.array(ca.DM(chain.h_sp, H))
+            f = [0.5 * d @ Hd @ d + grad @ d for d in (ref, dw)]
+            gap = max(gap, abs(f[1] - f[0]) / max(abs(f[0]), 1.0))
+    if not qps:
+        return {}
+    mt, mc = float(np.median(tree_ms)), float(np.median(chain_ms))
+    return {"tree_qp_median_ms": round(mt, 3), "chain_qp_median_ms": round(mc, 3), "tree_qp_speedup": round(mc / mt, 2),
+            "tree_qp_objective_gap_max": float(f"{gap:.2e}"), "tree_qps": len(qps)}
+
+
 def _replay_rti(inputs: list, n_humans: int, cfg: ContingencyConfig) -> dict:
     """The same inputs to a planner with solver "rti" (its own plans warm-start it): times of its full-tree
     replans (shifted plans: a cold one is Ipopt's, as ``rti_cold="ipopt"`` says), SQP steps and fallbacks."""
-    planner = _planner(n_humans, replace(cfg, solver="rti"))
-    for timed in (False, True):  # the first pass builds the chains (once per tree shape and process)
+    rcfg = replace(cfg, solver="rti")
+    planner = _planner(n_humans, rcfg)
+    chain = nested_rti_for(rcfg, nested_nlp_for(rcfg, (2,) * n_humans)).chain  # the full tree's
+    for run in ("build", "timed", "record"):  # the chains are built once per tree shape and process; the
+        # QPs of the full tree are recorded in a third pass, untimed
+        if run == "record":
+            keep = (ms, steps, ok, planner.rti_fallbacks, planner.rti_rescues)
+            chain._tree_qp = _RecordQPs(chain._tree_qp or TreeQP(chain))
         ms, steps, ok = [], [], []
         planner.rti_fallbacks = planner.rti_rescues = 0
         for scenario in inputs:
@@ -75,7 +124,10 @@ def _replay_rti(inputs: list, n_humans: int, cfg: ContingencyConfig) -> dict:
                 if out.plan is not None and len(out.plan.names) == 2 ** n_humans and d.status == "rti":
                     ms.append(d.wall_ms)
                     steps.append(d.iterations)
-    return {"rti_tree_median_ms": round(float(np.median(ms)), 2) if ms else None,
+    recorder, chain._tree_qp = chain._tree_qp, chain._tree_qp.tree_qp
+    ms, steps, ok, planner.rti_fallbacks, planner.rti_rescues = keep
+    return {**{f"rti_{k}": v for k, v in _qp_keys(chain, recorder.qps[:60]).items()},
+            "rti_tree_median_ms": round(float(np.median(ms)), 2) if ms else None,
             "rti_tree_p95_ms": round(float(np.percentile(ms, 95)), 2) if ms else None,
             "rti_tree_solves": len(ms), "rti_median_steps": float(np.median(steps)) if steps else None,
             "rti_fallbacks": planner.rti_fallbacks, "rti_rescues": planner.rti_rescues,

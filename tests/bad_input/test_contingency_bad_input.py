@@ -186,6 +186,21 @@ def test_every_episode_of_a_sweep_is_validated_before_anything_runs(tmp_path, ca
     assert not out.exists()  # no store, no table
 
 
+@pytest.mark.parametrize("setting, needle", [
+    ("episode.planner_options.foo=1", "take config and branch_time_s, got ['foo']"),
+    ("episode.planner_options.branch_time_s=-1", "branch_time_s must be a finite number >= 0 s"),
+    ('episode.planner_options.config={solver="rti", rti_cold="library"}', "rti_cold must be 'ipopt' or 'sqp'"),
+    ('episode.planner_options.config={horizon_steps=0}', "horizon_steps"),
+])
+def test_a_several_human_sweeps_planner_options_are_refused_before_anything_runs(tmp_path, capsys, setting, needle):
+    out = tmp_path / "out"
+    rc = cli.main(["table", "--config", "two-humans", "--quick", "--no-progress", "--workers", "0", "--set", setting,
+                   "--out", str(out)])
+    assert rc == 2
+    _one_line_error(capsys.readouterr().err, "planner_options of planner", needle, "nothing was run")
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("field, value, needle", [
     ("seed", "abc", "seed must be an integer"),
     ("seed", True, "seed must be an integer"),

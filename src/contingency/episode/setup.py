@@ -141,9 +141,13 @@ def check_planner(cfg: EpisodeConfig) -> None:
     built-in contingency planner's ``config`` builds, ``prediction`` is known), and a plug-in factory
     called with them returns a :class:`~contingency.planners.base.Planner` (if it fails for want of
     the model or oracle, the episode reports that). ValueError naming ``planner_options``."""
+    if cfg.n_humans > 1:  # the several-human scenes: their planners' options (names: EpisodeConfig's MULTI_PLANNERS)
+        from contingency.multi.episode import planner_options
+        planner_options(cfg)
+        return
     factory = _REGISTRY.get(cfg.planner)
-    if factory is None or cfg.scene != "highway":  # unknown names are refused elsewhere; the paper scene and the
-        return  # several-human scenes check their own planners (contingency.paper, EpisodeConfig's MULTI_PLANNERS)
+    if factory is None or cfg.scene != "highway":  # unknown names are refused elsewhere; the paper scene checks
+        return  # its own planners (contingency.paper)
     where = f"planner_options of planner {cfg.planner!r}"
     kw = dict(cfg.planner_options)
     try:

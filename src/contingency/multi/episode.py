@@ -38,11 +38,13 @@ from contingency.episode.setup import get_oracle, planner_belief, true_goal_ttl_
 from contingency.human.belief import BeliefTracker
 from contingency.human.model import in_goal, load_human_model
 from contingency.human.prediction import RouteFollowingPredictor
-from contingency.multi.planner import MultiHumanPlanner, MultiPlannerInput, RotatedPredictor, leaf_controls
+from contingency.multi.planner import (MultiHumanPlanner, MultiPlannerInput, RotatedPredictor, check_config,
+                                      leaf_controls)
 from contingency.multi.scenes import scene_humans
 from contingency.multi.world import MultiWorld
 from contingency.human.occupancy import OccupancyPredictor
 from contingency.planners import SET_CAPSULES, _as_config
+from contingency.planners.contingency import ContingencyConfig
 from contingency.sim.world import WorldConfig, model_step_fn
 from reach.scenarios.approaches import ApproachModel, ApproachOracle, quarter_turns, to_approach, to_world
 
@@ -123,16 +125,30 @@ def episode_humans(cfg: EpisodeConfig) -> list[_Human]:
     return out
 
 
-def _planner(cfg: EpisodeConfig, humans: list[_Human]) -> MultiHumanPlanner:
+def planner_options(cfg: EpisodeConfig) -> tuple[ContingencyConfig, dict]:
+    """The several-human planner's optimiser configuration and keywords from ``cfg.planner_options`` (``config``,
+    ``branch_time_s``); checked before any episode runs (``check_planner``). ValueError naming the field."""
     opts = dict(cfg.planner_options)
-    config = _as_config(opts.pop("config", None))
-    extra = {}
-    if "branch_time_s" in opts:
-        extra["branch_time_s"] = float(opts.pop("branch_time_s"))
-    if opts:
-        raise ValueError(f"planner_options of the several-human planners take config and branch_time_s, got {sorted(opts)}")
-    if cfg.prediction == "set" and config.set_capsules == 0:  # the single-human planners' set defaults
-        config = replace(config, set_capsules=SET_CAPSULES, margin_rate=0.0)
+    where = f"planner_options of planner {cfg.planner!r} (scene {cfg.scene!r})"
+    try:
+        config = _as_config(opts.pop("config", None))
+        extra = {}
+        if "branch_time_s" in opts:
+            extra["branch_time_s"] = float(opts.pop("branch_time_s"))
+            if not (np.isfinite(extra["branch_time_s"]) and extra["branch_time_s"] >= 0):
+                raise ValueError(f"branch_time_s must be a finite number >= 0 s, got {extra['branch_time_s']}")
+        if opts:
+            raise ValueError(f"the several-human planners take config and branch_time_s, got {sorted(opts)}")
+        if cfg.prediction == "set" and config.set_capsules == 0:  # the single-human planners' set defaults
+            config = replace(config, set_capsules=SET_CAPSULES, margin_rate=0.0)
+        check_config(config)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: {exc}") from None
+    return config, extra
+
+
+def _planner(cfg: EpisodeConfig, humans: list[_Human]) -> MultiHumanPlanner:
+    config, extra = planner_options(cfg)
     preds, oracles = [], []
     for h in humans:
         names = tuple(h.model.goal_names)

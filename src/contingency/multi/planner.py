@@ -29,7 +29,7 @@ from contingency.planners.contingency.config import ContingencyConfig
 from contingency.planners.contingency.planner import ContingencyPlanner, _shift
 from reach.scenarios.approaches import to_approach, to_world
 
-__all__ = ["MultiPlannerInput", "TreePlan", "MultiHumanPlanner", "RotatedPredictor", "MULTI_PLANNERS"]
+__all__ = ["MultiPlannerInput", "TreePlan", "MultiHumanPlanner", "RotatedPredictor", "MULTI_PLANNERS", "check_config"]
 
 
 
@@ -88,6 +88,14 @@ class RotatedPredictor:
                 for h, sp in out.items()}
 
 
+def check_config(config: ContingencyConfig) -> ContingencyConfig:
+    """``config`` if the nested tree can plan with it (ValueError otherwise: the plan library is one human's)."""
+    if config.solver == "rti" and config.rti_cold == "library":
+        raise ValueError("rti_cold must be 'ipopt' or 'sqp' for several humans (no plan library of nested "
+                         f"trees), got {config.rti_cold!r}")
+    return config
+
+
 def _policies(name: str, oracles: Sequence[Any], branch_time_s: float) -> list[BranchPolicy]:
     if name == "safeguard-all":
         return [SafeguardAll() for _ in oracles]
@@ -125,10 +133,7 @@ class MultiHumanPlanner:
     def __init__(self, name: str, goals: Sequence[Sequence[str]], predictors: Sequence[Any],
                  oracles: Sequence[Any] | None = None, config: ContingencyConfig | None = None,
                  branch_time_s: float = HEURISTIC_BRANCH_TIME_S) -> None:
-        self.config = config or ContingencyConfig()
-        if self.config.solver == "rti" and self.config.rti_cold == "library":
-            raise ValueError("rti_cold must be 'ipopt' or 'sqp' for several humans (no plan library of nested "
-                             f"trees), got {self.config.rti_cold!r}")
+        self.config = check_config(config or ContingencyConfig())
         self.goals = tuple(tuple(g) for g in goals)
         if len(predictors) != len(self.goals):
             raise ValueError(f"one predictor per human: {len(self.goals)} humans, {len(predictors)} predictors")
