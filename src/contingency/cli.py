@@ -306,8 +306,8 @@ def _run(args: argparse.Namespace) -> int:
         return 2
     try:
         if args.scene in MULTI_SCENES:
-            if args.human_start is not None or args.video is not None:
-                raise ValueError(f"--human-start and --video are for one human; scene {args.scene} places its humans")
+            if args.human_start is not None:
+                raise ValueError(f"--human-start is for one human; scene {args.scene} places its humans")
             goals, belief0, (prior, priors) = HYPOTHESES, None, _multi_priors(args)
         else:
             (goals, belief0, prior), priors = _hypotheses(args), None

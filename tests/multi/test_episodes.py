@@ -67,6 +67,23 @@ def test_records_cli_and_single_human_configs(capsys):
         EpisodeConfig(planner="max-ttl", goal="left", prior=0.2, priors=(0.2, 0.3))
 
 
+def test_a_several_human_episode_writes_its_video_and_the_same_record(tmp_path, capsys):
+    import imageio.v2 as imageio
+
+    gif = tmp_path / "two.gif"
+    argv = ["run", "--scene", "two-oncoming", "--planner", "max-ttl", "--goal", "straight,left", "--priors", "0.5,0.5",
+            "--driver", "noisily-rational", "--seed", "1", "--duration", "0.6", "--json"]
+    rc, out, err = run_main(cli.main, argv + ["--video", str(gif)], capsys)
+    assert rc == 0, err
+    frames = imageio.mimread(gif)
+    rec = json.loads(out)
+    assert len(frames) == rec["steps"] + 1 and frames[0].ndim == 3  # one frame per model step, and the last state
+    assert len({f.tobytes() for f in frames}) == len(frames)  # the scene moves
+    rc, plain, err = run_main(cli.main, argv, capsys)
+    keep = ("collision", "min_distance_m", "goal_distance_m", "humans", "steps")
+    assert rc == 0 and {k: json.loads(plain)[k] for k in keep} == {k: rec[k] for k in keep}  # a video changes nothing
+
+
 def test_the_two_human_specs_expand_and_quick_picks_the_quick_variant():
     from types import SimpleNamespace
 

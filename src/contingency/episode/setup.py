@@ -16,6 +16,7 @@ from contingency.planners.registry import (_REGISTRY, COMMIT_NEEDS_PLAN, availab
 from contingency import interrupts
 from contingency.planners.base import Planner
 from contingency.planners import _as_config
+from contingency.multi.options import planner_options
 from contingency.planners.branching import FixedBranchTime
 from contingency.human.model import load_human_model
 from reach.exact import FrontierBudgetExceeded, exact_ttl_steps
@@ -142,7 +143,6 @@ def check_planner(cfg: EpisodeConfig) -> None:
     called with them returns a :class:`~contingency.planners.base.Planner` (if it fails for want of
     the model or oracle, the episode reports that). ValueError naming ``planner_options``."""
     if cfg.n_humans > 1:  # the several-human scenes: their planners' options (names: EpisodeConfig's MULTI_PLANNERS)
-        from contingency.multi.episode import planner_options
         planner_options(cfg)
         return
     factory = _REGISTRY.get(cfg.planner)

@@ -22,7 +22,7 @@ never got there), ``guarantee_held`` every human's that has one (None for a huma
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -38,13 +38,12 @@ from contingency.episode.setup import get_oracle, planner_belief, true_goal_ttl_
 from contingency.human.belief import BeliefTracker
 from contingency.human.model import in_goal, load_human_model
 from contingency.human.prediction import RouteFollowingPredictor
-from contingency.multi.planner import (MultiHumanPlanner, MultiPlannerInput, RotatedPredictor, check_config,
-                                      leaf_controls)
+from contingency.multi.options import planner_options
+from contingency.multi.planner import MultiHumanPlanner, MultiPlannerInput, RotatedPredictor, leaf_controls
 from contingency.multi.scenes import scene_humans
 from contingency.multi.world import MultiWorld
 from contingency.human.occupancy import OccupancyPredictor
-from contingency.planners import SET_CAPSULES, _as_config
-from contingency.planners.contingency import ContingencyConfig
+from contingency.sim.animation import write_multi_gif
 from contingency.sim.world import WorldConfig, model_step_fn
 from reach.scenarios.approaches import ApproachModel, ApproachOracle, quarter_turns, to_approach, to_world
 
@@ -125,28 +124,6 @@ def episode_humans(cfg: EpisodeConfig) -> list[_Human]:
     return out
 
 
-def planner_options(cfg: EpisodeConfig) -> tuple[ContingencyConfig, dict]:
-    """The several-human planner's optimiser configuration and keywords from ``cfg.planner_options`` (``config``,
-    ``branch_time_s``); checked before any episode runs (``check_planner``). ValueError naming the field."""
-    opts = dict(cfg.planner_options)
-    where = f"planner_options of planner {cfg.planner!r} (scene {cfg.scene!r})"
-    try:
-        config = _as_config(opts.pop("config", None))
-        extra = {}
-        if "branch_time_s" in opts:
-            extra["branch_time_s"] = float(opts.pop("branch_time_s"))
-            if not (np.isfinite(extra["branch_time_s"]) and extra["branch_time_s"] >= 0):
-                raise ValueError(f"branch_time_s must be a finite number >= 0 s, got {extra['branch_time_s']}")
-        if opts:
-            raise ValueError(f"the several-human planners take config and branch_time_s, got {sorted(opts)}")
-        if cfg.prediction == "set" and config.set_capsules == 0:  # the single-human planners' set defaults
-            config = replace(config, set_capsules=SET_CAPSULES, margin_rate=0.0)
-        check_config(config)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{where}: {exc}") from None
-    return config, extra
-
-
 def _planner(cfg: EpisodeConfig, humans: list[_Human]) -> MultiHumanPlanner:
     config, extra = planner_options(cfg)
     preds, oracles = [], []
@@ -219,10 +196,11 @@ class _Commit:
 
 def run_multi_episode(cfg: EpisodeConfig, video: str | None = None, *, model: Any = None,
                       oracle: Any = None) -> MultiEpisodeRecord:
-    """One episode of a several-human scene (see the module docstring); ``video`` is not drawn for these scenes
-    (ValueError), ``model``/``oracle`` overrides neither (each human builds its own)."""
-    if video is not None or model is not None or oracle is not None:
-        raise ValueError(f"scene {cfg.scene!r}: no video, model= or oracle= override (each human has its own)")
+    """One episode of a several-human scene (see the module docstring); ``video``: path of an animated GIF to
+    write (the scene with the nested tree's leaves and each human's belief, per model step); no
+    ``model``/``oracle`` override (ValueError: each human builds its own)."""
+    if model is not None or oracle is not None:
+        raise ValueError(f"scene {cfg.scene!r}: no model= or oracle= override (each human has its own)")
     t_start = time.perf_counter()
     humans = episode_humans(cfg)
     planner = _planner(cfg, humans)
@@ -232,9 +210,20 @@ def run_multi_episode(cfg: EpisodeConfig, video: str | None = None, *, model: An
     ttl = [true_goal_ttl_s(h.model, to_approach(x, h.k), h.tracker.belief, h.goal_index, threshold=cfg.threshold,
                            confidence=cfg.confidence) for h, x in zip(humans, world.human_states)]
     a_min = world.config.acceleration_range[0]
-    loop = _Loop(cfg, humans, planner, world, period, dt, a_min)
+    loop = _Loop(cfg, humans, planner, world, period, dt, a_min, frames=video is not None)
     loop.run()
-    return loop.record(ttl, exact, time.perf_counter() - t_start)
+    rec = loop.record(ttl, exact, time.perf_counter() - t_start)
+    if video is not None:
+        loop.frames.append({"time_s": world.time_s, "robot": world.robot_state, "humans": world.human_states,
+                            "plan": None})
+        try:
+            write_multi_gif(video, loop.frames, world, beliefs=(loop.times, [h.beliefs for h in humans]),
+                            goal_names=[tuple(h.model.goal_names) for h in humans], true_goals=cfg.human_list("goal"),
+                            confidence=cfg.confidence)
+        except OSError as exc:  # the episode is done: its record travels with the error (the CLI prints both)
+            exc.record = rec
+            raise
+    return rec
 
 
 def _human_actions(world: MultiWorld, humans: list[_Human], k: int) -> list:
@@ -274,8 +263,10 @@ class _Loop:
     """The closed loop of a several-human episode: plan, act, advance, observe, record."""
 
     def __init__(self, cfg: EpisodeConfig, humans: list[_Human], planner: MultiHumanPlanner, world: MultiWorld,
-                 period: int, dt: float, a_min: float) -> None:
+                 period: int, dt: float, a_min: float, frames: bool = False) -> None:
         self.cfg, self.humans, self.planner, self.world = cfg, humans, planner, world
+        self.frames: list | None = [] if frames else None  # for a video: per step the scene and the last plan
+        self.last_plan = None
         self.period, self.dt, self.a_min = period, dt, a_min
         self.commit: _Commit | None = None
         self.a_cmd, self.d_cmd, self.braking = 0.0, 0.0, False
@@ -305,6 +296,7 @@ class _Loop:
                                     tuple(planner_belief(b) for b in bs), tuple(np.asarray(b, float) for b in bs))
             out = self.planner.plan(inp)
             diag = out.diagnostics
+            self.last_plan = out.plan if out.plan is not None else self.last_plan
             self.a_cmd, self.d_cmd = float(out.acceleration), float(out.steering)
             self.solve_ms.append(float(diag.solve_ms))
             self.wall_ms.append(float(diag.wall_ms))
@@ -344,6 +336,10 @@ class _Loop:
                 break
             self._plan(k)
             a, d = self._act(k)
+            if self.frames is not None:
+                w = self.world
+                self.frames.append({"time_s": w.time_s, "robot": w.robot_state, "humans": w.human_states,
+                                    "plan": self.last_plan})
             step = advance(self.world, self.humans, a, d, k, cfg.confidence)
             self.times.append(step.time_s)
             self.robot_states.append(step.robot_state.tolist())
