@@ -143,6 +143,7 @@ class MultiHumanPlanner:
         self.policies = _policies(name, oracles, branch_time_s)
         self._guess_margins = None  # ContingencyPlanner._cold_guess reads it (path form: none)
         self._times = self.config.dt * np.arange(self.config.horizon_steps + 1)
+        self._nlps: dict[tuple, NestedTreeNLP] = {}  # tree shape -> its NLP (this planner's configuration)
         self.rti_solves = 0  #: plans attempted by real-time iterations (solver "rti"), since construction
         self.rti_fallbacks = 0  #: ... of which were replaced by Ipopt's (constraint check or QP failure)
         self.rti_rescues = 0  #: ... of which were saved from that by the merit-steered SQP (``rti_rescue``)
@@ -179,7 +180,9 @@ class MultiHumanPlanner:
             weights.append(bk)
         steps = [steps_from_branch_time(t, cfg.dt, N) for t in tb]
         tree = nested_tree([[gs[g] for g in keep] for gs, keep in zip(self.goals, kept)], steps)
-        nlp = nested_nlp_for(cfg, tree.shape)
+        nlp = self._nlps.get(tree.shape)
+        if nlp is None:  # (the process-wide cache keys on the whole configuration: looked up once per shape)
+            nlp = self._nlps[tree.shape] = nested_nlp_for(cfg, tree.shape)
         preds_h = [p.predict(np.asarray(x, dtype=float), N, cfg.dt) for p, x in zip(self.predictors, inp.human_states)]
         slots, infl = [], []
         M = cfg.set_capsules

@@ -12,7 +12,10 @@ The Riccati recursion runs from the last node to the root (children have higher 
 cost-to-go Q_j = H_j + sum_c [A_c B_c]' P_c [A_c B_c], then its gain and P_j, as in
 :func:`contingency.planners.contingency.ocp_qp.solve_stage_qp` (whose interior point, predictor-corrector
 and stopping rule this is, on a tree instead of a chain). Work per factorisation: (nodes) x 8^3 instead of
-N x (8 L)^3.
+N x (8 L)^3. The products with [A_j B_j] are written for the chain's structure, [[A 0 B], [0 0 E]] (the
+robot state follows from the robot state and the control, the previous control is the control), which
+:class:`TreeQP` checks on the Jacobian's pattern (against loops over that pattern: 1.92x instead of 1.67x
+the chain solver's speed on the same QPs, ``multi_bench.py``'s ``two_human_rti_tree_qp_speedup``).
 
 :class:`TreeQP` maps the chain QP onto the tree for one set of share masks: each chain variable is one
 node variable (the leaves of a group share theirs: Hessian and Jacobian entries add up); the block V_l of
@@ -26,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from contingency.planners.contingency.ocp_qp import _chol_solve, _csc, _modified, _rows, _step_to_boundary
+from contingency.planners.contingency.ocp_qp import _chol_solve, _modified, _rows, _step_to_boundary
 
 __all__ = ["solve_tree_qp", "TreeQP"]
 
@@ -34,11 +37,11 @@ _MAPS_KEPT = 64  # maps of share masks kept per tree QP (0.3-0.5 ms to build one
 
 
 @njit(cache=True)
-def _tree_factor(M, nx, nu, par, Ht, G, gcp, grow, Q, P, St, Kf, L):
-    """Backward over the nodes: Q_j (accumulated), chol(R~_j) L_j, S~_j, gains K_j, P_j (G[j] = [A_j B_j], used
-    through the column pattern ``gcp``, ``grow`` every node's G fits). False if some R~_j is not positive
-    definite."""
-    n = nx + nu
+def _tree_factor(M, nx, nu, par, Ht, G, Q, P, St, Kf, L):
+    """Backward over the nodes: Q_j (accumulated), chol(R~_j) L_j, S~_j, gains K_j, P_j (G[j] = [A_j B_j] of the
+    structure :class:`TreeQP` checks: a node state is a robot state and the previous control). False if some
+    R~_j is not positive definite."""
+    n, nr = nx + nu, nx - nu
     Q[:] = Ht
     T = np.empty((nx, n))
     for j in range(M - 1, -1, -1):
@@ -74,27 +77,65 @@ def _tree_factor(M, nx, nu, par, Ht, G, gcp, grow, Q, P, St, Kf, L):
                 Pj[k, i] = acc
         if j == 0:
             continue
-        p = par[j]  # Q_parent += G' P_j G with G = [A_j B_j], over G's column pattern
-        Gj = G[j]
-        for col in range(n):
-            for r in range(nx):
+        # Q_parent += G' P_j G, G = [A_j B_j] = [[A 0 B], [0 0 E]]: the robot state (the first nr = nx - nu)
+        # follows from the robot state and the control, the previous control from the control (E)
+        Gj, Qp = G[j], Q[par[j]]
+        for r in range(nx):  # W = P_j G over G's non-zero columns (the robot state's, the control's)
+            for col in range(nr):
                 acc = 0.0
-                for e in range(gcp[col], gcp[col + 1]):
-                    acc += Pj[r, grow[e]] * Gj[grow[e], col]
+                for q in range(nr):
+                    acc += Pj[r, q] * Gj[q, col]
                 T[r, col] = acc
-        for a in range(n):
+            for c in range(nu):
+                acc = 0.0
+                for q in range(nx):
+                    acc += Pj[r, q] * Gj[q, nx + c]
+                T[r, nx + c] = acc
+        for a in range(nr):  # G'W: the robot state's rows (their G columns: robot-state rows only) ...
             for col in range(a + 1):
                 acc = 0.0
-                for e in range(gcp[a], gcp[a + 1]):
-                    acc += Gj[grow[e], a] * T[grow[e], col]
-                Q[p, a, col] += acc
+                for r in range(nr):
+                    acc += Gj[r, a] * T[r, col]
+                Qp[a, col] += acc
                 if col != a:
-                    Q[p, col, a] += acc
+                    Qp[col, a] += acc
+        for c in range(nu):  # ... and the control's (every row)
+            a = nx + c
+            for col in range(nr):
+                acc = 0.0
+                for r in range(nx):
+                    acc += Gj[r, a] * T[r, col]
+                Qp[a, col] += acc
+                Qp[col, a] += acc
+            for d in range(c + 1):
+                col = nx + d
+                acc = 0.0
+                for r in range(nx):
+                    acc += Gj[r, a] * T[r, col]
+                Qp[a, col] += acc
+                if d != c:
+                    Qp[col, a] += acc
     return True
 
 
 @njit(cache=True)
-def _tree_solve(M, nx, nu, par, gt, G, gcp, grow, b, P, St, Kf, L, y, gacc, kff):
+def _add_gt_times(Gj, v, out, nx, nu):
+    """out += G_j' v for a node's dynamics G_j = [[A 0 B], [0 0 E]] (``_tree_factor``'s structure)."""
+    nr = nx - nu
+    for col in range(nr):
+        acc = 0.0
+        for r in range(nr):
+            acc += Gj[r, col] * v[r]
+        out[col] += acc
+    for c in range(nu):
+        acc = 0.0
+        for r in range(nx):
+            acc += Gj[r, nx + c] * v[r]
+        out[nx + c] += acc
+
+
+@njit(cache=True)
+def _tree_solve(M, nx, nu, par, gt, G, b, P, St, Kf, L, y, gacc, kff):
     """Vector passes: the minimiser y (M, nx+nu) of the factored problem with gradient gt."""
     gacc[:] = gt
     v = np.empty(nx)
@@ -114,22 +155,21 @@ def _tree_solve(M, nx, nu, par, gt, G, gcp, grow, b, P, St, Kf, L, y, gacc, kff)
             for s in range(nx):
                 acc += P[j, r, s] * b[j, s]
             v[r] = acc
-        p = par[j]
-        for col in range(nx + nu):
-            acc = 0.0
-            for e in range(gcp[col], gcp[col + 1]):
-                acc += G[j, grow[e], col] * v[grow[e]]
-            gacc[p, col] += acc
+        _add_gt_times(G[j], v, gacc[par[j]], nx, nu)
+    nr = nx - nu
     for j in range(M):
         if j == 0:
             for i in range(nx):
                 y[0, i] = 0.0
         else:
             p = par[j]
-            for r in range(nx):
+            for r in range(nx):  # x_j = G_j y_p + b_j (the robot state's columns only for its rows)
                 acc = b[j, r]
-                for s in range(nx + nu):
-                    acc += G[j, r, s] * y[p, s]
+                if r < nr:
+                    for s in range(nr):
+                        acc += G[j, r, s] * y[p, s]
+                for c in range(nu):
+                    acc += G[j, r, nx + c] * y[p, nx + c]
                 y[j, r] = acc
         for c in range(nu):
             acc = kff[j, c]
@@ -139,7 +179,7 @@ def _tree_solve(M, nx, nu, par, gt, G, gcp, grow, b, P, St, Kf, L, y, gacc, kff)
 
 
 @njit(cache=True)
-def _tree_dual_residual(M, nx, nu, par, H, q, G, gcp, grow, y, lam, istage, iptr, icol, ival):
+def _tree_dual_residual(M, nx, nu, par, H, q, G, y, lam, istage, iptr, icol, ival):
     """max |d L / d u_j| (costates from a backward pass over the nodes)."""
     n = nx + nu
     acc = np.empty((M, n))
@@ -159,19 +199,14 @@ def _tree_dual_residual(M, nx, nu, par, H, q, G, gcp, grow, y, lam, istage, iptr
             worst = max(worst, abs(acc[j, nx + c]))
         if j == 0:
             continue
-        p = par[j]  # pi_j = acc[j, :nx] (its children already added)
-        for col in range(n):
-            s = 0.0
-            for e in range(gcp[col], gcp[col + 1]):
-                s += G[j, grow[e], col] * acc[j, grow[e]]
-            acc[p, col] += s
+        _add_gt_times(G[j], acc[j], acc[par[j]], nx, nu)  # pi_j = acc[j, :nx] (its children already added)
     return worst
 
 
 @njit(cache=True)
-def _tree_direction(M, nx, nu, par, gt, G, gcp, grow, b, P, St, Kf, L, y, yn, dy, t, lam, rc, r, istage, iptr,
-                    icol, ival, zero, dt, dlam, gacc, kff):
-    _tree_solve(M, nx, nu, par, gt, G, gcp, grow, b, P, St, Kf, L, yn, gacc, kff)
+def _tree_direction(M, nx, nu, par, gt, G, b, P, St, Kf, L, y, yn, dy, t, lam, rc, r, istage, iptr, icol, ival,
+                    zero, dt, dlam, gacc, kff):
+    _tree_solve(M, nx, nu, par, gt, G, b, P, St, Kf, L, yn, gacc, kff)
     for j in range(M):
         for i in range(nx + nu):
             dy[j, i] = yn[j, i] - y[j, i]
@@ -182,12 +217,11 @@ def _tree_direction(M, nx, nu, par, gt, G, gcp, grow, b, P, St, Kf, L, y, yn, dy
 
 
 @njit(cache=True)
-def solve_tree_qp(M, nx, nu, par, H, q, G, gcp, grow, b, istage, iptr, icol, ival, ibnd, tol, iter_max, y,
-                  mu0=0.1):
+def solve_tree_qp(M, nx, nu, par, H, q, G, b, istage, iptr, icol, ival, ibnd, tol, iter_max, y, mu0=0.1):
     """Solve the tree QP (module docstring) into y (M, nx+nu); (status, iterations, mu) with the status codes
     and stopping rule of :func:`~contingency.planners.contingency.ocp_qp.solve_stage_qp` (node j's parent:
-    ``par[j] < j``; x_j = G[j] y_par(j) + b[j], G[j] = [A_j B_j]: the dynamics into node j, every node's G
-    within the CSC column pattern ``gcp``, ``grow``). A numba kernel: the interior point's loop
+    ``par[j] < j``; x_j = G[j] y_par(j) + b[j], G[j] = [A_j B_j] = [[A 0 B], [0 0 E]]: the dynamics into node j,
+    the first nx - nu states a robot state, the last nu the previous control). A numba kernel: the interior point's loop
     written out, as there."""
     n = nx + nu
     m = istage.shape[0]
@@ -216,10 +250,10 @@ def solve_tree_qp(M, nx, nu, par, H, q, G, gcp, grow, b, istage, iptr, icol, iva
         for i in range(m):  # predictor
             rc[i] = t[i] * lam[i]
         _modified(M - 1, nx, nu, H, q, t, lam, rc, istage, iptr, icol, ival, ibnd, Ht, gt, True)
-        if not _tree_factor(M, nx, nu, par, Ht, G, gcp, grow, Q, P, St, Kf, L):
+        if not _tree_factor(M, nx, nu, par, Ht, G, Q, P, St, Kf, L):
             return 2, it, mu
-        _tree_direction(M, nx, nu, par, gt, G, gcp, grow, b, P, St, Kf, L, y, yn, dy, t, lam, rc, r, istage, iptr,
-                        icol, ival, zero, dt, dlam, gacc, kff)
+        _tree_direction(M, nx, nu, par, gt, G, b, P, St, Kf, L, y, yn, dy, t, lam, rc, r, istage, iptr, icol, ival,
+                        zero, dt, dlam, gacc, kff)
         a = _step_to_boundary(t, dt, lam, dlam)
         mu_aff = 0.0
         for i in range(m):
@@ -229,8 +263,8 @@ def solve_tree_qp(M, nx, nu, par, H, q, G, gcp, grow, b, istage, iptr, icol, iva
         for i in range(m):  # corrector
             rc[i] = t[i] * lam[i] + dt[i] * dlam[i] - sigma * mu
         _modified(M - 1, nx, nu, H, q, t, lam, rc, istage, iptr, icol, ival, ibnd, Ht, gt, False)
-        _tree_direction(M, nx, nu, par, gt, G, gcp, grow, b, P, St, Kf, L, y, yn, dy, t, lam, rc, r, istage, iptr,
-                        icol, ival, zero, dt, dlam, gacc, kff)
+        _tree_direction(M, nx, nu, par, gt, G, b, P, St, Kf, L, y, yn, dy, t, lam, rc, r, istage, iptr, icol, ival,
+                        zero, dt, dlam, gacc, kff)
         a = min(1.0, 0.995 * _step_to_boundary(t, dt, lam, dlam))
         stalled = stalled + 1 if a < 1e-2 else 0
         if stalled >= 5:
@@ -251,7 +285,7 @@ def solve_tree_qp(M, nx, nu, par, H, q, G, gcp, grow, b, istage, iptr, icol, iva
         if not (np.isfinite(mu) and np.isfinite(rp)):
             return 3, it, mu
         if mu <= 10 * tol and rp <= tol:
-            dual = _tree_dual_residual(M, nx, nu, par, H, q, G, gcp, grow, y, lam, istage, iptr, icol, ival)
+            dual = _tree_dual_residual(M, nx, nu, par, H, q, G, y, lam, istage, iptr, icol, ival)
             if dual <= 1e4 * tol * qscale:
                 return 0, it, mu
     return 1, iter_max, mu
@@ -334,8 +368,11 @@ class TreeQP:
         jj, ri, cl = dyn_j[pr], pr % nx, col % n
         pattern = np.zeros((nx, n), dtype=bool)  # the entries any node's G may have (structural)
         pattern[ri, cl] = True
-        gcp, grow = _csc(pattern)
-        out = dict(M=M, par=par, tau=tau, gcp=gcp, grow=grow, shifted=shifted, shift_from=shift_from, h_keep=np.flatnonzero(hn),
+        nr = nx - nu
+        if pattern[:, nr:nx].any() or pattern[nr:nx, :nx].any():  # what the factorisation's products assume
+            raise ValueError("TreeQP: the dynamics must take the robot state and the control to the robot state, "
+                             "and the control to the previous control")
+        out = dict(M=M, par=par, tau=tau, shifted=shifted, shift_from=shift_from, h_keep=np.flatnonzero(hn),
                    h_dst=h_dst[hn], term=np.flatnonzero(ks == N), dyn_rows=dyn_rows,
                    g_src=e_dyn, g_dst=jj * nx * n + ri * n + cl, b_rows_dst=dyn_j * nx + np.tile(np.arange(nx), len(dn)),
                    own=primary & ~((k == 0) & ~self.is_c))
@@ -399,7 +436,6 @@ class TreeQP:
         ival[:c["n_gen"]] = r["sign"] * A[r["src"]]
         ibnd = np.r_[lba[r["lo"]] - As[r["lo"]], -(uba[r["hi"]] - As[r["hi"]]), lbx[c["blo"]], -ubx[c["bhi"]]]
         y = np.zeros((M, n))
-        status, iters, _ = solve_tree_qp(M, nx, nu, mp["par"], Ht, q, G, mp["gcp"], mp["grow"], bt.reshape(M, nx),
-                                         c["istage"], c["iptr"], c["icol"], ival, ibnd, self.tol, self.iter_max, y,
-                                         self.mu0)
+        status, iters, _ = solve_tree_qp(M, nx, nu, mp["par"], Ht, q, G, bt.reshape(M, nx), c["istage"], c["iptr"],
+                                         c["icol"], ival, ibnd, self.tol, self.iter_max, y, self.mu0)
         return y.ravel()[mp["tau"]] + s, int(status), int(iters)
