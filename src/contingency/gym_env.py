@@ -20,7 +20,7 @@ from contingency.human.belief import BeliefTracker
 from contingency.human.model import DEFAULT_THRESHOLD, load_human_model, start_pose
 from contingency.multi.gym_env import MultiHumanCore
 from contingency.multi.scenes import MULTI_SCENES
-from contingency.sim.animation import render_scene
+from contingency.sim.animation import render_multi_scene, render_scene
 from contingency.sim.world import IntersectionWorld, WorldConfig, model_step_fn
 
 __all__ = ["IntersectionEnv"]
@@ -127,15 +127,17 @@ class IntersectionEnv(gym.Env):
         if scene not in MULTI_SCENES or len(MULTI_SCENES[scene]) != n_humans:
             fits = [n for n, hs in MULTI_SCENES.items() if len(hs) == n_humans] or "none"
             raise ValueError(f"n_humans={n_humans} needs a scene of that many humans ({fits}), got scene={scene!r}")
-        if model is not None or oracle is not None or world_config is not None or render_mode is not None:
-            raise ValueError("n_humans > 1: each human builds its own model; model, oracle, world_config and "
-                             "render_mode are for one human")
+        if model is not None or oracle is not None or world_config is not None:
+            raise ValueError("n_humans > 1: each human builds its own model; model, oracle and world_config are "
+                             "for one human")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         if isinstance(duration_s, (bool, np.bool_)) or not isinstance(duration_s, (int, float, np.number)) \
                 or not (np.isfinite(duration_s) and 0 < duration_s <= 120):
             raise ValueError(f"duration_s must be in (0, 120] s, got {duration_s}")
         goals = None if goal is None else tuple(g.strip() for g in str(goal).split(","))
         self._multi = MultiHumanCore(scene, goals, prior, driver, robot_speed, human_speed, threshold)
-        self.duration_s, self.render_mode = float(duration_s), None
+        self.duration_s, self.render_mode = float(duration_s), render_mode
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.observation_space = self._multi.observation_space
         self._driver = None
@@ -212,6 +214,10 @@ class IntersectionEnv(gym.Env):
         """An RGB frame (H, W, 3) of the scene, drawn with matplotlib (``render_mode="rgb_array"``)."""
         if self.render_mode != "rgb_array":
             return None
+        if self._multi is not None:  # several humans: each in its colour, each one's belief in the title
+            if self._multi.world is None:
+                raise RuntimeError("reset() must be called before render()")
+            return render_multi_scene(self._multi.world, [h.tracker.belief for h in self._multi.humans])
         if self._tracker is None:
             raise RuntimeError("reset() must be called before render()")
         b = self._tracker.belief

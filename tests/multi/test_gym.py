@@ -27,7 +27,23 @@ def test_several_humans_pass_the_checker_and_observe_what_the_docs_say(scene, si
 def test_bad_several_human_arguments_are_refused():
     with pytest.raises(ValueError, match="needs a scene of that many humans"):
         IntersectionEnv(n_humans=3)
-    with pytest.raises(ValueError, match="model, oracle, world_config and render_mode are for one human"):
-        IntersectionEnv(n_humans=2, render_mode="rgb_array")
+    with pytest.raises(ValueError, match="model, oracle and world_config are for one human"):
+        IntersectionEnv(n_humans=2, world_config=object())
+    with pytest.raises(ValueError, match="render_mode must be one of"):
+        IntersectionEnv(n_humans=2, render_mode="human")
     with pytest.raises(ValueError, match="goal of human 1 must be one of"):
         IntersectionEnv(n_humans=2, scene="oncoming-crossing", goal="left,up")
+
+
+def test_a_several_human_env_renders_its_scene():
+    env = IntersectionEnv(n_humans=2, scene="two-oncoming", render_mode="rgb_array")
+    with pytest.raises(RuntimeError, match="reset"):
+        env.render()
+    env.reset(seed=3)
+    first = env.render()
+    for _ in range(5):
+        env.step(np.array([0.5, 0.0], dtype=np.float32))
+    later = env.render()
+    assert first.dtype == np.uint8 and first.ndim == 3 and first.shape[2] == 3 and first.shape == later.shape
+    assert not np.array_equal(first, later)  # the cars moved
+    assert IntersectionEnv(n_humans=2).render() is None  # no render_mode: nothing drawn

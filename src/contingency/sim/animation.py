@@ -14,7 +14,7 @@ import numpy as np
 
 from contingency.road.footprints import footprint
 
-__all__ = ["render_scene", "write_gif", "write_multi_gif"]
+__all__ = ["render_scene", "render_multi_scene", "write_gif", "write_multi_gif"]
 
 VIEW_M = 28.0  # half width of the scene view (m)
 GOAL_COLOURS = {"straight": "tab:blue", "left": "tab:orange", "right": "tab:green"}
@@ -128,6 +128,22 @@ def render_scene(world, belief: np.ndarray | None = None, plan: Any = None, dpi:
     _draw_scene(ax, world, world.robot_state, world.human_state, plan)
     if belief is not None:
         ax.set_title(f't = {world.time_s:.1f} s   b("straight") = {float(belief[0]):.2f}')
+    return _to_rgb(fig)
+
+
+def render_multi_scene(world, beliefs: Sequence[np.ndarray] = (), plan: Any = None, dpi: int = 80) -> np.ndarray:
+    """RGB image (H, W, 3) uint8 of a several-human world's scene (``beliefs``: each human's, its first goal's
+    probability in the title; ``plan``: a nested tree plan to draw)."""
+    import matplotlib  # late: a heavy library, loaded only when a figure is drawn
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(5, 5), dpi=dpi)
+    ax = fig.add_subplot(1, 1, 1)
+    _draw_multi_scene(ax, world, world.robot_state, world.human_states, plan)
+    b = "  ".join(f"b{i} = {float(np.asarray(v)[0]):.2f}" for i, v in enumerate(beliefs))
+    ax.set_title(f"t = {world.time_s:.1f} s   {b}".rstrip(), fontsize=9)
     return _to_rgb(fig)
 
 
