@@ -230,16 +230,17 @@ class MultiHumanPlanner:
         cfg = self.config
         tb = self.branch_times(inp)
         tree, nlp, slots, masks, x0, p, key, preds_h, kept = self._problem(inp, tb)
-        start, shifted = self._start(inp, nlp, x0, slots, key)
+        warm = self._warm(inp, key)
         t0 = time.perf_counter()
-        if cfg.solver == "rti" and (shifted or cfg.rti_cold == "sqp"):
-            ok, status, iters, xopt, lams = self._solve_rti(nlp, p, tree, start, shifted, x0, slots)
-        else:  # the single-human tree's Ipopt call and checks; tree.share merges each leaf's shared states
-            ok, status, iters, xopt, lams = ContingencyPlanner._solve_ipopt(self, nlp, p, tree.share, start)
-        if not ok and shifted:  # a shifted start can stall (set covers move between replans more than a
+        # the single-human tree's solves and checks; tree.share merges each leaf's copy of its shared states
+        if cfg.solver == "rti":
+            ok, status, iters, xopt, lams = self._solve_rti(nlp, p, tree.share, x0, slots, warm)
+        else:
+            ok, status, iters, xopt, lams = self._solve_ipopt(nlp, p, tree.share,
+                                                              self._ipopt_start(nlp, x0, slots, warm))
+        if not ok and warm is not None:  # a shifted start can stall (set covers move between replans more than a
             # path does): Ipopt's cold solve from the collision-free guess, as the single-human planner does
-            cold = (self._cold_guess(x0, slots, nlp), nlp.cold, {})
-            ok, st, it2, xopt, lams = ContingencyPlanner._solve_ipopt(self, nlp, p, tree.share, cold)
+            ok, st, it2, xopt, lams = self._solve_ipopt(nlp, p, tree.share, self._ipopt_start(nlp, x0, slots, None))
             status, iters = f"{status}; cold: {st}", iters + it2
         solve_ms = (time.perf_counter() - t0) * 1e3
         kmin = min(tree.steps)
@@ -260,52 +261,30 @@ class MultiHumanPlanner:
         self._u_prev = U0[:, 0].copy()
         return PlannerOutput(float(U0[0, 0]), float(U0[1, 0]), plan, PlannerDiagnostics(fallback=None, **diag))
 
-    def _start(self, inp: MultiPlannerInput, nlp: NestedTreeNLP, x0: np.ndarray, slots: list, key: tuple):
-        """((guess blocks, solver, duals), j): the last plan shifted by j >= 1 steps (same tree), else the cold
-        guess and j = 0."""
+    def _warm(self, inp: MultiPlannerInput, key: tuple):
+        """((states, U0, V_l blocks), j, True): the last plan shifted by j >= 1 steps if it was of the same tree,
+        else None (a cold start) (:meth:`ContingencyPlanner._ipopt_start` and ``_solve_rti`` take it)."""
         cfg, last = self.config, self._last
         if cfg.warm_start and last is not None and last.key == key:
             j = int(round((inp.time_s - last.time_s) / cfg.dt))
             if 1 <= j < cfg.horizon_steps:
                 U0 = _shift(last.U0, j)
-                Ds = [_shift(D, j) for D in last.Ds]
-                Xs = ContingencyPlanner._shifted_states(self, last.Xs, U0, j, float(inp.robot_state[2]))
-                if cfg.warm_duals and last.lam_g is not None:  # (a real-time-iteration plan has none)
-                    lam_g, lam_x = nlp.shift_duals(last.lam_g, last.lam_x, j)
-                    return ((Xs, U0, Ds), nlp.warm, {"lam_g0": lam_g, "lam_x0": lam_x}), j
-                return ((Xs, U0, Ds), nlp.cold, {}), j
-        return (self._cold_guess(x0, slots, nlp), nlp.cold, {}), 0
+                Xs = self._shifted_states(last.Xs, U0, j, float(inp.robot_state[2]))
+                return (Xs, U0, [_shift(D, j) for D in last.Ds]), j, True
+        return None
 
-    def _solve_rti(self, nlp: NestedTreeNLP, p: np.ndarray, tree: NestedTree, start: tuple, shifted: bool,
-                   x0: np.ndarray, slots: list) -> tuple:
-        """Real-time iterations of the nested chain (:mod:`contingency.multi.rti`), as the single-human planner
-        runs them: warm from the shifted last plan (a miss rescued by the merit-steered SQP), cold by that SQP
-        (``rti_cold="sqp"``); where they fail, Ipopt from the same start (``rti_fallbacks``)."""
-        cfg, rti = self.config, nested_rti_for(self.config, nlp)
-        self.rti_solves += 1
-        if shifted:
-            (_, U0, Ds), _, _ = start
-            w0 = rti.start_from_blocks(U0, Ds, p)
-            ok, status, steps, xvec = rti.solve(w0, p, tree.share, cfg.rti_iterations, cfg.rti_tol)
-            if not ok and cfg.rti_rescue > 0:  # the merit-steered SQP from the same start
-                ok, st, more, xvec = rti.solve(w0, p, tree.share, cfg.rti_rescue, cfg.rti_tol, cfg.rti_cold_converge,
-                                               single=True)
-                steps += more
-                self.rti_rescues += int(ok)
-                status = st if ok else f"{status}; rescue: {st}"
-        else:
-            w0 = ContingencyPlanner._rti_cold_start(self, rti, nlp, p, x0, slots)
-            ok, status, steps, xvec = rti.solve(w0, p, tree.share, cfg.rti_cold_iterations, cfg.rti_tol,
-                                                cfg.rti_cold_converge)
-        if ok:
-            return True, status, steps, xvec, None
-        self.rti_fallbacks += 1
-        ok, st, it, xopt, lams = ContingencyPlanner._solve_ipopt(self, nlp, p, tree.share, start)
-        return ok, f"{status}; ipopt: {st}", steps + it, xopt, lams
+    # the single-human planner's solver steps, run on the nested NLP (they read config, _last (lam_g, lam_x),
+    # _guess_margins and the rti_* counters, which this planner keeps under the same names)
+    _solve_ipopt = ContingencyPlanner._solve_ipopt
+    _ipopt_start = ContingencyPlanner._ipopt_start
+    _solve_rti = ContingencyPlanner._solve_rti
+    _rti_cold_start = ContingencyPlanner._rti_cold_start
+    _cold_guess = ContingencyPlanner._cold_guess
+    _shifted_states = ContingencyPlanner._shifted_states
 
-    def _cold_guess(self, x0: np.ndarray, slots: list, nlp: NestedTreeNLP):
-        """The single-human planner's collision-free cold guess, every leaf's (against its predictions)."""
-        return ContingencyPlanner._cold_guess(self, x0, slots, nlp)
+    def _rti_for(self, nlp: NestedTreeNLP):
+        """The real-time iterations of the nested chain (:mod:`contingency.multi.rti`)."""
+        return nested_rti_for(self.config, nlp)
 
     def _fallback(self, inp: MultiPlannerInput, diag: dict) -> PlannerOutput:
         """The rest of the last plan's controls every leaf shared, else brake."""
