@@ -183,6 +183,26 @@ def _check_frames(frames: list, fps: int) -> None:
         raise ValueError(f"fps must be an integer in [1, 60], got {fps!r}")
 
 
+def _animate(path: str, frames: list[dict], fps: int, dpi: int, draw_scene, draw_belief, legend_size: int) -> str:
+    """The GIF of ``frames`` (checked by the caller): per frame the scene (``draw_scene(ax, n, frame)``, then its time and legend)
+    beside the belief panel (``draw_belief(ax, frame)``)."""
+    from matplotlib.figure import Figure  # late: a heavy library, loaded only when a GIF is written
+
+    images = []
+    for n, fr in enumerate(frames):
+        fig = Figure(figsize=(9, 4.5), dpi=dpi)
+        ax_scene = fig.add_axes([0.01, 0.02, 0.5, 0.9])
+        ax_b = fig.add_axes([0.6, 0.14, 0.37, 0.75])
+        draw_scene(ax_scene, n, fr)
+        ax_scene.set_title(f"t = {fr['time_s']:.1f} s")
+        handles, labels = ax_scene.get_legend_handles_labels()
+        if handles:
+            ax_scene.legend(handles, labels, loc="upper right", fontsize=legend_size)
+        draw_belief(ax_b, fr)
+        images.append(_to_rgb(fig))
+    return _save_gif(path, images, fps)
+
+
 def write_multi_gif(path: str, frames: list[dict], world, beliefs: tuple[Sequence[float], Sequence[Sequence[float]]],
                     goal_names: Sequence[Sequence[str]], true_goals: Sequence[str] = (), confidence: float | None = 0.9,
                     fps: int = 10, dpi: int = 70) -> str:
@@ -190,67 +210,52 @@ def write_multi_gif(path: str, frames: list[dict], world, beliefs: tuple[Sequenc
     (a nested :class:`~contingency.multi.planner.TreePlan` or None)); ``beliefs`` = (times, per human the
     belief of its first goal at those times); ``goal_names[i]``: human i's goals. The scene beside each human's
     belief."""
-    from matplotlib.figure import Figure  # late: a heavy library, loaded only when a GIF is written
-
     _check_frames(frames, fps)
     times, per_human = beliefs
     t = np.asarray(times, dtype=float)
     duration = float(t.max()) if len(t) else 0.0
     robot_xy = np.array([np.asarray(fr["robot"])[:2] for fr in frames])
     human_xy = np.array([np.asarray(fr["humans"])[:, :2] for fr in frames])  # (frames, H, 2)
-    images = []
-    for n, fr in enumerate(frames):
-        fig = Figure(figsize=(9, 4.5), dpi=dpi)
-        ax_scene = fig.add_axes([0.01, 0.02, 0.5, 0.9])
-        ax_b = fig.add_axes([0.6, 0.14, 0.37, 0.75])
-        _draw_multi_scene(ax_scene, world, np.asarray(fr["robot"]), np.asarray(fr["humans"]), fr.get("plan"))
-        ax_scene.plot(robot_xy[: n + 1, 0], robot_xy[: n + 1, 1], color="tab:green", lw=1, alpha=0.6, zorder=2)
+
+    def scene(ax, n, fr):
+        _draw_multi_scene(ax, world, np.asarray(fr["robot"]), np.asarray(fr["humans"]), fr.get("plan"))
+        ax.plot(robot_xy[: n + 1, 0], robot_xy[: n + 1, 1], color="tab:green", lw=1, alpha=0.6, zorder=2)
         for i in range(human_xy.shape[1]):
-            ax_scene.plot(human_xy[: n + 1, i, 0], human_xy[: n + 1, i, 1], lw=1, alpha=0.6, zorder=2,
-                          color=HUMAN_COLOURS[i % len(HUMAN_COLOURS)])
-        ax_scene.set_title(f"t = {fr['time_s']:.1f} s")
-        handles, labels = ax_scene.get_legend_handles_labels()
-        if handles:
-            ax_scene.legend(handles, labels, loc="upper right", fontsize=5)
+            ax.plot(human_xy[: n + 1, i, 0], human_xy[: n + 1, i, 1], lw=1, alpha=0.6, zorder=2,
+                    color=HUMAN_COLOURS[i % len(HUMAN_COLOURS)])
+
+    def belief(ax, fr):
         m = t <= fr["time_s"] + 1e-9
         for i, b in enumerate(per_human):
             true = f", true {true_goals[i]}" if i < len(true_goals) else ""
-            ax_b.plot(t[m], np.asarray(b, dtype=float)[m], lw=2, color=HUMAN_COLOURS[i % len(HUMAN_COLOURS)],
-                      label=f'human {i}: b("{goal_names[i][0]}"){true}')
+            ax.plot(t[m], np.asarray(b, dtype=float)[m], lw=2, color=HUMAN_COLOURS[i % len(HUMAN_COLOURS)],
+                    label=f'human {i}: b("{goal_names[i][0]}"){true}')
         if confidence is not None:
-            ax_b.axhline(confidence, color="k", ls=":", lw=1, label=f"confidence {confidence:g}")
-            ax_b.axhline(1 - confidence, color="k", ls=":", lw=1)
-        ax_b.set_xlim(0, max(duration, 1e-6))
-        ax_b.set_ylim(-0.02, 1.02)
-        ax_b.set_xlabel("time (s)")
-        ax_b.set_title("belief of each human's first goal")
-        ax_b.legend(loc="lower left", fontsize=6)
-        images.append(_to_rgb(fig))
-    return _save_gif(path, images, fps)
+            ax.axhline(confidence, color="k", ls=":", lw=1, label=f"confidence {confidence:g}")
+            ax.axhline(1 - confidence, color="k", ls=":", lw=1)
+        ax.set_xlim(0, max(duration, 1e-6))
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_xlabel("time (s)")
+        ax.set_title("belief of each human's first goal")
+        ax.legend(loc="lower left", fontsize=6)
+
+    return _animate(path, frames, fps, dpi, scene, belief, legend_size=5)
 
 
 def write_gif(path: str, frames: list[dict], world, beliefs: tuple[Sequence[float], Sequence[float]],
               goal: str | None = None, confidence: float | None = 0.9, fps: int = 10, dpi: int = 70) -> str:
     """Write an animated GIF of ``frames`` (dicts with time_s, robot, human, plan, belief) to ``path``."""
-    from matplotlib.figure import Figure  # late: a heavy library, loaded only when a GIF is written
-
     _check_frames(frames, fps)
     times, bvals = beliefs
     duration = float(max(times)) if len(times) else 0.0
-    images = []
     robot_xy = np.array([np.asarray(fr["robot"])[:2] for fr in frames])
     human_xy = np.array([np.asarray(fr["human"])[:2] for fr in frames])
-    for i, fr in enumerate(frames):
-        fig = Figure(figsize=(9, 4.5), dpi=dpi)
-        ax_scene = fig.add_axes([0.01, 0.02, 0.5, 0.9])
-        ax_b = fig.add_axes([0.6, 0.14, 0.37, 0.75])
-        _draw_scene(ax_scene, world, np.asarray(fr["robot"]), np.asarray(fr["human"]), fr.get("plan"))
-        ax_scene.plot(robot_xy[: i + 1, 0], robot_xy[: i + 1, 1], color="tab:green", lw=1, alpha=0.6, zorder=2)
-        ax_scene.plot(human_xy[: i + 1, 0], human_xy[: i + 1, 1], color="tab:red", lw=1, alpha=0.6, zorder=2)
-        ax_scene.set_title(f"t = {fr['time_s']:.1f} s")
-        handles, labels = ax_scene.get_legend_handles_labels()
-        if handles:
-            ax_scene.legend(handles, labels, loc="upper right", fontsize=6)
-        _draw_belief(ax_b, times, bvals, fr["time_s"], duration, confidence, goal)
-        images.append(_to_rgb(fig))
-    return _save_gif(path, images, fps)
+
+    def scene(ax, i, fr):
+        _draw_scene(ax, world, np.asarray(fr["robot"]), np.asarray(fr["human"]), fr.get("plan"))
+        ax.plot(robot_xy[: i + 1, 0], robot_xy[: i + 1, 1], color="tab:green", lw=1, alpha=0.6, zorder=2)
+        ax.plot(human_xy[: i + 1, 0], human_xy[: i + 1, 1], color="tab:red", lw=1, alpha=0.6, zorder=2)
+
+    return _animate(path, frames, fps, dpi, scene,
+                    lambda ax, fr: _draw_belief(ax, times, bvals, fr["time_s"], duration, confidence, goal),
+                    legend_size=6)
