@@ -56,7 +56,8 @@ def _qp(ch, w, p):
 
 @pytest.mark.parametrize("shape, seeds", [((2, 2), range(4)), ((2, 3), range(2)), ((1, 1), range(1))])
 def test_the_tree_qp_takes_the_chain_qps_step(shape, seeds):
-    """Both interior points at tolerance 1e-9: the same objective (to 1e-6 relative), the same states and
+    """Both at tolerance 1e-9 (the chain solver with its HPIPM fallback, for the few QPs in a hundred its interior
+    point stalls on at that tolerance): the same objective (to 1e-6 relative), the same states and
     applied controls (to 2e-3 of the step: the QP is flat along some controls, where the two stop at
     different points within their tolerance), and the tree's step meets the chain's rows. (A masked leaf's
     own block, which only its regulariser sees, is left out: the tree fixes it to its parent's control.)"""
@@ -65,8 +66,7 @@ def test_the_tree_qp_takes_the_chain_qps_step(shape, seeds):
         steps = [int(k) for k in rng.integers(1, 12, len(shape))]
         ch, w, p = _problem(shape, steps, rng)
         qp = _qp(ch, w, p)
-        chain = StageQP(ch.h_sp, ch.a_sp, ch.N, ch.nz, ch.nc, ch._row_stages(), ch.lbw, ch.ubw, tol=1e-9,
-                        fallback=False)
+        chain = StageQP(ch.h_sp, ch.a_sp, ch.N, ch.nz, ch.nc, ch._row_stages(), ch.lbw, ch.ubw, tol=1e-9)
         ref = chain(*qp)[0].copy()
         assert chain.stats()["success"], (shape, seed)
         tree = TreeQP(ch, tol=1e-9)
