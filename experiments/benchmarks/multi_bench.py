@@ -12,11 +12,13 @@ the tree branches on the humans at different steps. ``*_tree_median_ms`` is the 
 median_ms_tree, passed in). ``*_rti_*``: the same inputs replayed to a planner with ``solver="rti"`` (the
 nested chain of :mod:`contingency.multi.rti`; a second pass, the chains built): ``*_rti_tree_median_ms`` over
 its full-tree replans that real-time iterations planned (cold plans are Ipopt's), ``*_rti_median_steps`` SQP
-steps per replan, ``*_rti_fallbacks`` replans Ipopt planned instead, ``*_rti_speedup`` the Ipopt median over
-the RTI median; ``*_rti_tree_qp_median_ms`` / ``*_rti_chain_qp_median_ms``: the full tree's QPs of that replay
-(recorded in a third, untimed pass; at most 60) solved again by the tree QP (:mod:`contingency.multi.tree_qp`) and by the chain's own stage-QP
-solver, ``*_rti_tree_qp_speedup`` their ratio, ``*_rti_tree_qp_objective_gap_max`` the largest relative
-difference of the two optima.
+steps per replan, ``*_rti_one_step_replans`` of its full-tree replans those done in one step,
+``*_tree_median_iterations`` Ipopt's iterations per full-tree solve (median), ``*_rti_fallbacks`` replans
+Ipopt planned instead, ``*_rti_speedup`` the Ipopt median over the RTI median; ``*_rti_tree_qp_median_ms`` /
+``*_rti_chain_qp_median_ms``: the full tree's QPs of that replay (recorded in a third, untimed pass; at most
+60) solved again by the tree QP (:mod:`contingency.multi.tree_qp`) and by the chain's own stage-QP solver,
+``*_rti_tree_qp_speedup`` their ratio, ``*_rti_tree_qp_objective_gap_max`` the largest relative difference
+of the two optima.
 
     python experiments/benchmarks/multi_bench.py [--steps 40]
 """
@@ -130,6 +132,7 @@ def _replay_rti(inputs: list, n_humans: int, cfg: ContingencyConfig) -> dict:
             "rti_tree_median_ms": round(float(np.median(ms)), 2) if ms else None,
             "rti_tree_p95_ms": round(float(np.percentile(ms, 95)), 2) if ms else None,
             "rti_tree_solves": len(ms), "rti_median_steps": float(np.median(steps)) if steps else None,
+            "rti_one_step_replans": int(np.sum(np.array(steps) == 1)),
             "rti_fallbacks": planner.rti_fallbacks, "rti_rescues": planner.rti_rescues,
             "rti_success_rate": round(float(np.mean(ok)), 4)}
 
@@ -141,7 +144,7 @@ def run(steps: int, n_humans: int, horizon: int = 30, rti: bool = True) -> dict:
     planner = _planner(n_humans, cfg)
     preds = planner.predictors
     full = 2 ** n_humans
-    ms, tree_ms, ok, inputs = [], [], [], []
+    ms, tree_ms, tree_it, ok, inputs = [], [], [], [], []
     for ry, rv, goals in SCENARIOS:
         planner.reset()
         inputs.append([])
@@ -157,6 +160,7 @@ def run(steps: int, n_humans: int, horizon: int = 30, rti: bool = True) -> dict:
             ok.append(d.success)
             if out.plan is not None and len(out.plan.names) == full:
                 tree_ms.append(d.wall_ms)
+                tree_it.append(d.iterations)
             x = np.array(bicycle_step(x, [out.acceleration, out.steering], cfg.dt, cfg.substeps))
             x[3] = max(x[3], 0.0)
             for i, p in enumerate(preds):  # the human along its true route; Bayes on the observed heading
@@ -170,6 +174,7 @@ def run(steps: int, n_humans: int, horizon: int = 30, rti: bool = True) -> dict:
     return {"solves": len(ms), "tree_solves": len(tree_ms), "leaves": full,
             "tree_median_ms": round(med, 2) if med is not None else None,
             "tree_p95_ms": round(float(np.percentile(tree_ms, 95)), 2) if tree_ms else None,
+            "tree_median_iterations": float(np.median(tree_it)) if tree_it else None,
             "median_ms": round(float(np.median(ms)), 2), "success_rate": round(float(np.mean(ok)), 4),
             **(_replay_rti(inputs, n_humans, cfg) if rti else {})}
 
@@ -182,12 +187,14 @@ def multi_keys(steps: int, horizon: int = 30, single_tree_ms: float | None = Non
                if r["tree_median_ms"] and r["rti_tree_median_ms"] else None)
     return {"two_human_tree_median_ms": two["tree_median_ms"], "two_human_tree_p95_ms": two["tree_p95_ms"],
             "two_human_tree_solves": two["tree_solves"], "two_human_success_rate": two["success_rate"],
+            "two_human_tree_median_iterations": two["tree_median_iterations"],
             **{f"two_human_{k}": v for k, v in two.items() if k.startswith("rti_")},
             "two_human_rti_speedup": speedup(two),
             **{f"three_human_{k}": v for k, v in three.items() if k.startswith("rti_")},
             "three_human_rti_speedup": speedup(three),
             "three_human_tree_median_ms": three["tree_median_ms"], "three_human_tree_p95_ms": three["tree_p95_ms"],
             "three_human_tree_solves": three["tree_solves"], "three_human_success_rate": three["success_rate"],
+            "three_human_tree_median_iterations": three["tree_median_iterations"],
             "two_human_single_ratio": ratio(two["tree_median_ms"]),
             "three_human_single_ratio": ratio(three["tree_median_ms"])}
 
