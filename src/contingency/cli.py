@@ -256,6 +256,13 @@ def _list(args: argparse.Namespace) -> int:
                                               else "" if "receding" in planner_description(n)
                                               else " (no plan: receding execution only)"))
                 for n in available_planners()]
+        _print_rows(rows)
+        from contingency.multi.registry import available_multi_planners, multi_planner_description
+
+        print(f"several humans (scenes {', '.join(MULTI_SCENES)}):")
+        _print_rows([(n, multi_planner_description(n) or "(no description)") for n in available_multi_planners()],
+                    "  ")
+        return 0
     else:
         from contingency.drivers.registry import available_drivers
         from contingency.drivers.registry import _REGISTRY
@@ -264,10 +271,14 @@ def _list(args: argparse.Namespace) -> int:
             d = " ".join((getattr(_REGISTRY[n], "__doc__", None) or "").strip().split("\n\n", 1)[0].split())
             return d.replace("``", "").split(". ", 1)[0].rstrip(".") or "(no description)"  # the first sentence
         rows = [(n, doc(n)) for n in available_drivers()]
+    _print_rows(rows)
+    return 0
+
+
+def _print_rows(rows: list, indent: str = "") -> None:
     width = max(len(n) for n, _ in rows)
     for n, d in rows:
-        print(f"{n:<{width}}  {d}".rstrip())
-    return 0
+        print(f"{indent}{n:<{width}}  {d}".rstrip())
 
 
 def _human_start(text: str | None, goals: tuple) -> tuple | None:

@@ -188,7 +188,7 @@ def test_every_episode_of_a_sweep_is_validated_before_anything_runs(tmp_path, ca
 
 @pytest.mark.parametrize("setting, needle", [
     ("episode.planner_options.foo=1", "take config and branch_time_s, got ['foo']"),
-    ("episode.planner_options.branch_time_s=-1", "branch_time_s must be a finite number >= 0 s"),
+    ("episode.planner_options.branch_time_s=-1", "branch_time_s must be >= 0 s (inf allowed"),
     ('episode.planner_options.config={solver="rti", rti_cold="library"}', "rti_cold must be 'ipopt' or 'sqp'"),
     ('episode.planner_options.config={horizon_steps=0}', "horizon_steps"),
 ])

@@ -11,7 +11,8 @@ import numpy as np
 
 from contingency.drivers.registry import available_drivers
 from contingency.human.model import DEFAULT_CONFIDENCE, DEFAULT_THRESHOLD
-from contingency.multi.scenes import MULTI_PLANNERS, MULTI_SCENES
+from contingency.multi.registry import available_multi_planners, multi_returns_contingency_plan
+from contingency.multi.scenes import MULTI_SCENES
 from contingency.road.geometry import HYPOTHESES, HYPOTHESES_3WAY
 
 __all__ = ["EpisodeConfig", "EXECUTIONS", "TTL_PLANNERS", "SCENE_NAMES", "ADMISSIBLE", "PREDICTIONS"]
@@ -143,8 +144,12 @@ class EpisodeConfig:
     def _check_multi(self) -> None:
         """A several-human scene: per-human goals, drivers and priors."""
         humans = MULTI_SCENES[self.scene]
-        if self.planner not in MULTI_PLANNERS:
-            raise ValueError(f"scene {self.scene!r}: planner must be one of {', '.join(MULTI_PLANNERS)}, got {self.planner!r}")
+        if self.planner not in available_multi_planners():
+            raise ValueError(f"scene {self.scene!r}: planner must be one of {', '.join(available_multi_planners())} "
+                             f"(or a plug-in's: register_multi_planner), got {self.planner!r}")
+        if self.execution == "commit" and multi_returns_contingency_plan(self.planner) is False:
+            raise ValueError(f"planner {self.planner!r} returns no contingency plan; commit execution needs one: "
+                             "use --execution receding")
         if self.goals != HYPOTHESES or self.belief0 is not None:
             raise ValueError(f"scene {self.scene!r}: each human's goals are its approach's; goals and belief0 are "
                              "for one human (give priors)")

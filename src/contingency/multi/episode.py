@@ -21,8 +21,10 @@ never got there), ``guarantee_held`` every human's that has one (None for a huma
 """
 from __future__ import annotations
 
+import math
+import numbers
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -39,11 +41,13 @@ from contingency.human.belief import BeliefTracker
 from contingency.human.model import in_goal, load_human_model
 from contingency.human.prediction import RouteFollowingPredictor
 from contingency.multi.options import planner_options
-from contingency.multi.planner import MultiHumanPlanner, MultiPlannerInput, RotatedPredictor, leaf_controls
+from contingency.multi.planner import MultiHumanPlanner, MultiPlannerInput, RotatedPredictor, TreePlan, leaf_controls
+from contingency.multi.registry import multi_planner_factory
 from contingency.multi.scenes import scene_humans
 from contingency.multi.world import MultiWorld
 from contingency.human.occupancy import OccupancyPredictor
 from contingency.sim.animation import write_multi_gif
+from contingency.planners.base import PlannerDiagnostics, PlannerOutput
 from contingency.sim.world import WorldConfig, model_step_fn
 from reach.scenarios.approaches import ApproachModel, ApproachOracle, quarter_turns, to_approach, to_world
 
@@ -137,7 +141,45 @@ def _planner(cfg: EpisodeConfig, humans: list[_Human]) -> MultiHumanPlanner:
             base = RouteFollowingPredictor(float(h.model.speed), config.geometry, names, routes=routes)
         preds.append(RotatedPredictor(base, h.k))
         oracles.append(_LazyApproachOracle(h))
-    return MultiHumanPlanner(cfg.planner, [tuple(h.model.goal_names) for h in humans], preds, oracles, config, **extra)
+    goals = tuple(tuple(h.model.goal_names) for h in humans)
+    factory = multi_planner_factory(cfg.planner)
+    if factory is None:
+        return MultiHumanPlanner(cfg.planner, goals, preds, oracles, config, **extra)
+    return PluginPlanner(cfg.planner, factory(goals=goals, predictors=preds, oracles=oracles, config=config, **extra),
+                         len(humans))
+
+
+class PluginPlanner:
+    """A plug-in planner of several humans (:mod:`contingency.multi.registry`) as the episode calls it: each
+    ``plan`` timed (``wall_ms``) and its output checked (a PlannerOutput with finite controls; its plan None
+    or a TreePlan): ValueError naming the planner otherwise (the episode records it and brakes)."""
+
+    def __init__(self, name: str, planner: Any, n_humans: int) -> None:
+        if not callable(getattr(planner, "plan", None)):
+            raise ValueError(f"plug-in planner {name!r}: its factory returned {type(planner).__name__!r}, which has "
+                             "no plan(MultiPlannerInput) method")
+        self.name, self.inner, self.n_humans = name, planner, n_humans
+        self.config = getattr(planner, "config", None)  # its dt / substeps: the episode's control period
+
+    def plan(self, inp: MultiPlannerInput) -> PlannerOutput:
+        t0 = time.perf_counter()
+        out = self.inner.plan(inp)
+        ms = (time.perf_counter() - t0) * 1e3
+        where = f"plug-in planner {self.name!r}"
+        if not isinstance(out, PlannerOutput):
+            raise ValueError(f"{where}: plan() must return a PlannerOutput, got {type(out).__name__}")
+        a, d = out.acceleration, out.steering
+        if not all(isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v) for v in (a, d)):
+            raise ValueError(f"{where}: acceleration and steering must be finite numbers, got {a!r}, {d!r}")
+        if out.plan is not None and not isinstance(out.plan, TreePlan):
+            raise ValueError(f"{where}: plan must be None or a TreePlan, got {type(out.plan).__name__}")
+        diag = out.diagnostics if isinstance(out.diagnostics, PlannerDiagnostics) else PlannerDiagnostics()
+        return PlannerOutput(float(a), float(d), out.plan, replace(diag, wall_ms=ms))
+
+    def branch_times(self, inp: MultiPlannerInput) -> list[float]:
+        """The plug-in's own (if it has ``branch_times``), else never (inf) for every human."""
+        own = getattr(self.inner, "branch_times", None)
+        return list(own(inp)) if callable(own) else [math.inf] * self.n_humans
 
 
 class _LazyApproachOracle:
@@ -310,6 +352,9 @@ class _Loop:
             if self.cfg.execution == "commit":
                 if out.plan is None:
                     self.braking = True
+                    if not diag.fallback:  # (a plug-in's plan() without a TreePlan)
+                        self.failures.append({"time_s": w.time_s, "error": "no plan to commit to (commit execution "
+                                              "needs a TreePlan): braking"})
                 else:
                     self.commit = _Commit(out.plan, self.period)
         except BaseException as exc:  # noqa: BLE001 - a planner failure: record it, brake, go on

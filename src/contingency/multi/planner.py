@@ -125,14 +125,16 @@ class MultiHumanPlanner:
 
     ``goals[i]``: human i's goal names; ``predictors[i]``: its predictor (world poses); ``oracles[i]``: its TTL
     oracle (``branch_time_s(x_h, b)`` at world poses; only the TTL planners read it); ``config``: the
-    optimiser's :class:`ContingencyConfig` (path predictions, Ipopt).
+    optimiser's :class:`ContingencyConfig` (path predictions, Ipopt). ``policies``: one branch-time policy
+    per human (:class:`~contingency.planners.branching.BranchPolicy`, reading that human's view of the input)
+    instead of those of planner ``name`` (then any name: a plug-in's nested tree with its own branch times).
     """
 
     returns_contingency_plan = True
 
     def __init__(self, name: str, goals: Sequence[Sequence[str]], predictors: Sequence[Any],
                  oracles: Sequence[Any] | None = None, config: ContingencyConfig | None = None,
-                 branch_time_s: float = HEURISTIC_BRANCH_TIME_S) -> None:
+                 branch_time_s: float = HEURISTIC_BRANCH_TIME_S, policies: Sequence[BranchPolicy] | None = None) -> None:
         self.config = check_config(config or ContingencyConfig())
         self.goals = tuple(tuple(g) for g in goals)
         if len(predictors) != len(self.goals):
@@ -140,7 +142,13 @@ class MultiHumanPlanner:
         self.predictors = list(predictors)
         self._name = name
         oracles = list(oracles) if oracles is not None else [None] * len(self.goals)
-        self.policies = _policies(name, oracles, branch_time_s)
+        if policies is None:
+            self.policies = _policies(name, oracles, branch_time_s)
+        elif len(policies) != len(self.goals) or not all(callable(getattr(q, "branch_time_s", None)) for q in policies):
+            raise ValueError(f"policies must be one branch-time policy (with branch_time_s) per human: {len(self.goals)} "
+                             f"humans, got {policies!r}")
+        else:
+            self.policies = list(policies)
         self._guess_margins = None  # ContingencyPlanner._cold_guess reads it (path form: none)
         self._times = self.config.dt * np.arange(self.config.horizon_steps + 1)
         self._nlps: dict[tuple, NestedTreeNLP] = {}  # tree shape -> its NLP (this planner's configuration)
@@ -154,7 +162,8 @@ class MultiHumanPlanner:
 
     def reset(self) -> None:
         for p in self.policies:
-            p.reset()
+            if callable(getattr(p, "reset", None)):
+                p.reset()
         self._last: _Last | None = None
         self._u_prev = np.zeros(2)
 

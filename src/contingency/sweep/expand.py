@@ -10,7 +10,8 @@ from typing import Any, Iterable, Sequence
 from contingency.sweep.store import canonical_json, config_hash
 from contingency.sweep.runners import DEFAULT_EPISODE_FN, EpisodeFn, import_modules, resolve_episode_fn
 from contingency.sweep.spec import _RESERVED, NA_PRIOR, SweepSpec, spec_scenes
-from contingency.multi.scenes import MULTI_PLANNERS, MULTI_SCENES
+from contingency.multi.registry import available_multi_planners
+from contingency.multi.scenes import MULTI_SCENES
 from contingency.road.geometry import HYPOTHESES
 from contingency.drivers.registry import available_drivers
 from contingency.episode.config import EpisodeConfig
@@ -152,7 +153,7 @@ def check_sweep(spec: SweepSpec, *, episode_fn: EpisodeFn | str | None = None,
     import_modules(spec.imports)
     _fn, identity = resolve_episode_fn(episode_fn)
     if identity == DEFAULT_EPISODE_FN and several_humans(spec):  # drivers: one per human, each checked by the
-        validate_names(spec, MULTI_PLANNERS if known_planners is None else known_planners, None)  # EpisodeConfigs
+        validate_names(spec, available_multi_planners() if known_planners is None else known_planners, None)  # EpisodeConfigs
         known_fields = _episode_fields() if known_fields is None else known_fields
     elif identity == DEFAULT_EPISODE_FN:
         validate_names(spec, _registered_planners() if known_planners is None else known_planners,
