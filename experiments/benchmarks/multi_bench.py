@@ -13,14 +13,16 @@ median_ms_tree, passed in). ``*_rti_*``: the same inputs replayed to a planner w
 nested chain of :mod:`contingency.multi.rti`; a second pass, the chains built): ``*_rti_tree_median_ms`` over
 its full-tree replans that real-time iterations planned (cold plans are Ipopt's), ``*_rti_median_steps`` SQP
 steps per replan, ``*_rti_one_step_replans`` of its full-tree replans those done in one step,
-``*_tree_median_iterations`` Ipopt's iterations per full-tree solve (median), ``*_rti_fallbacks`` replans
+``*_tree_median_iterations`` Ipopt's iterations per full-tree solve (median), ``*_tree_eval_share`` the share
+of a warm full-tree plan's wall time spent in CasADi's evaluations of the NLP's functions (median; the rest:
+Ipopt's linear algebra, MUMPS, and the planner), ``*_rti_fallbacks`` replans
 Ipopt planned instead, ``*_rti_speedup`` the Ipopt median over the RTI median; ``*_rti_tree_qp_median_ms`` /
 ``*_rti_chain_qp_median_ms``: the full tree's QPs of that replay (recorded in a third, untimed pass; at most
 60) solved again by the tree QP (:mod:`contingency.multi.tree_qp`) and by the chain's own stage-QP solver,
 ``*_rti_tree_qp_speedup`` their ratio, ``*_rti_tree_qp_objective_gap_max`` the largest relative difference
 of the two optima.
 
-    python experiments/benchmarks/multi_bench.py [--steps 40]
+    python experiments/benchmarks/multi_bench.py [--steps 40] [--no-rti] [--ipopt KEY=VALUE ...]
 """
 from __future__ import annotations
 
@@ -104,6 +106,21 @@ def _qp_keys(chain, qps: list) -> dict:
             "tree_qp_objective_gap_max": float(f"{gap:.2e}"), "tree_qps": len(qps)}
 
 
+_EVALS = ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l")
+
+
+def _eval_totals(nlp) -> tuple[float, int] | None:
+    """(s in CasADi's evaluations of the NLP's functions, Hessian evaluations) of the warm-start solver so far
+    (CasADi adds them up over calls), None before its first call."""
+    if nlp is None:
+        return None
+    try:
+        st = nlp.warm.stats()
+    except RuntimeError:  # not called yet
+        return None
+    return float(sum(st.get(f"t_wall_{k}", 0.0) for k in _EVALS)), int(st.get("n_call_nlp_hess_l", 0))
+
+
 def _replay_rti(inputs: list, n_humans: int, cfg: ContingencyConfig) -> dict:
     """The same inputs to a planner with solver "rti" (its own plans warm-start it): times of its full-tree
     replans (shifted plans: a cold one is Ipopt's, as ``rti_cold="ipopt"`` says), SQP steps and fallbacks."""
@@ -137,14 +154,16 @@ def _replay_rti(inputs: list, n_humans: int, cfg: ContingencyConfig) -> dict:
             "rti_success_rate": round(float(np.mean(ok)), 4)}
 
 
-def run(steps: int, n_humans: int, horizon: int = 30, rti: bool = True) -> dict:
+def run(steps: int, n_humans: int, horizon: int = 30, rti: bool = True, ipopt: tuple = ()) -> dict:
     """Times of the nested tree over the scenarios (see the module docstring); ``rti``: the same inputs
-    replayed to a real-time-iteration planner (keys ``rti_*``)."""
-    cfg = ContingencyConfig(horizon_steps=horizon)
+    replayed to a real-time-iteration planner (keys ``rti_*``); ``ipopt``: extra Ipopt options ((key, value),
+    ...; ``ContingencyConfig.ipopt``)."""
+    cfg = ContingencyConfig(horizon_steps=horizon, ipopt=tuple(ipopt))
     planner = _planner(n_humans, cfg)
     preds = planner.predictors
     full = 2 ** n_humans
-    ms, tree_ms, tree_it, ok, inputs = [], [], [], [], []
+    ms, tree_ms, tree_it, ok, inputs, evals = [], [], [], [], [], []
+    shape = (2,) * n_humans
     for ry, rv, goals in SCENARIOS:
         planner.reset()
         inputs.append([])
@@ -154,6 +173,7 @@ def run(steps: int, n_humans: int, horizon: int = 30, rti: bool = True) -> dict:
         for step in range(steps):
             inp = MultiPlannerInput(step * cfg.dt, x.copy(), hs.copy(), tuple(b.copy() for b in bs))
             inputs[-1].append(inp)
+            e0 = _eval_totals(planner._nlps.get(shape))
             out = planner.plan(inp)
             d = out.diagnostics
             ms.append(d.wall_ms)
@@ -161,6 +181,9 @@ def run(steps: int, n_humans: int, horizon: int = 30, rti: bool = True) -> dict:
             if out.plan is not None and len(out.plan.names) == full:
                 tree_ms.append(d.wall_ms)
                 tree_it.append(d.iterations)
+                e1 = _eval_totals(planner._nlps.get(shape))
+                if e0 is not None and e1 is not None and e1[1] > e0[1]:  # a warm Ipopt solve of the full tree
+                    evals.append((e1[0] - e0[0]) * 1e3 / d.wall_ms)
             x = np.array(bicycle_step(x, [out.acceleration, out.steering], cfg.dt, cfg.substeps))
             x[3] = max(x[3], 0.0)
             for i, p in enumerate(preds):  # the human along its true route; Bayes on the observed heading
@@ -175,19 +198,22 @@ def run(steps: int, n_humans: int, horizon: int = 30, rti: bool = True) -> dict:
             "tree_median_ms": round(med, 2) if med is not None else None,
             "tree_p95_ms": round(float(np.percentile(tree_ms, 95)), 2) if tree_ms else None,
             "tree_median_iterations": float(np.median(tree_it)) if tree_it else None,
+            "tree_eval_share": round(float(np.median(evals)), 3) if evals else None,
             "median_ms": round(float(np.median(ms)), 2), "success_rate": round(float(np.mean(ok)), 4),
             **(_replay_rti(inputs, n_humans, cfg) if rti else {})}
 
 
-def multi_keys(steps: int, horizon: int = 30, single_tree_ms: float | None = None) -> dict:
+def multi_keys(steps: int, horizon: int = 30, single_tree_ms: float | None = None, rti: bool = True,
+               ipopt: tuple = ()) -> dict:
     """planner_bench.py's keys of several humans (see the module docstring)."""
-    two, three = run(steps, 2, horizon), run(steps, 3, horizon)
+    two, three = run(steps, 2, horizon, rti, ipopt), run(steps, 3, horizon, rti, ipopt)
     ratio = (lambda v: round(v / single_tree_ms, 2) if v is not None and single_tree_ms else None)
     speedup = (lambda r: round(r["tree_median_ms"] / r["rti_tree_median_ms"], 2)
-               if r["tree_median_ms"] and r["rti_tree_median_ms"] else None)
+               if r["tree_median_ms"] and r.get("rti_tree_median_ms") else None)
     return {"two_human_tree_median_ms": two["tree_median_ms"], "two_human_tree_p95_ms": two["tree_p95_ms"],
             "two_human_tree_solves": two["tree_solves"], "two_human_success_rate": two["success_rate"],
             "two_human_tree_median_iterations": two["tree_median_iterations"],
+            "two_human_tree_eval_share": two["tree_eval_share"],
             **{f"two_human_{k}": v for k, v in two.items() if k.startswith("rti_")},
             "two_human_rti_speedup": speedup(two),
             **{f"three_human_{k}": v for k, v in three.items() if k.startswith("rti_")},
@@ -195,16 +221,39 @@ def multi_keys(steps: int, horizon: int = 30, single_tree_ms: float | None = Non
             "three_human_tree_median_ms": three["tree_median_ms"], "three_human_tree_p95_ms": three["tree_p95_ms"],
             "three_human_tree_solves": three["tree_solves"], "three_human_success_rate": three["success_rate"],
             "three_human_tree_median_iterations": three["tree_median_iterations"],
+            "three_human_tree_eval_share": three["tree_eval_share"],
             "two_human_single_ratio": ratio(two["tree_median_ms"]),
             "three_human_single_ratio": ratio(three["tree_median_ms"])}
+
+
+def _option(text: str) -> tuple[str, object]:
+    """``KEY=VALUE`` as an Ipopt option (VALUE an int, else a float, else a string)."""
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise ValueError(f"--ipopt takes KEY=VALUE, got {text!r}")
+    for cast in (int, float):
+        try:
+            return key, cast(value)
+        except ValueError:
+            pass
+    return key, value
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=40, help="receding-horizon steps per scenario")
     ap.add_argument("--horizon", type=int, default=ContingencyConfig().horizon_steps, help="N steps")
+    ap.add_argument("--no-rti", action="store_true", help="Ipopt only (no *_rti_* keys)")
+    ap.add_argument("--ipopt", action="append", default=[], metavar="KEY=VALUE",
+                    help="an extra Ipopt option (repeatable), e.g. --ipopt linear_solver=spral; "
+                         "--ipopt print_timing_statistics=yes --ipopt print_level=3 prints Ipopt's time split per "
+                         "solve before the JSON line")
     a = ap.parse_args(argv)
-    print(json.dumps(multi_keys(a.steps, a.horizon)))
+    try:
+        ipopt = tuple(_option(t) for t in a.ipopt)
+    except ValueError as exc:
+        ap.error(str(exc))
+    print(json.dumps(multi_keys(a.steps, a.horizon, rti=not a.no_rti, ipopt=ipopt)))
     return 0
 
 

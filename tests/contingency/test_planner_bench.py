@@ -26,9 +26,23 @@ def test_planner_bench_prints_one_json_object():
     for key in ("two_human_tree_median_ms", "three_human_tree_median_ms", "two_human_single_ratio"):
         assert d[key] is not None and d[key] > 0, key  # the nested trees of several humans, same run
     assert d["two_human_tree_solves"] > 0 and d["three_human_tree_solves"] > 0
+    assert 0 < d["two_human_tree_eval_share"] < 1 and 0 < d["three_human_tree_eval_share"] < 1
     for key in ("two_human_rti_tree_median_ms", "three_human_rti_tree_median_ms", "two_human_rti_speedup"):
         assert d[key] is not None and d[key] > 0, key  # the nested trees' real-time iterations, same inputs
     assert d["two_human_rti_tree_solves"] > 0 and d["two_human_rti_success_rate"] == 1.0
+
+
+def test_multi_bench_takes_ipopt_options_as_key_value(capsys):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("multi_bench", BENCH.parent / "multi_bench.py")
+    mb = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mb)
+    assert mb._option("linear_solver=spral") == ("linear_solver", "spral")
+    assert mb._option("max_iter=5") == ("max_iter", 5) and mb._option("tol=1e-6") == ("tol", 1e-6)
+    with pytest.raises(SystemExit) as exc:
+        mb.main(["--ipopt", "linear_solver"])
+    assert exc.value.code == 2 and "--ipopt takes KEY=VALUE, got 'linear_solver'" in capsys.readouterr().err
 
 
 def test_planner_bench_rejects_too_few_solves():
