@@ -30,7 +30,9 @@ SCENES = {"highway": "highway-env's intersection-v0 road (x right, y down); the 
           "paper": "the paper's own intersection and Table I protocol (paper frame, x right, y up)",
           "two-oncoming": "two humans: an oncoming platoon (leader at y = -25 m, follower 10 m behind), 6 m/s each",
           "oncoming-crossing": "two humans: an oncoming car (y = -25 m, 6 m/s) and one from the west approach "
-                               "(straight, left or right; 3 m/s)"}
+                               "(straight, left or right; 3 m/s)",
+          "platoon-crossing": "three humans: the two-oncoming platoon and a car from the west approach (3 m/s, "
+                              "starting 3 m farther back than in oncoming-crossing)"}
 
 
 def _add_import_argument(p: argparse.ArgumentParser) -> None:

@@ -53,7 +53,7 @@ class IntersectionEnv(gym.Env):
     ``threshold``: the delta of ``U^t`` for the belief tracker and the adversarial driver (give the one
     ``oracle`` was built with). One step is :class:`contingency.episode.step.ClosedLoop`'s, as in
     ``run_episode``.
-    ``n_humans`` > 1 (with ``scene``, default ``two-oncoming`` for two): the scene's humans, each with its own
+    ``n_humans`` > 1 (with ``scene``, default ``two-oncoming`` for two, ``platoon-crossing`` for three): the scene's humans, each with its own
     driver and Bayes learner; observation, ``goal`` and ``driver`` as in :mod:`contingency.multi.gym_env`.
     """
 
@@ -118,12 +118,12 @@ class IntersectionEnv(gym.Env):
 
     def _init_multi(self, n_humans, scene, goal, prior, driver, robot_speed, human_speed, duration_s, model, oracle,
                     world_config, render_mode, threshold) -> None:
-        """``n_humans`` > 1: the scene's humans (``scene``, default two-oncoming for two), observation of
+        """``n_humans`` > 1: the scene's humans (``scene``, default two-oncoming for two, platoon-crossing for three), observation of
         :mod:`contingency.multi.gym_env`; ``goal``: None (drawn per human at each reset) or one per human,
         comma-separated; ``driver``: one, or one per human comma-separated."""
         if isinstance(n_humans, bool) or not isinstance(n_humans, int) or n_humans < 1:
             raise ValueError(f"n_humans must be a positive integer, got {n_humans!r}")
-        scene = scene or {2: "two-oncoming"}.get(n_humans)
+        scene = scene or {2: "two-oncoming", 3: "platoon-crossing"}.get(n_humans)
         if scene not in MULTI_SCENES or len(MULTI_SCENES[scene]) != n_humans:
             fits = [n for n, hs in MULTI_SCENES.items() if len(hs) == n_humans] or "none"
             raise ValueError(f"n_humans={n_humans} needs a scene of that many humans ({fits}), got scene={scene!r}")

@@ -31,12 +31,13 @@ def test_the_humans_never_touch_each_other(scene, driver):
 
 
 @pytest.mark.parametrize("scene, goal", [("two-oncoming", "straight,left"), ("two-oncoming", "left,straight"),
-                                         ("oncoming-crossing", "straight,straight")])
+                                         ("oncoming-crossing", "straight,straight"),
+                                         ("platoon-crossing", "straight,left,right")])
 def test_max_ttl_against_worst_case_drivers_holds_each_humans_guarantee(scene, goal):
     """The worst-case driver of each human realises its own certified TTL: the belief in its true goal reaches
     the confidence no later than that human's branch time, and the committed tree does not collide."""
-    rec = run_episode(EpisodeConfig(planner="max-ttl", scene=scene, goal=goal, driver="worst-case", priors=(0.5, 0.5),
-                                    execution="commit")).to_dict(traces=False)
+    rec = run_episode(EpisodeConfig(planner="max-ttl", scene=scene, goal=goal, driver="worst-case",
+                                    priors=(0.5,) * len(MULTI_SCENES[scene]), execution="commit")).to_dict(traces=False)
     assert not rec["collision"], rec["min_distance_m"]
     for h in rec["humans"]:
         assert h["inside_ut_share"] == 1.0

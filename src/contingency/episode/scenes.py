@@ -3,7 +3,7 @@
 
 - ``highway`` (default): highway-env's ``intersection-v0`` (:mod:`contingency.episode.highway`, y down);
 - ``paper``: the reference's own intersection and Table I protocol (:mod:`contingency.paper.protocol`);
-- ``two-oncoming``, ``oncoming-crossing``: several humans (:mod:`contingency.multi.scenes`,
+- ``two-oncoming``, ``oncoming-crossing``, ``platoon-crossing``: several humans (:mod:`contingency.multi.scenes`,
   :mod:`contingency.multi.episode`).
 
 A scene runs an episode (``run(cfg, video, model=, oracle=) -> EpisodeRecord``) and builds what its

@@ -1,4 +1,4 @@
-"""One closed-loop episode with several humans (scenes ``two-oncoming``, ``oncoming-crossing``).
+"""One closed-loop episode with several humans (scenes ``two-oncoming``, ``oncoming-crossing``, ``platoon-crossing``).
 
 Per human i: its ``reach`` model on its own approach (the north preset, the frame rotated:
 :mod:`reach.scenarios.approaches`), its driver, its Bayes learner (independent likelihoods: the robot

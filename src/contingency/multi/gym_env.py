@@ -6,7 +6,8 @@ Frame: highway-env's intersection frame (x right, y down); m, s, rad.
 Observation (float32, ``5 + sum_i (5 + K_i) + 1`` numbers, clipped to the space's bounds): [0:5] ego x, y (m),
 cos, sin of its heading, speed (m/s); then per human i (scene order): x, y (m), cos, sin of its heading, speed
 (m/s), and the robot's belief over its K_i goals (the human's goal names, ``info["goal_names"]``); last the time
-since reset (s). ``two-oncoming``: 5 + 7 + 7 + 1 = 20 numbers; ``oncoming-crossing``: 5 + 7 + 8 + 1 = 21.
+since reset (s). ``two-oncoming``: 5 + 7 + 7 + 1 = 20 numbers; ``oncoming-crossing``: 5 + 7 + 8 + 1 = 21;
+``platoon-crossing``: 5 + 7 + 7 + 8 + 1 = 28.
 Action and reward as :class:`contingency.gym_env.IntersectionEnv` (the ego's route progress / 10, minus 5 on
 a collision with any human). ``info``: true_goals, crashed, min_distance_m (per human), human_gap_m.
 """

@@ -17,6 +17,10 @@ world; its goals are its preset's (``highway``: straight, left; ``highway-3way``
   turn, turns left (north exit) or right (south exit): three goals (the ``highway-3way`` preset rotated by three
   quarter turns). Its speed keeps the two humans apart for every pair of goals (it reaches the oncoming car's
   lane 3 s after that car has passed); ``human_gap_min_m`` is recorded here too.
+- ``platoon-crossing``: three humans, the ``two-oncoming`` platoon and the crossing car of ``oncoming-crossing``
+  started 3 m farther back (-28, 2) (its preset grid's edge), so that it reaches the oncoming lanes 4 s after the
+  leader and 2.3 s after the follower: the three keep apart for every triple of goals (``tests/multi``). Its
+  nested tree has 2 x 2 x 3 = 12 leaves before pruning.
 """
 from __future__ import annotations
 
@@ -51,6 +55,9 @@ MULTI_SCENES: dict[str, tuple[HumanSlot, ...]] = {
                      HumanSlot("north", (-2.0, -35.0, math.pi / 2), "highway-long")),
     "oncoming-crossing": (HumanSlot("north", (-2.0, -25.0, math.pi / 2)),
                           HumanSlot("west", (-2.0, -25.0, math.pi / 2), "highway-3way", 3.0)),
+    "platoon-crossing": (HumanSlot("north", (-2.0, -25.0, math.pi / 2), "highway-long"),
+                         HumanSlot("north", (-2.0, -35.0, math.pi / 2), "highway-long"),
+                         HumanSlot("west", (-2.0, -28.0, math.pi / 2), "highway-3way", 3.0)),
 }
 """Scene name -> its humans (see the module docstring)."""
 
