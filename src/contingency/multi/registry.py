@@ -13,7 +13,7 @@ config=..., **options)``:
   ``planner_options`` (checked against the factory's signature before any episode runs).
 - It returns an object with ``plan(MultiPlannerInput) -> PlannerOutput`` (acceleration m/s^2, steering rad,
   finite; ``plan``: a :class:`~contingency.multi.planner.TreePlan` for commit execution, else ``None``) and
-  optionally ``reset()`` and ``config`` (``dt``, ``substeps``).
+  optionally ``config`` (``dt``, ``substeps``: the control period). A new planner is built for every episode.
 
 A factory can return a :class:`~contingency.multi.planner.MultiHumanPlanner` with its own branch-time
 policy per human (``policies=``): the nested tree, its solvers and commit execution with other branch times.
