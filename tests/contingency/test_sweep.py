@@ -239,6 +239,39 @@ def test_worker_crash_is_recorded_and_the_pool_recovers(tmp_path):
     assert all(s[3] == "ok" for s in by_planner["max-ttl"])
 
 
+def test_a_pool_broken_between_two_submits_retries_what_was_in_flight(monkeypatch):
+    """A worker that dies after the last wait breaks the pool for the next submit: that episode never ran
+    (back to the queue), those in flight become suspects run alone, and every episode is recorded once, ok
+    (a fake pool: its third submit raises as a broken process pool does)."""
+    import concurrent.futures as cf
+
+    from contingency.sweep import executors
+
+    eps = expand(_spec(planners=["max-ttl", "heuristic"], goals=["straight"], seeds=2))
+    pools = []
+
+    class BreaksOnce:
+        def __init__(self, *a, **kw):
+            self.submits = 0
+            pools.append(self)
+
+        def submit(self, fn, *args):
+            self.submits += 1
+            if len(pools) == 1 and self.submits == 3:
+                raise cf.process.BrokenProcessPool("a child process terminated abruptly")
+            fut = cf.Future()
+            fut.set_result(fn(*args))
+            return fut
+
+        def shutdown(self, wait=True, cancel_futures=False):
+            pass
+
+    monkeypatch.setattr(executors.cf, "ProcessPoolExecutor", BreaksOnce)
+    got = []
+    executors._run_pool(fake_episode, (), eps, 2, lambda ep, res: got.append((id(ep), res[0])))
+    assert sorted(got) == sorted((id(ep), "ok") for ep in eps) and len(pools) == 2
+
+
 def test_killed_sweep_resumes_to_the_same_records(tmp_path):
     cfg = tmp_path / "k.toml"
     cfg.write_text(textwrap.dedent("""

@@ -192,7 +192,12 @@ def _run_pool(fn: EpisodeFn | str, imports: Sequence[str], todo: Sequence[Episod
             while queue or suspects or in_flight:
                 if not in_flight and suspects:
                     ep = suspects.pop()
-                    fut = pool.submit(execute_episode, fn, ep.params, imports)
+                    try:
+                        fut = pool.submit(execute_episode, fn, ep.params, imports)
+                    except cf.process.BrokenProcessPool:  # the pool broke before it ran: still a suspect
+                        suspects.append(ep)
+                        broken = True
+                        break
                     try:
                         record(ep, fut.result())
                     except cf.process.BrokenProcessPool:
@@ -203,7 +208,15 @@ def _run_pool(fn: EpisodeFn | str, imports: Sequence[str], todo: Sequence[Episod
                     continue
                 while queue and len(in_flight) < workers and not suspects:
                     ep = queue.pop()
-                    in_flight[pool.submit(execute_episode, fn, ep.params, imports)] = ep
+                    try:
+                        in_flight[pool.submit(execute_episode, fn, ep.params, imports)] = ep
+                    except cf.process.BrokenProcessPool:  # a worker died since the last wait: ep never ran
+                        queue.append(ep)
+                        broken = True
+                        break
+                if broken:  # the episodes in flight are the suspects (one of them killed its worker)
+                    suspects.extend(in_flight.values())
+                    break
                 if not in_flight:
                     continue
                 finished, _ = cf.wait(in_flight, return_when=cf.FIRST_COMPLETED)
