@@ -19,12 +19,37 @@ def _pairs(scene: str) -> list[str]:
     return [",".join(p) for p in itertools.product(*[h.goals for h in MULTI_SCENES[scene]])]
 
 
+def _pairwise_cover(scene: str) -> list[str]:
+    """Goal tuples in which every pair of humans meets with every pair of their goals (greedy; with two humans:
+    every pair). A human's motion depends on its own goal, driver, seed and belief only (these drivers do not
+    see the robot or each other), so the gap between two humans depends on their two goals only."""
+    tuples = [tuple(p.split(",")) for p in _pairs(scene)]
+    need = {(i, j, t[i], t[j]) for t in tuples for i, j in itertools.combinations(range(len(t)), 2)}
+    out = []
+    while need:
+        best = max(tuples, key=lambda t: len(need & {(i, j, t[i], t[j])
+                                                    for i, j in itertools.combinations(range(len(t)), 2)}))
+        need -= {(i, j, best[i], best[j]) for i, j in itertools.combinations(range(len(best)), 2)}
+        out.append(",".join(best))
+    return out
+
+
+def test_the_pairwise_cover_meets_every_pair_of_goals():
+    assert sorted(_pairwise_cover("two-oncoming")) == sorted(_pairs("two-oncoming"))
+    cover = [g.split(",") for g in _pairwise_cover("platoon-crossing")]
+    assert len(cover) == 6  # of 12 triples: 2 x 3 pairs is the least
+    for i, j in itertools.combinations(range(3), 2):
+        assert {(t[i], t[j]) for t in cover} == {(a, b) for a in MULTI_SCENES["platoon-crossing"][i].goals
+                                                 for b in MULTI_SCENES["platoon-crossing"][j].goals}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("scene", sorted(MULTI_SCENES))
 @pytest.mark.parametrize("driver", ["rational", "worst-case", "noisily-rational"])
 def test_the_humans_never_touch_each_other(scene, driver):
-    """Every pair of goals, the robot's plan made once (commit) and the humans left to drive 8 s."""
-    for goal in _pairs(scene):
+    """Every pair of goals of every pair of humans, the robot's plan made once (commit) and the humans left to
+    drive."""
+    for goal in _pairwise_cover(scene):
         rec = run_episode(EpisodeConfig(planner="safeguard-all", scene=scene, goal=goal, driver=driver, prior=0.5,
                                         execution="commit", stop_at_goal=False))
         assert rec.human_gap_min_m > 0.5, (scene, driver, goal, rec.human_gap_min_m)
